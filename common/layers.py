@@ -1,0 +1,133 @@
+"""The layered G-buffer that the server renders for one reference camera.
+
+One ``LayerSet`` is what a client needs to warp a frame: the per-pixel layers of
+DESIGN.md section 2 plus the camera they were rendered at. It is the in-memory form of
+``layers.npz`` (format documented in ``docs/layers.md``).
+
+Conventions:
+
+* Colour layers are linear RGB, float32, shape (H, W, 3); row 0 is the top of the image.
+* ``diffuse_position`` is the world position of the primary hit. Where ``background`` is
+  set there is no hit and it holds the unit ray direction instead (a point at infinity).
+* ``reflected_position`` is the world position of the reflected hit. Where
+  ``reflection_escaped`` is set it holds the unit reflected direction instead. Where the
+  surface does not reflect (``reflectivity == 0``) it, ``reflected_color`` and the flag are 0.
+* ``normal`` is the interpolated shading normal, turned to face the viewer; 0 on background.
+  ``reflection_normal`` is the normal the reflection ray was traced with: the smoothed normal
+  when the server smoothed normals, otherwise equal to ``normal``.
+* ``object_id`` indexes the scene's object list; -1 on background.
+* ``final = (1 - k) * diffuse_color + k * reflected_color`` with ``k = reflectivity``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.camera import eye_from_view
+
+COLOR_LAYERS = ("diffuse_color", "reflected_color", "final")
+VECTOR_LAYERS = ("diffuse_position", "normal", "reflection_normal", "reflected_position")
+SCALAR_LAYERS = ("reflectivity",)
+MASK_LAYERS = ("background", "reflection_escaped")
+ID_LAYERS = ("object_id",)
+IMAGE_LAYERS = COLOR_LAYERS + VECTOR_LAYERS + SCALAR_LAYERS + MASK_LAYERS + ID_LAYERS
+SMOOTHING_MODES = ("off", "thesis", "aware")
+
+
+class LayerFormatError(ValueError):
+    """A layer set (or a layers.npz file) does not have the documented shape or types."""
+
+
+@dataclass
+class LayerSet:
+    """All layers of one reference view plus its camera."""
+
+    diffuse_color: NDArray[np.float32]
+    diffuse_position: NDArray[np.float32]
+    normal: NDArray[np.float32]
+    reflection_normal: NDArray[np.float32]
+    reflected_color: NDArray[np.float32]
+    reflected_position: NDArray[np.float32]
+    reflectivity: NDArray[np.float32]
+    object_id: NDArray[np.int32]
+    background: NDArray[np.bool_]
+    reflection_escaped: NDArray[np.bool_]
+    final: NDArray[np.float32]
+    view: NDArray[np.float64]
+    proj: NDArray[np.float64]
+    eye: NDArray[np.float64]
+    smooth_normals: str = "off"
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def height(self) -> int:
+        return int(self.final.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.final.shape[1])
+
+    def validate(self) -> None:
+        """Raise ``LayerFormatError`` naming the first layer that is malformed."""
+        if self.final.ndim != 3:
+            raise LayerFormatError(f"final must have shape (H, W, 3), got {self.final.shape}")
+        size = self.final.shape[:2]
+        expected: dict[str, tuple[tuple[int, ...], type]] = {}
+        for name in COLOR_LAYERS + VECTOR_LAYERS:
+            expected[name] = ((*size, 3), np.float32)
+        expected["reflectivity"] = (size, np.float32)
+        expected["object_id"] = (size, np.int32)
+        for name in MASK_LAYERS:
+            expected[name] = (size, np.bool_)
+        expected["view"] = ((4, 4), np.float64)
+        expected["proj"] = ((4, 4), np.float64)
+        expected["eye"] = ((3,), np.float64)
+        for name, (shape, dtype) in expected.items():
+            array = getattr(self, name)
+            if not isinstance(array, np.ndarray):
+                raise LayerFormatError(f"{name} must be a numpy array, got {type(array).__name__}")
+            if array.shape != shape:
+                raise LayerFormatError(f"{name} must have shape {shape}, got {array.shape}")
+            if array.dtype != dtype:
+                raise LayerFormatError(f"{name} must be {np.dtype(dtype)}, got {array.dtype}")
+        for name in ("view", "proj", "eye"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise LayerFormatError(f"{name} must be finite")
+        if self.smooth_normals not in SMOOTHING_MODES:
+            raise LayerFormatError(
+                f"smooth_normals must be one of {SMOOTHING_MODES}, got {self.smooth_normals!r}"
+            )
+        if not np.allclose(eye_from_view(self.view), self.eye, atol=1e-6 * (1 + np.abs(self.eye).max())):
+            raise LayerFormatError("eye does not match the camera position encoded in view")
+
+
+def save_npz(path: str | Path, layers: LayerSet) -> None:
+    """Write ``layers`` to ``path`` (compressed ``.npz``, no pickles)."""
+    arrays = {f.name: getattr(layers, f.name) for f in fields(layers)}
+    arrays["smooth_normals"] = np.array(layers.smooth_normals)
+    np.savez_compressed(path, **arrays)
+
+
+def load_npz(path: str | Path) -> LayerSet:
+    """Read a ``layers.npz``; raises ``LayerFormatError`` naming what is missing or malformed."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as error:
+        raise LayerFormatError(f"{path}: not a readable layers.npz ({error})") from error
+    names = [f.name for f in fields(LayerSet)]
+    missing = [name for name in names if name not in arrays]
+    if missing:
+        raise LayerFormatError(f"{path}: missing layer(s) {', '.join(missing)}")
+    kwargs = {name: arrays[name] for name in names}
+    kwargs["smooth_normals"] = str(arrays["smooth_normals"])
+    try:
+        return LayerSet(**kwargs)
+    except LayerFormatError as error:
+        raise LayerFormatError(f"{path}: {error}") from error
