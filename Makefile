@@ -1,0 +1,45 @@
+# Quick start: `make demo` and `make test` work on a fresh clone (they set everything up).
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
+
+.PHONY: demo test setup system-deps lint bench clean
+
+demo: setup
+	$(BIN)/rwarp render --scene thesis --width 640 --height 360 --out out/demo
+	@echo "demo: wrote out/demo/final.png and the layer views beside it"
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check common server client tests bench
+	$(BIN)/ruff format --check common server client tests bench
+	$(BIN)/mypy
+
+bench: setup
+	$(BIN)/python bench/raytrace.py
+
+setup: system-deps $(STAMP)
+
+# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) must be present.
+system-deps:
+	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so'; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing $(SYSTEM_PACKAGES) (Mesa EGL for headless OpenGL)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_PACKAGES); \
+	else \
+		echo "missing Mesa EGL: run 'sudo apt-get install $(SYSTEM_PACKAGES)' (Debian/Ubuntu), then retry"; \
+		exit 1; \
+	fi
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+clean:
+	rm -rf $(VENV) out

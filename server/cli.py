@@ -1,0 +1,93 @@
+"""Server-side subcommands of ``rwarp``: ``render`` (and, later, ``serve``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from common.cli import UserError, parse_vec3, positive_int
+from common.layers import SMOOTHING_MODES
+
+DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    render = subparsers.add_parser(
+        "render",
+        help="raytrace one layered G-buffer to DIR/layers.npz and PNG views",
+        description="Raytrace the layers of one reference view and write them to --out.",
+    )
+    render.add_argument("--scene", default="thesis", help="built-in name (thesis, rough) or a .json file")
+    render.add_argument("--width", type=positive_int, default=DEFAULT_WIDTH)
+    render.add_argument("--height", type=positive_int, default=DEFAULT_HEIGHT)
+    render.add_argument("--eye", type=parse_vec3, help="camera position x,y,z (default: the scene's)")
+    render.add_argument("--target", type=parse_vec3, help="point looked at x,y,z (default: the scene's)")
+    render.add_argument("--fov", type=float, help="vertical field of view in degrees")
+    render.add_argument("--smooth-normals", choices=SMOOTHING_MODES, default="off")
+    render.add_argument("--out", type=Path, required=True, help="output directory")
+    render.set_defaults(handler=run_render)
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from common.camera import Camera
+    from common.layers import save_npz
+    from common.visualize import layer_pictures
+    from server.builtin_scenes import load_scene
+    from server.gl import GLError
+    from server.raytracer import Raytracer
+
+    scene = load_scene(args.scene)
+    base = scene.camera
+    try:
+        camera = Camera(
+            eye=args.eye if args.eye is not None else base.eye,
+            target=args.target if args.target is not None else base.target,
+            up=base.up,
+            fov_y_deg=args.fov if args.fov is not None else base.fov_y_deg,
+            near=base.near,
+            far=base.far,
+        )
+    except ValueError as error:
+        raise UserError(f"camera: {error}") from None
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"--out {args.out}: cannot create directory ({error.strerror})") from None
+    try:
+        tracer = Raytracer(scene)
+    except GLError as error:
+        raise UserError(str(error)) from None
+    layers = tracer.render(camera, args.width, args.height, args.smooth_normals)
+    save_npz(args.out / "layers.npz", layers)
+    _write_pictures(args.out, layer_pictures(layers))
+    report = {
+        "scene": scene.name,
+        "width": args.width,
+        "height": args.height,
+        "smooth_normals": args.smooth_normals,
+        "triangles": tracer.packed.counts["triangles"],
+        "bvh_build_s": round(tracer.packed.bvh_build_s, 4),
+        "timings_ms": {
+            "primary": round(tracer.timings.primary_ms, 2),
+            "smoothing": round(tracer.timings.smoothing_ms, 2),
+            "reflection": round(tracer.timings.reflection_ms, 2),
+            "readback": round(tracer.timings.readback_ms, 2),
+            "total": round(tracer.timings.total_ms, 2),
+        },
+    }
+    (args.out / "render.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(
+        f"rendered {scene.name} at {args.width}x{args.height} in {tracer.timings.total_ms:.0f} ms "
+        f"(first frame, includes shader JIT) -> {args.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _write_pictures(folder: Path, pictures: dict[str, object]) -> None:
+    from PIL import Image
+
+    for name, picture in pictures.items():
+        Image.fromarray(picture).save(folder / f"{name}.png")  # type: ignore[arg-type]
