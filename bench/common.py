@@ -60,3 +60,9 @@ def append_section(title: str, command: str, machine: str, body: str) -> None:
     )
     with BENCHMARKS_FILE.open("a") as handle:
         handle.write(section)
+
+
+def markdown_table(headers: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)

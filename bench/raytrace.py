@@ -21,12 +21,13 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import append_section, machine_description, median_ms  # noqa: E402
-from common.scene import Material, Mesh, Scene  # noqa: E402
-from server.builtin_scenes import builtin_scene  # noqa: E402
-from server.gl import create_context  # noqa: E402
-from server.raytracer import Raytracer  # noqa: E402
+from bench.common import append_section, machine_description, markdown_table, median_ms
+from common.scene import Material, Mesh, Scene
+from server.builtin_scenes import builtin_scene
+from server.gl import create_context
+from server.raytracer import Raytracer
 
+STAGE_COLUMNS = ("total_ms", "primary_ms", "smoothing_ms", "reflection_ms", "readback_ms")
 TARGETS_MS = {"thesis": 60.0, "mesh70k": 200.0}
 BVH_TARGET_S = 0.3
 
@@ -46,7 +47,9 @@ def wavy_torus(rings: int = 250, segments: int = 140) -> trimesh.Trimesh:
     b = ((i + 1) % rings) * segments + j
     c = ((i + 1) % rings) * segments + (j + 1) % segments
     d = i * segments + (j + 1) % segments
-    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    faces = np.concatenate(
+        [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+    )
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
@@ -72,11 +75,12 @@ def bench_scene(
     tracer = Raytracer(scene, ctx)
     tracer.render(scene.camera, width, height, smooth)
     first_frame_s = time.perf_counter() - start
-    tracer.render(scene.camera, width, height, smooth)  # warm-up
+    out = tracer.allocate_host_frame(width, height)
+    tracer.render(scene.camera, width, height, smooth, out)  # warm-up
     totals, stages = [], {"primary": [], "smoothing": [], "reflection": [], "readback": []}
     for _ in range(runs):
         begin = time.perf_counter()
-        tracer.render(scene.camera, width, height, smooth)
+        tracer.render(scene.camera, width, height, smooth, out)
         totals.append(time.perf_counter() - begin)
         for stage in stages:
             stages[stage].append(getattr(tracer.timings, f"{stage}_ms") / 1e3)
@@ -99,28 +103,36 @@ def main() -> None:
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args()
     ctx = create_context()
-    scenes = {"thesis": builtin_scene("thesis"), "rough": builtin_scene("rough"), "mesh70k": mesh70k_scene()}
+    scenes = {
+        "thesis": builtin_scene("thesis"),
+        "rough": builtin_scene("rough"),
+        "mesh70k": mesh70k_scene(),
+    }
     rows = []
     for name, scene in scenes.items():
-        for smooth in ("off", "aware") if name == "rough" else ("off",):
+        for smooth in ("off", "thesis", "aware") if name == "rough" else ("off",):
             result = bench_scene(ctx, scene, args.width, args.height, args.runs, smooth)
             target = TARGETS_MS.get(name) if smooth == "off" else None
-            verdict = "" if target is None else ("meets" if result["total_ms"] <= target else "MISSES") + f" ≤ {target:.0f}"
-            row = (
-                f"| {name} | {smooth} | {result['triangles']:.0f} | {result['total_ms']:.1f} | "
-                f"{result['primary_ms']:.1f} | {result['smoothing_ms']:.1f} | {result['reflection_ms']:.1f} | "
-                f"{result['readback_ms']:.1f} | {result['bvh_build_s']:.3f} | {result['first_frame_s']:.2f} | {verdict} |"
+            verdict = (
+                ""
+                if target is None
+                else f"≤ {target:.0f}: " + ("met" if result["total_ms"] <= target else "MISSED")
             )
-            print(row, flush=True)
+            row = [name, smooth, f"{result['triangles']:.0f}"]
+            row += [f"{result[key]:.1f}" for key in STAGE_COLUMNS]
+            row += [f"{result['bvh_build_s']:.3f}", f"{result['first_frame_s']:.2f}", verdict]
+            print(" | ".join(row), flush=True)
             rows.append(row)
     header = (
-        f"Raytrace at {args.width}x{args.height}, median of {args.runs} frames after one warm-up; "
-        "stage times end with glFinish; `readback` copies all layers to numpy. "
-        f"Targets: thesis ≤ 60 ms, mesh70k ≤ 200 ms, BVH build ≤ {BVH_TARGET_S} s.\n\n"
-        "| scene | smoothing | triangles | total ms | primary | smoothing | reflection | readback | BVH build s | first frame s | target |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+        f"Raytrace at {args.width}x{args.height}, median of {args.runs} frames after one warm-up, "
+        "host memory reused between frames (`render(out=...)`); stage times end with glFinish; "
+        "`readback` copies all layers to numpy (without smoothing, primary and reflection run "
+        f"fused and are counted as primary). Targets: thesis ≤ 60 ms, mesh70k ≤ 200 ms, "
+        f"BVH build ≤ {BVH_TARGET_S} s.\n\n"
     )
-    body = header + "\n".join(rows)
+    columns = ["scene", "smoothing", "triangles", "total ms", "primary", "smoothing", "reflection"]
+    columns += ["readback", "BVH build s", "first frame s", "target"]
+    body = header + markdown_table(columns, rows)
     if not args.no_record:
         append_section("Raytracer", "python bench/raytrace.py", machine_description(ctx), body)
 

@@ -109,7 +109,9 @@ def pixel_ndc(width: int, height: int) -> tuple[FloatArray, FloatArray]:
     return np.broadcast_to(x, (height, width)), np.broadcast_to(y[:, None], (height, width))
 
 
-def primary_ray_directions(view: FloatArray, proj: FloatArray, width: int, height: int) -> FloatArray:
+def primary_ray_directions(
+    view: FloatArray, proj: FloatArray, width: int, height: int
+) -> FloatArray:
     """Unit world-space directions of the rays through every pixel centre, (H, W, 3)."""
     x, y = pixel_ndc(width, height)
     camera_dir = np.stack([x / proj[0, 0], y / proj[1, 1], -np.ones_like(x)], axis=-1)
@@ -122,7 +124,9 @@ def eye_from_view(view: FloatArray) -> FloatArray:
     return -view[:3, :3].T @ view[:3, 3]
 
 
-def project(points: FloatArray, w: FloatArray | float, view: FloatArray, proj: FloatArray) -> FloatArray:
+def project(
+    points: FloatArray, w: FloatArray | float, view: FloatArray, proj: FloatArray
+) -> FloatArray:
     """Clip-space coordinates (..., 4) of homogeneous world points ``(points, w)``."""
     w_array = np.broadcast_to(np.asarray(w, dtype=np.float64), points.shape[:-1])
     homogeneous = np.concatenate([points, w_array[..., None]], axis=-1)

@@ -103,7 +103,9 @@ class LayerSet:
             raise LayerFormatError(
                 f"smooth_normals must be one of {SMOOTHING_MODES}, got {self.smooth_normals!r}"
             )
-        if not np.allclose(eye_from_view(self.view), self.eye, atol=1e-6 * (1 + np.abs(self.eye).max())):
+        if not np.allclose(
+            eye_from_view(self.view), self.eye, atol=1e-6 * (1 + np.abs(self.eye).max())
+        ):
             raise LayerFormatError("eye does not match the camera position encoded in view")
 
 

@@ -37,7 +37,9 @@ def scalar_to_8bit(values: NDArray[np.floating]) -> Image8:
 def ids_to_8bit(ids: NDArray[np.integer]) -> Image8:
     """A distinct colour per id (golden-ratio hues); -1 black."""
     hue = (np.asarray(ids, np.float64) * 0.618033988749895) % 1.0
-    rgb = np.clip(np.abs(((hue[..., None] * 6.0 + np.array([0.0, 4.0, 2.0])) % 6.0) - 3.0) - 1.0, 0, 1)
+    rgb = np.clip(
+        np.abs(((hue[..., None] * 6.0 + np.array([0.0, 4.0, 2.0])) % 6.0) - 3.0) - 1.0, 0, 1
+    )
     rgb = 0.25 + 0.75 * rgb
     rgb[np.asarray(ids) < 0] = 0.0
     return color_to_8bit(rgb)

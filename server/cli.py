@@ -19,11 +19,17 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="raytrace one layered G-buffer to DIR/layers.npz and PNG views",
         description="Raytrace the layers of one reference view and write them to --out.",
     )
-    render.add_argument("--scene", default="thesis", help="built-in name (thesis, rough) or a .json file")
+    render.add_argument(
+        "--scene", default="thesis", help="built-in name (thesis, rough) or a .json file"
+    )
     render.add_argument("--width", type=positive_int, default=DEFAULT_WIDTH)
     render.add_argument("--height", type=positive_int, default=DEFAULT_HEIGHT)
-    render.add_argument("--eye", type=parse_vec3, help="camera position x,y,z (default: the scene's)")
-    render.add_argument("--target", type=parse_vec3, help="point looked at x,y,z (default: the scene's)")
+    render.add_argument(
+        "--eye", type=parse_vec3, help="camera position x,y,z (default: the scene's)"
+    )
+    render.add_argument(
+        "--target", type=parse_vec3, help="point looked at x,y,z (default: the scene's)"
+    )
     render.add_argument("--fov", type=float, help="vertical field of view in degrees")
     render.add_argument("--smooth-normals", choices=SMOOTHING_MODES, default="off")
     render.add_argument("--out", type=Path, required=True, help="output directory")

@@ -1,17 +1,18 @@
 """The layered G-buffer raytracer: GLSL compute programs run through a moderngl context.
 
 One ``Raytracer`` holds one scene on the GPU (or llvmpipe): spheres and quads are
-intersected analytically, all mesh triangles go through one BVH built in numpy
-(``server.bvh``). A frame is three steps: the primary pass writes diffuse colour,
-positions and normals; optional normal smoothing (``server.smoothing``) rewrites the normals
-the reflection rays use; the reflection pass traces one mirror bounce per reflective pixel
-and writes the composite. The images are then read back into a ``LayerSet``.
+intersected analytically, all mesh triangles go through one BVH (``server.scene_packing``).
+Without normal smoothing a frame is one fused dispatch (camera ray and mirror bounce per
+pixel). With smoothing it is three: the primary pass writes diffuse colour, positions and
+normals; ``server.smoothing`` rewrites the normals the reflection rays use; the reflection
+pass traces one bounce per reflective pixel and writes the composite. The per-pixel
+storage buffers are then read back into a ``LayerSet``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import moderngl
@@ -20,16 +21,27 @@ from numpy.typing import NDArray
 
 from common.camera import Camera, normalize
 from common.layers import SMOOTHING_MODES, LayerSet
-from common.scene import Mesh, Quad, Scene, Sphere
-from server.bvh import NODE_DTYPE, build_bvh
+from common.scene import Scene
+from server.bvh import MAX_DEPTH
 from server.gl import compute_program, create_context
+from server.scene_packing import pack_scene, shader_constants
 from server.smoothing import NormalSmoother
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (8, 8)
 MAX_IMAGE_SIDE = 8192
-# Image units of the frame's working images (bindings in raytrace.glsl).
-COLOR, POSITION, NORMAL, REFLECTION_NORMAL, REFLECTED_COLOR, REFLECTED_POSITION, FINAL = range(7)
+MAX_PIXELS = (1 << 27) // 16  # one vec4 per pixel must fit a 128 MiB storage buffer
+# Per-pixel vec4 output buffers, in binding order from FRAME_BINDING (raytrace.glsl).
+FRAME_BINDING = 3
+FRAME_BUFFERS = (
+    "color_k",
+    "position_t",
+    "normal_id",
+    "reflection_normal",
+    "reflected_color",
+    "reflected_position",
+    "final",
+)
 
 
 @dataclass
@@ -46,75 +58,6 @@ class RenderTimings:
         return self.primary_ms + self.smoothing_ms + self.reflection_ms + self.readback_ms
 
 
-@dataclass
-class PackedScene:
-    """Scene data as the float32 arrays the shader's storage buffers hold."""
-
-    spheres: NDArray[np.float32]
-    quads: NDArray[np.float32]
-    materials: NDArray[np.float32]
-    triangle_positions: NDArray[np.float32]
-    triangle_normals: NDArray[np.float32]
-    nodes: NDArray[np.void]
-    bvh_build_s: float = 0.0
-    counts: dict[str, int] = field(default_factory=dict)
-
-
-def pack_scene(scene: Scene) -> PackedScene:
-    """Flatten a scene for upload; mesh triangles are reordered by a freshly built BVH."""
-    spheres: list[list[float]] = []
-    quads: list[list[float]] = []
-    materials: list[list[float]] = []
-    meshes: list[tuple[int, Mesh]] = []
-    for object_id, obj in enumerate(scene.objects):
-        materials.append([*obj.material.albedo, obj.material.reflectivity])
-        if isinstance(obj, Sphere):
-            spheres += [[*obj.center, obj.radius], [object_id, 0.0, 0.0, 0.0]]
-        elif isinstance(obj, Quad):
-            normal = np.cross(obj.edge_u, obj.edge_v)
-            w = normal / np.dot(normal, normal)
-            quads += [[*obj.corner, object_id], [*obj.edge_u, 0.0], [*obj.edge_v, 0.0], [*w, 0.0]]
-        else:
-            meshes.append((object_id, obj))
-    positions, normals, nodes, build_s = _pack_triangles(meshes)
-    return PackedScene(
-        spheres=np.array(spheres or [[0.0] * 4], np.float32),
-        quads=np.array(quads or [[0.0] * 4], np.float32),
-        materials=np.array(materials or [[0.0] * 4], np.float32),
-        triangle_positions=positions,
-        triangle_normals=normals,
-        nodes=nodes,
-        bvh_build_s=build_s,
-        counts={
-            "spheres": len(spheres) // 2,
-            "quads": len(quads) // 4,
-            "triangles": len(positions) // 3 if len(meshes) else 0,
-            "objects": len(scene.objects),
-        },
-    )
-
-
-def _pack_triangles(
-    meshes: list[tuple[int, Mesh]],
-) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.void], float]:
-    if not meshes:
-        empty = np.zeros((1, 4), np.float32)
-        return empty, empty, np.zeros(1, NODE_DTYPE), 0.0
-    corners = np.concatenate([mesh.vertices[mesh.faces] for _, mesh in meshes])  # (T, 3, 3)
-    corner_normals = np.concatenate([mesh.vertex_normals[mesh.faces] for _, mesh in meshes])
-    ids = np.concatenate([np.full(len(mesh.faces), object_id) for object_id, mesh in meshes])
-    start = time.perf_counter()
-    bvh = build_bvh(corners[:, 0], corners[:, 1], corners[:, 2])
-    build_s = time.perf_counter() - start
-    corners, corner_normals, ids = corners[bvh.order], corner_normals[bvh.order], ids[bvh.order]
-    positions = np.zeros((len(ids), 3, 4), np.float32)
-    positions[..., :3] = corners
-    positions[:, 0, 3] = ids
-    normals = np.zeros((len(ids), 3, 4), np.float32)
-    normals[..., :3] = corner_normals
-    return positions.reshape(-1, 4), normals.reshape(-1, 4), bvh.nodes, build_s
-
-
 class Raytracer:
     """Renders layer sets of one scene for any camera and resolution."""
 
@@ -124,31 +67,31 @@ class Raytracer:
         self.packed = pack_scene(scene)
         self.timings = RenderTimings()
         defines = {
-            "NUM_SPHERES": self.packed.counts["spheres"],
-            "NUM_QUADS": self.packed.counts["quads"],
-            "NUM_TRIANGLES": self.packed.counts["triangles"],
-            "NUM_OBJECTS": self.packed.counts["objects"],
+            **shader_constants(self.packed),
+            "STACK_SIZE": MAX_DEPTH + 1,
             "LOCAL_X": LOCAL_SIZE[0],
             "LOCAL_Y": LOCAL_SIZE[1],
         }
-        self.primary = compute_program(self.ctx, SHADER_DIR, "raytrace", {**defines, "PRIMARY_PASS": 1})
-        self.reflection = compute_program(
-            self.ctx, SHADER_DIR, "raytrace", {**defines, "REFLECTION_PASS": 1}
-        )
+        self._programs = {
+            name: compute_program(self.ctx, SHADER_DIR, "raytrace", {**defines, **passes})
+            for name, passes in (
+                ("fused", {"PRIMARY_PASS": 1, "REFLECTION_PASS": 1}),
+                ("primary", {"PRIMARY_PASS": 1}),
+                ("reflection", {"REFLECTION_PASS": 1}),
+            )
+        }
         self.smoother = NormalSmoother(self.ctx)
-        self._buffers = [
+        self._scene_buffers = [
             self.ctx.buffer(array.tobytes())
             for array in (
                 self.packed.nodes,
                 self.packed.triangle_positions,
                 self.packed.triangle_normals,
-                self.packed.spheres,
-                self.packed.quads,
-                self.packed.materials,
             )
         ]
         self.environment = self._upload_environment(scene.environment.image)
-        self._images: list[moderngl.Texture] = []
+        self._frame: dict[str, moderngl.Buffer] = {}
+        self._frame_size = (0, 0)
         self._set_scene_uniforms()
 
     def _upload_environment(self, image: NDArray[np.float32]) -> moderngl.Texture:
@@ -161,48 +104,79 @@ class Raytracer:
     def _set_scene_uniforms(self) -> None:
         light = self.scene.light
         light_to = -normalize(np.asarray(light.direction, np.float64))
-        for program in (self.primary, self.reflection):
+        for program in self._programs.values():
             program["light_to"] = tuple(light_to)
             program["light_color"] = tuple(light.color)
             program["ambient"] = float(light.ambient)
             program["environment"] = 0
 
-    def _working_images(self, width: int, height: int) -> list[moderngl.Texture]:
-        if not self._images or self._images[0].size != (width, height):
-            for image in self._images:
-                image.release()
-            self._images = [self.ctx.texture((width, height), 4, dtype="f4") for _ in range(7)]
-        return self._images
+    def _frame_buffers(self, width: int, height: int) -> dict[str, moderngl.Buffer]:
+        if self._frame_size != (width, height):
+            for buffer in self._frame.values():
+                buffer.release()
+            self._frame = {
+                name: self.ctx.buffer(reserve=16 * width * height) for name in FRAME_BUFFERS
+            }
+            self._frame_size = (width, height)
+        return self._frame
+
+    @staticmethod
+    def allocate_host_frame(width: int, height: int) -> NDArray[np.float32]:
+        """Host memory for one frame's buffers, reusable through ``render(out=...)``."""
+        return np.empty((len(FRAME_BUFFERS), height, width, 4), np.float32)
 
     def render(
-        self, camera: Camera, width: int, height: int, smooth_normals: str = "off"
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        smooth_normals: str = "off",
+        out: NDArray[np.float32] | None = None,
     ) -> LayerSet:
-        """Trace one layer set for ``camera`` at ``width`` x ``height`` pixels."""
+        """Trace one layer set for ``camera`` at ``width`` x ``height`` pixels.
+
+        The layers are views into ``out`` (from ``allocate_host_frame``) when given, so a
+        render loop can reuse its memory: about a third of the readback time at 720p is the
+        kernel handing out fresh pages. Without ``out`` every call allocates.
+        """
+        if out is not None and out.shape != (len(FRAME_BUFFERS), height, width, 4):
+            raise ValueError(f"out must have shape {(len(FRAME_BUFFERS), height, width, 4)}")
         if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
             raise ValueError(f"resolution must be within 1..{MAX_IMAGE_SIDE}, got {width}x{height}")
+        if width * height > MAX_PIXELS:
+            raise ValueError(f"resolution {width}x{height} exceeds {MAX_PIXELS} pixels")
         if smooth_normals not in SMOOTHING_MODES:
-            raise ValueError(f"smooth_normals must be one of {SMOOTHING_MODES}, got {smooth_normals!r}")
-        images = self._working_images(width, height)
-        view = camera.view()
-        proj = camera.proj(width / height)
-        groups = (-(-width // LOCAL_SIZE[0]), -(-height // LOCAL_SIZE[1]))
-        for binding, buffer in enumerate(self._buffers):
+            raise ValueError(
+                f"smooth_normals must be one of {SMOOTHING_MODES}, got {smooth_normals!r}"
+            )
+        frame = self._frame_buffers(width, height)
+        for binding, buffer in enumerate(self._scene_buffers):
             buffer.bind_to_storage_buffer(binding)
+        self._bind_frame(frame)
         self.environment.use(0)
+        proj = camera.proj(width / height)
+        self._set_camera(camera, proj, width, height)
 
         start = time.perf_counter()
-        self._run_primary(camera, view, proj, width, height, images, groups)
+        smoothed = smooth_normals != "off"
+        self._dispatch("primary" if smoothed else "fused", width, height)
         after_primary = time.perf_counter()
-        reflection_normals = images[NORMAL]
-        if smooth_normals != "off":
-            self.smoother.run(smooth_normals, images[NORMAL], images[POSITION], images[REFLECTION_NORMAL])
-            self.ctx.memory_barrier()
-            reflection_normals = images[REFLECTION_NORMAL]
-        self.ctx.finish()
+        if smoothed:
+            self.smoother.run(
+                smooth_normals,
+                frame["normal_id"],
+                frame["position_t"],
+                frame["reflection_normal"],
+                width,
+                height,
+            )
+            self.ctx.finish()
         after_smoothing = time.perf_counter()
-        self._run_reflection(camera, width, height, images, reflection_normals, groups)
+        if smoothed:
+            self._bind_frame(frame)
+            self._dispatch("reflection", width, height)
         after_reflection = time.perf_counter()
-        layers = self._read_back(images, reflection_normals is not images[NORMAL], view, proj, camera)
+        layers = self._read_back(frame, width, height, smoothed, camera.view(), proj, camera, out)
         layers.smooth_normals = smooth_normals
         end = time.perf_counter()
         self.timings = RenderTimings(
@@ -213,86 +187,73 @@ class Raytracer:
         )
         return layers
 
-    def _run_primary(
-        self,
-        camera: Camera,
-        view: NDArray[np.float64],
-        proj: NDArray[np.float64],
-        width: int,
-        height: int,
-        images: list[moderngl.Texture],
-        groups: tuple[int, int],
+    def _set_camera(
+        self, camera: Camera, proj: NDArray[np.float64], width: int, height: int
     ) -> None:
         right, up, back = camera.basis()
-        program = self.primary
-        program["eye"] = tuple(camera.eye)
-        program["pixel_right"] = tuple(right / proj[0, 0])
-        program["pixel_up"] = tuple(up / proj[1, 1])
-        program["forward"] = tuple(-back)
-        program["image_size"] = (width, height)
-        for unit in (COLOR, POSITION, NORMAL):
-            images[unit].bind_to_image(unit, read=False, write=True)
-        program.run(*groups)
-        self.ctx.memory_barrier()
-        self.ctx.finish()
+        for name, program in self._programs.items():
+            program["eye"] = tuple(camera.eye)
+            program["image_size"] = (width, height)
+            if name != "reflection":
+                program["pixel_right"] = tuple(right / proj[0, 0])
+                program["pixel_up"] = tuple(up / proj[1, 1])
+                program["forward"] = tuple(-back)
 
-    def _run_reflection(
-        self,
-        camera: Camera,
-        width: int,
-        height: int,
-        images: list[moderngl.Texture],
-        reflection_normals: moderngl.Texture,
-        groups: tuple[int, int],
-    ) -> None:
-        program = self.reflection
-        program["eye"] = tuple(camera.eye)
-        program["image_size"] = (width, height)
-        for unit in (COLOR, POSITION, NORMAL):
-            images[unit].bind_to_image(unit, read=True, write=False)
-        reflection_normals.bind_to_image(REFLECTION_NORMAL, read=True, write=False)
-        for unit in (REFLECTED_COLOR, REFLECTED_POSITION, FINAL):
-            images[unit].bind_to_image(unit, read=False, write=True)
-        program.run(*groups)
+    def _bind_frame(self, frame: dict[str, moderngl.Buffer]) -> None:
+        for binding, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
+            frame[name].bind_to_storage_buffer(binding)
+
+    def _dispatch(self, program: str, width: int, height: int) -> None:
+        groups = (-(-width // LOCAL_SIZE[0]), -(-height // LOCAL_SIZE[1]))
+        self._programs[program].run(*groups)
         self.ctx.memory_barrier()
         self.ctx.finish()
 
     def _read_back(
         self,
-        images: list[moderngl.Texture],
+        frame: dict[str, moderngl.Buffer],
+        width: int,
+        height: int,
         smoothed: bool,
         view: NDArray[np.float64],
         proj: NDArray[np.float64],
         camera: Camera,
+        out: NDArray[np.float32] | None,
     ) -> LayerSet:
-        width, height = images[0].size
+        if out is None:
+            out = self.allocate_host_frame(width, height)
+        arrays = dict(zip(FRAME_BUFFERS, out, strict=True))
 
-        def read(unit: int) -> NDArray[np.float32]:
-            array = np.empty((height, width, 4), np.float32)
-            images[unit].read_into(array)
-            return array
+        def read(name: str) -> NDArray[np.float32]:
+            frame[name].read_into(arrays[name])
+            return arrays[name]
 
-        color, position, normal = read(COLOR), read(POSITION), read(NORMAL)
-        reflected_color, reflected_position, final = read(REFLECTED_COLOR), read(REFLECTED_POSITION), read(FINAL)
-        reflection_normal = read(REFLECTION_NORMAL)[..., :3] if smoothed else normal[..., :3]
+        # The layers are views into the host copies of the vec4 buffers: no per-layer copies.
+        color_k, position_t, normal_id = read("color_k"), read("position_t"), read("normal_id")
+        reflected_color = read("reflected_color")
         return LayerSet(
-            diffuse_color=color[..., :3],
-            diffuse_position=position[..., :3],
-            normal=normal[..., :3],
-            reflection_normal=reflection_normal,
+            diffuse_color=color_k[..., :3],
+            diffuse_position=position_t[..., :3],
+            normal=normal_id[..., :3],
+            reflection_normal=read("reflection_normal")[..., :3]
+            if smoothed
+            else normal_id[..., :3],
             reflected_color=reflected_color[..., :3],
-            reflected_position=reflected_position[..., :3],
-            reflectivity=color[..., 3],
-            object_id=normal[..., 3].astype(np.int32),
-            background=position[..., 3] < 0.0,
+            reflected_position=read("reflected_position")[..., :3],
+            reflectivity=color_k[..., 3],
+            object_id=normal_id[..., 3].astype(np.int32),
+            background=position_t[..., 3] < 0.0,
             reflection_escaped=reflected_color[..., 3] > 0.5,
-            final=final[..., :3],
+            final=read("final")[..., :3],
             view=view,
             proj=proj,
             eye=camera.eye.copy(),
         )
 
     def release(self) -> None:
-        for resource in [*self._buffers, *self._images, self.environment]:
+        for resource in [*self._scene_buffers, *self._frame.values(), self.environment]:
             resource.release()
-        self._images = []
+        for program in self._programs.values():
+            program.release()
+        self._frame = {}
+        self._frame_size = (0, 0)

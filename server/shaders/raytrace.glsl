@@ -1,9 +1,11 @@
 #version 430
-// Layered G-buffer raytracer. Compiled twice: with PRIMARY_PASS (camera rays: diffuse
-// layer, positions, normals) and with REFLECTION_PASS (one mirror bounce per reflective
-// pixel, traced with the normal image the server chose: raw or smoothed).
+// Layered G-buffer raytracer. PRIMARY_PASS traces camera rays (diffuse layer, positions,
+// normals); REFLECTION_PASS traces one mirror bounce per reflective pixel. With both
+// defined the two run fused in one dispatch (no smoothing in between); with only
+// REFLECTION_PASS the bounce reads the primary results and the (smoothed) normals back.
 // Defines supplied by server/raytracer.py: NUM_SPHERES, NUM_QUADS, NUM_TRIANGLES,
-// NUM_OBJECTS, LOCAL_X, LOCAL_Y.
+// SPHERE_DATA, QUAD_DATA, MATERIAL_DATA (vec4 lists), STACK_SIZE (the BVH depth bound),
+// LOCAL_X, LOCAL_Y.
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
@@ -19,12 +21,16 @@ layout(std430, binding = 0) readonly buffer Nodes { BvhNode nodes[]; };
 layout(std430, binding = 1) readonly buffer TrianglePositions { vec4 triangle_positions[]; };
 // Three vec4 per triangle: vertex normals.
 layout(std430, binding = 2) readonly buffer TriangleNormals { vec4 triangle_normals[]; };
+
+// Analytic objects and materials are compiled in as constants: on llvmpipe that is about
+// twice as fast as reading them from storage buffers. A trailing dummy keeps arrays non-empty.
 // Two vec4 per sphere: (centre, radius), (object id, 0, 0, 0).
-layout(std430, binding = 3) readonly buffer Spheres { vec4 spheres[]; };
-// Four vec4 per quad: (corner, object id), edge_u, edge_v, w = n / dot(n, n).
-layout(std430, binding = 4) readonly buffer Quads { vec4 quads[]; };
+const vec4 spheres[2 * NUM_SPHERES + 1] = vec4[](SPHERE_DATA vec4(0.0));
+// Four vec4 per quad: (unit normal, dot(normal, corner)), (corner, object id), dual_u, dual_v:
+// the in-plane coordinates of a point p are s = dot(dual_u, p - corner), r = dot(dual_v, p - corner).
+const vec4 quads[4 * NUM_QUADS + 1] = vec4[](QUAD_DATA vec4(0.0));
 // One vec4 per object: albedo, reflectivity.
-layout(std430, binding = 5) readonly buffer Materials { vec4 materials[]; };
+const vec4 materials[] = vec4[](MATERIAL_DATA vec4(0.0));
 
 uniform sampler2D environment;  // equirectangular, RGBA32F, row 0 = top (v = 0)
 uniform vec3 light_to;          // -normalize(light.direction)
@@ -66,6 +72,7 @@ vec3 sample_environment(vec3 d) {
     return mix(top, bottom, fy);
 }
 
+// Branch-free loops: on llvmpipe (SIMD over invocations) selects beat divergent branches.
 void intersect_spheres(vec3 origin, vec3 dir, inout Hit hit) {
     for (int i = 0; i < NUM_SPHERES; ++i) {
         vec4 sphere = spheres[2 * i];
@@ -74,36 +81,30 @@ void intersect_spheres(vec3 origin, vec3 dir, inout Hit hit) {
         // Discriminant from the ray's closest approach: no cancellation of two large squares.
         vec3 closest = oc - b * dir;
         float disc = sphere.w * sphere.w - dot(closest, closest);
-        if (disc < 0.0) continue;
-        float root = sqrt(disc);
+        float root = sqrt(max(disc, 0.0));
         float t = -b - root;
-        if (t <= 0.0) t = -b + root;
-        if (t > 0.0 && t < hit.t) {
-            hit.t = t;
-            hit.object_id = int(spheres[2 * i + 1].x);
-            hit.normal = (origin + t * dir - sphere.xyz) / sphere.w;
-        }
+        t = t > 0.0 ? t : -b + root;
+        bool better = disc >= 0.0 && t > 0.0 && t < hit.t;
+        hit.t = better ? t : hit.t;
+        hit.object_id = better ? int(spheres[2 * i + 1].x) : hit.object_id;
+        hit.normal = better ? (origin + t * dir - sphere.xyz) / sphere.w : hit.normal;
     }
 }
 
 void intersect_quads(vec3 origin, vec3 dir, inout Hit hit) {
     for (int i = 0; i < NUM_QUADS; ++i) {
-        vec4 corner = quads[4 * i];
-        vec3 edge_u = quads[4 * i + 1].xyz;
-        vec3 edge_v = quads[4 * i + 2].xyz;
-        vec3 w = quads[4 * i + 3].xyz;
-        vec3 n = cross(edge_u, edge_v);
-        float denom = dot(n, dir);
-        if (abs(denom) < 1e-12) continue;
-        float t = dot(n, corner.xyz - origin) / denom;
-        if (t <= 0.0 || t >= hit.t) continue;
+        vec4 plane = quads[4 * i];            // unit normal n, offset dot(n, corner)
+        vec4 corner = quads[4 * i + 1];       // corner, object id
+        vec3 dual_u = quads[4 * i + 2].xyz;   // s = dot(dual_u, p - corner)
+        vec3 dual_v = quads[4 * i + 3].xyz;   // r = dot(dual_v, p - corner)
+        float t = (plane.w - dot(plane.xyz, origin)) / dot(plane.xyz, dir);
         vec3 rel = origin + t * dir - corner.xyz;
-        float s = dot(w, cross(rel, edge_v));
-        float r = dot(w, cross(edge_u, rel));
-        if (s < 0.0 || s > 1.0 || r < 0.0 || r > 1.0) continue;
-        hit.t = t;
-        hit.object_id = int(corner.w);
-        hit.normal = normalize(n);
+        float s = dot(dual_u, rel);
+        float r = dot(dual_v, rel);
+        bool better = t > 0.0 && t < hit.t && min(s, r) >= 0.0 && max(s, r) <= 1.0;
+        hit.t = better ? t : hit.t;
+        hit.object_id = better ? int(corner.w) : hit.object_id;
+        hit.normal = better ? plane.xyz : hit.normal;
     }
 }
 
@@ -147,8 +148,8 @@ void intersect_bvh(vec3 origin, vec3 dir, inout Hit hit) {
     vec3 inv_dir = 1.0 / dir;  // IEEE infinities for zero components are what the slabs need
     float t_enter;
     if (!box_entry(nodes[0].bmin, nodes[0].bmax, origin, inv_dir, hit.t, t_enter)) return;
-    int stack_node[40];
-    float stack_t[40];
+    int stack_node[STACK_SIZE];
+    float stack_t[STACK_SIZE];
     int depth = 0;
     int node = 0;
     while (true) {
@@ -203,74 +204,75 @@ vec3 shade_diffuse(int object_id, vec3 normal) {
     return albedo * (ambient + max(0.0, dot(normal, light_to))) * light_color;
 }
 
+// Per-pixel outputs, one vec4 per pixel at index row * width + column (row 0 = top). Storage
+// buffers, not images (image stores are several times slower on llvmpipe), and whole vec4s
+// (three scalar stores cost three scatters).
+layout(std430, binding = 3) buffer ColorK { vec4 color_k[]; };                // diffuse rgb, reflectivity
+layout(std430, binding = 4) buffer PositionT { vec4 position_t[]; };          // position or direction, t or -1
+layout(std430, binding = 5) buffer NormalId { vec4 normal_id[]; };            // normal, object id or -1
+layout(std430, binding = 6) buffer ReflectionNormal { vec4 reflection_normal[]; };
+layout(std430, binding = 7) buffer ReflectedColor { vec4 reflected_color[]; };   // rgb, 1 if escaped
+layout(std430, binding = 8) buffer ReflectedPosition { vec4 reflected_position[]; };  // position or direction
+layout(std430, binding = 9) buffer FinalColor { vec4 final_color[]; };
+
 #if defined PRIMARY_PASS
 uniform vec3 pixel_right;    // camera right * tan(fov_x / 2)
 uniform vec3 pixel_up;       // camera up * tan(fov_y / 2)
 uniform vec3 forward;        // unit viewing direction
+#endif
 
-layout(rgba32f, binding = 0) writeonly uniform image2D color_out;     // diffuse rgb, reflectivity
-layout(rgba32f, binding = 1) writeonly uniform image2D position_out;  // position (or direction), t (-1)
-layout(rgba32f, binding = 2) writeonly uniform image2D normal_out;    // normal, object id (-1)
+#if defined REFLECTION_PASS
+// One bounce from `surface`, seen along `incoming`: writes the reflection layers and the composite.
+void trace_reflection(int index, vec3 surface, vec3 incoming, vec3 raw_normal,
+                      vec3 mirror_normal, vec4 diffuse) {
+    if (diffuse.a <= 0.0) {
+        reflected_color[index] = vec4(0.0);
+        reflected_position[index] = vec4(0.0);
+        final_color[index] = vec4(diffuse.rgb, 1.0);
+        return;
+    }
+    vec3 dir = reflect(incoming, mirror_normal);
+    vec3 origin = surface + raw_normal * SURFACE_OFFSET * max(1.0, length(surface));
+    Hit hit = trace(origin, dir);
+    bool escaped = hit.object_id < 0;
+    vec3 reflected = escaped ? sample_environment(dir) : shade_diffuse(hit.object_id, hit.normal);
+    reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
+    reflected_position[index] = vec4(escaped ? dir : origin + hit.t * dir, escaped ? -1.0 : hit.t);
+    final_color[index] = vec4(mix(diffuse.rgb, reflected, diffuse.a), 1.0);
+}
+#endif
 
 void main() {
     ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
     if (pixel.x >= image_size.x || pixel.y >= image_size.y) return;
+    int index = pixel.y * image_size.x + pixel.x;
+#if defined PRIMARY_PASS
     vec2 ndc = vec2((float(pixel.x) + 0.5) / float(image_size.x) * 2.0 - 1.0,
                     1.0 - (float(pixel.y) + 0.5) / float(image_size.y) * 2.0);
     vec3 dir = normalize(forward + ndc.x * pixel_right + ndc.y * pixel_up);
     Hit hit = trace(eye, dir);
     if (hit.object_id < 0) {
-        imageStore(color_out, pixel, vec4(sample_environment(dir), 0.0));
-        imageStore(position_out, pixel, vec4(dir, -1.0));
-        imageStore(normal_out, pixel, vec4(0.0, 0.0, 0.0, -1.0));
+        vec3 sky = sample_environment(dir);
+        color_k[index] = vec4(sky, 0.0);
+        position_t[index] = vec4(dir, -1.0);
+        normal_id[index] = vec4(0.0, 0.0, 0.0, -1.0);
+        reflected_color[index] = vec4(0.0);
+        reflected_position[index] = vec4(0.0);
+        final_color[index] = vec4(sky, 1.0);
         return;
     }
-    float reflectivity = materials[hit.object_id].a;
-    imageStore(color_out, pixel, vec4(shade_diffuse(hit.object_id, hit.normal), reflectivity));
-    imageStore(position_out, pixel, vec4(eye + hit.t * dir, hit.t));
-    imageStore(normal_out, pixel, vec4(hit.normal, float(hit.object_id)));
-}
+    vec3 surface = eye + hit.t * dir;
+    vec4 diffuse = vec4(shade_diffuse(hit.object_id, hit.normal), materials[hit.object_id].a);
+    color_k[index] = diffuse;
+    position_t[index] = vec4(surface, hit.t);
+    normal_id[index] = vec4(hit.normal, float(hit.object_id));
+  #if defined REFLECTION_PASS
+    trace_reflection(index, surface, dir, hit.normal, hit.normal, diffuse);
+  #endif
+#else
+    vec4 position = position_t[index];
+    if (position.w < 0.0) return;  // background: the primary pass wrote everything
+    trace_reflection(index, position.xyz, normalize(position.xyz - eye), normal_id[index].xyz,
+                     normalize(reflection_normal[index].xyz), color_k[index]);
 #endif
-
-#if defined REFLECTION_PASS
-layout(rgba32f, binding = 0) readonly uniform image2D color_in;
-layout(rgba32f, binding = 1) readonly uniform image2D position_in;
-layout(rgba32f, binding = 2) readonly uniform image2D normal_in;             // raw normals
-layout(rgba32f, binding = 3) readonly uniform image2D reflection_normal_in;  // may be normal_in's texture
-layout(rgba32f, binding = 4) writeonly uniform image2D reflected_color_out;     // rgb, escaped flag
-layout(rgba32f, binding = 5) writeonly uniform image2D reflected_position_out;  // position or direction, t
-layout(rgba32f, binding = 6) writeonly uniform image2D final_out;
-
-void main() {
-    ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
-    if (pixel.x >= image_size.x || pixel.y >= image_size.y) return;
-    vec4 color = imageLoad(color_in, pixel);
-    float reflectivity = color.a;
-    if (reflectivity <= 0.0) {
-        imageStore(reflected_color_out, pixel, vec4(0.0));
-        imageStore(reflected_position_out, pixel, vec4(0.0));
-        imageStore(final_out, pixel, vec4(color.rgb, 1.0));
-        return;
-    }
-    vec4 position = imageLoad(position_in, pixel);
-    vec3 surface = position.xyz;
-    vec3 incoming = normalize(surface - eye);
-    vec3 normal = normalize(imageLoad(reflection_normal_in, pixel).xyz);
-    vec3 raw_normal = imageLoad(normal_in, pixel).xyz;
-    vec3 dir = reflect(incoming, normal);
-    vec3 origin = surface + raw_normal * SURFACE_OFFSET * max(1.0, length(surface));
-    Hit hit = trace(origin, dir);
-    vec4 reflected;
-    vec4 reflected_position;
-    if (hit.object_id < 0) {
-        reflected = vec4(sample_environment(dir), 1.0);
-        reflected_position = vec4(dir, -1.0);
-    } else {
-        reflected = vec4(shade_diffuse(hit.object_id, hit.normal), 0.0);
-        reflected_position = vec4(origin + hit.t * dir, hit.t);
-    }
-    imageStore(reflected_color_out, pixel, reflected);
-    imageStore(reflected_position_out, pixel, reflected_position);
-    imageStore(final_out, pixel, vec4(mix(color.rgb, reflected.rgb, reflectivity), 1.0));
 }
-#endif

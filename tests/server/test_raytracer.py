@@ -48,12 +48,14 @@ def render(ctx: moderngl.Context, scene: Scene, smooth: str = "off") -> tuple[Ra
 def test_sphere_hits_normals_and_shading(ctx: moderngl.Context) -> None:
     camera = Camera(eye=np.array([0.5, 0.8, 4.0]), target=np.array([0.0, 0.0, 0.0]), fov_y_deg=50)
     sphere = Sphere(np.array([0.1, -0.2, 0.3]), 1.1, Material((0.9, 0.5, 0.2), 0.0))
-    tracer, layers = render(ctx, make_scene((sphere,), camera))
+    _tracer, layers = render(ctx, make_scene((sphere,), camera))
     dirs = primary_ray_directions(layers.view, layers.proj, WIDTH, HEIGHT)
     t = ray_sphere(np.broadcast_to(camera.eye, dirs.shape), dirs, sphere.center, sphere.radius)
     hit = np.isfinite(t)
     # Pixels whose ray grazes the silhouette may go either way in float32.
-    grazing = np.abs(np.linalg.norm(np.cross(dirs, sphere.center - camera.eye), axis=-1) - 1.1) < 2e-4
+    grazing = (
+        np.abs(np.linalg.norm(np.cross(dirs, sphere.center - camera.eye), axis=-1) - 1.1) < 2e-4
+    )
     assert 0.2 < hit.mean() < 0.8
     np.testing.assert_array_equal((layers.object_id == 0)[~grazing], hit[~grazing])
     np.testing.assert_array_equal(layers.background[~grazing], ~hit[~grazing])
@@ -62,7 +64,9 @@ def test_sphere_hits_normals_and_shading(ctx: moderngl.Context) -> None:
     sure = hit & ~grazing
     np.testing.assert_allclose(layers.diffuse_position[sure], points[sure], atol=2e-5)
     np.testing.assert_allclose(layers.normal[sure], normals[sure], atol=2e-5)
-    np.testing.assert_allclose(layers.diffuse_color[sure], shade(sphere.material.albedo, normals[sure]), atol=2e-5)
+    np.testing.assert_allclose(
+        layers.diffuse_color[sure], shade(sphere.material.albedo, normals[sure]), atol=2e-5
+    )
     # Not reflective: the reflection layers are zero and the final image is the diffuse one.
     assert np.all(layers.reflected_color == 0) and np.all(layers.reflected_position == 0)
     np.testing.assert_array_equal(layers.final, layers.diffuse_color)
@@ -85,27 +89,39 @@ def test_planar_mirror_reflects_to_the_mirror_image(ctx: moderngl.Context) -> No
     """The reflected hit lies on the sphere, on the line from the eye's mirror image."""
     camera = Camera(eye=np.array([0.0, 1.5, 5.0]), target=np.array([0.0, 0.3, 0.0]), fov_y_deg=60)
     mirror = Quad(
-        np.array([-6.0, 0.0, 6.0]), np.array([12.0, 0.0, 0.0]), np.array([0.0, 0.0, -12.0]),
+        np.array([-6.0, 0.0, 6.0]),
+        np.array([12.0, 0.0, 0.0]),
+        np.array([0.0, 0.0, -12.0]),
         Material((0.5, 0.5, 0.6), 0.75),
     )
     sphere = Sphere(np.array([0.0, 1.0, 0.0]), 0.8, Material((0.2, 0.8, 0.3), 0.0))
     _, layers = render(ctx, make_scene((mirror, sphere), camera))
     floor = layers.object_id == 0
     assert floor.mean() > 0.3
-    np.testing.assert_allclose(layers.normal[floor], np.broadcast_to([0, 1, 0], (floor.sum(), 3)), atol=1e-6)
+    np.testing.assert_allclose(
+        layers.normal[floor], np.broadcast_to([0, 1, 0], (floor.sum(), 3)), atol=1e-6
+    )
     np.testing.assert_allclose(layers.reflectivity[floor], 0.75)
     x = layers.diffuse_position.astype(np.float64)
     incoming = normalize(x - camera.eye)
     reflected = incoming * np.array([1.0, -1.0, 1.0])
     t = ray_sphere(x, reflected, sphere.center, sphere.radius)
     sees_sphere = floor & np.isfinite(t)
-    edge = floor & ~np.isfinite(t) & np.isfinite(ray_sphere(x, reflected, sphere.center, sphere.radius + 2e-3))
+    edge = (
+        floor
+        & ~np.isfinite(t)
+        & np.isfinite(ray_sphere(x, reflected, sphere.center, sphere.radius + 2e-3))
+    )
     assert sees_sphere.sum() > 50
-    np.testing.assert_array_equal(~layers.reflection_escaped[floor & ~edge], sees_sphere[floor & ~edge])
+    np.testing.assert_array_equal(
+        ~layers.reflection_escaped[floor & ~edge], sees_sphere[floor & ~edge]
+    )
     expected = x + t[..., None] * reflected
     # Where the reflected ray grazes the sphere, float32 rounding moves the hit a lot.
     offset = sphere.center - x
-    miss_distance = np.linalg.norm(offset - np.sum(offset * reflected, -1)[..., None] * reflected, axis=-1)
+    miss_distance = np.linalg.norm(
+        offset - np.sum(offset * reflected, -1)[..., None] * reflected, axis=-1
+    )
     clear = sees_sphere & (miss_distance < 0.95 * sphere.radius)
     assert clear.sum() > 0.7 * sees_sphere.sum()
     np.testing.assert_allclose(layers.reflected_position[clear], expected[clear], atol=1e-4)
@@ -123,19 +139,33 @@ def test_planar_mirror_reflects_to_the_mirror_image(ctx: moderngl.Context) -> No
     env = sample_equirect(pattern_environment().image, reflected[escaped])
     np.testing.assert_allclose(layers.reflected_color[escaped], env, atol=3e-3)
     k = layers.reflectivity[..., None]
-    np.testing.assert_allclose(layers.final, (1 - k) * layers.diffuse_color + k * layers.reflected_color, atol=1e-6)
+    np.testing.assert_allclose(
+        layers.final, (1 - k) * layers.diffuse_color + k * layers.reflected_color, atol=1e-6
+    )
 
 
 def test_quad_hits_and_object_ids(ctx: moderngl.Context) -> None:
     camera = Camera(eye=np.array([0.2, 0.1, 3.0]), target=np.array([0.0, 0.0, 0.0]), fov_y_deg=70)
-    back = Quad(np.array([-1.5, -1.0, -1.0]), np.array([3.0, 0.0, 0.0]), np.array([0.0, 2.0, 0.0]), Material((0.3, 0.6, 0.9)))
-    tilted = Quad(np.array([-0.5, -0.5, 0.5]), np.array([0.8, 0.2, 0.0]), np.array([0.1, 0.7, 0.3]), Material((0.9, 0.2, 0.2)))
+    back = Quad(
+        np.array([-1.5, -1.0, -1.0]),
+        np.array([3.0, 0.0, 0.0]),
+        np.array([0.0, 2.0, 0.0]),
+        Material((0.3, 0.6, 0.9)),
+    )
+    tilted = Quad(
+        np.array([-0.5, -0.5, 0.5]),
+        np.array([0.8, 0.2, 0.0]),
+        np.array([0.1, 0.7, 0.3]),
+        Material((0.9, 0.2, 0.2)),
+    )
     _, layers = render(ctx, make_scene((back, tilted), camera))
     dirs = primary_ray_directions(layers.view, layers.proj, WIDTH, HEIGHT)
     origins = np.broadcast_to(camera.eye, dirs.shape)
     t_back = ray_quad(origins, dirs, back.corner, back.edge_u, back.edge_v)
     t_tilted = ray_quad(origins, dirs, tilted.corner, tilted.edge_u, tilted.edge_v)
-    expected_id = np.where(np.isfinite(t_tilted) & (t_tilted < t_back), 1, np.where(np.isfinite(t_back), 0, -1))
+    expected_id = np.where(
+        np.isfinite(t_tilted) & (t_tilted < t_back), 1, np.where(np.isfinite(t_back), 0, -1)
+    )
     mismatch = layers.object_id != expected_id
     assert mismatch.mean() < 0.01  # only edge pixels may round differently
     for object_id, quad, t in ((0, back, t_back), (1, tilted, t_tilted)):
@@ -143,14 +173,20 @@ def test_quad_hits_and_object_ids(ctx: moderngl.Context) -> None:
         facing = normalize(np.cross(quad.edge_u, quad.edge_v))
         facing = facing * -np.sign(dirs[mask] @ facing)[:, None]
         np.testing.assert_allclose(layers.normal[mask], facing, atol=1e-5)
-        np.testing.assert_allclose(layers.diffuse_position[mask], (origins + t[..., None] * dirs)[mask], atol=1e-4)
+        np.testing.assert_allclose(
+            layers.diffuse_position[mask], (origins + t[..., None] * dirs)[mask], atol=1e-4
+        )
 
 
 def test_mesh_through_bvh_matches_brute_force(ctx: moderngl.Context) -> None:
     sphere_mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-    vertices = np.asarray(sphere_mesh.vertices) * np.array([1.0, 0.6, 1.2]) + np.array([0.2, 0.0, -0.5])
+    vertices = np.asarray(sphere_mesh.vertices) * np.array([1.0, 0.6, 1.2]) + np.array(
+        [0.2, 0.0, -0.5]
+    )
     normals = trimesh.Trimesh(vertices, sphere_mesh.faces).vertex_normals
-    mesh = Mesh(vertices, np.asarray(sphere_mesh.faces), np.asarray(normals), Material((0.7, 0.7, 0.2), 0.3))
+    mesh = Mesh(
+        vertices, np.asarray(sphere_mesh.faces), np.asarray(normals), Material((0.7, 0.7, 0.2), 0.3)
+    )
     camera = Camera(eye=np.array([1.5, 1.2, 3.0]), target=np.array([0.2, 0.0, -0.5]), fov_y_deg=45)
     tracer, layers = render(ctx, make_scene((mesh,), camera))
     assert tracer.packed.counts["triangles"] == len(sphere_mesh.faces)
@@ -163,7 +199,9 @@ def test_mesh_through_bvh_matches_brute_force(ctx: moderngl.Context) -> None:
     points = (camera.eye + t[:, None] * dirs).reshape(HEIGHT, WIDTH, 3)
     np.testing.assert_allclose(layers.diffuse_position[sure], points[sure], atol=1e-4)
     # The shading normal is interpolated: close to, but not equal to, the face normal.
-    face_normals = normalize(np.cross(*(np.moveaxis(vertices[mesh.faces][:, 1:] - vertices[mesh.faces][:, :1], 1, 0))))
+    face_normals = normalize(
+        np.cross(*(np.moveaxis(vertices[mesh.faces][:, 1:] - vertices[mesh.faces][:, :1], 1, 0)))
+    )
     assert np.all(np.abs(np.linalg.norm(layers.normal[sure], axis=-1) - 1) < 1e-5)
     cosine = np.sum(layers.normal[sure] * face_normals[index.reshape(HEIGHT, WIDTH)[sure]], axis=-1)
     assert np.all(np.abs(cosine) > 0.9) and np.any(np.abs(cosine) < 0.9999)
