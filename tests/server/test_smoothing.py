@@ -1,0 +1,383 @@
+"""Normal smoothing: the GPU passes against the numpy reference and analytic scenes.
+
+Scenes are seen by a pinhole camera at the origin looking down -Z (60 degree vertical field
+of view): a wall z = -10 (object 0), optionally with analytic height-field bumps, a sphere
+in front of it (object 1), or a floor y = -1 under an empty sky (background).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import moderngl
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from server.gl import GLError, create_context
+from server.smoothing import (
+    SMOOTHING_MODES,
+    AwareSettings,
+    NormalSmoother,
+    smooth_normals_numpy,
+)
+
+Array = NDArray[np.float32]
+Scene = tuple[Array, NDArray[np.int32], Array]  # normal, object id, depth (-1 = background)
+
+WIDTH, HEIGHT = 160, 90
+PIXEL_SIZE_AT_WALL = 2 * 10 * np.tan(np.radians(30)) / HEIGHT  # world units per pixel
+
+
+@pytest.fixture(scope="module")
+def ctx() -> Iterator[moderngl.Context]:
+    try:
+        context = create_context()
+    except GLError as error:
+        pytest.skip(f"normal smoothing needs an OpenGL 4.3 context: {error}")
+    yield context
+    context.release()
+
+
+@pytest.fixture(scope="module")
+def smoother(ctx: moderngl.Context) -> Iterator[NormalSmoother]:
+    smoother = NormalSmoother(ctx)
+    yield smoother
+    smoother.release()
+
+
+# --- scenes ------------------------------------------------------------------------------------
+
+
+def _rays(width: int = WIDTH, height: int = HEIGHT) -> NDArray[np.float64]:
+    tan_half = np.tan(np.radians(30.0))
+    x = ((np.arange(width) + 0.5) / width * 2 - 1) * tan_half * width / height
+    y = (1 - (np.arange(height) + 0.5) / height * 2) * tan_half
+    d = np.stack(np.broadcast_arrays(x[None, :], y[:, None], -1.0), axis=-1)
+    unit: NDArray[np.float64] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return unit
+
+
+def _bump_normals(
+    p: NDArray[np.float64], axes: tuple[int, int], up: int, slope: float, wavelength_px: float = 4
+) -> Array:
+    """Normals of the height field h = a sin(k u) sin(k v) with slope a k; the wavelength is
+    given in pixels of the wall."""
+    k = 2 * np.pi / (wavelength_px * PIXEL_SIZE_AT_WALL)
+    u, v = p[..., axes[0]], p[..., axes[1]]
+    normal = np.zeros_like(p)
+    normal[..., axes[0]] = -slope * np.cos(k * u) * np.sin(k * v)
+    normal[..., axes[1]] = -slope * np.sin(k * u) * np.cos(k * v)
+    normal[..., up] = 1.0
+    unit: Array = (normal / np.linalg.norm(normal, axis=-1, keepdims=True)).astype(np.float32)
+    return unit
+
+
+def wall_scene(
+    bump_slope: float = 0.0,
+    sphere: bool = False,
+    wavelength_px: float = 4,
+    sphere_radius: float = 1.5,
+) -> Scene:
+    d = _rays()
+    depth = -10.0 / d[..., 2]
+    normal = _bump_normals(d * depth[..., None], (0, 1), 2, bump_slope, wavelength_px)
+    ids = np.zeros(depth.shape, dtype=np.int32)
+    if sphere:
+        _add_sphere(d, normal, ids, depth, centre=(0.0, 0.0, -6.0), radius=sphere_radius)
+    return normal, ids, depth.astype(np.float32)
+
+
+def floor_scene() -> Scene:
+    """A bumpy floor with a sphere on it; the upper half of the image is background."""
+    d = _rays()
+    hit = d[..., 1] < -1e-6
+    depth = np.where(hit, -1.0 / np.where(hit, d[..., 1], -1.0), -1.0)
+    normal = np.where(hit[..., None], _bump_normals(d * depth[..., None], (0, 2), 1, 0.5), 0.0)
+    ids = np.where(hit, 0, -1).astype(np.int32)
+    _add_sphere(d, normal, ids, depth, centre=(1.0, -0.2, -5.0), radius=0.8)
+    return normal.astype(np.float32), ids, depth.astype(np.float32)
+
+
+def _add_sphere(
+    d: NDArray[np.float64],
+    normal: NDArray[np.floating],
+    ids: NDArray[np.int32],
+    depth: NDArray[np.float64],
+    centre: tuple[float, float, float],
+    radius: float,
+) -> None:
+    c = np.array(centre)
+    b = d @ c
+    disc = b * b - (c @ c - radius * radius)
+    t = b - np.sqrt(np.maximum(disc, 0.0))
+    hit = (disc > 0) & (t > 0) & ((depth < 0) | (t < depth))
+    normal[hit] = ((d * t[..., None] - c) / radius)[hit]
+    ids[hit] = 1
+    depth[hit] = t[hit]
+
+
+def neighbour_angle_deg(normal: Array, ids: NDArray[np.int32]) -> float:
+    """Mean angle between horizontally and vertically adjacent normals of one object."""
+    angles = []
+    for a, b, id_a, id_b in (
+        (normal[:, :-1], normal[:, 1:], ids[:, :-1], ids[:, 1:]),
+        (normal[:-1], normal[1:], ids[:-1], ids[1:]),
+    ):
+        same = (id_a == id_b) & (id_a >= 0)
+        dots = np.clip(np.sum(a * b, axis=-1, dtype=np.float64), -1, 1)
+        angles.append(np.degrees(np.arccos(dots[same])))
+    return float(np.concatenate(angles).mean())
+
+
+def dilate(mask: NDArray[np.bool_], steps: int) -> NDArray[np.bool_]:
+    grown = mask.copy()
+    for _ in range(steps):
+        step = grown.copy()
+        step[1:] |= grown[:-1]
+        step[:-1] |= grown[1:]
+        step[:, 1:] |= grown[:, :-1]
+        step[:, :-1] |= grown[:, 1:]
+        grown = step
+    return grown
+
+
+# --- GPU helper --------------------------------------------------------------------------------
+
+
+def run_gpu(smoother: NormalSmoother, mode: str, scene: Scene) -> tuple[Array, NDArray[np.bool_]]:
+    normal, ids, depth = scene
+    ctx = smoother.ctx
+    height, width = ids.shape
+    normal_rgba = np.dstack([normal, ids.astype(np.float32)]).astype(np.float32)
+    position_rgba = np.dstack([np.zeros_like(normal), depth]).astype(np.float32)
+    textures = [
+        ctx.texture((width, height), 4, normal_rgba.tobytes(), dtype="f4"),
+        ctx.texture((width, height), 4, position_rgba.tobytes(), dtype="f4"),
+        ctx.texture((width, height), 4, dtype="f4"),
+    ]
+    try:
+        smoother.run(mode, *textures)
+        ctx.finish()
+        assert ctx.error == "GL_NO_ERROR"
+        out = np.frombuffer(textures[2].read(), dtype=np.float32).reshape(height, width, 4)
+    finally:
+        for texture in textures:
+            texture.release()
+    assert set(np.unique(out[..., 3])) <= {0.0, 1.0}
+    return out[..., :3].copy(), out[..., 3] == 1.0
+
+
+# --- tests -------------------------------------------------------------------------------------
+
+
+def test_unknown_mode_raises_with_the_valid_modes(smoother: NormalSmoother) -> None:
+    with pytest.raises(ValueError, match=r"'blur'.*off, thesis, aware"):
+        run_gpu(smoother, "blur", wall_scene())
+    with pytest.raises(ValueError, match=r"'blur'"):
+        smooth_normals_numpy("blur", *wall_scene())
+
+
+def test_modes_match_the_layer_set_modes() -> None:
+    assert SMOOTHING_MODES == ("off", "thesis", "aware")
+
+
+def test_settings_are_validated() -> None:
+    with pytest.raises(ValueError, match="radius"):
+        AwareSettings(radius=0)
+    with pytest.raises(ValueError, match="roughness_start"):
+        AwareSettings(roughness_start=0.2, roughness_full=0.1)
+
+
+def test_off_copies_normals_through(smoother: NormalSmoother) -> None:
+    scene = floor_scene()
+    smoothed, modified = run_gpu(smoother, "off", scene)
+    assert np.array_equal(smoothed, scene[0])
+    assert not modified.any()
+
+
+@pytest.mark.parametrize("mode", ["thesis", "aware"])
+def test_flat_wall_is_left_unchanged(smoother: NormalSmoother, mode: str) -> None:
+    scene = wall_scene()
+    smoothed, modified = run_gpu(smoother, mode, scene)
+    assert np.array_equal(smoothed, scene[0])
+    assert not modified.any()
+
+
+@pytest.mark.parametrize(("radius", "radius_px"), [(1.5, 20), (0.7, 9)])
+def test_aware_leaves_an_analytic_sphere_unchanged(
+    smoother: NormalSmoother, radius: float, radius_px: float
+) -> None:
+    scene = wall_scene(sphere=True, sphere_radius=radius)
+    assert abs(np.sqrt((scene[1] == 1).sum() / np.pi) - radius_px) < 1
+    smoothed, modified = run_gpu(smoother, "aware", scene)
+    assert np.array_equal(smoothed, scene[0])
+    assert not modified.any()
+
+
+@pytest.mark.parametrize("wavelength_px", [4, 8])
+def test_aware_smooths_bumps_by_a_large_factor(
+    smoother: NormalSmoother, wavelength_px: int
+) -> None:
+    scene = wall_scene(bump_slope=0.6, sphere=True, wavelength_px=wavelength_px)
+    smoothed, modified = run_gpu(smoother, "aware", scene)
+    wall = scene[1] == 0
+    before = neighbour_angle_deg(*_only(scene[0], scene[1], wall))
+    after = neighbour_angle_deg(*_only(smoothed, scene[1], wall))
+    assert before > 15.0  # neighbouring normals differ a lot
+    assert after < before / 20  # measured: 32.1 -> 0.007 (4 px), 16.4 -> 0.016 degrees (8 px)
+    assert modified[wall].all()
+    assert np.array_equal(smoothed[~wall], scene[0][~wall])  # the smooth sphere is untouched
+
+
+def test_aware_blends_into_unsmoothed_regions_without_a_seam(smoother: NormalSmoother) -> None:
+    bumpy, ids, depth = wall_scene(bump_slope=0.6)
+    left = np.arange(WIDTH) < WIDTH // 2
+    normal = np.where(left[None, :, None], bumpy, wall_scene()[0])
+    smoothed, modified = run_gpu(smoother, "aware", (normal, ids, depth))
+    assert modified[:, left].all()
+    assert not modified[:, WIDTH // 2 + 8 :].any()  # beyond the window nothing changes
+    step_deg = np.degrees(np.arccos(np.clip(np.sum(smoothed[:, 1:] * smoothed[:, :-1], -1), -1, 1)))
+    assert step_deg.max() < 0.5  # measured 0.15; the input steps by up to 32 degrees
+
+
+def test_aware_output_on_an_object_ignores_other_objects(smoother: NormalSmoother) -> None:
+    normal, ids, depth = wall_scene(bump_slope=0.6, sphere=True)
+    sphere = ids == 1
+    changed = normal.copy()
+    changed[sphere] = _tilted(normal[sphere], (0.0, 0.8, 0.0))
+    changed[~sphere] = _tilted(normal[~sphere], (0.3, 0.0, 0.0))
+    first, _ = run_gpu(smoother, "aware", (normal, ids, depth))
+    wall_changed, _ = run_gpu(
+        smoother, "aware", (np.where(sphere[..., None], normal, changed), ids, depth)
+    )
+    sphere_changed, _ = run_gpu(
+        smoother, "aware", (np.where(sphere[..., None], changed, normal), ids, depth)
+    )
+    assert np.array_equal(first[sphere], wall_changed[sphere])
+    assert np.array_equal(first[~sphere], sphere_changed[~sphere])
+
+
+def test_aware_does_not_cross_a_depth_discontinuity(smoother: NormalSmoother) -> None:
+    normal, ids, depth = wall_scene(bump_slope=0.6)
+    right = np.arange(WIDTH) >= WIDTH // 2
+    depth = np.where(right[None, :], depth * 1.3, depth).astype(np.float32)  # same object id
+    changed = np.where(right[None, :, None], _tilted(normal, (0.0, 0.5, 0.0)), normal)
+    first, _ = run_gpu(smoother, "aware", (normal, ids, depth))
+    second, _ = run_gpu(smoother, "aware", (changed, ids, depth))
+    assert np.array_equal(first[:, ~right], second[:, ~right])
+    assert not np.array_equal(first[:, right], second[:, right])
+
+
+def test_aware_never_turns_a_normal_by_90_degrees_or_more(smoother: NormalSmoother) -> None:
+    """Normals that turn 50 degrees per column: taps two columns away face away and are skipped."""
+    normal, ids, depth = wall_scene()
+    angle = np.radians(50.0) * (np.arange(WIDTH) % 7)
+    normal = np.broadcast_to(
+        np.stack([np.sin(angle), np.zeros(WIDTH), np.cos(angle)], axis=-1), normal.shape
+    ).astype(np.float32)
+    smoothed, modified = run_gpu(smoother, "aware", (normal, ids, depth))
+    assert modified.any()
+    assert (np.sum(smoothed * normal, axis=-1) > 0).all()
+    expected, _ = smooth_normals_numpy("aware", normal, ids, depth)
+    assert np.abs(smoothed - expected).max() < 1e-5
+
+
+def test_thesis_bleeds_the_sphere_into_the_wall(smoother: NormalSmoother) -> None:
+    normal, ids, depth = wall_scene(bump_slope=0.1, sphere=True)
+    sphere = ids == 1
+    near_wall = dilate(sphere, 5) & ~sphere
+    changed = normal.copy()
+    changed[sphere] = _tilted(normal[sphere], (0.0, 0.8, 0.0))
+    first, _ = run_gpu(smoother, "thesis", (normal, ids, depth))
+    second, _ = run_gpu(smoother, "thesis", (changed, ids, depth))
+    bleed_deg = np.degrees(np.arccos(np.clip(np.sum(first * second, axis=-1), -1, 1)))
+    assert bleed_deg[near_wall].mean() > 5.0  # measured 11.4 degrees, up to 25
+    # Left of the sphere the wall tilts towards the sphere's rim normals (which point -x).
+    row = HEIGHT // 2
+    left_rim = int(np.flatnonzero(sphere[row]).min())
+    band = (slice(row - 5, row + 5), slice(left_rim - 4, left_rim))
+    assert abs(normal[band][..., 0].mean()) < 0.01
+    assert first[band][..., 0].mean() < -0.08  # measured -0.13
+    aware, _ = run_gpu(smoother, "aware", (normal, ids, depth))
+    aware_changed, _ = run_gpu(smoother, "aware", (changed, ids, depth))
+    assert np.array_equal(aware[~sphere], aware_changed[~sphere])
+
+
+def test_thesis_also_changes_a_smooth_sphere(smoother: NormalSmoother) -> None:
+    """Its trigger (no equal 4-neighbour) fires on every curved pixel."""
+    normal, ids, depth = wall_scene(sphere=True)
+    sphere = ids == 1
+    smoothed, modified = run_gpu(smoother, "thesis", (normal, ids, depth))
+    assert modified[sphere].all()
+    change_deg = np.degrees(np.arccos(np.clip(np.sum(smoothed * normal, axis=-1), -1, 1)))
+    assert change_deg[sphere].mean() > 5.0  # measured 13.6 degrees
+
+
+@pytest.mark.parametrize("mode", SMOOTHING_MODES)
+@pytest.mark.parametrize("scene_name", ["floor", "bumpy wall and sphere"])
+def test_gpu_matches_the_numpy_reference(
+    smoother: NormalSmoother, mode: str, scene_name: str
+) -> None:
+    scene = floor_scene() if scene_name == "floor" else wall_scene(bump_slope=0.3, sphere=True)
+    smoothed, modified = run_gpu(smoother, mode, scene)
+    expected, expected_modified = smooth_normals_numpy(mode, *scene)
+    assert np.abs(smoothed - expected).max() < 1e-5
+    # A GPU may round a threshold test the other way on a handful of pixels; llvmpipe doesn't.
+    assert (modified != expected_modified).mean() < 1e-3
+    if mode != "off":
+        assert modified.mean() > 0.3
+
+
+@pytest.mark.parametrize("mode", SMOOTHING_MODES)
+def test_background_stays_zero(smoother: NormalSmoother, mode: str) -> None:
+    scene = floor_scene()
+    background = scene[1] < 0
+    assert 0.3 < background.mean() < 0.7
+    smoothed, modified = run_gpu(smoother, mode, scene)
+    assert not smoothed[background].any()
+    assert not modified[background].any()
+    lengths = np.linalg.norm(smoothed[~background], axis=-1)
+    assert np.abs(lengths - 1).max() < 1e-5
+
+
+def test_smoother_handles_a_second_image_size(ctx: moderngl.Context) -> None:
+    smoother = NormalSmoother(ctx, AwareSettings(radius=4, sigma=2.0))
+    try:
+        for size in ((40, 24), (37, 21)):
+            normal, ids, depth = wall_scene(bump_slope=0.6)
+            window = (slice(0, size[1]), slice(0, size[0]))
+            normal, ids, depth = normal[window], ids[window], depth[window]
+            smoothed, _ = run_gpu(smoother, "aware", (normal, ids, depth))
+            expected, _ = smooth_normals_numpy("aware", normal, ids, depth, smoother.aware)
+            assert np.abs(smoothed - expected).max() < 1e-5
+    finally:
+        smoother.release()
+
+
+def test_textures_must_be_rgba32f_of_one_size(ctx: moderngl.Context) -> None:
+    smoother = NormalSmoother(ctx)
+    normal, position = (ctx.texture((8, 8), 4, dtype="f4") for _ in range(2))
+    other_size = ctx.texture((8, 9), 4, dtype="f4")
+    bytes_rgba = ctx.texture((8, 8), 4, dtype="f1")
+    try:
+        with pytest.raises(ValueError, match="size"):
+            smoother.run("off", normal, position, other_size)
+        with pytest.raises(ValueError, match="RGBA32F"):
+            smoother.run("off", normal, position, bytes_rgba)
+    finally:
+        for texture in (normal, position, other_size, bytes_rgba):
+            texture.release()
+        smoother.release()
+
+
+def _only(
+    normal: Array, ids: NDArray[np.int32], keep: NDArray[np.bool_]
+) -> tuple[Array, NDArray[np.int32]]:
+    return normal, np.where(keep, ids, -1).astype(np.int32)
+
+
+def _tilted(normal: Array, towards: tuple[float, float, float]) -> Array:
+    tilted = normal + np.asarray(towards, dtype=np.float32)
+    unit: Array = (tilted / np.linalg.norm(tilted, axis=-1, keepdims=True)).astype(np.float32)
+    return unit
