@@ -15,7 +15,7 @@ from collections.abc import Sequence
 USER_ERROR_EXIT = 2
 
 
-class UserError(Exception):
+class UserError(ValueError):
     """A problem with the user's input, reported as one line without a traceback."""
 
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
 
 from common.cli import UserError, parse_vec3, positive_int
 from common.layers import SMOOTHING_MODES
@@ -92,8 +96,8 @@ def run_render(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_pictures(folder: Path, pictures: dict[str, object]) -> None:
+def _write_pictures(folder: Path, pictures: Mapping[str, NDArray[np.uint8]]) -> None:
     from PIL import Image
 
     for name, picture in pictures.items():
-        Image.fromarray(picture).save(folder / f"{name}.png")  # type: ignore[arg-type]
+        Image.fromarray(picture).save(folder / f"{name}.png")

@@ -27,7 +27,8 @@ class GLError(RuntimeError):
 def create_context() -> moderngl.Context:
     """A standalone OpenGL 4.3+ core context through EGL (no display needed)."""
     try:
-        return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
+        # moderngl's stubs type the keyword arguments as a dict; the call itself is documented.
+        return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)  # type: ignore[arg-type]
     except Exception as error:
         raise GLError(f"{MISSING_EGL_HINT} ({error})") from error
 

@@ -150,10 +150,7 @@ class Raytracer:
                 f"smooth_normals must be one of {SMOOTHING_MODES}, got {smooth_normals!r}"
             )
         frame = self._frame_buffers(width, height)
-        for binding, buffer in enumerate(self._scene_buffers):
-            buffer.bind_to_storage_buffer(binding)
-        self._bind_frame(frame)
-        self.environment.use(0)
+        self._bind(frame)
         proj = camera.proj(width / height)
         self._set_camera(camera, proj, width, height)
 
@@ -173,7 +170,7 @@ class Raytracer:
             self.ctx.finish()
         after_smoothing = time.perf_counter()
         if smoothed:
-            self._bind_frame(frame)
+            self._bind(frame)  # the smoother leaves its own buffers bound
             self._dispatch("reflection", width, height)
         after_reflection = time.perf_counter()
         layers = self._read_back(frame, width, height, smoothed, camera.view(), proj, camera, out)
@@ -199,9 +196,12 @@ class Raytracer:
                 program["pixel_up"] = tuple(up / proj[1, 1])
                 program["forward"] = tuple(-back)
 
-    def _bind_frame(self, frame: dict[str, moderngl.Buffer]) -> None:
+    def _bind(self, frame: dict[str, moderngl.Buffer]) -> None:
+        for binding, buffer in enumerate(self._scene_buffers):
+            buffer.bind_to_storage_buffer(binding)
         for binding, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
             frame[name].bind_to_storage_buffer(binding)
+        self.environment.use(0)
 
     def _dispatch(self, program: str, width: int, height: int) -> None:
         groups = (-(-width // LOCAL_SIZE[0]), -(-height // LOCAL_SIZE[1]))
@@ -222,11 +222,12 @@ class Raytracer:
     ) -> LayerSet:
         if out is None:
             out = self.allocate_host_frame(width, height)
-        arrays = dict(zip(FRAME_BUFFERS, out, strict=True))
+        arrays: dict[str, NDArray[np.float32]] = dict(zip(FRAME_BUFFERS, out, strict=True))
 
         def read(name: str) -> NDArray[np.float32]:
-            frame[name].read_into(arrays[name])
-            return arrays[name]
+            array = arrays[name]
+            frame[name].read_into(array)
+            return array
 
         # The layers are views into the host copies of the vec4 buffers: no per-layer copies.
         color_k, position_t, normal_id = read("color_k"), read("position_t"), read("normal_id")
@@ -251,8 +252,9 @@ class Raytracer:
         )
 
     def release(self) -> None:
-        for resource in [*self._scene_buffers, *self._frame.values(), self.environment]:
-            resource.release()
+        for buffer in [*self._scene_buffers, *self._frame.values()]:
+            buffer.release()
+        self.environment.release()
         for program in self._programs.values():
             program.release()
         self._frame = {}

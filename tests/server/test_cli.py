@@ -1,0 +1,91 @@
+"""`rwarp render` end to end, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from common.cli import main
+from common.layers import load_npz
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "common.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_render_writes_layers_pictures_and_report(tmp_path: Path, gl_context: object) -> None:
+    out = tmp_path / "frame"
+    code = main(
+        [
+            "render",
+            "--scene",
+            "thesis",
+            "--width",
+            "64",
+            "--height",
+            "36",
+            "--eye",
+            "0,4,8",
+            "--fov",
+            "55",
+            "--smooth-normals",
+            "aware",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    layers = load_npz(out / "layers.npz")
+    assert (layers.height, layers.width) == (36, 64)
+    np.testing.assert_allclose(layers.eye, [0.0, 4.0, 8.0])
+    assert layers.proj[1, 1] == pytest.approx(1.0 / np.tan(np.radians(55.0) / 2.0))
+    assert layers.smooth_normals == "aware"
+    final_png = np.asarray(Image.open(out / "final.png"))
+    np.testing.assert_array_equal(final_png, np.round(np.clip(layers.final, 0, 1) * 255))
+    for name in ("normal", "object_id", "reflected_position", "background"):
+        assert Image.open(out / f"{name}.png").size == (64, 36)
+    report = json.loads((out / "render.json").read_text())
+    assert report["scene"] == "thesis" and report["timings_ms"]["total"] > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scene", "nowhere"], "unknown scene 'nowhere'"),
+        (["--width", "-3"], "argument --width: expected a positive number"),
+        (["--eye", "1,2"], "argument --eye: expected 3 finite numbers"),
+        (["--eye", "0,1,0", "--target", "0,1,0"], "camera: eye and target must differ"),
+        (["--smooth-normals", "blur"], "invalid choice: 'blur'"),
+        (["--width", "9000"], "resolution must be within"),
+    ],
+)
+def test_bad_arguments_give_one_line_errors(tmp_path: Path, args: list[str], message: str) -> None:
+    result = run_cli("render", "--out", str(tmp_path / "x"), *args)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_bad_scene_file_names_the_field(tmp_path: Path) -> None:
+    scene = tmp_path / "scene.json"
+    scene.write_text(
+        json.dumps(
+            {
+                "camera": {"eye": [0, 1, 5], "target": [0, 0, 0]},
+                "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": -1}],
+            }
+        )
+    )
+    result = run_cli("render", "--scene", str(scene), "--out", str(tmp_path / "x"))
+    assert result.returncode == 2
+    assert "objects[0].radius" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
