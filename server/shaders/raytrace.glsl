@@ -237,7 +237,9 @@ void trace_reflection(int index, vec3 surface, vec3 incoming, vec3 raw_normal,
     bool escaped = hit.object_id < 0;
     vec3 reflected = escaped ? sample_environment(dir) : shade_diffuse(hit.object_id, hit.normal);
     reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
-    reflected_position[index] = vec4(escaped ? dir : origin + hit.t * dir, escaped ? -1.0 : hit.t);
+    // Stored along the ray from the surface point itself (not from the nudged origin), so that
+    // the direction from the surface to the hit is exactly the reflected direction.
+    reflected_position[index] = vec4(escaped ? dir : surface + hit.t * dir, escaped ? -1.0 : hit.t);
     final_color[index] = vec4(mix(diffuse.rgb, reflected, diffuse.a), 1.0);
 }
 #endif

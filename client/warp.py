@@ -1,0 +1,348 @@
+"""The client's warp pipeline: re-project the newest reference layers to the current camera.
+
+``WarpPipeline.upload(layers)`` copies one received ``LayerSet`` into storage buffers (once
+per received frame); ``WarpPipeline.warp(camera, width, height)`` runs the compute passes for
+one display frame (``client/shaders``):
+
+1. ``warp_splat`` twice (depth, then index): every reference point is splatted with a
+   footprint to the display camera, nearest wins; reflective pixels also splat the virtual
+   image of their reflected hit (``uvRef``).
+2. ``warp_fill``: pixels no point reached take a neighbour's source (``uvDiff``).
+3. ``warp_blend``: the method's final colour; ``full`` searches the reflection per pixel.
+
+Methods (``WarpSettings.method``): ``stale`` (the reference shown as is, i.e. plain video
+streaming), ``diffuse`` (depth reprojection of the composite, as VR runtimes do) and
+``full`` (reflective warping).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import moderngl
+import numpy as np
+from numpy.typing import NDArray
+
+from common.camera import Camera
+from common.gl import compute_program, create_context
+from common.layers import LayerSet
+
+SHADER_DIR = Path(__file__).parent / "shaders"
+LOCAL_SIZE = (8, 8)
+METHODS = ("stale", "diffuse", "full")
+STEP_RULES = ("gauss_newton", "normalized", "thesis")
+HOLE_FILLS = ("farthest", "nearest", "off")
+NONE = 0xFFFFFFFF
+SPLATTED, FILLED, UNDEFINED, FAILED_BIT = 0, 1, 2, 4
+# Storage-buffer bindings shared by the warp shaders.
+REF_BINDINGS = {
+    "position": 0,
+    "normal": 1,
+    "reflected": 2,
+    "diffuse": 3,
+    "reflected_color": 4,
+    "final": 5,
+    "shading_normal": 6,
+}
+OUT_BINDINGS = {
+    "diffuse_depth": 8,
+    "diffuse_index": 9,
+    "reflection_depth": 10,
+    "reflection_index": 11,
+    "source": 12,
+    "status": 13,
+    "color": 14,
+    "diagnostics": 15,
+}
+OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
+
+
+@dataclass(frozen=True)
+class WarpSettings:
+    """Everything a display frame's warp can be tuned by; all are compared by the harness."""
+
+    method: str = "full"
+    steps: int = 20
+    threshold_rad: float = 0.03
+    step_rule: str = "gauss_newton"
+    early_exit: bool = True
+    max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
+    thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
+    max_footprint_px: float = 4.0  # largest splat half-extent
+    continuity: float = 0.05  # relative distance jump that still counts as one surface
+    hole_fill: str = "farthest"
+    fill_radius: int = 4
+    restore_detail: bool = True  # only acts on layers rendered with smoothed normals
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.method in METHODS, f"method must be one of {METHODS}, got {self.method!r}"),
+            (
+                self.step_rule in STEP_RULES,
+                f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}",
+            ),
+            (
+                self.hole_fill in HOLE_FILLS,
+                f"hole_fill must be one of {HOLE_FILLS}, got {self.hole_fill!r}",
+            ),
+            (0 <= self.steps <= 1000, f"steps must be in 0..1000, got {self.steps}"),
+            (
+                0.0 < self.threshold_rad < np.pi,
+                f"threshold_rad must be in (0, pi), got {self.threshold_rad}",
+            ),
+            (0.5 <= self.max_footprint_px <= 16, "max_footprint_px must be in [0.5, 16]"),
+            (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
+            (self.max_step_px > 0 and self.thesis_rate > 0, "step sizes must be positive"),
+            (self.continuity > 0, "continuity must be positive"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+
+@dataclass
+class WarpResult:
+    """One warped display frame with its diagnostics."""
+
+    color: NDArray[np.float32]  # (H, W, 3) linear RGB
+    status: NDArray[np.uint32]  # SPLATTED / FILLED / UNDEFINED, | FAILED_BIT
+    steps: NDArray[np.float32]  # search steps per pixel (0 where no search ran)
+    angle: NDArray[np.float32]  # final search angle in radians (0 where no search ran)
+    reflective: NDArray[np.bool_]  # pixels where the reflection search ran
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> NDArray[np.bool_]:
+        return np.asarray((self.status & FAILED_BIT) != 0)
+
+    @property
+    def undefined(self) -> NDArray[np.bool_]:
+        return np.asarray((self.status & 3) == UNDEFINED)
+
+    def stats(self) -> dict[str, float]:
+        pixels = self.status.size
+        reflective = int(self.reflective.sum())
+        return {
+            "coverage": float(1.0 - self.undefined.sum() / pixels),
+            "filled": float(((self.status & 3) == FILLED).sum() / pixels),
+            "reflective_share": reflective / pixels,
+            "failed_share": float(self.failed.sum() / reflective) if reflective else 0.0,
+            "mean_steps": float(self.steps[self.reflective].mean()) if reflective else 0.0,
+            **{f"{name}_ms": value for name, value in self.timings_ms.items()},
+        }
+
+
+def _vec4(xyz: NDArray[np.floating], w: NDArray[np.floating] | float) -> bytes:
+    out = np.empty((*xyz.shape[:2], 4), np.float32)
+    out[..., :3] = xyz
+    out[..., 3] = w
+    return out.tobytes()
+
+
+class WarpPipeline:
+    """Holds the newest reference layers on the GPU and warps them per display frame."""
+
+    def __init__(self, ctx: moderngl.Context | None = None) -> None:
+        self.ctx = ctx or create_context()
+        self._programs: dict[tuple[object, ...], moderngl.ComputeShader] = {}
+        self._ref: dict[str, moderngl.Buffer] = {}
+        self._out: dict[str, moderngl.Buffer] = {}
+        self._out_size = (0, 0)
+        self.layers: LayerSet | None = None
+        self.upload_ms = 0.0
+
+    def upload(self, layers: LayerSet) -> None:
+        """Make ``layers`` the reference that following ``warp`` calls re-project."""
+        start = time.perf_counter()
+        surface = (~layers.background).astype(np.float32)
+        hit = (~layers.reflection_escaped).astype(np.float32)
+        data = {
+            "position": _vec4(layers.diffuse_position, surface),
+            "normal": _vec4(layers.reflection_normal, layers.reflectivity),
+            "reflected": _vec4(layers.reflected_position, hit),
+            "diffuse": _vec4(layers.diffuse_color, layers.object_id.astype(np.float32)),
+            "reflected_color": _vec4(layers.reflected_color, 1.0),
+            "final": _vec4(layers.final, 1.0),
+            "shading_normal": _vec4(layers.normal, 0.0),
+        }
+        for name, payload in data.items():
+            buffer = self._ref.get(name)
+            if buffer is not None and buffer.size == len(payload):
+                buffer.write(payload)
+            else:
+                if buffer is not None:
+                    buffer.release()
+                self._ref[name] = self.ctx.buffer(payload)
+        self.layers = layers
+        self.upload_ms = 1e3 * (time.perf_counter() - start)
+
+    def _program(self, name: str, defines: dict[str, object]) -> moderngl.ComputeShader:
+        key = (name, *sorted(defines.items()))
+        if key not in self._programs:
+            all_defines = {"LOCAL_X": LOCAL_SIZE[0], "LOCAL_Y": LOCAL_SIZE[1], **defines}
+            self._programs[key] = compute_program(self.ctx, SHADER_DIR, name, all_defines)
+        return self._programs[key]
+
+    def _outputs(self, width: int, height: int) -> dict[str, moderngl.Buffer]:
+        if self._out_size != (width, height):
+            for buffer in self._out.values():
+                buffer.release()
+            self._out = {
+                name: self.ctx.buffer(reserve=OUT_BYTES_PER_PIXEL.get(name, 4) * width * height)
+                for name in OUT_BINDINGS
+            }
+            self._out_size = (width, height)
+        return self._out
+
+    def warp(
+        self, camera: Camera, width: int, height: int, settings: WarpSettings = WarpSettings()
+    ) -> WarpResult:
+        """Warp the uploaded reference to ``camera`` at ``width`` x ``height``."""
+        if self.layers is None:
+            raise RuntimeError("upload() a layer set before warping")
+        if not (0 < width <= 8192 and 0 < height <= 8192):
+            raise ValueError(f"resolution must be within 1..8192, got {width}x{height}")
+        layers = self.layers
+        out = self._outputs(width, height)
+        for name, binding in REF_BINDINGS.items():
+            self._ref[name].bind_to_storage_buffer(binding)
+        for name, binding in OUT_BINDINGS.items():
+            out[name].bind_to_storage_buffer(binding)
+        view_proj = camera.proj(width / height) @ camera.view()
+        common = {
+            "ref_size": (layers.width, layers.height),
+            "out_size": (width, height),
+        }
+        timings: dict[str, float] = {}
+        if settings.method != "stale":
+            self._splat(layers, view_proj, camera, settings, common, timings)
+            self._fill(settings, common, width, height, timings)
+        self._blend(layers, camera, settings, common, width, height, timings)
+        start = time.perf_counter()
+        result = self._read(width, height, timings)
+        timings["readback"] = 1e3 * (time.perf_counter() - start)
+        return result
+
+    def _run(
+        self,
+        name: str,
+        defines: dict[str, object],
+        uniforms: dict[str, object],
+        groups: tuple[int, int],
+        timings: dict[str, float],
+        label: str,
+    ) -> None:
+        program = self._program(name, defines)
+        for key, value in uniforms.items():
+            member = program.get(key, None)
+            if isinstance(member, moderngl.Uniform):
+                member.value = value
+        start = time.perf_counter()
+        program.run(*groups)
+        self.ctx.memory_barrier()
+        self.ctx.finish()
+        timings[label] = timings.get(label, 0.0) + 1e3 * (time.perf_counter() - start)
+
+    def _splat(
+        self,
+        layers: LayerSet,
+        view_proj: NDArray[np.float64],
+        camera: Camera,
+        settings: WarpSettings,
+        common: dict[str, object],
+        timings: dict[str, float],
+    ) -> None:
+        for name in ("diffuse_depth", "diffuse_index", "reflection_depth", "reflection_index"):
+            self._out[name].clear(chunk=b"\xff\xff\xff\xff")
+        defines: dict[str, object] = {"MAX_FOOTPRINT": f"{settings.max_footprint_px:.3f}"}
+        if settings.method == "full":
+            defines["WITH_REFLECTION"] = 1
+        uniforms = {
+            **common,
+            "view_proj": tuple(view_proj.T.astype(np.float32).ravel()),
+            "near_w": float(camera.near),
+            "continuity": float(settings.continuity),
+            "ref_eye": tuple(float(v) for v in layers.eye),
+        }
+        groups = _groups(layers.width, layers.height)
+        for stage in ("DEPTH_PASS", "INDEX_PASS"):
+            self._run("warp_splat", {**defines, stage: 1}, uniforms, groups, timings, "splat")
+
+    def _fill(
+        self,
+        settings: WarpSettings,
+        common: dict[str, object],
+        width: int,
+        height: int,
+        timings: dict[str, float],
+    ) -> None:
+        radius = 0 if settings.hole_fill == "off" else settings.fill_radius
+        rule = "FILL_NEAREST" if settings.hole_fill == "nearest" else "FILL_FARTHEST"
+        defines = {"FILL_RADIUS": radius, rule: 1}
+        self._run("warp_fill", defines, common, _groups(width, height), timings, "fill")
+
+    def _blend(
+        self,
+        layers: LayerSet,
+        camera: Camera,
+        settings: WarpSettings,
+        common: dict[str, object],
+        width: int,
+        height: int,
+        timings: dict[str, float],
+    ) -> None:
+        defines: dict[str, object] = {f"METHOD_{settings.method.upper()}": 1}
+        if settings.method == "full":
+            defines.update(
+                {
+                    "MAX_STEPS": settings.steps,
+                    f"STEP_{settings.step_rule.upper()}": 1,
+                    "EARLY_EXIT": int(settings.early_exit),
+                    "RESTORE_DETAIL": int(
+                        settings.restore_detail and layers.smooth_normals != "off"
+                    ),
+                }
+            )
+        display_tan = np.array(
+            [1.0 / camera.proj(width / height)[0, 0], 1.0 / camera.proj(width / height)[1, 1]]
+        )
+        ref_tan = np.array([1.0 / layers.proj[0, 0], 1.0 / layers.proj[1, 1]])
+        uniforms = {
+            **common,
+            "eye": tuple(float(v) for v in camera.eye),
+            "stale_scale": tuple(float(v) for v in display_tan / ref_tan),
+            "threshold_chord": float(2.0 * np.sin(settings.threshold_rad / 2.0)),
+            "max_step": float(settings.max_step_px),
+            "thesis_rate": float(settings.thesis_rate),
+        }
+        if settings.method == "stale":
+            self._out["status"].clear()
+        self._run("warp_blend", defines, uniforms, _groups(width, height), timings, "blend")
+
+    def _read(self, width: int, height: int, timings: dict[str, float]) -> WarpResult:
+        color = np.frombuffer(self._out["color"].read(), np.float32).reshape(height, width, 4)
+        diagnostics = np.frombuffer(self._out["diagnostics"].read(), np.float32)
+        diagnostics = diagnostics.reshape(height, width, 4)
+        status = np.frombuffer(self._out["status"].read(), np.uint32).reshape(height, width)
+        return WarpResult(
+            color=np.ascontiguousarray(color[..., :3]),
+            status=status.copy(),
+            steps=np.ascontiguousarray(diagnostics[..., 0]),
+            angle=np.ascontiguousarray(diagnostics[..., 1]),
+            reflective=diagnostics[..., 3] > 0.5,
+            timings_ms=timings,
+        )
+
+    def release(self) -> None:
+        for buffer in [*self._ref.values(), *self._out.values()]:
+            buffer.release()
+        for program in self._programs.values():
+            program.release()
+        self._ref, self._out, self._programs = {}, {}, {}
+        self._out_size = (0, 0)
+
+
+def _groups(width: int, height: int) -> tuple[int, int]:
+    return -(-width // LOCAL_SIZE[0]), -(-height // LOCAL_SIZE[1])

@@ -1,0 +1,66 @@
+"""Headless OpenGL: a standalone EGL context and a strict loader for GLSL programs.
+
+The same code runs on a GPU server (the vendor's EGL) and on a CPU machine (Mesa llvmpipe).
+Programs live one per file in a ``shaders/`` folder and are loaded by name; ``#define``
+lines are inserted after the ``#version`` line, and compile errors name the file and line.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+import moderngl
+
+GL_VERSION = 430
+MISSING_EGL_HINT = (
+    "no EGL/OpenGL 4.3 context could be created; on Debian install "
+    "'libegl1 libegl-mesa0 libgl1-mesa-dri' (Mesa, CPU) or the GPU vendor's EGL driver"
+)
+
+
+class GLError(RuntimeError):
+    """An OpenGL context could not be created or a program did not compile."""
+
+
+def create_context() -> moderngl.Context:
+    """A standalone OpenGL 4.3+ core context through EGL (no display needed)."""
+    try:
+        # moderngl's stubs type the keyword arguments as a dict; the call itself is documented.
+        return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)  # type: ignore[arg-type]
+    except Exception as error:
+        raise GLError(f"{MISSING_EGL_HINT} ({error})") from error
+
+
+def shader_source(folder: Path, name: str, defines: Mapping[str, object] | None = None) -> str:
+    """Source of ``folder/name.glsl`` with ``#define`` lines for ``defines``.
+
+    A ``#line`` directive after the defines keeps compiler line numbers equal to file lines.
+    """
+    path = folder / f"{name}.glsl"
+    text = path.read_text()
+    lines = text.splitlines()
+    if not lines or not lines[0].startswith("#version"):
+        raise GLError(f"{path}:1: a program must start with a #version line")
+    define_lines = [f"#define {key} {value}" for key, value in (defines or {}).items()]
+    return "\n".join([lines[0], *define_lines, "#line 2", *lines[1:]]) + "\n"
+
+
+def compute_program(
+    ctx: moderngl.Context, folder: Path, name: str, defines: Mapping[str, object] | None = None
+) -> moderngl.ComputeShader:
+    """Compile the compute program ``folder/name.glsl``; errors name file and line."""
+    source = shader_source(folder, name, defines)
+    try:
+        return ctx.compute_shader(source)
+    except moderngl.Error as error:
+        raise GLError(_locate_error(folder / f"{name}.glsl", str(error))) from error
+
+
+def _locate_error(path: Path, message: str) -> str:
+    """Rewrite driver messages such as ``0:12(3): error: ...`` as ``path:12: error: ...``."""
+    found = []
+    for match in re.finditer(r"\b0[:(](\d+)\)?(?:\(\d+\))?\s*:\s*(error.*)", message):
+        found.append(f"{path}:{match.group(1)}: {match.group(2).strip()}")
+    return "\n".join(found) if found else f"{path}: {message.strip()}"
