@@ -45,6 +45,8 @@ REF_BINDINGS = {
     "reflected_color": 4,
     "final": 5,
     "shading_normal": 6,
+    "keys": 16,
+    "footprint": 17,
 }
 OUT_BINDINGS = {
     "diffuse_depth": 8,
@@ -71,7 +73,6 @@ class WarpSettings:
     max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
     thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
     max_footprint_px: float = 4.0  # largest splat half-extent
-    continuity: float = 0.05  # relative distance jump that still counts as one surface
     hole_fill: str = "farthest"
     fill_radius: int = 4
     restore_detail: bool = True  # only acts on layers rendered with smoothed normals
@@ -95,7 +96,6 @@ class WarpSettings:
             (0.5 <= self.max_footprint_px <= 16, "max_footprint_px must be in [0.5, 16]"),
             (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
             (self.max_step_px > 0 and self.thesis_rate > 0, "step sizes must be positive"),
-            (self.continuity > 0, "continuity must be positive"),
         ]
         for ok, message in checks:
             if not ok:
@@ -167,6 +167,8 @@ class WarpPipeline:
             "final": _vec4(layers.final, 1.0),
             "shading_normal": _vec4(layers.normal, 0.0),
         }
+        pixels = layers.width * layers.height
+        data.update({"keys": bytes(8 * pixels), "footprint": bytes(32 * pixels)})
         for name, payload in data.items():
             buffer = self._ref.get(name)
             if buffer is not None and buffer.size == len(payload):
@@ -263,12 +265,14 @@ class WarpPipeline:
             **common,
             "view_proj": tuple(view_proj.T.astype(np.float32).ravel()),
             "near_w": float(camera.near),
-            "continuity": float(settings.continuity),
             "ref_eye": tuple(float(v) for v in layers.eye),
+            "ref_pixel_to_ray": tuple(pixel_to_ray(layers).T.astype(np.float32).ravel()),
         }
         groups = _groups(layers.width, layers.height)
-        for stage in ("DEPTH_PASS", "INDEX_PASS"):
-            self._run("warp_splat", {**defines, stage: 1}, uniforms, groups, timings, "splat")
+        for stage in ("PROJECT_PASS", "DEPTH_PASS", "INDEX_PASS"):
+            self._run(
+                "warp_splat", {**defines, stage: 1}, uniforms, groups, timings, "splat_" + stage
+            )
 
     def _fill(
         self,
@@ -342,6 +346,21 @@ class WarpPipeline:
             program.release()
         self._ref, self._out, self._programs = {}, {}, {}
         self._out_size = (0, 0)
+
+
+def pixel_to_ray(layers: LayerSet) -> NDArray[np.float64]:
+    """4x4 matrix taking (column, row, 1, 0) at a reference pixel corner to its world ray."""
+    proj = layers.proj
+    to_camera = np.array(
+        [
+            [2.0 / (layers.width * proj[0, 0]), 0.0, -1.0 / proj[0, 0]],
+            [0.0, -2.0 / (layers.height * proj[1, 1]), 1.0 / proj[1, 1]],
+            [0.0, 0.0, -1.0],
+        ]
+    )
+    matrix = np.zeros((4, 4))
+    matrix[:3, :3] = layers.view[:3, :3].T @ to_camera
+    return matrix
 
 
 def _groups(width: int, height: int) -> tuple[int, int]:

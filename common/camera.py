@@ -139,3 +139,21 @@ def clip_to_pixel(clip: FloatArray, width: int, height: int) -> FloatArray:
     col = (ndc[..., 0] + 1.0) * 0.5 * width
     row = (1.0 - ndc[..., 1]) * 0.5 * height
     return np.stack([row, col], axis=-1)
+
+
+def guard_band(camera: Camera, width: int, height: int, margin: float) -> tuple[Camera, int, int]:
+    """The reference camera and size that render a guard band around a display view.
+
+    ``margin`` widens the image plane by that fraction on every side (0.2: the reference
+    sees 20 % of the display's half-width beyond each edge), at the display's pixel density,
+    so the warp can turn by up to about ``atan(margin * tan(fov / 2))`` without black edges.
+    """
+    if not 0.0 <= margin <= 2.0:
+        raise ValueError(f"guard band margin must be in [0, 2], got {margin}")
+    tan_half = np.tan(np.radians(camera.fov_y_deg) / 2.0) * (1.0 + margin)
+    fov = float(np.degrees(2.0 * np.arctan(tan_half)))
+    if fov >= 179.0:
+        raise ValueError(f"guard band margin {margin} widens the field of view past 179 degrees")
+    ref_width = int(round(width * (1.0 + margin)))
+    ref_height = int(round(height * (1.0 + margin)))
+    return camera.with_fov(fov), ref_width, ref_height

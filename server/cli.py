@@ -36,12 +36,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     render.add_argument("--fov", type=float, help="vertical field of view in degrees")
     render.add_argument("--smooth-normals", choices=SMOOTHING_MODES, default="off")
+    render.add_argument(
+        "--guard-band",
+        type=float,
+        default=0.0,
+        metavar="MARGIN",
+        help="render this fraction wider on every side (and that many more pixels) so a "
+        "client can warp turns without black edges, e.g. 0.2",
+    )
     render.add_argument("--out", type=Path, required=True, help="output directory")
     render.set_defaults(handler=run_render)
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from common.camera import Camera
+    from common.camera import Camera, guard_band
     from common.layers import save_npz
     from common.visualize import layer_pictures
     from server.builtin_scenes import load_scene
@@ -59,6 +67,7 @@ def run_render(args: argparse.Namespace) -> int:
             near=base.near,
             far=base.far,
         )
+        camera, width, height = guard_band(camera, args.width, args.height, args.guard_band)
     except ValueError as error:
         raise UserError(f"camera: {error}") from None
     try:
@@ -69,13 +78,14 @@ def run_render(args: argparse.Namespace) -> int:
         tracer = Raytracer(scene)
     except GLError as error:
         raise UserError(str(error)) from None
-    layers = tracer.render(camera, args.width, args.height, args.smooth_normals)
+    layers = tracer.render(camera, width, height, args.smooth_normals)
     save_npz(args.out / "layers.npz", layers)
     _write_pictures(args.out, layer_pictures(layers))
     report = {
         "scene": scene.name,
-        "width": args.width,
-        "height": args.height,
+        "width": width,
+        "height": height,
+        "guard_band": args.guard_band,
         "smooth_normals": args.smooth_normals,
         "triangles": tracer.packed.counts["triangles"],
         "bvh_build_s": round(tracer.packed.bvh_build_s, 4),
@@ -89,7 +99,7 @@ def run_render(args: argparse.Namespace) -> int:
     }
     (args.out / "render.json").write_text(json.dumps(report, indent=2) + "\n")
     print(
-        f"rendered {scene.name} at {args.width}x{args.height} in {tracer.timings.total_ms:.0f} ms "
+        f"rendered {scene.name} at {width}x{height} in {tracer.timings.total_ms:.0f} ms "
         f"(first frame, includes shader JIT) -> {args.out}",
         file=sys.stderr,
     )

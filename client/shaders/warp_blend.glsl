@@ -70,18 +70,18 @@ vec3 texel_direction(ivec2 t) {
 }
 
 // Bilinear interpolation of texel directions at continuous uv (texel centres at +0.5),
-// renormalised over the reflective texels; weights of the four texels are returned too.
+// renormalised over the reflective texels; returns the four texels' weights too. Texels
+// with zero weight are not read, so look-ups at texel centres cost one texel.
 vec3 direction_at(vec2 uv, out ivec2 base, out vec4 weights) {
     vec2 p = clamp(uv - 0.5, vec2(0.0), vec2(ref_size - 1));
-    base = min(ivec2(floor(p)), ref_size - 2);
-    base = max(base, ivec2(0));
-    vec2 f = clamp(p - vec2(base), 0.0, 1.0);
-    weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
+    base = ivec2(floor(p));
+    vec2 f = p - vec2(base);
     ivec2 far_corner = min(base + 1, ref_size - 1);
-    vec3 d00 = texel_direction(base);
-    vec3 d10 = texel_direction(ivec2(far_corner.x, base.y));
-    vec3 d01 = texel_direction(ivec2(base.x, far_corner.y));
-    vec3 d11 = texel_direction(far_corner);
+    weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
+    vec3 d00 = weights.x > 0.0 ? texel_direction(base) : vec3(0.0);
+    vec3 d10 = weights.y > 0.0 ? texel_direction(ivec2(far_corner.x, base.y)) : vec3(0.0);
+    vec3 d01 = weights.z > 0.0 ? texel_direction(ivec2(base.x, far_corner.y)) : vec3(0.0);
+    vec3 d11 = weights.w > 0.0 ? texel_direction(far_corner) : vec3(0.0);
     vec4 valid = vec4(dot(d00, d00) > 0.0, dot(d10, d10) > 0.0, dot(d01, d01) > 0.0, dot(d11, d11) > 0.0);
     weights *= valid;
     float total = weights.x + weights.y + weights.z + weights.w;
@@ -103,10 +103,12 @@ vec3 reflected_color_at(vec2 uv) {
     direction_at(uv, base, weights);
     ivec2 far_corner = min(base + 1, ref_size - 1);
     int w = ref_size.x;
-    return weights.x * ref_reflected_color[base.y * w + base.x].rgb
-        + weights.y * ref_reflected_color[base.y * w + far_corner.x].rgb
-        + weights.z * ref_reflected_color[far_corner.y * w + base.x].rgb
-        + weights.w * ref_reflected_color[far_corner.y * w + far_corner.x].rgb;
+    vec3 color = vec3(0.0);
+    if (weights.x > 0.0) color += weights.x * ref_reflected_color[base.y * w + base.x].rgb;
+    if (weights.y > 0.0) color += weights.y * ref_reflected_color[base.y * w + far_corner.x].rgb;
+    if (weights.z > 0.0) color += weights.z * ref_reflected_color[far_corner.y * w + base.x].rgb;
+    if (weights.w > 0.0) color += weights.w * ref_reflected_color[far_corner.y * w + far_corner.x].rgb;
+    return color;
 }
 
 vec2 texel_uv(uint index) {
@@ -211,7 +213,8 @@ void main() {
     float error_diff = chord_error(uv_diff, r);
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
-    if (splat != NONE) {
+    bool settled = EARLY_EXIT == 1 && error_diff < threshold_chord;
+    if (splat != NONE && !settled) {
         vec2 uv_ref = texel_uv(splat);
         float error_ref = chord_error(uv_ref, r);
         if (error_ref != error_diff) {
@@ -221,9 +224,9 @@ void main() {
                   : (error_ref < error_diff ? uv_ref : uv_diff);
         }
     }
-    float best_error;
-    int steps;
-    vec2 uv = search(start, r, best_error, steps);
+    float best_error = error_diff;
+    int steps = 0;
+    vec2 uv = settled ? uv_diff : search(start, r, best_error, steps);
     bool failed = best_error >= threshold_chord;
 #if RESTORE_DETAIL == 1
     // Detail restoration: the reflection layer was traced with smoothed normals; move the

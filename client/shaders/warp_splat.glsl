@@ -1,18 +1,20 @@
 #version 430
 // Forward warp of the reference points to the display camera, as compute-shader splats.
-// One invocation per reference pixel. It splats two points: the diffuse point (the primary
-// hit, or a direction at infinity for background) into the diffuse target, and, for
-// reflective pixels, the virtual image of the reflected hit into the reflection target.
+// One invocation per reference pixel, in three passes:
 //
-// DEPTH_PASS: atomicMin of a depth key over the point's footprint (nearest wins).
-// INDEX_PASS: where a point's key equals the stored key, atomicMin of its reference index,
-// so equal keys resolve deterministically to the lowest index.
+// PROJECT_PASS: project the pixel's diffuse point (the primary hit, or a direction at
+//   infinity for background) and, for reflective pixels, the virtual image of its reflected
+//   hit, z = x - normalize(reflect(x - p, n)) * |x - p| (a direction if the reflection
+//   escaped); store display position and depth key, and the point's footprint: the display
+//   box covered by the reference pixel's own square, mapped through the surface's tangent
+//   plane (for background: through the sky directions), at least the pixel nearest the
+//   projection and at most MAX_FOOTPRINT pixels from it. Magnified surfaces leave no cracks.
+//   Reflection splats only seed the reflection search, so they cover a single pixel.
+// DEPTH_PASS: atomicMin of each point's depth key over its footprint (nearest wins).
+// INDEX_PASS: where a point's key equals the stored key, atomicMin its reference index, so
+//   equal keys (all background directions) resolve deterministically to the lowest index.
 //
-// Footprint: a point covers the display pixels whose centres lie in a box around its
-// projection with half-extents of half the distance to the projections of its 4 reference
-// neighbours on the same surface (same object, continuous depth), at least half a pixel and
-// at most MAX_FOOTPRINT pixels; so magnified surfaces leave no cracks.
-// Defines: LOCAL_X, LOCAL_Y, MAX_FOOTPRINT, DEPTH_PASS or INDEX_PASS.
+// Defines: LOCAL_X, LOCAL_Y, MAX_FOOTPRINT, WITH_REFLECTION, one of the three passes.
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
@@ -21,6 +23,10 @@ layout(std430, binding = 0) readonly buffer RefPosition { vec4 ref_position[]; }
 layout(std430, binding = 1) readonly buffer RefNormal { vec4 ref_normal[]; };        // mirror normal, reflectivity
 layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };  // xyz, w: 1 point, 0 direction
 layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; };      // rgb, object id (-1)
+// Per reference pixel and target (diffuse at 2i, reflection at 2i + 1):
+// depth key (0xFFFFFFFF where the point is not splatted) and footprint box.
+layout(std430, binding = 16) buffer Keys { uint keys[]; };
+layout(std430, binding = 17) buffer Footprint { ivec4 footprint[]; };  // low.xy, high.xy
 // Display targets, one uint per display pixel.
 layout(std430, binding = 8) coherent buffer DiffuseDepth { uint diffuse_depth[]; };
 layout(std430, binding = 9) coherent buffer DiffuseIndex { uint diffuse_index[]; };
@@ -31,34 +37,27 @@ uniform ivec2 ref_size;
 uniform ivec2 out_size;
 uniform mat4 view_proj;      // display camera
 uniform float near_w;        // smallest clip w accepted (the near plane)
-uniform float continuity;    // relative distance change still counted as one surface
 uniform vec3 ref_eye;
+uniform mat4 ref_pixel_to_ray;  // (column, row, 1, 0) at a pixel corner -> world ray direction
 
 const uint BACKGROUND_KEY = 0xFF000000u;  // behind every finite depth (float bits < 0x7F800000)
 
-struct Splat {
-    vec2 pixel;  // continuous display coordinates, pixel centres at +0.5
-    uint key;
-    bool valid;
-};
+const uint NO_KEY = 0xFFFFFFFFu;
 
-Splat project_point(vec4 point) {
+#if defined PROJECT_PASS
+// Display pixel coordinates (centres at +0.5) of a homogeneous world point; false when it is
+// behind the camera or far outside the view.
+bool to_display(vec4 point, out vec2 pixel, out float depth) {
     vec4 clip = view_proj * point;
-    Splat s;
-    s.valid = point.w == 0.0 ? clip.w > 0.0 : clip.w > near_w;
+    bool in_front = point.w == 0.0 ? clip.w > 0.0 : clip.w > near_w;
     vec2 ndc = clip.xy / clip.w;
-    s.pixel = vec2((ndc.x + 1.0) * 0.5 * float(out_size.x), (1.0 - ndc.y) * 0.5 * float(out_size.y));
-    s.valid = s.valid && all(lessThan(abs(ndc), vec2(4.0)));  // far outside: no footprint
-    s.key = point.w == 0.0 ? BACKGROUND_KEY : floatBitsToUint(clip.w);
-    return s;
+    pixel = vec2((ndc.x + 1.0) * 0.5 * float(out_size.x), (1.0 - ndc.y) * 0.5 * float(out_size.y));
+    depth = clip.w;
+    return in_front && all(lessThan(abs(ndc), vec2(4.0)));
 }
 
-// The point a reference pixel splats into the diffuse or the reflection target: the virtual
-// image z = x - normalize(reflect(x - p, n)) * |x - p| of the reflected hit p in the tangent
-// plane at x, a direction when the reflection escaped.
-vec4 splat_point(int index, bool reflection) {
+vec4 virtual_image(int index) {
     vec4 position = ref_position[index];
-    if (!reflection) return position;
     vec4 reflected = ref_reflected[index];
     vec3 n = ref_normal[index].xyz;
     if (reflected.w == 0.0) return vec4(reflect(reflected.xyz, n), 0.0);
@@ -66,68 +65,91 @@ vec4 splat_point(int index, bool reflection) {
     return vec4(position.xyz - normalize(reflect(to_hit, n)) * length(to_hit), 1.0);
 }
 
-bool participates(int index, bool reflection) {
-    return reflection ? ref_normal[index].w > 0.0 : true;
+vec3 corner_ray(vec2 corner) {
+    return (ref_pixel_to_ray * vec4(corner, 1.0, 0.0)).xyz;
 }
 
-// Same surface: same object, and both points at infinity or at continuous distances from
-// the reference eye (for reflections: the distances of the virtual images).
-bool connected(int a, int b, vec4 point_a, vec4 point_b) {
-    if (ref_diffuse[a].w != ref_diffuse[b].w) return false;
-    if (point_a.w == 0.0 || point_b.w == 0.0) return point_a.w == point_b.w;
-    float distance_a = length(point_a.xyz - ref_eye);
-    float distance_b = length(point_b.xyz - ref_eye);
-    return abs(distance_a - distance_b) <= continuity * min(distance_a, distance_b);
-}
-
-void splat(int index, bool reflection) {
-    if (!participates(index, reflection)) return;
-    vec4 point = splat_point(index, reflection);
-    Splat centre = project_point(point);
-    if (!centre.valid) return;
-    ivec2 texel = ivec2(index % ref_size.x, index / ref_size.x);
-    vec2 half_extent = vec2(0.5);
-    const ivec2 offsets[4] = ivec2[4](ivec2(1, 0), ivec2(-1, 0), ivec2(0, 1), ivec2(0, -1));
+// The display box covered by reference pixel `texel` around the projection `centre`.
+ivec4 footprint_box(ivec2 texel, vec4 point, vec3 normal, vec2 centre) {
+    vec2 low = centre;
+    vec2 high = centre;
     for (int k = 0; k < 4; ++k) {
-        ivec2 other = texel + offsets[k];
-        if (any(lessThan(other, ivec2(0))) || any(greaterThanEqual(other, ref_size))) continue;
-        int other_index = other.y * ref_size.x + other.x;
-        if (!participates(other_index, reflection)) continue;
-        vec4 other_point = splat_point(other_index, reflection);
-        if (!connected(index, other_index, point, other_point)) continue;
-        Splat neighbour = project_point(other_point);
-        if (!neighbour.valid) continue;
-        half_extent = max(half_extent, 0.5 * abs(neighbour.pixel - centre.pixel));
+        vec2 corner = vec2(texel) + vec2(k & 1, k >> 1);
+        vec3 ray = corner_ray(corner);
+        vec4 corner_point;
+        if (point.w == 0.0) {
+            corner_point = vec4(normalize(ray), 0.0);
+        } else {
+            float denominator = dot(ray, normal);
+            float t = dot(point.xyz - ref_eye, normal) / denominator;
+            if (!(abs(denominator) > 1e-9 && t > 0.0)) return ivec4(ivec2(floor(centre)), ivec2(floor(centre)));
+            corner_point = vec4(ref_eye + t * ray, 1.0);
+        }
+        vec2 pixel;
+        float depth;
+        if (!to_display(corner_point, pixel, depth)) {
+            pixel = centre;  // a corner behind the camera: do not grow toward it
+        }
+        low = min(low, pixel);
+        high = max(high, pixel);
     }
-    half_extent = min(half_extent, vec2(MAX_FOOTPRINT));
-    ivec2 low = ivec2(ceil(centre.pixel - half_extent - 0.5));
-    ivec2 high = ivec2(floor(centre.pixel + half_extent - 0.5));
-    high = max(high, low);  // always at least the pixel nearest the projection
-    low = max(low, ivec2(0));
-    high = min(high, out_size - 1);
-    for (int y = low.y; y <= high.y; ++y) {
-        for (int x = low.x; x <= high.x; ++x) {
-            int target = y * out_size.x + x;
-#if defined DEPTH_PASS
-            if (reflection) atomicMin(reflection_depth[target], centre.key);
-            else atomicMin(diffuse_depth[target], centre.key);
-#else
-            if (reflection) {
-                if (reflection_depth[target] == centre.key) atomicMin(reflection_index[target], uint(index));
-            } else {
-                if (diffuse_depth[target] == centre.key) atomicMin(diffuse_index[target], uint(index));
-            }
+    low = max(low, centre - MAX_FOOTPRINT);
+    high = min(high, centre + MAX_FOOTPRINT);
+    ivec2 first = ivec2(ceil(low - 0.5));
+    ivec2 last = ivec2(floor(high - 0.5));
+    ivec2 nearest = ivec2(floor(centre));
+    first = min(first, nearest);
+    last = max(last, nearest);
+    return ivec4(max(first, ivec2(0)), min(last, out_size - 1));
+}
 #endif
+
+void process(int index, int target) {
+    int slot = 2 * index + target;
+#if defined PROJECT_PASS
+    keys[slot] = NO_KEY;
+    if (target == 1 && ref_normal[index].w <= 0.0) return;
+    vec4 point = target == 0 ? ref_position[index] : virtual_image(index);
+    vec2 centre;
+    float depth;
+    if (!to_display(point, centre, depth)) return;
+    ivec2 texel = ivec2(index % ref_size.x, index / ref_size.x);
+    ivec2 nearest = ivec2(floor(centre));
+    ivec4 box = target == 0 ? footprint_box(texel, point, ref_normal[index].xyz, centre)
+                            : ivec4(nearest, nearest);
+    box.xy = max(box.xy, ivec2(0));
+    box.zw = min(box.zw, out_size - 1);
+    if (any(greaterThan(box.xy, box.zw))) return;  // entirely outside the display
+    footprint[slot] = box;
+    keys[slot] = point.w == 0.0 ? BACKGROUND_KEY : floatBitsToUint(depth);
+#else
+    uint key = keys[slot];
+    if (key == NO_KEY) return;
+    ivec4 box = footprint[slot];
+    for (int y = box.y; y <= box.w; ++y) {
+        for (int x = box.x; x <= box.z; ++x) {
+            int pixel = y * out_size.x + x;
+  #if defined DEPTH_PASS
+            if (target == 0) atomicMin(diffuse_depth[pixel], key);
+            else atomicMin(reflection_depth[pixel], key);
+  #else
+            if (target == 0) {
+                if (diffuse_depth[pixel] == key) atomicMin(diffuse_index[pixel], uint(index));
+            } else if (reflection_depth[pixel] == key) {
+                atomicMin(reflection_index[pixel], uint(index));
+            }
+  #endif
         }
     }
+#endif
 }
 
 void main() {
     ivec2 texel = ivec2(gl_GlobalInvocationID.xy);
     if (any(greaterThanEqual(texel, ref_size))) return;
     int index = texel.y * ref_size.x + texel.x;
-    splat(index, false);
+    process(index, 0);
 #if defined WITH_REFLECTION
-    splat(index, true);
+    process(index, 1);
 #endif
 }
