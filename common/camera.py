@@ -154,6 +154,6 @@ def guard_band(camera: Camera, width: int, height: int, margin: float) -> tuple[
     fov = float(np.degrees(2.0 * np.arctan(tan_half)))
     if fov >= 179.0:
         raise ValueError(f"guard band margin {margin} widens the field of view past 179 degrees")
-    ref_width = int(round(width * (1.0 + margin)))
-    ref_height = int(round(height * (1.0 + margin)))
+    ref_width = round(width * (1.0 + margin))
+    ref_height = round(height * (1.0 + margin))
     return camera.with_fov(fov), ref_width, ref_height
