@@ -42,6 +42,7 @@ def positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from client import cli as client_cli
     from server import cli as server_cli
 
     parser = argparse.ArgumentParser(
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     server_cli.register(subparsers)
+    client_cli.register(subparsers)
     return parser
 
 

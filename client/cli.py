@@ -1,0 +1,302 @@
+"""Client-side subcommands of ``rwarp``: ``warp`` (one reference warped to a display camera).
+
+``rwarp warp`` loads a ``layers.npz``, warps it to the camera given on the command line and
+writes the warped frame with diagnostic pictures and ``stats.json`` (``docs/warp.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import zipfile
+import zlib
+from collections.abc import Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+from numpy.typing import NDArray
+
+from client.warp import (
+    FILLED,
+    HOLE_FILLS,
+    METHODS,
+    SPLATTED,
+    STEP_RULES,
+    UNDEFINED,
+    WarpResult,
+    WarpSettings,
+)
+from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
+from common.layers import LayerSet
+
+DEFAULTS = WarpSettings()
+# coverage.png: one colour per pixel status (docs/warp.md).
+COVERAGE_COLORS: dict[int, tuple[int, int, int]] = {
+    SPLATTED: (96, 96, 96),  # grey: a warped point landed here
+    FILLED: (255, 176, 0),  # amber: hole filled from a neighbour
+    UNDEFINED: (230, 30, 30),  # red: nothing to show (the stale image is used)
+}
+# failed.png: failed searches over the warped image dimmed to this factor.
+FAILED_COLOR = (255, 0, 255)
+FAILED_DIM = 0.35
+# steps.png: pixels without a search are black; searched ones follow this ramp from 0 steps
+# to the step budget (--steps).
+STEPS_RAMP = (
+    (0.0, (30, 60, 200)),  # blue
+    (1.0 / 3.0, (0, 190, 190)),  # cyan
+    (2.0 / 3.0, (240, 220, 0)),  # yellow
+    (1.0, (230, 30, 30)),  # red
+)
+NO_SEARCH_COLOR = (0, 0, 0)
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    warp = subparsers.add_parser(
+        "warp",
+        help="warp a rendered reference (layers.npz) to another camera, with diagnostics",
+        description="Warp the reference layers to the display camera --eye/--target and "
+        "write warped.png, coverage.png, failed.png, steps.png and stats.json to --out.",
+    )
+    _one_line_errors(warp)
+    warp.add_argument(
+        "--layers", type=Path, required=True, help="a layers.npz (or the folder holding one)"
+    )
+    warp.add_argument("--eye", type=parse_vec3, required=True, help="display camera x,y,z")
+    warp.add_argument("--target", type=parse_vec3, required=True, help="point looked at x,y,z")
+    warp.add_argument("--up", type=parse_vec3, default=(0.0, 1.0, 0.0), help="default 0,1,0")
+    warp.add_argument(
+        "--fov",
+        type=float,
+        help="display vertical field of view in degrees (default: the "
+        "reference's; give the display's when the reference has a guard band)",
+    )
+    warp.add_argument("--width", type=positive_int, help="display width (default: reference)")
+    warp.add_argument("--height", type=positive_int, help="display height (default: reference)")
+    warp.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
+    warp.add_argument(
+        "--steps", type=int, default=DEFAULTS.steps, help="search step budget, 0..1000"
+    )
+    warp.add_argument(
+        "--threshold",
+        type=float,
+        default=DEFAULTS.threshold_rad,
+        metavar="RAD",
+        help="angle (radians) below which a search has succeeded",
+    )
+    warp.add_argument("--step-rule", choices=STEP_RULES, default=DEFAULTS.step_rule)
+    warp.add_argument(
+        "--no-early-exit",
+        dest="early_exit",
+        action="store_false",
+        help="always spend the whole step budget",
+    )
+    warp.add_argument("--hole-fill", choices=HOLE_FILLS, default=DEFAULTS.hole_fill)
+    warp.add_argument(
+        "--fill-radius", type=int, default=DEFAULTS.fill_radius, help="hole search radius, px"
+    )
+    warp.add_argument(
+        "--footprint",
+        type=float,
+        default=DEFAULTS.max_footprint_px,
+        metavar="PX",
+        help="largest splat half-extent in display pixels, 0.5..16",
+    )
+    warp.add_argument(
+        "--no-restore-detail",
+        dest="restore_detail",
+        action="store_false",
+        help="skip detail restoration (only acts on layers rendered with smoothed normals)",
+    )
+    warp.add_argument("--out", type=Path, required=True, help="output directory")
+    warp.set_defaults(handler=run_warp)
+
+
+def _one_line_errors(parser: argparse.ArgumentParser) -> None:
+    """Report argument errors of ``parser`` in one line (no usage block), exit status 2."""
+
+    def error(message: str) -> NoReturn:
+        parser.exit(USER_ERROR_EXIT, f"{parser.prog}: error: {message}\n")
+
+    parser.error = error  # type: ignore[method-assign]
+
+
+def run_warp(args: argparse.Namespace) -> int:
+    from client.warp import WarpPipeline
+    from common.camera import Camera
+    from common.gl import GLError
+
+    try:
+        settings = WarpSettings(
+            method=args.method,
+            steps=args.steps,
+            threshold_rad=args.threshold,
+            step_rule=args.step_rule,
+            early_exit=args.early_exit,
+            hole_fill=args.hole_fill,
+            fill_radius=args.fill_radius,
+            max_footprint_px=args.footprint,
+            restore_detail=args.restore_detail,
+        )
+    except ValueError as error:
+        raise UserError(f"settings: {error}") from None
+    path = args.layers / "layers.npz" if args.layers.is_dir() else args.layers
+    layers = _load_layers(path)
+    ref_fov = float(np.degrees(2.0 * np.arctan(1.0 / layers.proj[1, 1])))
+    width, height = _display_size(args.width, args.height, layers.width, layers.height)
+    near, far = _near_far(layers.proj)
+    try:
+        camera = Camera(
+            eye=np.array(args.eye),
+            target=np.array(args.target),
+            up=np.array(args.up),
+            fov_y_deg=args.fov if args.fov is not None else ref_fov,
+            near=near,
+            far=far,
+        )
+    except ValueError as error:
+        raise UserError(f"camera: {error}") from None
+    if args.fov is None:
+        _hint_guard_band(path.parent)
+    try:
+        pipeline = WarpPipeline()
+    except GLError as error:
+        raise UserError(str(error)) from None
+    try:
+        # The first upload and warp allocate buffers and compile the shaders; time the second.
+        pipeline.upload(layers)
+        pipeline.warp(camera, width, height, settings)
+        pipeline.upload(layers)
+        result = pipeline.warp(camera, width, height, settings)
+        upload_ms = pipeline.upload_ms
+    finally:
+        pipeline.release()
+        pipeline.ctx.release()
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"--out {args.out}: cannot create directory ({error.strerror})") from None
+    _write_pictures(args.out, diagnostic_pictures(result, settings))
+    stats: dict[str, Any] = {
+        "layers": str(path),
+        "reference": {
+            "width": layers.width,
+            "height": layers.height,
+            "fov_deg": ref_fov,
+            "eye": [float(v) for v in layers.eye],
+            "smooth_normals": layers.smooth_normals,
+        },
+        "display": {
+            "width": width,
+            "height": height,
+            "fov_deg": float(camera.fov_y_deg),
+            "eye": [float(v) for v in camera.eye],
+            "target": [float(v) for v in camera.target],
+            "up": [float(v) for v in camera.up],
+        },
+        **warp_report(result, settings, upload_ms),
+    }
+    (args.out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+    print(
+        f"warped {layers.width}x{layers.height} -> {width}x{height} ({settings.method}): "
+        f"coverage {stats['coverage']:.1%}, failed {stats['failed_share']:.1%} of reflective, "
+        f"{stats['total_ms']:.2f} ms after warm-up -> {args.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _load_layers(path: Path) -> LayerSet:
+    from common.layers import load_npz
+
+    try:
+        return load_npz(path)
+    except (zipfile.BadZipFile, zlib.error, EOFError, KeyError) as error:
+        # load_npz only converts OSError/ValueError; damaged archives raise these instead.
+        raise UserError(f"{path}: not a readable layers.npz ({error})") from None
+
+
+def _display_size(
+    width: int | None, height: int | None, ref_width: int, ref_height: int
+) -> tuple[int, int]:
+    """The display size: as given, the reference's, or one side from the reference aspect."""
+    if width is None and height is None:
+        return ref_width, ref_height
+    if width is None:
+        assert height is not None
+        return max(1, round(height * ref_width / ref_height)), height
+    if height is None:
+        return width, max(1, round(width * ref_height / ref_width))
+    return width, height
+
+
+def _near_far(proj: NDArray[np.float64]) -> tuple[float, float]:
+    """Near and far planes of an OpenGL perspective matrix (the camera defaults if odd)."""
+    from common.camera import DEFAULT_FAR, DEFAULT_NEAR
+
+    a, b = float(proj[2, 2]), float(proj[2, 3])
+    if a == 1.0 or a == -1.0:
+        return DEFAULT_NEAR, DEFAULT_FAR
+    near, far = b / (a - 1.0), b / (a + 1.0)
+    if not (0.0 < near < far < float("inf")):
+        return DEFAULT_NEAR, DEFAULT_FAR
+    return near, far
+
+
+def _hint_guard_band(folder: Path) -> None:
+    """Warn when render.json beside the layers says they carry a guard band."""
+    try:
+        margin = float(json.loads((folder / "render.json").read_text())["guard_band"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    if margin > 0.0:
+        print(
+            f"note: the reference has a {margin:g} guard band; give the display --fov, "
+            "--width and --height to crop it away",
+            file=sys.stderr,
+        )
+
+
+def warp_report(result: WarpResult, settings: WarpSettings, upload_ms: float) -> dict[str, Any]:
+    """stats.json's measurements: the pipeline's stats plus settings and summed timings."""
+    stats: dict[str, Any] = {"settings": asdict(settings), "timed_after_warmup": True}
+    stats.update(result.stats())
+    pass_ms = {key: value for key, value in stats.items() if key.endswith("_ms")}
+    splat = [value for key, value in pass_ms.items() if key.startswith("splat_")]
+    if splat:
+        stats["splat_ms"] = sum(splat)
+    stats["upload_ms"] = upload_ms
+    stats["total_ms"] = sum(pass_ms.values())
+    return stats
+
+
+def diagnostic_pictures(result: WarpResult, settings: WarpSettings) -> dict[str, NDArray[np.uint8]]:
+    """warped, coverage, failed and steps pictures (8-bit RGB), keyed by file stem."""
+    from common.visualize import color_to_8bit
+
+    warped = color_to_8bit(result.color)
+    coverage = np.zeros_like(warped)
+    for status, color in COVERAGE_COLORS.items():
+        coverage[(result.status & 3) == status] = color
+    failed = np.asarray(np.round(warped * FAILED_DIM), np.uint8)
+    failed[result.failed] = FAILED_COLOR
+    budget = max(settings.steps, 1)
+    steps = _ramp(np.clip(result.steps / budget, 0.0, 1.0))
+    steps[~result.reflective] = NO_SEARCH_COLOR
+    return {"warped": warped, "coverage": coverage, "failed": failed, "steps": steps}
+
+
+def _ramp(t: NDArray[np.floating]) -> NDArray[np.uint8]:
+    stops = np.array([stop for stop, _ in STEPS_RAMP])
+    colors = np.array([color for _, color in STEPS_RAMP], np.float64)
+    channels = [np.interp(t, stops, colors[:, c]) for c in range(3)]
+    return np.asarray(np.round(np.stack(channels, axis=-1)), np.uint8)
+
+
+def _write_pictures(folder: Path, pictures: Mapping[str, NDArray[np.uint8]]) -> None:
+    from PIL import Image
+
+    for name, picture in pictures.items():
+        Image.fromarray(picture).save(folder / f"{name}.png")
