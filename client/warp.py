@@ -157,7 +157,10 @@ class WarpPipeline:
         """Make ``layers`` the reference that following ``warp`` calls re-project."""
         start = time.perf_counter()
         surface = (~layers.background).astype(np.float32)
-        hit = (~layers.reflection_escaped).astype(np.float32)
+        # w: 1 reflected hit, 0 escaped (a direction), -1 the surface does not reflect
+        hit = np.where(
+            layers.reflectivity > 0, (~layers.reflection_escaped).astype(np.float32), -1.0
+        )
         data = {
             "position": _vec4(layers.diffuse_position, surface),
             "normal": _vec4(layers.reflection_normal, layers.reflectivity),
@@ -213,7 +216,7 @@ class WarpPipeline:
         for name, binding in OUT_BINDINGS.items():
             out[name].bind_to_storage_buffer(binding)
         view_proj = camera.proj(width / height) @ camera.view()
-        common = {
+        common: dict[str, object] = {
             "ref_size": (layers.width, layers.height),
             "out_size": (width, height),
         }
@@ -265,8 +268,7 @@ class WarpPipeline:
             **common,
             "view_proj": tuple(view_proj.T.astype(np.float32).ravel()),
             "near_w": float(camera.near),
-            "ref_eye": tuple(float(v) for v in layers.eye),
-            "ref_pixel_to_ray": tuple(pixel_to_ray(layers).T.astype(np.float32).ravel()),
+            **corner_uniforms(layers, view_proj),
         }
         groups = _groups(layers.width, layers.height)
         for stage in ("PROJECT_PASS", "DEPTH_PASS", "INDEX_PASS"):
@@ -284,7 +286,7 @@ class WarpPipeline:
     ) -> None:
         radius = 0 if settings.hole_fill == "off" else settings.fill_radius
         rule = "FILL_NEAREST" if settings.hole_fill == "nearest" else "FILL_FARTHEST"
-        defines = {"FILL_RADIUS": radius, rule: 1}
+        defines: dict[str, object] = {"FILL_RADIUS": radius, rule: 1}
         self._run("warp_fill", defines, common, _groups(width, height), timings, "fill")
 
     def _blend(
@@ -321,8 +323,6 @@ class WarpPipeline:
             "max_step": float(settings.max_step_px),
             "thesis_rate": float(settings.thesis_rate),
         }
-        if settings.method == "stale":
-            self._out["status"].clear()
         self._run("warp_blend", defines, uniforms, _groups(width, height), timings, "blend")
 
     def _read(self, width: int, height: int, timings: dict[str, float]) -> WarpResult:
@@ -349,7 +349,7 @@ class WarpPipeline:
 
 
 def pixel_to_ray(layers: LayerSet) -> NDArray[np.float64]:
-    """4x4 matrix taking (column, row, 1, 0) at a reference pixel corner to its world ray."""
+    """3x3 matrix taking (column, row, 1) at a reference pixel corner to its world ray."""
     proj = layers.proj
     to_camera = np.array(
         [
@@ -358,9 +358,20 @@ def pixel_to_ray(layers: LayerSet) -> NDArray[np.float64]:
             [0.0, 0.0, -1.0],
         ]
     )
-    matrix = np.zeros((4, 4))
-    matrix[:3, :3] = layers.view[:3, :3].T @ to_camera
-    return matrix
+    to_world: NDArray[np.float64] = layers.view[:3, :3].T @ to_camera
+    return to_world
+
+
+def corner_uniforms(layers: LayerSet, view_proj: NDArray[np.float64]) -> dict[str, object]:
+    """Uniforms of warp_splat.glsl for reference pixel corners (see its comment)."""
+    to_ray = pixel_to_ray(layers)
+    rays = {"origin": to_ray[:, 2], "dx": to_ray[:, 0], "dy": to_ray[:, 1]}
+    uniforms: dict[str, object] = {"ref_eye": tuple(float(v) for v in layers.eye)}
+    for name, ray in rays.items():
+        uniforms[f"ray_{name}"] = tuple(float(v) for v in ray)
+        uniforms[f"clip_{name}"] = tuple(float(v) for v in view_proj @ np.append(ray, 0.0))
+    uniforms["clip_eye"] = tuple(float(v) for v in view_proj @ np.append(layers.eye, 1.0))
+    return uniforms
 
 
 def _groups(width: int, height: int) -> tuple[int, int]:

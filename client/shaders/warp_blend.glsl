@@ -13,7 +13,8 @@
 // with one-pixel finite differences, stopping once the angle is below the threshold and
 // keeping the best uv seen. Pixels that never reach the threshold are "failed" and use the
 // best uv found.
-// Pixels no warped point reached show the stale image there (and are counted as undefined).
+// Pixels no warped point reached show the stale image there (and are counted as undefined);
+// so do, for the stale method, pixels the reference does not cover.
 // Defines: LOCAL_X, LOCAL_Y, METHOD_STALE, METHOD_DIFFUSE or METHOD_FULL; for FULL: MAX_STEPS,
 // STEP_GAUSS_NEWTON | STEP_NORMALIZED | STEP_THESIS, EARLY_EXIT (0/1), RESTORE_DETAIL (0/1).
 
@@ -42,72 +43,103 @@ uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
 
 const uint NONE = 0xFFFFFFFFu;
+const uint SPLATTED = 0u;
+const uint UNDEFINED = 2u;
 const uint FAILED_BIT = 4u;
 const float INVALID = 4.0;  // larger than any chord between unit vectors
 
-// The reference composite at the display pixel, seen from the reference pose (black where the
-// display sees past the reference's edge).
-vec3 stale_color(ivec2 pixel) {
+// The reference composite at the display pixel, seen from the reference pose; false (and
+// black) where the display sees past the reference's edge.
+bool stale_color(ivec2 pixel, out vec3 color) {
     vec2 ndc = vec2((float(pixel.x) + 0.5) / float(out_size.x) * 2.0 - 1.0,
                     1.0 - (float(pixel.y) + 0.5) / float(out_size.y) * 2.0);
     vec2 ref_ndc = ndc * stale_scale;
-    if (any(greaterThan(abs(ref_ndc), vec2(1.0)))) return vec3(0.0);
+    color = vec3(0.0);
+    if (any(greaterThan(abs(ref_ndc), vec2(1.0)))) return false;
     ivec2 texel = ivec2(floor(vec2(ref_ndc.x + 1.0, 1.0 - ref_ndc.y) * 0.5 * vec2(ref_size)));
     texel = clamp(texel, ivec2(0), ref_size - 1);
-    return ref_final[texel.y * ref_size.x + texel.x].rgb;
+    color = ref_final[texel.y * ref_size.x + texel.x].rgb;
+    return true;
 }
 
 #if defined METHOD_FULL
 vec3 surface_point;  // x' of the current pixel
 
-// Direction from x' toward the reflected hit of reference texel t (a direction if escaped);
-// zero for texels that do not reflect.
-vec3 texel_direction(ivec2 t) {
-    int index = t.y * ref_size.x + t.x;
-    if (ref_normal[index].w <= 0.0) return vec3(0.0);
+// Direction from x' toward the reflected hit of reference texel `index` (a direction if
+// escaped); zero for texels that do not reflect (w < 0: one load tells all three cases).
+vec3 texel_direction(int index) {
     vec4 hit = ref_reflected[index];
+    if (hit.w < 0.0) return vec3(0.0);
     return hit.w == 0.0 ? hit.xyz : normalize(hit.xyz - surface_point);
 }
 
-// Bilinear interpolation of texel directions at continuous uv (texel centres at +0.5),
-// renormalised over the reflective texels; returns the four texels' weights too. Texels
-// with zero weight are not read, so look-ups at texel centres cost one texel.
-vec3 direction_at(vec2 uv, out ivec2 base, out vec4 weights) {
-    vec2 p = clamp(uv - 0.5, vec2(0.0), vec2(ref_size - 1));
-    base = ivec2(floor(p));
-    vec2 f = p - vec2(base);
-    ivec2 far_corner = min(base + 1, ref_size - 1);
-    weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
-    vec3 d00 = weights.x > 0.0 ? texel_direction(base) : vec3(0.0);
-    vec3 d10 = weights.y > 0.0 ? texel_direction(ivec2(far_corner.x, base.y)) : vec3(0.0);
-    vec3 d01 = weights.z > 0.0 ? texel_direction(ivec2(base.x, far_corner.y)) : vec3(0.0);
-    vec3 d11 = weights.w > 0.0 ? texel_direction(far_corner) : vec3(0.0);
-    vec4 valid = vec4(dot(d00, d00) > 0.0, dot(d10, d10) > 0.0, dot(d01, d01) > 0.0, dot(d11, d11) > 0.0);
-    weights *= valid;
-    float total = weights.x + weights.y + weights.z + weights.w;
-    if (total <= 0.0) return vec3(0.0);
-    weights /= total;
-    return normalize(weights.x * d00 + weights.y * d10 + weights.z * d01 + weights.w * d11);
-}
-
-float chord_error(vec2 uv, vec3 r) {
-    ivec2 base;
-    vec4 weights;
-    vec3 d = direction_at(uv, base, weights);
+float texel_error(uint index, vec3 r) {
+    vec3 d = texel_direction(int(index));
     return dot(d, d) > 0.0 ? length(d - r) : INVALID;
 }
 
-vec3 reflected_color_at(vec2 uv) {
+// The reflection direction looked up at continuous uv (texel centres at +0.5): bilinear over
+// the cell's four texel directions (directions, not positions, so points at infinity mix
+// correctly), normalised. Non-reflecting texels take the mean of the cell's others. With the
+// value come its derivatives along u and v: the one-pixel differences of the texel directions
+// through the bilinear weights, i.e. the search's one-pixel finite differences, exact within
+// the cell. One evaluation reads four texels.
+struct Lookup {
+    vec3 direction;  // zero if no texel of the cell reflects
+    vec3 d_du;
+    vec3 d_dv;
     ivec2 base;
-    vec4 weights;
-    direction_at(uv, base, weights);
+    vec4 weights;    // of texels (base), (+1, 0), (0, +1), (+1, +1); zero for non-reflecting
+};
+
+Lookup look_up(vec2 uv) {
+    Lookup result;
+    vec2 p = clamp(uv - 0.5, vec2(0.0), vec2(ref_size - 1));
+    result.base = min(ivec2(floor(p)), max(ref_size - 2, ivec2(0)));
+    vec2 f = clamp(p - vec2(result.base), 0.0, 1.0);
+    ivec2 far_corner = min(result.base + 1, ref_size - 1);
+    int w = ref_size.x;
+    vec3 d00 = texel_direction(result.base.y * w + result.base.x);
+    vec3 d10 = texel_direction(result.base.y * w + far_corner.x);
+    vec3 d01 = texel_direction(far_corner.y * w + result.base.x);
+    vec3 d11 = texel_direction(far_corner.y * w + far_corner.x);
+    vec4 valid = vec4(dot(d00, d00) > 0.0, dot(d10, d10) > 0.0, dot(d01, d01) > 0.0, dot(d11, d11) > 0.0);
+    vec3 fill = d00 + d10 + d01 + d11;
+    result.weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y) * valid;
+    if (dot(fill, fill) <= 0.0) {
+        result.direction = vec3(0.0);
+        return result;
+    }
+    fill = normalize(fill);
+    d00 = valid.x > 0.0 ? d00 : fill;
+    d10 = valid.y > 0.0 ? d10 : fill;
+    d01 = valid.z > 0.0 ? d01 : fill;
+    d11 = valid.w > 0.0 ? d11 : fill;
+    vec3 sum = mix(mix(d00, d10, f.x), mix(d01, d11, f.x), f.y);
+    vec3 sum_du = mix(d10 - d00, d11 - d01, f.y);
+    vec3 sum_dv = mix(d01 - d00, d11 - d10, f.x);
+    float len = max(length(sum), 1e-6);
+    result.direction = sum / len;
+    result.d_du = (sum_du - result.direction * dot(result.direction, sum_du)) / len;
+    result.d_dv = (sum_dv - result.direction * dot(result.direction, sum_dv)) / len;
+    float total = dot(result.weights, vec4(1.0));
+    result.weights = total > 0.0 ? result.weights / total : vec4(0.25);
+    return result;
+}
+
+float lookup_error(Lookup lookup, vec3 r) {
+    return dot(lookup.direction, lookup.direction) > 0.0 ? length(lookup.direction - r) : INVALID;
+}
+
+vec3 reflected_color(Lookup lookup) {
+    ivec2 base = lookup.base;
     ivec2 far_corner = min(base + 1, ref_size - 1);
     int w = ref_size.x;
     vec3 color = vec3(0.0);
-    if (weights.x > 0.0) color += weights.x * ref_reflected_color[base.y * w + base.x].rgb;
-    if (weights.y > 0.0) color += weights.y * ref_reflected_color[base.y * w + far_corner.x].rgb;
-    if (weights.z > 0.0) color += weights.z * ref_reflected_color[far_corner.y * w + base.x].rgb;
-    if (weights.w > 0.0) color += weights.w * ref_reflected_color[far_corner.y * w + far_corner.x].rgb;
+    if (lookup.weights.x > 0.0) color += lookup.weights.x * ref_reflected_color[base.y * w + base.x].rgb;
+    if (lookup.weights.y > 0.0) color += lookup.weights.y * ref_reflected_color[base.y * w + far_corner.x].rgb;
+    if (lookup.weights.z > 0.0) color += lookup.weights.z * ref_reflected_color[far_corner.y * w + base.x].rgb;
+    if (lookup.weights.w > 0.0) color += lookup.weights.w * ref_reflected_color[far_corner.y * w + far_corner.x].rgb;
     return color;
 }
 
@@ -115,71 +147,85 @@ vec2 texel_uv(uint index) {
     return vec2(float(index % uint(ref_size.x)), float(index / uint(ref_size.x))) + 0.5;
 }
 
-// The 2-D mismatch of the looked-up direction in a basis (t1, t2) orthogonal to r.
-vec2 mismatch(vec2 uv, vec3 r, vec3 t1, vec3 t2, out float error) {
-    ivec2 base;
-    vec4 weights;
-    vec3 d = direction_at(uv, base, weights);
-    error = dot(d, d) > 0.0 ? length(d - r) : INVALID;
-    return vec2(dot(d, t1), dot(d, t2));
+// Gauss-Newton on the 3-D residual d(uv) - r (least squares on the 2-D mismatch), clamped
+// to the trust-region radius; a gradient step where the normal matrix is singular.
+vec2 search_step_gauss_newton(Lookup lookup, vec3 r, float radius) {
+    vec3 residual = lookup.direction - r;
+    vec2 projected = vec2(dot(residual, lookup.d_du), dot(residual, lookup.d_dv));
+    mat2 normal_matrix = mat2(dot(lookup.d_du, lookup.d_du), dot(lookup.d_du, lookup.d_dv),
+                              dot(lookup.d_du, lookup.d_dv), dot(lookup.d_dv, lookup.d_dv));
+    float det = determinant(normal_matrix);
+    vec2 delta = abs(det) > 1e-16 ? -(inverse(normal_matrix) * projected) : -projected;
+    float length_delta = length(delta);
+    return length_delta > radius ? delta * (radius / length_delta) : delta;
 }
 
-// Minimises the chord error over uv from `start`; returns the best uv, its error and steps.
-vec2 search(vec2 start, vec3 r, out float best_error, out int steps) {
-    vec3 helper = abs(r.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0);
-    vec3 t1 = normalize(cross(r, helper));
-    vec3 t2 = cross(r, t1);
+// The uv step of the chosen rule from the look-up at uv toward direction r.
+vec2 search_step(Lookup lookup, vec3 r, float error, float radius) {
+#if defined STEP_GAUSS_NEWTON
+    return search_step_gauss_newton(lookup, r, radius);
+#else
+    // Gradient of the chord error |d(uv) - r| by the chain rule.
+    vec3 residual = lookup.direction - r;
+    vec2 gradient = vec2(dot(residual, lookup.d_du), dot(residual, lookup.d_dv)) / max(error, 1e-12);
+  #if defined STEP_NORMALIZED
+    return length(gradient) > 0.0 ? -normalize(gradient) : vec2(0.0);
+  #else
+    // The thesis steps uv in [0, 1] by -rate * d(error)/d(uv); d(error)/d(uv) is the
+    // per-pixel gradient times the size, and a uv step spans size pixels: rate * size^2.
+    return -thesis_rate * gradient * vec2(ref_size) * vec2(ref_size);
+  #endif
+#endif
+}
+
+// Minimises the chord error over uv from `start`; returns the look-up at the best uv seen.
+Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out int steps) {
     vec2 uv = start;
-    float error;
-    vec2 m = mismatch(uv, r, t1, t2, error);
-    vec2 best_uv = uv;
+    Lookup current = look_up(uv);
+    float error = lookup_error(current, r);
+    Lookup best = current;
+    best_uv = uv;
     best_error = error;
     float radius = max_step;
     steps = 0;
     for (int i = 0; i < MAX_STEPS; ++i) {
-        if (EARLY_EXIT == 1 && best_error < threshold_chord) break;
+        if ((EARLY_EXIT == 1 && best_error < threshold_chord) || error >= INVALID) break;
         ++steps;
-        float error_x, error_y;
-        vec2 mx = mismatch(uv + vec2(1.0, 0.0), r, t1, t2, error_x);
-        vec2 my = mismatch(uv + vec2(0.0, 1.0), r, t1, t2, error_y);
-        vec2 delta;
-#if defined STEP_GAUSS_NEWTON
-        mat2 jacobian = mat2(mx - m, my - m);  // columns: d m / d u, d m / d v
-        float det = determinant(jacobian);
-        if (abs(det) > 1e-12 && error < INVALID && error_x < INVALID && error_y < INVALID) {
-            delta = -(inverse(jacobian) * m);
-        } else {
-            delta = -vec2(error_x - error, error_y - error);
-        }
-        float length_delta = length(delta);
-        if (length_delta > radius) delta *= radius / length_delta;
-#elif defined STEP_NORMALIZED
-        vec2 gradient = vec2(error_x - error, error_y - error);
-        delta = length(gradient) > 0.0 ? -normalize(gradient) : vec2(0.0);
-#else
-        vec2 gradient = vec2(error_x - error, error_y - error);
-        delta = -thesis_rate * gradient * vec2(ref_size);
-#endif
-        float trial_error;
-        vec2 trial_m = mismatch(uv + delta, r, t1, t2, trial_error);
+        vec2 delta = search_step(current, r, error, radius);
+        Lookup trial = look_up(uv + delta);
+        float trial_error = lookup_error(trial, r);
 #if defined STEP_GAUSS_NEWTON
         if (trial_error >= error) {
-            radius *= 0.5;  // shrink the trust region and retry from the same point
-            if (radius < 0.05) break;
+            radius = 0.5 * min(radius, length(delta));  // shrink the trust region, retry
+            if (radius < 0.01) break;
             continue;
         }
-        radius = min(radius * 2.0, max_step);
+        radius = min(2.0 * max(radius, length(delta)), max_step);
 #endif
         uv += delta;
-        m = trial_m;
+        current = trial;
         error = trial_error;
         if (error < best_error) {
+            best = current;
             best_error = error;
             best_uv = uv;
         }
     }
-    return best_uv;
+    return best;
 }
+
+#if RESTORE_DETAIL == 1
+// Detail restoration: the reflection layer was traced with smoothed normals, so the search
+// matched the smooth reflection. One Gauss-Newton step from there toward the reflection of
+// the unsmoothed normal moves the look-up by the detail the smoothing removed.
+Lookup restore_detail(Lookup found, vec2 uv, vec3 view_dir, uint source) {
+    vec3 r_detail = reflect(view_dir, normalize(ref_shading_normal[source].xyz));
+    float error = lookup_error(found, r_detail);
+    if (error >= INVALID) return found;
+    Lookup moved = look_up(uv + search_step_gauss_newton(found, r_detail, max_step));
+    return lookup_error(moved, r_detail) < error ? moved : found;
+}
+#endif
 #endif
 
 void main() {
@@ -187,13 +233,16 @@ void main() {
     if (any(greaterThanEqual(pixel, out_size))) return;
     int here = pixel.y * out_size.x + pixel.x;
     diagnostics[here] = vec4(0.0);
+    vec3 stale;
+    bool inside = stale_color(pixel, stale);
 #if defined METHOD_STALE
-    output_color[here] = vec4(stale_color(pixel), 1.0);
+    output_color[here] = vec4(stale, 1.0);
+    status[here] = inside ? SPLATTED : UNDEFINED;
     return;
 #endif
     uint source = source_index[here];
     if (source == NONE) {
-        output_color[here] = vec4(stale_color(pixel), 0.0);
+        output_color[here] = vec4(stale, 0.0);
         return;
     }
 #if defined METHOD_DIFFUSE
@@ -210,45 +259,38 @@ void main() {
     vec3 view_dir = normalize(surface_point - eye);
     vec3 r = reflect(view_dir, normalize(normal_k.xyz));
     vec2 uv_diff = texel_uv(source);
-    float error_diff = chord_error(uv_diff, r);
+    float error_diff = texel_error(source, r);
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
     bool settled = EARLY_EXIT == 1 && error_diff < threshold_chord;
     if (splat != NONE && !settled) {
         vec2 uv_ref = texel_uv(splat);
-        float error_ref = chord_error(uv_ref, r);
-        if (error_ref != error_diff) {
-            vec2 blended = (error_ref * uv_diff + error_diff * uv_ref) / (error_diff + error_ref);
-            float error_blended = chord_error(blended, r);
-            start = error_blended < min(error_diff, error_ref) ? blended
-                  : (error_ref < error_diff ? uv_ref : uv_diff);
+        float error_ref = texel_error(splat, r);
+        if (error_ref < INVALID && error_diff < INVALID && error_ref != error_diff) {
+            // Each candidate weighted by the other's error (a tie keeps uvDiff, not the mean).
+            start = (error_ref * uv_diff + error_diff * uv_ref) / (error_diff + error_ref);
+        } else if (error_ref < error_diff) {
+            start = uv_ref;
         }
     }
     float best_error = error_diff;
     int steps = 0;
-    vec2 uv = settled ? uv_diff : search(start, r, best_error, steps);
-    bool failed = best_error >= threshold_chord;
-#if RESTORE_DETAIL == 1
-    // Detail restoration: the reflection layer was traced with smoothed normals; move the
-    // look-up by one Gauss-Newton step toward the reflection of the unsmoothed normal.
-    vec3 r_detail = reflect(view_dir, normalize(ref_shading_normal[source].xyz));
-    if (dot(r_detail, r) < 0.99999) {
-        vec3 helper = abs(r_detail.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0);
-        vec3 t1 = normalize(cross(r_detail, helper));
-        vec3 t2 = cross(r_detail, t1);
-        float e0, ex, ey;
-        vec2 m0 = mismatch(uv, r_detail, t1, t2, e0);
-        vec2 mx = mismatch(uv + vec2(1.0, 0.0), r_detail, t1, t2, ex);
-        vec2 my = mismatch(uv + vec2(0.0, 1.0), r_detail, t1, t2, ey);
-        mat2 jacobian = mat2(mx - m0, my - m0);
-        if (abs(determinant(jacobian)) > 1e-12 && max(e0, max(ex, ey)) < INVALID) {
-            vec2 offset = -(inverse(jacobian) * m0);
-            float length_offset = length(offset);
-            uv += length_offset > max_step ? offset * (max_step / length_offset) : offset;
+    vec3 reflected;
+    if (settled) {
+        reflected = ref_reflected_color[source].rgb;
+    } else {
+        vec2 uv;
+        Lookup best = search(start, r, uv, best_error, steps);
+        if (best_error > error_diff) {  // the search never beat the diffuse source itself
+            best_error = error_diff;
+            best = look_up(uv_diff);
         }
-    }
+#if RESTORE_DETAIL == 1
+        best = restore_detail(best, uv, view_dir, source);
 #endif
-    vec3 reflected = reflected_color_at(uv);
+        reflected = reflected_color(best);
+    }
+    bool failed = best_error >= threshold_chord;
     output_color[here] = vec4(mix(diffuse, reflected, k), 1.0);
     float angle = 2.0 * asin(clamp(0.5 * best_error, 0.0, 1.0));
     diagnostics[here] = vec4(float(steps), angle, failed ? 1.0 : 0.0, 1.0);

@@ -21,7 +21,7 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 // Reference layers, one vec4 per reference pixel, index row * width + column.
 layout(std430, binding = 0) readonly buffer RefPosition { vec4 ref_position[]; };    // xyz, w: 1 point, 0 direction
 layout(std430, binding = 1) readonly buffer RefNormal { vec4 ref_normal[]; };        // mirror normal, reflectivity
-layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };  // xyz, w: 1 point, 0 direction
+layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };  // xyz, w: 1 point, 0 direction, -1 none
 layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; };      // rgb, object id (-1)
 // Per reference pixel and target (diffuse at 2i, reflection at 2i + 1):
 // depth key (0xFFFFFFFF where the point is not splatted) and footprint box.
@@ -38,7 +38,16 @@ uniform ivec2 out_size;
 uniform mat4 view_proj;      // display camera
 uniform float near_w;        // smallest clip w accepted (the near plane)
 uniform vec3 ref_eye;
-uniform mat4 ref_pixel_to_ray;  // (column, row, 1, 0) at a pixel corner -> world ray direction
+// A reference pixel corner (column c, row r) has the world ray ray_origin + c ray_dx + r ray_dy
+// (not normalised) and, as a point at infinity, the display clip coordinates
+// clip_origin + c clip_dx + r clip_dy; clip_eye is the reference eye in display clip space.
+uniform vec3 ray_origin;
+uniform vec3 ray_dx;
+uniform vec3 ray_dy;
+uniform vec4 clip_origin;
+uniform vec4 clip_dx;
+uniform vec4 clip_dy;
+uniform vec4 clip_eye;
 
 const uint BACKGROUND_KEY = 0xFF000000u;  // behind every finite depth (float bits < 0x7F800000)
 
@@ -65,31 +74,33 @@ vec4 virtual_image(int index) {
     return vec4(position.xyz - normalize(reflect(to_hit, n)) * length(to_hit), 1.0);
 }
 
-vec3 corner_ray(vec2 corner) {
-    return (ref_pixel_to_ray * vec4(corner, 1.0, 0.0)).xyz;
+bool clip_to_display(vec4 clip, bool at_infinity, out vec2 pixel) {
+    vec2 ndc = clip.xy / clip.w;
+    pixel = vec2((ndc.x + 1.0) * 0.5 * float(out_size.x), (1.0 - ndc.y) * 0.5 * float(out_size.y));
+    return (at_infinity ? clip.w > 0.0 : clip.w > near_w) && all(lessThan(abs(ndc), vec2(4.0)));
 }
 
-// The display box covered by reference pixel `texel` around the projection `centre`.
+// The display box covered by reference pixel `texel` around the projection `centre`: its
+// four corners are intersected with the point's tangent plane (or taken at infinity for
+// background) and projected; all linear in the corner coordinates, so no matrix per corner.
 ivec4 footprint_box(ivec2 texel, vec4 point, vec3 normal, vec2 centre) {
+    bool at_infinity = point.w == 0.0;
+    float plane = dot(point.xyz - ref_eye, normal);
+    vec3 n_dots = vec3(dot(ray_origin, normal), dot(ray_dx, normal), dot(ray_dy, normal));
     vec2 low = centre;
     vec2 high = centre;
     for (int k = 0; k < 4; ++k) {
-        vec2 corner = vec2(texel) + vec2(k & 1, k >> 1);
-        vec3 ray = corner_ray(corner);
-        vec4 corner_point;
-        if (point.w == 0.0) {
-            corner_point = vec4(normalize(ray), 0.0);
-        } else {
-            float denominator = dot(ray, normal);
-            float t = dot(point.xyz - ref_eye, normal) / denominator;
-            if (!(abs(denominator) > 1e-9 && t > 0.0)) return ivec4(ivec2(floor(centre)), ivec2(floor(centre)));
-            corner_point = vec4(ref_eye + t * ray, 1.0);
+        vec2 corner = vec2(texel) + vec2(float(k & 1), float(k >> 1));
+        vec4 clip_ray = clip_origin + corner.x * clip_dx + corner.y * clip_dy;
+        vec4 clip = clip_ray;
+        if (!at_infinity) {
+            float denominator = n_dots.x + corner.x * n_dots.y + corner.y * n_dots.z;
+            float t = plane / denominator;
+            if (!(abs(denominator) > 1e-9 && t > 0.0)) t = -1.0;
+            clip = t > 0.0 ? clip_eye + t * clip_ray : vec4(0.0);
         }
         vec2 pixel;
-        float depth;
-        if (!to_display(corner_point, pixel, depth)) {
-            pixel = centre;  // a corner behind the camera: do not grow toward it
-        }
+        if (!clip_to_display(clip, at_infinity, pixel)) pixel = centre;  // do not grow toward it
         low = min(low, pixel);
         high = max(high, pixel);
     }
@@ -98,9 +109,7 @@ ivec4 footprint_box(ivec2 texel, vec4 point, vec3 normal, vec2 centre) {
     ivec2 first = ivec2(ceil(low - 0.5));
     ivec2 last = ivec2(floor(high - 0.5));
     ivec2 nearest = ivec2(floor(centre));
-    first = min(first, nearest);
-    last = max(last, nearest);
-    return ivec4(max(first, ivec2(0)), min(last, out_size - 1));
+    return ivec4(min(first, nearest), max(last, nearest));
 }
 #endif
 

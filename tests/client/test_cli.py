@@ -125,9 +125,10 @@ def test_options_reach_the_pipeline(
         "max_footprint_px": 2.0,
         "restore_detail": False,
     }
-    # Without early exit the normalized rule spends the whole budget on every searched pixel.
+    # Without early exit the normalized rule spends the whole budget on every searched pixel,
+    # except where a step lands on texels that do not reflect (no direction to follow).
     assert stats["reflective_share"] > 0.0
-    assert stats["mean_steps"] == pytest.approx(7.0)
+    assert 6.0 < stats["mean_steps"] <= 7.0
 
 
 @pytest.mark.parametrize("method", ["stale", "diffuse", "full"])

@@ -1,0 +1,182 @@
+"""Client warp speed and accuracy at 1280x720, next to the raytrace of the same frame.
+
+Usage: python bench/warp.py [--width 1280 --height 720 --runs 5 --no-record]
+
+For each scene a reference is raytraced at the scene camera (with a 10 % guard band), the
+display camera then moves sideways by 5 % of the viewing distance and turns by 3 degrees,
+and the warp of the reference to the moved camera is timed per pass and scored against a
+fresh raytrace there: PSNR over all pixels and over reflective pixels (where both the
+ground truth and the warped source reflect), coverage and failed-search share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import moderngl
+import numpy as np
+from numpy.typing import NDArray
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import append_section, machine_description, markdown_table, median_ms
+from client.warp import WarpPipeline, WarpResult, WarpSettings
+from common.camera import Camera, guard_band
+from common.gl import create_context
+from common.layers import LayerSet
+from server.builtin_scenes import builtin_scene
+from server.raytracer import Raytracer
+
+GUARD_BAND = 0.1
+TARGET_FULL_20_MS = 80.0
+
+
+def moved_camera(camera: Camera, shift: float = 0.05, turn_deg: float = 3.0) -> Camera:
+    """Shift sideways by ``shift`` x the viewing distance and turn about the vertical axis."""
+    forward = camera.target - camera.eye
+    right, _, _ = camera.basis()
+    angle = np.radians(turn_deg)
+    turn = np.array(
+        [[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]]
+    )
+    eye = camera.eye + shift * np.linalg.norm(forward) * right
+    return Camera(eye, eye + turn @ forward, camera.up, camera.fov_y_deg, camera.near, camera.far)
+
+
+def psnr(a: NDArray[np.float32], b: NDArray[np.float32], mask: NDArray[np.bool_]) -> float:
+    if not mask.any():
+        return float("nan")
+    error = (np.clip(a, 0, 1) - np.clip(b, 0, 1))[mask]
+    mse = float(np.mean(error**2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def score(
+    result: WarpResult, truth: LayerSet, warped_reflective: NDArray[np.bool_]
+) -> dict[str, float]:
+    defined = ~result.undefined
+    reflective = defined & (truth.reflectivity > 0) & warped_reflective
+    return {
+        "psnr": psnr(result.color, truth.final, defined),
+        "psnr_reflective": psnr(result.color, truth.final, reflective),
+        **result.stats(),
+    }
+
+
+def time_warp(
+    pipeline: WarpPipeline,
+    camera: Camera,
+    width: int,
+    height: int,
+    settings: WarpSettings,
+    runs: int,
+) -> tuple[WarpResult, dict[str, float]]:
+    pipeline.warp(camera, width, height, settings)  # compiles the programs
+    results, totals = [], []
+    for _ in range(runs):
+        start = time.perf_counter()
+        results.append(pipeline.warp(camera, width, height, settings))
+        totals.append(time.perf_counter() - start)
+    stages = {key for result in results for key in result.timings_ms}
+    timings = {
+        key: float(np.median([r.timings_ms.get(key, 0.0) for r in results])) for key in stages
+    }
+    timings["total"] = median_ms(totals)
+    return results[-1], timings
+
+
+def bench_scene(
+    ctx: moderngl.Context, name: str, width: int, height: int, runs: int
+) -> list[list[str]]:
+    scene = builtin_scene(name)
+    tracer = Raytracer(scene, ctx)
+    display = scene.camera
+    reference_camera, ref_width, ref_height = guard_band(display, width, height, GUARD_BAND)
+    reference = tracer.render(reference_camera, ref_width, ref_height)
+    moved = moved_camera(display)
+    out = tracer.allocate_host_frame(width, height)
+    tracer.render(moved, width, height, "off", out)
+    raytrace = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        truth = tracer.render(moved, width, height, "off", out)
+        raytrace.append(time.perf_counter() - start)
+    raytrace_ms = median_ms(raytrace)
+    truth = tracer.render(moved, width, height)
+    pipeline = WarpPipeline(ctx)
+    pipeline.upload(reference)
+    pipeline.upload(reference)  # the second upload reuses the buffers, as in a stream
+    upload_ms = pipeline.upload_ms
+    source_reflects = reflective_source_mask(pipeline, moved, width, height)
+    rows = []
+    for label, settings in settings_grid():
+        result, timings = time_warp(pipeline, moved, width, height, settings, runs)
+        scores = score(result, truth, source_reflects)
+        rows.append(
+            [
+                name,
+                label,
+                f"{timings['total']:.1f}",
+                f"{sum(v for k, v in timings.items() if k.startswith('splat')):.1f}",
+                f"{timings.get('fill', 0):.1f}",
+                f"{timings.get('blend', 0):.1f}",
+                f"{timings.get('readback', 0):.1f}",
+                f"{raytrace_ms:.1f}",
+                f"{timings['total'] / raytrace_ms:.2f}",
+                f"{scores['psnr']:.2f}",
+                f"{scores['psnr_reflective']:.2f}",
+                f"{scores['coverage']:.4f}",
+                f"{scores['failed_share']:.4f}",
+                f"{scores['mean_steps']:.2f}",
+            ]
+        )
+        print(" | ".join(rows[-1]), flush=True)
+    rows.append([name, f"upload {upload_ms:.1f} ms", *[""] * 12])
+    pipeline.release()
+    tracer.release()
+    return rows
+
+
+def reflective_source_mask(
+    pipeline: WarpPipeline, camera: Camera, width: int, height: int
+) -> NDArray[np.bool_]:
+    """Display pixels whose warped source pixel reflects (the full method's search ran)."""
+    return pipeline.warp(camera, width, height, WarpSettings("full", steps=0)).reflective
+
+
+def settings_grid() -> list[tuple[str, WarpSettings]]:
+    grid = [("stale", WarpSettings("stale")), ("diffuse", WarpSettings("diffuse"))]
+    grid += [(f"full, {steps} steps", WarpSettings("full", steps=steps)) for steps in (5, 20, 100)]
+    return grid
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--width", type=int, default=1280)
+    parser.add_argument("--height", type=int, default=720)
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--no-record", action="store_true", help="print only")
+    args = parser.parse_args()
+    ctx = create_context()
+    rows = []
+    for name in ("thesis", "rough"):
+        rows += bench_scene(ctx, name, args.width, args.height, args.runs)
+    columns = ["scene", "method", "warp ms", "splat", "fill", "blend", "readback"]
+    columns += ["raytrace ms", "warp/raytrace", "PSNR", "PSNR refl.", "coverage", "failed", "steps"]
+    header = (
+        f"Warp at {args.width}x{args.height}: reference at the scene camera with a "
+        f"{GUARD_BAND:.0%} guard band, display moved 5 % sideways and turned 3°; median of "
+        f"{args.runs} warps after one warm-up; stage times end with glFinish; readback = "
+        "colour + diagnostics to numpy; raytrace = the same frame rendered fresh (ground truth). "
+        f"Target: full with 20 steps ≤ {TARGET_FULL_20_MS:.0f} ms.\n\n"
+    )
+    body = header + markdown_table(columns, rows)
+    if not args.no_record:
+        append_section("Client warp", "python bench/warp.py", machine_description(ctx), body)
+
+
+if __name__ == "__main__":
+    main()
