@@ -21,6 +21,7 @@ Conventions:
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -121,7 +122,7 @@ def load_npz(path: str | Path) -> LayerSet:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError) as error:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise LayerFormatError(f"{path}: not a readable layers.npz ({error})") from error
     names = [f.name for f in fields(LayerSet)]
     missing = [name for name in names if name not in arrays]

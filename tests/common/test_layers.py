@@ -72,3 +72,11 @@ def test_not_an_npz_file(tmp_path: Path) -> None:
     path.write_text("hello")
     with pytest.raises(LayerFormatError, match=r"not a readable layers\.npz"):
         load_npz(path)
+
+
+def test_truncated_file(tmp_path: Path) -> None:
+    path = tmp_path / "layers.npz"
+    save_npz(path, small_layers())
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(LayerFormatError, match=r"not a readable layers\.npz"):
+        load_npz(path)
