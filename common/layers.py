@@ -120,7 +120,8 @@ def save_npz(path: str | Path, layers: LayerSet) -> None:
 def load_npz(path: str | Path) -> LayerSet:
     """Read a ``layers.npz``; raises ``LayerFormatError`` naming what is missing or malformed."""
     try:
-        with np.load(path, allow_pickle=False) as data:
+        # Opened here so the file is closed even when numpy rejects it half-way.
+        with open(path, "rb") as handle, np.load(handle, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise LayerFormatError(f"{path}: not a readable layers.npz ({error})") from error
