@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from common.cli import main
 from common.layers import load_npz
 
 
@@ -21,39 +20,66 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_render_writes_layers_pictures_and_report(tmp_path: Path, gl_context: object) -> None:
+def picture(path: Path) -> np.ndarray:
+    with Image.open(path) as image:
+        return np.asarray(image)
+
+
+def test_render_writes_layers_pictures_and_report(tmp_path: Path) -> None:
+    # A subprocess, not main(): the command creates its own GL context, which would become
+    # current in this process and leave the tests' shared context behind.
     out = tmp_path / "frame"
-    code = main(
-        [
-            "render",
-            "--scene",
-            "thesis",
-            "--width",
-            "64",
-            "--height",
-            "36",
-            "--eye",
-            "0,4,8",
-            "--fov",
-            "55",
-            "--smooth-normals",
-            "aware",
-            "--out",
-            str(out),
-        ]
+    result = run_cli(
+        "render",
+        "--scene",
+        "thesis",
+        "--width",
+        "64",
+        "--height",
+        "36",
+        "--eye",
+        "0,4,8",
+        "--fov",
+        "55",
+        "--smooth-normals",
+        "aware",
+        "--out",
+        str(out),
     )
-    assert code == 0
+    assert result.returncode == 0, result.stderr
     layers = load_npz(out / "layers.npz")
     assert (layers.height, layers.width) == (36, 64)
     np.testing.assert_allclose(layers.eye, [0.0, 4.0, 8.0])
     assert layers.proj[1, 1] == pytest.approx(1.0 / np.tan(np.radians(55.0) / 2.0))
     assert layers.smooth_normals == "aware"
-    final_png = np.asarray(Image.open(out / "final.png"))
+    final_png = picture(out / "final.png")
     np.testing.assert_array_equal(final_png, np.round(np.clip(layers.final, 0, 1) * 255))
     for name in ("normal", "object_id", "reflected_position", "background"):
-        assert Image.open(out / f"{name}.png").size == (64, 36)
+        assert picture(out / f"{name}.png").shape == (36, 64, 3)
     report = json.loads((out / "render.json").read_text())
     assert report["scene"] == "thesis" and report["timings_ms"]["total"] > 0
+
+
+def test_guard_band_widens_view_and_size(tmp_path: Path) -> None:
+    out = tmp_path / "wide"
+    result = run_cli(
+        "render",
+        "--width",
+        "40",
+        "--height",
+        "20",
+        "--fov",
+        "50",
+        "--guard-band",
+        "0.25",
+        "--out",
+        str(out),
+    )
+    assert result.returncode == 0, result.stderr
+    layers = load_npz(out / "layers.npz")
+    assert (layers.width, layers.height) == (50, 25)
+    tan_half = np.tan(np.radians(50.0) / 2.0) * 1.25
+    assert layers.proj[1, 1] == pytest.approx(1.0 / tan_half)
 
 
 @pytest.mark.parametrize(
