@@ -329,12 +329,12 @@ def test_guard_band_covers_turns_within_its_margin(
     ("right_fraction", "degrees", "over_diffuse", "over_stale"),
     [
         # Moving right and turning right. Measured PSNR: stale 16.55, diffuse 24.55,
-        # full 29.02 dB (+4.5 / +12.5 dB).
+        # full 28.73 dB (+4.2 / +12.2 dB; 29.02 before commit 700b1c1).
         (0.05, -3.0, 3.0, 9.0),
-        # The mirror move. Measured: stale 16.51, diffuse 24.74, full 30.40 dB (+5.7 / +13.9).
+        # The mirror move. Measured: stale 16.51, diffuse 24.74, full 29.35 dB (+4.6 / +12.8).
         (-0.05, 3.0, 3.0, 9.0),
         # Moving right while turning toward the scene, almost an orbit: the stale image
-        # stays close. Measured: stale 26.30, diffuse 24.73, full 31.20 dB (+6.5 / +4.9).
+        # stays close. Measured: stale 26.30, diffuse 24.73, full 30.83 dB (+6.1 / +4.5).
         (0.05, 3.0, 4.5, 3.0),
     ],
 )
@@ -352,7 +352,7 @@ def test_planar_mirror_full_warp_beats_diffuse_and_stale(
     assert scores["full"] > 27.0
     assert scores["full"] - scores["diffuse"] > over_diffuse
     assert scores["full"] - scores["stale"] > over_stale
-    assert full.stats()["failed_share"] < 0.03  # measured 0.4-1.7 %
+    assert full.stats()["failed_share"] < 0.03  # measured 0.4-1.5 %
 
 
 # --- 4. magnification --------------------------------------------------------------------------
@@ -406,9 +406,9 @@ def curved_mirror_move(bench: Bench) -> tuple[LayerSet, Camera, LayerSet]:
     ("step_rule", "max_ratio"),
     [
         # Measured failed shares over steps 0, 1, 2, 5, 20, 50:
-        ("gauss_newton", 0.25),  # 0.526, 0.181, 0.115, 0.107, 0.070, 0.070
-        ("normalized", 0.95),  # 0.526, 0.498, 0.439, 0.387, 0.381, 0.375
-        ("thesis", 1.0),  # 0.526, 0.526, 0.525, 0.524, 0.522, 0.519
+        ("gauss_newton", 0.25),  # 0.526, 0.154, 0.067, 0.066, 0.061, 0.061
+        ("normalized", 0.95),  # 0.526, 0.484, 0.481, 0.478, 0.475, 0.472
+        ("thesis", 1.0),  # 0.526, 0.490, 0.452, 0.373, 0.233, 0.133
     ],
 )
 def test_more_steps_never_resolve_fewer_reflections(
@@ -430,8 +430,8 @@ def test_early_exit_saves_steps_without_resolving_fewer(bench: Bench) -> None:
     stats = {early: r.stats() for early, r in results.items()}
     mask = ~results[True].undefined & results[True].reflective & (truth.reflectivity > 0)
     scores = {early: psnr(r.color, truth.final, mask) for early, r in results.items()}
-    # Measured (20 steps): mean steps 1.59 vs 13.44, failed share 0.070 for both,
-    # PSNR 22.93 vs 23.11 dB (running on past the threshold still refines a little).
+    # Measured (20 steps): mean steps 1.04 vs 3.92, failed share 0.061 for both,
+    # PSNR 22.94 vs 23.08 dB (running on past the threshold still refines a little).
     assert stats[True]["reflective_share"] > 0.05  # measured 0.068 (984 pixels)
     assert stats[True]["mean_steps"] < 0.5 * stats[False]["mean_steps"]
     assert stats[True]["failed_share"] <= stats[False]["failed_share"]
@@ -444,9 +444,10 @@ def test_gauss_newton_resolves_more_than_the_thesis_step(bench: Bench) -> None:
         rule: bench.warp(layers, camera, step_rule=rule).stats()["failed_share"]
         for rule in ("gauss_newton", "normalized", "thesis")
     }
-    # Measured (20 steps): gauss_newton 0.070, normalized 0.381, thesis 0.522; the thesis's
-    # 1e-5 x gradient step barely moves (MEASUREMENTS.md). Only Gauss-Newton is held to an
-    # order: the other two rules' relative merit depends on the step scale.
+    # Measured (20 steps): gauss_newton 0.061, normalized 0.475, thesis 0.233 (0.522 before
+    # commit 700b1c1 scaled the thesis rate to uv units: then it barely moved, as in
+    # MEASUREMENTS.md). Only Gauss-Newton is held to an order: the other two rules' relative
+    # merit depends on the step scale.
     assert failed["gauss_newton"] <= min(failed["normalized"], failed["thesis"])
     assert failed["gauss_newton"] < 0.5 * failed["thesis"]
 
@@ -577,8 +578,8 @@ def test_stale_counts_pixels_beyond_the_reference_as_undefined(bench: Bench) -> 
     outside = beyond_reference(layers, wider)
     assert outside.mean() > 0.4  # measured 0.433
     assert not result.color[outside].any()  # black there, as documented
-    # Measured: coverage 1.0 and every status SPLATTED (warp.py clears the status buffer for
-    # stale), so the harness would score stale at 100 % coverage with 43 % of it black.
+    # Before commit 700b1c1 warp.py cleared the status buffer for stale: coverage 1.0 with
+    # 43 % of the image black, which the harness would have scored as fully covered.
     np.testing.assert_array_equal(result.undefined, outside)
 
 
