@@ -95,7 +95,8 @@ class WarpSettings:
             ),
             (0.5 <= self.max_footprint_px <= 16, "max_footprint_px must be in [0.5, 16]"),
             (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
-            (self.max_step_px > 0 and self.thesis_rate > 0, "step sizes must be positive"),
+            (self.max_step_px > 0, f"max_step_px must be positive, got {self.max_step_px}"),
+            (self.thesis_rate > 0, f"thesis_rate must be positive, got {self.thesis_rate}"),
         ]
         for ok, message in checks:
             if not ok:

@@ -145,8 +145,10 @@ def guard_band(camera: Camera, width: int, height: int, margin: float) -> tuple[
     """The reference camera and size that render a guard band around a display view.
 
     ``margin`` widens the image plane by that fraction on every side (0.2: the reference
-    sees 20 % of the display's half-width beyond each edge), at the display's pixel density,
-    so the warp can turn by up to about ``atan(margin * tan(fov / 2))`` without black edges.
+    sees 20 % of the display's half-width beyond each edge), at the display's pixel density.
+    The warp can then turn by up to ``atan((1 + margin) t) - atan(t)`` without black edges,
+    with ``t`` the tangent of the display's half field of view along that axis (60 degrees
+    vertical at 16:9 and margin 0.2: about 4.7 degrees up/down and 5.2 degrees sideways).
     """
     if not 0.0 <= margin <= 2.0:
         raise ValueError(f"guard band margin must be in [0, 2], got {margin}")
