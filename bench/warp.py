@@ -121,7 +121,6 @@ def bench_scene(
                 label,
                 f"{timings['total']:.1f}",
                 f"{sum(v for k, v in timings.items() if k.startswith('splat')):.1f}",
-                f"{timings.get('fill', 0):.1f}",
                 f"{timings.get('blend', 0):.1f}",
                 f"{timings.get('readback', 0):.1f}",
                 f"{raytrace_ms:.1f}",
@@ -134,7 +133,7 @@ def bench_scene(
             ]
         )
         print(" | ".join(rows[-1]), flush=True)
-    rows.append([name, f"upload {upload_ms:.1f} ms", *[""] * 12])
+    rows.append([name, f"upload {upload_ms:.1f} ms", *[""] * 11])
     pipeline.release()
     tracer.release()
     return rows
@@ -164,7 +163,7 @@ def main() -> None:
     rows = []
     for name in ("thesis", "rough"):
         rows += bench_scene(ctx, name, args.width, args.height, args.runs)
-    columns = ["scene", "method", "warp ms", "splat", "fill", "blend", "readback"]
+    columns = ["scene", "method", "warp ms", "splat", "fill + blend", "readback"]
     columns += ["raytrace ms", "warp/raytrace", "PSNR", "PSNR refl.", "coverage", "failed", "steps"]
     header = (
         f"Warp at {args.width}x{args.height}: reference at the scene camera with a "

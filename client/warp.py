@@ -7,8 +7,9 @@ one display frame (``client/shaders``):
 1. ``warp_splat`` twice (depth, then index): every reference point is splatted with a
    footprint to the display camera, nearest wins; reflective pixels also splat the virtual
    image of their reflected hit (``uvRef``).
-2. ``warp_fill``: pixels no point reached take a neighbour's source (``uvDiff``).
-3. ``warp_blend``: the method's final colour; ``full`` searches the reflection per pixel.
+2. ``warp_blend``: pixels no point reached take a neighbour's source (hole filling), then
+   the method's final colour; ``full`` searches the reflection per pixel (``uvDiff`` and
+   ``uvRef`` seed the search).
 
 Methods (``WarpSettings.method``): ``stale`` (the reference shown as is, i.e. plain video
 streaming), ``diffuse`` (depth reprojection of the composite, as VR runtimes do) and
@@ -53,7 +54,6 @@ OUT_BINDINGS = {
     "diffuse_index": 9,
     "reflection_depth": 10,
     "reflection_index": 11,
-    "source": 12,
     "status": 13,
     "color": 14,
     "diagnostics": 15,
@@ -224,7 +224,6 @@ class WarpPipeline:
         timings: dict[str, float] = {}
         if settings.method != "stale":
             self._splat(layers, view_proj, camera, settings, common, timings)
-            self._fill(settings, common, width, height, timings)
         self._blend(layers, camera, settings, common, width, height, timings)
         start = time.perf_counter()
         result = self._read(width, height, timings)
@@ -277,19 +276,6 @@ class WarpPipeline:
                 "warp_splat", {**defines, stage: 1}, uniforms, groups, timings, "splat_" + stage
             )
 
-    def _fill(
-        self,
-        settings: WarpSettings,
-        common: dict[str, object],
-        width: int,
-        height: int,
-        timings: dict[str, float],
-    ) -> None:
-        radius = 0 if settings.hole_fill == "off" else settings.fill_radius
-        rule = "FILL_NEAREST" if settings.hole_fill == "nearest" else "FILL_FARTHEST"
-        defines: dict[str, object] = {"FILL_RADIUS": radius, rule: 1}
-        self._run("warp_fill", defines, common, _groups(width, height), timings, "fill")
-
     def _blend(
         self,
         layers: LayerSet,
@@ -301,6 +287,10 @@ class WarpPipeline:
         timings: dict[str, float],
     ) -> None:
         defines: dict[str, object] = {f"METHOD_{settings.method.upper()}": 1}
+        if settings.method != "stale":
+            radius = 0 if settings.hole_fill == "off" else settings.fill_radius
+            rule = "FILL_NEAREST" if settings.hole_fill == "nearest" else "FILL_FARTHEST"
+            defines.update({"FILL_RADIUS": radius, rule: 1})
         if settings.method == "full":
             defines.update(
                 {

@@ -15,7 +15,8 @@
 // best uv found.
 // Pixels no warped point reached show the stale image there (and are counted as undefined);
 // so do, for the stale method, pixels the reference does not cover.
-// Defines: LOCAL_X, LOCAL_Y, METHOD_STALE, METHOD_DIFFUSE or METHOD_FULL; for FULL: MAX_STEPS,
+// Defines: LOCAL_X, LOCAL_Y, METHOD_STALE, METHOD_DIFFUSE or METHOD_FULL; for the warping
+// methods FILL_RADIUS (0: no filling) and FILL_FARTHEST or FILL_NEAREST; for FULL: MAX_STEPS,
 // STEP_GAUSS_NEWTON | STEP_NORMALIZED | STEP_THESIS, EARLY_EXIT (0/1), RESTORE_DETAIL (0/1).
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
@@ -27,9 +28,10 @@ layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; }; 
 layout(std430, binding = 4) readonly buffer RefReflectedColor { vec4 ref_reflected_color[]; };
 layout(std430, binding = 5) readonly buffer RefFinal { vec4 ref_final[]; };
 layout(std430, binding = 6) readonly buffer RefShadingNormal { vec4 ref_shading_normal[]; };  // unsmoothed
+layout(std430, binding = 8) readonly buffer DiffuseDepth { uint diffuse_depth[]; };
+layout(std430, binding = 9) readonly buffer DiffuseIndex { uint diffuse_index[]; };
 layout(std430, binding = 11) readonly buffer ReflectionIndex { uint reflection_index[]; };
-layout(std430, binding = 12) readonly buffer Source { uint source_index[]; };
-layout(std430, binding = 13) buffer Status { uint status[]; };
+layout(std430, binding = 13) writeonly buffer Status { uint status[]; };  // SPLATTED/FILLED/UNDEFINED | FAILED_BIT
 layout(std430, binding = 14) writeonly buffer Output { vec4 output_color[]; };
 // x: search steps taken, y: final angle (radians), z: 1 if the search failed, w: 1 if reflective
 layout(std430, binding = 15) writeonly buffer Diagnostics { vec4 diagnostics[]; };
@@ -44,6 +46,7 @@ uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv i
 
 const uint NONE = 0xFFFFFFFFu;
 const uint SPLATTED = 0u;
+const uint FILLED = 1u;
 const uint UNDEFINED = 2u;
 const uint FAILED_BIT = 4u;
 const float INVALID = 4.0;  // larger than any chord between unit vectors
@@ -61,6 +64,44 @@ bool stale_color(ivec2 pixel, out vec3 color) {
     color = ref_final[texel.y * ref_size.x + texel.x].rgb;
     return true;
 }
+
+#if !defined METHOD_STALE
+// The reference pixel a display pixel shows: the splat that won its depth test or, for a
+// hole, a splatted pixel within FILL_RADIUS whose depth is farthest from the camera
+// (FILL_FARTHEST: disocclusions usually reveal the background) or nearest to it
+// (FILL_NEAREST, as LRR14 propose), the closer one on ties. NONE if there is none.
+uint resolve_source(ivec2 pixel, out uint state) {
+    uint own = diffuse_index[pixel.y * out_size.x + pixel.x];
+    state = SPLATTED;
+    if (own != NONE) return own;
+    uint best_index = NONE;
+    uint best_key = 0u;
+    int best_distance = 1 << 30;
+    for (int dy = -FILL_RADIUS; dy <= FILL_RADIUS; ++dy) {
+        for (int dx = -FILL_RADIUS; dx <= FILL_RADIUS; ++dx) {
+            ivec2 other = pixel + ivec2(dx, dy);
+            if (any(lessThan(other, ivec2(0))) || any(greaterThanEqual(other, out_size))) continue;
+            int there = other.y * out_size.x + other.x;
+            uint index = diffuse_index[there];
+            if (index == NONE) continue;
+            uint key = diffuse_depth[there];
+            int distance = dx * dx + dy * dy;
+  #if defined FILL_NEAREST
+            bool farther_rule = key < best_key;
+  #else
+            bool farther_rule = key > best_key;
+  #endif
+            if (best_index == NONE || farther_rule || (key == best_key && distance < best_distance)) {
+                best_index = index;
+                best_key = key;
+                best_distance = distance;
+            }
+        }
+    }
+    state = best_index == NONE ? UNDEFINED : FILLED;
+    return best_index;
+}
+#endif
 
 #if defined METHOD_FULL
 vec3 surface_point;  // x' of the current pixel
@@ -234,20 +275,22 @@ void main() {
     int here = pixel.y * out_size.x + pixel.x;
     diagnostics[here] = vec4(0.0);
     vec3 stale;
-    bool inside = stale_color(pixel, stale);
 #if defined METHOD_STALE
+    bool inside = stale_color(pixel, stale);
     output_color[here] = vec4(stale, 1.0);
     status[here] = inside ? SPLATTED : UNDEFINED;
-    return;
-#endif
-    uint source = source_index[here];
+#else
+    uint state;
+    uint source = resolve_source(pixel, state);
+    status[here] = state;
     if (source == NONE) {
+        stale_color(pixel, stale);
         output_color[here] = vec4(stale, 0.0);
         return;
     }
-#if defined METHOD_DIFFUSE
+  #if defined METHOD_DIFFUSE
     output_color[here] = vec4(ref_final[source].rgb, 1.0);
-#elif defined METHOD_FULL
+  #else
     vec4 normal_k = ref_normal[source];
     vec3 diffuse = ref_diffuse[source].rgb;
     float k = normal_k.w;
@@ -294,6 +337,7 @@ void main() {
     output_color[here] = vec4(mix(diffuse, reflected, k), 1.0);
     float angle = 2.0 * asin(clamp(0.5 * best_error, 0.0, 1.0));
     diagnostics[here] = vec4(float(steps), angle, failed ? 1.0 : 0.0, 1.0);
-    if (failed) status[here] |= FAILED_BIT;
+    if (failed) status[here] = state | FAILED_BIT;
+  #endif
 #endif
 }

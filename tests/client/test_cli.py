@@ -92,7 +92,7 @@ def test_warp_to_moved_camera_writes_consistent_outputs(
     np.testing.assert_array_equal(pictures["failed"][~failed], dimmed[~failed])
     assert 0.0 <= stats["mean_steps"] <= 20.0
     assert stats["timed_after_warmup"] is True
-    for key in ("splat_ms", "fill_ms", "blend_ms", "readback_ms", "upload_ms", "total_ms"):
+    for key in ("splat_ms", "blend_ms", "readback_ms", "upload_ms", "total_ms"):
         assert stats[key] >= 0.0
     assert stats["display"]["width"] == 64 and stats["display"]["height"] == 36
     assert stats["display"]["fov_deg"] == pytest.approx(60.0)

@@ -543,7 +543,7 @@ def test_settings_reject_bad_values_naming_the_field(field: str, value: object) 
 
 @pytest.mark.parametrize("field", ["max_step_px", "thesis_rate"])
 def test_settings_reject_non_positive_step_sizes(field: str) -> None:
-    with pytest.raises(ValueError, match="step"):  # one message for both fields
+    with pytest.raises(ValueError, match=f"{field} must be positive"):
         WarpSettings(**{field: 0.0})
 
 
