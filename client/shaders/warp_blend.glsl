@@ -256,15 +256,29 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
 }
 
 #if RESTORE_DETAIL == 1
+const int DETAIL_STEPS = 4;
+
 // Detail restoration: the reflection layer was traced with smoothed normals, so the search
-// matched the smooth reflection. One Gauss-Newton step from there toward the reflection of
-// the unsmoothed normal moves the look-up by the detail the smoothing removed.
+// matched the smooth reflection. A few Gauss-Newton steps from there toward the reflection
+// of the unsmoothed normal move the look-up by the detail the smoothing removed (never to
+// a worse match than where they started).
 Lookup restore_detail(Lookup found, vec2 uv, vec3 view_dir, uint source) {
     vec3 r_detail = reflect(view_dir, normalize(ref_shading_normal[source].xyz));
     float error = lookup_error(found, r_detail);
-    if (error >= INVALID) return found;
-    Lookup moved = look_up(uv + search_step_gauss_newton(found, r_detail, max_step));
-    return lookup_error(moved, r_detail) < error ? moved : found;
+    float radius = max_step;
+    for (int i = 0; i < DETAIL_STEPS && error < INVALID && error >= threshold_chord; ++i) {
+        vec2 delta = search_step_gauss_newton(found, r_detail, radius);
+        Lookup moved = look_up(uv + delta);
+        float moved_error = lookup_error(moved, r_detail);
+        if (moved_error >= error) {
+            radius = 0.5 * min(radius, length(delta));
+            continue;
+        }
+        uv += delta;
+        found = moved;
+        error = moved_error;
+    }
+    return found;
 }
 #endif
 #endif
@@ -318,21 +332,23 @@ void main() {
     }
     float best_error = error_diff;
     int steps = 0;
-    vec3 reflected;
-    if (settled) {
-        reflected = ref_reflected_color[source].rgb;
-    } else {
-        vec2 uv;
-        Lookup best = search(start, r, uv, best_error, steps);
+    vec2 uv = uv_diff;
+    bool at_source = settled;  // the answer is the diffuse source's own texel
+    Lookup best;
+    if (!settled) {
+        best = search(start, r, uv, best_error, steps);
         if (best_error > error_diff) {  // the search never beat the diffuse source itself
             best_error = error_diff;
-            best = look_up(uv_diff);
+            uv = uv_diff;
+            at_source = true;
         }
-#if RESTORE_DETAIL == 1
-        best = restore_detail(best, uv, view_dir, source);
-#endif
-        reflected = reflected_color(best);
     }
+#if RESTORE_DETAIL == 1
+    if (at_source) best = look_up(uv_diff);
+    vec3 reflected = reflected_color(restore_detail(best, uv, view_dir, source));
+#else
+    vec3 reflected = at_source ? ref_reflected_color[source].rgb : reflected_color(best);
+#endif
     bool failed = best_error >= threshold_chord;
     output_color[here] = vec4(mix(diffuse, reflected, k), 1.0);
     float angle = 2.0 * asin(clamp(0.5 * best_error, 0.0, 1.0));
