@@ -605,3 +605,29 @@ def test_warp_requires_layers_and_a_valid_resolution(bench: Bench) -> None:
         with pytest.raises(ValueError, match="resolution"):
             pipeline.warp(camera, width, height)
     pipeline.release()
+
+
+# --- 8. normal smoothing and detail restoration on the rough object ---------------------------
+
+
+def test_smoothing_cuts_failed_searches_and_restoration_wins_back_detail(bench: Bench) -> None:
+    display = bench.camera("rough")
+    camera = turned(moved(display, 0.05), 3.0)
+    truth = bench.render("rough", camera)
+    bumpy = truth.object_id == 4  # the noise-displaced mirror ball
+    plain = bench.render("rough", display)
+    smoothed = bench.render("rough", display, smooth_normals="aware")
+    unsmoothed_result = bench.warp(plain, camera)
+    without = bench.warp(smoothed, camera, restore_detail=False)
+    with_detail = bench.warp(smoothed, camera, restore_detail=True)
+
+    def reflective_psnr(result: WarpResult) -> float:
+        mask = ~result.undefined & result.reflective & (truth.reflectivity > 0)
+        return psnr(result.color, truth.final, mask)
+
+    # Measured at 160x90: failed on the ball 0.41 without smoothing, 0.057 with `aware`;
+    # reflective PSNR 23.14 (no smoothing), 22.85 (smoothed), 23.28 (smoothed + restored) dB.
+    # (320x180: failed 0.29 -> 0.04; PSNR 25.45, 23.83, 25.02 dB.)
+    assert with_detail.failed[bumpy].mean() <= 0.5 * unsmoothed_result.failed[bumpy].mean()
+    assert reflective_psnr(with_detail) > reflective_psnr(without) + 0.2
+    assert reflective_psnr(with_detail) > reflective_psnr(unsmoothed_result) - 1.5
