@@ -135,13 +135,6 @@ class WarpResult:
         }
 
 
-def _vec4(xyz: NDArray[np.floating], w: NDArray[np.floating] | float) -> bytes:
-    out = np.empty((*xyz.shape[:2], 4), np.float32)
-    out[..., :3] = xyz
-    out[..., 3] = w
-    return out.tobytes()
-
-
 class WarpPipeline:
     """Holds the newest reference layers on the GPU and warps them per display frame."""
 
@@ -149,6 +142,7 @@ class WarpPipeline:
         self.ctx = ctx or create_context()
         self._programs: dict[tuple[object, ...], moderngl.ComputeShader] = {}
         self._ref: dict[str, moderngl.Buffer] = {}
+        self._staging: dict[str, NDArray[np.float32]] = {}
         self._out: dict[str, moderngl.Buffer] = {}
         self._out_size = (0, 0)
         self.layers: LayerSet | None = None
@@ -162,27 +156,43 @@ class WarpPipeline:
         hit = np.where(
             layers.reflectivity > 0, (~layers.reflection_escaped).astype(np.float32), -1.0
         )
-        data = {
-            "position": _vec4(layers.diffuse_position, surface),
-            "normal": _vec4(layers.reflection_normal, layers.reflectivity),
-            "reflected": _vec4(layers.reflected_position, hit),
-            "diffuse": _vec4(layers.diffuse_color, layers.object_id.astype(np.float32)),
-            "reflected_color": _vec4(layers.reflected_color, 1.0),
-            "final": _vec4(layers.final, 1.0),
-            "shading_normal": _vec4(layers.normal, 0.0),
+        sources = {
+            "position": (layers.diffuse_position, surface),
+            "normal": (layers.reflection_normal, layers.reflectivity),
+            "reflected": (layers.reflected_position, hit),
+            "diffuse": (layers.diffuse_color, layers.object_id),
+            "reflected_color": (layers.reflected_color, 1.0),
+            "final": (layers.final, 1.0),
+            "shading_normal": (layers.normal, 0.0),
         }
-        pixels = layers.width * layers.height
-        data.update({"keys": bytes(8 * pixels), "footprint": bytes(32 * pixels)})
+        data = {name: self._pack(name, xyz, w) for name, (xyz, w) in sources.items()}
         for name, payload in data.items():
             buffer = self._ref.get(name)
-            if buffer is not None and buffer.size == len(payload):
+            if buffer is not None and buffer.size == payload.nbytes:
                 buffer.write(payload)
             else:
                 if buffer is not None:
                     buffer.release()
                 self._ref[name] = self.ctx.buffer(payload)
+        pixels = layers.width * layers.height
+        for name, size in (("keys", 8 * pixels), ("footprint", 32 * pixels)):  # scratch
+            if name not in self._ref or self._ref[name].size != size:
+                if name in self._ref:
+                    self._ref[name].release()
+                self._ref[name] = self.ctx.buffer(reserve=size)
         self.layers = layers
         self.upload_ms = 1e3 * (time.perf_counter() - start)
+
+    def _pack(
+        self, name: str, xyz: NDArray[np.floating], w: NDArray[np.generic] | float
+    ) -> NDArray[np.float32]:
+        """One vec4 per pixel in a staging array reused between uploads (fresh pages cost)."""
+        staging = self._staging.get(name)
+        if staging is None or staging.shape[:2] != xyz.shape[:2]:
+            staging = self._staging[name] = np.empty((*xyz.shape[:2], 4), np.float32)
+        staging[..., :3] = xyz
+        staging[..., 3] = w
+        return staging
 
     def _program(self, name: str, defines: dict[str, object]) -> moderngl.ComputeShader:
         key = (name, *sorted(defines.items()))
