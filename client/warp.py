@@ -156,7 +156,7 @@ class WarpPipeline:
         hit = np.where(
             layers.reflectivity > 0, (~layers.reflection_escaped).astype(np.float32), -1.0
         )
-        sources = {
+        sources: dict[str, tuple[NDArray[np.generic], NDArray[np.generic] | float]] = {
             "position": (layers.diffuse_position, surface),
             "normal": (layers.reflection_normal, layers.reflectivity),
             "reflected": (layers.reflected_position, hit),
