@@ -184,7 +184,7 @@ class WarpPipeline:
         self.upload_ms = 1e3 * (time.perf_counter() - start)
 
     def _pack(
-        self, name: str, xyz: NDArray[np.floating], w: NDArray[np.generic] | float
+        self, name: str, xyz: NDArray[np.generic], w: NDArray[np.generic] | float
     ) -> NDArray[np.float32]:
         """One vec4 per pixel in a staging array reused between uploads (fresh pages cost)."""
         staging = self._staging.get(name)
