@@ -34,11 +34,15 @@ border, applied only where the surface is rough. Three compute passes:
 Every contribution to a pixel comes from its own object id, so one object's output never
 depends on another object's normals.
 
-Images (moderngl textures, RGBA32F, texel y = image row): ``normal`` xyz = unit normal facing
-the viewer (0 on background), w = object id (-1 on background); ``position`` w = distance
-along the primary ray (-1 on background). Output: xyz = unit smoothed normal (0 on
-background), w = 1 where the pixel was modified, else 0. ``smooth_normals_numpy`` is a numpy
-reference of all modes that the shaders match to float rounding.
+Buffers (moderngl storage buffers, one float32 vec4 per pixel at ``row * width + col``, row 0
+at the top of the image): ``normal`` xyz = unit normal facing the viewer (0 on background),
+w = object id (-1 on background); ``position`` xyz = world position, w = distance along the
+primary ray (-1 on background). Output: xyz = unit smoothed normal (0 on background), w = 1
+where the pixel was modified, else 0. The ``aware`` intermediates live in scratch storage
+buffers padded with zero pixels around the image, so the walks read "no link" past the edge
+without bounds checks. ``NormalSmoother.run`` binds buffers to storage-buffer bindings 0..4
+and leaves them bound there. ``server.smoothing_reference.smooth_normals_numpy`` is a
+numpy reference of all modes that the shaders match to float rounding.
 """
 
 from __future__ import annotations
@@ -53,16 +57,35 @@ from numpy.typing import NDArray
 from common.layers import SMOOTHING_MODES
 from server.gl import compute_program
 
-__all__ = ["SMOOTHING_MODES", "AwareSettings", "NormalSmoother", "smooth_normals_numpy"]
+__all__ = ["SMOOTHING_MODES", "AwareSettings", "NormalSmoother"]
 
 SHADER_DIR = Path(__file__).parent / "shaders"
-LOCAL_SIZE = (32, 8)  # 8x8 is ~2x slower on llvmpipe for the image-bound passes
-# Pixels (x, y) one invocation computes; they share their loads (BLOCK, CENTRES in shaders).
-PIXELS_PER_INVOCATION = {
-    "smooth_aware_prepare": (2, 2),
-    "smooth_aware_rows": (2, 1),
-    "smooth_aware_columns": (1, 2),
+
+
+@dataclass(frozen=True)
+class PassShape:
+    """Work-group size of a pass and the block of pixels one invocation computes (the pixels
+    of a block share their storage-buffer loads; PIXELS_X, PIXELS_Y in the shaders)."""
+
+    local: tuple[int, int]
+    pixels: tuple[int, int] = (1, 1)
+
+
+# llvmpipe (Mesa 22.3) loads storage buffers lane by lane, so the passes are bound by the
+# loads per pixel: one invocation computes a block of pixels that share their loads. Median
+# ms at 1280x720 on 2 cores (fully rough frame, radius 8), per pass and block (x by y):
+# thesis 1x1 93, 2x2 64, 4x4 45; prepare 1x1 15.5, 2x2 10, 4x4 8.4; rows 2x1 18, 4x1 12,
+# 8x1 9.2, 16x1 10; columns 1x2 22, 1x4 15, 1x8 12, 1x16 13.6 (1x8 in 8x8 groups: 19).
+PASS_SHAPES = {
+    "smooth_off": PassShape((32, 8)),
+    "smooth_thesis": PassShape((32, 4), (4, 4)),
+    "smooth_aware_prepare": PassShape((32, 4), (4, 4)),
+    "smooth_aware_rows": PassShape((32, 8), (8, 1)),
+    "smooth_aware_columns": PassShape((64, 2), (1, 8)),
 }
+# Storage-buffer bindings the shaders use; run() leaves them bound.
+NORMAL_BINDING, POSITION_BINDING, TAPS_BINDING, ROWS_BINDING, SMOOTHED_BINDING = range(5)
+VEC4_BYTES = 16
 MAX_RADIUS = 16  # the shaders unroll their walks
 THESIS_STEPS = 15
 THESIS_EQUAL = 1e-4
@@ -94,7 +117,8 @@ class AwareSettings:
     roughness_full: window-mean roughness from which the window mean replaces the normal;
         reached by bumps of wavelength up to ~10 px (8 px: 0.11, 16 px: 0.03).
 
-    Radius 8 keeps a fully rough 1280x720 frame at ~30 ms on 2 llvmpipe cores (12: ~37 ms).
+    Radius 8 keeps a fully rough 1280x720 frame at ~30 ms on 2 llvmpipe cores (12: ~38 ms,
+    16: ~62 ms).
     """
 
     radius: int = 8
@@ -131,70 +155,98 @@ def check_mode(mode: str) -> None:
 
 
 class NormalSmoother:
-    """Runs the smoothing compute shaders on textures of any size (programs compiled lazily).
+    """Runs the smoothing compute shaders on per-pixel storage buffers of any image size.
 
-    Each pass writes a shader storage buffer that is then copied into a texture: on llvmpipe
-    an RGBA32F image store costs ~9 ms per 1280x720 pass, a buffer store and copy ~3 ms.
+    Programs are compiled on first use; the ``aware`` scratch buffers live until the image
+    size changes or ``release()``.
     """
 
     def __init__(self, ctx: moderngl.Context, aware: AwareSettings = AwareSettings()) -> None:
         self.ctx = ctx
         self.aware = aware
         self._programs: dict[str, moderngl.ComputeShader] = {}
-        self._textures: dict[str, moderngl.Texture] = {}
-        self._buffers: dict[str, moderngl.Buffer] = {}
+        self._scratch: dict[str, moderngl.Buffer] = {}
         self._scratch_size: tuple[int, int] | None = None
 
     def run(
         self,
         mode: str,
-        normal_tex: moderngl.Texture,
-        position_tex: moderngl.Texture,
-        smoothed_tex: moderngl.Texture,
+        normal_buffer: moderngl.Buffer,
+        position_buffer: moderngl.Buffer,
+        smoothed_buffer: moderngl.Buffer,
+        width: int,
+        height: int,
     ) -> None:
-        """Dispatches compute shaders; for mode 'off' copy normals through (w = 0).
+        """Smooth ``normal_buffer`` into ``smoothed_buffer``; mode 'off' copies (w = 0).
 
-        ``smoothed_tex`` is complete for any later GL command. Image units 0-1 and storage
-        buffer binding 0 are left bound to this smoother's resources.
+        Each buffer holds one float32 vec4 per pixel at ``row * width + col`` (row 0 = top)
+        and must have at least ``16 * width * height`` bytes; see the module docstring for
+        the channels. ``smoothed_buffer`` must not be an input. Shader writes to the inputs
+        issued before the call are seen (a storage barrier comes first), and the output is
+        complete for any later GL command (all barrier bits are issued at the end).
+
+        Storage-buffer bindings ``NORMAL_BINDING``..``SMOOTHED_BINDING`` (0..4) are left
+        pointing at this call's buffers or the smoother's scratch buffers (which of them
+        are rebound depends on the mode): callers must rebind theirs afterwards. No other
+        GL state of the caller is touched (no image units or textures).
         """
         check_mode(mode)
-        _check_textures(normal_tex, position_tex, smoothed_tex)
+        _check_buffers(width, height, normal_buffer, position_buffer, smoothed_buffer)
+        self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
+        normal_buffer.bind_to_storage_buffer(NORMAL_BINDING)
+        smoothed_buffer.bind_to_storage_buffer(SMOOTHED_BINDING)
         if mode == "aware":
-            size = normal_tex.size
-            taps, rows = self._texture("taps", size), self._texture("rows", size)
-            self._pass("smooth_aware_prepare", [normal_tex, position_tex], taps)
-            self._pass("smooth_aware_rows", [taps], rows)
-            self._pass("smooth_aware_columns", [normal_tex, rows], smoothed_tex)
+            position_buffer.bind_to_storage_buffer(POSITION_BINDING)
+            pad = self._pad()
+            taps = self._scratch_buffer("taps", height * (width + 2 * pad), width, height)
+            rows = self._scratch_buffer("rows", (height + 2 * pad) * width, width, height)
+            taps.bind_to_storage_buffer(TAPS_BINDING)
+            rows.bind_to_storage_buffer(ROWS_BINDING)
+            self._dispatch("smooth_aware_prepare", width, height)
+            self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
+            self._dispatch("smooth_aware_rows", width, height)
+            self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
+            self._dispatch("smooth_aware_columns", width, height)
         else:
-            self._pass(f"smooth_{mode}", [normal_tex], smoothed_tex)
+            self._dispatch(f"smooth_{mode}", width, height)
+        self.ctx.memory_barrier()
 
     def release(self) -> None:
-        """Free the programs and scratch resources."""
+        """Free the programs and scratch buffers."""
         self._release_scratch()
         for program in self._programs.values():
             program.release()
         self._programs.clear()
 
-    def _pass(self, name: str, inputs: list[moderngl.Texture], output: moderngl.Texture) -> None:
-        """Run ``name`` on ``inputs`` (image units 0, 1, ...) and copy its result to ``output``."""
-        for unit, texture in enumerate(inputs):
-            texture.bind_to_image(unit, read=True, write=False)
-        buffer = self._buffer(name, output.size)
-        buffer.bind_to_storage_buffer(0)
-        per_x, per_y = PIXELS_PER_INVOCATION.get(name, (1, 1))
-        groups_x = -(-output.size[0] // (LOCAL_SIZE[0] * per_x))
-        groups_y = -(-output.size[1] // (LOCAL_SIZE[1] * per_y))
-        self._program(name).run(groups_x, groups_y)
-        self.ctx.memory_barrier(moderngl.PIXEL_BUFFER_BARRIER_BIT)
-        output.write(buffer)
+    def _pad(self) -> int:
+        """Zero pixels around the image in the scratch buffers (the walks' overrun)."""
+        rows = PASS_SHAPES["smooth_aware_rows"].pixels[0]
+        columns = PASS_SHAPES["smooth_aware_columns"].pixels[1]
+        return self.aware.radius + max(rows, columns)
+
+    def _dispatch(self, name: str, width: int, height: int) -> None:
+        program = self._program(name)
+        program["u_size"] = (width, height)
+        shape = PASS_SHAPES[name]
+        groups_x = -(-width // (shape.local[0] * shape.pixels[0]))
+        groups_y = -(-height // (shape.local[1] * shape.pixels[1]))
+        program.run(groups_x, groups_y)
 
     def _program(self, name: str) -> moderngl.ComputeShader:
         if name not in self._programs:
-            settings = self.aware
+            settings, shape = self.aware, PASS_SHAPES[name]
             defines = {
-                "LOCAL_X": LOCAL_SIZE[0],
-                "LOCAL_Y": LOCAL_SIZE[1],
+                "LOCAL_X": shape.local[0],
+                "LOCAL_Y": shape.local[1],
+                "PIXELS_X": shape.pixels[0],
+                "PIXELS_Y": shape.pixels[1],
                 "RADIUS": settings.radius,
+                "PAD": self._pad(),
+                "NORMAL_BINDING": NORMAL_BINDING,
+                "POSITION_BINDING": POSITION_BINDING,
+                "TAPS_BINDING": TAPS_BINDING,
+                "ROWS_BINDING": ROWS_BINDING,
+                "SMOOTHED_BINDING": SMOOTHED_BINDING,
             }
             program = compute_program(self.ctx, SHADER_DIR, name, defines)
             uniforms = {
@@ -210,229 +262,33 @@ class NormalSmoother:
             self._programs[name] = program
         return self._programs[name]
 
-    def _texture(self, name: str, size: tuple[int, int]) -> moderngl.Texture:
-        self._fit_scratch(size)
-        if name not in self._textures:
-            self._textures[name] = self.ctx.texture(size, 4, dtype="f4")
-        return self._textures[name]
-
-    def _buffer(self, name: str, size: tuple[int, int]) -> moderngl.Buffer:
-        self._fit_scratch(size)
-        if name not in self._buffers:
-            self._buffers[name] = self.ctx.buffer(reserve=16 * size[0] * size[1])
-        return self._buffers[name]
-
-    def _fit_scratch(self, size: tuple[int, int]) -> None:
-        """Scratch resources live until the image size changes."""
-        if self._scratch_size != size:
+    def _scratch_buffer(self, name: str, pixels: int, width: int, height: int) -> moderngl.Buffer:
+        """A zero-filled vec4 scratch buffer; the passes never write its padding."""
+        if self._scratch_size != (width, height):
             self._release_scratch()
-            self._scratch_size = size
+            self._scratch_size = (width, height)
+        if name not in self._scratch:
+            self._scratch[name] = self.ctx.buffer(bytes(VEC4_BYTES * pixels))
+        return self._scratch[name]
 
     def _release_scratch(self) -> None:
-        for texture in self._textures.values():
-            texture.release()
-        for buffer in self._buffers.values():
+        for buffer in self._scratch.values():
             buffer.release()
-        self._textures.clear()
-        self._buffers.clear()
+        self._scratch.clear()
         self._scratch_size = None
 
 
-def _check_textures(*textures: moderngl.Texture) -> None:
-    for texture in textures:
-        if texture.components != 4 or texture.dtype != "f4":
-            raise ValueError("smoothing textures must be RGBA32F (components=4, dtype='f4')")
-        if texture.size != textures[0].size:
+def _check_buffers(width: int, height: int, *buffers: moderngl.Buffer) -> None:
+    for side in (width, height):
+        if isinstance(side, bool) or not isinstance(side, int | np.integer) or side <= 0:
+            raise ValueError(f"image size must be positive integers, got {width!r}x{height!r}")
+    needed = VEC4_BYTES * width * height
+    names = ("normal_buffer", "position_buffer", "smoothed_buffer")
+    for name, buffer in zip(names, buffers, strict=True):
+        if buffer.size < needed:
             raise ValueError(
-                f"smoothing textures differ in size: {textures[0].size}, {texture.size}"
+                f"{name} has {buffer.size} bytes; {width}x{height} pixels need {needed} "
+                f"(one float32 vec4 per pixel)"
             )
-
-
-# --- numpy reference of the shaders (same float32 operations in the same order) ---------------
-
-
-def smooth_normals_numpy(
-    mode: str,
-    normal: np.ndarray,
-    object_id: np.ndarray,
-    depth: np.ndarray,
-    aware: AwareSettings = AwareSettings(),
-) -> tuple[Float32Array, BoolArray]:
-    """Numpy reference of the same algorithms: returns (smoothed (H,W,3) float32, modified
-    mask (H,W) bool). ``depth`` is the distance along the primary ray, -1 on background."""
-    check_mode(mode)
-    normal32 = np.asarray(normal, dtype=np.float32)
-    ids = np.asarray(object_id, dtype=np.int32)
-    depth32 = np.asarray(depth, dtype=np.float32)
-    if normal32.ndim != 3 or normal32.shape[2] != 3:
-        raise ValueError(f"normal must have shape (H, W, 3), got {normal32.shape}")
-    if ids.shape != normal32.shape[:2] or depth32.shape != normal32.shape[:2]:
-        raise ValueError("object_id and depth must have shape (H, W) like normal")
-    if mode == "off":
-        return normal32.copy(), np.zeros(ids.shape, dtype=np.bool_)
-    if mode == "thesis":
-        return _thesis_numpy(normal32)
-    return _aware_numpy(normal32, ids, depth32, aware)
-
-
-def _shifted(array: NDArray[np.generic], rows: int, cols: int, fill: float) -> np.ndarray:
-    """``array[i + rows, j + cols]`` where that is inside the image, else ``fill``."""
-    height, width = array.shape[:2]
-    out = np.full_like(array, fill)
-    if abs(rows) < height and abs(cols) < width:
-        target = out[max(0, -rows) : height - max(0, rows), max(0, -cols) : width - max(0, cols)]
-        target[...] = array[
-            max(0, rows) : height + min(0, rows), max(0, cols) : width + min(0, cols)
-        ]
-    return out
-
-
-def _clamped(array: Float32Array, rows: int, cols: int) -> Float32Array:
-    """``array[i + rows, j + cols]`` with clamp-to-edge addressing."""
-    height, width = array.shape[:2]
-    row_index = np.clip(np.arange(height) + rows, 0, height - 1)
-    col_index = np.clip(np.arange(width) + cols, 0, width - 1)
-    clamped: Float32Array = array[row_index[:, None], col_index[None, :]]
-    return clamped
-
-
-def _dot(a: Float32Array, b: Float32Array) -> Float32Array:
-    dots: Float32Array = np.sum(a * b, axis=-1, dtype=np.float32)
-    return dots
-
-
-def _length(v: Float32Array) -> Float32Array:
-    return np.sqrt(_dot(v, v))
-
-
-def _normalized(v: Float32Array) -> Float32Array:
-    length = _length(v)[..., None]
-    return np.where(length > 0, v / np.where(length > 0, length, 1), 0).astype(np.float32)
-
-
-def _thesis_numpy(normal: Float32Array) -> tuple[Float32Array, BoolArray]:
-    axes = ((1, 0), (-1, 0), (0, 1), (0, -1))  # +row, -row, +col, -col
-    background = _length(normal) < THESIS_BACKGROUND
-    accumulated = _normalized(normal)
-    previous = [_normalized(_clamped(normal, rows, cols)) for rows, cols in axes]
-    has_equal = np.zeros(background.shape, dtype=np.bool_)
-    for first in previous:
-        has_equal |= _length(accumulated - first) <= THESIS_EQUAL
-    for step in range(1, THESIS_STEPS + 1):
-        samples = [_clamped(normal, rows * step, cols * step) for rows, cols in axes]
-        weights = [
-            _thesis_weight(sample, before, accumulated)[..., None]
-            for sample, before in zip(samples, previous, strict=True)
-        ]
-        previous = samples
-        # As in the thesis: the +col weight scales the -col sample and vice versa.
-        accumulated = (
-            accumulated
-            + samples[0] * weights[0]
-            + samples[1] * weights[1]
-            + samples[3] * weights[2]
-            + samples[2] * weights[3]
-        )
-    modified = ~background & ~has_equal
-    smoothed = np.where(modified[..., None], _normalized(accumulated), normal)
-    smoothed[background] = 0.0
-    return smoothed.astype(np.float32), modified
-
-
-def _thesis_weight(
-    sample: Float32Array, previous: Float32Array, accumulated: Float32Array
-) -> Float32Array:
-    weight = np.ones(sample.shape[:2], dtype=np.float32)
-    weight[_length(sample) < THESIS_BACKGROUND] = 0.0
-    weight[_length(previous - sample) < THESIS_REPEATED] = 0.0
-    weight[_dot(accumulated, sample) <= THESIS_PERPENDICULAR_DOT] = THESIS_PERPENDICULAR_WEIGHT
-    return weight
-
-
-def _aware_numpy(
-    normal: Float32Array, ids: IntArray, depth: Float32Array, settings: AwareSettings
-) -> tuple[Float32Array, BoolArray]:
-    weights = settings.weights()
-    taps = _prepare_numpy(normal, ids, depth, np.float32(settings.depth_step))
-    rows = _walk_numpy(taps, taps[..., :3], (0, 1), (LINK_LEFT, LINK_RIGHT), weights)
-    row_flags = ROW_VALID | np.where(_has(taps, LINK_UP), ROW_UP, 0)
-    row_flags |= np.where(_has(taps, LINK_DOWN), ROW_DOWN, 0)
-    rows[..., 3] += np.float32(4) * row_flags.astype(np.float32)
-    rows[~_has(taps, VALID)] = 0.0
-    window = _walk_numpy(rows, normal, (1, 0), (ROW_UP, ROW_DOWN), weights)
-    valid = _has(rows, ROW_VALID)
-    start, full = np.float32(settings.roughness_start), np.float32(settings.roughness_full)
-    ramp = np.clip((window[..., 3] - start) / (full - start), 0, 1).astype(np.float32)
-    blend = (ramp * ramp * (3 - 2 * ramp))[..., None]
-    modified = valid & (blend[..., 0] > 0)
-    mixed = normal * (1 - blend) + _normalized(window[..., :3]) * blend
-    smoothed = np.where(modified[..., None], _normalized(mixed), normal)
-    smoothed[~valid] = 0.0
-    return smoothed.astype(np.float32), modified
-
-
-def _flags(image: Float32Array) -> IntArray:
-    flags: IntArray = np.floor(image[..., 3] * np.float32(0.25)).astype(np.int32)
-    return flags
-
-
-def _has(image: Float32Array, flag: int) -> BoolArray:
-    return np.asarray((_flags(image) & flag) != 0)
-
-
-def _roughness(image: Float32Array) -> Float32Array:
-    """The roughness stored under the flags in w."""
-    return image[..., 3] - np.float32(4) * _flags(image).astype(np.float32)
-
-
-def _prepare_numpy(
-    normal: Float32Array, ids: IntArray, depth: Float32Array, depth_step: np.float32
-) -> Float32Array:
-    """Pass 1: (normal, roughness + 4 * flags), 0 on background."""
-    valid = (ids >= 0) & (depth > 0)
-    offsets = {LINK_LEFT: (0, -1), LINK_RIGHT: (0, 1), LINK_UP: (-1, 0), LINK_DOWN: (1, 0)}
-    links = {}
-    for flag, (rows, cols) in offsets.items():
-        other_depth = _shifted(depth, rows, cols, -1.0)
-        close = np.abs(other_depth - depth) <= depth_step * np.minimum(depth, other_depth)
-        faces = _dot(normal, _shifted(normal, rows, cols, 0.0)) > 0
-        same = _shifted(ids, rows, cols, -1) == ids
-        links[flag] = valid & same & (other_depth > 0) & close & faces
-    neighbour_sum = np.zeros_like(normal)
-    for first, second in ((LINK_LEFT, LINK_RIGHT), (LINK_UP, LINK_DOWN)):
-        pair = _shifted(normal, *offsets[first], 0.0) + _shifted(normal, *offsets[second], 0.0)
-        both = (links[first] & links[second])[..., None]
-        neighbour_sum = np.where(both, neighbour_sum + pair, neighbour_sum)
-    has_sum = _dot(neighbour_sum, neighbour_sum) > 0
-    roughness = np.where(has_sum, _length(normal - _normalized(neighbour_sum)), 0)
-    flags = VALID | np.bitwise_or.reduce([np.where(links[f], f, 0) for f in offsets])
-    encoded = roughness.astype(np.float32) + np.float32(4) * flags.astype(np.float32)
-    taps = np.concatenate([normal, encoded[..., None]], axis=-1)
-    taps[~valid] = 0.0
-    return taps.astype(np.float32)
-
-
-def _walk_numpy(
-    image: Float32Array,
-    facing: Float32Array,
-    axis: tuple[int, int],
-    links: tuple[int, int],
-    weights: Float32Array,
-) -> Float32Array:
-    """Passes 2 and 3: (weighted normal sum, weighted mean roughness) over the walk along
-    ``axis``; ``links`` = (flag a tap needs on the +axis walk, on the -axis walk)."""
-    sums = np.concatenate([image[..., :3], _roughness(image)[..., None]], axis=-1) * weights[0]
-    weight_sum = np.full(image.shape[:2], weights[0])
-    for sign, needed in ((-1, links[1]), (1, links[0])):
-        alive = np.ones(image.shape[:2], dtype=np.bool_)
-        for distance in range(1, len(weights)):
-            tap = _shifted(image, sign * distance * axis[0], sign * distance * axis[1], 0.0)
-            alive &= _has(tap, needed)
-            weight = np.where(alive & (_dot(facing, tap[..., :3]) > 0), weights[distance], 0)
-            weight = weight.astype(np.float32)
-            sums[..., :3] += weight[..., None] * tap[..., :3]
-            sums[..., 3] += weight * _roughness(tap)
-            weight_sum += weight
-    sums[..., 3] /= weight_sum
-    result: Float32Array = sums.astype(np.float32)
-    return result
+    if buffers[2].glo in (buffers[0].glo, buffers[1].glo):
+        raise ValueError("smoothed_buffer must not be an input buffer")

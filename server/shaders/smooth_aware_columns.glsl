@@ -7,22 +7,35 @@
 // of the rows' mean roughness gives blend = smoothstep(u_roughness_start, u_roughness_full,
 // mean): 0 keeps the normal bit for bit (w = 0); otherwise the output is
 // normalize(mix(normal, normalize(window sum), blend)) with w = 1. Each invocation does
-// CENTRES vertically adjacent pixels, which share their tap loads.
+// CENTRES vertically adjacent pixels: it loads the row sums they share once into a private
+// array (llvmpipe loads storage buffers lane by lane, so loads dominate), then walks from
+// one centre after the other.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-layout(rgba32f, binding = 0) uniform readonly image2D u_normal;
-layout(rgba32f, binding = 1) uniform readonly image2D u_rows;
-// Output texels, row-major like the texture; the host copies them into a texture (image
-// stores are slow on llvmpipe).
-layout(std430, binding = 0) writeonly buffer Output {
-    vec4 output_texels[];
+// Normals and output: one vec4 per pixel at row * u_size.x + col, row 0 at the top. Rows:
+// row y, column x at (y + PAD) * u_size.x + x, zero in the PAD >= RADIUS + CENTRES - 1 rows
+// above and below the image, so the walks past the image edge read vec4(0) (no links)
+// without bounds checks.
+layout(std430, binding = NORMAL_BINDING) readonly buffer Normals {
+    vec4 normal_ids[];  // xyz = normal, w = object id
+};
+layout(std430, binding = ROWS_BINDING) readonly buffer Rows {
+    vec4 rows[];
+};
+layout(std430, binding = SMOOTHED_BINDING) writeonly buffer Smoothed {
+    vec4 smoothed[];
 };
 
+uniform ivec2 u_size;
 uniform float u_weights[RADIUS + 1];
 uniform float u_roughness_start;
 uniform float u_roughness_full;
 
-const int CENTRES = 2;
+#if PIXELS_Y > 16 || PIXELS_X != 1
+#error "the columns pass does 1..16 vertically adjacent pixels per invocation"
+#endif
+const int CENTRES = PIXELS_Y;
+const int SPAN = CENTRES + 2 * RADIUS;  // the centres and the row sums RADIUS either side
 const int ROW_UP = 1;
 const int ROW_DOWN = 2;
 const int ROW_VALID = 4;
@@ -31,73 +44,66 @@ int flags_of(vec4 row) {
     return int(row.w * 0.25);
 }
 
-vec3 centre_normal[CENTRES];
-vec3 normal_sum[CENTRES];
-float roughness_sum[CENTRES];
-float weight_sum[CENTRES];
-bool alive[CENTRES];
+vec4 line[SPAN];  // row sums y0 - RADIUS .. y0 + CENTRES - 1 + RADIUS
 
-// Adds the row sum `offset` rows below the first centre to every centre it is 1..RADIUS
-// rows from (offset must be a compile-time constant after unrolling, for speed), provided
-// the walk from that centre got there; `link_flag` names the row's link towards the centres.
-void add_row(vec4 row, int offset, int link_flag) {
+// The output of centre `centre` (0..CENTRES-1, a compile-time constant) with normal
+// `normal`.
+vec4 blended(int centre, vec3 normal) {
+    vec4 row = line[RADIUS + centre];
     int flags = flags_of(row);
-    float roughness = row.w - 4.0 * float(flags);
-    bool link = (flags & link_flag) != 0;
-    for (int centre = 0; centre < CENTRES; ++centre) {
-        int distance = abs(offset - centre);
-        if (distance >= 1 && distance <= RADIUS) {
-            alive[centre] = alive[centre] && link;
-            bool use = alive[centre] && dot(centre_normal[centre], row.xyz) > 0.0;
-            float weight = use ? u_weights[distance] : 0.0;
-            normal_sum[centre] += weight * row.xyz;
-            roughness_sum[centre] += weight * roughness;
-            weight_sum[centre] += weight;
-        }
-    }
-}
-
-vec4 blended(int centre, bool valid) {
-    if (!valid) {
+    if ((flags & ROW_VALID) == 0) {
         return vec4(0.0);
     }
-    float mean_roughness = roughness_sum[centre] / weight_sum[centre];
-    float blend = smoothstep(u_roughness_start, u_roughness_full, mean_roughness);
-    if (blend <= 0.0) {
-        return vec4(centre_normal[centre], 0.0);
+    vec3 normal_sum = u_weights[0] * row.xyz;
+    float roughness_sum = u_weights[0] * (row.w - 4.0 * float(flags));
+    float weight_sum = u_weights[0];
+    // Up first (each row sum needs its link down, towards the centre), then down.
+    bool alive = true;
+    for (int distance = 1; distance <= RADIUS; ++distance) {
+        vec4 other = line[RADIUS + centre - distance];
+        int other_flags = flags_of(other);
+        alive = alive && (other_flags & ROW_DOWN) != 0;
+        bool use = alive && dot(normal, other.xyz) > 0.0;
+        float weight = use ? u_weights[distance] : 0.0;
+        normal_sum += weight * other.xyz;
+        roughness_sum += weight * (other.w - 4.0 * float(other_flags));
+        weight_sum += weight;
     }
-    vec3 smoothed = mix(centre_normal[centre], normalize(normal_sum[centre]), blend);
-    return vec4(normalize(smoothed), 1.0);
+    alive = true;
+    for (int distance = 1; distance <= RADIUS; ++distance) {
+        vec4 other = line[RADIUS + centre + distance];
+        int other_flags = flags_of(other);
+        alive = alive && (other_flags & ROW_UP) != 0;
+        bool use = alive && dot(normal, other.xyz) > 0.0;
+        float weight = use ? u_weights[distance] : 0.0;
+        normal_sum += weight * other.xyz;
+        roughness_sum += weight * (other.w - 4.0 * float(other_flags));
+        weight_sum += weight;
+    }
+    float blend = smoothstep(u_roughness_start, u_roughness_full, roughness_sum / weight_sum);
+    if (blend <= 0.0) {
+        return vec4(normal, 0.0);
+    }
+    return vec4(normalize(mix(normal, normalize(normal_sum), blend)), 1.0);
 }
 
 void main() {
-    ivec2 size = imageSize(u_rows);
     int x = int(gl_GlobalInvocationID.x);
     int y0 = int(gl_GlobalInvocationID.y) * CENTRES;
-    if (x >= size.x || y0 >= size.y) {
+    if (x >= u_size.x || y0 >= u_size.y) {
         return;
     }
-    bool valid[CENTRES];
-    for (int centre = 0; centre < CENTRES; ++centre) {
-        vec4 row = imageLoad(u_rows, ivec2(x, y0 + centre));
-        int flags = flags_of(row);
-        valid[centre] = (flags & ROW_VALID) != 0;
-        centre_normal[centre] = imageLoad(u_normal, ivec2(x, y0 + centre)).xyz;
-        normal_sum[centre] = u_weights[0] * row.xyz;
-        roughness_sum[centre] = u_weights[0] * (row.w - 4.0 * float(flags));
-        weight_sum[centre] = u_weights[0];
-        alive[centre] = true;
+    int first = (y0 + PAD - RADIUS) * u_size.x + x;  // rows index of line[0]
+    for (int i = 0; i < SPAN; ++i) {
+        line[i] = rows[first + i * u_size.x];
     }
-    for (int offset = CENTRES - 2; offset >= -RADIUS; --offset) {
-        add_row(imageLoad(u_rows, ivec2(x, y0 + offset)), offset, ROW_DOWN);
+    // By hand: the compiler does not unroll a loop over the centres (the walks make it too
+    // large), and the line indices must be compile-time constants.
+#define CENTRE(c) \
+    if (c < CENTRES && y0 + c < u_size.y) { \
+        int at = (y0 + c) * u_size.x + x; \
+        smoothed[at] = blended(c, normal_ids[at].xyz); \
     }
-    for (int centre = 0; centre < CENTRES; ++centre) {
-        alive[centre] = true;
-    }
-    for (int offset = 1; offset <= CENTRES - 1 + RADIUS; ++offset) {
-        add_row(imageLoad(u_rows, ivec2(x, y0 + offset)), offset, ROW_UP);
-    }
-    for (int centre = 0; centre < CENTRES && y0 + centre < size.y; ++centre) {
-        output_texels[(y0 + centre) * size.x + x] = blended(centre, valid[centre]);
-    }
+    CENTRE(0) CENTRE(1) CENTRE(2) CENTRE(3) CENTRE(4) CENTRE(5) CENTRE(6) CENTRE(7)
+    CENTRE(8) CENTRE(9) CENTRE(10) CENTRE(11) CENTRE(12) CENTRE(13) CENTRE(14) CENTRE(15)
 }

@@ -8,29 +8,39 @@
 // two neighbours are both linked (0 if none is): ~0 on smooth surfaces, large on bumps.
 // Output "taps": xyz = normal, w = roughness + 4 * (VALID | LINK_* flags), 0 on background.
 // Roughness is below 2, so both decode exactly: flags = floor(w / 4).
-// Each invocation does a BLOCK x BLOCK square of pixels, which share their loads.
+// Each invocation does a PIXELS_X x PIXELS_Y block of pixels, which share their loads.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-layout(rgba32f, binding = 0) uniform readonly image2D u_normal;
-layout(rgba32f, binding = 1) uniform readonly image2D u_position;
-// Output texels, row-major like the texture; the host copies them into a texture (image
-// stores are slow on llvmpipe).
-layout(std430, binding = 0) writeonly buffer Output {
-    vec4 output_texels[];
+// Inputs hold one vec4 per pixel at row * u_size.x + col, row 0 at the top; pixels outside
+// the image read as vec4(0) (as image loads do). The taps buffer is padded: row y, column x
+// is at y * (u_size.x + 2 PAD) + PAD + x, and the PAD columns either side of each row stay 0
+// so that the rows pass can walk past the image edge without bounds checks.
+layout(std430, binding = NORMAL_BINDING) readonly buffer Normals {
+    vec4 normal_ids[];  // xyz = normal, w = object id
+};
+layout(std430, binding = POSITION_BINDING) readonly buffer Positions {
+    vec4 positions[];  // xyz = position, w = distance along the primary ray
+};
+layout(std430, binding = TAPS_BINDING) writeonly buffer Taps {
+    vec4 taps[];
 };
 
+uniform ivec2 u_size;
 uniform float u_depth_step;
 
-const int BLOCK = 2;
-const int SPAN = BLOCK + 2;  // the block and its 1-pixel border
+#if PIXELS_X > 8 || PIXELS_Y > 4
+#error "the prepare pass does blocks of up to 8 x 4 pixels per invocation"
+#endif
+const int SPAN_X = PIXELS_X + 2;  // the block and its 1-pixel border
+const int SPAN_Y = PIXELS_Y + 2;
 const int LINK_LEFT = 1;
 const int LINK_RIGHT = 2;
 const int LINK_UP = 4;
 const int LINK_DOWN = 8;
 const int VALID = 16;
 
-vec4 normals[SPAN * SPAN];  // xyz = normal, w = object id
-float depths[SPAN * SPAN];  // -1 on background and outside the image
+vec4 normals[SPAN_X * SPAN_Y];  // xyz = normal, w = object id
+float depths[SPAN_X * SPAN_Y];  // -1 on background and outside the image
 
 bool linked(int a, int b) {
     return normals[a].w == normals[b].w && depths[b] > 0.0
@@ -39,20 +49,20 @@ bool linked(int a, int b) {
 }
 
 vec4 tap(int i, int j) {
-    int at = j * SPAN + i;
+    int at = j * SPAN_X + i;
     if (normals[at].w < 0.0 || depths[at] <= 0.0) {
         return vec4(0.0);
     }
     bool link_left = linked(at, at - 1);
     bool link_right = linked(at, at + 1);
-    bool link_up = linked(at, at - SPAN);
-    bool link_down = linked(at, at + SPAN);
+    bool link_up = linked(at, at - SPAN_X);
+    bool link_down = linked(at, at + SPAN_X);
     vec3 neighbour_sum = vec3(0.0);
     if (link_left && link_right) {
         neighbour_sum += normals[at - 1].xyz + normals[at + 1].xyz;
     }
     if (link_up && link_down) {
-        neighbour_sum += normals[at - SPAN].xyz + normals[at + SPAN].xyz;
+        neighbour_sum += normals[at - SPAN_X].xyz + normals[at + SPAN_X].xyz;
     }
     float roughness = 0.0;
     if (dot(neighbour_sum, neighbour_sum) > 0.0) {
@@ -64,28 +74,29 @@ vec4 tap(int i, int j) {
 }
 
 void main() {
-    ivec2 size = imageSize(u_normal);
-    ivec2 origin = ivec2(gl_GlobalInvocationID.xy) * BLOCK;
-    if (any(greaterThanEqual(origin, size))) {
+    ivec2 origin = ivec2(gl_GlobalInvocationID.xy) * ivec2(PIXELS_X, PIXELS_Y);
+    if (any(greaterThanEqual(origin, u_size))) {
         return;
     }
-    for (int j = 0; j < SPAN; ++j) {
-        for (int i = 0; i < SPAN; ++i) {
-            bool corner = (i == 0 || i == SPAN - 1) && (j == 0 || j == SPAN - 1);
+    for (int j = 0; j < SPAN_Y; ++j) {
+        for (int i = 0; i < SPAN_X; ++i) {
+            bool corner = (i == 0 || i == SPAN_X - 1) && (j == 0 || j == SPAN_Y - 1);
             ivec2 pixel = origin + ivec2(i - 1, j - 1);
-            bool inside = all(greaterThanEqual(pixel, ivec2(0))) && all(lessThan(pixel, size));
+            bool inside = all(greaterThanEqual(pixel, ivec2(0))) && all(lessThan(pixel, u_size));
+            int at = pixel.y * u_size.x + pixel.x;
             if (!corner) {
-                normals[j * SPAN + i] = imageLoad(u_normal, pixel);
-                depths[j * SPAN + i] = inside ? imageLoad(u_position, pixel).w : -1.0;
+                normals[j * SPAN_X + i] = inside ? normal_ids[at] : vec4(0.0);
+                depths[j * SPAN_X + i] = inside ? positions[at].w : -1.0;
             }
         }
     }
-    for (int j = 1; j <= BLOCK; ++j) {
-        for (int i = 1; i <= BLOCK; ++i) {
-            ivec2 pixel = origin + ivec2(i - 1, j - 1);
-            if (all(lessThan(pixel, size))) {
-                output_texels[pixel.y * size.x + pixel.x] = tap(i, j);
-            }
-        }
+    // By hand: the compiler does not unroll a loop over the block this large, and the array
+    // indices must be compile-time constants.
+#define TAP(i, j) \
+    if (i <= PIXELS_X && j <= PIXELS_Y \
+            && all(lessThan(origin + ivec2(i - 1, j - 1), u_size))) { \
+        taps[(origin.y + j - 1) * (u_size.x + 2 * PAD) + PAD + origin.x + i - 1] = tap(i, j); \
     }
+#define TAP_ROW(j) TAP(1, j) TAP(2, j) TAP(3, j) TAP(4, j) TAP(5, j) TAP(6, j) TAP(7, j) TAP(8, j)
+    TAP_ROW(1) TAP_ROW(2) TAP_ROW(3) TAP_ROW(4)
 }

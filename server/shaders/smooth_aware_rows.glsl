@@ -5,20 +5,30 @@
 // link (another object, background, a depth jump, a fold, the image edge). Taps facing away
 // from the centre normal are skipped. Output: xyz = weighted sum of normals, w = weighted
 // mean roughness + 4 * (ROW_VALID | ROW_UP | ROW_DOWN), the latter the centre's vertical
-// links. Each invocation does CENTRES horizontally adjacent pixels, which share their tap
-// loads (1.5x faster on llvmpipe with 2 than with 1; 3 or more spill registers).
+// links. Each invocation does CENTRES horizontally adjacent pixels: it loads the taps they
+// share once into a private array (llvmpipe loads storage buffers lane by lane, so loads
+// dominate), then walks from one centre after the other.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-layout(rgba32f, binding = 0) uniform readonly image2D u_taps;
-// Output texels, row-major like the texture; the host copies them into a texture (image
-// stores are slow on llvmpipe).
-layout(std430, binding = 0) writeonly buffer Output {
-    vec4 output_texels[];
+// Taps: row y, column x at y * (u_size.x + 2 PAD) + PAD + x, zero in the PAD >= RADIUS +
+// CENTRES - 1 columns either side, so the walks past the image edge read vec4(0) (no links)
+// without bounds checks. Rows: row y, column x at (y + PAD) * u_size.x + x; the PAD rows
+// above and below the image stay 0 for the columns pass.
+layout(std430, binding = TAPS_BINDING) readonly buffer Taps {
+    vec4 taps[];
+};
+layout(std430, binding = ROWS_BINDING) writeonly buffer Rows {
+    vec4 rows[];
 };
 
+uniform ivec2 u_size;
 uniform float u_weights[RADIUS + 1];
 
-const int CENTRES = 2;
+#if PIXELS_X > 16 || PIXELS_Y != 1
+#error "the rows pass does 1..16 horizontally adjacent pixels per invocation"
+#endif
+const int CENTRES = PIXELS_X;
+const int SPAN = CENTRES + 2 * RADIUS;  // the centres and the taps RADIUS either side
 const int LINK_LEFT = 1;
 const int LINK_RIGHT = 2;
 const int LINK_UP = 4;
@@ -32,64 +42,61 @@ int flags_of(vec4 tap) {
     return int(tap.w * 0.25);
 }
 
-vec3 centre_normal[CENTRES];
-vec3 normal_sum[CENTRES];
-float roughness_sum[CENTRES];
-float weight_sum[CENTRES];
-bool alive[CENTRES];
+vec4 line[SPAN];  // taps x0 - RADIUS .. x0 + CENTRES - 1 + RADIUS
 
-// Adds the tap `offset` pixels right of the first centre to every centre it is 1..RADIUS
-// pixels from (offset must be a compile-time constant after unrolling, for speed), provided
-// the walk from that centre got there; `link_flag` names the tap's link towards the centres.
-void add_tap(vec4 tap, int offset, int link_flag) {
+// The row sum of centre `centre` (0..CENTRES-1), a compile-time constant.
+vec4 row_sum(int centre) {
+    vec4 tap = line[RADIUS + centre];
     int flags = flags_of(tap);
-    float roughness = tap.w - 4.0 * float(flags);
-    bool link = (flags & link_flag) != 0;
-    for (int centre = 0; centre < CENTRES; ++centre) {
-        int distance = abs(offset - centre);
-        if (distance >= 1 && distance <= RADIUS) {
-            alive[centre] = alive[centre] && link;
-            bool use = alive[centre] && dot(centre_normal[centre], tap.xyz) > 0.0;
-            float weight = use ? u_weights[distance] : 0.0;
-            normal_sum[centre] += weight * tap.xyz;
-            roughness_sum[centre] += weight * roughness;
-            weight_sum[centre] += weight;
-        }
+    vec3 normal = tap.xyz;
+    vec3 normal_sum = u_weights[0] * tap.xyz;
+    float roughness_sum = u_weights[0] * (tap.w - 4.0 * float(flags));
+    float weight_sum = u_weights[0];
+    // Left first (each tap needs its link to the right, towards the centre), then right.
+    bool alive = true;
+    for (int distance = 1; distance <= RADIUS; ++distance) {
+        vec4 other = line[RADIUS + centre - distance];
+        int other_flags = flags_of(other);
+        alive = alive && (other_flags & LINK_RIGHT) != 0;
+        bool use = alive && dot(normal, other.xyz) > 0.0;
+        float weight = use ? u_weights[distance] : 0.0;
+        normal_sum += weight * other.xyz;
+        roughness_sum += weight * (other.w - 4.0 * float(other_flags));
+        weight_sum += weight;
     }
+    alive = true;
+    for (int distance = 1; distance <= RADIUS; ++distance) {
+        vec4 other = line[RADIUS + centre + distance];
+        int other_flags = flags_of(other);
+        alive = alive && (other_flags & LINK_LEFT) != 0;
+        bool use = alive && dot(normal, other.xyz) > 0.0;
+        float weight = use ? u_weights[distance] : 0.0;
+        normal_sum += weight * other.xyz;
+        roughness_sum += weight * (other.w - 4.0 * float(other_flags));
+        weight_sum += weight;
+    }
+    int row_flags = ROW_VALID | ((flags & LINK_UP) != 0 ? ROW_UP : 0)
+        | ((flags & LINK_DOWN) != 0 ? ROW_DOWN : 0);
+    vec4 row = vec4(normal_sum, roughness_sum / weight_sum + 4.0 * float(row_flags));
+    return (flags & VALID) != 0 ? row : vec4(0.0);
 }
 
 void main() {
-    ivec2 size = imageSize(u_taps);
     int x0 = int(gl_GlobalInvocationID.x) * CENTRES;
     int y = int(gl_GlobalInvocationID.y);
-    if (x0 >= size.x || y >= size.y) {
+    if (x0 >= u_size.x || y >= u_size.y) {
         return;
     }
-    int centre_flags[CENTRES];
-    for (int centre = 0; centre < CENTRES; ++centre) {
-        vec4 tap = imageLoad(u_taps, ivec2(x0 + centre, y));
-        centre_flags[centre] = flags_of(tap);
-        centre_normal[centre] = tap.xyz;
-        normal_sum[centre] = u_weights[0] * tap.xyz;
-        roughness_sum[centre] = u_weights[0] * (tap.w - 4.0 * float(centre_flags[centre]));
-        weight_sum[centre] = u_weights[0];
-        alive[centre] = true;
+    int first = y * (u_size.x + 2 * PAD) + PAD + x0 - RADIUS;  // taps index of line[0]
+    for (int i = 0; i < SPAN; ++i) {
+        line[i] = taps[first + i];
     }
-    for (int offset = CENTRES - 2; offset >= -RADIUS; --offset) {
-        add_tap(imageLoad(u_taps, ivec2(x0 + offset, y)), offset, LINK_RIGHT);
+    // By hand: the compiler does not unroll a loop over the centres (the walks make it too
+    // large), and the line indices must be compile-time constants.
+#define CENTRE(c) \
+    if (c < CENTRES && x0 + c < u_size.x) { \
+        rows[(y + PAD) * u_size.x + x0 + c] = row_sum(c); \
     }
-    for (int centre = 0; centre < CENTRES; ++centre) {
-        alive[centre] = true;
-    }
-    for (int offset = 1; offset <= CENTRES - 1 + RADIUS; ++offset) {
-        add_tap(imageLoad(u_taps, ivec2(x0 + offset, y)), offset, LINK_LEFT);
-    }
-    for (int centre = 0; centre < CENTRES && x0 + centre < size.x; ++centre) {
-        int flags = centre_flags[centre];
-        int row_flags = ROW_VALID | ((flags & LINK_UP) != 0 ? ROW_UP : 0)
-            | ((flags & LINK_DOWN) != 0 ? ROW_DOWN : 0);
-        float mean_roughness = roughness_sum[centre] / weight_sum[centre];
-        vec4 row = vec4(normal_sum[centre], mean_roughness + 4.0 * float(row_flags));
-        output_texels[y * size.x + x0 + centre] = (flags & VALID) != 0 ? row : vec4(0.0);
-    }
+    CENTRE(0) CENTRE(1) CENTRE(2) CENTRE(3) CENTRE(4) CENTRE(5) CENTRE(6) CENTRE(7)
+    CENTRE(8) CENTRE(9) CENTRE(10) CENTRE(11) CENTRE(12) CENTRE(13) CENTRE(14) CENTRE(15)
 }

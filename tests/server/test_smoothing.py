@@ -14,13 +14,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from server.gl import GLError, create_context
-from server.smoothing import (
-    SMOOTHING_MODES,
-    AwareSettings,
-    NormalSmoother,
-    smooth_normals_numpy,
-)
+from server.smoothing import SMOOTHING_MODES, AwareSettings, NormalSmoother
+from server.smoothing_reference import smooth_normals_numpy
 
 Array = NDArray[np.float32]
 Scene = tuple[Array, NDArray[np.int32], Array]  # normal, object id, depth (-1 = background)
@@ -30,18 +25,8 @@ PIXEL_SIZE_AT_WALL = 2 * 10 * np.tan(np.radians(30)) / HEIGHT  # world units per
 
 
 @pytest.fixture(scope="module")
-def ctx() -> Iterator[moderngl.Context]:
-    try:
-        context = create_context()
-    except GLError as error:
-        pytest.skip(f"normal smoothing needs an OpenGL 4.3 context: {error}")
-    yield context
-    context.release()
-
-
-@pytest.fixture(scope="module")
-def smoother(ctx: moderngl.Context) -> Iterator[NormalSmoother]:
-    smoother = NormalSmoother(ctx)
+def smoother(gl_context: moderngl.Context) -> Iterator[NormalSmoother]:
+    smoother = NormalSmoother(gl_context)
     yield smoother
     smoother.release()
 
@@ -146,24 +131,24 @@ def dilate(mask: NDArray[np.bool_], steps: int) -> NDArray[np.bool_]:
 
 
 def run_gpu(smoother: NormalSmoother, mode: str, scene: Scene) -> tuple[Array, NDArray[np.bool_]]:
+    """Smooth ``scene`` on the GPU: returns (smoothed normals, modified mask)."""
     normal, ids, depth = scene
     ctx = smoother.ctx
     height, width = ids.shape
     normal_rgba = np.dstack([normal, ids.astype(np.float32)]).astype(np.float32)
     position_rgba = np.dstack([np.zeros_like(normal), depth]).astype(np.float32)
-    textures = [
-        ctx.texture((width, height), 4, normal_rgba.tobytes(), dtype="f4"),
-        ctx.texture((width, height), 4, position_rgba.tobytes(), dtype="f4"),
-        ctx.texture((width, height), 4, dtype="f4"),
-    ]
+    normal_buffer = ctx.buffer(normal_rgba.tobytes())
+    position_buffer = ctx.buffer(position_rgba.tobytes())
+    # NaN, not 0: every output pixel must be written.
+    smoothed_buffer = ctx.buffer(np.full((height, width, 4), np.nan, np.float32).tobytes())
     try:
-        smoother.run(mode, *textures)
+        smoother.run(mode, normal_buffer, position_buffer, smoothed_buffer, width, height)
         ctx.finish()
         assert ctx.error == "GL_NO_ERROR"
-        out = np.frombuffer(textures[2].read(), dtype=np.float32).reshape(height, width, 4)
+        out = np.frombuffer(smoothed_buffer.read(), dtype=np.float32).reshape(height, width, 4)
     finally:
-        for texture in textures:
-            texture.release()
+        for buffer in (normal_buffer, position_buffer, smoothed_buffer):
+            buffer.release()
     assert set(np.unique(out[..., 3])) <= {0.0, 1.0}
     return out[..., :3].copy(), out[..., 3] == 1.0
 
@@ -355,19 +340,50 @@ def test_smoother_handles_a_second_image_size(ctx: moderngl.Context) -> None:
         smoother.release()
 
 
-def test_textures_must_be_rgba32f_of_one_size(ctx: moderngl.Context) -> None:
-    smoother = NormalSmoother(ctx)
-    normal, position = (ctx.texture((8, 8), 4, dtype="f4") for _ in range(2))
-    other_size = ctx.texture((8, 9), 4, dtype="f4")
-    bytes_rgba = ctx.texture((8, 8), 4, dtype="f1")
+@pytest.mark.parametrize(
+    ("mode", "radius"), [("off", 8), ("thesis", 8), ("aware", 1), ("aware", 8), ("aware", 16)]
+)
+def test_images_smaller_than_the_walks_match_the_numpy_reference(
+    ctx: moderngl.Context, mode: str, radius: int
+) -> None:
+    """Walks and per-invocation blocks that reach past every border: outside the image the
+    aware passes see no links, the thesis walk clamps to the edge."""
+    smoother = NormalSmoother(ctx, AwareSettings(radius=radius, sigma=max(radius / 2, 1.0)))
+    normal, ids, depth = wall_scene(bump_slope=0.6, sphere=True)
     try:
-        with pytest.raises(ValueError, match="size"):
-            smoother.run("off", normal, position, other_size)
-        with pytest.raises(ValueError, match="RGBA32F"):
-            smoother.run("off", normal, position, bytes_rgba)
+        for width, height in ((37, 21), (5, 3), (1, 1), (1, 9), (9, 1)):
+            window = (slice(40, 40 + height), slice(56, 56 + width))  # across the sphere's rim
+            scene = (normal[window], ids[window], depth[window])
+            smoothed, modified = run_gpu(smoother, mode, scene)
+            expected, expected_modified = smooth_normals_numpy(mode, *scene, smoother.aware)
+            assert np.abs(smoothed - expected).max() < 1e-5, (width, height)
+            assert np.array_equal(modified, expected_modified), (width, height)
     finally:
-        for texture in (normal, position, other_size, bytes_rgba):
-            texture.release()
+        smoother.release()
+
+
+def test_buffers_must_hold_a_vec4_per_pixel(ctx: moderngl.Context) -> None:
+    smoother = NormalSmoother(ctx)
+    normal, smoothed = (ctx.buffer(reserve=16 * 8 * 9) for _ in range(2))
+    position = ctx.buffer(reserve=16 * 8 * 8)
+    short = ctx.buffer(reserve=16 * 8 * 8 - 4)
+    try:
+        with pytest.raises(ValueError, match=r"smoothed_buffer has 1020 bytes.*8x8.*1024"):
+            smoother.run("off", normal, position, short, 8, 8)
+        with pytest.raises(ValueError, match=r"position_buffer has 1024 bytes.*8x9.*1152"):
+            smoother.run("aware", normal, position, smoothed, 8, 9)
+        with pytest.raises(ValueError, match="positive"):
+            smoother.run("thesis", normal, position, smoothed, 0, 8)
+        with pytest.raises(ValueError, match="positive"):
+            smoother.run("thesis", normal, position, smoothed, 8, -1)
+        with pytest.raises(ValueError, match="must not be an input"):
+            smoother.run("thesis", normal, position, normal, 8, 8)
+        with pytest.raises(ValueError, match=r"'blur'"):
+            smoother.run("blur", normal, position, smoothed, 8, 8)
+        smoother.run("off", normal, position, smoothed, 4, 4)  # larger buffers are fine
+    finally:
+        for buffer in (normal, position, smoothed, short):
+            buffer.release()
         smoother.release()
 
 
