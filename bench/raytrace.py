@@ -22,9 +22,9 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table, median_ms
+from common.gl import create_context
 from common.scene import Material, Mesh, Scene
 from server.builtin_scenes import builtin_scene
-from server.gl import create_context
 from server.raytracer import Raytracer
 
 STAGE_COLUMNS = ("total_ms", "primary_ms", "smoothing_ms", "reflection_ms", "readback_ms")

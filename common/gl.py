@@ -1,6 +1,9 @@
 """Headless OpenGL: a standalone EGL context and a strict loader for GLSL programs.
 
-The same code runs on a GPU server (the vendor's EGL) and on a CPU machine (Mesa llvmpipe).
+Shared by the server (raytracer, smoothing) and the client (warp): the one place in
+``common`` that touches GL, so that both sides create contexts and report shader errors the
+same way. The same code runs on a GPU server (the vendor's EGL) and on a CPU machine (Mesa
+llvmpipe).
 Programs live one per file in a ``shaders/`` folder and are loaded by name; ``#define``
 lines are inserted after the ``#version`` line, and compile errors name the file and line.
 """

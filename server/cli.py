@@ -50,10 +50,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def run_render(args: argparse.Namespace) -> int:
     from common.camera import Camera, guard_band
+    from common.gl import GLError
     from common.layers import save_npz
     from common.visualize import layer_pictures
     from server.builtin_scenes import load_scene
-    from server.gl import GLError
     from server.raytracer import Raytracer
 
     scene = load_scene(args.scene)

@@ -20,10 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import Camera, normalize
+from common.gl import compute_program, create_context
 from common.layers import SMOOTHING_MODES, LayerSet
 from common.scene import Scene
 from server.bvh import MAX_DEPTH
-from server.gl import compute_program, create_context
 from server.scene_packing import pack_scene, shader_constants
 from server.smoothing import NormalSmoother
 

@@ -54,8 +54,8 @@ import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
+from common.gl import compute_program
 from common.layers import SMOOTHING_MODES
-from server.gl import compute_program
 
 __all__ = ["SMOOTHING_MODES", "AwareSettings", "NormalSmoother"]
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import moderngl
 import pytest
 
-from server.gl import GLError, compute_program, shader_source
+from common.gl import GLError, compute_program, shader_source
 
 
 def test_defines_follow_version_and_keep_line_numbers(tmp_path: Path) -> None:
