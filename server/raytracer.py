@@ -188,13 +188,18 @@ class Raytracer:
         self, camera: Camera, proj: NDArray[np.float64], width: int, height: int
     ) -> None:
         right, up, back = camera.basis()
-        for name, program in self._programs.items():
-            program["eye"] = tuple(camera.eye)
-            program["image_size"] = (width, height)
-            if name != "reflection":
-                program["pixel_right"] = tuple(right / proj[0, 0])
-                program["pixel_up"] = tuple(up / proj[1, 1])
-                program["forward"] = tuple(-back)
+        values = {
+            "eye": tuple(camera.eye),
+            "image_size": (width, height),
+            "pixel_right": tuple(right / proj[0, 0]),
+            "pixel_up": tuple(up / proj[1, 1]),
+            "forward": tuple(-back),
+        }
+        for program in self._programs.values():
+            for name, value in values.items():
+                member = program.get(name, None)  # a pass may not use every uniform
+                if isinstance(member, moderngl.Uniform):
+                    member.value = value
 
     def _bind(self, frame: dict[str, moderngl.Buffer]) -> None:
         for binding, buffer in enumerate(self._scene_buffers):

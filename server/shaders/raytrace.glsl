@@ -215,11 +215,17 @@ layout(std430, binding = 7) buffer ReflectedColor { vec4 reflected_color[]; };  
 layout(std430, binding = 8) buffer ReflectedPosition { vec4 reflected_position[]; };  // position or direction
 layout(std430, binding = 9) buffer FinalColor { vec4 final_color[]; };
 
-#if defined PRIMARY_PASS
 uniform vec3 pixel_right;    // camera right * tan(fov_x / 2)
 uniform vec3 pixel_up;       // camera up * tan(fov_y / 2)
 uniform vec3 forward;        // unit viewing direction
-#endif
+
+// The camera ray through the centre of `pixel` (both passes compute it the same way, so a
+// split frame matches a fused one bit for bit).
+vec3 primary_direction(ivec2 pixel) {
+    vec2 ndc = vec2((float(pixel.x) + 0.5) / float(image_size.x) * 2.0 - 1.0,
+                    1.0 - (float(pixel.y) + 0.5) / float(image_size.y) * 2.0);
+    return normalize(forward + ndc.x * pixel_right + ndc.y * pixel_up);
+}
 
 #if defined REFLECTION_PASS
 // One bounce from `surface`, seen along `incoming`: writes the reflection layers and the composite.
@@ -249,9 +255,7 @@ void main() {
     if (pixel.x >= image_size.x || pixel.y >= image_size.y) return;
     int index = pixel.y * image_size.x + pixel.x;
 #if defined PRIMARY_PASS
-    vec2 ndc = vec2((float(pixel.x) + 0.5) / float(image_size.x) * 2.0 - 1.0,
-                    1.0 - (float(pixel.y) + 0.5) / float(image_size.y) * 2.0);
-    vec3 dir = normalize(forward + ndc.x * pixel_right + ndc.y * pixel_up);
+    vec3 dir = primary_direction(pixel);
     Hit hit = trace(eye, dir);
     if (hit.object_id < 0) {
         vec3 sky = sample_environment(dir);
@@ -274,7 +278,7 @@ void main() {
 #else
     vec4 position = position_t[index];
     if (position.w < 0.0) return;  // background: the primary pass wrote everything
-    trace_reflection(index, position.xyz, normalize(position.xyz - eye), normal_id[index].xyz,
+    trace_reflection(index, position.xyz, primary_direction(pixel), normal_id[index].xyz,
                      normalize(reflection_normal[index].xyz), color_k[index]);
 #endif
 }

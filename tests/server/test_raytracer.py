@@ -6,6 +6,7 @@ import moderngl
 import numpy as np
 import pytest
 import trimesh
+from scipy import ndimage
 
 from common.camera import Camera, normalize, primary_ray_directions
 from common.environment import sample_equirect
@@ -214,3 +215,41 @@ def test_rejects_bad_render_arguments(ctx: moderngl.Context) -> None:
         tracer.render(camera, 8, 8, "blur")
     with pytest.raises(ValueError, match="resolution"):
         tracer.render(camera, 0, 8)
+
+
+def test_smoothing_through_the_raytracer(ctx: moderngl.Context) -> None:
+    """Smoothing changes the normals the reflection rays use, and only those."""
+    from server.builtin_scenes import builtin_scene
+
+    thesis = Raytracer(builtin_scene("thesis"), ctx)
+    camera = thesis.scene.camera
+    plain = thesis.render(camera, 160, 90)
+    aware = thesis.render(camera, 160, 90, "aware")
+    # Planes and analytic spheres are already smooth: `aware` leaves every normal as it is.
+    np.testing.assert_array_equal(aware.reflection_normal, plain.normal)
+    # Split passes compile to other float rounding than the fused one: ulps, which curved
+    # mirrors amplify to ~2e-5 in a few pixels.
+    np.testing.assert_allclose(aware.final, plain.final, atol=1e-4)
+    # The thesis's method smooths every pixel without an equal neighbour, so the curved
+    # spheres change, and across object borders: planes bleed into the big sphere's rim.
+    flawed = thesis.render(camera, 160, 90, "thesis")
+    turn = np.degrees(
+        np.arccos(np.clip(np.sum(flawed.reflection_normal * plain.normal, -1), -1, 1))
+    )
+    sphere = plain.object_id == 4
+    rim = sphere & ~ndimage.binary_erosion(sphere, iterations=3)
+    assert np.median(turn[sphere & ~rim]) > 1.0
+    assert np.median(turn[rim]) > 2 * np.median(turn[sphere & ~rim])
+    np.testing.assert_array_equal(flawed.normal, plain.normal)  # shading normals untouched
+
+    rough = Raytracer(builtin_scene("rough"), ctx)
+    plain = rough.render(rough.scene.camera, 160, 90)
+    aware = rough.render(rough.scene.camera, 160, 90, "aware")
+    changed = np.linalg.norm(aware.reflection_normal - plain.normal, axis=-1) > 1e-6
+    bumpy = plain.object_id == 4
+    assert changed[bumpy].mean() > 0.5  # the noise-displaced ball is smoothed ...
+    assert not changed[~bumpy].any()  # ... and nothing else
+    np.testing.assert_array_equal(aware.diffuse_color, plain.diffuse_color)
+    np.testing.assert_allclose(
+        np.linalg.norm(aware.reflection_normal[bumpy], axis=-1), 1, atol=1e-5
+    )
