@@ -67,34 +67,35 @@ bool stale_color(ivec2 pixel, out vec3 color) {
 
 #if !defined METHOD_STALE
 // The reference pixel a display pixel shows: the splat that won its depth test or, for a
-// hole, a splatted pixel within FILL_RADIUS whose depth is farthest from the camera
-// (FILL_FARTHEST: disocclusions usually reveal the background) or nearest to it
-// (FILL_NEAREST, as LRR14 propose), the closer one on ties. NONE if there is none.
+// hole, one from the nearest ring (Chebyshev distance 1, 2, ... FILL_RADIUS) that holds
+// splatted pixels: the one whose depth is farthest from the camera (FILL_FARTHEST:
+// disocclusions usually reveal the background) or nearest to it (FILL_NEAREST, as LRR14
+// propose). NONE if there is none. Stopping at the first ring keeps cracks (ring 1) cheap.
 uint resolve_source(ivec2 pixel, out uint state) {
     uint own = diffuse_index[pixel.y * out_size.x + pixel.x];
     state = SPLATTED;
     if (own != NONE) return own;
     uint best_index = NONE;
     uint best_key = 0u;
-    int best_distance = 1 << 30;
-    for (int dy = -FILL_RADIUS; dy <= FILL_RADIUS; ++dy) {
-        for (int dx = -FILL_RADIUS; dx <= FILL_RADIUS; ++dx) {
-            ivec2 other = pixel + ivec2(dx, dy);
-            if (any(lessThan(other, ivec2(0))) || any(greaterThanEqual(other, out_size))) continue;
-            int there = other.y * out_size.x + other.x;
-            uint index = diffuse_index[there];
-            if (index == NONE) continue;
-            uint key = diffuse_depth[there];
-            int distance = dx * dx + dy * dy;
+    for (int ring = 1; ring <= FILL_RADIUS && best_index == NONE; ++ring) {
+        for (int dy = -ring; dy <= ring; ++dy) {
+            int step_x = abs(dy) == ring ? 1 : 2 * ring;  // full rows at the top and bottom
+            for (int dx = -ring; dx <= ring; dx += step_x) {
+                ivec2 other = pixel + ivec2(dx, dy);
+                if (any(lessThan(other, ivec2(0))) || any(greaterThanEqual(other, out_size))) continue;
+                int there = other.y * out_size.x + other.x;
+                uint index = diffuse_index[there];
+                if (index == NONE) continue;
+                uint key = diffuse_depth[there];
   #if defined FILL_NEAREST
-            bool farther_rule = key < best_key;
+                bool better = key < best_key;
   #else
-            bool farther_rule = key > best_key;
+                bool better = key > best_key;
   #endif
-            if (best_index == NONE || farther_rule || (key == best_key && distance < best_distance)) {
-                best_index = index;
-                best_key = key;
-                best_distance = distance;
+                if (best_index == NONE || better) {
+                    best_index = index;
+                    best_key = key;
+                }
             }
         }
     }
