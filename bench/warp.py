@@ -30,7 +30,7 @@ from common.layers import LayerSet
 from server.builtin_scenes import builtin_scene
 from server.raytracer import Raytracer
 
-GUARD_BAND = 0.1
+GUARD_BAND = 0.2
 TARGET_FULL_20_MS = 80.0
 
 

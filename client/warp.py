@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import Camera
-from common.gl import compute_program, create_context
+from common.gl import PassTimer, compute_program, create_context
 from common.layers import LayerSet
 
 SHADER_DIR = Path(__file__).parent / "shaders"
@@ -146,6 +146,7 @@ class WarpPipeline:
         self._out: dict[str, moderngl.Buffer] = {}
         self._out_size = (0, 0)
         self.layers: LayerSet | None = None
+        self._timer = PassTimer(self.ctx)
         self.upload_ms = 0.0
 
     def upload(self, layers: LayerSet) -> None:
@@ -160,7 +161,7 @@ class WarpPipeline:
             "position": (layers.diffuse_position, surface),
             "normal": (layers.reflection_normal, layers.reflectivity),
             "reflected": (layers.reflected_position, hit),
-            "diffuse": (layers.diffuse_color, layers.object_id),
+            "diffuse": (layers.diffuse_color, layers.reflectivity),
             "reflected_color": (layers.reflected_color, 1.0),
             "final": (layers.final, 1.0),
             "shading_normal": (layers.normal, 0.0),
@@ -232,9 +233,10 @@ class WarpPipeline:
             "out_size": (width, height),
         }
         timings: dict[str, float] = {}
+        self._timer.timings = timings
         if settings.method != "stale":
-            self._splat(layers, view_proj, camera, settings, common, timings)
-        self._blend(layers, camera, settings, common, width, height, timings)
+            self._splat(layers, view_proj, camera, settings, common)
+        self._blend(layers, camera, settings, common, width, height)
         start = time.perf_counter()
         result = self._read(width, height, timings)
         timings["readback"] = 1e3 * (time.perf_counter() - start)
@@ -246,7 +248,6 @@ class WarpPipeline:
         defines: dict[str, object],
         uniforms: dict[str, object],
         groups: tuple[int, int],
-        timings: dict[str, float],
         label: str,
     ) -> None:
         program = self._program(name, defines)
@@ -254,11 +255,7 @@ class WarpPipeline:
             member = program.get(key, None)
             if isinstance(member, moderngl.Uniform):
                 member.value = value
-        start = time.perf_counter()
-        program.run(*groups)
-        self.ctx.memory_barrier()
-        self.ctx.finish()
-        timings[label] = timings.get(label, 0.0) + 1e3 * (time.perf_counter() - start)
+        self._timer.run(label, program, groups)
 
     def _splat(
         self,
@@ -267,7 +264,6 @@ class WarpPipeline:
         camera: Camera,
         settings: WarpSettings,
         common: dict[str, object],
-        timings: dict[str, float],
     ) -> None:
         for name in ("diffuse_depth", "diffuse_index", "reflection_depth", "reflection_index"):
             self._out[name].clear(chunk=b"\xff\xff\xff\xff")
@@ -282,9 +278,7 @@ class WarpPipeline:
         }
         groups = _groups(layers.width, layers.height)
         for stage in ("PROJECT_PASS", "DEPTH_PASS", "INDEX_PASS"):
-            self._run(
-                "warp_splat", {**defines, stage: 1}, uniforms, groups, timings, "splat_" + stage
-            )
+            self._run("warp_splat", {**defines, stage: 1}, uniforms, groups, "splat_" + stage)
 
     def _blend(
         self,
@@ -294,7 +288,6 @@ class WarpPipeline:
         common: dict[str, object],
         width: int,
         height: int,
-        timings: dict[str, float],
     ) -> None:
         defines: dict[str, object] = {f"METHOD_{settings.method.upper()}": 1}
         if settings.method != "stale":
@@ -324,18 +317,20 @@ class WarpPipeline:
             "max_step": float(settings.max_step_px),
             "thesis_rate": float(settings.thesis_rate),
         }
-        self._run("warp_blend", defines, uniforms, _groups(width, height), timings, "blend")
+        self._run("warp_blend", defines, uniforms, _groups(width, height), "blend")
 
     def _read(self, width: int, height: int, timings: dict[str, float]) -> WarpResult:
-        color = np.frombuffer(self._out["color"].read(), np.float32).reshape(height, width, 4)
-        diagnostics = np.frombuffer(self._out["diagnostics"].read(), np.float32)
-        diagnostics = diagnostics.reshape(height, width, 4)
-        status = np.frombuffer(self._out["status"].read(), np.uint32).reshape(height, width)
-        return WarpResult(
-            color=np.ascontiguousarray(color[..., :3]),
-            status=status.copy(),
-            steps=np.ascontiguousarray(diagnostics[..., 0]),
-            angle=np.ascontiguousarray(diagnostics[..., 1]),
+        color = np.empty((height, width, 4), np.float32)
+        diagnostics = np.empty((height, width, 4), np.float32)
+        status = np.empty((height, width), np.uint32)
+        self._out["color"].read_into(color)
+        self._out["diagnostics"].read_into(diagnostics)
+        self._out["status"].read_into(status)
+        return WarpResult(  # views, not copies: reading back is a third of a warp on 2 cores
+            color=color[..., :3],
+            status=status,
+            steps=diagnostics[..., 0],
+            angle=diagnostics[..., 1],
             reflective=diagnostics[..., 3] > 0.5,
             timings_ms=timings,
         )

@@ -11,6 +11,7 @@ lines are inserted after the ``#version`` line, and compile errors name the file
 from __future__ import annotations
 
 import re
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -67,3 +68,54 @@ def _locate_error(path: Path, message: str) -> str:
     for match in re.finditer(r"\b0[:(](\d+)\)?(?:\(\d+\))?\s*:\s*(error.*)", message):
         found.append(f"{path}:{match.group(1)}: {match.group(2).strip()}")
     return "\n".join(found) if found else f"{path}: {message.strip()}"
+
+
+class PassTimer:
+    """Milliseconds per named pass: GPU time from timer queries where the driver measures
+    them, else wall clock up to ``glFinish`` (llvmpipe answers every timer query with 1 ns).
+    """
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.uses_queries = _timer_queries_work(ctx)
+        self.timings: dict[str, float] = {}
+
+    def run(self, label: str, program: moderngl.ComputeShader, groups: tuple[int, int]) -> None:
+        """Dispatch ``program`` and add its time to ``timings[label]``."""
+        start = time.perf_counter()
+        if self.uses_queries:
+            query = self.ctx.query(time=True)
+            with query:
+                program.run(*groups)
+            self.ctx.memory_barrier()
+            elapsed_ms = query.elapsed / 1e6
+        else:
+            program.run(*groups)
+            self.ctx.memory_barrier()
+            self.ctx.finish()
+            elapsed_ms = 1e3 * (time.perf_counter() - start)
+        self.timings[label] = self.timings.get(label, 0.0) + elapsed_ms
+
+
+def _timer_queries_work(ctx: moderngl.Context) -> bool:
+    """Whether GL_TIME_ELAPSED queries measure real time on this driver (a short probe)."""
+    program = ctx.compute_shader(
+        "#version 430\nlayout(local_size_x = 64) in;\n"
+        "layout(std430, binding = 0) buffer Probe { float values[]; };\n"
+        "void main() { float x = values[gl_GlobalInvocationID.x];\n"
+        "  for (int i = 0; i < 256; ++i) x = sin(x) + 1.0;\n"
+        "  values[gl_GlobalInvocationID.x] = x; }\n"
+    )
+    buffer = ctx.buffer(reserve=4 * 64 * 256)
+    buffer.bind_to_storage_buffer(0)
+    query = ctx.query(time=True)
+    start = time.perf_counter()
+    with query:
+        program.run(256)
+    ctx.finish()
+    wall_ns = 1e9 * (time.perf_counter() - start)
+    # A working timer reports a time of the same order as the wall clock saw.
+    works = bool(query.elapsed > 0.01 * wall_ns)
+    buffer.release()
+    program.release()
+    return works

@@ -24,7 +24,7 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 layout(std430, binding = 0) readonly buffer RefPosition { vec4 ref_position[]; };
 layout(std430, binding = 1) readonly buffer RefNormal { vec4 ref_normal[]; };       // mirror normal, k
 layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };
-layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; };     // rgb, object id
+layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; };     // rgb, reflectivity
 layout(std430, binding = 4) readonly buffer RefReflectedColor { vec4 ref_reflected_color[]; };
 layout(std430, binding = 5) readonly buffer RefFinal { vec4 ref_final[]; };
 layout(std430, binding = 6) readonly buffer RefShadingNormal { vec4 ref_shading_normal[]; };  // unsmoothed
@@ -306,16 +306,16 @@ void main() {
   #if defined METHOD_DIFFUSE
     output_color[here] = vec4(ref_final[source].rgb, 1.0);
   #else
-    vec4 normal_k = ref_normal[source];
-    vec3 diffuse = ref_diffuse[source].rgb;
-    float k = normal_k.w;
+    vec4 diffuse_k = ref_diffuse[source];  // non-reflective pixels need no other layer
+    vec3 diffuse = diffuse_k.rgb;
+    float k = diffuse_k.w;
     if (k <= 0.0) {
         output_color[here] = vec4(diffuse, 1.0);
         return;
     }
     surface_point = ref_position[source].xyz;
     vec3 view_dir = normalize(surface_point - eye);
-    vec3 r = reflect(view_dir, normalize(normal_k.xyz));
+    vec3 r = reflect(view_dir, normalize(ref_normal[source].xyz));
     vec2 uv_diff = texel_uv(source);
     float error_diff = texel_error(source, r);
     vec2 start = uv_diff;

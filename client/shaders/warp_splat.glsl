@@ -22,7 +22,6 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 layout(std430, binding = 0) readonly buffer RefPosition { vec4 ref_position[]; };    // xyz, w: 1 point, 0 direction
 layout(std430, binding = 1) readonly buffer RefNormal { vec4 ref_normal[]; };        // mirror normal, reflectivity
 layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };  // xyz, w: 1 point, 0 direction, -1 none
-layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; };      // rgb, object id (-1)
 // Per reference pixel and target (diffuse at 2i, reflection at 2i + 1):
 // depth key (0xFFFFFFFF where the point is not splatted) and footprint box.
 layout(std430, binding = 16) buffer Keys { uint keys[]; };

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import moderngl
+import numpy as np
 import pytest
 
 from common.gl import GLError, compute_program, shader_source
@@ -33,3 +34,26 @@ def test_program_without_version_is_rejected(tmp_path: Path) -> None:
     (tmp_path / "bare.glsl").write_text("void main() {}\n")
     with pytest.raises(GLError, match="#version"):
         shader_source(tmp_path, "bare")
+
+
+def test_pass_timer_accumulates_per_label(tmp_path: Path, ctx: moderngl.Context) -> None:
+    from common.gl import PassTimer
+
+    (tmp_path / "busy.glsl").write_text(
+        "#version 430\nlayout(local_size_x = 64) in;\n"
+        "layout(std430, binding = 0) buffer Data { float values[]; };\n"
+        "void main() { values[gl_GlobalInvocationID.x] += 1.0; }\n"
+    )
+    program = compute_program(ctx, tmp_path, "busy")
+    data = ctx.buffer(reserve=4 * 64 * 64)
+    data.clear()
+    data.bind_to_storage_buffer(0)
+    timer = PassTimer(ctx)
+    timer.run("a", program, (64, 1))
+    timer.run("a", program, (64, 1))
+    timer.run("b", program, (64, 1))
+    assert set(timer.timings) == {"a", "b"} and all(v > 0 for v in timer.timings.values())
+    # Both dispatches of "a" ran before the timer returned (wall clock waits, queries too).
+    values = np.frombuffer(data.read(), np.float32)
+    assert np.all(values == 3.0)
+    data.release()
