@@ -73,6 +73,7 @@ def _locate_error(path: Path, message: str) -> str:
 class PassTimer:
     """Milliseconds per named pass: GPU time from timer queries where the driver measures
     them, else wall clock up to ``glFinish`` (llvmpipe answers every timer query with 1 ns).
+    Creating one runs a short probe dispatch that leaves storage binding 0 changed.
     """
 
     def __init__(self, ctx: moderngl.Context) -> None:
