@@ -75,17 +75,20 @@ def time_warp(
     runs: int,
 ) -> tuple[WarpResult, dict[str, float]]:
     pipeline.warp(camera, width, height, settings)  # compiles the programs
-    results, totals = [], []
+    timings_per_run: list[dict[str, float]] = []
+    totals = []
     for _ in range(runs):
         start = time.perf_counter()
-        results.append(pipeline.warp(camera, width, height, settings))
+        result = pipeline.warp(camera, width, height, settings)
         totals.append(time.perf_counter() - start)
-    stages = {key for result in results for key in result.timings_ms}
+        timings_per_run.append(result.timings_ms)
+        del result  # as a display loop does; kept results make each readback fault in new pages
+    stages = {key for timings in timings_per_run for key in timings}
     timings = {
-        key: float(np.median([r.timings_ms.get(key, 0.0) for r in results])) for key in stages
+        key: float(np.median([run.get(key, 0.0) for run in timings_per_run])) for key in stages
     }
     timings["total"] = median_ms(totals)
-    return results[-1], timings
+    return pipeline.warp(camera, width, height, settings), timings
 
 
 def bench_scene(
@@ -111,20 +114,24 @@ def bench_scene(
     pipeline.upload(reference)  # the second upload reuses the buffers, as in a stream
     upload_ms = pipeline.upload_ms
     source_reflects = reflective_source_mask(pipeline, moved, width, height)
+    for _, settings in settings_grid():  # warm-up: programs, and malloc's mmap threshold
+        pipeline.warp(moved, width, height, settings)
     rows = []
     for label, settings in settings_grid():
         result, timings = time_warp(pipeline, moved, width, height, settings, runs)
         scores = score(result, truth, source_reflects)
+        passes = sum(v for k, v in timings.items() if k.startswith("splat") or k == "blend")
         rows.append(
             [
                 name,
                 label,
-                f"{timings['total']:.1f}",
+                f"{passes:.1f}",
                 f"{sum(v for k, v in timings.items() if k.startswith('splat')):.1f}",
                 f"{timings.get('blend', 0):.1f}",
                 f"{timings.get('readback', 0):.1f}",
+                f"{timings['total']:.1f}",
                 f"{raytrace_ms:.1f}",
-                f"{timings['total'] / raytrace_ms:.2f}",
+                f"{passes / raytrace_ms:.2f}",
                 f"{scores['psnr']:.2f}",
                 f"{scores['psnr_reflective']:.2f}",
                 f"{scores['coverage']:.4f}",
@@ -133,7 +140,7 @@ def bench_scene(
             ]
         )
         print(" | ".join(rows[-1]), flush=True)
-    rows.append([name, f"upload {upload_ms:.1f} ms", *[""] * 11])
+    rows.append([name, f"upload {upload_ms:.1f} ms", *[""] * 12])
     pipeline.release()
     tracer.release()
     return rows
@@ -163,14 +170,17 @@ def main() -> None:
     rows = []
     for name in ("thesis", "rough"):
         rows += bench_scene(ctx, name, args.width, args.height, args.runs)
-    columns = ["scene", "method", "warp ms", "splat", "fill + blend", "readback"]
-    columns += ["raytrace ms", "warp/raytrace", "PSNR", "PSNR refl.", "coverage", "failed", "steps"]
+    columns = ["scene", "method", "passes ms", "splat", "fill + blend", "readback", "call ms"]
+    columns += ["raytrace ms", "passes/raytrace", "PSNR", "PSNR refl.", "coverage", "failed"]
+    columns += ["steps"]
     header = (
         f"Warp at {args.width}x{args.height}: reference at the scene camera with a "
         f"{GUARD_BAND:.0%} guard band, display moved 5 % sideways and turned 3°; median of "
-        f"{args.runs} warps after one warm-up; stage times end with glFinish; readback = "
-        "colour + diagnostics to numpy; raytrace = the same frame rendered fresh (ground truth). "
-        f"Target: full with 20 steps ≤ {TARGET_FULL_20_MS:.0f} ms.\n\n"
+        f"{args.runs} warps after a warm-up; passes = splat + fill/blend, each ended by "
+        "glFinish (the GPU work of a display frame); readback = colour and diagnostics to "
+        "numpy (headless runs only); call = the whole warp() call; raytrace = the same frame "
+        "rendered fresh (the ground truth, 1280x720 without guard band); upload = one received "
+        f"frame's layers to the GPU. Target: full with 20 steps ≤ {TARGET_FULL_20_MS:.0f} ms.\n\n"
     )
     body = header + markdown_table(columns, rows)
     if not args.no_record:

@@ -147,6 +147,7 @@ class WarpPipeline:
         self._out_size = (0, 0)
         self.layers: LayerSet | None = None
         self._timer = PassTimer(self.ctx)
+        self._empty_targets: NDArray[np.uint32] | None = None
         self.upload_ms = 0.0
 
     def upload(self, layers: LayerSet) -> None:
@@ -265,8 +266,14 @@ class WarpPipeline:
         settings: WarpSettings,
         common: dict[str, object],
     ) -> None:
+        pixels = self._out_size[0] * self._out_size[1]
+        if self._empty_targets is None or self._empty_targets.size != pixels:
+            self._empty_targets = np.full(pixels, NONE, np.uint32)
+        start = time.perf_counter()
         for name in ("diffuse_depth", "diffuse_index", "reflection_depth", "reflection_index"):
-            self._out[name].clear(chunk=b"\xff\xff\xff\xff")
+            # write() of a ready array: Buffer.clear(chunk=...) is ten times slower here
+            self._out[name].write(self._empty_targets)
+        self._timer.timings["splat_CLEAR"] = 1e3 * (time.perf_counter() - start)
         defines: dict[str, object] = {"MAX_FOOTPRINT": f"{settings.max_footprint_px:.3f}"}
         if settings.method == "full":
             defines["WITH_REFLECTION"] = 1
