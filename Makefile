@@ -21,6 +21,7 @@ lint: setup
 
 bench: setup
 	$(BIN)/python bench/raytrace.py
+	$(BIN)/python bench/warp.py
 
 setup: system-deps $(STAMP)
 
