@@ -8,8 +8,11 @@ SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
 .PHONY: demo test setup system-deps lint bench clean
 
 demo: setup
-	$(BIN)/rwarp render --scene thesis --width 640 --height 360 --out out/demo
-	@echo "demo: wrote out/demo/final.png and the layer views beside it"
+	$(BIN)/rwarp render --scene thesis --width 640 --height 360 --guard-band 0.2 --out out/demo
+	$(BIN)/rwarp warp --layers out/demo/layers.npz --eye 0.6,4.9,9 --target 0.3,1,-1 \
+		--fov 60 --width 640 --height 360 --method full --out out/demo/warp
+	@echo "demo: out/demo/final.png (reference, with guard band) and its layers;"
+	@echo "      out/demo/warp/warped.png (warped to a moved camera) with diagnostics"
 
 test: setup
 	$(BIN)/python -m pytest -q
