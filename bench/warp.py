@@ -27,6 +27,7 @@ from client.warp import WarpPipeline, WarpResult, WarpSettings
 from common.camera import Camera, guard_band
 from common.gl import create_context
 from common.layers import LayerSet
+from common.metrics import psnr
 from server.builtin_scenes import builtin_scene
 from server.raytracer import Raytracer
 
@@ -44,14 +45,6 @@ def moved_camera(camera: Camera, shift: float = 0.05, turn_deg: float = 3.0) -> 
     )
     eye = camera.eye + shift * np.linalg.norm(forward) * right
     return Camera(eye, eye + turn @ forward, camera.up, camera.fov_y_deg, camera.near, camera.far)
-
-
-def psnr(a: NDArray[np.float32], b: NDArray[np.float32], mask: NDArray[np.bool_]) -> float:
-    if not mask.any():
-        return float("nan")
-    error = (np.clip(a, 0, 1) - np.clip(b, 0, 1))[mask]
-    mse = float(np.mean(error**2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
 def score(
