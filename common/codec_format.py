@@ -1,0 +1,35 @@
+"""The encoded form of one frame's layers, as it travels inside a ``Frame`` message.
+
+It lives apart from ``common.codecs`` (which re-exports it) so that ``common.protocol`` can
+carry it without importing the codecs, which in turn raise ``common.protocol.ProtocolError``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+CODECS = ("lossless", "lossy")
+
+
+@dataclass(frozen=True)
+class EncodedLayers:
+    """One frame's layers as compressed blobs, one per transmitted layer.
+
+    ``width`` x ``height`` is the reference resolution (guard band included). ``layers`` maps
+    a blob name to its bytes; which blobs a frame carries and what each holds is documented in
+    ``docs/protocol.md`` (every blob starts with its own small header, so it decodes alone).
+    """
+
+    width: int
+    height: int
+    codec: str
+    layers: dict[str, bytes]
+
+    def nbytes(self) -> dict[str, int]:
+        """Bytes per transmitted blob."""
+        return {name: len(blob) for name, blob in self.layers.items()}
+
+    @property
+    def total_bytes(self) -> int:
+        """Bytes of all blobs together (the msgpack framing adds a few dozen more)."""
+        return sum(len(blob) for blob in self.layers.values())

@@ -1,0 +1,415 @@
+"""Wire messages between the rwarp server and its clients, and their msgpack framing.
+
+Every websocket message is one binary msgpack map: ``"type"`` holds the ``MessageType``
+number and the other keys are the fields of that message's dataclass, by name. Arrays travel
+as ``{"dtype": "<f8", "shape": [4, 4], "data": <bytes>}`` (little-endian, C order, dtype from
+``ARRAY_DTYPES``). ``docs/protocol.md`` describes every message for client writers.
+
+``serialize()`` and ``parse()`` are a matching pair with no I/O. Constructing a message
+validates it (types, finiteness, shapes, ranges) and raises ``ProtocolError`` naming the field,
+so ``parse()``, which builds the message from the wire, is also the one place that checks what
+a peer sent: whatever bytes it gets, it returns a valid message or raises ``ProtocolError``.
+
+Conventions: ``view`` is world -> camera (rigid, as in ``common.camera``); ``proj`` is
+OpenGL's perspective matrix of the reference image (guard band included); times are
+milliseconds; ``client_time_ms`` is the client's own clock, echoed back unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import MISSING, dataclass, fields
+from enum import IntEnum
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+from numpy.typing import NDArray
+
+from common.camera import eye_from_view
+from common.codec_format import CODECS
+from common.codec_format import EncodedLayers as EncodedLayers
+from common.layers import SMOOTHING_MODES
+from common.protocol_checks import SCENE_NAME, FieldChecks, show_value
+from common.protocol_checks import CloseCode as CloseCode
+from common.protocol_checks import ProtocolError as ProtocolError
+
+PROTOCOL_VERSION = 1
+MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
+MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
+MAX_REFERENCE_SIDE = 8192  # reference resolution (display plus guard band) in a frame
+MAX_REFERENCE_PIXELS = 1 << 23
+MAX_TOKEN_CHARS = 256
+MAX_TEXT_CHARS = 1024
+MAX_SCENES = 1024
+MAX_FRAME_LAYERS = 64
+MAX_COUNTER = 2**63 - 1
+LAYER_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
+ARRAY_DTYPES: dict[str, type[np.floating[Any]]] = {"<f8": np.float64, "<f4": np.float32}
+
+
+class MessageType(IntEnum):
+    HELLO = 1
+    WELCOME = 2
+    CAMERA = 3
+    SETTINGS = 4
+    FRAME = 5
+    ERROR = 6
+    PING = 7
+    PONG = 8
+
+
+@dataclass(frozen=True)
+class Hello(FieldChecks):
+    """Client -> server, the first message of a session; answered by ``Welcome`` or a close."""
+
+    TYPE: ClassVar[MessageType] = MessageType.HELLO
+    version: int
+    token: str | None
+    scene: str
+    width: int  # display resolution; the server adds the guard band
+    height: int
+    smooth_normals: str = "off"
+    codec: str = "lossless"
+    quality: int = 90
+    guard_band: float = 0.0  # fraction of the display's half-width added on every side
+
+    def __post_init__(self) -> None:
+        self._int("version", 0, MAX_COUNTER)
+        if self.token is not None:
+            self._text("token", None, MAX_TOKEN_CHARS)
+        self._scene("scene")
+        self._int("width", MIN_SIDE, MAX_SIDE)
+        self._int("height", MIN_SIDE, MAX_SIDE)
+        self._choice("smooth_normals", SMOOTHING_MODES)
+        self._choice("codec", CODECS)
+        self._int("quality", 1, 100)
+        self._float("guard_band", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Welcome(FieldChecks):
+    """Server -> client: the session as the server runs it, and the scenes it can render."""
+
+    TYPE: ClassVar[MessageType] = MessageType.WELCOME
+    version: int
+    session_id: str
+    scene: str
+    width: int
+    height: int
+    reference_width: int  # the rendered size, guard band included
+    reference_height: int
+    smooth_normals: str
+    codec: str
+    quality: int
+    guard_band: float
+    scenes: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        self._int("version", 0, MAX_COUNTER)
+        self._text("session_id", SCENE_NAME, 64)
+        self._scene("scene")
+        self._int("width", MIN_SIDE, MAX_SIDE)
+        self._int("height", MIN_SIDE, MAX_SIDE)
+        self._int("reference_width", 1, MAX_REFERENCE_SIDE)
+        self._int("reference_height", 1, MAX_REFERENCE_SIDE)
+        self._choice("smooth_normals", SMOOTHING_MODES)
+        self._choice("codec", CODECS)
+        self._int("quality", 1, 100)
+        self._float("guard_band", 0.0, 1.0)
+        scenes = self.scenes
+        if not isinstance(scenes, list | tuple) or len(scenes) > MAX_SCENES:
+            self._fail("scenes", f"must be a list of at most {MAX_SCENES} names", scenes)
+        for scene in scenes:
+            if not isinstance(scene, str) or not SCENE_NAME.fullmatch(scene):
+                self._fail("scenes", f"must hold names matching {SCENE_NAME.pattern}", scene)
+        object.__setattr__(self, "scenes", tuple(scenes))
+
+
+@dataclass(frozen=True, eq=False)
+class CameraUpdate(FieldChecks):
+    """Client -> server at any rate; the server renders the newest one only (latest wins)."""
+
+    TYPE: ClassVar[MessageType] = MessageType.CAMERA
+    seq: int  # increasing per session; echoed in the frame rendered for it
+    client_time_ms: float
+    view: NDArray[np.float64]  # (4, 4) rigid world -> camera of the display camera
+    fov_y_deg: float  # of the display camera; the server widens it by the guard band
+    near: float = 0.05
+    far: float = 500.0
+
+    def __post_init__(self) -> None:
+        self._int("seq", 0, MAX_COUNTER)
+        self._float("client_time_ms", -math.inf, math.inf)
+        self._view("view")
+        self._float("fov_y_deg", 1.0, 179.0)
+        self._float("near", 1e-6, 1e6)
+        self._float("far", 1e-6, 1e7)
+        if self.far <= self.near:
+            self._fail("far", f"must exceed near ({self.near:g})", self.far)
+
+
+@dataclass(frozen=True)
+class SessionSettings(FieldChecks):
+    """Client -> server: change the session; ``None`` leaves a setting unchanged."""
+
+    TYPE: ClassVar[MessageType] = MessageType.SETTINGS
+    scene: str | None = None
+    width: int | None = None
+    height: int | None = None
+    smooth_normals: str | None = None
+    codec: str | None = None
+    quality: int | None = None
+    guard_band: float | None = None
+
+    def __post_init__(self) -> None:
+        self._scene("scene", optional=True)
+        self._int("width", MIN_SIDE, MAX_SIDE, optional=True)
+        self._int("height", MIN_SIDE, MAX_SIDE, optional=True)
+        self._choice("smooth_normals", SMOOTHING_MODES, optional=True)
+        self._choice("codec", CODECS, optional=True)
+        self._int("quality", 1, 100, optional=True)
+        self._float("guard_band", 0.0, 1.0, optional=True)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame(FieldChecks):
+    """Server -> client: one rendered reference, the camera it was rendered at, and timings.
+
+    ``view``/``proj``/``eye`` are the reference camera (guard band included); ``seq`` and
+    ``client_time_ms`` echo the camera update it was rendered for; ``queue_ms`` (update
+    received to render start), ``render_ms`` and ``encode_ms`` are the server's stage times;
+    ``server_time_ms`` is the server clock when the frame was sent.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.FRAME
+    frame_number: int
+    seq: int
+    client_time_ms: float
+    view: NDArray[np.float64]
+    proj: NDArray[np.float64]
+    eye: NDArray[np.float64]
+    smooth_normals: str
+    queue_ms: float
+    render_ms: float
+    encode_ms: float
+    server_time_ms: float
+    payload: EncodedLayers
+
+    def __post_init__(self) -> None:
+        self._int("frame_number", 0, MAX_COUNTER)
+        self._int("seq", 0, MAX_COUNTER)
+        self._float("client_time_ms", -math.inf, math.inf)
+        view = self._view("view")
+        proj = self._array("proj", (4, 4))
+        if not (proj[0, 0] > 0.0 and proj[1, 1] > 0.0):
+            self._fail("proj", "must have positive focal terms [0, 0] and [1, 1]", proj[0, 0])
+        eye = self._array("eye", (3,))
+        if not np.allclose(eye_from_view(view), eye, atol=1e-6 * (1.0 + np.abs(eye).max())):
+            self._fail("eye", "must be the camera position encoded in view", eye)
+        self._choice("smooth_normals", SMOOTHING_MODES)
+        for name in ("queue_ms", "render_ms", "encode_ms"):
+            self._float(name, 0.0, math.inf)
+        self._float("server_time_ms", -math.inf, math.inf)
+        self._check_payload()
+
+    def _check_payload(self) -> None:
+        payload = self.payload
+        if not isinstance(payload, EncodedLayers):
+            self._fail("payload", "must be EncodedLayers", type(payload).__name__)
+        width, height = payload.width, payload.height
+        for side in (width, height):
+            if isinstance(side, bool) or not isinstance(side, int):
+                self._fail("payload", "width and height must be integers", side)
+            if not 1 <= side <= MAX_REFERENCE_SIDE:
+                self._fail("payload", f"width and height must be in 1..{MAX_REFERENCE_SIDE}", side)
+        if width * height > MAX_REFERENCE_PIXELS:
+            self._fail(
+                "payload", f"must have at most {MAX_REFERENCE_PIXELS} pixels", width * height
+            )
+        if not isinstance(payload.codec, str) or payload.codec not in CODECS:
+            self._fail("payload", f"codec must be one of {', '.join(CODECS)}", payload.codec)
+        layers = payload.layers
+        if not isinstance(layers, dict) or len(layers) > MAX_FRAME_LAYERS:
+            self._fail("payload", f"layers must be a map of at most {MAX_FRAME_LAYERS}", layers)
+        for name, blob in layers.items():
+            if not isinstance(name, str) or not LAYER_NAME.fullmatch(name):
+                self._fail("payload", f"layer names must match {LAYER_NAME.pattern}", name)
+            if not isinstance(blob, bytes):
+                self._fail("payload", f"layer {name} must be bytes", type(blob).__name__)
+
+
+@dataclass(frozen=True)
+class ErrorMessage(FieldChecks):
+    """Server -> client: sent before a close (``code`` is the close code), or for a recoverable
+    error such as a bad ``SessionSettings`` value, after which the session goes on."""
+
+    TYPE: ClassVar[MessageType] = MessageType.ERROR
+    code: int
+    message: str
+
+    def __post_init__(self) -> None:
+        self._int("code", 1000, 4999)
+        self._text("message", None, MAX_TEXT_CHARS)
+
+
+@dataclass(frozen=True)
+class Ping(FieldChecks):
+    """Client -> server; answered by ``Pong`` echoing ``client_time_ms``."""
+
+    TYPE: ClassVar[MessageType] = MessageType.PING
+    client_time_ms: float
+
+    def __post_init__(self) -> None:
+        self._float("client_time_ms", -math.inf, math.inf)
+
+
+@dataclass(frozen=True)
+class Pong(FieldChecks):
+    TYPE: ClassVar[MessageType] = MessageType.PONG
+    client_time_ms: float
+    server_time_ms: float
+
+    def __post_init__(self) -> None:
+        self._float("client_time_ms", -math.inf, math.inf)
+        self._float("server_time_ms", -math.inf, math.inf)
+
+
+Message = Hello | Welcome | CameraUpdate | SessionSettings | Frame | ErrorMessage | Ping | Pong
+MESSAGE_CLASSES: dict[MessageType, type[Message]] = {
+    cls.TYPE: cls
+    for cls in (Hello, Welcome, CameraUpdate, SessionSettings, Frame, ErrorMessage, Ping, Pong)
+}
+CLIENT_MESSAGE_TYPES = frozenset(
+    {MessageType.HELLO, MessageType.CAMERA, MessageType.SETTINGS, MessageType.PING}
+)
+SERVER_MESSAGE_TYPES = frozenset(MessageType) - CLIENT_MESSAGE_TYPES
+_ARRAY_SHAPES = {"view": (4, 4), "proj": (4, 4), "eye": (3,)}
+
+
+def serialize(message: Message) -> bytes:
+    """The wire form of ``message``: a msgpack map with ``"type"`` and every field."""
+    body: dict[str, object] = {"type": int(message.TYPE)}
+    for field in fields(message):
+        value = getattr(message, field.name)
+        if isinstance(value, np.ndarray):
+            data = np.ascontiguousarray(value, dtype="<f8")
+            value = {"dtype": "<f8", "shape": list(data.shape), "data": data.tobytes()}
+        elif isinstance(value, EncodedLayers):
+            value = {k: getattr(value, k) for k in ("width", "height", "codec", "layers")}
+        elif isinstance(value, tuple):
+            value = list(value)
+        body[field.name] = value
+    packed: bytes = msgpack.packb(body, use_bin_type=True)
+    return packed
+
+
+def parse(data: bytes, *, max_bytes: int | None = None) -> Message:
+    """The message in ``data``; raises ``ProtocolError`` (naming the field) for anything else.
+
+    Messages other than ``Frame`` longer than ``MAX_CLIENT_MESSAGE_BYTES`` are refused, and
+    any message longer than ``max_bytes`` when given (both with ``MESSAGE_TOO_BIG``).
+    """
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError("message must be binary msgpack", CloseCode.UNSUPPORTED)
+    if max_bytes is not None and len(data) > max_bytes:
+        raise ProtocolError(
+            f"message of {len(data)} bytes exceeds {max_bytes}", CloseCode.MESSAGE_TOO_BIG
+        )
+    try:
+        body = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
+    except Exception as error:  # msgpack raises many types for corrupt input
+        raise ProtocolError(
+            f"message is not valid msgpack ({type(error).__name__})", CloseCode.PROTOCOL_ERROR
+        ) from error
+    if not isinstance(body, dict):
+        raise ProtocolError("message must be a msgpack map", CloseCode.PROTOCOL_ERROR)
+    tag = body.get("type")
+    if isinstance(tag, bool) or not isinstance(tag, int) or tag not in set(MessageType):
+        raise ProtocolError(
+            f"type {show_value(tag)} is not a message type", CloseCode.PROTOCOL_ERROR
+        )
+    cls = MESSAGE_CLASSES[MessageType(tag)]
+    if cls is not Frame and len(data) > MAX_CLIENT_MESSAGE_BYTES:
+        raise ProtocolError(
+            f"{cls.__name__} of {len(data)} bytes exceeds {MAX_CLIENT_MESSAGE_BYTES}",
+            CloseCode.MESSAGE_TOO_BIG,
+        )
+    if cls in (Hello, Welcome):
+        _check_version(cls.__name__, body.get("version"))
+    names = {field.name for field in fields(cls)}
+    unknown = sorted(show_value(key) for key in body if key != "type" and key not in names)
+    if unknown:
+        raise ProtocolError(
+            f"{cls.__name__} has unknown field(s) {', '.join(unknown)}", CloseCode.PROTOCOL_ERROR
+        )
+    missing = [f.name for f in fields(cls) if f.default is MISSING and f.name not in body]
+    if missing:
+        raise ProtocolError(
+            f"{cls.__name__} lacks field(s) {', '.join(missing)}", CloseCode.PROTOCOL_ERROR
+        )
+    values: dict[str, Any] = {
+        key: _from_wire(cls.__name__, key, value) for key, value in body.items()
+    }
+    del values["type"]
+    return cls(**values)
+
+
+def parse_client_message(data: bytes) -> Message:
+    """``parse`` for the server: size-capped, and only the messages a client may send."""
+    message = parse(data, max_bytes=MAX_CLIENT_MESSAGE_BYTES)
+    if message.TYPE not in CLIENT_MESSAGE_TYPES:
+        raise ProtocolError(
+            f"type {message.TYPE.name} is not sent by clients", CloseCode.PROTOCOL_ERROR
+        )
+    return message
+
+
+def parse_server_message(data: bytes) -> Message:
+    """``parse`` for the client: only the messages a server sends."""
+    message = parse(data)
+    if message.TYPE not in SERVER_MESSAGE_TYPES:
+        raise ProtocolError(
+            f"type {message.TYPE.name} is not sent by servers", CloseCode.PROTOCOL_ERROR
+        )
+    return message
+
+
+def _check_version(owner: str, version: object) -> None:
+    """Checked before any other field: another version may have other fields."""
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ProtocolError(f"{owner}.version must be an integer, got {show_value(version)}")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(
+            f"{owner}.version {version} is not supported; this side speaks protocol version "
+            f"{PROTOCOL_VERSION}",
+            CloseCode.UNSUPPORTED,
+        )
+
+
+def _from_wire(owner: str, name: str, value: object) -> Any:
+    if name in _ARRAY_SHAPES:
+        return _decode_array(f"{owner}.{name}", value, _ARRAY_SHAPES[name])
+    if name == "payload":
+        keys = {"width", "height", "codec", "layers"}
+        if not isinstance(value, dict) or set(value) != keys:
+            raise ProtocolError(f"{owner}.payload must be a map of {', '.join(sorted(keys))}")
+        return EncodedLayers(**value)
+    if name == "scenes" and isinstance(value, list):
+        return tuple(value)
+    return value
+
+
+def _decode_array(field: str, value: object, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
+        raise ProtocolError(f"{field} must be a map of dtype, shape and data")
+    dtype_name, wire_shape, data = value["dtype"], value["shape"], value["data"]
+    if not isinstance(dtype_name, str) or dtype_name not in ARRAY_DTYPES:
+        raise ProtocolError(f"{field}.dtype must be one of {', '.join(ARRAY_DTYPES)}")
+    if wire_shape != list(shape) or any(isinstance(side, bool) for side in wire_shape):
+        raise ProtocolError(f"{field}.shape must be {list(shape)}, got {show_value(wire_shape)}")
+    dtype = np.dtype(ARRAY_DTYPES[dtype_name]).newbyteorder("<")
+    if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
+        raise ProtocolError(f"{field}.data must be {math.prod(shape) * dtype.itemsize} bytes")
+    return np.frombuffer(data, dtype).reshape(shape).astype(np.float64)
