@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal, overload
 
 import moderngl
 import numpy as np
@@ -214,10 +215,39 @@ class WarpPipeline:
             self._out_size = (width, height)
         return self._out
 
+    @overload
     def warp(
-        self, camera: Camera, width: int, height: int, settings: WarpSettings = WarpSettings()
-    ) -> WarpResult:
-        """Warp the uploaded reference to ``camera`` at ``width`` x ``height``."""
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        settings: WarpSettings = ...,
+        read: Literal[True] = ...,
+    ) -> WarpResult: ...
+
+    @overload
+    def warp(
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        settings: WarpSettings = ...,
+        *,
+        read: Literal[False],
+    ) -> None: ...
+
+    def warp(
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        settings: WarpSettings = WarpSettings(),
+        read: bool = True,
+    ) -> WarpResult | None:
+        """Warp the uploaded reference to ``camera`` at ``width`` x ``height``.
+
+        With ``read=False`` nothing is read back: a window draws ``color_buffer()`` instead.
+        """
         if self.layers is None:
             raise RuntimeError("upload() a layer set before warping")
         if not (0 < width <= 8192 and 0 < height <= 8192):
@@ -238,10 +268,18 @@ class WarpPipeline:
         if settings.method != "stale":
             self._splat(layers, view_proj, camera, settings, common)
         self._blend(layers, camera, settings, common, width, height)
+        if not read:
+            return None
         start = time.perf_counter()
         result = self._read(width, height, timings)
         timings["readback"] = 1e3 * (time.perf_counter() - start)
         return result
+
+    def color_buffer(self) -> moderngl.Buffer:
+        """The last warp's colour: one vec4 (linear RGB, 1) per pixel, row 0 at the top."""
+        if "color" not in self._out:
+            raise RuntimeError("warp() a frame before asking for its colour buffer")
+        return self._out["color"]
 
     def _run(
         self,
