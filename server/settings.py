@@ -1,0 +1,93 @@
+"""The one settings object of ``rwarp serve``: read by the CLI, the app and the tests.
+
+Every field is also an environment variable with the prefix ``RWARP_`` (``RWARP_PORT``,
+``RWARP_TOKEN``, ...) and a command-line option (``--port``, ``--token``, ...); the options
+are generated from the fields below, so a new setting is written once. Explicit values (the
+command line, keyword arguments in tests) win over the environment, which wins over the
+defaults.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_PORT = 8765
+# 2560x1440: a 1080p display with a 0.2 guard band (2304x1296) fits, 4K does not. The
+# render thread keeps one host frame per session of 7 vec4 layers (112 bytes a pixel).
+DEFAULT_MAX_PIXELS = 2560 * 1440
+
+
+class ServerSettings(BaseSettings):
+    """Settings of one server process; see ``docs/serve.md`` for each one's purpose."""
+
+    model_config = SettingsConfigDict(env_prefix="RWARP_", extra="forbid", frozen=True)
+
+    host: str = Field(
+        default="127.0.0.1",
+        description="address to bind; the default serves this machine only "
+        "(0.0.0.0 exposes the server: set a token)",
+    )
+    port: int = Field(
+        default=DEFAULT_PORT, ge=0, le=65535, description="TCP port to listen on (0: any free one)"
+    )
+    scene_dir: Path | None = Field(
+        default=None,
+        description="folder whose *.json scene files are offered by name, beside the built-ins",
+        json_schema_extra={"metavar": "DIR"},
+    )
+    token: SecretStr | None = Field(
+        default=None,
+        description="shared secret every client must send in its HELLO (prefer RWARP_TOKEN "
+        "over the command line, where other users can read it)",
+        json_schema_extra={"metavar": "T"},
+    )
+    max_sessions: int = Field(
+        default=8,
+        ge=1,
+        le=1024,
+        description="concurrent sessions; the next connection is closed with 1013",
+        json_schema_extra={"metavar": "N"},
+    )
+    max_pixels: int = Field(
+        default=DEFAULT_MAX_PIXELS,
+        ge=16 * 16,
+        description="largest reference image (guard band included) a session may ask for, "
+        "in pixels",
+        json_schema_extra={"metavar": "N"},
+    )
+    hello_timeout_s: float = Field(
+        default=10.0,
+        gt=0.0,
+        description="seconds a new connection has to send its HELLO",
+        json_schema_extra={"metavar": "SECONDS"},
+    )
+    log_level: str = Field(default="info", description="uvicorn log level")
+
+    @field_validator("scene_dir")
+    @classmethod
+    def _scene_dir_exists(cls, value: Path | None) -> Path | None:
+        if value is not None and not value.is_dir():
+            raise ValueError(f"{value} is not a directory")
+        return value
+
+    @field_validator("token")
+    @classmethod
+    def _token_not_empty(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and not value.get_secret_value():
+            raise ValueError("must not be empty (leave it unset to disable the token check)")
+        return value
+
+    @field_validator("log_level")
+    @classmethod
+    def _known_log_level(cls, value: str) -> str:
+        levels = ("critical", "error", "warning", "info", "debug", "trace")
+        if value.lower() not in levels:
+            raise ValueError(f"must be one of {', '.join(levels)}")
+        return value.lower()
+
+    def token_bytes(self) -> bytes | None:
+        """The token as bytes for ``hmac.compare_digest``, or None when none is required."""
+        return None if self.token is None else self.token.get_secret_value().encode()
