@@ -1,4 +1,4 @@
-"""Server-side subcommands of ``rwarp``: ``render`` (and, later, ``serve``)."""
+"""Server-side subcommands of ``rwarp``: ``render`` (one layer set to files) and ``serve``."""
 
 from __future__ import annotations
 
@@ -46,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     render.add_argument("--out", type=Path, required=True, help="output directory")
     render.set_defaults(handler=run_render)
+    register_serve(subparsers)
 
 
 def run_render(args: argparse.Namespace) -> int:
@@ -111,3 +112,51 @@ def _write_pictures(folder: Path, pictures: Mapping[str, NDArray[np.uint8]]) -> 
 
     for name, picture in pictures.items():
         Image.fromarray(picture).save(folder / f"{name}.png")
+
+
+def register_serve(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``rwarp serve``: one option per ``ServerSettings`` field (env ``RWARP_<FIELD>``)."""
+    from server.settings import ServerSettings
+
+    serve = subparsers.add_parser(
+        "serve",
+        help="stream rendered layers to clients over a websocket (docs/serve.md)",
+        description="Run the rendering server. Every option can also be set by the "
+        "environment variable RWARP_<OPTION> (e.g. RWARP_TOKEN); options win.",
+    )
+    for name, field in ServerSettings.model_fields.items():
+        default = field.get_default()
+        shown = "none" if default is None else default
+        extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+        serve.add_argument(
+            "--" + name.replace("_", "-"),
+            dest=name,
+            default=argparse.SUPPRESS,
+            metavar=str(extra.get("metavar", name.upper())),
+            help=f"{field.description} (env RWARP_{name.upper()}, default {shown})",
+        )
+    serve.set_defaults(handler=run_serve)
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from common.gl import GLError
+    from server.daemon import Daemon
+    from server.settings import ServerSettings
+
+    given = {k: v for k, v in vars(args).items() if k in ServerSettings.model_fields}
+    try:
+        settings = ServerSettings(**given)
+    except ValidationError as error:
+        first = error.errors()[0]
+        name = str(first["loc"][0]) if first["loc"] else "settings"
+        option = f"--{name.replace('_', '-')} / RWARP_{name.upper()}"
+        raise UserError(f"{option}: {first['msg']}") from None
+    daemon = Daemon(settings)
+    try:
+        daemon.hub.start()
+    except GLError as error:
+        raise UserError(str(error)) from None
+    daemon.run()
+    return 0

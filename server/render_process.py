@@ -1,0 +1,244 @@
+"""The render thread in a process of its own, so that rendering never stalls the event loop.
+
+moderngl holds the GIL for the whole of a GL call (a dispatch on llvmpipe, ``glFinish``, a
+buffer read), and encoding is mostly Python: a render thread inside the server process
+stalls the event loop, and with it every session's I/O, for as long as each call takes
+(measured: pings answered up to 70 ms late while one session streamed). So the
+``RenderWorker`` (render thread + encode thread, see ``server.render_worker``) runs in a
+child process started with ``spawn``, and ``RenderProcess`` offers the parent the same
+methods, forwarding them over a pipe. The child also loads the scenes (by catalog name) and
+sends each finished frame back as serialised bytes; a reader thread in the parent hands them
+to the sessions' ``deliver`` callbacks. A crash in the GL driver ends the child, not the
+server: every session is then told its render failed (close 1011) and ``/health`` says so.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import signal
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from common.gl import GLError
+from server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure, RenderWorker
+from server.scene_catalog import SceneCatalog
+
+logger = logging.getLogger("rwarp.server")
+
+START_TIMEOUT_S = 120.0
+STOP_TIMEOUT_S = 10.0
+
+
+class RenderProcess:
+    """Parent side: the ``RenderWorker`` methods the sessions use, run in the child."""
+
+    def __init__(self, scene_dir: Path | None, log_level: str = "info") -> None:
+        context = multiprocessing.get_context("spawn")
+        self._conn, child_conn = context.Pipe()
+        self._child_conn = child_conn
+        self._process = context.Process(
+            target=child_main,
+            args=(child_conn, scene_dir, log_level),
+            name="rwarp-render",
+            daemon=True,
+        )
+        self._lock = threading.Lock()  # guards the pipe's sending end and the tables below
+        self._deliveries: dict[str, Delivery] = {}
+        self._scene_futures: dict[str, Future[None]] = {}
+        self._dead = False
+        self._reader = threading.Thread(target=self._read, name="rwarp-render-reader", daemon=True)
+        self.renderer = ""
+        self.frames_rendered = 0
+
+    def start(self) -> None:
+        """Start the child and wait for its GL context; raises ``GLError`` without one."""
+        self._process.start()
+        self._child_conn.close()
+        if not self._conn.poll(START_TIMEOUT_S):
+            self._process.kill()
+            raise RuntimeError(f"the render process did not start within {START_TIMEOUT_S} s")
+        kind, detail = self._conn.recv()
+        if kind != "started":
+            self._process.join(STOP_TIMEOUT_S)
+            raise GLError(detail)
+        self.renderer = detail
+        self._reader.start()
+
+    def stop(self) -> None:
+        if self._process.is_alive():
+            self._send("stop")
+            self._process.join(STOP_TIMEOUT_S)
+        if self._process.is_alive():
+            logger.warning("the render process did not stop; killing it")
+            self._process.kill()
+            self._process.join()
+        if self._reader.is_alive():
+            self._reader.join(STOP_TIMEOUT_S)
+        self._conn.close()
+
+    @property
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid
+
+    def add_scene(self, name: str) -> Future[None]:
+        """Have the child load the catalog's scene ``name`` and build its raytracer, unless it
+        has it already; the future is done when it has. One request per name at a time."""
+        with self._lock:
+            future = self._scene_futures.get(name)
+            if future is None:
+                future = Future()
+                if self._dead:
+                    future.set_exception(RuntimeError("the render process exited"))
+                    return future
+                self._scene_futures[name] = future
+                self._send_locked("scene", name)
+            return future
+
+    def open_session(self, session_id: str, deliver: Delivery) -> None:
+        with self._lock:
+            self._deliveries[session_id] = deliver
+            self._send_locked("open", session_id)
+
+    def close_session(self, session_id: str) -> None:
+        with self._lock:
+            if self._deliveries.pop(session_id, None) is not None:
+                self._send_locked("close", session_id)
+
+    def submit(self, session_id: str, request: FrameRequest) -> None:
+        self._send("submit", session_id, request)
+
+    def frame_sent(self, session_id: str) -> None:
+        self._send("sent", session_id)
+
+    def _send(self, *command: Any) -> None:
+        with self._lock:
+            self._send_locked(*command)
+
+    def _send_locked(self, *command: Any) -> None:
+        with contextlib.suppress(OSError, ValueError):  # the child is gone; the reader says so
+            self._conn.send(command)
+
+    def _read(self) -> None:
+        while True:
+            try:
+                message = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            kind = message[0]
+            if kind == "result":
+                _, session_id, result, rendered = message
+                self.frames_rendered = rendered
+                with self._lock:
+                    deliver = self._deliveries.get(session_id)
+                if deliver is not None:
+                    _call(deliver, result)
+            elif kind == "scene":
+                self._scene_ready(message[1], message[2])
+            elif kind == "stopped":
+                return
+        self._child_died()
+
+    def _scene_ready(self, name: str, error: str | None) -> None:
+        with self._lock:
+            future = self._scene_futures.pop(name)
+        if error is None:
+            future.set_result(None)
+        else:
+            future.set_exception(RuntimeError(error))
+
+    def _child_died(self) -> None:
+        logger.critical("the render process exited; sessions get no more frames")
+        with self._lock:
+            self._dead = True
+            deliveries = list(self._deliveries.values())
+            futures = list(self._scene_futures.values())
+            self._scene_futures.clear()
+        for deliver in deliveries:
+            _call(deliver, RenderFailure("the render process exited"))
+        for future in futures:
+            future.set_exception(RuntimeError("the render process exited"))
+
+
+def _call(deliver: Delivery, result: RenderedFrame | RenderFailure) -> None:
+    try:
+        deliver(result)
+    except Exception:  # the session's event loop may be closed already
+        logger.exception("delivering a frame failed")
+
+
+def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None:
+    """The render process: a ``RenderWorker`` driven by the commands from the pipe.
+
+    It ignores SIGINT and SIGTERM (a terminal's Ctrl+C or systemd reach the whole process
+    group): it lives exactly as long as its pipe to the server, which stops it after the
+    sessions were closed, or whose end it sees when the server is gone.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    level = logging.DEBUG if log_level == "trace" else getattr(logging, log_level.upper())
+    logging.basicConfig(level=level, format="%(levelname)s:     [render] %(message)s")
+    send_lock = threading.Lock()
+
+    def send(*message: Any) -> None:
+        with send_lock:
+            conn.send(message)
+
+    worker = RenderWorker()
+    try:
+        worker.start()
+    except Exception as error:
+        send("failed", str(error))
+        return
+    send("started", worker.renderer)
+    catalog = SceneCatalog(scene_dir)
+    loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rwarp-scene")
+
+    def load(name: str) -> None:
+        try:
+            worker.add_scene(name, catalog.load(name)).result()
+        except Exception as error:
+            logger.exception("scene %s could not be loaded", name)
+            send("scene", name, f"{type(error).__name__}: {error}")
+            return
+        send("scene", name, None)
+
+    def delivery(session_id: str) -> Delivery:
+        def deliver(result: RenderedFrame | RenderFailure) -> None:
+            send("result", session_id, result, worker.frames_rendered)
+
+        return deliver
+
+    try:
+        while True:
+            try:
+                command = conn.recv()
+            except (EOFError, OSError):  # the server is gone
+                break
+            kind = command[0]
+            if kind == "stop":
+                break
+            if kind == "scene":
+                loader.submit(load, command[1])
+            elif kind == "open":
+                worker.open_session(command[1], delivery(command[1]))
+            elif kind == "close":
+                worker.close_session(command[1])
+            elif kind == "submit":
+                worker.submit(command[1], command[2])
+            elif kind == "sent":
+                worker.frame_sent(command[1])
+    finally:
+        loader.shutdown(wait=True, cancel_futures=True)
+        worker.stop()
+        with contextlib.suppress(OSError, ValueError):
+            send("stopped")
+        conn.close()

@@ -1,0 +1,323 @@
+"""The render thread: owns the GL context and every ``Raytracer``, serves all sessions.
+
+GL contexts are bound to the thread that made them current, so one thread creates the EGL
+context and does all rendering. It runs in the render process (``server.render_process``),
+never beside the event loop: moderngl holds the GIL during GL calls. Each session has one
+slot here holding its newest ``FrameRequest`` (a new request replaces the one waiting, so
+there is never a backlog) and whether its previous frame is still on its way (``in_flight``:
+a session gets its next render only once the server has written the previous frame to its
+socket, so a slow receiver never piles up frames). The thread renders the waiting sessions
+round-robin. Encoding and serialising a frame run on a second thread, so the render thread
+can go on with another session meanwhile; the finished bytes are handed to the session's
+``deliver`` callback (called on that thread).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+from numpy.typing import NDArray
+
+from common.camera import Camera
+from common.codecs import encode_layers
+from common.gl import create_context
+from common.layers import LayerSet
+from common.protocol import Frame, serialize
+from common.scene import Scene
+from server.raytracer import FRAME_BUFFERS, Raytracer
+
+logger = logging.getLogger("rwarp.server")
+
+# Raytracers (GPU copies of a scene) kept for scenes no session is using any more.
+MAX_IDLE_SCENES = 4
+START_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class FrameRequest:
+    """What to render for a session: the reference camera and size, guard band included."""
+
+    scene: str
+    camera: Camera
+    width: int
+    height: int
+    smooth_normals: str
+    codec: str
+    quality: int
+    seq: int
+    client_time_ms: float
+    received_at: float  # time.perf_counter() when the camera update (or settings) arrived
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """A serialised ``Frame`` message ready for the socket, and its numbers for logging."""
+
+    data: bytes
+    frame_number: int
+    seq: int
+    queue_ms: float
+    render_ms: float
+    encode_ms: float
+
+
+@dataclass(frozen=True)
+class RenderFailure:
+    """Rendering or encoding a session's frame raised; the message is for the server log."""
+
+    message: str
+
+
+Delivery = Callable[[RenderedFrame | RenderFailure], None]
+
+
+@dataclass
+class _Slot:
+    deliver: Delivery
+    scene: str | None = None  # of the last request: its raytracer is kept
+    pending: FrameRequest | None = None
+    in_flight: bool = False
+    closed: bool = False
+    frames: int = 0
+    host_frame: NDArray[np.float32] | None = None
+
+
+@dataclass(frozen=True)
+class _Preparation:
+    name: str
+    scene: Scene
+    future: Future[None]
+
+
+@dataclass(frozen=True)
+class _Job:
+    session_id: str
+    slot: _Slot
+    request: FrameRequest
+
+
+class RenderWorker:
+    """One render thread for all sessions (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._condition = threading.Condition()
+        self._slots: OrderedDict[str, _Slot] = OrderedDict()  # round-robin order
+        self._preparing: list[_Preparation] = []
+        self._tracers: OrderedDict[str, Raytracer] = OrderedDict()  # least recently used first
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="rwarp-render", daemon=True)
+        self._encoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rwarp-encode")
+        self._started = threading.Event()
+        self._start_error: BaseException | None = None
+        self.renderer = ""
+        self.frames_rendered = 0
+
+    def start(self) -> None:
+        """Start the thread and wait for its GL context; raises ``GLError`` without one."""
+        self._thread.start()
+        if not self._started.wait(START_TIMEOUT_S):
+            raise RuntimeError(f"the render thread did not start within {START_TIMEOUT_S} s")
+        if self._start_error is not None:
+            raise self._start_error
+
+    def stop(self) -> None:
+        """Finish the frame being rendered, release GL on the render thread, and join it."""
+        with self._condition:
+            self._stopping = True
+            for preparation in self._preparing:
+                preparation.future.cancel()
+            self._condition.notify_all()
+        if self._thread.is_alive():
+            self._thread.join()
+        self._encoder.shutdown(wait=True)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def add_scene(self, name: str, scene: Scene) -> Future[None]:
+        """Build the scene's raytracer on the render thread; the future is done when it is."""
+        future: Future[None] = Future()
+        with self._condition:
+            if self._stopping:
+                future.set_exception(RuntimeError("the server is shutting down"))
+            elif name in self._tracers:
+                future.set_result(None)
+            else:
+                self._preparing.append(_Preparation(name, scene, future))
+                self._condition.notify_all()
+        return future
+
+    def open_session(self, session_id: str, deliver: Delivery) -> None:
+        with self._condition:
+            self._slots[session_id] = _Slot(deliver)
+
+    def close_session(self, session_id: str) -> None:
+        with self._condition:
+            slot = self._slots.pop(session_id, None)
+            if slot is not None:
+                slot.closed = True
+
+    def submit(self, session_id: str, request: FrameRequest) -> None:
+        """Make ``request`` the session's next render, replacing any request still waiting."""
+        with self._condition:
+            slot = self._slots.get(session_id)
+            if slot is not None:
+                slot.pending, slot.scene = request, request.scene
+                self._condition.notify_all()
+
+    def frame_sent(self, session_id: str) -> None:
+        """The session's last frame is on the socket: it may have the next render."""
+        with self._condition:
+            slot = self._slots.get(session_id)
+            if slot is not None:
+                slot.in_flight = False
+                self._condition.notify_all()
+
+    def _run(self) -> None:
+        try:
+            ctx = create_context()
+        except BaseException as error:
+            self._start_error = error
+            self._started.set()
+            return
+        self.renderer = str(ctx.info.get("GL_RENDERER", "unknown"))
+        self._started.set()
+        try:
+            self._serve(ctx)
+        except BaseException:
+            logger.critical("the render thread failed; no session gets frames", exc_info=True)
+            raise
+        finally:
+            for tracer in self._tracers.values():
+                tracer.release()
+            self._tracers.clear()
+            ctx.release()
+
+    def _serve(self, ctx: moderngl.Context) -> None:
+        while (work := self._wait_for_work()) is not None:
+            if isinstance(work, _Preparation):
+                self._prepare(ctx, work.name, work.scene, work.future)
+            else:
+                self._render(work.session_id, work.slot, work.request)
+
+    def _wait_for_work(self) -> _Preparation | _Job | None:
+        """The next piece of work, or None once the worker is stopping."""
+        with self._condition:
+            while not self._stopping:
+                work = self._next_work()
+                if work is not None:
+                    return work
+                self._condition.wait()
+            return None
+
+    def _next_work(self) -> _Preparation | _Job | None:
+        """Scene preparations first, then the next ready session in round-robin order."""
+        if self._preparing:
+            return self._preparing.pop(0)
+        for session_id, slot in self._slots.items():
+            if slot.pending is not None and not slot.in_flight:
+                request, slot.pending, slot.in_flight = slot.pending, None, True
+                self._slots.move_to_end(session_id)
+                return _Job(session_id, slot, request)
+        return None
+
+    def _prepare(
+        self, ctx: moderngl.Context, name: str, scene: Scene, future: Future[None]
+    ) -> None:
+        if not future.set_running_or_notify_cancel():
+            return
+        try:
+            tracer = Raytracer(scene, ctx)
+        except Exception as error:
+            logger.exception("scene %s: building its raytracer failed", name)
+            future.set_exception(error)
+            return
+        with self._condition:
+            self._tracers[name] = tracer
+            self._evict_idle_scenes()
+        future.set_result(None)
+
+    def _evict_idle_scenes(self) -> None:
+        """Release the least recently used raytracers beyond ``MAX_IDLE_SCENES`` that no
+        session is using."""
+        needed = {slot.scene for slot in self._slots.values()}
+        idle = [name for name in self._tracers if name not in needed]
+        for name in idle[: max(0, len(idle) - MAX_IDLE_SCENES)]:
+            self._tracers.pop(name).release()
+
+    def _render(self, session_id: str, slot: _Slot, request: FrameRequest) -> None:
+        start = time.perf_counter()
+        try:
+            with self._condition:
+                tracer = self._tracers[request.scene]
+                self._tracers.move_to_end(request.scene)
+            shape = (len(FRAME_BUFFERS), request.height, request.width, 4)
+            if slot.host_frame is None or slot.host_frame.shape != shape:
+                slot.host_frame = Raytracer.allocate_host_frame(request.width, request.height)
+            layers = tracer.render(
+                request.camera,
+                request.width,
+                request.height,
+                request.smooth_normals,
+                out=slot.host_frame,
+            )
+        except Exception as error:
+            logger.exception("session %s: render failed", session_id)
+            self._deliver(slot, RenderFailure(f"render failed: {error}"))
+            return
+        end = time.perf_counter()
+        self.frames_rendered += 1
+        timing = (1e3 * (start - request.received_at), 1e3 * (end - start), end)
+        self._encoder.submit(self._encode, session_id, slot, request, layers, timing)
+
+    def _encode(
+        self,
+        session_id: str,
+        slot: _Slot,
+        request: FrameRequest,
+        layers: LayerSet,
+        timing: tuple[float, float, float],
+    ) -> None:
+        queue_ms, render_ms, render_end = timing
+        try:
+            payload = encode_layers(layers, request.codec, request.quality)
+            encode_ms = 1e3 * (time.perf_counter() - render_end)
+            frame = Frame(
+                frame_number=slot.frames,
+                seq=request.seq,
+                client_time_ms=request.client_time_ms,
+                view=layers.view,
+                proj=layers.proj,
+                eye=layers.eye,
+                smooth_normals=request.smooth_normals,
+                queue_ms=max(0.0, queue_ms),
+                render_ms=render_ms,
+                encode_ms=encode_ms,
+                server_time_ms=1e3 * time.time(),
+                payload=payload,
+            )
+            data = serialize(frame)
+        except Exception as error:
+            logger.exception("session %s: encoding failed", session_id)
+            self._deliver(slot, RenderFailure(f"encoding failed: {error}"))
+            return
+        rendered = RenderedFrame(data, slot.frames, request.seq, queue_ms, render_ms, encode_ms)
+        slot.frames += 1
+        self._deliver(slot, rendered)
+
+    def _deliver(self, slot: _Slot, result: RenderedFrame | RenderFailure) -> None:
+        if slot.closed:
+            return
+        try:
+            slot.deliver(result)
+        except Exception:  # the session's loop may be gone already
+            logger.exception("delivering a frame failed")

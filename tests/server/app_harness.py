@@ -1,0 +1,205 @@
+"""Test harness for the server daemon: a real uvicorn on a free loopback port, real clients.
+
+``running_server`` starts ``server.daemon.Daemon`` in a background thread on a socket bound
+to port 0 and returns once ``GET /health`` answers; leaving the block shuts it down the way
+SIGTERM does. ``Client`` is a blocking ``websockets`` client speaking ``common.protocol``.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
+from common.camera import Camera
+from common.protocol import (
+    PROTOCOL_VERSION,
+    CameraUpdate,
+    ErrorMessage,
+    Frame,
+    Hello,
+    Message,
+    Ping,
+    Pong,
+    Welcome,
+    parse_server_message,
+    serialize,
+)
+from server.daemon import Daemon
+from server.settings import ServerSettings
+
+TOKEN = "test-token-7f3a"
+WIDTH, HEIGHT = 64, 36
+TIMEOUT_S = 20.0
+POLL_S = 0.02
+
+
+@dataclass
+class RunningServer:
+    daemon: Daemon
+    port: int
+
+    @property
+    def http_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    def get(self, path: str) -> Any:
+        return get_json(self.http_url + path)
+
+    def wait_sessions(self, count: int) -> None:
+        """Poll /health until the server counts ``count`` open sessions."""
+        deadline = time.monotonic() + TIMEOUT_S
+        while self.get("/health")["sessions"] != count:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the server did not reach {count} session(s)")
+            time.sleep(POLL_S)
+
+
+def get_json(url: str) -> Any:
+    with urllib.request.urlopen(url, timeout=TIMEOUT_S) as response:
+        return json.loads(response.read())
+
+
+def wait_ready(url: str, alive: Any) -> None:
+    """Poll ``url/health`` until it answers; ``alive()`` false means the server died."""
+    deadline = time.monotonic() + 60.0
+    while True:
+        try:
+            get_json(url + "/health")
+            return
+        except (urllib.error.URLError, ConnectionError):
+            if not alive() or time.monotonic() > deadline:
+                raise RuntimeError("the server did not become ready") from None
+            time.sleep(POLL_S)
+
+
+@contextmanager
+def running_server(**settings: Any) -> Iterator[RunningServer]:
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    values: dict[str, Any] = {"token": None, "scene_dir": None, "log_level": "warning"}
+    daemon = Daemon(ServerSettings(**{**values, **settings, "port": port}))
+    thread = threading.Thread(target=daemon.run, kwargs={"sockets": [listener]}, daemon=True)
+    thread.start()
+    try:
+        wait_ready(f"http://127.0.0.1:{port}", thread.is_alive)
+        yield RunningServer(daemon, port)
+    finally:
+        daemon.should_exit = True
+        thread.join(TIMEOUT_S)
+        listener.close()
+        assert not thread.is_alive(), "the server did not shut down"
+
+
+def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> Camera:
+    return Camera(eye=np.array(eye), target=np.array(target), fov_y_deg=60.0)
+
+
+class Client:
+    """A blocking protocol client; ``with Client(url) as client:`` closes it."""
+
+    def __init__(self, url: str) -> None:
+        self._stack = ExitStack()
+        self.ws: ClientConnection = self._stack.enter_context(
+            connect(url, max_size=None, compression=None, open_timeout=TIMEOUT_S)
+        )
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._stack.close()
+
+    def send(self, message: Message) -> None:
+        self.ws.send(serialize(message))
+
+    def receive(self, timeout: float = TIMEOUT_S) -> Message:
+        data = self.ws.recv(timeout)
+        assert isinstance(data, bytes), "the server sends binary messages only"
+        return parse_server_message(data)
+
+    def hello(self, token: str | None = TOKEN, **fields: Any) -> Welcome:
+        values: dict[str, Any] = {"scene": "thesis", "width": WIDTH, "height": HEIGHT}
+        self.send(Hello(version=PROTOCOL_VERSION, token=token, **{**values, **fields}))
+        welcome = self.receive()
+        assert isinstance(welcome, Welcome), welcome
+        return welcome
+
+    def camera(self, seq: int, camera: Camera) -> None:
+        self.send(
+            CameraUpdate(
+                seq=seq,
+                client_time_ms=1000.0 + seq,
+                view=camera.view(),
+                fov_y_deg=camera.fov_y_deg,
+                near=camera.near,
+                far=camera.far,
+            )
+        )
+
+    def frame(self, timeout: float = TIMEOUT_S) -> Frame:
+        message = self.receive(timeout)
+        assert isinstance(message, Frame), message
+        return message
+
+    def frame_with_seq(self, seq: int) -> tuple[Frame, int]:
+        """Frames up to the one rendered for ``seq``: that frame and how many came in all."""
+        count = 0
+        while True:
+            frame = self.frame()
+            count += 1
+            if frame.seq == seq:
+                return frame, count
+
+    def ping(self) -> list[Message]:
+        """Send a PING; the messages that arrive before its PONG."""
+        self.send(Ping(client_time_ms=42.0))
+        before: list[Message] = []
+        while True:
+            message = self.receive()
+            if isinstance(message, Pong) and message.client_time_ms == 42.0:
+                return before
+            before.append(message)
+
+    def closed(self) -> tuple[int, str, list[ErrorMessage]]:
+        """Read until the server closes: (close code, reason, the ErrorMessages before it)."""
+        errors: list[ErrorMessage] = []
+        try:
+            while True:
+                message = self.receive()
+                if isinstance(message, ErrorMessage):
+                    errors.append(message)
+        except ConnectionClosed as closed:
+            assert closed.rcvd is not None, "the server dropped the connection without a close"
+            return closed.rcvd.code, closed.rcvd.reason, errors
+
+
+def check_serves(server: RunningServer) -> Frame:
+    """A good client still gets a frame for its camera."""
+    with Client(server.ws_url) as client:
+        client.hello()
+        camera = look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0))
+        client.camera(7, camera)
+        frame = client.frame()
+        assert frame.seq == 7
+        np.testing.assert_allclose(frame.view, camera.view(), atol=1e-9)
+        return frame
