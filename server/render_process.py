@@ -83,7 +83,7 @@ class RenderProcess:
 
     @property
     def alive(self) -> bool:
-        return self._process.is_alive()
+        return not self._dead and self._process.is_alive()
 
     @property
     def pid(self) -> int | None:
