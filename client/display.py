@@ -1,0 +1,232 @@
+"""One display frame of the client, shared by the desktop viewer and the headless runner.
+
+``DisplayLoop.step(camera)`` sends the camera to the server, uploads the newest received
+frame if it is new (once per received frame), and warps whatever frame it has to the camera.
+It never waits on the network: before the first frame arrives it warps nothing, after a
+connection loss it keeps warping the last frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from client.camera_path import camera_json as pose_json
+from client.receiver import ReceivedFrame, Receiver
+from client.stats import RateMeter, ReceiverStats, now_ms
+from client.warp import WarpPipeline, WarpResult, WarpSettings
+from common.camera import Camera
+from common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello
+
+DEFAULT_SERVER = "ws://127.0.0.1:8765/ws"
+DEFAULT_WARP = WarpSettings()
+
+
+@dataclass(frozen=True)
+class ClientOptions:
+    """What the viewer and the headless runner share: the session to ask for, the warp."""
+
+    start: Camera
+    server: str = DEFAULT_SERVER
+    token: str | None = None
+    scene: str = "thesis"
+    width: int = 960
+    height: int = 540
+    guard_band: float = 0.2
+    smooth_normals: str = "off"
+    codec: str = "lossless"
+    quality: int = 90
+    warp: WarpSettings = DEFAULT_WARP
+
+    def hello(self) -> Hello:
+        return Hello(
+            version=PROTOCOL_VERSION,
+            token=self.token,
+            scene=self.scene,
+            width=self.width,
+            height=self.height,
+            smooth_normals=self.smooth_normals,
+            codec=self.codec,
+            quality=self.quality,
+            guard_band=self.guard_band,
+        )
+
+    def receiver(self) -> Receiver:
+        return Receiver(self.server, self.hello())
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "server": self.server,
+            "scene": self.scene,
+            "width": self.width,
+            "height": self.height,
+            "guard_band": self.guard_band,
+            "smooth_normals": self.smooth_normals,
+            "codec": self.codec,
+            "quality": self.quality,
+            "start": pose_json(self.start),
+            "warp": asdict(self.warp),
+        }
+
+
+@dataclass
+class DisplayFrame:
+    """What one display step showed, and how it went."""
+
+    number: int  # display frames since the start, from 1
+    seq: int  # the camera update sent for this frame
+    time_ms: float  # client clock at the start of the step
+    camera: Camera
+    shown: ReceivedFrame | None  # the received frame warped (None before the first)
+    age_ms: float | None  # now - the shown frame's camera time
+    upload_ms: float  # 0 unless a new frame was uploaded
+    warp_ms: float  # the warp call, readback included when asked for
+    result: WarpResult | None  # only when the step read the warp back
+    receiver: ReceiverStats
+    display_fps: float
+    warp_stats: dict[str, float] = field(default_factory=dict)
+
+    def log_entry(self) -> dict[str, Any]:
+        """A JSON-ready record (the headless log's per-frame entry)."""
+        entry: dict[str, Any] = {
+            "frame": self.number,
+            "time_ms": round(self.time_ms, 3),
+            "seq": self.seq,
+            "camera": camera_json(self.camera),
+            "upload_ms": round(self.upload_ms, 3),
+            "warp_ms": round(self.warp_ms, 3),
+            "display_fps": round(self.display_fps, 2),
+            "receiver": receiver_json(self.receiver),
+            "shown": None,
+        }
+        if self.shown is not None:
+            header = self.shown.header
+            entry["shown"] = {
+                "seq": header.seq,
+                "frame_number": header.frame_number,
+                "received_number": self.shown.number,
+                "age_ms": None if self.age_ms is None else round(self.age_ms, 3),
+                "view": [[float(v) for v in row] for row in header.view],
+                "smooth_normals": header.smooth_normals,
+                "bytes": self.shown.nbytes,
+                "decode_ms": round(self.shown.decode_ms, 3),
+                "server_ms": {
+                    "queue": header.queue_ms,
+                    "render": header.render_ms,
+                    "encode": header.encode_ms,
+                },
+            }
+        if self.warp_stats:
+            entry["warp"] = {key: round(value, 6) for key, value in self.warp_stats.items()}
+        return entry
+
+
+def camera_json(camera: Camera) -> dict[str, Any]:
+    """The camera as a path keyframe writes it, plus its view matrix."""
+    return {**pose_json(camera), "view": [[float(v) for v in row] for row in camera.view()]}
+
+
+def receiver_json(stats: ReceiverStats) -> dict[str, Any]:
+    def rounded(value: float | None) -> float | None:
+        return None if value is None else round(value, 3)
+
+    return {
+        "state": str(stats.state),
+        "rtt_ms": rounded(stats.rtt_ms),
+        "mbit_per_s": round(stats.mbit_per_s, 3),
+        "frames_per_s": round(stats.frames_per_s, 2),
+        "decode_ms": rounded(stats.decode_ms),
+        "frames_received": stats.frames_received,
+        "frames_decoded": stats.frames_decoded,
+        "frames_skipped": stats.frames_skipped,
+        "cameras_sent": stats.cameras_sent,
+        "cameras_dropped": stats.cameras_dropped,
+        "connections": stats.connections,
+        "error": stats.error,
+    }
+
+
+def camera_update(seq: int, camera: Camera) -> CameraUpdate:
+    """The camera update for ``camera``, stamped with the client clock now."""
+    return CameraUpdate(
+        seq=seq,
+        client_time_ms=now_ms(),
+        view=camera.view(),
+        fov_y_deg=float(camera.fov_y_deg),
+        near=float(camera.near),
+        far=float(camera.far),
+    )
+
+
+class DisplayLoop:
+    """Camera out, newest frame in, warp: one ``step`` per display frame."""
+
+    def __init__(
+        self,
+        pipeline: WarpPipeline,
+        receiver: Receiver,
+        width: int,
+        height: int,
+        settings: WarpSettings = DEFAULT_WARP,
+    ) -> None:
+        self.pipeline = pipeline
+        self.receiver = receiver
+        self.width, self.height = width, height
+        self.settings = settings
+        self.shown: ReceivedFrame | None = None
+        self._number = 0
+        self._seq = 0
+        self._fps = RateMeter(1e3)
+
+    @property
+    def frames(self) -> int:
+        """Display frames stepped so far."""
+        return self._number
+
+    def retune(self, **changes: Any) -> None:
+        """Change warp settings (method, steps, ...) from the next step on."""
+        self.settings = replace(self.settings, **changes)
+
+    def send_camera(self, camera: Camera) -> int:
+        """Send ``camera`` as the next camera update; returns its sequence number."""
+        self._seq += 1
+        self.receiver.send_camera(camera_update(self._seq, camera))
+        return self._seq
+
+    def step(self, camera: Camera, read: bool = True) -> DisplayFrame:
+        """Send ``camera``, take the newest frame and warp it; ``read``: read the result back."""
+        start_ms = now_ms()
+        self._number += 1
+        self.send_camera(camera)
+        upload_ms = 0.0
+        latest = self.receiver.latest()
+        if latest is not None and latest is not self.shown:
+            self.pipeline.upload(latest.layers)
+            upload_ms = self.pipeline.upload_ms
+            self.shown = latest
+        result: WarpResult | None = None
+        warp_start = time.perf_counter()
+        if self.shown is not None:
+            if read:
+                result = self.pipeline.warp(camera, self.width, self.height, self.settings)
+            else:
+                self.pipeline.warp(camera, self.width, self.height, self.settings, read=False)
+        warp_ms = 1e3 * (time.perf_counter() - warp_start)
+        end_ms = now_ms()
+        self._fps.add(end_ms)
+        age = None if self.shown is None else end_ms - self.shown.header.client_time_ms
+        return DisplayFrame(
+            number=self._number,
+            seq=self._seq,
+            time_ms=start_ms,
+            camera=camera,
+            shown=self.shown,
+            age_ms=age,
+            upload_ms=upload_ms,
+            warp_ms=warp_ms,
+            result=result,
+            receiver=self.receiver.stats(),
+            display_fps=self._fps.rates(end_ms)[0],
+            warp_stats=result.stats() if result is not None else {},
+        )

@@ -1,0 +1,149 @@
+"""``rwarp view --headless``: the client run offscreen (EGL) along a camera path.
+
+The same receiver and display loop as the window, without a window: it connects, waits for
+the first frame (start-up only; the loop itself never waits on the network), then shows
+``frames`` display frames at ``fps`` with the camera of ``path`` at ``i / fps`` seconds,
+paced to the wall clock unless ``paced`` is off. Every frame is written as
+``frame_NNNNN.png`` (``round(clip(c, 0, 1) * 255)`` of linear RGB, like ``rwarp warp``) and
+described in ``log.json`` (format in ``docs/view.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from client.camera_path import CameraPath
+from client.display import ClientOptions, DisplayFrame, DisplayLoop, receiver_json
+from client.receiver import Receiver
+from common.cli import UserError
+
+LOG_FORMAT = "rwarp-headless-log"
+LOG_VERSION = 1
+
+
+def run_headless(
+    options: ClientOptions,
+    path: CameraPath,
+    frames: int,
+    out: Path,
+    fps: float = 30.0,
+    paced: bool = True,
+    first_frame_timeout_s: float = 60.0,
+) -> dict[str, Any]:
+    """Run the client offscreen; returns the log's summary (also written to out/log.json)."""
+    from PIL import Image
+
+    from client.warp import WarpPipeline
+    from common.gl import GLError, create_context
+    from common.visualize import color_to_8bit
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"--out {out}: cannot create directory ({error.strerror})") from None
+    try:
+        ctx = create_context()
+    except GLError as error:
+        raise UserError(str(error)) from None
+    pipeline = WarpPipeline(ctx)
+    receiver = options.receiver()
+    receiver.start()
+    shown: list[DisplayFrame] = []
+    loop = DisplayLoop(pipeline, receiver, options.width, options.height, options.warp)
+    try:
+        first_seq = loop.send_camera(path.at(0.0))  # the server renders for a camera only
+        wait_for_first_frame(receiver, first_frame_timeout_s)
+        start = time.perf_counter()
+        for index in range(frames):
+            if paced:
+                _sleep_until(start + index / fps)
+            frame = loop.step(path.at(index / fps))
+            assert frame.result is not None  # a frame was received before the loop
+            Image.fromarray(color_to_8bit(frame.result.color)).save(
+                out / f"frame_{frame.number:05d}.png"
+            )
+            frame.result = None  # the arrays are not needed any more
+            shown.append(frame)
+        wall_s = time.perf_counter() - start
+    finally:
+        receiver.stop()
+        pipeline.release()
+        ctx.release()
+    summary = summarize(shown, wall_s)
+    log = {
+        "format": LOG_FORMAT,
+        "version": LOG_VERSION,
+        "options": {**options.summary(), "frames": frames, "fps": fps, "paced": paced},
+        "welcome": _welcome_json(receiver),
+        "start_seq": first_seq,  # the camera update sent before the loop: path.at(0)
+        "summary": summary,
+        "receiver": receiver_json(receiver.stats()),
+        "frames": [frame.log_entry() for frame in shown],
+    }
+    (out / "log.json").write_text(json.dumps(log, indent=1) + "\n")
+    print(
+        f"headless: {frames} frames at {options.width}x{options.height} in {wall_s:.2f} s "
+        f"({summary['display_fps']:.1f} fps), median frame age {summary['age_ms_median']} ms, "
+        f"median RTT {summary['rtt_ms_median']} ms -> {out}",
+        file=sys.stderr,
+    )
+    return summary
+
+
+def wait_for_first_frame(receiver: Receiver, timeout_s: float) -> None:
+    """Block until the receiver has a frame; ``UserError`` naming the state if none comes."""
+    if receiver.wait_for("frame", timeout_s):
+        return
+    stats = receiver.stats()
+    reason = f": {stats.error}" if stats.error else ""
+    raise UserError(f"no frame from {receiver.url} within {timeout_s:g} s ({stats.state}{reason})")
+
+
+def summarize(frames: list[DisplayFrame], wall_s: float) -> dict[str, Any]:
+    """Display fps, frame age, RTT and the step's parts over a run."""
+
+    def median(values: list[float]) -> float | None:
+        return round(statistics.median(values), 3) if values else None
+
+    def p95(values: list[float]) -> float | None:
+        if len(values) < 2:
+            return median(values)
+        return round(statistics.quantiles(values, n=20)[-1], 3)
+
+    ages = [f.age_ms for f in frames if f.age_ms is not None]
+    rtts = [f.receiver.rtt_ms for f in frames if f.receiver.rtt_ms is not None]
+    warps = [f.warp_ms for f in frames]
+    uploads = [f.upload_ms for f in frames if f.upload_ms > 0.0]
+    received = {f.shown.number for f in frames if f.shown is not None}
+    return {
+        "frames": len(frames),
+        "wall_s": round(wall_s, 3),
+        "display_fps": round(len(frames) / wall_s, 2) if wall_s > 0 else None,
+        "warp_ms_median": median(warps),
+        "warp_fps": round(1e3 / statistics.median(warps), 1) if warps else None,
+        "upload_ms_median": median(uploads),
+        "age_ms_median": median(ages),
+        "age_ms_p95": p95(ages),
+        "rtt_ms_median": median(rtts),
+        "mbit_per_s_mean": round(statistics.fmean(f.receiver.mbit_per_s for f in frames), 3)
+        if frames
+        else None,
+        "received_frames_shown": len(received),
+    }
+
+
+def _welcome_json(receiver: Receiver) -> dict[str, Any] | None:
+    welcome = receiver.stats().welcome
+    return None if welcome is None else {**asdict(welcome), "scenes": list(welcome.scenes)}
+
+
+def _sleep_until(deadline: float) -> None:
+    delay = deadline - time.perf_counter()
+    if delay > 0:
+        time.sleep(delay)

@@ -1,0 +1,420 @@
+"""The client's network side: a websocket session in a background thread, off the render loop.
+
+``Receiver`` runs an asyncio event loop in its own thread. It connects, sends ``Hello``,
+then the newest camera only (``send_camera`` overwrites an unsent one: a busy socket drops
+older cameras), ``SessionSettings`` in order, and a ``Ping`` every ``ping_interval_s``.
+Received frames are decoded in a worker thread, newest first: a frame that arrives while
+another decodes replaces any older undecoded one. The render loop reads ``latest()`` (a
+lock-protected slot; it never waits on the network) and ``stats()``.
+
+When the connection is lost the last frame stays in the slot, the state turns
+``disconnected`` and the receiver reconnects with exponential backoff (``backoff_max_s``),
+re-sending ``Hello`` (with every setting asked for so far) and the newest camera. A close that
+retrying cannot fix (bad token, protocol error) ends in the ``refused`` state instead.
+
+All times are on the client's clock, ``client.stats.now_ms()``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import concurrent.futures
+import contextlib
+import dataclasses
+import threading
+import time
+from collections.abc import Coroutine
+from dataclasses import dataclass
+from typing import Any
+
+import websockets
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.uri import parse_uri
+
+from client.stats import ConnectionState, RateMeter, ReceiverStats, now_ms
+from common.codecs import decode_layers
+from common.layers import LayerSet
+from common.protocol import (
+    CameraUpdate,
+    CloseCode,
+    ErrorMessage,
+    Frame,
+    Hello,
+    Ping,
+    Pong,
+    ProtocolError,
+    SessionSettings,
+    Welcome,
+    parse_server_message,
+    serialize,
+)
+
+MAX_FRAME_BYTES = 256 * 1024 * 1024
+# Closes that the same Hello would meet again: retrying cannot help.
+FINAL_CLOSE_CODES = frozenset(
+    {
+        CloseCode.POLICY_VIOLATION,
+        CloseCode.PROTOCOL_ERROR,
+        CloseCode.UNSUPPORTED,
+        CloseCode.INVALID_DATA,
+        CloseCode.MESSAGE_TOO_BIG,
+    }
+)
+
+
+@dataclass(frozen=True)
+class ReceivedFrame:
+    """One decoded frame: the server's header (camera, seq, stage times) and its layers."""
+
+    header: Frame
+    layers: LayerSet
+    number: int  # counts decoded frames on this client, from 1
+    received_ms: float
+    decode_ms: float
+    nbytes: int
+
+
+class _RefusedError(Exception):
+    """The server closed the session for good (see ``FINAL_CLOSE_CODES``)."""
+
+
+class Receiver:
+    """A background websocket session that keeps the newest decoded frame for the renderer."""
+
+    def __init__(
+        self,
+        url: str,
+        hello: Hello,
+        *,
+        ping_interval_s: float = 0.5,
+        backoff_initial_s: float = 0.05,
+        backoff_max_s: float = 2.0,
+        rate_window_s: float = 1.0,
+        handshake_timeout_s: float = 10.0,
+        silence_timeout_s: float = 10.0,
+    ) -> None:
+        check_server_url(url)
+        self.url = url
+        self.silence_timeout_s = silence_timeout_s
+        self._last_heard_ms = 0.0
+        self.ping_interval_s = ping_interval_s
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.handshake_timeout_s = handshake_timeout_s
+        self._hello = hello
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._camera: CameraUpdate | None = None
+        self._camera_unsent = False
+        self._settings: list[SessionSettings] = []
+        self._latest: ReceivedFrame | None = None
+        self._pending: tuple[Frame, int, float] | None = None
+        self._rates = RateMeter(1e3 * rate_window_s)
+        self._counts = collections.Counter[str]()
+        self._state = ConnectionState.STOPPED
+        self._rtt_ms: float | None = None
+        self._decode_ms: float | None = None
+        self._welcome: Welcome | None = None
+        self._error: str | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._wake: asyncio.Event | None = None  # something to send
+        self._frame_ready: asyncio.Event | None = None
+        self._stopping: asyncio.Event | None = None
+        self._thread: threading.Thread | None = None
+        self._decoder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="decode")
+
+    # --- the render thread's side -------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("the receiver is already running")
+        ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(ready,), name="receiver")
+        self._thread.daemon = True
+        self._thread.start()
+        ready.wait()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Close the session and end the thread (the last frame stays readable)."""
+        if self._thread is None:
+            return
+        loop, stopping = self._loop, self._stopping
+        if loop is not None and stopping is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(stopping.set)
+        self._thread.join(timeout_s)
+        self._thread = None
+        self._decoder.shutdown(wait=True, cancel_futures=True)
+        self._set_state(ConnectionState.STOPPED)
+
+    def __enter__(self) -> Receiver:
+        self.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    def send_camera(self, update: CameraUpdate) -> None:
+        """Queue ``update`` to send; an older camera not yet sent is dropped."""
+        with self._lock:
+            if self._camera_unsent:
+                self._counts["cameras_dropped"] += 1
+            self._camera, self._camera_unsent = update, True
+        self._wake_sender()
+
+    def send_settings(self, settings: SessionSettings) -> None:
+        """Ask the server for new session settings; they also hold for later reconnects."""
+        changes = {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
+        with self._lock:
+            self._hello = dataclasses.replace(self._hello, **changes)
+            self._settings.append(settings)
+        self._wake_sender()
+
+    def latest(self) -> ReceivedFrame | None:
+        with self._lock:
+            return self._latest
+
+    def stats(self) -> ReceiverStats:
+        with self._lock:
+            frames_per_s, bytes_per_s = self._rates.rates(now_ms())
+            return ReceiverStats(
+                state=self._state,
+                rtt_ms=self._rtt_ms,
+                mbit_per_s=8.0 * bytes_per_s / 1e6,
+                frames_per_s=frames_per_s,
+                decode_ms=self._decode_ms,
+                frames_received=self._counts["frames_received"],
+                frames_decoded=self._counts["frames_decoded"],
+                frames_skipped=self._counts["frames_skipped"],
+                cameras_sent=self._counts["cameras_sent"],
+                cameras_dropped=self._counts["cameras_dropped"],
+                connections=self._counts["connections"],
+                welcome=self._welcome,
+                error=self._error,
+            )
+
+    def wait_for(self, condition: str, timeout_s: float, after: int = 0) -> bool:
+        """Block until ``condition`` holds or ``timeout_s`` passes; for start-up and tests.
+
+        ``condition``: ``"frame"`` (a frame numbered above ``after`` was decoded) or a
+        ``ConnectionState`` value. The render loop itself never calls this.
+        """
+
+        def holds() -> bool:
+            if condition == "frame":
+                return self._latest is not None and self._latest.number > after
+            return self._state == condition
+
+        with self._changed:
+            return self._changed.wait_for(holds, timeout_s)
+
+    # --- the receiver thread --------------------------------------------------------------
+
+    def _set_state(self, state: ConnectionState, error: str | None = None) -> None:
+        with self._changed:
+            self._state = state
+            if error is not None:
+                self._error = error
+            self._changed.notify_all()
+
+    def _wake_sender(self) -> None:
+        loop, wake = self._loop, self._wake
+        if loop is not None and wake is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # the loop closed in between
+                loop.call_soon_threadsafe(wake.set)
+
+    def _run(self, ready: threading.Event) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        self._wake, self._frame_ready, self._stopping = (asyncio.Event() for _ in range(3))
+        ready.set()
+        try:
+            loop.run_until_complete(self._main())
+        finally:
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.close()
+
+    async def _main(self) -> None:
+        assert self._stopping is not None
+        delay = self.backoff_initial_s
+        while not self._stopping.is_set():
+            self._set_state(ConnectionState.CONNECTING)
+            connections = self._counts["connections"]
+            try:
+                await self._until_stopped(self._session())
+            except _RefusedError as error:
+                self._set_state(ConnectionState.REFUSED, str(error))
+                return
+            except (OSError, TimeoutError, ProtocolError, websockets.WebSocketException) as error:
+                self._set_state(ConnectionState.DISCONNECTED, _describe(error))
+            else:
+                self._set_state(ConnectionState.DISCONNECTED)
+            if self._counts["connections"] > connections:
+                delay = self.backoff_initial_s  # it was up: retry soon
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stopping.wait(), delay)
+            delay = min(2.0 * delay, self.backoff_max_s)
+
+    async def _until_stopped(self, session: Coroutine[Any, Any, None]) -> None:
+        """Run ``session`` until it ends or ``stop()`` is called."""
+        assert self._stopping is not None
+        task = asyncio.ensure_future(session)
+        stopper = asyncio.ensure_future(self._stopping.wait())
+        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        stopper.cancel()
+        if not task.done():
+            task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+    async def _session(self) -> None:
+        async with connect(
+            self.url,
+            max_size=MAX_FRAME_BYTES,
+            compression=None,  # frames are entropy-coded already
+            open_timeout=self.handshake_timeout_s,
+            ping_interval=None,  # Ping/Pong messages measure the round trip instead
+        ) as socket:
+            try:
+                await self._handshake(socket)
+                tasks = [
+                    asyncio.ensure_future(job)
+                    for job in (self._send(socket), self._ping(socket), self._receive(socket))
+                ]
+                tasks.append(asyncio.ensure_future(self._decode()))
+                try:
+                    done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+                finally:
+                    for task in tasks:
+                        task.cancel()
+                    await asyncio.gather(*tasks, return_exceptions=True)
+                for task in done:
+                    task.result()
+            except websockets.ConnectionClosed as closed:
+                _raise_if_final(closed)
+                raise
+            _raise_if_final_code(socket.close_code, socket.close_reason)
+
+    async def _handshake(self, socket: ClientConnection) -> None:
+        with self._lock:
+            hello = self._hello
+            self._settings.clear()  # the Hello carries them
+            self._camera_unsent = self._camera is not None  # a new session needs one
+        await socket.send(serialize(hello))
+        reply = parse_server_message(_as_bytes(await socket.recv()))
+        if isinstance(reply, ErrorMessage):
+            raise _RefusedError(f"server error {reply.code}: {reply.message}")
+        if not isinstance(reply, Welcome):
+            raise ProtocolError(f"expected Welcome, got {reply.TYPE.name}")
+        with self._changed:
+            self._welcome = reply
+            self._counts["connections"] += 1
+            self._state = ConnectionState.CONNECTED
+            self._error = None
+            self._changed.notify_all()
+        assert self._wake is not None
+        self._wake.set()
+
+    async def _send(self, socket: ClientConnection) -> None:
+        assert self._wake is not None
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            with self._lock:
+                settings, self._settings = self._settings, []
+                camera = self._camera if self._camera_unsent else None
+                self._camera_unsent = False
+            for message in settings:
+                await socket.send(serialize(message))
+            if camera is not None:
+                await socket.send(serialize(camera))
+                with self._lock:
+                    self._counts["cameras_sent"] += 1
+
+    async def _ping(self, socket: ClientConnection) -> None:
+        """Ping for the round trip; a server silent for ``silence_timeout_s`` is gone."""
+        self._last_heard_ms = now_ms()
+        while True:
+            silent_s = (now_ms() - self._last_heard_ms) / 1e3
+            if silent_s > self.silence_timeout_s:
+                raise TimeoutError(f"the server has not answered for {silent_s:.1f} s")
+            await socket.send(serialize(Ping(client_time_ms=now_ms())))
+            await asyncio.sleep(self.ping_interval_s)
+
+    async def _receive(self, socket: ClientConnection) -> None:
+        assert self._frame_ready is not None
+        async for data in socket:
+            received = self._last_heard_ms = now_ms()
+            message = parse_server_message(_as_bytes(data))
+            with self._lock:
+                self._rates.add(received, len(data))
+                if isinstance(message, Frame):
+                    self._counts["frames_received"] += 1
+                    if self._pending is not None:
+                        self._counts["frames_skipped"] += 1
+                    self._pending = (message, len(data), received)
+                    self._frame_ready.set()
+                elif isinstance(message, Pong):
+                    self._rtt_ms = received - message.client_time_ms
+                elif isinstance(message, ErrorMessage):
+                    self._error = f"server error {message.code}: {message.message}"
+
+    async def _decode(self) -> None:
+        assert self._frame_ready is not None
+        loop = asyncio.get_running_loop()
+        while True:
+            await self._frame_ready.wait()
+            self._frame_ready.clear()
+            with self._lock:
+                pending, self._pending = self._pending, None
+            if pending is None:
+                continue
+            frame, nbytes, received = pending
+            start = time.perf_counter()
+            try:
+                layers = await loop.run_in_executor(self._decoder, _decode_frame, frame)
+            except ValueError as error:  # a damaged payload: skip it, keep the session
+                with self._lock:
+                    self._error = f"frame {frame.frame_number} not decoded: {error}"
+                continue
+            decode_ms = 1e3 * (time.perf_counter() - start)
+            with self._changed:
+                self._counts["frames_decoded"] += 1
+                number = self._counts["frames_decoded"]
+                self._latest = ReceivedFrame(frame, layers, number, received, decode_ms, nbytes)
+                self._decode_ms = decode_ms
+                self._changed.notify_all()
+
+
+def check_server_url(url: str) -> None:
+    """``ValueError`` unless ``url`` is a ws:// or wss:// address."""
+    try:
+        parse_uri(url)
+    except websockets.InvalidURI as error:
+        raise ValueError(f"--server: {error}") from None
+
+
+def _decode_frame(frame: Frame) -> LayerSet:
+    return decode_layers(frame.payload, frame.view, frame.proj, frame.eye, frame.smooth_normals)
+
+
+def _as_bytes(data: str | bytes) -> bytes:
+    if isinstance(data, str):
+        raise ProtocolError("the server sent a text message; rwarp messages are binary")
+    return data
+
+
+def _raise_if_final_code(code: int | None, reason: str | None) -> None:
+    if code in FINAL_CLOSE_CODES:
+        raise _RefusedError(f"closed by the server ({code}): {reason or 'no reason given'}")
+
+
+def _raise_if_final(closed: websockets.ConnectionClosed) -> None:
+    if closed.rcvd is not None:
+        _raise_if_final_code(closed.rcvd.code, closed.rcvd.reason)
+
+
+def _describe(error: BaseException) -> str:
+    if isinstance(error, websockets.ConnectionClosed) and error.rcvd is not None:
+        return f"connection closed ({error.rcvd.code}): {error.rcvd.reason or 'no reason'}"
+    return f"{type(error).__name__}: {error}" if str(error) else type(error).__name__

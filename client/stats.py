@@ -1,0 +1,62 @@
+"""The client clock and what the client reports: connection state, receiver statistics.
+
+``now_ms()`` is the clock of every client time: camera updates carry it (the server echoes
+it in the frame rendered for them) and frame ages are measured on it.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from dataclasses import dataclass
+from enum import StrEnum
+
+from common.protocol import Welcome
+
+
+def now_ms() -> float:
+    """Monotonic milliseconds."""
+    return time.monotonic() * 1e3
+
+
+class ConnectionState(StrEnum):
+    CONNECTING = "connecting"
+    CONNECTED = "connected"
+    DISCONNECTED = "disconnected"
+    REFUSED = "refused"  # the server closed for a reason a retry would meet again
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True)
+class ReceiverStats:
+    state: ConnectionState
+    rtt_ms: float | None  # the latest ping's round trip
+    mbit_per_s: float  # received, over the last rate window
+    frames_per_s: float  # frames received over the last rate window
+    decode_ms: float | None  # the latest decode
+    frames_received: int
+    frames_decoded: int
+    frames_skipped: int  # received but replaced by a newer one before decoding
+    cameras_sent: int
+    cameras_dropped: int  # replaced by a newer camera before they were sent
+    connections: int  # successful handshakes so far
+    welcome: Welcome | None
+    error: str | None  # the latest error or close reason
+
+
+class RateMeter:
+    """Events and bytes over a sliding window (milliseconds on the client clock)."""
+
+    def __init__(self, window_ms: float) -> None:
+        self.window_ms = window_ms
+        self._events: collections.deque[tuple[float, int]] = collections.deque()
+
+    def add(self, time_ms: float, nbytes: int = 0) -> None:
+        self._events.append((time_ms, nbytes))
+
+    def rates(self, time_ms: float) -> tuple[float, float]:
+        """(events per second, bytes per second) over the window ending at ``time_ms``."""
+        while self._events and self._events[0][0] < time_ms - self.window_ms:
+            self._events.popleft()
+        seconds = self.window_ms / 1e3
+        return len(self._events) / seconds, sum(n for _, n in self._events) / seconds

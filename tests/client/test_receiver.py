@@ -1,0 +1,163 @@
+"""The client against a real server on loopback: frames for the cameras sent, newest camera
+only, the headless runner's frames and log, reconnection after a server restart, refusal."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import moderngl
+import numpy as np
+import pytest
+from PIL import Image
+
+from client.camera_path import make_path
+from client.display import ClientOptions, DisplayLoop, camera_update
+from client.receiver import Receiver
+from client.stats import ConnectionState, RateMeter
+from client.warp import WarpPipeline
+from common.camera import Camera
+from tests.client.live_server import LiveServer
+
+START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+WIDTH, HEIGHT = 96, 54
+WAIT_S = 120.0  # generous: llvmpipe on two cores, the first frame compiles shaders
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[LiveServer]:
+    with LiveServer() as live:
+        yield live
+
+
+def options(url: str, **changes: Any) -> ClientOptions:
+    return ClientOptions(start=START, server=url, width=WIDTH, height=HEIGHT, **changes)
+
+
+def views_match(a: Any, b: Any) -> bool:
+    return bool(np.allclose(np.asarray(a), np.asarray(b), atol=1e-9))
+
+
+def test_rate_meter_counts_a_sliding_window() -> None:
+    meter = RateMeter(1000.0)
+    for index in range(10):
+        meter.add(100.0 * index, 1000)
+    assert meter.rates(950.0) == (10.0, 10_000.0)
+    assert meter.rates(1450.0) == (5.0, 5000.0)  # events before 450 ms have left
+
+
+def test_frames_answer_the_newest_camera_sent(server: LiveServer) -> None:
+    """Cameras queued before the connection collapse into the newest; its frame echoes it."""
+    with options(server.url).receiver() as receiver:
+        cameras = [make_path("turn", START).at(0.1 * i) for i in range(20)]
+        for seq, camera in enumerate(cameras, start=1):
+            receiver.send_camera(camera_update(seq, camera))
+        assert receiver.wait_for("frame", WAIT_S), receiver.stats()
+        frame = receiver.latest()
+        assert frame is not None
+        stats = receiver.stats()
+    assert frame.header.seq == len(cameras)
+    assert views_match(frame.header.view, cameras[-1].view())
+    assert stats.cameras_sent + stats.cameras_dropped == len(cameras)
+    assert stats.cameras_dropped >= len(cameras) - 2  # at most one sent before the rest came
+    assert stats.welcome is not None and stats.welcome.width == WIDTH
+    assert frame.layers.width == stats.welcome.reference_width
+    assert stats.rtt_ms is None or stats.rtt_ms >= 0.0
+
+
+def test_headless_run_writes_frames_for_the_cameras_it_sent(
+    server: LiveServer, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [
+            *(sys.executable, "-m", "common.cli", "view", "--headless", "--server", server.url),
+            *("--width", str(WIDTH), "--height", str(HEIGHT), "--frames", "24", "--fps", "20"),
+            *("--path", "orbit", "--out", str(out)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    log = json.loads((out / "log.json").read_text())
+    frames = log["frames"]
+    assert len(frames) == 24 and len(list(out.glob("frame_*.png"))) == 24
+    sent = {entry["seq"]: entry["camera"]["view"] for entry in frames}
+    sent[log["start_seq"]] = START.view().tolist()
+    shown = [entry["shown"] for entry in frames]
+    assert all(entry is not None for entry in shown)
+    for entry in shown:
+        assert views_match(entry["view"], sent[entry["seq"]]), entry["seq"]
+        assert entry["age_ms"] > 0.0
+    assert len({entry["seq"] for entry in shown}) >= 2, "no frame arrived during the run"
+    assert log["summary"]["display_fps"] > 0 and log["summary"]["rtt_ms_median"] is not None
+    with Image.open(out / "frame_00024.png") as image:
+        pixels = np.asarray(image.convert("RGB"))
+    assert pixels.shape == (HEIGHT, WIDTH, 3) and pixels.std() > 20.0
+
+
+@pytest.fixture
+def pipeline(ctx: moderngl.Context) -> Iterator[WarpPipeline]:
+    warp = WarpPipeline(ctx)
+    yield warp
+    warp.release()
+
+
+def step_until(loop: DisplayLoop, condition: Any, camera: Camera = START) -> Any:
+    """Step the display loop (as a render loop would) until ``condition(frame)`` holds."""
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        frame = loop.step(camera)
+        if condition(frame):
+            return frame
+        time.sleep(0.01)  # a display frame's worth of time
+    raise AssertionError(f"condition not met: {loop.receiver.stats()}")
+
+
+def test_reconnects_after_a_server_restart(pipeline: WarpPipeline) -> None:
+    server = LiveServer()
+    server.start()
+    receiver = options(server.url).receiver()
+    receiver.backoff_max_s = 0.5
+    loop = DisplayLoop(pipeline, receiver, WIDTH, HEIGHT)
+    receiver.start()
+    try:
+        first = step_until(loop, lambda frame: frame.shown is not None)
+        before = first.shown
+        server.stop()
+        assert receiver.wait_for(ConnectionState.DISCONNECTED, 30.0)
+        # Disconnected: every display frame still warps the last frame received.
+        for _ in range(3):
+            frame = loop.step(START)
+            assert frame.shown is not None and frame.result is not None
+            assert frame.receiver.state != ConnectionState.CONNECTED
+        assert loop.shown is not None and loop.shown.number >= before.number
+        kept = loop.shown.number
+        server.start()  # the same port
+        resumed = step_until(
+            loop, lambda frame: frame.shown is not None and frame.shown.number > kept
+        )
+    finally:
+        receiver.stop()
+        server.stop()
+    assert resumed.receiver.connections == 2
+    assert resumed.receiver.state == ConnectionState.CONNECTED
+    assert resumed.shown is not None and resumed.shown.header.seq > first.seq
+    assert resumed.result is not None and resumed.result.color.std() > 0.05
+
+
+def test_a_wrong_token_is_refused_for_good() -> None:
+    with (
+        LiveServer(token="secret") as server,
+        Receiver(server.url, options(server.url, token="wrong").hello()) as receiver,
+    ):
+        assert receiver.wait_for(ConnectionState.REFUSED, 30.0), receiver.stats()
+        stats = receiver.stats()
+    assert stats.connections == 0
+    assert stats.error is not None and "1008" in stats.error

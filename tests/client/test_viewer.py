@@ -1,0 +1,158 @@
+"""The desktop viewer: a real window under Xvfb whose screenshot shows the scene as a direct
+raytrace does; the pieces it draws with (colour buffer, overlay text); its one-line errors."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import moderngl
+import numpy as np
+import pytest
+from PIL import Image
+
+from client.viewer import render_text
+from client.warp import WarpPipeline
+from common.camera import Camera
+from common.visualize import color_to_8bit
+from server.builtin_scenes import load_scene
+from server.raytracer import Raytracer
+from tests.client.live_server import LiveServer
+
+START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+WIDTH, HEIGHT = 480, 270
+# The overlay sits in the top-left corner, about 110 pixels tall; compare below it.
+BELOW_OVERLAY = 130
+
+
+@pytest.fixture
+def tracer(ctx: moderngl.Context) -> Iterator[Raytracer]:
+    raytracer = Raytracer(load_scene("thesis"), ctx)
+    yield raytracer
+    raytracer.release()
+
+
+def test_color_buffer_holds_what_a_readback_returns(
+    ctx: moderngl.Context, tracer: Raytracer
+) -> None:
+    pipeline = WarpPipeline(ctx)
+    try:
+        pipeline.upload(tracer.render(START, 64, 36))
+        moved = Camera(START.eye + np.array([0.3, 0.0, 0.0]), START.target)
+        assert pipeline.warp(moved, 64, 36, read=False) is None
+        buffer = np.frombuffer(pipeline.color_buffer().read(), np.float32).reshape(36, 64, 4)
+        result = pipeline.warp(moved, 64, 36)
+    finally:
+        pipeline.release()
+    np.testing.assert_array_equal(buffer[..., :3], result.color)
+
+
+def test_overlay_text_is_white_on_a_translucent_box() -> None:
+    rgba = render_text(["CONNECTED", "display 60.0 fps"])
+    assert rgba.ndim == 3 and rgba.shape[2] == 4 and rgba.shape[0] < 80
+    assert (rgba[..., 3] == 150).mean() > 0.5  # mostly the box
+    assert np.all(rgba[rgba[..., 0] > 250][:, 3] > 240)  # white text is (nearly) opaque
+    assert (rgba[..., 0] > 250).sum() > 50
+
+
+def start_xvfb() -> tuple[subprocess.Popen[bytes], str]:
+    """Xvfb on a display number it picks itself (``-displayfd``: written once it is ready)."""
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("Xvfb is not installed (Debian: apt-get install xvfb; make test does as root)")
+    read_end, write_end = os.pipe()
+    process = subprocess.Popen(
+        [xvfb, "-displayfd", str(write_end), "-screen", "0", "800x600x24", "-nolisten", "tcp"],
+        pass_fds=(write_end,),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    os.close(write_end)
+    with os.fdopen(read_end) as pipe:
+        number = pipe.readline().strip()  # blocks until the server accepts clients
+    if not number:
+        process.kill()
+        process.wait()
+        pytest.fail("Xvfb did not start")
+    return process, f":{number}"
+
+
+@pytest.fixture
+def display() -> Iterator[str]:
+    process, name = start_xvfb()
+    yield name
+    process.terminate()
+    process.wait(timeout=10)
+
+
+def view_command(url: str, *extra: str) -> list[str]:
+    return [
+        *(sys.executable, "-m", "common.cli", "view", "--server", url),
+        *("--width", str(WIDTH), "--height", str(HEIGHT), "--no-vsync", *extra),
+    ]
+
+
+def test_viewer_window_shows_the_scene(display: str, tracer: Raytracer, tmp_path: Path) -> None:
+    shot = tmp_path / "shot.png"
+    with LiveServer() as server:
+        result = subprocess.run(
+            view_command(server.url, "--frames", "30", "--screenshot", str(shot)),
+            env={**os.environ, "DISPLAY": display},
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    assert result.returncode == 0, result.stderr
+    with Image.open(shot) as image:
+        pixels = np.asarray(image.convert("RGB")).astype(np.float64)
+    assert pixels.shape == (HEIGHT, WIDTH, 3)
+    assert pixels.std() > 20.0, "blank screenshot"
+    # The camera did not move: the warp shows the reference's centre, i.e. the raytrace.
+    direct = color_to_8bit(tracer.render(START, WIDTH, HEIGHT).final).astype(np.float64)
+    difference = np.abs(pixels - direct)[BELOW_OVERLAY:]
+    assert difference.mean() < 3.0
+    assert (difference.max(axis=-1) > 24).mean() < 0.01
+    # The overlay is drawn: bright text on a darkened box in the top-left corner.
+    corner = pixels[10:60, 10:200]
+    assert (corner.min(axis=-1) > 240).mean() > 0.02
+
+
+def test_viewer_without_a_display_says_so_in_one_line() -> None:
+    env = {key: value for key, value in os.environ.items() if key != "DISPLAY"}
+    env.pop("WAYLAND_DISPLAY", None)
+    result = subprocess.run(
+        view_command("ws://127.0.0.1:9/ws", "--frames", "1"),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "--headless" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--headless", "--frames", "3"], "--headless needs --frames and --out"),
+        (["--screenshot", "x.png"], "--screenshot needs --frames"),
+        (["--headless", "--frames", "3", "--out", "o", "--record", "p.json"], "window"),
+        (["--width", "8"], "width"),
+        (["--server", "localhost:8765"], "--server"),
+        (["--headless", "--frames", "3", "--out", "o", "--path", "missing.json"], "missing"),
+    ],
+)
+def test_view_argument_errors_are_one_line(args: list[str], message: str, tmp_path: Path) -> None:
+    result = subprocess.run(
+        view_command("ws://127.0.0.1:9/ws", *args),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and message in result.stderr
