@@ -181,7 +181,7 @@ def _decode_jpeg(data: bytes, shape: tuple[int, int], name: str) -> NDArray[np.u
 
 
 def encode_distances(
-    values: NDArray[np.float64], mask: NDArray[np.bool_], step: float | None
+    values: NDArray[np.floating], mask: NDArray[np.bool_], step: float | None
 ) -> bytes:
     """(H, W) distances, positive at ``mask``: exact float32 bits, or ``round(ln(v) / step)``."""
     if step is None:

@@ -5,7 +5,7 @@ Two codecs (``docs/protocol.md`` documents every blob byte by byte, with error b
 * ``lossless`` (lossless up to stated quantisation): colours as 8-bit codes, depth and
   reflected distance as exact float32, normals as 16-bit octahedral codes;
 * ``lossy``: colours as JPEG at ``quality``, depth and distance as quantised log values,
-  normals as 12-bit octahedral codes.
+  normals as 10-bit octahedral codes.
 
 What is sent instead of each layer: ``diffuse_position`` -> the distance ``t`` from the eye
 along the pixel's primary ray (background pixels are the ray direction itself, rebuilt from
@@ -62,7 +62,7 @@ class CodecParameters:
 
 CODEC_PARAMETERS = {
     "lossless": CodecParameters(False, 16, None, None),
-    "lossy": CodecParameters(True, 12, 2e-4, 1e-3),
+    "lossy": CodecParameters(True, 10, 5e-4, 4e-3),  # from the sweep of bench/codec.py
 }
 CORE_BLOBS = ("background", "object_id", "reflectivity", "diffuse_color", "depth", "normal")
 REFLECTION_BLOBS = ("reflected_color", "reflection_escaped", "reflected_distance")
@@ -83,7 +83,7 @@ def encode_layers(
     params = parameters or CODEC_PARAMETERS[codec]
     surface = ~layers.background
     reflective = layers.reflectivity > 0.0
-    position = layers.diffuse_position.astype(np.float64)
+    position = layers.diffuse_position.astype(np.float64)  # float64: quieter low bits of t
     depth = _length(position - layers.eye)  # over all pixels; only the surface is sent
     normal_codes = octahedral_encode(layers.normal, params.normal_bits)
     normal_grid = np.moveaxis(normal_codes, -1, 0).view(np.uint32)
@@ -96,11 +96,12 @@ def encode_layers(
         "depth": encode_distances(depth, surface, params.depth_step),
         "normal": bits + encode_grid(normal_grid, surface),
     }
-    reflection_codes = octahedral_encode(layers.reflection_normal, params.normal_bits)
-    delta = np.where(surface[..., None], reflection_codes - normal_codes, 0)
-    if delta.any():
-        delta_grid = np.moveaxis(delta, -1, 0).astype(np.int32).view(np.uint32)
-        blobs["reflection_normal"] = bits + encode_grid(delta_grid, surface)
+    if not np.array_equal(layers.reflection_normal, layers.normal):
+        reflection_codes = octahedral_encode(layers.reflection_normal, params.normal_bits)
+        delta = np.where(surface[..., None], reflection_codes - normal_codes, 0)
+        if delta.any():
+            delta_grid = np.moveaxis(delta, -1, 0).astype(np.int32).view(np.uint32)
+            blobs["reflection_normal"] = bits + encode_grid(delta_grid, surface)
     if reflective.any():
         escaped = layers.reflection_escaped & reflective
         hits = reflective & ~escaped
