@@ -4,7 +4,7 @@ moderngl holds the GIL for the whole of a GL call (a dispatch on llvmpipe, ``glF
 buffer read), and encoding is mostly Python: a render thread inside the server process
 stalls the event loop, and with it every session's I/O, for as long as each call takes
 (measured: pings answered up to 70 ms late while one session streamed). So the
-``RenderWorker`` (render thread + encode thread, see ``server.render_worker``) runs in a
+``RenderWorker`` (the render thread, see ``server.render_worker``) runs in a
 child process started with ``spawn``, and ``RenderProcess`` offers the parent the same
 methods, forwarding them over a pipe. The child also loads the scenes (by catalog name) and
 sends each finished frame back as serialised bytes; a reader thread in the parent hands them

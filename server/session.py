@@ -334,7 +334,7 @@ class Session:
         self._wake.set()
 
     def _deliver_threadsafe(self, result: RenderedFrame | RenderFailure) -> None:
-        """Called on the encode thread with each finished frame."""
+        """Called from another thread (the render process's reader) with each finished frame."""
         self._loop.call_soon_threadsafe(self._take_result, result)
 
     def _take_result(self, result: RenderedFrame | RenderFailure) -> None:
