@@ -8,7 +8,9 @@ stalls the event loop, and with it every session's I/O, for as long as each call
 child process started with ``spawn``, and ``RenderProcess`` offers the parent the same
 methods, forwarding them over a pipe. The child also loads the scenes (by catalog name) and
 sends each finished frame back as serialised bytes; a reader thread in the parent hands them
-to the sessions' ``deliver`` callbacks. A crash in the GL driver ends the child, not the
+to the sessions' ``deliver`` callbacks. Commands go out through a writer thread, so the event
+loop never waits on the pipe while the child is inside a long GL call (and reads nothing);
+render requests not yet written are replaced by newer ones (latest wins already here). A crash in the GL driver ends the child, not the
 server: every session is then told its render failed (close 1011) and ``/health`` says so.
 """
 
@@ -19,6 +21,7 @@ import logging
 import multiprocessing
 import signal
 import threading
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -47,11 +50,16 @@ class RenderProcess:
             name="rwarp-render",
             daemon=True,
         )
-        self._lock = threading.Lock()  # guards the pipe's sending end and the tables below
+        # Guards the tables below. Commands go out through a writer thread: a child busy in
+        # a long GL call reads no commands, and the event loop must never wait on the pipe.
+        self._lock = threading.Condition()
+        self._commands: deque[tuple[Any, ...]] = deque()
+        self._latest: dict[str, FrameRequest] = {}  # submitted, not yet written (coalesced)
         self._deliveries: dict[str, Delivery] = {}
         self._scene_futures: dict[str, Future[None]] = {}
         self._dead = False
         self._reader = threading.Thread(target=self._read, name="rwarp-render-reader", daemon=True)
+        self._writer = threading.Thread(target=self._write, name="rwarp-render-writer", daemon=True)
         self.renderer = ""
         self.frames_rendered = 0
 
@@ -68,6 +76,7 @@ class RenderProcess:
             raise GLError(detail)
         self.renderer = detail
         self._reader.start()
+        self._writer.start()
 
     def stop(self) -> None:
         if self._process.is_alive():
@@ -77,8 +86,9 @@ class RenderProcess:
             logger.warning("the render process did not stop; killing it")
             self._process.kill()
             self._process.join()
-        if self._reader.is_alive():
-            self._reader.join(STOP_TIMEOUT_S)
+        for thread in (self._reader, self._writer):
+            if thread.is_alive():
+                thread.join(STOP_TIMEOUT_S)
         self._conn.close()
 
     @property
@@ -110,11 +120,17 @@ class RenderProcess:
 
     def close_session(self, session_id: str) -> None:
         with self._lock:
+            self._latest.pop(session_id, None)
             if self._deliveries.pop(session_id, None) is not None:
                 self._send_locked("close", session_id)
 
     def submit(self, session_id: str, request: FrameRequest) -> None:
-        self._send("submit", session_id, request)
+        """Replace the session's request, here if the last one is not written yet."""
+        with self._lock:
+            if session_id not in self._latest:
+                self._commands.append(("submit", session_id))
+                self._lock.notify()
+            self._latest[session_id] = request
 
     def frame_sent(self, session_id: str) -> None:
         self._send("sent", session_id)
@@ -124,8 +140,26 @@ class RenderProcess:
             self._send_locked(*command)
 
     def _send_locked(self, *command: Any) -> None:
-        with contextlib.suppress(OSError, ValueError):  # the child is gone; the reader says so
-            self._conn.send(command)
+        self._commands.append(command)
+        self._lock.notify()
+
+    def _write(self) -> None:
+        while True:
+            with self._lock:
+                while not self._commands:
+                    self._lock.wait()
+                command = self._commands.popleft()
+                if command[0] == "submit":
+                    request = self._latest.pop(command[1], None)
+                    if request is None:  # the session closed meanwhile
+                        continue
+                    command = (*command, request)
+            try:
+                self._conn.send(command)
+            except (OSError, ValueError):  # the child is gone; the reader says so
+                return
+            if command[0] == "stop":
+                return
 
     def _read(self) -> None:
         while True:
