@@ -107,6 +107,7 @@ class DisplayFrame:
                 "frame_number": header.frame_number,
                 "received_number": self.shown.number,
                 "age_ms": None if self.age_ms is None else round(self.age_ms, 3),
+                "arrived_after_ms": round(self.shown.received_ms - header.client_time_ms, 3),
                 "view": [[float(v) for v in row] for row in header.view],
                 "smooth_normals": header.smooth_normals,
                 "bytes": self.shown.nbytes,

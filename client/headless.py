@@ -10,6 +10,7 @@ described in ``log.json`` (format in ``docs/view.md``).
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import statistics
 import sys
@@ -55,6 +56,9 @@ def run_headless(
     receiver = options.receiver()
     receiver.start()
     shown: list[DisplayFrame] = []
+    # PNG compression runs beside the loop (Pillow lets go of the GIL while it deflates).
+    writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="png")
+    saved: list[concurrent.futures.Future[None]] = []
     loop = DisplayLoop(pipeline, receiver, options.width, options.height, options.warp)
     try:
         first_seq = loop.send_camera(path.at(0.0))  # the server renders for a camera only
@@ -65,13 +69,15 @@ def run_headless(
                 _sleep_until(start + index / fps)
             frame = loop.step(path.at(index / fps))
             assert frame.result is not None  # a frame was received before the loop
-            Image.fromarray(color_to_8bit(frame.result.color)).save(
-                out / f"frame_{frame.number:05d}.png"
-            )
+            picture = Image.fromarray(color_to_8bit(frame.result.color))
+            saved.append(writer.submit(picture.save, out / f"frame_{frame.number:05d}.png"))
             frame.result = None  # the arrays are not needed any more
             shown.append(frame)
         wall_s = time.perf_counter() - start
+        for future in saved:
+            future.result()
     finally:
+        writer.shutdown(cancel_futures=True)
         receiver.stop()
         pipeline.release()
         ctx.release()

@@ -51,6 +51,8 @@ from common.protocol import (
 )
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
+# Error codes with which the server refuses a SessionSettings and keeps the session.
+SETTINGS_REFUSALS = frozenset({CloseCode.INVALID_DATA, CloseCode.INTERNAL_ERROR})
 # Closes that the same Hello would meet again: retrying cannot help.
 FINAL_CLOSE_CODES = frozenset(
     {
@@ -102,7 +104,8 @@ class Receiver:
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
         self.handshake_timeout_s = handshake_timeout_s
-        self._hello = hello
+        self._hello = hello  # the last Hello sent (the first: as given)
+        self._asked: list[SessionSettings] = []  # settings asked for since that Hello
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._camera: CameraUpdate | None = None
@@ -163,10 +166,13 @@ class Receiver:
         self._wake_sender()
 
     def send_settings(self, settings: SessionSettings) -> None:
-        """Ask the server for new session settings; they also hold for later reconnects."""
-        changes = {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
+        """Ask the server for new session settings; they also hold for later reconnects.
+
+        A setting the server refuses (an ``ErrorMessage`` while the session goes on) is
+        taken to be the newest one asked for, and a reconnect no longer asks for it.
+        """
         with self._lock:
-            self._hello = dataclasses.replace(self._hello, **changes)
+            self._asked.append(settings)
             self._settings.append(settings)
         self._wake_sender()
 
@@ -297,13 +303,16 @@ class Receiver:
 
     async def _handshake(self, socket: ClientConnection) -> None:
         with self._lock:
-            hello = self._hello
-            self._settings.clear()  # the Hello carries them
+            hello = self._hello = _merged(self._hello, self._asked)
+            self._asked, self._settings = [], []  # the Hello carries them
             self._camera_unsent = self._camera is not None  # a new session needs one
         await socket.send(serialize(hello))
         reply = parse_server_message(_as_bytes(await socket.recv()))
         if isinstance(reply, ErrorMessage):
-            raise _RefusedError(f"server error {reply.code}: {reply.message}")
+            reason = f"server error {reply.code}: {reply.message}"
+            if reply.code in FINAL_CLOSE_CODES:
+                raise _RefusedError(reason)
+            raise ConnectionError(reason)  # busy (1013), shutting down (1001): retry
         if not isinstance(reply, Welcome):
             raise ProtocolError(f"expected Welcome, got {reply.TYPE.name}")
         with self._changed:
@@ -358,6 +367,8 @@ class Receiver:
                     self._rtt_ms = received - message.client_time_ms
                 elif isinstance(message, ErrorMessage):
                     self._error = f"server error {message.code}: {message.message}"
+                    if message.code in SETTINGS_REFUSALS and self._asked:
+                        self._asked.pop()  # not asked for again on a reconnect
 
     async def _decode(self) -> None:
         assert self._frame_ready is not None
@@ -384,6 +395,13 @@ class Receiver:
                 self._latest = ReceivedFrame(frame, layers, number, received, decode_ms, nbytes)
                 self._decode_ms = decode_ms
                 self._changed.notify_all()
+
+
+def _merged(hello: Hello, asked: list[SessionSettings]) -> Hello:
+    for settings in asked:
+        changes = {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
+        hello = dataclasses.replace(hello, **changes)
+    return hello
 
 
 def check_server_url(url: str) -> None:

@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,7 @@ from client.receiver import Receiver
 from client.stats import ConnectionState, RateMeter
 from client.warp import WarpPipeline
 from common.camera import Camera
+from common.protocol import SessionSettings
 from tests.client.live_server import LiveServer
 
 START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
@@ -161,3 +162,57 @@ def test_a_wrong_token_is_refused_for_good() -> None:
         stats = receiver.stats()
     assert stats.connections == 0
     assert stats.error is not None and "1008" in stats.error
+
+
+def test_a_full_server_is_retried_until_a_session_frees() -> None:
+    with LiveServer(max_sessions=1) as server:
+        first = Receiver(server.url, options(server.url).hello())
+        second = Receiver(server.url, options(server.url).hello())
+        second.backoff_max_s = 0.2
+        with first:
+            assert first.wait_for(ConnectionState.CONNECTED, WAIT_S)
+            with second:
+                # Refused with 1013 "try again later", again and again, but never for good.
+                for _ in range(3):
+                    assert second.wait_for(ConnectionState.DISCONNECTED, WAIT_S)
+                    assert "1013" in str(second.stats().error)
+                    assert second.wait_for(ConnectionState.CONNECTING, WAIT_S)
+                first.stop()
+                assert second.wait_for(ConnectionState.CONNECTED, WAIT_S), second.stats()
+
+
+def test_settings_hold_across_a_reconnect_unless_refused() -> None:
+    server = LiveServer()
+    server.start()
+    receiver = options(server.url).receiver()
+    try:
+        receiver.start()
+        receiver.send_camera(camera_update(1, START))
+        receiver.send_settings(SessionSettings(smooth_normals="thesis"))
+        # No acknowledgement: the server renders the last camera again with the settings.
+        until(lambda: smoothing_shown(receiver) == "thesis", receiver)
+        receiver.send_settings(SessionSettings(scene="no-such-scene"))
+        until(lambda: "1007" in str(receiver.stats().error), receiver)
+        assert receiver.stats().state == ConnectionState.CONNECTED
+        server.stop()
+        server.start()
+        until(lambda: receiver.stats().connections == 2, receiver)
+        welcome = receiver.stats().welcome
+    finally:
+        receiver.stop()
+        server.stop()
+    assert welcome is not None
+    assert (welcome.scene, welcome.smooth_normals) == ("thesis", "thesis")
+
+
+def smoothing_shown(receiver: Receiver) -> str | None:
+    frame = receiver.latest()
+    return None if frame is None else frame.header.smooth_normals
+
+
+def until(condition: Callable[[], bool], receiver: Receiver) -> None:
+    """Wait for ``condition`` (checked every 10 ms), failing with the receiver's stats."""
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        assert time.monotonic() < deadline, receiver.stats()
+        time.sleep(0.01)
