@@ -29,6 +29,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from common.camera import Camera, eye_from_view, guard_band
 from common.protocol import (
+    MAX_SCENES,
     PROTOCOL_VERSION,
     CameraUpdate,
     CloseCode,
@@ -203,7 +204,7 @@ class Session:
             codec=config.codec,
             quality=config.quality,
             guard_band=config.guard_band,
-            scenes=self.hub.catalog.names(),
+            scenes=(await asyncio.to_thread(self.hub.catalog.names))[:MAX_SCENES],
         )
         await self._send(serialize(welcome))
         logger.info("session %s (%s) started: %s", self.id, self._client, config)
