@@ -23,8 +23,8 @@ from server.raytracer import Raytracer
 
 F64 = NDArray[np.float64]
 NUDGE = 3e-5  # the raytracer's offset of reflection rays, times max(1, |x|), with margin
-# Normal angle bounds (radians) per octahedral bit depth; the measured maxima are 6.3e-5
-# (16 bits), 1.0e-3 (12) and 1.6e-2 (8).
+# Normal angle bounds (radians) per octahedral bit depth; the measured maxima are 6.4e-5
+# (16 bits), 1.0e-3 (12), 4.1e-3 (10) and 1.6e-2 (8).
 NORMAL_BOUND = {16: 1e-4, 12: 1.5e-3, 10: 6e-3, 8: 2.5e-2}
 
 
