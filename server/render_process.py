@@ -3,7 +3,8 @@
 moderngl holds the GIL for the whole of a GL call (a dispatch on llvmpipe, ``glFinish``, a
 buffer read), and encoding is mostly Python: a render thread inside the server process
 stalls the event loop, and with it every session's I/O, for as long as each call takes
-(measured: pings answered up to 70 ms late while one session streamed). So the
+(measured on 2 cores while one session streamed: another session's pings took 19-22 ms at
+the 99th percentile, against 6-8 ms with this process). So the
 ``RenderWorker`` (the render thread, see ``server.render_worker``) runs in a
 child process started with ``spawn``, and ``RenderProcess`` offers the parent the same
 methods, forwarding them over a pipe. The child also loads the scenes (by catalog name) and
