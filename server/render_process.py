@@ -4,15 +4,16 @@ moderngl holds the GIL for the whole of a GL call (a dispatch on llvmpipe, ``glF
 buffer read), and encoding is mostly Python: a render thread inside the server process
 stalls the event loop, and with it every session's I/O, for as long as each call takes
 (measured on 2 cores while one session streamed: another session's pings took 19-22 ms at
-the 99th percentile, against 6-8 ms with this process). So the
-``RenderWorker`` (the render thread, see ``server.render_worker``) runs in a
-child process started with ``spawn``, and ``RenderProcess`` offers the parent the same
-methods, forwarding them over a pipe. The child also loads the scenes (by catalog name) and
-sends each finished frame back as serialised bytes; a reader thread in the parent hands them
-to the sessions' ``deliver`` callbacks. Commands go out through a writer thread, so the event
-loop never waits on the pipe while the child is inside a long GL call (and reads nothing);
-render requests not yet written are replaced by newer ones (latest wins already here). A crash in the GL driver ends the child, not the
-server: every session is then told its render failed (close 1011) and ``/health`` says so.
+the 99th percentile, against 6-8 ms with this process). So the ``RenderWorker`` (the render
+thread, see ``server.render_worker``) runs in a child process started with ``spawn``, and
+``RenderProcess`` offers the parent the same methods, forwarding them over a pipe. The
+child also loads the scenes (by catalog name) and sends each finished frame back as
+serialised bytes; a reader thread in the parent hands them to the sessions' ``deliver``
+callbacks. Commands go out through a writer thread, so the event loop never waits on the
+pipe while the child is inside a long GL call (and reads nothing); render requests not yet
+written are replaced by newer ones (latest wins already here). A crash in the GL driver
+ends the child, not the server: every session is then told its render failed (close 1011)
+and ``/health`` says so.
 """
 
 from __future__ import annotations
