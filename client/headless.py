@@ -90,7 +90,7 @@ def run_headless(
         "start_seq": first_seq,  # the camera update sent before the loop: path.at(0)
         "summary": summary,
         "receiver": receiver_json(receiver.stats()),
-        "frames": [frame.log_entry() for frame in shown],
+        "frames": [{**f.log_entry(), "path_time_s": i / fps} for i, f in enumerate(shown)],
     }
     (out / "log.json").write_text(json.dumps(log, indent=1) + "\n")
     print(
