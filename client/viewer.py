@@ -50,8 +50,8 @@ def overlay_lines(
 ) -> list[str]:
     """The overlay's text for one display frame."""
 
-    def ms(value: float | None) -> str:
-        return "-" if value is None else f"{value:.0f}"
+    def ms(value: float | None, digits: int = 0) -> str:
+        return "-" if value is None else f"{value:.{digits}f}"
 
     stats = frame.receiver
     failed = frame.warp_stats.get("failed_share")
@@ -60,7 +60,7 @@ def overlay_lines(
     return [
         f"{stats.state.upper()}  {options.server}  scene {options.scene}{waiting}",
         f"display {frame.display_fps:5.1f} fps   frame age {ms(frame.age_ms)} ms   "
-        f"RTT {ms(stats.rtt_ms)} ms",
+        f"RTT {ms(stats.rtt_ms, 1)} ms",
         f"received {stats.frames_per_s:4.1f} fps   {stats.mbit_per_s:6.1f} Mbit/s   "
         f"decode {ms(stats.decode_ms)} ms",
         f"warp {settings.method}  steps {settings.steps}  failed "
