@@ -113,7 +113,7 @@ services:
     environment:
       <<: *token
       RWARP_MAX_SESSIONS: ${RWARP_MAX_SESSIONS:-4}
-    cpus: ${RWARP_GPU_CPUS:-4}
+    cpus: ${RWARP_GPU_CPUS:-2}
     ports:
       - ${RWARP_BIND:-127.0.0.1}:8766:8765
     deploy:
