@@ -4,8 +4,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
+# A virtual X display and the X libraries GLFW loads, for the viewer's window test.
+TEST_PACKAGES := xvfb libxrandr2 libxinerama1 libxcursor1 libxi6
 
-.PHONY: demo test setup system-deps lint bench clean
+.PHONY: demo test setup system-deps test-deps lint bench clean
 
 demo: setup
 	$(BIN)/rwarp render --scene thesis --width 640 --height 360 --guard-band 0.2 --out out/demo
@@ -14,7 +16,7 @@ demo: setup
 	@echo "demo: out/demo/final.png (reference, with guard band) and its layers;"
 	@echo "      out/demo/warp/warped.png (warped to a moved camera) with diagnostics"
 
-test: setup
+test: setup test-deps
 	$(BIN)/python -m pytest -q
 
 lint: setup
@@ -37,6 +39,16 @@ system-deps:
 	else \
 		echo "missing Mesa EGL: run 'sudo apt-get install $(SYSTEM_PACKAGES)' (Debian/Ubuntu), then retry"; \
 		exit 1; \
+	fi
+
+# Only the tests need a virtual display (the viewer opens a real window under Xvfb).
+test-deps:
+	@if command -v Xvfb >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing $(TEST_PACKAGES) (virtual display for the viewer test)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(TEST_PACKAGES); \
+	else \
+		echo "note: no Xvfb; the viewer window test will be skipped (sudo apt-get install $(TEST_PACKAGES))"; \
 	fi
 
 $(STAMP): pyproject.toml
