@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
+SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
 # A virtual X display and the X libraries GLFW loads, for the viewer's window test.
 TEST_PACKAGES := xvfb libxrandr2 libxinerama1 libxcursor1 libxi6
 
@@ -30,9 +30,10 @@ bench: setup
 
 setup: system-deps $(STAMP)
 
-# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) must be present.
+# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) and libGL.so.1
+# (which moderngl's EGL backend loads) must be present.
 system-deps:
-	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so'; then :; \
+	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so' && ldconfig -p | grep -q 'libGL\.so\.1'; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 		echo "installing $(SYSTEM_PACKAGES) (Mesa EGL for headless OpenGL)"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_PACKAGES); \

@@ -20,7 +20,7 @@ import moderngl
 GL_VERSION = 430
 MISSING_EGL_HINT = (
     "no EGL/OpenGL 4.3 context could be created; on Debian install "
-    "'libegl1 libegl-mesa0 libgl1-mesa-dri' (Mesa, CPU) or the GPU vendor's EGL driver"
+    "'libegl1 libegl-mesa0 libgl1-mesa-dri libgl1' (Mesa, CPU) or the GPU vendor's EGL driver"
 )
 
 
