@@ -1,0 +1,372 @@
+"""``rwarp harness``, deterministic mode: the real server and client on a simulated clock.
+
+The event simulation (``client.harness.events``) decides which references the server renders
+and when each reaches the client; a real ``rwarp serve`` on loopback renders exactly those,
+in order, over the websocket, and the client's receiver decodes them. Every display frame then
+shows the newest arrived reference, warped with each method to the display camera, scored
+against a raytrace at that camera. Output: ``frames.csv``, ``summary.json``, ``images/``
+(``docs/harness.md``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+import sys
+import time
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import moderngl
+import numpy as np
+from numpy.typing import NDArray
+
+from client.camera_path import CameraPath, make_path
+from client.harness.events import Reference, simulate
+from client.harness.netsim import NetworkProfile
+from client.harness.scoring import CSV_COLUMNS, Method, score_frame, summarize_rows
+from client.harness.server import LocalServer, ReferenceSource, hello_for
+from client.receiver import ReceivedFrame
+from client.warp import WarpPipeline, WarpResult, WarpSettings
+from common.camera import Camera
+from common.cli import UserError
+from common.layers import LayerSet
+
+
+@dataclass(frozen=True)
+class HarnessSettings:
+    """One harness run (the ``rwarp harness`` options)."""
+
+    methods: tuple[Method, ...]
+    scene: str = "thesis"
+    path: str = "orbit"
+    seconds: float = 3.0
+    width: int = 320
+    height: int = 180
+    display_hz: float = 60.0
+    render_ms: float | None = None  # None: the server's measured render + encode time
+    guard_band: float = 0.2
+    codec: str = "lossless"
+    keep_frames: tuple[int, ...] = ()
+    flip: bool = True
+    eye: tuple[float, float, float] = (0.0, 5.0, 9.0)
+    target: tuple[float, float, float] = (0.0, 1.0, -1.0)
+    fov_deg: float = 60.0
+    server: str | None = None  # an rwarp serve to use instead of starting one
+
+    @property
+    def frames(self) -> int:
+        return max(1, round(self.seconds * self.display_hz))
+
+    def start_camera(self) -> Camera:
+        return Camera(np.array(self.eye), np.array(self.target), fov_y_deg=self.fov_deg)
+
+    def json(self) -> dict[str, Any]:
+        values = asdict(self)
+        values["methods"] = [method.name for method in self.methods]
+        values["frames"] = self.frames
+        return values
+
+
+@dataclass
+class _ServerLog:
+    render_ms: list[float] = field(default_factory=list)
+    encode_ms: list[float] = field(default_factory=list)
+    nbytes: list[int] = field(default_factory=list)
+
+
+def run_harness(
+    settings: HarnessSettings,
+    network: NetworkProfile,
+    out: Path,
+    ctx: moderngl.Context | None = None,
+) -> dict[str, Any]:
+    """Run the harness and write its outputs to ``out``; returns the summary."""
+    from common.gl import GLError, create_context
+    from server.builtin_scenes import builtin_scene
+    from server.raytracer import Raytracer
+
+    try:
+        (out / "images").mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"--out {out}: cannot create directory ({error.strerror})") from None
+    try:
+        scene = builtin_scene(settings.scene)
+    except (KeyError, ValueError) as error:
+        raise UserError(f"--scene {settings.scene}: {error}") from None
+    try:
+        path = make_path(settings.path, settings.start_camera())
+    except (OSError, ValueError) as error:
+        raise UserError(f"--path {settings.path}: {error}") from None
+    own_ctx = ctx is None
+    try:
+        context = create_context() if ctx is None else ctx
+    except GLError as error:
+        raise UserError(str(error)) from None
+    modes = sorted({method.smoothing for method in settings.methods}, key=_mode_order)
+    pipelines = {mode: WarpPipeline(context) for mode in modes}
+    tracer = Raytracer(scene, context)
+    started = time.perf_counter()
+    try:
+        with _server(settings.server) as url:
+            hello = hello_for(
+                settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
+            )
+            with ReferenceSource(url, hello) as source:
+                rows, log = _simulate_and_score(
+                    settings, network, path, source, modes, pipelines, tracer, out
+                )
+    finally:
+        for pipeline in pipelines.values():
+            pipeline.release()
+        tracer.release()
+        if own_ctx:
+            context.release()
+    summary = _write_outputs(settings, network, rows, log, out)
+    print(
+        f"harness: {settings.frames} frames x {len(settings.methods)} methods in "
+        f"{time.perf_counter() - started:.1f} s -> {out}",
+        file=sys.stderr,
+    )
+    return summary
+
+
+class _server:  # noqa: N801 - used as a context manager
+    def __init__(self, url: str | None) -> None:
+        self.url = url
+        self.local: LocalServer | None = None
+
+    def __enter__(self) -> str:
+        if self.url is not None:
+            return self.url
+        self.local = LocalServer().__enter__()
+        return self.local.url
+
+    def __exit__(self, *exc_info: object) -> None:
+        if self.local is not None:
+            self.local.__exit__(*exc_info)
+
+
+def _mode_order(mode: str) -> int:
+    return ("off", "thesis", "aware").index(mode)
+
+
+def _simulate_and_score(
+    settings: HarnessSettings,
+    network: NetworkProfile,
+    path: CameraPath,
+    source: ReferenceSource,
+    modes: list[str],
+    pipelines: dict[str, WarpPipeline],
+    tracer: Any,
+    out: Path,
+) -> tuple[list[dict[str, Any]], _ServerLog]:
+    hz = settings.display_hz
+    log = _ServerLog()
+    fetched: dict[int, dict[str, LayerSet]] = {}
+
+    def camera_time_ms(frame: int) -> float:
+        return 1e3 * frame / hz
+
+    for mode in modes:  # warm-up renders, left out of the measured times
+        source.fetch(path.at(0.0), mode, 0.0)
+
+    def render(frame: int) -> tuple[float, int]:
+        received: dict[str, ReceivedFrame] = {}
+        for mode in modes:
+            received[mode] = source.fetch(path.at(frame / hz), mode, camera_time_ms(frame))
+        first = received[modes[0]]
+        log.render_ms.append(first.header.render_ms)
+        log.encode_ms.append(first.header.encode_ms)
+        log.nbytes.append(first.nbytes)
+        fetched[len(log.nbytes) - 1] = {mode: got.layers for mode, got in received.items()}
+        measured = 1e-3 * (first.header.render_ms + first.header.encode_ms)
+        server_s = measured if settings.render_ms is None else 1e-3 * settings.render_ms
+        return server_s, first.nbytes
+
+    scorer = _Scorer(settings, path, pipelines, tracer, out)
+    shown = _Shown()
+    frames, next_frame = settings.frames, 0
+    bar = iter(_progress(range(frames), frames))
+    for reference in simulate(network, frames, hz, render):
+        layers = fetched.pop(reference.index)
+        if reference.arrival_s is None:
+            continue  # lost on the way down
+        # Every later reference arrives after this one: the frames before it are decided.
+        while next_frame < frames and next_frame / hz < reference.arrival_s:
+            scorer.frame(next_frame, *shown.at(next_frame / hz))
+            next(bar, None)
+            next_frame += 1
+        shown.add(reference, layers)
+    while next_frame < frames:
+        scorer.frame(next_frame, *shown.at(next_frame / hz))
+        next(bar, None)
+        next_frame += 1
+    next(bar, None)
+    return scorer.rows, log
+
+
+class _Shown:
+    """The references that have arrived or are on the way, in arrival order."""
+
+    def __init__(self) -> None:
+        self.queue: deque[tuple[Reference, dict[str, LayerSet]]] = deque()
+        self.current: tuple[Reference, dict[str, LayerSet]] | None = None
+
+    def add(self, reference: Reference, layers: dict[str, LayerSet]) -> None:
+        self.queue.append((reference, layers))
+
+    def at(self, time_s: float) -> tuple[Reference, dict[str, LayerSet]]:
+        """The newest reference arrived by ``time_s``."""
+        while self.queue and (self.queue[0][0].arrival_s or 0.0) <= time_s:
+            self.current = self.queue.popleft()
+        assert self.current is not None, "reference 0 is there from the start"
+        return self.current
+
+
+class _Scorer:
+    """Warps each display frame with every method and scores it against the raytrace."""
+
+    def __init__(
+        self,
+        settings: HarnessSettings,
+        path: CameraPath,
+        pipelines: dict[str, WarpPipeline],
+        tracer: Any,
+        out: Path,
+    ) -> None:
+        self.settings, self.path, self.pipelines, self.tracer = settings, path, pipelines, tracer
+        self.images = out / "images"
+        self.rows: list[dict[str, Any]] = []
+        self.errors: dict[str, NDArray[np.float64]] = {}
+        self.uploaded: dict[str, LayerSet] = {}
+        self.host = tracer.allocate_host_frame(settings.width, settings.height)
+
+    def frame(self, number: int, reference: Reference, layers: dict[str, LayerSet]) -> None:
+        settings = self.settings
+        time_s = number / settings.display_hz
+        camera = self.path.at(time_s)
+        width, height = settings.width, settings.height
+        truth = self.tracer.render(camera, width, height, "off", self.host)
+        for mode, pipeline in self.pipelines.items():
+            if self.uploaded.get(mode) is not layers[mode]:
+                pipeline.upload(layers[mode])
+                self.uploaded[mode] = layers[mode]
+        base = self.pipelines["off" if "off" in self.pipelines else next(iter(self.pipelines))]
+        source_reflects = base.warp(camera, width, height, WarpSettings("full", steps=0)).reflective
+        keep = number in settings.keep_frames
+        if keep:
+            _save(self.images / f"frame_{number:05d}_truth.png", _color8(truth.final))
+        for method in settings.methods:
+            start = time.perf_counter()
+            result: WarpResult = self.pipelines[method.smoothing].warp(
+                camera, width, height, method.settings
+            )
+            warp_ms = 1e3 * (time.perf_counter() - start)
+            scores, error = score_frame(
+                result, truth, source_reflects, self.errors.get(method.name), settings.flip
+            )
+            self.errors[method.name] = error
+            age_ms = 1e3 * (time_s - reference.camera_frame / settings.display_hz)
+            self.rows.append(
+                {
+                    "frame": number,
+                    "time_s": round(time_s, 6),
+                    "method": method.name,
+                    "reference_seq": reference.camera_frame,
+                    "frame_age_ms": round(age_ms, 3),
+                    **scores,
+                    "warp_ms": warp_ms,
+                }
+            )
+            if keep:
+                stem = self.images / f"frame_{number:05d}_{method.name}"
+                _save(stem.with_name(stem.name + ".png"), _color8(result.color))
+                _save(stem.with_name(f"frame_{number:05d}_error_{method.name}.png"), _heat(error))
+
+
+def _color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
+    from common.visualize import color_to_8bit
+
+    return color_to_8bit(color)
+
+
+def _heat(error: NDArray[np.float64], full_scale: float = 0.25) -> NDArray[np.uint8]:
+    """Black (no error) over red to yellow-white at ``full_scale`` mean absolute error."""
+    t = np.clip(error / full_scale, 0.0, 1.0)
+    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], -1)
+    return np.asarray(np.round(rgb * 255), np.uint8)
+
+
+def _save(file: Path, picture: NDArray[np.uint8]) -> None:
+    from PIL import Image
+
+    Image.fromarray(picture).save(file)
+
+
+def _progress(items: Iterable[int], total: int) -> Iterator[int]:
+    try:
+        from client.harness.report import progress
+    except ImportError:
+        return _counter(items, total)
+    return iter(progress(items, total, "harness"))
+
+
+def _counter(items: Iterable[int], total: int) -> Iterator[int]:
+    for index, item in enumerate(items):
+        if index % 10 == 0 or index == total - 1:
+            print(f"\rharness: frame {index + 1}/{total}", end="", file=sys.stderr, flush=True)
+        yield item
+    print(file=sys.stderr)
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else repr(round(value, 6))
+    return str(value)
+
+
+def _median(values: list[float] | list[int]) -> float | None:
+    return float(statistics.median(values)) if values else None
+
+
+def _write_outputs(
+    settings: HarnessSettings,
+    network: NetworkProfile,
+    rows: list[dict[str, Any]],
+    log: _ServerLog,
+    out: Path,
+) -> dict[str, Any]:
+    with (out / "frames.csv").open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(CSV_COLUMNS)
+        for row in rows:
+            writer.writerow([_cell(row[column]) for column in CSV_COLUMNS])
+    names = [method.name for method in settings.methods]
+    summary = {
+        "settings": settings.json(),
+        "network": network.as_dict(),
+        "scene": settings.scene,
+        "path": settings.path,
+        "methods": summarize_rows(rows, names),
+        "server": {
+            "render_ms": _median(log.render_ms),
+            "encode_ms": _median(log.encode_ms),
+            "bytes_per_frame": _median(log.nbytes),
+            "references": len(log.nbytes),
+        },
+    }
+    text = json.dumps(summary, indent=1, default=_json_default)
+    (out / "summary.json").write_text(text.replace("NaN", "null") + "\n")
+    return summary
+
+
+def _json_default(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")

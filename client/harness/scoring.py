@@ -1,0 +1,165 @@
+"""The harness's methods (``stale``, ``full@20``, ``full+aware+restore``, ...) and the scores of
+one warped display frame against its ground truth (``docs/harness.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from client.warp import WarpResult, WarpSettings
+from common.layers import LayerSet
+from common.metrics import error_map, flip, psnr, ssim
+
+DEFAULT_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
+SMOOTHINGS = ("thesis", "aware")
+CSV_COLUMNS = (
+    "frame",
+    "time_s",
+    "method",
+    "reference_seq",
+    "frame_age_ms",
+    "psnr",
+    "psnr_reflective",
+    "ssim",
+    "ssim_reflective",
+    "flip",
+    "coverage",
+    "failed_share",
+    "mean_steps",
+    "flicker",
+    "warp_ms",
+    "splat_ms",
+    "blend_ms",
+)
+# Columns measured on the wall clock: the only ones that differ between repeated runs.
+TIMING_COLUMNS = ("warp_ms", "splat_ms", "blend_ms")
+MEAN_KEYS = (
+    *("psnr", "psnr_reflective", "ssim", "flip", "coverage", "failed_share"),
+    *("mean_steps", "flicker"),
+)
+MEDIAN_KEYS = ("warp_ms", "frame_age_ms")
+
+
+@dataclass(frozen=True)
+class Method:
+    """A named way to show a display frame: warp settings and the smoothing of its reference."""
+
+    name: str
+    settings: WarpSettings
+    smoothing: str = "off"  # the server's smooth_normals for the references it warps
+
+
+def parse_method(name: str, steps: int = 20) -> Method:
+    """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
+    ``full+aware+restore`` (and ``@N`` after any ``full`` form); ``ValueError`` otherwise."""
+    base, _, step_text = name.partition("@")
+    if step_text:
+        if not step_text.isdigit():
+            raise ValueError(f"method {name!r}: the steps after @ must be a whole number")
+        steps = int(step_text)
+    parts = base.split("+")
+    if parts[0] in ("stale", "diffuse") and len(parts) == 1 and not step_text:
+        return Method(name, WarpSettings(parts[0]))
+    if parts[0] != "full":
+        raise ValueError(
+            f"unknown method {name!r}: use stale, diffuse, full, full@N, full+thesis, "
+            "full+aware or full+aware+restore"
+        )
+    smoothing, restore = "off", False
+    rest = parts[1:]
+    if rest and rest[0] in SMOOTHINGS:
+        smoothing, rest = rest[0], rest[1:]
+    if rest == ["restore"] and smoothing != "off":
+        restore, rest = True, []
+    if rest:
+        raise ValueError(f"method {name!r}: after full+ comes thesis or aware, then restore")
+    try:
+        settings = WarpSettings("full", steps=steps, restore_detail=restore)
+    except ValueError as error:
+        raise ValueError(f"method {name!r}: {error}") from None
+    return Method(name, settings, smoothing)
+
+
+def parse_methods(text: str, steps: str = "") -> list[Method]:
+    """A comma-separated method list plus ``full@N`` for each of the comma-separated ``steps``."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    names += [f"full@{value.strip()}" for value in steps.split(",") if value.strip()]
+    if not names:
+        raise ValueError("--methods: give at least one method")
+    methods = [parse_method(name) for name in names]
+    seen: set[str] = set()
+    unique = [m for m in methods if not (m.name in seen or seen.add(m.name))]  # type: ignore[func-returns-value]
+    return unique
+
+
+def reflective_mask(
+    result: WarpResult, truth: LayerSet, source_reflects: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """Defined pixels where the truth reflects and the warped source pixel reflects too."""
+    mask: NDArray[np.bool_] = (~result.undefined) & (truth.reflectivity > 0) & source_reflects
+    return mask
+
+
+def score_frame(
+    result: WarpResult,
+    truth: LayerSet,
+    source_reflects: NDArray[np.bool_],
+    previous_error: NDArray[np.float64] | None,
+    with_flip: bool = True,
+) -> tuple[dict[str, float], NDArray[np.float64]]:
+    """The scores of one warped frame and its error map (for the next frame's flicker).
+
+    PSNR, SSIM and FLIP are taken over the pixels the warp defined; ``*_reflective`` over
+    ``reflective_mask``; flicker is the mean change of the error map from the previous frame
+    shown with the same method (NaN for the first).
+    """
+    defined = ~result.undefined
+    reflective = reflective_mask(result, truth, source_reflects)
+    error = error_map(result.color, truth.final)
+    stats = result.stats()
+    timings = result.timings_ms
+    flicker = math.nan
+    if previous_error is not None:
+        flicker = float(np.abs(error - previous_error).mean())
+    scores = {
+        "psnr": psnr(result.color, truth.final, defined),
+        "psnr_reflective": psnr(result.color, truth.final, reflective),
+        "ssim": ssim(result.color, truth.final, defined),
+        "ssim_reflective": ssim(result.color, truth.final, reflective),
+        "flip": flip(truth.final, result.color, defined) if with_flip else math.nan,
+        "coverage": stats["coverage"],
+        "failed_share": stats["failed_share"],
+        "mean_steps": stats["mean_steps"],
+        "flicker": flicker,
+        "splat_ms": sum((v for k, v in timings.items() if k.startswith("splat")), 0.0),
+        "blend_ms": timings.get("blend", math.nan),
+    }
+    return scores, error
+
+
+def summarize_rows(
+    rows: list[dict[str, object]], methods: list[str]
+) -> dict[str, dict[str, float]]:
+    """Per method: the mean of each score (NaN and inf left out) and median times and age."""
+    summary: dict[str, dict[str, float]] = {}
+    for method in methods:
+        mine = [row for row in rows if row["method"] == method]
+        entry: dict[str, float] = {}
+        for key in (*MEAN_KEYS, *MEDIAN_KEYS):
+            values = [float(row[key]) for row in mine if _finite(row[key])]  # type: ignore[arg-type]
+            if not values:
+                entry[key] = math.nan
+            elif key in MEDIAN_KEYS:
+                entry[key] = float(np.median(values))
+            else:
+                entry[key] = float(np.mean(values))
+        summary[method] = entry
+    return summary
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)

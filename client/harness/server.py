@@ -1,0 +1,118 @@
+"""The harness's side of the wire: a real ``rwarp serve`` on a free loopback port (a daemon
+thread; it renders in its own process) and ``ReferenceSource``, which asks it for references
+one by one through the client's own ``Receiver`` and decodes them the client's way.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+from dataclasses import replace
+
+from client.receiver import ReceivedFrame, Receiver
+from common.camera import Camera
+from common.cli import UserError
+from common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
+from server.daemon import Daemon
+from server.settings import ServerSettings
+
+READY_TIMEOUT_S = 120.0  # the render process compiles its shaders before /health answers
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+class LocalServer:
+    """``rwarp serve`` in this process on 127.0.0.1 (``with LocalServer() as server: ...``)."""
+
+    def __init__(self) -> None:
+        self.port = free_port()
+        self.settings = ServerSettings(host="127.0.0.1", port=self.port, log_level="warning")
+        self._daemon = Daemon(self.settings)
+        self._thread = threading.Thread(target=self._daemon.run, name="rwarp-serve", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    def __enter__(self) -> LocalServer:
+        self._thread.start()
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if not self._thread.is_alive():
+                raise UserError("the harness's rwarp serve stopped while starting")
+            try:
+                address = f"http://127.0.0.1:{self.port}/health"
+                with urllib.request.urlopen(address, timeout=5) as response:
+                    json.loads(response.read())
+                return self
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                time.sleep(0.05)
+        raise UserError(f"the harness's rwarp serve was not ready in {READY_TIMEOUT_S:g} s")
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._daemon.should_exit = True
+        self._thread.join(30.0)
+
+
+class ReferenceSource:
+    """Requests references for given cameras and smoothing modes, in order, one at a time."""
+
+    def __init__(self, url: str, hello: Hello, timeout_s: float = 60.0) -> None:
+        self.receiver = Receiver(url, hello)
+        self.timeout_s = timeout_s
+        self._smoothing = hello.smooth_normals
+        self._seq = 0
+        self._number = 0
+
+    def __enter__(self) -> ReferenceSource:
+        self.receiver.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.receiver.stop()
+
+    def fetch(self, camera: Camera, smoothing: str, client_time_ms: float) -> ReceivedFrame:
+        """The server's reference for ``camera`` rendered with ``smoothing``."""
+        if smoothing != self._smoothing:
+            self.receiver.send_settings(SessionSettings(smooth_normals=smoothing))
+            self._smoothing = smoothing
+        self._seq += 1
+        update = CameraUpdate(
+            seq=self._seq,
+            client_time_ms=client_time_ms,
+            view=camera.view(),
+            fov_y_deg=float(camera.fov_y_deg),
+            near=float(camera.near),
+            far=float(camera.far),
+        )
+        self.receiver.send_camera(update)
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.receiver.wait_for("frame", left, after=self._number):
+                stats = self.receiver.stats()
+                reason = f": {stats.error}" if stats.error else ""
+                raise UserError(
+                    f"no reference from {self.receiver.url} within {self.timeout_s:g} s "
+                    f"({stats.state}{reason})"
+                )
+            frame = self.receiver.latest()
+            assert frame is not None
+            self._number = frame.number
+            header = frame.header
+            if header.seq == self._seq and header.smooth_normals == smoothing:
+                return frame
+
+
+def hello_for(scene: str, width: int, height: int, guard_band: float, codec: str) -> Hello:
+    hello = Hello(PROTOCOL_VERSION, None, scene, width, height, guard_band=guard_band)
+    return replace(hello, codec=codec)
