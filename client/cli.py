@@ -116,6 +116,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     warp.add_argument("--out", type=Path, required=True, help="output directory")
     warp.set_defaults(handler=run_warp)
     _register_view(subparsers)
+    from client.harness.command import register as register_harness
+
+    register_harness(subparsers)
 
 
 def _register_view(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

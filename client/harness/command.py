@@ -1,0 +1,117 @@
+"""``rwarp harness``: its options (registered from ``client/cli.py``) and its handler."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
+
+DEFAULT_METHODS = "stale,diffuse,full"
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from common.codec_format import CODECS
+
+    harness = subparsers.add_parser(
+        "harness",
+        help="latency simulation: warp methods scored against ground truth on a simulated clock",
+        description="Start rwarp serve on loopback, stream the references an event simulation "
+        "of the network asks for, warp the newest arrived one to every display frame with each "
+        "method, score it against a raytrace, and write frames.csv, summary.json and images/ "
+        "to --out (docs/harness.md).",
+    )
+
+    def error(message: str) -> None:
+        harness.exit(USER_ERROR_EXIT, f"{harness.prog}: error: {message}\n")
+
+    harness.error = error  # type: ignore[method-assign,assignment]
+    add = harness.add_argument
+    add("--scene", default="thesis", help="a built-in scene")
+    add("--path", default="orbit", help="orbit, strafe, turn or a camera path FILE")
+    add("--seconds", type=float, default=3.0, help="simulated time (default 3)")
+    add("--width", type=positive_int, default=320)
+    add("--height", type=positive_int, default=180)
+    add("--display-hz", type=float, default=60.0, help="display rate (default 60)")
+    add("--methods", default=DEFAULT_METHODS, help=f"comma-separated (default {DEFAULT_METHODS})")
+    add("--steps", default="", help="add full@N for each N, e.g. 5,20,100")
+    add("--render-ms", type=float, help="fixed server time per reference (default: measured)")
+    add("--latency-ms", type=float, default=50.0, help="one-way delay (default 50)")
+    add("--jitter-ms", type=float, default=0.0)
+    add("--bandwidth-mbps", type=float, help="cap per direction (default none)")
+    add("--loss", type=float, default=0.0, help="share of frames lost, 0..1")
+    add("--spike", help="START_S,DURATION_S,LATENCY_MS: a latency spike")
+    add("--seed", type=int, default=0, help="seed of jitter and loss")
+    add("--guard-band", type=float, default=0.2, metavar="MARGIN")
+    add("--codec", choices=CODECS, default="lossless")
+    add("--keep-frames", default="", help="display frames to save as images, e.g. 0,30,60")
+    add("--no-flip", dest="flip", action="store_false", help="skip FLIP (slow at large sizes)")
+    add("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
+    add("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
+    add("--fov", type=float, default=60.0, help="vertical field of view, deg")
+    add("--server", help="use this rwarp serve (ws://...) instead of starting one")
+    add("--out", type=Path, required=True, help="folder for the outputs")
+    harness.set_defaults(handler=run_harness_command)
+
+
+def _ints(option: str, text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(value) for value in text.split(",") if value.strip())
+    except ValueError:
+        raise UserError(f"{option}: expected comma-separated whole numbers, got {text!r}") from None
+    if any(value < 0 for value in values):
+        raise UserError(f"{option}: frame numbers must be >= 0")
+    return values
+
+
+def _spike(text: str | None) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        start, duration, latency = (float(value) for value in text.split(","))
+    except ValueError:
+        raise UserError(f"--spike: expected START_S,DURATION_S,LATENCY_MS, got {text!r}") from None
+    return start, duration, latency
+
+
+def run_harness_command(args: argparse.Namespace) -> int:
+    from client.harness.netsim import NetworkProfile
+    from client.harness.run import HarnessSettings, run_harness
+    from client.harness.scoring import parse_methods
+
+    if not (args.seconds > 0 and args.display_hz > 0):
+        raise UserError("--seconds and --display-hz must be positive")
+    if args.render_ms is not None and not args.render_ms > 0:
+        raise UserError(f"--render-ms must be positive, got {args.render_ms}")
+    try:
+        methods = tuple(parse_methods(args.methods, args.steps))
+        network = NetworkProfile(
+            latency_ms=args.latency_ms,
+            jitter_ms=args.jitter_ms,
+            bandwidth_mbps=args.bandwidth_mbps,
+            loss=args.loss,
+            seed=args.seed,
+            spike=_spike(args.spike),
+        )
+    except ValueError as error:
+        raise UserError(str(error)) from None
+    settings = HarnessSettings(
+        methods=methods,
+        scene=args.scene,
+        path=args.path,
+        seconds=args.seconds,
+        width=args.width,
+        height=args.height,
+        display_hz=args.display_hz,
+        render_ms=args.render_ms,
+        guard_band=args.guard_band,
+        codec=args.codec,
+        keep_frames=_ints("--keep-frames", args.keep_frames),
+        flip=args.flip,
+        eye=args.eye,
+        target=args.target,
+        fov_deg=args.fov,
+        server=args.server,
+    )
+    run_harness(settings, network, args.out)
+    return 0
