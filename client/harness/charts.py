@@ -19,14 +19,16 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.transforms import Bbox
 
 FloatArray = NDArray[np.float64]
 Stats = Mapping[str, Mapping[str, float]]
@@ -36,6 +38,7 @@ FrameColumns = Mapping[str, Mapping[str, FloatArray]]
 BASE_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
 _STEPS = re.compile(r"full@(\d+)")
 _DPI = 110
+_LABEL_OFFSETS = ((5, 5), (5, -12), (-5, 5), (-5, -12), (5, 16), (-5, 16), (5, -23), (-5, -23))
 
 
 def steps_of(method: str) -> int | None:
@@ -250,7 +253,7 @@ def accuracy_over_time(frames: FrameColumns, methods: Sequence[str], path: Path)
     if not drawn:
         return None
     colors = _colors(methods)
-    fig = _figure(9.0, 8.0)
+    fig = _figure(10.0, 8.0)
     axes = fig.subplots(3, 1, sharex=True)
     panels = (("psnr", "PSNR (dB)"), ("psnr_reflective", "PSNR reflective (dB)"))
     for ax, (column, label) in zip(axes[:2], panels, strict=True):
@@ -258,14 +261,37 @@ def accuracy_over_time(frames: FrameColumns, methods: Sequence[str], path: Path)
             ax.plot(frames[m]["time_s"], frames[m][column], color=colors[m], lw=1.2, label=m)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    for m in drawn:
-        axes[2].plot(frames[m]["time_s"], frames[m]["frame_age_ms"], color=colors[m], lw=1.0)
+    ages = [frames[m]["frame_age_ms"] for m in drawn]
+    if all(np.array_equal(a, ages[0], equal_nan=True) for a in ages):  # one shown reference
+        axes[2].plot(frames[drawn[0]]["time_s"], ages[0], color="k", lw=1.0)
+    else:
+        for m, age in zip(drawn, ages, strict=True):
+            axes[2].plot(frames[m]["time_s"], age, color=colors[m], lw=1.0)
     axes[2].set_ylabel("frame age (ms)")
     axes[2].set_xlabel("time (s)")
     axes[2].grid(alpha=0.3)
-    _legend(axes[0], ncols=2)
-    axes[0].set_title("Accuracy over time")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize="small")
+    fig.suptitle("Accuracy over time")
     return _save(fig, path)
+
+
+def _place_labels(fig: Figure, ax: Axes, points: Sequence[tuple[str, float, float]]) -> None:
+    """Label each point at the first nearby spot where its text overlaps no earlier label."""
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        engine.execute(fig)  # final axes positions, so the text boxes below are where they land
+    renderer = cast("FigureCanvasAgg", fig.canvas).get_renderer()  # type: ignore[no-untyped-call]
+    placed: list[Bbox] = []
+    for name, x, y in points:
+        for dx, dy in _LABEL_OFFSETS:
+            text = ax.annotate(name, (x, y), textcoords="offset points", xytext=(dx, dy),
+                               fontsize=8, ha="left" if dx > 0 else "right")  # fmt: skip
+            box = text.get_window_extent(renderer)
+            if not any(box.overlaps(other) for other in placed) or (dx, dy) == _LABEL_OFFSETS[-1]:
+                break
+            text.remove()
+        placed.append(box)
 
 
 def speed_accuracy(stats: Stats, methods: Sequence[str], path: Path) -> Path | None:
@@ -285,12 +311,13 @@ def speed_accuracy(stats: Stats, methods: Sequence[str], path: Path) -> Path | N
         if len(curve) > 1:
             xs, ys = zip(*curve, strict=True)
             ax.plot(xs, ys, color="0.6", lw=1, ls="--", zorder=1, label="full@N (by steps)")
+        labelled = []
         for m in points:
             x, y = stats[m]["warp_ms"], stats[m].get(column, math.nan)
-            if not _finite(x, y):
-                continue
-            ax.scatter([x], [y], color=colors[m], s=36, zorder=2)
-            ax.annotate(m, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+            if _finite(x, y):
+                ax.scatter([x], [y], color=colors[m], s=36, zorder=2)
+                labelled.append((m, x, y))
+        _place_labels(fig, ax, labelled)
         ax.set_xlabel("client warp time per frame (ms, median)")
         ax.set_ylabel(f"mean {label}")
         ax.grid(alpha=0.3)
