@@ -1,0 +1,186 @@
+"""rwarp harness: the event simulation, repeatable runs against a real server, the outputs."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import moderngl
+import pytest
+
+from client.harness.command import DEFAULT_METHODS
+from client.harness.events import Reference, camera_arrivals, shown_reference, simulate
+from client.harness.netsim import NetworkProfile
+from client.harness.run import HarnessSettings, run_harness
+from client.harness.scoring import (
+    CSV_COLUMNS,
+    MEAN_KEYS,
+    MEDIAN_KEYS,
+    TIMING_COLUMNS,
+    parse_methods,
+)
+from client.harness.server import LocalServer
+from common.cli import main
+
+HZ = 60.0
+SUMMARY_KEYS = {"settings", "network", "scene", "path", "methods", "server"}
+
+
+@pytest.fixture(scope="module")
+def server_url() -> Iterator[str]:
+    with LocalServer() as server:
+        yield server.url
+
+
+def settings(url: str, **changes: object) -> HarnessSettings:
+    methods = str(changes.pop("methods", "stale,diffuse,full"))
+    values: dict[str, object] = {
+        "methods": tuple(parse_methods(methods)),
+        "width": 96,
+        "height": 54,
+        "seconds": 0.4,
+        "render_ms": 20.0,
+        "server": url,
+        **changes,
+    }
+    return HarnessSettings(**values)  # type: ignore[arg-type]
+
+
+def rows(out: Path) -> list[dict[str, str]]:
+    with (out / "frames.csv").open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def run(
+    ctx: moderngl.Context, url: str, out: Path, network: NetworkProfile, **changes: object
+) -> dict[str, Any]:
+    return run_harness(settings(url, **changes), network, out, ctx)
+
+
+def test_methods_parse_to_warp_settings_and_smoothing() -> None:
+    methods = {m.name: m for m in parse_methods("stale,full+aware+restore,full+thesis", "5,100")}
+    assert methods["stale"].settings.method == "stale"
+    assert methods["full+aware+restore"].smoothing == "aware"
+    assert methods["full+aware+restore"].settings.restore_detail
+    assert not methods["full+thesis"].settings.restore_detail
+    assert methods["full@5"].settings.steps == 5 and methods["full@100"].smoothing == "off"
+    for bad in ("bogus", "stale@3", "full+restore", "full@x", "full@5000"):
+        with pytest.raises(ValueError):
+            parse_methods(bad)
+
+
+def test_event_simulation_renders_the_newest_camera_and_shows_the_newest_arrival() -> None:
+    profile = NetworkProfile(latency_ms=40.0, jitter_ms=10.0, loss=0.2, seed=3)
+    frames = 60
+    rendered: list[int] = []
+
+    def render(frame: int) -> tuple[float, int]:
+        rendered.append(frame)
+        return 0.05, 10_000
+
+    references = list(simulate(profile, frames, HZ, render))
+    assert [r.camera_frame for r in references] == rendered
+    assert references[0] == Reference(0, 0, -0.05, 0.0, 0.0, 10_000)
+    # One at a time, each at the newest camera there when the server was free.
+    arrivals = camera_arrivals(profile, frames, HZ)
+    for earlier, later in itertools.pairwise(references):
+        assert later.start_s >= earlier.sent_s - 1e-12
+        assert later.camera_frame > earlier.camera_frame
+        assert arrivals[later.camera_frame] <= later.start_s  # the camera had arrived
+        if later.camera_frame + 1 < frames:
+            assert arrivals[later.camera_frame + 1] > later.start_s  # and no newer one
+    arrived = [r.arrival_s for r in references if r.arrival_s is not None]
+    assert arrived == sorted(arrived)
+    assert any(r.arrival_s is None for r in references)  # loss 0.2 drops some
+    for k in range(frames):
+        shown = shown_reference(references, k / HZ)
+        assert shown.arrival_s is not None and shown.arrival_s <= k / HZ
+        assert shown.camera_frame <= k
+
+
+def test_two_runs_with_the_same_settings_write_the_same_frames(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    network = NetworkProfile(latency_ms=30.0, jitter_ms=10.0, loss=0.1, seed=7)
+    first, second = tmp_path / "a", tmp_path / "b"
+    run(ctx, server_url, first, network)
+    run(ctx, server_url, second, network)
+
+    def untimed(out: Path) -> list[list[str]]:
+        return [[row[c] for c in CSV_COLUMNS if c not in TIMING_COLUMNS] for row in rows(out)]
+
+    assert untimed(first) == untimed(second)
+    assert len(rows(first)) == 3 * 24
+
+
+def test_frames_show_the_newest_arrived_reference(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    network = NetworkProfile(latency_ms=45.0, jitter_ms=15.0, loss=0.15, seed=2)
+    run(ctx, server_url, tmp_path, network, methods="full")
+    # With a fixed render time (and no bandwidth cap) the simulation does not depend on the
+    # frames' contents: replay it and check each row against the rules.
+    references = list(simulate(network, 24, HZ, lambda _: (0.02, 1)))
+    for row in rows(tmp_path):
+        frame = int(row["frame"])
+        expected = shown_reference(references, frame / HZ).camera_frame
+        assert int(row["reference_seq"]) == expected
+        assert float(row["frame_age_ms"]) == pytest.approx(1e3 * (frame - expected) / HZ, abs=1e-3)
+
+
+def test_frame_age_grows_with_latency_while_full_beats_stale(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    near = run(ctx, server_url, tmp_path / "near", NetworkProfile(latency_ms=10.0))
+    far = run(ctx, server_url, tmp_path / "far", NetworkProfile(latency_ms=120.0))
+    assert far["methods"]["full"]["frame_age_ms"] > near["methods"]["full"]["frame_age_ms"] + 100
+    for summary in (near, far):
+        full, stale = summary["methods"]["full"], summary["methods"]["stale"]
+        assert full["psnr_reflective"] > stale["psnr_reflective"]
+    stale_drop = near["methods"]["stale"]["psnr"] - far["methods"]["stale"]["psnr"]
+    assert stale_drop > 0.5  # the staler the reference, the worse it looks
+
+
+def test_summary_has_every_method_and_the_schema(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    methods = "stale,diffuse,full,full+thesis,full+aware,full+aware+restore,full@5"
+    run(ctx, server_url, tmp_path, NetworkProfile(), methods=methods, seconds=0.1)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary) >= SUMMARY_KEYS
+    assert list(summary["methods"]) == methods.split(",")
+    for entry in summary["methods"].values():
+        assert set(entry) == set(MEAN_KEYS) | set(MEDIAN_KEYS)
+    assert {"render_ms", "encode_ms", "bytes_per_frame"} <= set(summary["server"])
+    assert summary["network"]["latency_ms"] == 50.0
+    assert {row["method"] for row in rows(tmp_path)} == set(methods.split(","))
+
+
+def test_cli_writes_csv_summary_and_kept_images(
+    gl_context: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    args = ["harness", "--width", "96", "--height", "54", "--seconds", "0.1", "--render-ms", "15"]
+    args += ["--latency-ms", "20", "--keep-frames", "0,3", "--server", server_url]
+    try:
+        assert main([*args, "--out", str(out)]) == 0
+    finally:  # the command made (and released) its own context current: restore the tests'
+        gl_context.__enter__()  # type: ignore[no-untyped-call]
+    assert rows(out)[0].keys() == set(CSV_COLUMNS)
+    assert list(rows(out)[0]) == list(CSV_COLUMNS)
+    names = {p.name for p in (out / "images").iterdir()}
+    for method in DEFAULT_METHODS.split(","):
+        assert {f"frame_00003_{method}.png", f"frame_00003_error_{method}.png"} <= names
+    assert "frame_00000_truth.png" in names
+    assert json.loads((out / "summary.json").read_text())["server"]["render_ms"] > 0
+
+
+def test_cli_errors_are_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["harness", "--out", str(tmp_path), "--methods", "full@many"]) == 2
+    assert main(["harness", "--out", str(tmp_path), "--loss", "2"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and all("error" in line for line in lines)
