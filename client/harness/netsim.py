@@ -2,22 +2,9 @@
 
 ``NetworkProfile`` is one run's network: one-way latency, jitter, a bandwidth cap per
 direction, loss of server -> client frames, an optional latency spike and a seed.
-``delivery_time`` is the model itself, a pure function used both by the deterministic
-harness (simulated clock) and by ``DelayProxy`` (wall clock): each direction is one FIFO link
-whose state is the time it is free again (``link_free_at_s``).
-
-Model of one message of ``b`` bytes sent at ``t`` on a link free at ``L``::
-
-    d     = max(0, latency(t) + j),  j ~ Normal(0, jitter) truncated to +-3 jitter
-    floor = max(0, min(latency, spike latency) - 3 jitter)   # smallest possible d
-    start = max(t + d - floor, L)                           # waits in the FIFO queue
-    free  = start + 8 b / bandwidth                         # new link_free_at
-    arrival = free + floor
-
-An idle link gives ``arrival = t + 8 b / bandwidth + d``; a busy one queues the message
-behind the earlier ones. The variable part of the delay (jitter, spike) is spent in the
-FIFO queue, like queueing behind cross traffic at a router, so a message never overtakes an
-earlier one on its direction.
+``delivery_time`` is the model, a pure function used both by the deterministic harness
+(simulated clock) and by ``DelayProxy`` (wall clock), a websocket relay in front of a real
+``rwarp serve``: each direction is one FIFO link whose state is the time it is free again.
 """
 
 from __future__ import annotations
@@ -151,6 +138,12 @@ def delivery_time(
 ) -> tuple[float, float]:
     """(arrival time, new ``link_free_at_s``) of one message, in seconds on the caller's clock.
 
+    With ``d = max(0, latency(t) + jitter)`` and ``floor`` the smallest possible ``d``::
+
+        start = max(t + d - floor, link_free_at)   # the variable delay: FIFO queueing
+        free = start + 8 * size / bandwidth        # the new link_free_at
+        arrival = free + floor                     # idle link: t + 8 * size / bandwidth + d
+
     Pure but for drawing the jitter from ``rng`` (one draw per message when ``jitter_ms`` >
     0): the same profile, inputs and rng state give the same answer. Messages of one
     direction must be passed in sending order with the previous call's ``link_free_at_s``
@@ -178,7 +171,6 @@ class Link:
     profile: NetworkProfile
     direction: Direction
     link_free_at_s: float = -math.inf
-    last_arrival_s: float = -math.inf
 
     def __post_init__(self) -> None:
         self._rng = self.profile.rng(self.direction)
@@ -188,7 +180,6 @@ class Link:
         arrival, self.link_free_at_s = delivery_time(
             self.profile, send_time_s, size_bytes, self._rng, self.link_free_at_s
         )
-        self.last_arrival_s = arrival
         return arrival
 
 
@@ -203,14 +194,15 @@ def message_type(data: bytes | str) -> int | None:
     first = data[0]
     offset = 1 if 0x80 <= first <= 0x8F else 3 if first == 0xDE else 5 if first == 0xDF else 0
     key_end = offset + len(_TYPE_KEY)
-    if offset and data[offset:key_end] == _TYPE_KEY and data[key_end : key_end + 1] < b"\x80":
-        return data[key_end]  # a positive fixint: every MessageType
+    tag = data[key_end] if offset and len(data) > key_end else 0xFF
+    if data[offset:key_end] == _TYPE_KEY and tag < 0x80:
+        return tag  # a positive fixint: every MessageType
     try:
         body = msgpack.unpackb(data, raw=False)
     except Exception:  # msgpack raises many types for corrupt input
         return None
-    tag = body.get("type") if isinstance(body, dict) else None
-    return tag if isinstance(tag, int) and not isinstance(tag, bool) else None
+    value = body.get("type") if isinstance(body, dict) else None
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
 
 
 _TYPE_KEY = msgpack.packb("type")
@@ -371,7 +363,12 @@ class DelayProxy:
         except (OSError, InvalidHandshake, TimeoutError) as error:
             await client.close(BAD_GATEWAY, f"upstream: {error}"[:120])
             return
-        clock = _Clock(asyncio.get_running_loop().time())
+        loop = asyncio.get_running_loop()
+        origin = loop.time()
+
+        def clock() -> float:  # seconds since the connection opened: the profile's clock
+            return loop.time() - origin
+
         loss_rng = self.profile.rng("loss")
         async with upstream:
             await asyncio.gather(
@@ -388,7 +385,7 @@ class DelayProxy:
         link: Link,
         stats: LinkStats,
         loss_rng: random.Random | None,
-        clock: _Clock,
+        clock: Callable[[], float],
     ) -> None:
         """One direction: read, schedule, wait, write; ends with the close it passes on."""
         queue: asyncio.Queue[tuple[float, float, Data | _Close]] = asyncio.Queue()
@@ -399,10 +396,10 @@ class DelayProxy:
                     message = await source.recv()
                 except ConnectionClosed as closed:
                     close = _close_of(closed)
-                    now = clock.now()
+                    now = clock()
                     queue.put_nowait((now, link.send(now, 2 + len(close.reason.encode())), close))
                     return
-                now = clock.now()
+                now = clock()
                 size = len(message) if isinstance(message, bytes) else len(message.encode())
                 frame = loss_rng is not None and message_type(message) == MessageType.FRAME
                 lost = frame and loss_rng is not None and frame_lost(self.profile, loss_rng)
@@ -419,7 +416,7 @@ class DelayProxy:
         async def write() -> None:
             while True:
                 sent, arrival, item = await queue.get()
-                wait = arrival - clock.now()
+                wait = arrival - clock()
                 if wait > 0.0:
                     await asyncio.sleep(wait)
                 if isinstance(item, _Close):
@@ -430,7 +427,7 @@ class DelayProxy:
                 except ConnectionClosed:
                     return  # the receiver went away; its own close travels the other way
                 size = len(item) if isinstance(item, bytes) else len(item.encode())
-                delay_ms = (clock.now() - sent) * 1000.0
+                delay_ms = (clock() - sent) * 1000.0
                 with self._counting():
                     stats.delivered += 1
                     stats.delivered_bytes += size
@@ -438,13 +435,3 @@ class DelayProxy:
                     stats.delay_ms_max = max(stats.delay_ms_max, delay_ms)
 
         await asyncio.gather(read(), write())
-
-
-@dataclass(frozen=True)
-class _Clock:
-    """Seconds since a connection opened, on the event loop's monotonic clock."""
-
-    origin: float
-
-    def now(self) -> float:
-        return asyncio.get_running_loop().time() - self.origin
