@@ -402,6 +402,7 @@ class DelayProxy:
                 now = clock()
                 size = len(message) if isinstance(message, bytes) else len(message.encode())
                 frame = loss_rng is not None and message_type(message) == MessageType.FRAME
+                arrival = link.send(now, size)  # a lost frame was sent: it holds the link
                 lost = frame and loss_rng is not None and frame_lost(self.profile, loss_rng)
                 with self._counting():
                     stats.received += 1
@@ -409,9 +410,8 @@ class DelayProxy:
                     stats.frames_received += frame
                     stats.dropped += lost
                     stats.dropped_bytes += size if lost else 0
-                if lost:
-                    continue
-                queue.put_nowait((now, link.send(now, size), message))
+                if not lost:
+                    queue.put_nowait((now, arrival, message))
 
         async def write() -> None:
             while True:
