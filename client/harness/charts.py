@@ -247,6 +247,10 @@ def _legend(ax: Axes, ncols: int = 1) -> None:
         ax.legend(fontsize="small", loc="best", ncols=ncols)
 
 
+def _value_label(ax: Axes, text: str, x: float, y: float) -> None:
+    ax.annotate(text, (x, y), textcoords="offset points", xytext=(0, 4), ha="center", fontsize=7)
+
+
 def accuracy_over_time(frames: FrameColumns, methods: Sequence[str], path: Path) -> Path | None:
     """PSNR, reflective-pixel PSNR and frame age of every displayed frame, per method."""
     drawn = [m for m in methods if m in frames and frames[m]["time_s"].size]
@@ -342,15 +346,8 @@ def coverage_vs_steps(stats: Stats, methods: Sequence[str], path: Path) -> Path 
         ax.plot(xs, ys, marker=marker, label=label)
         for x, y in zip(xs, ys, strict=True):
             if math.isfinite(y):
-                ax.annotate(
-                    f"{y:.3f}",
-                    (x, y),
-                    textcoords="offset points",
-                    xytext=(0, 6),
-                    fontsize=7,
-                    ha="center",
-                )
-    if len(xs) > 1 and xs[-1] / xs[0] >= 10:
+                _value_label(ax, f"{y:.3f}", x, y)
+    if len(xs) > 1 and xs[0] > 0 and xs[-1] / xs[0] >= 10:
         ax.set_xscale("log")
     ax.set_xticks(xs, [str(int(x)) for x in xs])
     ax.set_ylim(-0.02, 1.05)
@@ -374,14 +371,7 @@ def flicker_per_method(stats: Stats, methods: Sequence[str], path: Path) -> Path
     heights = [v if math.isfinite(v) else 0.0 for v in values]
     ax.bar(range(len(shown)), heights, color=[colors[m] for m in shown])
     for i, v in enumerate(values):
-        ax.annotate(
-            "n/a" if not math.isfinite(v) else f"{v:.4g}",
-            (i, heights[i]),
-            textcoords="offset points",
-            xytext=(0, 3),
-            ha="center",
-            fontsize=8,
-        )
+        _value_label(ax, "n/a" if not math.isfinite(v) else f"{v:.4g}", i, heights[i])
     ax.set_xticks(range(len(shown)), shown, rotation=30, ha="right")
     ax.set_ylabel("mean flicker (lower is steadier)")
     ax.grid(alpha=0.3, axis="y")
