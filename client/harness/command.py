@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
@@ -49,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
     add("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
     add("--fov", type=float, default=60.0, help="vertical field of view, deg")
+    add("--no-report", dest="report", action="store_false", help="skip charts and report.html")
     add("--server", help="use this rwarp serve (ws://...) instead of starting one")
     add("--out", type=Path, required=True, help="folder for the outputs")
     harness.set_defaults(handler=run_harness_command)
@@ -114,4 +116,8 @@ def run_harness_command(args: argparse.Namespace) -> int:
         server=args.server,
     )
     run_harness(settings, network, args.out)
+    if args.report:
+        from client.harness.report import write_report
+
+        print(f"harness: report {write_report(args.out)}", file=sys.stderr)
     return 0

@@ -176,6 +176,7 @@ def test_cli_writes_csv_summary_and_kept_images(
     for method in DEFAULT_METHODS.split(","):
         assert {f"frame_00003_{method}.png", f"frame_00003_error_{method}.png"} <= names
     assert "frame_00000_truth.png" in names
+    assert (out / "report.html").is_file()
     assert json.loads((out / "summary.json").read_text())["server"]["render_ms"] > 0
 
 
