@@ -207,8 +207,9 @@ def test_proxy_caps_the_bandwidth(server: RunningServer) -> None:
     profile = NetworkProfile(latency_ms=0.0, bandwidth_mbps=mbps)
     with DelayProxy(server.ws_url, profile) as proxy, Client(proxy.url) as client:
         client.hello()
-        one_way, proxied_size = frame_one_way(client, 1)
-    assert proxied_size == size
+        measured = [frame_one_way(client, seq) for seq in range(1, 4)]
+    one_way = min(delay for delay, _ in measured)
+    assert all(proxied_size == size for _, proxied_size in measured)
     assert 0.1 - SLACK_S <= one_way <= 0.1 + LOADED_S
 
 
