@@ -25,6 +25,8 @@ from client.harness.charts import TABLE, Run, load_run, method_order
 
 T = TypeVar("T")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+HIGHER_BETTER = ("psnr", "psnr_reflective", "ssim", "coverage")
+LOWER_BETTER = ("flip", "failed_share", "flicker")
 
 # --- HTML ------------------------------------------------------------------------------------
 
@@ -34,7 +36,7 @@ table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;p
 td.num{text-align:right;font-variant-numeric:tabular-nums}th{background:#f3f3f3}
 img.chart{max-width:100%;border:1px solid #ddd}p.explain{max-width:60em;color:#444}
 table.frames img{width:100%;image-rendering:pixelated}table.frames td{vertical-align:top}
-.note{color:#a40}
+.note{color:#a40}td.best{font-weight:bold}.row{display:flex;gap:2em;flex-wrap:wrap}
 """
 
 
@@ -59,25 +61,45 @@ def _fmt(value: float, decimals: int) -> str:
 
 def _kv_table(title: str, items: Mapping[str, Any]) -> str:
     if not items:
-        return f"<h3>{_esc(title)}</h3><p class='note'>not given in summary.json</p>"
+        return f"<div><h3>{_esc(title)}</h3><p class='note'>not in summary.json</p></div>"
     rows = "".join(
         f"<tr><th>{_esc(k)}</th><td>{_esc(json.dumps(v) if not isinstance(v, str) else v)}</td>"
         "</tr>"
         for k, v in items.items()
     )
-    return f"<h3>{_esc(title)}</h3><table>{rows}</table>"
+    return f"<div><h3>{_esc(title)}</h3><table>{rows}</table></div>"
+
+
+def _best(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:
+    """The best value of each accuracy column (higher or lower); no best for costs/steps."""
+    best = {}
+    for key, pick in (*((k, max) for k in HIGHER_BETTER), *((k, min) for k in LOWER_BETTER)):
+        values = [v for r in rows if math.isfinite(v := r.get(key, math.nan))]
+        if values:
+            best[key] = pick(values)
+    return best
+
+
+def _cells(stats: Mapping[str, float], best: Mapping[str, float]) -> str:
+    """One table row's number cells: text rounded, exact value in data-value, best in bold."""
+    cells = []
+    for key, _, decimals in TABLE:
+        value = stats.get(key, math.nan)
+        cls = "num best" if key in best and value == best[key] else "num"
+        cells.append(
+            f"<td class='{cls}' data-key='{key}' data-value='{value!r}'>"
+            f"{_fmt(value, decimals)}</td>"
+        )
+    return "".join(cells)
 
 
 def summary_table(run: Run) -> str:
     """The summary numbers, one row per method; each cell's exact value is in data-value."""
     head = "".join(f"<th>{_esc(h)}</th>" for _, h, _ in TABLE)
+    best = _best([run.stats[m] for m in run.methods])
     rows = []
     for m in run.methods:
-        cells = "".join(
-            f"<td class='num' data-key='{k}' data-value='{run.stats[m].get(k, math.nan)!r}'>"
-            f"{_fmt(run.stats[m].get(k, math.nan), d)}</td>"
-            for k, _, d in TABLE
-        )
+        cells = _cells(run.stats[m], best)
         mark = " *" if m in run.computed else ""
         rows.append(f"<tr><th data-method='{_esc(m)}'>{_esc(m)}{mark}</th>{cells}</tr>")
     note = (
@@ -90,7 +112,8 @@ def summary_table(run: Run) -> str:
         "<p class='explain'>Means over the displayed frames (warp ms and frame age: medians), "
         "as in summary.json. PSNR/SSIM: higher is better; FLIP and flicker: lower is better; "
         "coverage: share of pixels the warp filled; failed share: share of pixels whose "
-        "reflection search failed. n/a: undefined for that method (e.g. no search).</p>"
+        "reflection search failed. n/a: undefined for that method (e.g. no search). Bold: the "
+        "best value of an accuracy column.</p>"
     )
 
 
@@ -168,9 +191,9 @@ def write_report(out_dir: Path) -> Path:
         f"<p>Run dir <code>{_esc(run.path.name)}</code>: {len(run.methods)} methods "
         f"({_esc(', '.join(run.methods))}), {n_frames} displayed frames.</p>",
         "<h2>Run settings and network</h2>",
-        _kv_table("settings", s.get("settings", {})),
-        _kv_table("network", s.get("network", {})),
-        _kv_table("server", s.get("server", {})),
+        "<div class='row'>",
+        *(_kv_table(key, s.get(key, {})) for key in ("settings", "network", "server")),
+        "</div>",
         "<h2>Summary per method</h2>",
         summary_table(run),
         "<h2>Charts</h2>",
@@ -237,11 +260,7 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
     head = "".join(f"<th>{k}</th>" for k in keys)
     sweep_rows = "".join(
         f"<tr><td class='num' data-latency='{x!r}'>{x:g}</td><th>{_esc(m)}</th>"
-        + "".join(
-            f"<td class='num' data-key='{k}' data-value='{s[m].get(k, math.nan)!r}'>"
-            f"{_fmt(s[m].get(k, math.nan), d)}</td>"
-            for k, _, d in TABLE
-        )
+        + _cells(s[m], _best([s[n] for n in s]))
         + "</tr>"
         for x, s in zip(latencies, stats, strict=True)
         for m in methods

@@ -189,6 +189,8 @@ def test_report_is_self_contained_and_complete(tmp_path: Path) -> None:
         assert_valid_png(chart.read_bytes())
         assert chart.read_bytes() in embedded, chart.name
     assert "Not drawn" not in text
+    explained = [a for t, a in page.tags if t == "p" and a.get("class") == "explain"]
+    assert len(explained) >= len(charts) + 2  # every chart, the table, the images
     for section in ("Run settings and network", "Summary per method", "Side by side"):
         assert section in text
 
@@ -362,3 +364,18 @@ def test_progress_without_total(capsys: pytest.CaptureFixture[str]) -> None:
     assert out == ""
     counts = [line.split()[0] for line in err.splitlines()]
     assert counts == ["1", "2", "5", "10", "20", "50", "100", "done,"]
+
+
+def test_best_accuracy_values_are_marked(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "run", keep=())
+    summary = json.loads((run / "summary.json").read_text())["methods"]
+    rows = parse(write_report(run)).tables["summary"]
+    best = {
+        str(attrs["data-key"]): row[0][1]
+        for row in rows[1:]
+        for attrs, _ in row[1:]
+        if "best" in str(attrs.get("class"))
+    }
+    assert best["psnr"] == max(summary, key=lambda m: summary[m]["psnr"])
+    assert best["flicker"] == min(summary, key=lambda m: summary[m]["flicker"])
+    assert "warp_ms" not in best  # a cost, not an accuracy: no winner
