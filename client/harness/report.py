@@ -178,12 +178,23 @@ EXPLAIN = {
 }
 
 
+REPORT_CHARTS = ("accuracy_over_time", "speed_accuracy", "coverage_vs_steps", "flicker")
+SWEEP_CHARTS = ("accuracy_vs_latency", "frame_age_vs_latency")
+
+
+def _clear(chart_dir: Path, names: Sequence[str]) -> None:
+    """Remove an earlier report's charts, so charts/ holds only those of this report."""
+    for name in names:
+        (chart_dir / f"{name}.png").unlink(missing_ok=True)
+
+
 def write_report(out_dir: Path) -> Path:
     """Charts into ``out_dir/charts/`` and ``out_dir/report.html``; returns the HTML path."""
     from client.harness import charts
 
     run = load_run(out_dir)
     chart_dir = run.path / "charts"
+    _clear(chart_dir, REPORT_CHARTS)
     s = run.summary
     n_frames = max((int(np.isfinite(c["frame"]).sum()) for c in run.frames.values()), default=0)
     title = f"rwarp harness report: {s.get('scene', '?')} / {s.get('path', '?')}"
@@ -250,6 +261,7 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
     stats = [r.stats for r in runs]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    _clear(out_dir / "charts", SWEEP_CHARTS)
     keys = ("latency_ms", "jitter_ms", "bandwidth_mbps", "loss")
     runs_rows = "".join(
         f"<tr><td><code>{_esc(r.path.name)}</code></td>"
@@ -312,13 +324,17 @@ def progress(
     if total is None and isinstance(iterable, Sized):
         total = len(iterable)
     stream = sys.stderr
-    if force or stream.isatty():
+    if force or getattr(stream, "isatty", lambda: False)():
         try:
             from tqdm import tqdm
         except ImportError:
             pass
         else:
-            yield from tqdm(iterable, total=total, desc=label or None, file=stream)
+            bar = tqdm(iterable, total=total, desc=label or None, file=stream)
+            try:
+                yield from bar
+            finally:
+                bar.close()
             return
     name = f"{label}: " if label else ""
     start, count = time.monotonic(), 0

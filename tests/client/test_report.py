@@ -241,6 +241,24 @@ def test_missing_methods_images_and_nan(tmp_path: Path) -> None:
     assert names == {"accuracy_over_time.png", "flicker.png"}  # no warp times: no speed chart
 
 
+def test_a_rewritten_report_drops_charts_it_no_longer_draws(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "run", keep=())
+    write_report(run)
+    assert (run / "charts" / "coverage_vs_steps.png").is_file()
+    make_run(run, methods=("stale", "diffuse", "full"), keep=())
+    write_report(run)
+    assert not (run / "charts" / "coverage_vs_steps.png").exists()
+    assert len(list((run / "charts").glob("*.png"))) == 3
+
+
+def test_progress_closes_its_bar_when_left_early(capsys: pytest.CaptureFixture[str]) -> None:
+    items = progress(range(100), label="early", force=True)
+    assert next(items) == 0
+    items.close()
+    out, err = capsys.readouterr()
+    assert out == "" and "early" in err
+
+
 def test_methods_missing_from_summary_are_computed(tmp_path: Path) -> None:
     run = make_run(tmp_path / "run", methods=("stale", "diffuse", "full"))
     summary = json.loads((run / "summary.json").read_text())
