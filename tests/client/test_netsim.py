@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import math
 import random
 import statistics
@@ -152,6 +153,12 @@ def test_profile_rejects_bad_values(values: dict[str, object], field: str) -> No
     with pytest.raises(ValueError, match=f"^NetworkProfile.{field} ") as error:
         NetworkProfile(**values)  # type: ignore[arg-type]
     assert "\n" not in str(error.value)
+
+
+def test_profile_round_trips_through_json() -> None:
+    profile = NetworkProfile(latency_ms=20, jitter_ms=5, bandwidth_mbps=50, spike=(1, 1, 300))
+    assert profile.spike == (1.0, 1.0, 300.0)
+    assert NetworkProfile(**json.loads(json.dumps(profile.as_dict()))) == profile
 
 
 def test_message_type_reads_the_type_key_only() -> None:
