@@ -50,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
     add("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
     add("--fov", type=float, default=60.0, help="vertical field of view, deg")
+    add("--realtime", action="store_true", help="through DelayProxy on the wall clock")
     add("--no-report", dest="report", action="store_false", help="skip charts and report.html")
     add("--server", help="use this rwarp serve (ws://...) instead of starting one")
     add("--out", type=Path, required=True, help="folder for the outputs")
@@ -114,6 +115,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
         target=args.target,
         fov_deg=args.fov,
         server=args.server,
+        realtime=args.realtime,
     )
     run_harness(settings, network, args.out)
     if args.report:

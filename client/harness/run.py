@@ -10,15 +10,11 @@ against a raytrace at that camera. Output: ``frames.csv``, ``summary.json``, ``i
 
 from __future__ import annotations
 
-import csv
-import json
-import math
-import statistics
 import sys
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +25,8 @@ from numpy.typing import NDArray
 from client.camera_path import CameraPath, make_path
 from client.harness.events import Reference, simulate
 from client.harness.netsim import NetworkProfile
-from client.harness.scoring import CSV_COLUMNS, Method, score_frame, summarize_rows
+from client.harness.outputs import ServerLog, color8, heat, save, write_outputs
+from client.harness.scoring import Method, score_frame
 from client.harness.server import LocalServer, ReferenceSource, hello_for
 from client.receiver import ReceivedFrame
 from client.warp import WarpPipeline, WarpResult, WarpSettings
@@ -58,6 +55,9 @@ class HarnessSettings:
     target: tuple[float, float, float] = (0.0, 1.0, -1.0)
     fov_deg: float = 60.0
     server: str | None = None  # an rwarp serve to use instead of starting one
+    realtime: bool = (
+        False  # through netsim.DelayProxy on the wall clock (client/harness/realtime.py)
+    )
 
     @property
     def frames(self) -> int:
@@ -71,13 +71,6 @@ class HarnessSettings:
         values["methods"] = [method.name for method in self.methods]
         values["frames"] = self.frames
         return values
-
-
-@dataclass
-class _ServerLog:
-    render_ms: list[float] = field(default_factory=list)
-    encode_ms: list[float] = field(default_factory=list)
-    nbytes: list[int] = field(default_factory=list)
 
 
 def run_harness(
@@ -103,6 +96,10 @@ def run_harness(
         path = make_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
         raise UserError(f"--path {settings.path}: {error}") from None
+    if settings.realtime and any(method.smoothing != "off" for method in settings.methods):
+        raise UserError(
+            "--realtime: smoothed methods (full+thesis, full+aware) need the default mode"
+        )
     own_ctx = ctx is None
     try:
         context = create_context() if ctx is None else ctx
@@ -117,17 +114,22 @@ def run_harness(
             hello = hello_for(
                 settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
             )
-            with ReferenceSource(url, hello) as source:
-                rows, log = _simulate_and_score(
-                    settings, network, path, source, modes, pipelines, tracer, out
+            if settings.realtime:
+                rows, log = _realtime_and_score(
+                    settings, network, path, url, pipelines, tracer, out
                 )
+            else:
+                with ReferenceSource(url, hello) as source:
+                    rows, log = _simulate_and_score(
+                        settings, network, path, source, modes, pipelines, tracer, out
+                    )
     finally:
         for pipeline in pipelines.values():
             pipeline.release()
         tracer.release()
         if own_ctx:
             context.release()
-    summary = _write_outputs(settings, network, rows, log, out)
+    summary = write_outputs(settings, network, rows, log, out)
     print(
         f"harness: {settings.frames} frames x {len(settings.methods)} methods in "
         f"{time.perf_counter() - started:.1f} s -> {out}",
@@ -165,9 +167,9 @@ def _simulate_and_score(
     pipelines: dict[str, WarpPipeline],
     tracer: Any,
     out: Path,
-) -> tuple[list[dict[str, Any]], _ServerLog]:
+) -> tuple[list[dict[str, Any]], ServerLog]:
     hz = settings.display_hz
-    log = _ServerLog()
+    log = ServerLog()
     fetched: dict[int, dict[str, LayerSet]] = {}
 
     def camera_time_ms(frame: int) -> float:
@@ -207,6 +209,36 @@ def _simulate_and_score(
         scorer.frame(next_frame, *shown.at(next_frame / hz))
         next(bar, None)
         next_frame += 1
+    next(bar, None)
+    return scorer.rows, log
+
+
+def _realtime_and_score(
+    settings: HarnessSettings,
+    network: NetworkProfile,
+    path: CameraPath,
+    url: str,
+    pipelines: dict[str, WarpPipeline],
+    tracer: Any,
+    out: Path,
+) -> tuple[list[dict[str, Any]], ServerLog]:
+    from client.harness.realtime import realtime_schedule
+
+    hello = hello_for(
+        settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
+    )
+    scorer = _Scorer(settings, path, pipelines, tracer, out)
+    log, seen = ServerLog(), set[int]()
+    schedule = realtime_schedule(url, hello, network, path, settings.frames, settings.display_hz)
+    bar = iter(_progress(range(settings.frames), settings.frames))
+    for number, reference, frame in schedule:
+        if frame.number not in seen:
+            seen.add(frame.number)
+            log.render_ms.append(frame.header.render_ms)
+            log.encode_ms.append(frame.header.encode_ms)
+            log.nbytes.append(frame.nbytes)
+        scorer.frame(number, reference, {"off": frame.layers})
+        next(bar, None)
     next(bar, None)
     return scorer.rows, log
 
@@ -261,7 +293,7 @@ class _Scorer:
         source_reflects = base.warp(camera, width, height, WarpSettings("full", steps=0)).reflective
         keep = number in settings.keep_frames
         if keep:
-            _save(self.images / f"frame_{number:05d}_truth.png", _color8(truth.final))
+            save(self.images / f"frame_{number:05d}_truth.png", color8(truth.final))
         for method in settings.methods:
             start = time.perf_counter()
             result: WarpResult = self.pipelines[method.smoothing].warp(
@@ -286,27 +318,8 @@ class _Scorer:
             )
             if keep:
                 stem = self.images / f"frame_{number:05d}_{method.name}"
-                _save(stem.with_name(stem.name + ".png"), _color8(result.color))
-                _save(stem.with_name(f"frame_{number:05d}_error_{method.name}.png"), _heat(error))
-
-
-def _color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
-    from common.visualize import color_to_8bit
-
-    return color_to_8bit(color)
-
-
-def _heat(error: NDArray[np.float64], full_scale: float = 0.25) -> NDArray[np.uint8]:
-    """Black (no error) over red to yellow-white at ``full_scale`` mean absolute error."""
-    t = np.clip(error / full_scale, 0.0, 1.0)
-    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], -1)
-    return np.asarray(np.round(rgb * 255), np.uint8)
-
-
-def _save(file: Path, picture: NDArray[np.uint8]) -> None:
-    from PIL import Image
-
-    Image.fromarray(picture).save(file)
+                save(stem.with_name(stem.name + ".png"), color8(result.color))
+                save(stem.with_name(f"frame_{number:05d}_error_{method.name}.png"), heat(error))
 
 
 def _progress(items: Iterable[int], total: int) -> Iterator[int]:
@@ -323,50 +336,3 @@ def _counter(items: Iterable[int], total: int) -> Iterator[int]:
             print(f"\rharness: frame {index + 1}/{total}", end="", file=sys.stderr, flush=True)
         yield item
     print(file=sys.stderr)
-
-
-def _cell(value: Any) -> str:
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else repr(round(value, 6))
-    return str(value)
-
-
-def _median(values: list[float] | list[int]) -> float | None:
-    return float(statistics.median(values)) if values else None
-
-
-def _write_outputs(
-    settings: HarnessSettings,
-    network: NetworkProfile,
-    rows: list[dict[str, Any]],
-    log: _ServerLog,
-    out: Path,
-) -> dict[str, Any]:
-    with (out / "frames.csv").open("w", newline="") as file:
-        writer = csv.writer(file)
-        writer.writerow(CSV_COLUMNS)
-        for row in rows:
-            writer.writerow([_cell(row[column]) for column in CSV_COLUMNS])
-    names = [method.name for method in settings.methods]
-    summary = {
-        "settings": settings.json(),
-        "network": network.as_dict(),
-        "scene": settings.scene,
-        "path": settings.path,
-        "methods": summarize_rows(rows, names),
-        "server": {
-            "render_ms": _median(log.render_ms),
-            "encode_ms": _median(log.encode_ms),
-            "bytes_per_frame": _median(log.nbytes),
-            "references": len(log.nbytes),
-        },
-    }
-    text = json.dumps(summary, indent=1, default=_json_default)
-    (out / "summary.json").write_text(text.replace("NaN", "null") + "\n")
-    return summary
-
-
-def _json_default(value: object) -> object:
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON serializable")

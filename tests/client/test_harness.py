@@ -24,7 +24,7 @@ from client.harness.scoring import (
     parse_methods,
 )
 from client.harness.server import LocalServer
-from common.cli import main
+from common.cli import UserError, main
 
 HZ = 60.0
 SUMMARY_KEYS = {"settings", "network", "scene", "path", "methods", "server"}
@@ -185,3 +185,17 @@ def test_cli_errors_are_one_line(capsys: pytest.CaptureFixture[str], tmp_path: P
     assert main(["harness", "--out", str(tmp_path), "--loss", "2"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2 and all("error" in line for line in lines)
+
+
+def test_realtime_runs_through_the_delay_proxy(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    network = NetworkProfile(latency_ms=60.0)
+    summary = run(ctx, server_url, tmp_path, network, realtime=True, render_ms=None, seconds=0.3)
+    table = rows(tmp_path)
+    assert len(table) == 3 * 18
+    shown = [int(row["reference_seq"]) for row in table if row["method"] == "full"]
+    assert shown == sorted(shown) and shown[-1] > 0  # newer references arrived on the way
+    assert summary["methods"]["full"]["frame_age_ms"] >= 120.0  # at least the round trip
+    with pytest.raises(UserError, match="realtime"):
+        run(ctx, server_url, tmp_path, network, realtime=True, methods="full+aware")

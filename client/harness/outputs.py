@@ -1,0 +1,95 @@
+"""The harness's files: frames.csv, summary.json and the kept images (docs/harness.md)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from client.harness.netsim import NetworkProfile
+from client.harness.scoring import CSV_COLUMNS, summarize_rows
+
+if TYPE_CHECKING:
+    from client.harness.run import HarnessSettings
+
+
+@dataclass
+class ServerLog:
+    """The server's stage times and sizes of the references a run used."""
+
+    render_ms: list[float] = field(default_factory=list)
+    encode_ms: list[float] = field(default_factory=list)
+    nbytes: list[int] = field(default_factory=list)
+
+
+def color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
+    from common.visualize import color_to_8bit
+
+    return color_to_8bit(color)
+
+
+def heat(error: NDArray[np.float64], full_scale: float = 0.25) -> NDArray[np.uint8]:
+    """Black (no error) over red to yellow-white at ``full_scale`` mean absolute error."""
+    t = np.clip(error / full_scale, 0.0, 1.0)
+    rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], -1)
+    return np.asarray(np.round(rgb * 255), np.uint8)
+
+
+def save(file: Path, picture: NDArray[np.uint8]) -> None:
+    from PIL import Image
+
+    Image.fromarray(picture).save(file)
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else repr(round(value, 6))
+    return str(value)
+
+
+def _median(values: list[float] | list[int]) -> float | None:
+    return float(statistics.median(values)) if values else None
+
+
+def write_outputs(
+    settings: HarnessSettings,
+    network: NetworkProfile,
+    rows: list[dict[str, Any]],
+    log: ServerLog,
+    out: Path,
+) -> dict[str, Any]:
+    with (out / "frames.csv").open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(CSV_COLUMNS)
+        for row in rows:
+            writer.writerow([_cell(row[column]) for column in CSV_COLUMNS])
+    names = [method.name for method in settings.methods]
+    summary = {
+        "settings": settings.json(),
+        "network": network.as_dict(),
+        "scene": settings.scene,
+        "path": settings.path,
+        "methods": summarize_rows(rows, names),
+        "server": {
+            "render_ms": _median(log.render_ms),
+            "encode_ms": _median(log.encode_ms),
+            "bytes_per_frame": _median(log.nbytes),
+            "references": len(log.nbytes),
+        },
+    }
+    text = json.dumps(summary, indent=1, default=_json_default)
+    (out / "summary.json").write_text(text.replace("NaN", "null") + "\n")
+    return summary
+
+
+def _json_default(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")

@@ -1,0 +1,75 @@
+"""``rwarp harness --realtime``: the schedule taken from a live run through ``DelayProxy``.
+
+The client's ``Receiver`` talks to the real server through the delaying proxy on the wall
+clock: display frame ``k`` is at ``start + k / display_hz``, sends the camera of the path at
+``k / display_hz`` (the newest wins, as in the viewer) and notes the newest decoded frame.
+The frames are scored afterwards, exactly as in the deterministic mode, so scoring never
+slows the live loop down. Not repeatable: the schedule follows the machine's timing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+from client.camera_path import CameraPath
+from client.harness.events import Reference
+from client.harness.netsim import DelayProxy, NetworkProfile
+from client.receiver import ReceivedFrame, Receiver
+from client.stats import now_ms
+from common.cli import UserError
+from common.layers import LayerSet
+from common.protocol import CameraUpdate, Hello
+
+FIRST_FRAME_TIMEOUT_S = 60.0
+START_SEQ = 1  # the camera of frame 0, sent before the loop; frame k sends seq k + 2
+
+
+def _update(seq: int, path: CameraPath, time_s: float) -> CameraUpdate:
+    camera = path.at(time_s)
+    return CameraUpdate(
+        seq=seq,
+        client_time_ms=now_ms(),
+        view=camera.view(),
+        fov_y_deg=float(camera.fov_y_deg),
+        near=float(camera.near),
+        far=float(camera.far),
+    )
+
+
+def realtime_schedule(
+    url: str, hello: Hello, network: NetworkProfile, path: CameraPath, frames: int, hz: float
+) -> Iterator[tuple[int, Reference, ReceivedFrame]]:
+    """Run the live loop, then yield (display frame, its reference, the decoded frame)."""
+    proxy = DelayProxy(url, network)
+    receiver = Receiver(proxy.start(), hello)
+    shown: list[ReceivedFrame] = []
+    try:
+        receiver.start()
+        receiver.send_camera(_update(START_SEQ, path, 0.0))
+        if not receiver.wait_for("frame", FIRST_FRAME_TIMEOUT_S):
+            stats = receiver.stats()
+            raise UserError(f"--realtime: no first frame through the proxy ({stats.state})")
+        start = time.perf_counter()
+        start_ms = now_ms()
+        for k in range(frames):
+            delay = start + k / hz - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            receiver.send_camera(_update(k + 2, path, k / hz))
+            latest = receiver.latest()
+            assert latest is not None
+            shown.append(latest)
+    finally:
+        receiver.stop()
+        proxy.stop()
+    for k, frame in enumerate(shown):
+        camera_frame = max(0, frame.header.seq - 2)
+        arrival_s = max(0.0, 1e-3 * (frame.received_ms - start_ms))
+        nan = float("nan")
+        reference = Reference(frame.number, camera_frame, nan, nan, arrival_s, frame.nbytes)
+        yield k, reference, frame
+
+
+def layers_of(frame: ReceivedFrame) -> dict[str, LayerSet]:
+    return {"off": frame.layers}
