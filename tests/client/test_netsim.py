@@ -43,6 +43,7 @@ from common.protocol import (
     parse_server_message,
     serialize,
 )
+from tests.client.live_server import free_port
 from tests.server.app_harness import TOKEN, Client, RunningServer, look_at, running_server
 
 CAMERA = look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0))
@@ -296,3 +297,10 @@ def test_client_close_reaches_the_upstream_after_the_delay() -> None:
     code, reason, delay = asyncio.run(session())
     assert (code, reason) == (4002, "bye")
     assert 0.050 - SLACK_S <= delay <= 0.050 + LOADED_S
+
+
+def test_unreachable_upstream_is_a_bad_gateway() -> None:
+    upstream = f"ws://127.0.0.1:{free_port()}/ws"
+    with DelayProxy(upstream, NetworkProfile()) as proxy, Client(proxy.url) as client:
+        code, _, errors = client.closed()
+    assert code == 1014 and errors == [] and proxy.stats.connections == 1
