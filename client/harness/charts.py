@@ -331,31 +331,28 @@ def speed_accuracy(stats: Stats, methods: Sequence[str], path: Path) -> Path | N
 
 
 def coverage_vs_steps(stats: Stats, methods: Sequence[str], path: Path) -> Path | None:
-    """Coverage and failed-search share of the ``full@N`` methods against N."""
+    """Coverage and failed-search share of the ``full@N`` methods against N (own y scales)."""
     steps = sorted((s, m) for m in methods if m in stats and (s := steps_of(m)) is not None)
     if not steps:
         return None
-    fig = _figure(7.0, 4.5)
-    ax = fig.subplots()
+    fig = _figure(10.0, 4.2)
     xs = [float(s) for s, _ in steps]
-    for column, label, marker in (
-        ("coverage", "coverage", "o"),
-        ("failed_share", "failed-search share", "s"),
-    ):
+    panels = (("coverage", "coverage (share filled)", "o", "C0"),
+              ("failed_share", "failed-search share", "s", "C1"))  # fmt: skip
+    for ax, (column, label, marker, color) in zip(fig.subplots(1, 2), panels, strict=True):
         ys = [stats[m].get(column, math.nan) for _, m in steps]
-        ax.plot(xs, ys, marker=marker, label=label)
+        ax.plot(xs, ys, marker=marker, color=color)
         for x, y in zip(xs, ys, strict=True):
             if math.isfinite(y):
-                _value_label(ax, f"{y:.3f}", x, y)
-    if len(xs) > 1 and xs[0] > 0 and xs[-1] / xs[0] >= 10:
-        ax.set_xscale("log")
-    ax.set_xticks(xs, [str(int(x)) for x in xs])
-    ax.set_ylim(-0.02, 1.05)
-    ax.set_xlabel("search steps (full@N)")
-    ax.set_ylabel("share of pixels")
-    ax.grid(alpha=0.3)
-    _legend(ax)
-    ax.set_title("Coverage and failed searches against search steps")
+                _value_label(ax, f"{y:.4g}", x, y)
+        if len(xs) > 1 and xs[0] > 0 and xs[-1] / xs[0] >= 10:
+            ax.set_xscale("log")
+        ax.set_xticks(xs, [str(int(x)) for x in xs])
+        ax.margins(y=0.15)
+        ax.set_xlabel("search steps (full@N)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Coverage and failed searches against search steps")
     return _save(fig, path)
 
 
