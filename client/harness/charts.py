@@ -319,8 +319,9 @@ def speed_accuracy(stats: Stats, methods: Sequence[str], path: Path) -> Path | N
         for m in points:
             x, y = stats[m]["warp_ms"], stats[m].get(column, math.nan)
             if _finite(x, y):
-                ax.scatter([x], [y], color=colors[m], s=36, zorder=2)
+                ax.scatter([x], [y], color=colors[m], s=36, zorder=2, alpha=0.8, ec="k", lw=0.5)
                 labelled.append((m, x, y))
+        ax.margins(0.12)  # room for the labels of the outermost points
         _place_labels(fig, ax, labelled)
         ax.set_xlabel("client warp time per frame (ms, median)")
         ax.set_ylabel(f"mean {label}")
