@@ -35,7 +35,8 @@ body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0
 table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px}
 td.num{text-align:right;font-variant-numeric:tabular-nums}th{background:#f3f3f3}
 img.chart{max-width:100%;border:1px solid #ddd}p.explain{max-width:60em;color:#444}
-table.frames img{width:100%;image-rendering:pixelated}table.frames td{vertical-align:top}
+table.frames img{width:100%;min-width:240px;image-rendering:pixelated}
+table.frames td{vertical-align:top}.scroll{overflow-x:auto}
 .note{color:#a40}td.best{font-weight:bold}.row{display:flex;gap:2em;flex-wrap:wrap}
 """
 
@@ -147,8 +148,8 @@ def images_section(run: Run) -> str:
         pictures = "".join(cell(c, c) for c in columns)
         errors = "".join(cell(f"error_{c}", f"error {c}") for c in columns)
         parts.append(
-            f"<h3>Frame {frame}</h3><table class='frames'><tr>{head}</tr>"
-            f"<tr>{pictures}</tr><tr>{errors}</tr></table>"
+            f"<h3>Frame {frame}</h3><div class='scroll'><table class='frames'><tr>{head}</tr>"
+            f"<tr>{pictures}</tr><tr>{errors}</tr></table></div>"
         )
     return "".join(parts)
 
