@@ -397,3 +397,13 @@ def test_best_accuracy_values_are_marked(tmp_path: Path) -> None:
     assert best["psnr"] == max(summary, key=lambda m: summary[m]["psnr"])
     assert best["flicker"] == min(summary, key=lambda m: summary[m]["flicker"])
     assert "warp_ms" not in best  # a cost, not an accuracy: no winner
+
+
+def test_null_in_summary_is_nan(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "run", methods=("stale", "full"), keep=())
+    text = (run / "summary.json").read_text()
+    assert "NaN" in text  # stale has no failed share: the harness writes null for it
+    (run / "summary.json").write_text(text.replace("NaN", "null"))
+    rows = parse(write_report(run)).tables["summary"]
+    stale = {str(a["data-key"]): t for a, t in rows[1][1:]}
+    assert rows[1][0][1] == "stale" and stale["failed_share"] == "n/a"
