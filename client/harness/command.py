@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     harness.error = error  # type: ignore[method-assign,assignment]
     add = harness.add_argument
     add("--scene", default="thesis", help="a built-in scene")
-    add("--path", default="orbit", help="orbit, strafe, turn or a camera path FILE")
+    add("--path", default="orbit", help="orbit, strafe, turn, shake or a camera path FILE")
     add("--seconds", type=float, default=3.0, help="simulated time (default 3)")
     add("--width", type=positive_int, default=320)
     add("--height", type=positive_int, default=180)

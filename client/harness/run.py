@@ -22,10 +22,11 @@ import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
-from client.camera_path import CameraPath, make_path
+from client.camera_path import CameraPath
 from client.harness.events import Reference, simulate
 from client.harness.netsim import NetworkProfile
 from client.harness.outputs import ServerLog, color8, heat, save, write_outputs
+from client.harness.paths import harness_path
 from client.harness.scoring import Method, score_frame
 from client.harness.server import LocalServer, ReferenceSource, hello_for
 from client.receiver import ReceivedFrame
@@ -93,7 +94,7 @@ def run_harness(
     except (KeyError, ValueError) as error:
         raise UserError(f"--scene {settings.scene}: {error}") from None
     try:
-        path = make_path(settings.path, settings.start_camera())
+        path = harness_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
         raise UserError(f"--path {settings.path}: {error}") from None
     if settings.realtime and any(method.smoothing != "off" for method in settings.methods):

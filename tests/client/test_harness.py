@@ -10,11 +10,14 @@ from pathlib import Path
 from typing import Any
 
 import moderngl
+import numpy as np
 import pytest
 
+from client.camera_path import OrbitPath
 from client.harness.command import DEFAULT_METHODS
 from client.harness.events import Reference, camera_arrivals, shown_reference, simulate
 from client.harness.netsim import NetworkProfile
+from client.harness.paths import harness_path
 from client.harness.run import HarnessSettings, run_harness
 from client.harness.scoring import (
     CSV_COLUMNS,
@@ -24,6 +27,7 @@ from client.harness.scoring import (
     parse_methods,
 )
 from client.harness.server import LocalServer
+from common.camera import normalize
 from common.cli import UserError, main
 
 HZ = 60.0
@@ -199,3 +203,14 @@ def test_realtime_runs_through_the_delay_proxy(
     assert summary["methods"]["full"]["frame_age_ms"] >= 120.0  # at least the round trip
     with pytest.raises(UserError, match="realtime"):
         run(ctx, server_url, tmp_path, network, realtime=True, methods="full+aware")
+
+
+def test_shake_path_swings_the_view_fast_about_a_fixed_eye() -> None:
+    start = HarnessSettings(methods=()).start_camera()
+    path = harness_path("shake", start)
+    assert np.allclose(path.at(0.0).view(), start.view())
+    peak = path.at(0.1)  # a quarter period: the full amplitude
+    forward = [normalize((c.target - c.eye) * [1.0, 0.0, 1.0]) for c in (start, peak)]  # yaw
+    assert np.degrees(np.arccos(np.clip(forward[0] @ forward[1], -1, 1))) == pytest.approx(8.0)
+    assert np.allclose(peak.eye, start.eye)
+    assert isinstance(harness_path("orbit", start), OrbitPath)
