@@ -10,11 +10,10 @@ TEST_PACKAGES := xvfb libxrandr2 libxinerama1 libxcursor1 libxi6
 .PHONY: demo test setup system-deps test-deps lint bench clean
 
 demo: setup
-	$(BIN)/rwarp render --scene thesis --width 640 --height 360 --guard-band 0.2 --out out/demo
-	$(BIN)/rwarp warp --layers out/demo/layers.npz --eye 0.6,4.9,9 --target 0.3,1,-1 \
-		--fov 60 --width 640 --height 360 --method full --out out/demo/warp
-	@echo "demo: out/demo/final.png (reference, with guard band) and its layers;"
-	@echo "      out/demo/warp/warped.png (warped to a moved camera) with diagnostics"
+	$(BIN)/rwarp harness --scene thesis --path orbit --seconds 1 --display-hz 30 \
+		--width 256 --height 144 --methods stale,diffuse,full --steps 5,20 \
+		--latency-ms 50 --jitter-ms 10 --keep-frames 0,15,29 --out out/demo
+	@echo "demo: open out/demo/report.html (a real server and client over loopback, 50 ms each way)"
 
 test: setup test-deps
 	$(BIN)/python -m pytest -q
