@@ -13,28 +13,17 @@ import time
 from collections.abc import Iterator
 
 from client.camera_path import CameraPath
+from client.display import camera_update
 from client.harness.events import Reference
 from client.harness.netsim import DelayProxy, NetworkProfile
 from client.receiver import ReceivedFrame, Receiver
 from client.stats import now_ms
 from common.cli import UserError
 from common.layers import LayerSet
-from common.protocol import CameraUpdate, Hello
+from common.protocol import Hello
 
 FIRST_FRAME_TIMEOUT_S = 60.0
 START_SEQ = 1  # the camera of frame 0, sent before the loop; frame k sends seq k + 2
-
-
-def _update(seq: int, path: CameraPath, time_s: float) -> CameraUpdate:
-    camera = path.at(time_s)
-    return CameraUpdate(
-        seq=seq,
-        client_time_ms=now_ms(),
-        view=camera.view(),
-        fov_y_deg=float(camera.fov_y_deg),
-        near=float(camera.near),
-        far=float(camera.far),
-    )
 
 
 def realtime_schedule(
@@ -46,7 +35,7 @@ def realtime_schedule(
     shown: list[ReceivedFrame] = []
     try:
         receiver.start()
-        receiver.send_camera(_update(START_SEQ, path, 0.0))
+        receiver.send_camera(camera_update(START_SEQ, path.at(0.0)))
         if not receiver.wait_for("frame", FIRST_FRAME_TIMEOUT_S):
             stats = receiver.stats()
             raise UserError(f"--realtime: no first frame through the proxy ({stats.state})")
@@ -56,7 +45,7 @@ def realtime_schedule(
             delay = start + k / hz - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            receiver.send_camera(_update(k + 2, path, k / hz))
+            receiver.send_camera(camera_update(k + 2, path.at(k / hz)))
             latest = receiver.latest()
             assert latest is not None
             shown.append(latest)
