@@ -54,6 +54,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--no-report", dest="report", action="store_false", help="skip charts and report.html")
     add("--server", help="use this rwarp serve (ws://...) instead of starting one")
     add("--out", type=Path, required=True, help="folder for the outputs")
+    add("--suite", choices=("stability",), help="run a named suite instead (docs/stability.md)")
+    add("--quick", action="store_true", help="with --suite: the small, short versions")
     harness.set_defaults(handler=run_harness_command)
 
 
@@ -82,6 +84,13 @@ def run_harness_command(args: argparse.Namespace) -> int:
     from client.harness.run import HarnessSettings, run_harness
     from client.harness.scoring import parse_methods
 
+    if args.suite == "stability":
+        from client.harness.stability import run_suite
+
+        document = run_suite(
+            args.out, quick=args.quick, server=args.server, flip=args.flip, report=args.report
+        )
+        return 0 if all(case["passed"] for case in document["cases"]) else 1
     if not (args.seconds > 0 and args.display_hz > 0):
         raise UserError("--seconds and --display-hz must be positive")
     if args.render_ms is not None and not args.render_ms > 0:

@@ -1,0 +1,429 @@
+"""The stability suite (``rwarp harness --suite stability``): named cases where warping is known
+to fail or degrade, each run through the deterministic harness and checked (``docs/stability.md``).
+
+A ``Case`` is a scene, a camera path, a network, methods and a size; ``check`` turns the run's
+``frames.csv`` into the case's key numbers and the pass/fail of its expectation. ``run_suite``
+runs the cases on one server and one GL context and writes one run dir per case (with its
+``report.html``), ``stability.json`` and ``stability.html``.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import moderngl
+import numpy as np
+
+from client.camera_path import CameraPath, Keyframe, RecordedPath, StrafePath, record, save_path
+from client.harness.netsim import NetworkProfile
+from client.harness.run import HarnessSettings, run_harness
+from client.harness.scoring import parse_methods
+from common.camera import Camera
+
+Rows = dict[str, list[dict[str, float]]]  # method -> its frames.csv rows (numbers)
+Check = Callable[[Rows], tuple[dict[str, float], bool]]
+PathMaker = Callable[[Camera], CameraPath]
+RENDER_MS = 20.0  # fixed server time per reference: the schedule is repeatable
+NETWORK = NetworkProfile(latency_ms=50.0)  # one way: a 100 ms round trip
+
+
+@dataclass(frozen=True)
+class Case:
+    """One named stability case; ``quick_*`` are the small version (``--quick``, the tests)."""
+
+    name: str
+    hard: str  # why it is hard for the method
+    expectation: str
+    check: Check
+    methods: str
+    scene: str = "thesis"
+    path: str | PathMaker = "orbit"
+    eye: tuple[float, float, float] = (0.0, 5.0, 9.0)
+    target: tuple[float, float, float] = (0.0, 1.0, -1.0)
+    network: NetworkProfile = NETWORK
+    quick_network: NetworkProfile | None = None  # None: ``network``
+    quick_check: Check | None = None  # None: ``check``
+    seconds: float = 2.0
+    quick_seconds: float = 0.3
+    display_hz: float = 60.0
+    quick_display_hz: float | None = None  # None: ``display_hz``
+    size: tuple[int, int] = (320, 180)
+    quick_size: tuple[int, int] = (160, 90)
+
+    def settings(self, quick: bool, server: str | None, flip: bool, path: str) -> HarnessSettings:
+        width, height = self.quick_size if quick else self.size
+        return HarnessSettings(
+            methods=tuple(parse_methods(self.methods)),
+            scene=self.scene,
+            path=path,
+            seconds=self.quick_seconds if quick else self.seconds,
+            width=width,
+            height=height,
+            display_hz=(self.quick_display_hz if quick else None) or self.display_hz,
+            render_ms=RENDER_MS,
+            flip=flip,
+            eye=self.eye,
+            target=self.target,
+            server=server,
+        )
+
+    def profile(self, quick: bool) -> NetworkProfile:
+        return self.quick_network if quick and self.quick_network is not None else self.network
+
+    def checker(self, quick: bool) -> Check:
+        return self.quick_check if quick and self.quick_check is not None else self.check
+
+
+# --- numbers from the rows --------------------------------------------------------------------
+
+
+def _mean(rows: Sequence[dict[str, float]], key: str) -> float:
+    values = [row[key] for row in rows if math.isfinite(row[key])]
+    return float(np.mean(values)) if values else math.nan
+
+
+def _extreme(rows: Sequence[dict[str, float]], key: str, pick: Callable[..., Any]) -> float:
+    values = [row[key] for row in rows if math.isfinite(row[key])]
+    return float(pick(values)) if values else math.nan
+
+
+def _at_rest(rows: Rows) -> tuple[dict[str, float], bool]:
+    full = rows["full"]
+    numbers = {
+        "full_min_psnr": _extreme(full, "psnr", min),
+        "full_min_coverage": _extreme(full, "coverage", min),
+        "full_failed_share": _mean(full, "failed_share"),
+        "stale_min_psnr": _extreme(rows["stale"], "psnr", min),
+    }
+    ok = numbers["full_min_psnr"] > 50.0 and numbers["full_min_coverage"] >= 0.999
+    return numbers, ok
+
+
+def _large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:
+    full = rows["full"]
+    numbers = {
+        "full_first_coverage": full[0]["coverage"],
+        "full_min_coverage": _extreme(full, "coverage", min),
+        "full_mean_psnr": _mean(full, "psnr"),
+        "stale_mean_psnr": _mean(rows["stale"], "psnr"),
+    }
+    ok = numbers["full_first_coverage"] >= 0.999 and numbers["full_min_coverage"] < 0.99
+    return numbers, ok
+
+
+def _disocclusion(rows: Rows) -> tuple[dict[str, float], bool]:
+    full, stale = rows["full"], rows["stale"]
+    numbers = {
+        "full_min_coverage": _extreme(full, "coverage", min),
+        "full_first_psnr": full[0]["psnr"],
+        "full_min_psnr": _extreme(full, "psnr", min),
+        "full_mean_psnr": _mean(full, "psnr"),
+        "stale_mean_psnr": _mean(stale, "psnr"),
+    }
+    ok = (
+        numbers["full_min_coverage"] < 1.0
+        and numbers["full_min_psnr"] < numbers["full_first_psnr"] - 10.0
+        and numbers["full_mean_psnr"] > numbers["stale_mean_psnr"]
+    )
+    return numbers, ok
+
+
+def _reflective(rows: Rows) -> tuple[dict[str, float], bool]:
+    full, diffuse = rows["full"], rows["diffuse"]
+    numbers = {
+        "full_psnr_reflective": _mean(full, "psnr_reflective"),
+        "diffuse_psnr_reflective": _mean(diffuse, "psnr_reflective"),
+        "full_failed_share": _mean(full, "failed_share"),
+        "full_mean_steps": _mean(full, "mean_steps"),
+    }
+    ok = numbers["full_psnr_reflective"] > numbers["diffuse_psnr_reflective"]
+    return numbers, ok
+
+
+def _rough(rows: Rows) -> tuple[dict[str, float], bool]:
+    numbers = {
+        "full_failed_share": _mean(rows["full"], "failed_share"),
+        "aware_failed_share": _mean(rows["full+aware"], "failed_share"),
+        "full_psnr_reflective": _mean(rows["full"], "psnr_reflective"),
+        "aware_psnr_reflective": _mean(rows["full+aware"], "psnr_reflective"),
+    }
+    ok = numbers["aware_failed_share"] <= 0.6 * numbers["full_failed_share"]
+    return numbers, ok
+
+
+def _borders(rows: Rows) -> tuple[dict[str, float], bool]:
+    numbers = {
+        "thesis_psnr_reflective": _mean(rows["full+thesis"], "psnr_reflective"),
+        "aware_psnr_reflective": _mean(rows["full+aware"], "psnr_reflective"),
+        "full_psnr_reflective": _mean(rows["full"], "psnr_reflective"),
+        "thesis_failed_share": _mean(rows["full+thesis"], "failed_share"),
+        "aware_failed_share": _mean(rows["full+aware"], "failed_share"),
+    }
+    aware, thesis = numbers["aware_psnr_reflective"], numbers["thesis_psnr_reflective"]
+    ok = aware - thesis >= 1.0 and abs(aware - numbers["full_psnr_reflective"]) < 0.5
+    return numbers, ok
+
+
+def spike_check(start_s: float, duration_s: float, latency_ms: float) -> Check:
+    """Frame age reaches the spike's latency during it and comes back to its level before."""
+
+    def check(rows: Rows) -> tuple[dict[str, float], bool]:
+        full = rows["full"]
+        end_s = start_s + duration_s
+        settled = end_s + 1e-3 * latency_ms + duration_s
+        before = [r for r in full if start_s / 2 <= r["time_s"] < start_s]
+        during = [r for r in full if start_s <= r["time_s"] < settled]
+        after = [r for r in full if r["time_s"] >= settled]
+        base = _extreme(before, "frame_age_ms", max)
+        late = [r["time_s"] for r in full if r["time_s"] >= end_s and r["frame_age_ms"] > base]
+        numbers = {
+            "age_before_ms": base,
+            "max_age_during_ms": _extreme(during, "frame_age_ms", max),
+            "max_age_after_ms": _extreme(after, "frame_age_ms", max),
+            "recovered_s_after_spike": (max(late) - end_s) if late else 0.0,
+            "full_min_psnr": _extreme(full, "psnr", min),
+        }
+        ok = (
+            numbers["max_age_during_ms"] >= latency_ms and numbers["max_age_after_ms"] <= base + 1.0
+        )
+        return numbers, ok
+
+    return check
+
+
+def _still(start: Camera) -> CameraPath:
+    return RecordedPath((Keyframe(0.0, start),))
+
+
+def _fast_strafe(start: Camera) -> CameraPath:
+    return StrafePath(start, amplitude=0.8, period_s=1.2)
+
+
+CASES: tuple[Case, ...] = (
+    Case(
+        "at_rest",
+        "nothing: the display camera is the reference camera, so every warp must reproduce the "
+        "reference exactly (a regression check of the resampling, the guard band crop and the "
+        "search's settling)",
+        "full reproduces the truth: min PSNR > 50 dB, coverage 1",
+        _at_rest,
+        "stale,full",
+        path=_still,
+    ),
+    Case(
+        "large_rotation",
+        "a head shake (+-8 deg at 2.5 Hz, 126 deg/s) with a 100 ms round trip turns the view "
+        "by more than the 5.2 deg the 0.2 guard band covers: the reference has no pixels there",
+        "coverage 1 at frame 0, min coverage of full < 0.99 (beyond the guard band)",
+        _large_rotation,
+        "stale,full",
+        path="shake",
+    ),
+    Case(
+        "disocclusion",
+        "strafing past the big sphere reveals floor and wall behind it that the reference never "
+        "saw: the warp can only fill the holes from the background",
+        "min coverage < 1, full's worst PSNR 10 dB below frame 0, full still beats stale",
+        _disocclusion,
+        "stale,full",
+        path=_fast_strafe,
+        eye=(1.5, 2.2, 3.0),
+        target=(-1.4, 1.6, -0.8),
+    ),
+    Case(
+        "grazing_mirror",
+        "low over the mirror floor the reflected rays graze it: reflected points move fast "
+        "across the reference and the search must travel far",
+        "full's reflective PSNR beats diffuse's",
+        _reflective,
+        "diffuse,full",
+        eye=(0.0, 0.35, 4.5),
+        target=(0.0, 0.3, -4.0),
+    ),
+    Case(
+        "environment",
+        "the mirrors reflect the sky (no ceiling, open front): reflected points at infinity "
+        "have no depth, the search must follow directions only",
+        "full's reflective PSNR beats diffuse's",
+        _reflective,
+        "diffuse,full",
+        path=_fast_strafe,
+        eye=(0.0, 2.0, 1.5),
+        target=(0.0, 1.2, -5.0),
+    ),
+    Case(
+        "rough",
+        "the bumpy mirror ball's neighbouring normals differ a lot: the search's linear model "
+        "of the reflection fails on many pixels unless the normals are smoothed",
+        "failed share with aware smoothing <= 0.6 x without",
+        _rough,
+        "full,full+aware",
+        scene="rough",
+    ),
+    Case(
+        "smoothing_borders",
+        "the thesis's smoothing averages normals across object borders (sphere against floor "
+        "and wall), bending the spheres' reflections; aware smoothing keeps the borders",
+        "aware's reflective PSNR >= 1 dB above thesis's and within 0.5 dB of unsmoothed full",
+        _borders,
+        "full,full+thesis,full+aware",
+    ),
+    Case(
+        "network_spike",
+        "one-way latency jumps to 300 ms for a second: references sent then arrive late and "
+        "everything behind them queues, so frame age jumps; it must recover after",
+        "max frame age >= 300 ms during the spike, back to its level before after it",
+        spike_check(1.0, 1.0, 300.0),
+        "full",
+        network=NetworkProfile(latency_ms=50.0, spike=(1.0, 1.0, 300.0)),
+        seconds=3.0,
+        # Quick: a 150 ms spike on a 20 ms network at 30 Hz, 0.9 s (27 frames).
+        quick_check=spike_check(0.15, 0.15, 300.0),
+        quick_network=NetworkProfile(latency_ms=20.0, spike=(0.15, 0.15, 300.0)),
+        quick_seconds=0.9,
+        quick_display_hz=30.0,
+    ),
+)
+CASE_NAMES = tuple(case.name for case in CASES)
+
+
+def case_named(name: str) -> Case:
+    for case in CASES:
+        if case.name == name:
+            return case
+    raise KeyError(f"unknown stability case {name!r} (expected {', '.join(CASE_NAMES)})")
+
+
+def read_rows(run_dir: Path) -> Rows:
+    rows: Rows = {}
+    with (run_dir / "frames.csv").open(newline="") as file:
+        for row in csv.DictReader(file):
+            numbers = {k: float(v) for k, v in row.items() if k != "method"}
+            rows.setdefault(row["method"], []).append(numbers)
+    return rows
+
+
+def run_case(
+    case: Case,
+    out: Path,
+    *,
+    quick: bool = False,
+    server: str | None = None,
+    ctx: moderngl.Context | None = None,
+    flip: bool = False,
+    report: bool = True,
+) -> dict[str, Any]:
+    """Run one case into ``out`` (its run dir); returns its ``stability.json`` entry."""
+    out.mkdir(parents=True, exist_ok=True)
+    settings = case.settings(quick, server, flip, "orbit")
+    path = case.path
+    if not isinstance(path, str):
+        file = out / "camera_path.json"
+        save_path(file, _recorded(path(settings.start_camera()), settings))
+        path = str(file)
+    settings = case.settings(quick, server, flip, path)
+    summary = run_harness(settings, case.profile(quick), out, ctx)
+    numbers, passed = case.checker(quick)(read_rows(out))
+    if report:
+        from client.harness.report import write_report
+
+        write_report(out)
+    return {
+        "name": case.name,
+        "hard": case.hard,
+        "expectation": case.expectation,
+        "passed": bool(passed),
+        "numbers": {k: round(v, 4) if math.isfinite(v) else None for k, v in numbers.items()},
+        "run_dir": out.name,
+        "settings": {**summary["settings"], "path": path if isinstance(case.path, str) else "file"},
+        "network": summary["network"],
+    }
+
+
+def _recorded(path: CameraPath, settings: HarnessSettings) -> RecordedPath:
+    if isinstance(path, RecordedPath):
+        return path
+    return record(path, settings.frames + 1, settings.display_hz)
+
+
+def run_suite(
+    out: Path,
+    *,
+    quick: bool = False,
+    names: Sequence[str] = CASE_NAMES,
+    server: str | None = None,
+    ctx: moderngl.Context | None = None,
+    flip: bool = False,
+    report: bool = True,
+) -> dict[str, Any]:
+    """Run the named cases into ``out/<case>/``; writes ``stability.json`` and ``.html``."""
+    from client.harness.server import LocalServer
+
+    out.mkdir(parents=True, exist_ok=True)
+    local = LocalServer().__enter__() if server is None else None
+    url = local.url if local is not None else server
+    try:
+        entries = [
+            run_case(
+                case_named(name),
+                out / name,
+                quick=quick,
+                server=url,
+                ctx=ctx,
+                flip=flip,
+                report=report,
+            )
+            for name in names
+        ]
+    finally:
+        if local is not None:
+            local.__exit__(None, None, None)
+    document = {"suite": "stability", "quick": quick, "cases": entries}
+    (out / "stability.json").write_text(json.dumps(document, indent=1) + "\n")
+    write_index(document, out, report)
+    for entry in entries:
+        verdict = "pass" if entry["passed"] else "FAIL"
+        print(f"stability: {entry['name']}: {verdict} {entry['numbers']}", file=sys.stderr)
+    return document
+
+
+def write_index(document: dict[str, Any], out: Path, linked: bool = True) -> Path:
+    """``stability.html``: each case, its expectation, numbers, verdict and report."""
+    esc = html.escape
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>rwarp stability suite</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
+        "td,th{border:1px solid #ccc;padding:3px 6px}table{border-collapse:collapse}"
+        ".pass{color:#070}.fail{color:#b00;font-weight:bold}"
+        "iframe{width:100%;height:420px;border:1px solid #ccc}</style></head><body>",
+        f"<h1>rwarp stability suite{' (quick)' if document['quick'] else ''}</h1><table>",
+        "<tr><th>case</th><th>expectation</th><th>result</th><th>numbers</th></tr>",
+    ]
+    for entry in document["cases"]:
+        verdict = "pass" if entry["passed"] else "fail"
+        numbers = "<br>".join(f"{esc(k)} = {v}" for k, v in entry["numbers"].items())
+        parts.append(
+            f"<tr><td><a href='#{esc(entry['name'])}'>{esc(entry['name'])}</a></td>"
+            f"<td>{esc(entry['expectation'])}</td><td class='{verdict}'>{verdict}</td>"
+            f"<td>{numbers}</td></tr>"
+        )
+    parts.append("</table>")
+    for entry in document["cases"]:
+        report = f"{entry['run_dir']}/report.html"
+        parts.append(f"<h2 id='{esc(entry['name'])}'>{esc(entry['name'])}</h2>")
+        parts.append(f"<p>{esc(entry['hard'])}.</p>")
+        if linked:
+            parts.append(f"<p><a href='{esc(report)}'>{esc(report)}</a></p>")
+            parts.append(f"<iframe src='{esc(report)}' loading='lazy'></iframe>")
+    parts.append("</body></html>")
+    path = out / "stability.html"
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path

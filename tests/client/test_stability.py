@@ -1,0 +1,146 @@
+"""The stability suite: every case's expectation at its quick size, run once through the CLI
+against one shared server (``docs/stability.md``). Measured numbers in the comments are from
+llvmpipe on 2 cores; the assertions leave headroom."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import moderngl
+import pytest
+
+from client.harness.server import LocalServer
+from client.harness.stability import (
+    CASE_NAMES,
+    CASES,
+    case_named,
+    run_case,
+    spike_check,
+)
+from common.cli import main
+
+
+@pytest.fixture(scope="module")
+def server_url() -> Iterator[str]:
+    with LocalServer() as server:
+        yield server.url
+
+
+@pytest.fixture(scope="module")
+def suite(
+    gl_context: moderngl.Context, server_url: str, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("stability")
+    args = ["harness", "--suite", "stability", "--quick", "--no-flip", "--server", server_url]
+    try:
+        assert main([*args, "--out", str(out)]) == 0
+    finally:  # the command made (and released) its own contexts current: restore the tests'
+        gl_context.__enter__()  # type: ignore[no-untyped-call]
+    return out, json.loads((out / "stability.json").read_text())
+
+
+def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
+    entry = next(case for case in suite[1]["cases"] if case["name"] == name)
+    assert entry["passed"], entry
+    values: dict[str, float] = entry["numbers"]
+    return values
+
+
+def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
+    assert len(set(CASE_NAMES)) == len(CASES) == 8
+    for case in CASES:
+        settings = case.settings(True, None, False, "orbit")
+        assert settings.width * settings.height <= 160 * 90
+        assert settings.frames <= 27 and case.expectation and case.hard
+    with pytest.raises(KeyError, match="unknown stability case"):
+        case_named("bogus")
+
+
+def test_suite_writes_one_run_dir_per_case_the_json_and_the_index(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    out, document = suite
+    assert document["quick"] and [c["name"] for c in document["cases"]] == list(CASE_NAMES)
+    index = (out / "stability.html").read_text()
+    for entry in document["cases"]:
+        run_dir = out / entry["run_dir"]
+        assert {"frames.csv", "summary.json", "report.html"} <= {p.name for p in run_dir.iterdir()}
+        assert f"{entry['run_dir']}/report.html" in index
+        assert set(entry) >= {"expectation", "passed", "numbers", "settings", "network"}
+
+
+def test_at_rest_full_reproduces_the_truth(suite: tuple[Path, dict[str, Any]]) -> None:
+    found = numbers(suite, "at_rest")
+    assert found["full_min_psnr"] > 50.0  # measured 57.95 (the lossless codec's last bits)
+    assert found["full_min_coverage"] == 1.0 and found["full_failed_share"] == 0.0
+
+
+def test_large_rotation_leaves_pixels_beyond_the_guard_band(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    found = numbers(suite, "large_rotation")
+    assert found["full_first_coverage"] == 1.0
+    assert found["full_min_coverage"] < 0.97  # measured 0.908
+    assert found["full_mean_psnr"] > found["stale_mean_psnr"] + 5.0  # 32.2 against 21.8
+
+
+def test_disocclusion_behind_the_sphere_costs_coverage_and_accuracy(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    found = numbers(suite, "disocclusion")
+    assert found["full_min_coverage"] < 0.995  # measured 0.984
+    assert found["full_min_psnr"] < found["full_first_psnr"] - 15.0  # 28.4 against 57.9
+    assert found["full_mean_psnr"] > found["stale_mean_psnr"] + 5.0  # 31.0 against 21.6
+
+
+@pytest.mark.parametrize("name", ["grazing_mirror", "environment"])
+def test_full_still_beats_diffuse_on_hard_reflections(
+    suite: tuple[Path, dict[str, Any]], name: str
+) -> None:
+    found = numbers(suite, name)
+    # Measured: grazing 29.3 against 21.6 dB, environment 28.6 against 21.7 dB.
+    assert found["full_psnr_reflective"] > found["diffuse_psnr_reflective"] + 4.0
+    assert found["full_failed_share"] > 0.005  # measured 0.019 and 0.045: searches do fail
+
+
+def test_rough_aware_smoothing_cuts_failed_searches(suite: tuple[Path, dict[str, Any]]) -> None:
+    found = numbers(suite, "rough")
+    assert found["aware_failed_share"] <= 0.6 * found["full_failed_share"]  # 0.016 / 0.034
+
+
+def test_thesis_smoothing_degrades_the_spheres_and_aware_does_not(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    found = numbers(suite, "smoothing_borders")
+    # Measured: thesis 21.5, aware 29.0, unsmoothed full 29.0 dB.
+    assert found["aware_psnr_reflective"] > found["thesis_psnr_reflective"] + 4.0
+    assert abs(found["aware_psnr_reflective"] - found["full_psnr_reflective"]) < 0.5
+
+
+def test_network_spike_frame_age_jumps_and_recovers(suite: tuple[Path, dict[str, Any]]) -> None:
+    found = numbers(suite, "network_spike")
+    assert found["max_age_during_ms"] >= 300.0  # measured 366.7
+    assert found["max_age_after_ms"] <= found["age_before_ms"] + 1.0  # 66.7 and 66.7
+    assert found["recovered_s_after_spike"] <= 0.5  # measured 0.3
+
+
+def test_spike_check_fails_when_frame_age_stays_high() -> None:
+    rows = [
+        {"time_s": k / 30, "frame_age_ms": 50.0 if k < 5 else 400.0, "psnr": 30.0}
+        for k in range(27)
+    ]
+    found, passed = spike_check(0.15, 0.15, 300.0)({"full": rows})
+    assert found["max_age_during_ms"] == 400.0 and not passed
+
+
+@pytest.mark.xfail(strict=True, reason="the warp at rest loses ~35 dB at 96x54 with guard band")
+def test_at_rest_at_96x54_with_guard_band(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    case = dataclasses.replace(case_named("at_rest"), quick_seconds=0.05, quick_size=(96, 54))
+    entry = run_case(case, tmp_path, quick=True, server=server_url, ctx=ctx, report=False)
+    assert entry["numbers"]["full_min_psnr"] > 50.0  # measured 22.5 dB (57.95 at 160x90)
