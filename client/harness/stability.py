@@ -32,6 +32,7 @@ Rows = dict[str, list[dict[str, float]]]  # method -> its frames.csv rows (numbe
 Check = Callable[[Rows], tuple[dict[str, float], bool]]
 PathMaker = Callable[[Camera], CameraPath]
 RENDER_MS = 20.0  # fixed server time per reference: the schedule is repeatable
+SETTLE_S = 0.15  # after a spike's last late reference: a round trip and a render, with margin
 NETWORK = NetworkProfile(latency_ms=50.0)  # one way: a 100 ms round trip
 
 
@@ -178,7 +179,7 @@ def spike_check(start_s: float, duration_s: float, latency_ms: float) -> Check:
     def check(rows: Rows) -> tuple[dict[str, float], bool]:
         full = rows["full"]
         end_s = start_s + duration_s
-        settled = end_s + 1e-3 * latency_ms + duration_s
+        settled = end_s + 1e-3 * latency_ms + SETTLE_S  # the late references have arrived
         before = [r for r in full if start_s / 2 <= r["time_s"] < start_s]
         during = [r for r in full if start_s <= r["time_s"] < settled]
         after = [r for r in full if r["time_s"] >= settled]
@@ -327,7 +328,7 @@ def run_case(
     path = case.path
     if not isinstance(path, str):
         file = out / "camera_path.json"
-        save_path(file, _recorded(path(settings.start_camera()), settings))
+        save_path(file, record(path(settings.start_camera()), settings.frames, settings.display_hz))
         path = str(file)
     settings = case.settings(quick, server, flip, path)
     summary = run_harness(settings, case.profile(quick), out, ctx)
@@ -343,15 +344,9 @@ def run_case(
         "passed": bool(passed),
         "numbers": {k: round(v, 4) if math.isfinite(v) else None for k, v in numbers.items()},
         "run_dir": out.name,
-        "settings": {**summary["settings"], "path": path if isinstance(case.path, str) else "file"},
+        "settings": {**summary["settings"], "path": Path(path).name},
         "network": summary["network"],
     }
-
-
-def _recorded(path: CameraPath, settings: HarnessSettings) -> RecordedPath:
-    if isinstance(path, RecordedPath):
-        return path
-    return record(path, settings.frames + 1, settings.display_hz)
 
 
 def run_suite(
@@ -371,18 +366,8 @@ def run_suite(
     local = LocalServer().__enter__() if server is None else None
     url = local.url if local is not None else server
     try:
-        entries = [
-            run_case(
-                case_named(name),
-                out / name,
-                quick=quick,
-                server=url,
-                ctx=ctx,
-                flip=flip,
-                report=report,
-            )
-            for name in names
-        ]
+        options: dict[str, Any] = {"quick": quick, "server": url, "ctx": ctx, "flip": flip}
+        entries = [run_case(case_named(n), out / n, report=report, **options) for n in names]
     finally:
         if local is not None:
             local.__exit__(None, None, None)
