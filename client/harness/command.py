@@ -84,6 +84,8 @@ def run_harness_command(args: argparse.Namespace) -> int:
     from client.harness.run import HarnessSettings, run_harness
     from client.harness.scoring import parse_methods
 
+    if args.quick and args.suite is None:
+        raise UserError("--quick goes with --suite stability")
     if args.suite == "stability":
         from client.harness.stability import run_suite
 

@@ -128,6 +128,13 @@ def test_network_spike_frame_age_jumps_and_recovers(suite: tuple[Path, dict[str,
     assert found["recovered_s_after_spike"] <= 0.5  # measured 0.3
 
 
+def test_quick_without_suite_is_a_one_line_error(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["harness", "--quick", "--out", str(tmp_path)]) == 2
+    assert "--suite" in capsys.readouterr().err.strip()
+
+
 def test_spike_check_fails_when_frame_age_stays_high() -> None:
     rows = [
         {"time_s": k / 30, "frame_age_ms": 50.0 if k < 5 else 400.0, "psnr": 30.0}
