@@ -361,16 +361,24 @@ def run_suite(
 ) -> dict[str, Any]:
     """Run the named cases into ``out/<case>/``; writes ``stability.json`` and ``.html``."""
     from client.harness.server import LocalServer
+    from common.cli import UserError
+    from common.gl import GLError, create_context
 
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        context = create_context() if ctx is None else ctx
+    except GLError as error:
+        raise UserError(str(error)) from None
     local = LocalServer().__enter__() if server is None else None
     url = local.url if local is not None else server
     try:
-        options: dict[str, Any] = {"quick": quick, "server": url, "ctx": ctx, "flip": flip}
+        options: dict[str, Any] = {"quick": quick, "server": url, "ctx": context, "flip": flip}
         entries = [run_case(case_named(n), out / n, report=report, **options) for n in names]
     finally:
         if local is not None:
             local.__exit__(None, None, None)
+        if ctx is None:
+            context.release()
     document = {"suite": "stability", "quick": quick, "cases": entries}
     (out / "stability.json").write_text(json.dumps(document, indent=1) + "\n")
     write_index(document, out, report)
