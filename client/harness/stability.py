@@ -120,6 +120,15 @@ def _large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, ok
 
 
+def _within_band(rows: Rows) -> tuple[dict[str, float], bool]:
+    numbers = {
+        "full_min_coverage": _extreme(rows["full"], "coverage", min),
+        "full_mean_psnr": _mean(rows["full"], "psnr"),
+        "stale_mean_psnr": _mean(rows["stale"], "psnr"),
+    }
+    return numbers, numbers["full_min_coverage"] >= 0.999
+
+
 def _disocclusion(rows: Rows) -> tuple[dict[str, float], bool]:
     full, stale = rows["full"], rows["stale"]
     numbers = {
@@ -227,6 +236,15 @@ CASES: tuple[Case, ...] = (
         _large_rotation,
         "stale,full",
         path="shake",
+    ),
+    Case(
+        "small_rotation",
+        "the contrast to large_rotation: a head turn (+-15 deg, 3 s period, 31 deg/s) turns the "
+        "view by about 4 deg in a round trip, within the 5.2 deg of the guard band",
+        "min coverage of full stays 1",
+        _within_band,
+        "stale,full",
+        path="turn",
     ),
     Case(
         "disocclusion",

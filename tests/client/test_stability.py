@@ -51,7 +51,7 @@ def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
 
 
 def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
-    assert len(set(CASE_NAMES)) == len(CASES) == 8
+    assert len(set(CASE_NAMES)) == len(CASES) == 9
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
         assert settings.width * settings.height <= 160 * 90
@@ -86,6 +86,12 @@ def test_large_rotation_leaves_pixels_beyond_the_guard_band(
     assert found["full_first_coverage"] == 1.0
     assert found["full_min_coverage"] < 0.97  # measured 0.908
     assert found["full_mean_psnr"] > found["stale_mean_psnr"] + 5.0  # 32.2 against 21.8
+
+
+def test_small_rotation_stays_within_the_guard_band(suite: tuple[Path, dict[str, Any]]) -> None:
+    found = numbers(suite, "small_rotation")
+    assert found["full_min_coverage"] == 1.0
+    assert found["full_mean_psnr"] > found["stale_mean_psnr"]
 
 
 def test_disocclusion_behind_the_sphere_costs_coverage_and_accuracy(
