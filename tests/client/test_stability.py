@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import moderngl
+import numpy as np
 import pytest
 
 from client.harness.server import LocalServer
@@ -111,6 +112,24 @@ def test_full_still_beats_diffuse_on_hard_reflections(
     # Measured: grazing 29.3 against 21.6 dB, environment 28.6 against 21.7 dB.
     assert found["full_psnr_reflective"] > found["diffuse_psnr_reflective"] + 4.0
     assert found["full_failed_share"] > 0.005  # measured 0.019 and 0.045: searches do fail
+
+
+def test_environment_case_sees_the_sky_in_its_mirrors(ctx: moderngl.Context) -> None:
+    from common.camera import Camera
+    from server.builtin_scenes import builtin_scene
+    from server.raytracer import Raytracer
+
+    tracer = Raytracer(builtin_scene("thesis"), ctx)
+    try:
+        shares = []
+        for name in ("environment", "at_rest"):
+            case = case_named(name)
+            layers = tracer.render(Camera(np.array(case.eye), np.array(case.target)), 160, 90)
+            shares.append(float((layers.reflection_escaped & (layers.reflectivity > 0)).mean()))
+    finally:
+        tracer.release()
+    # Measured: 36.8 % of the image is sky seen in a mirror, 13.6 % from the default camera.
+    assert shares[0] > 0.3 and shares[0] > 2 * shares[1]
 
 
 def test_rough_aware_smoothing_cuts_failed_searches(suite: tuple[Path, dict[str, Any]]) -> None:
