@@ -61,15 +61,19 @@ class Case:
 
     def settings(self, quick: bool, server: str | None, flip: bool, path: str) -> HarnessSettings:
         width, height = self.quick_size if quick else self.size
+        seconds = self.quick_seconds if quick else self.seconds
+        hz = (self.quick_display_hz if quick else None) or self.display_hz
+        frames = max(1, round(seconds * hz))
         return HarnessSettings(
             methods=tuple(parse_methods(self.methods)),
             scene=self.scene,
             path=path,
-            seconds=self.quick_seconds if quick else self.seconds,
+            seconds=seconds,
             width=width,
             height=height,
-            display_hz=(self.quick_display_hz if quick else None) or self.display_hz,
+            display_hz=hz,
             render_ms=RENDER_MS,
+            keep_frames=tuple(sorted({frames // 2, frames - 1})),  # the report's images
             flip=flip,
             eye=self.eye,
             target=self.target,

@@ -13,6 +13,7 @@ from typing import Any
 import moderngl
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from client.harness.server import LocalServer
 from client.harness.stability import (
@@ -144,6 +145,38 @@ def test_thesis_smoothing_degrades_the_spheres_and_aware_does_not(
     # Measured: thesis 21.5, aware 29.0, unsmoothed full 29.0 dB.
     assert found["aware_psnr_reflective"] > found["thesis_psnr_reflective"] + 4.0
     assert abs(found["aware_psnr_reflective"] - found["full_psnr_reflective"]) < 0.5
+
+
+def test_thesis_smoothing_degrades_the_sphere_pixels(
+    ctx: moderngl.Context, suite: tuple[Path, dict[str, Any]]
+) -> None:
+    from PIL import Image
+
+    from client.harness.paths import harness_path
+    from server.builtin_scenes import builtin_scene
+    from server.raytracer import Raytracer
+
+    settings = case_named("smoothing_borders").settings(True, None, False, "orbit")
+    last = settings.frames - 1
+    camera = harness_path("orbit", settings.start_camera()).at(last / settings.display_hz)
+    tracer = Raytracer(builtin_scene("thesis"), ctx)
+    try:
+        object_id = tracer.render(camera, settings.width, settings.height).object_id
+    finally:
+        tracer.release()
+    spheres = np.isin(object_id, (4, 5))  # after the room's floor and three walls
+    images = suite[0] / "smoothing_borders" / "images"
+
+    def image(name: str) -> NDArray[np.float64]:
+        return np.asarray(Image.open(images / f"frame_{last:05d}_{name}.png"), np.float64) / 255
+
+    truth = image("truth")
+    scores = {
+        m: -10.0 * np.log10(np.mean((image(m)[spheres] - truth[spheres]) ** 2))
+        for m in ("full+thesis", "full+aware")
+    }
+    # Measured on the 8-bit images of the last frame: thesis 13.2, aware 21.8 dB.
+    assert scores["full+aware"] > scores["full+thesis"] + 5.0
 
 
 def test_network_spike_frame_age_jumps_and_recovers(suite: tuple[Path, dict[str, Any]]) -> None:
