@@ -90,14 +90,14 @@ class Case:
 # --- numbers from the rows --------------------------------------------------------------------
 
 
-def _mean(rows: Sequence[dict[str, float]], key: str) -> float:
-    values = [row[key] for row in rows if math.isfinite(row[key])]
-    return float(np.mean(values)) if values else math.nan
-
-
 def _extreme(rows: Sequence[dict[str, float]], key: str, pick: Callable[..., Any]) -> float:
+    """``pick`` (min, max, np.mean) of the finite values of ``key``; NaN where none is."""
     values = [row[key] for row in rows if math.isfinite(row[key])]
     return float(pick(values)) if values else math.nan
+
+
+def _mean(rows: Sequence[dict[str, float]], key: str) -> float:
+    return _extreme(rows, key, np.mean)
 
 
 def _at_rest(rows: Rows) -> tuple[dict[str, float], bool]:
