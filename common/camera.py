@@ -144,18 +144,27 @@ def clip_to_pixel(clip: FloatArray, width: int, height: int) -> FloatArray:
 def guard_band(camera: Camera, width: int, height: int, margin: float) -> tuple[Camera, int, int]:
     """The reference camera and size that render a guard band around a display view.
 
-    ``margin`` widens the image plane by that fraction on every side (0.2: the reference
-    sees 20 % of the display's half-width beyond each edge), at the display's pixel density.
-    The warp can then turn by up to ``atan((1 + margin) t) - atan(t)`` without black edges,
-    with ``t`` the tangent of the display's half field of view along that axis (60 degrees
-    vertical at 16:9 and margin 0.2: about 4.7 degrees up/down and 5.2 degrees sideways).
+    ``margin`` widens the image plane by about that fraction on every side (0.2: the
+    reference sees 20 % of the display's half-width beyond each edge), at exactly the
+    display's pixel density: the band is a whole number of pixels on each side and the field
+    of view is widened to match, so the reference's pixel centres line up with the display's
+    (an odd band would offset every pixel by half a pixel). The warp can then turn by up to
+    ``atan((1 + margin) t) - atan(t)`` without black edges, with ``t`` the tangent of the
+    display's half field of view along that axis (60 degrees vertical at 16:9 and margin
+    0.2: about 4.7 degrees up/down and 5.2 degrees sideways).
     """
-    if not 0.0 <= margin <= 2.0:
-        raise ValueError(f"guard band margin must be in [0, 2], got {margin}")
-    tan_half = np.tan(np.radians(camera.fov_y_deg) / 2.0) * (1.0 + margin)
+    ref_width, ref_height = guard_band_size(width, height, margin)
+    tan_half = np.tan(np.radians(camera.fov_y_deg) / 2.0) * ref_height / height
     fov = float(np.degrees(2.0 * np.arctan(tan_half)))
     if fov >= 179.0:
         raise ValueError(f"guard band margin {margin} widens the field of view past 179 degrees")
-    ref_width = round(width * (1.0 + margin))
-    ref_height = round(height * (1.0 + margin))
     return camera.with_fov(fov), ref_width, ref_height
+
+
+def guard_band_size(width: int, height: int, margin: float) -> tuple[int, int]:
+    """The reference size ``guard_band`` renders: a whole number of pixels on each side."""
+    if not 0.0 <= margin <= 2.0:
+        raise ValueError(f"guard band margin must be in [0, 2], got {margin}")
+    band_x = int(width * margin / 2.0 + 0.5)
+    band_y = int(height * margin / 2.0 + 0.5)
+    return width + 2 * band_x, height + 2 * band_y

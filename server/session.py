@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from common.camera import Camera, eye_from_view, guard_band
+from common.camera import Camera, eye_from_view, guard_band, guard_band_size
 from common.protocol import (
     MAX_SCENES,
     PROTOCOL_VERSION,
@@ -108,9 +108,8 @@ class SessionConfig:
 
     @property
     def reference_size(self) -> tuple[int, int]:
-        """The rendered size, guard band included (as ``common.camera.guard_band`` sizes it)."""
-        factor = 1.0 + self.guard_band
-        return round(self.width * factor), round(self.height * factor)
+        """The rendered size, guard band included."""
+        return guard_band_size(self.width, self.height, self.guard_band)
 
 
 def camera_from_update(update: CameraUpdate) -> Camera:

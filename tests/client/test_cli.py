@@ -156,7 +156,8 @@ def test_guard_band_is_cropped_to_the_display_camera(
         gl_context, banded / "layers.npz", tmp_path / "warp_banded", *turned,
         "--fov", "60", "--width", "64", "--height", "36",
     )  # fmt: skip
-    assert stats["reference"]["width"] == 80 and stats["reference"]["height"] == 45
+    # 64x36 with a 0.25 band: 8 and 4.5 -> 5 whole pixels a side (grids stay aligned)
+    assert stats["reference"]["width"] == 80 and stats["reference"]["height"] == 46
     assert picture(tmp_path / "warp_banded" / "warped.png").shape == (36, 64, 3)
     plain = warp(gl_context, reference / "layers.npz", tmp_path / "warp_plain", *turned)
     assert plain["coverage"] < 1.0  # the turn looks past the reference's edge ...

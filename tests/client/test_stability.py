@@ -202,10 +202,11 @@ def test_spike_check_fails_when_frame_age_stays_high() -> None:
     assert found["max_age_during_ms"] == 400.0 and not passed
 
 
-@pytest.mark.xfail(strict=True, reason="the warp at rest loses ~35 dB at 96x54 with guard band")
 def test_at_rest_at_96x54_with_guard_band(
     ctx: moderngl.Context, server_url: str, tmp_path: Path
 ) -> None:
     case = dataclasses.replace(case_named("at_rest"), quick_seconds=0.05, quick_size=(96, 54))
     entry = run_case(case, tmp_path, quick=True, server=server_url, ctx=ctx, report=False)
-    assert entry["numbers"]["full_min_psnr"] > 50.0  # measured 22.5 dB (57.95 at 160x90)
+    # 22.5 dB while guard_band() rounded the reference size freely (a 19-pixel band put the
+    # reference grid half a pixel off the display's); with whole pixels per side it is exact.
+    assert entry["numbers"]["full_min_psnr"] > 50.0

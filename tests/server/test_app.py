@@ -73,7 +73,8 @@ def test_frames_carry_their_camera_and_match_a_direct_render(
     margin = 0.25
     with Client(server.ws_url) as client:
         welcome = client.hello(guard_band=margin, smooth_normals="aware")
-        assert (welcome.reference_width, welcome.reference_height) == (80, 45)
+        # 64x36 display, 0.25 band: 8 and 4.5 -> 5 whole pixels a side
+        assert (welcome.reference_width, welcome.reference_height) == (80, 46)
         assert "ball" in welcome.scenes and welcome.session_id
         tracer = Raytracer(builtin_scene("thesis"), ctx)
         for seq, eye in enumerate([(0.0, 5.0, 9.0), (1.5, 3.0, 7.0)]):

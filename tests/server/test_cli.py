@@ -77,8 +77,9 @@ def test_guard_band_widens_view_and_size(tmp_path: Path) -> None:
     )
     assert result.returncode == 0, result.stderr
     layers = load_npz(out / "layers.npz")
-    assert (layers.width, layers.height) == (50, 25)
-    tan_half = np.tan(np.radians(50.0) / 2.0) * 1.25
+    # 0.25 of 40x20: bands of 5 and 2.5 -> 3 whole pixels a side, the view widened to match
+    assert (layers.width, layers.height) == (50, 26)
+    tan_half = np.tan(np.radians(50.0) / 2.0) * 26 / 20
     assert layers.proj[1, 1] == pytest.approx(1.0 / tan_half)
 
 
