@@ -45,6 +45,19 @@ def methods(summary: dict[str, object]) -> dict[str, dict[str, float]]:
     return table
 
 
+def method_row(scene: str, name: str, m: dict[str, float]) -> list[str]:
+    return [
+        scene,
+        name,
+        f"{m['psnr_reflective']:.2f}",
+        f"{m['psnr']:.2f}",
+        f"{m['ssim']:.3f}",
+        f"{m['failed_share']:.4f}",
+        f"{m['frame_age_ms']:.0f}",
+        f"{m['warp_ms']:.1f}",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1280)
@@ -109,30 +122,9 @@ def main() -> None:
     }
 
     rows = [
-        [
-            "thesis",
-            name,
-            f"{m['psnr_reflective']:.2f}",
-            f"{m['psnr']:.2f}",
-            f"{m['ssim']:.3f}",
-            f"{m['failed_share']:.4f}",
-            f"{m['frame_age_ms']:.0f}",
-            f"{m['warp_ms']:.1f}",
-        ]
-        for name, m in thesis.items()
-    ]
-    rows += [
-        [
-            "rough",
-            name,
-            f"{m['psnr_reflective']:.2f}",
-            f"{m['psnr']:.2f}",
-            f"{m['ssim']:.3f}",
-            f"{m['failed_share']:.4f}",
-            f"{m['frame_age_ms']:.0f}",
-            f"{m['warp_ms']:.1f}",
-        ]
-        for name, m in rough.items()
+        method_row(scene, name, m)
+        for scene, table in (("thesis", thesis), ("rough", rough))
+        for name, m in table.items()
     ]
     full, restored = rough["full"], rough["full+aware+restore"]
     failed_change = restored["failed_share"] / max(full["failed_share"], 1e-9) - 1.0
