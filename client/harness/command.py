@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -37,7 +38,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--methods", default=DEFAULT_METHODS, help=f"comma-separated (default {DEFAULT_METHODS})")
     add("--steps", default="", help="add full@N for each N, e.g. 5,20,100")
     add("--render-ms", type=float, help="fixed server time per reference (default: measured)")
-    add("--latency-ms", type=float, default=50.0, help="one-way delay (default 50)")
+    add(
+        "--latency-ms",
+        default="50",
+        metavar="MS[,MS...]",
+        help="one-way delay (default 50); several: a latency sweep, one run each",
+    )
     add("--jitter-ms", type=float, default=0.0)
     add("--bandwidth-mbps", type=float, help="cap per direction (default none)")
     add("--loss", type=float, default=0.0, help="share of frames lost, 0..1")
@@ -69,6 +75,26 @@ def _ints(option: str, text: str) -> tuple[int, ...]:
     return values
 
 
+def parse_latencies(text: str) -> tuple[float, ...]:
+    """``"10,50,150"`` -> (10.0, 50.0, 150.0); a ``UserError`` naming ``--latency-ms`` for an
+    empty item, a non-number, a negative or non-finite value, or a repeated one."""
+    values: list[float] = []
+    for item in text.split(","):
+        where = f"{item.strip()!r} in {text!r}"
+        if not item.strip():
+            raise UserError(f"--latency-ms: an empty item in {text!r}")
+        try:
+            value = float(item)
+        except ValueError:
+            raise UserError(f"--latency-ms: {where} is not a number (ms)") from None
+        if not (math.isfinite(value) and value >= 0):
+            raise UserError(f"--latency-ms: {where} must be a finite number >= 0")
+        if value in values:
+            raise UserError(f"--latency-ms: {where} repeats an earlier latency")
+        values.append(value)
+    return tuple(values)
+
+
 def _spike(text: str | None) -> tuple[float, float, float] | None:
     if text is None:
         return None
@@ -86,6 +112,12 @@ def run_harness_command(args: argparse.Namespace) -> int:
 
     if args.quick and args.suite is None:
         raise UserError("--quick goes with --suite stability")
+    latencies = parse_latencies(args.latency_ms)
+    if args.suite is not None and len(latencies) > 1:
+        raise UserError(
+            f"--latency-ms {args.latency_ms}: a latency list goes without --suite "
+            "(the suite's cases set their own networks)"
+        )
     if args.suite == "stability":
         from client.harness.stability import run_suite
 
@@ -100,7 +132,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
     try:
         methods = tuple(parse_methods(args.methods, args.steps))
         network = NetworkProfile(
-            latency_ms=args.latency_ms,
+            latency_ms=latencies[0],
             jitter_ms=args.jitter_ms,
             bandwidth_mbps=args.bandwidth_mbps,
             loss=args.loss,
@@ -128,6 +160,13 @@ def run_harness_command(args: argparse.Namespace) -> int:
         server=args.server,
         realtime=args.realtime,
     )
+    if len(latencies) > 1:
+        from client.harness.sweep import run_latency_sweep
+
+        report = run_latency_sweep(settings, network, latencies, args.out, args.report)
+        if report is not None:
+            print(f"harness: report {report}", file=sys.stderr)
+        return 0
     run_harness(settings, network, args.out)
     if args.report:
         from client.harness.report import write_report

@@ -1,0 +1,136 @@
+"""``rwarp harness --latency-ms A,B,...``: one run dir per latency, the sweep report, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import moderngl
+import pytest
+
+from client.harness.command import parse_latencies
+from client.harness.sweep import latency_dir_name
+from common.cli import UserError, main
+
+HZ = 60.0
+NEAR_MS, FAR_MS = 10.0, 80.0
+# 36 frames at 60 Hz: the start-up transient (the first reference shown until the first
+# round trip is over, 12 frames at 80 ms) stays under half, so the median frame age is the
+# steady one.
+TINY = ("--width", "64", "--height", "36", "--seconds", "0.6", "--render-ms", "15")
+
+
+def harness(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "common.cli", "harness", *TINY, *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def summary(run_dir: Path) -> dict[str, Any]:
+    document: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
+    return document
+
+
+@pytest.fixture(scope="module")
+def sweep(
+    gl_context: moderngl.Context, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    out = tmp_path_factory.mktemp("sweep")
+    result = harness("--latency-ms", "10,80", "--methods", "stale,full", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    return out, result
+
+
+def test_one_run_dir_per_latency_with_its_own_report(
+    sweep: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, result = sweep
+    for latency in (NEAR_MS, FAR_MS):
+        run_dir = out / f"latency_{latency:.0f}ms"
+        assert summary(run_dir)["network"]["latency_ms"] == latency
+        assert list(summary(run_dir)["methods"]) == ["stale", "full"]
+        assert (run_dir / "frames.csv").is_file() and (run_dir / "report.html").is_file()
+    lines = result.stderr.splitlines()
+    assert "sweep: latency 10 ms (1/2)" in lines and "sweep: latency 80 ms (2/2)" in lines
+    assert lines[-1] == f"harness: report {out / 'report.html'}"
+
+
+def test_the_sweep_report_covers_both_latencies(
+    sweep: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, _ = sweep
+    page = (out / "report.html").read_text()
+    for latency in (NEAR_MS, FAR_MS):
+        assert f"data-latency='{latency!r}'" in page
+        assert latency_dir_name(latency) in page
+    charts = {path.name for path in (out / "charts").iterdir()}
+    assert {"accuracy_vs_latency.png", "frame_age_vs_latency.png"} <= charts
+
+
+def test_frame_age_grows_by_the_added_round_trip(
+    sweep: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, _ = sweep
+    near = summary(out / latency_dir_name(NEAR_MS))["methods"]["stale"]["frame_age_ms"]
+    far = summary(out / latency_dir_name(FAR_MS))["methods"]["stale"]["frame_age_ms"]
+    added_round_trip_ms = 2 * (FAR_MS - NEAR_MS)
+    display_frame_ms = 1e3 / HZ
+    assert far - near >= added_round_trip_ms - display_frame_ms
+    assert far - near <= added_round_trip_ms + display_frame_ms
+
+
+def test_no_report_skips_the_sweep_report_too(gl_context: moderngl.Context, tmp_path: Path) -> None:
+    options = ("--latency-ms", "0,12.5", "--methods", "stale", "--no-report", "--no-flip")
+    result = harness(*options, "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["latency_0ms", "latency_12.5ms"]
+    assert summary(tmp_path / "latency_12.5ms")["network"]["latency_ms"] == 12.5
+    assert not list(tmp_path.rglob("report.html"))
+
+
+def test_latency_lists_parse() -> None:
+    assert parse_latencies("50") == (50.0,)
+    assert parse_latencies("10, 12.5,150") == (10.0, 12.5, 150.0)
+    assert [latency_dir_name(x) for x in (10.0, 12.5, 0.0)] == [
+        "latency_10ms",
+        "latency_12.5ms",
+        "latency_0ms",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("", "''"),
+        ("10,,50", "'10,,50'"),
+        ("10,", "'10,'"),
+        ("10,fast", "'fast'"),
+        ("10,-5", "'-5'"),
+        ("nan", "'nan'"),
+        ("10,50,10.0", "'10.0'"),
+    ],
+)
+def test_bad_latency_lists_name_the_option_and_the_text(text: str, named: str) -> None:
+    with pytest.raises(UserError) as error:
+        parse_latencies(text)
+    message = str(error.value)
+    assert message.startswith("--latency-ms: ") and named in message
+    assert "\n" not in message
+
+
+def test_bad_lists_exit_2_with_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["harness", "--out", str(tmp_path), "--latency-ms", "10,x"]) == 2
+    assert main(["harness", "--out", str(tmp_path), "--latency-ms=-5,10"]) == 2
+    suite = ["harness", "--suite", "stability", "--quick", "--latency-ms", "10,50"]
+    assert main([*suite, "--out", str(tmp_path)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 3
+    assert all(line.startswith("rwarp harness: error: --latency-ms") for line in lines)
+    assert "--suite" in lines[2]
+    assert not list(tmp_path.iterdir())
