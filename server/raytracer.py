@@ -159,6 +159,7 @@ class Raytracer:
         self._dispatch("primary" if smoothed else "fused", width, height)
         after_primary = time.perf_counter()
         if smoothed:
+            stride = self.smoother.aware.stride_for(height, camera.fov_y_deg)
             self.smoother.run(
                 smooth_normals,
                 frame["normal_id"],
@@ -166,6 +167,7 @@ class Raytracer:
                 frame["reflection_normal"],
                 width,
                 height,
+                stride if smooth_normals == "aware" else 1,
             )
             self.ctx.finish()
         after_smoothing = time.perf_counter()

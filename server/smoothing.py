@@ -34,6 +34,15 @@ border, applied only where the surface is rough. Three compute passes:
 Every contribution to a pixel comes from its own object id, so one object's output never
 depends on another object's normals.
 
+*Stride.* The pixel sizes above are steps of ``stride`` pixels: the passes work on each of
+the ``stride**2`` interleaved grids of pixels (row and column mod ``stride`` fixed) as on an
+image of its own, with the depth tolerance of a link scaled by ``stride``. The renderer takes
+the stride from the view (``AwareSettings.stride_for``: one step spans ~1/3 degree), so a
+frame four times as tall is smoothed over the same part of the view at the same cost: at one
+pixel per step bumps four times as wide in pixels have second differences 16 times smaller,
+stay under ``roughness_start`` and were left alone (1280x720 ``rough``: failed searches on
+the bumpy ball 15 % without smoothing, 13.5 % with stride 1, 4.2 % with stride 4).
+
 Buffers (moderngl storage buffers, one float32 vec4 per pixel at ``row * width + col``, row 0
 at the top of the image): ``normal`` xyz = unit normal facing the viewer (0 on background),
 w = object id (-1 on background); ``position`` xyz = world position, w = distance along the
@@ -87,6 +96,7 @@ PASS_SHAPES = {
 NORMAL_BINDING, POSITION_BINDING, TAPS_BINDING, ROWS_BINDING, SMOOTHED_BINDING = range(5)
 VEC4_BYTES = 16
 MAX_RADIUS = 16  # the shaders unroll their walks
+MAX_STRIDE = 16
 THESIS_STEPS = 15
 THESIS_EQUAL = 1e-4
 THESIS_BACKGROUND = 1e-3
@@ -116,6 +126,11 @@ class AwareSettings:
         spheres of 9 px radius or more stay below 0.012 (5 px: 0.03).
     roughness_full: window-mean roughness from which the window mean replaces the normal;
         reached by bumps of wavelength up to ~10 px (8 px: 0.11, 16 px: 0.03).
+    step_deg: the angle one step of the walks and of the roughness measure should span. The
+        pixel lengths above are steps: ``stride_for`` turns the angle into a stride in pixels,
+        so that the filter covers the same part of the view at any image size (tuned at 180
+        rows for 60 degrees: stride 1 there, 2 at 360 rows, 4 at 720).
+    stride: a fixed stride in pixels instead of ``step_deg`` (None: from ``step_deg``).
 
     Radius 8 keeps a fully rough 1280x720 frame at ~30 ms on 2 llvmpipe cores (12: ~38 ms,
     16: ~62 ms).
@@ -126,10 +141,16 @@ class AwareSettings:
     depth_step: float = 0.05
     roughness_start: float = 0.02
     roughness_full: float = 0.06
+    step_deg: float = 60.0 / 180.0
+    stride: int | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.radius <= MAX_RADIUS:
             raise ValueError(f"radius must be in 1..{MAX_RADIUS}, got {self.radius}")
+        if not self.step_deg > 0.0:
+            raise ValueError(f"step_deg must be > 0, got {self.step_deg}")
+        if self.stride is not None and not 1 <= self.stride <= MAX_STRIDE:
+            raise ValueError(f"stride must be in 1..{MAX_STRIDE}, got {self.stride}")
         if not self.sigma > 0.0:
             raise ValueError(f"sigma must be > 0, got {self.sigma}")
         if not self.depth_step > 0.0:
@@ -139,6 +160,14 @@ class AwareSettings:
                 "need 0 <= roughness_start < roughness_full, got "
                 f"{self.roughness_start} and {self.roughness_full}"
             )
+
+    def stride_for(self, height: int, fov_deg: float) -> int:
+        """Pixels per step for an image of ``height`` rows spanning ``fov_deg`` vertically:
+        ``stride`` if set, else ``step_deg`` in pixels rounded (1 <= stride <= MAX_STRIDE)."""
+        if self.stride is not None:
+            return self.stride
+        pixels = self.step_deg * height / fov_deg
+        return int(min(max(round(pixels), 1), MAX_STRIDE))
 
     def weights(self) -> Float32Array:
         """Gaussian weight of each step 0..radius along an axis."""
@@ -166,7 +195,7 @@ class NormalSmoother:
         self.aware = aware
         self._programs: dict[str, moderngl.ComputeShader] = {}
         self._scratch: dict[str, moderngl.Buffer] = {}
-        self._scratch_size: tuple[int, int] | None = None
+        self._scratch_size: tuple[int, int, int] | None = None
 
     def run(
         self,
@@ -176,8 +205,14 @@ class NormalSmoother:
         smoothed_buffer: moderngl.Buffer,
         width: int,
         height: int,
+        stride: int = 1,
     ) -> None:
         """Smooth ``normal_buffer`` into ``smoothed_buffer``; mode 'off' copies (w = 0).
+
+        ``stride`` (``aware`` only; ``AwareSettings.stride_for`` picks it from the view) is the
+        pixel distance of one step: the passes then work on each of the ``stride**2``
+        interleaved grids of pixels on its own, as on an image of its own, with the depth
+        tolerance of a link scaled by ``stride``.
 
         Each buffer holds one float32 vec4 per pixel at ``row * width + col`` (row 0 = top)
         and must have at least ``16 * width * height`` bytes; see the module docstring for
@@ -192,21 +227,26 @@ class NormalSmoother:
         """
         check_mode(mode)
         _check_buffers(width, height, normal_buffer, position_buffer, smoothed_buffer)
+        if isinstance(stride, bool) or not isinstance(stride, int | np.integer):
+            raise ValueError(f"stride must be an integer, got {stride!r}")
+        if not 1 <= stride <= MAX_STRIDE or (mode != "aware" and stride != 1):
+            raise ValueError(f"stride must be in 1..{MAX_STRIDE} for aware, 1 otherwise")
         self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
         normal_buffer.bind_to_storage_buffer(NORMAL_BINDING)
         smoothed_buffer.bind_to_storage_buffer(SMOOTHED_BINDING)
         if mode == "aware":
             position_buffer.bind_to_storage_buffer(POSITION_BINDING)
-            pad = self._pad()
-            taps = self._scratch_buffer("taps", height * (width + 2 * pad), width, height)
-            rows = self._scratch_buffer("rows", (height + 2 * pad) * width, width, height)
+            pad = self._pad(stride)
+            size = (width, height, pad)
+            taps = self._scratch_buffer("taps", height * (width + 2 * pad), size)
+            rows = self._scratch_buffer("rows", (height + 2 * pad) * width, size)
             taps.bind_to_storage_buffer(TAPS_BINDING)
             rows.bind_to_storage_buffer(ROWS_BINDING)
-            self._dispatch("smooth_aware_prepare", width, height)
+            self._dispatch("smooth_aware_prepare", width, height, stride)
             self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
-            self._dispatch("smooth_aware_rows", width, height)
+            self._dispatch("smooth_aware_rows", width, height, stride)
             self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
-            self._dispatch("smooth_aware_columns", width, height)
+            self._dispatch("smooth_aware_columns", width, height, stride)
         else:
             self._dispatch(f"smooth_{mode}", width, height)
         self.ctx.memory_barrier()
@@ -218,19 +258,26 @@ class NormalSmoother:
             program.release()
         self._programs.clear()
 
-    def _pad(self) -> int:
+    def _pad(self, stride: int) -> int:
         """Zero pixels around the image in the scratch buffers (the walks' overrun)."""
         rows = PASS_SHAPES["smooth_aware_rows"].pixels[0]
         columns = PASS_SHAPES["smooth_aware_columns"].pixels[1]
-        return self.aware.radius + max(rows, columns)
+        return stride * (self.aware.radius + max(rows, columns))
 
-    def _dispatch(self, name: str, width: int, height: int) -> None:
+    def _dispatch(self, name: str, width: int, height: int, stride: int = 1) -> None:
         program = self._program(name)
         program["u_size"] = (width, height)
+        if name.startswith("smooth_aware"):
+            program["u_stride"] = stride
+            program["u_pad"] = self._pad(stride)
+            if name == "smooth_aware_prepare":
+                program["u_depth_step"] = float(np.float32(self.aware.depth_step * stride))
         shape = PASS_SHAPES[name]
-        groups_x = -(-width // (shape.local[0] * shape.pixels[0]))
-        groups_y = -(-height // (shape.local[1] * shape.pixels[1]))
-        program.run(groups_x, groups_y)
+        # Along each axis: blocks of `pixels` pixels `stride` apart, `stride` blocks (one
+        # per interleaved grid) per block position.
+        invocations_x = -(-width // (shape.pixels[0] * stride)) * stride
+        invocations_y = -(-height // (shape.pixels[1] * stride)) * stride
+        program.run(-(-invocations_x // shape.local[0]), -(-invocations_y // shape.local[1]))
 
     def _program(self, name: str) -> moderngl.ComputeShader:
         if name not in self._programs:
@@ -241,7 +288,6 @@ class NormalSmoother:
                 "PIXELS_X": shape.pixels[0],
                 "PIXELS_Y": shape.pixels[1],
                 "RADIUS": settings.radius,
-                "PAD": self._pad(),
                 "NORMAL_BINDING": NORMAL_BINDING,
                 "POSITION_BINDING": POSITION_BINDING,
                 "TAPS_BINDING": TAPS_BINDING,
@@ -250,7 +296,6 @@ class NormalSmoother:
             }
             program = compute_program(self.ctx, SHADER_DIR, name, defines)
             uniforms = {
-                "u_depth_step": np.float32(settings.depth_step),
                 "u_roughness_start": np.float32(settings.roughness_start),
                 "u_roughness_full": np.float32(settings.roughness_full),
                 "u_weights": settings.weights(),
@@ -262,11 +307,14 @@ class NormalSmoother:
             self._programs[name] = program
         return self._programs[name]
 
-    def _scratch_buffer(self, name: str, pixels: int, width: int, height: int) -> moderngl.Buffer:
-        """A zero-filled vec4 scratch buffer; the passes never write its padding."""
-        if self._scratch_size != (width, height):
+    def _scratch_buffer(
+        self, name: str, pixels: int, size: tuple[int, int, int]
+    ) -> moderngl.Buffer:
+        """A zero-filled vec4 scratch buffer for ``size`` = (width, height, pad); the passes
+        never write its padding."""
+        if self._scratch_size != size:
             self._release_scratch()
-            self._scratch_size = (width, height)
+            self._scratch_size = size
         if name not in self._scratch:
             self._scratch[name] = self.ctx.buffer(bytes(VEC4_BYTES * pixels))
         return self._scratch[name]

@@ -7,6 +7,8 @@ tests and for checking a new GPU driver, not for rendering.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -43,9 +45,14 @@ def smooth_normals_numpy(
     object_id: np.ndarray,
     depth: np.ndarray,
     aware: AwareSettings = DEFAULT_SETTINGS,
+    stride: int = 1,
 ) -> tuple[Float32Array, BoolArray]:
     """Numpy reference of the same algorithms: returns (smoothed (H,W,3) float32, modified
-    mask (H,W) bool). ``depth`` is the distance along the primary ray, -1 on background."""
+    mask (H,W) bool). ``depth`` is the distance along the primary ray, -1 on background.
+
+    ``stride`` (``aware``): each of the ``stride**2`` interleaved pixel grids is smoothed as an
+    image of its own, with ``depth_step`` scaled by ``stride``, and the grids interleaved back
+    (the definition the shaders implement with strided index arithmetic)."""
     check_mode(mode)
     normal32 = np.asarray(normal, dtype=np.float32)
     ids = np.asarray(object_id, dtype=np.int32)
@@ -58,7 +65,16 @@ def smooth_normals_numpy(
         return normal32.copy(), np.zeros(ids.shape, dtype=np.bool_)
     if mode == "thesis":
         return _thesis_numpy(normal32)
-    return _aware_numpy(normal32, ids, depth32, aware)
+    if stride == 1:
+        return _aware_numpy(normal32, ids, depth32, aware)
+    grid = dataclasses.replace(aware, depth_step=aware.depth_step * stride)
+    smoothed = np.zeros_like(normal32)
+    modified = np.zeros(ids.shape, dtype=np.bool_)
+    for row in range(min(stride, ids.shape[0])):
+        for col in range(min(stride, ids.shape[1])):
+            at = (slice(row, None, stride), slice(col, None, stride))
+            smoothed[at], modified[at] = _aware_numpy(normal32[at], ids[at], depth32[at], grid)
+    return smoothed, modified
 
 
 def _shifted(array: NDArray[np.generic], rows: int, cols: int, fill: float) -> np.ndarray:

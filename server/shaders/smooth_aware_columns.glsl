@@ -6,16 +6,17 @@
 // vertical link; a row sum facing away from the centre normal is skipped. The weighted mean
 // of the rows' mean roughness gives blend = smoothstep(u_roughness_start, u_roughness_full,
 // mean): 0 keeps the normal bit for bit (w = 0); otherwise the output is
-// normalize(mix(normal, normalize(window sum), blend)) with w = 1. Each invocation does
-// CENTRES vertically adjacent pixels: it loads the row sums they share once into a private
-// array (llvmpipe loads storage buffers lane by lane, so loads dominate), then walks from
-// one centre after the other.
+// normalize(mix(normal, normalize(window sum), blend)) with w = 1. With a stride s every
+// step is s rows (the walk stays on its interleaved grid, see the prepare pass). Each
+// invocation does CENTRES pixels u_stride apart along a column: it loads the row sums they
+// share once into a private array (llvmpipe loads storage buffers lane by lane, so loads
+// dominate), then walks from one centre after the other.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
 // Normals and output: one vec4 per pixel at row * u_size.x + col, row 0 at the top. Rows:
-// row y, column x at (y + PAD) * u_size.x + x, zero in the PAD >= RADIUS + CENTRES - 1 rows
-// above and below the image, so the walks past the image edge read vec4(0) (no links)
-// without bounds checks.
+// row y, column x at (y + u_pad) * u_size.x + x, zero in the u_pad >= u_stride (RADIUS +
+// CENTRES - 1) rows above and below the image, so the walks past the image edge read
+// vec4(0) (no links) without bounds checks.
 layout(std430, binding = NORMAL_BINDING) readonly buffer Normals {
     vec4 normal_ids[];  // xyz = normal, w = object id
 };
@@ -27,6 +28,8 @@ layout(std430, binding = SMOOTHED_BINDING) writeonly buffer Smoothed {
 };
 
 uniform ivec2 u_size;
+uniform int u_stride;
+uniform int u_pad;
 uniform float u_weights[RADIUS + 1];
 uniform float u_roughness_start;
 uniform float u_roughness_full;
@@ -44,7 +47,7 @@ int flags_of(vec4 row) {
     return int(row.w * 0.25);
 }
 
-vec4 line[SPAN];  // row sums y0 - RADIUS .. y0 + CENTRES - 1 + RADIUS
+vec4 line[SPAN];  // row sums y0 + u_stride * (-RADIUS .. CENTRES - 1 + RADIUS)
 
 // The output of centre `centre` (0..CENTRES-1, a compile-time constant) with normal
 // `normal`.
@@ -89,19 +92,20 @@ vec4 blended(int centre, vec3 normal) {
 
 void main() {
     int x = int(gl_GlobalInvocationID.x);
-    int y0 = int(gl_GlobalInvocationID.y) * CENTRES;
+    int invocation = int(gl_GlobalInvocationID.y);
+    int y0 = (invocation / u_stride) * CENTRES * u_stride + invocation % u_stride;
     if (x >= u_size.x || y0 >= u_size.y) {
         return;
     }
-    int first = (y0 + PAD - RADIUS) * u_size.x + x;  // rows index of line[0]
+    int first = (y0 + u_pad - RADIUS * u_stride) * u_size.x + x;  // rows index of line[0]
     for (int i = 0; i < SPAN; ++i) {
-        line[i] = rows[first + i * u_size.x];
+        line[i] = rows[first + i * u_stride * u_size.x];
     }
     // By hand: the compiler does not unroll a loop over the centres (the walks make it too
     // large), and the line indices must be compile-time constants.
 #define CENTRE(c) \
-    if (c < CENTRES && y0 + c < u_size.y) { \
-        int at = (y0 + c) * u_size.x + x; \
+    if (c < CENTRES && y0 + c * u_stride < u_size.y) { \
+        int at = (y0 + c * u_stride) * u_size.x + x; \
         smoothed[at] = blended(c, normal_ids[at].xyz); \
     }
     CENTRE(0) CENTRE(1) CENTRE(2) CENTRE(3) CENTRE(4) CENTRE(5) CENTRE(6) CENTRE(7)

@@ -8,13 +8,17 @@
 // two neighbours are both linked (0 if none is): ~0 on smooth surfaces, large on bumps.
 // Output "taps": xyz = normal, w = roughness + 4 * (VALID | LINK_* flags), 0 on background.
 // Roughness is below 2, so both decode exactly: flags = floor(w / 4).
-// Each invocation does a PIXELS_X x PIXELS_Y block of pixels, which share their loads.
+// "Adjacent" and "neighbour" mean u_stride pixels apart: with a stride s the pass works on
+// each of the s x s interleaved grids of pixels (x mod s, y mod s fixed) on its own, as if
+// it were an image of its own. Each invocation does a PIXELS_X x PIXELS_Y block of one grid
+// (pixels u_stride apart), which share their loads; u_stride consecutive invocations along
+// an axis take the u_stride grids at one block position.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
 // Inputs hold one vec4 per pixel at row * u_size.x + col, row 0 at the top; pixels outside
 // the image read as vec4(0) (as image loads do). The taps buffer is padded: row y, column x
-// is at y * (u_size.x + 2 PAD) + PAD + x, and the PAD columns either side of each row stay 0
-// so that the rows pass can walk past the image edge without bounds checks.
+// is at y * (u_size.x + 2 u_pad) + u_pad + x, and the u_pad columns either side of each row
+// stay 0 so that the rows pass can walk past the image edge without bounds checks.
 layout(std430, binding = NORMAL_BINDING) readonly buffer Normals {
     vec4 normal_ids[];  // xyz = normal, w = object id
 };
@@ -26,12 +30,14 @@ layout(std430, binding = TAPS_BINDING) writeonly buffer Taps {
 };
 
 uniform ivec2 u_size;
-uniform float u_depth_step;
+uniform float u_depth_step;  // the tolerance for two pixels u_stride apart
+uniform int u_stride;
+uniform int u_pad;
 
 #if PIXELS_X > 8 || PIXELS_Y > 4
 #error "the prepare pass does blocks of up to 8 x 4 pixels per invocation"
 #endif
-const int SPAN_X = PIXELS_X + 2;  // the block and its 1-pixel border
+const int SPAN_X = PIXELS_X + 2;  // the block and its border of one (strided) pixel
 const int SPAN_Y = PIXELS_Y + 2;
 const int LINK_LEFT = 1;
 const int LINK_RIGHT = 2;
@@ -74,14 +80,16 @@ vec4 tap(int i, int j) {
 }
 
 void main() {
-    ivec2 origin = ivec2(gl_GlobalInvocationID.xy) * ivec2(PIXELS_X, PIXELS_Y);
+    ivec2 invocation = ivec2(gl_GlobalInvocationID.xy);
+    ivec2 phase = invocation % u_stride;
+    ivec2 origin = (invocation / u_stride) * ivec2(PIXELS_X, PIXELS_Y) * u_stride + phase;
     if (any(greaterThanEqual(origin, u_size))) {
         return;
     }
     for (int j = 0; j < SPAN_Y; ++j) {
         for (int i = 0; i < SPAN_X; ++i) {
             bool corner = (i == 0 || i == SPAN_X - 1) && (j == 0 || j == SPAN_Y - 1);
-            ivec2 pixel = origin + ivec2(i - 1, j - 1);
+            ivec2 pixel = origin + u_stride * ivec2(i - 1, j - 1);
             bool inside = all(greaterThanEqual(pixel, ivec2(0))) && all(lessThan(pixel, u_size));
             int at = pixel.y * u_size.x + pixel.x;
             if (!corner) {
@@ -94,8 +102,9 @@ void main() {
     // indices must be compile-time constants.
 #define TAP(i, j) \
     if (i <= PIXELS_X && j <= PIXELS_Y \
-            && all(lessThan(origin + ivec2(i - 1, j - 1), u_size))) { \
-        taps[(origin.y + j - 1) * (u_size.x + 2 * PAD) + PAD + origin.x + i - 1] = tap(i, j); \
+            && all(lessThan(origin + u_stride * ivec2(i - 1, j - 1), u_size))) { \
+        ivec2 at = origin + u_stride * ivec2(i - 1, j - 1); \
+        taps[at.y * (u_size.x + 2 * u_pad) + u_pad + at.x] = tap(i, j); \
     }
 #define TAP_ROW(j) TAP(1, j) TAP(2, j) TAP(3, j) TAP(4, j) TAP(5, j) TAP(6, j) TAP(7, j) TAP(8, j)
     TAP_ROW(1) TAP_ROW(2) TAP_ROW(3) TAP_ROW(4)

@@ -5,15 +5,16 @@
 // link (another object, background, a depth jump, a fold, the image edge). Taps facing away
 // from the centre normal are skipped. Output: xyz = weighted sum of normals, w = weighted
 // mean roughness + 4 * (ROW_VALID | ROW_UP | ROW_DOWN), the latter the centre's vertical
-// links. Each invocation does CENTRES horizontally adjacent pixels: it loads the taps they
-// share once into a private array (llvmpipe loads storage buffers lane by lane, so loads
-// dominate), then walks from one centre after the other.
+// links. With a stride s every step is s pixels (the walk stays on its interleaved grid, see
+// the prepare pass). Each invocation does CENTRES pixels u_stride apart along a row: it loads
+// the taps they share once into a private array (llvmpipe loads storage buffers lane by
+// lane, so loads dominate), then walks from one centre after the other.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-// Taps: row y, column x at y * (u_size.x + 2 PAD) + PAD + x, zero in the PAD >= RADIUS +
-// CENTRES - 1 columns either side, so the walks past the image edge read vec4(0) (no links)
-// without bounds checks. Rows: row y, column x at (y + PAD) * u_size.x + x; the PAD rows
-// above and below the image stay 0 for the columns pass.
+// Taps: row y, column x at y * (u_size.x + 2 u_pad) + u_pad + x, zero in the u_pad >=
+// u_stride (RADIUS + CENTRES - 1) columns either side, so the walks past the image edge read
+// vec4(0) (no links) without bounds checks. Rows: row y, column x at (y + u_pad) * u_size.x
+// + x; the u_pad rows above and below the image stay 0 for the columns pass.
 layout(std430, binding = TAPS_BINDING) readonly buffer Taps {
     vec4 taps[];
 };
@@ -22,6 +23,8 @@ layout(std430, binding = ROWS_BINDING) writeonly buffer Rows {
 };
 
 uniform ivec2 u_size;
+uniform int u_stride;
+uniform int u_pad;
 uniform float u_weights[RADIUS + 1];
 
 #if PIXELS_X > 16 || PIXELS_Y != 1
@@ -42,7 +45,7 @@ int flags_of(vec4 tap) {
     return int(tap.w * 0.25);
 }
 
-vec4 line[SPAN];  // taps x0 - RADIUS .. x0 + CENTRES - 1 + RADIUS
+vec4 line[SPAN];  // taps x0 + u_stride * (-RADIUS .. CENTRES - 1 + RADIUS)
 
 // The row sum of centre `centre` (0..CENTRES-1), a compile-time constant.
 vec4 row_sum(int centre) {
@@ -82,20 +85,21 @@ vec4 row_sum(int centre) {
 }
 
 void main() {
-    int x0 = int(gl_GlobalInvocationID.x) * CENTRES;
+    int invocation = int(gl_GlobalInvocationID.x);
+    int x0 = (invocation / u_stride) * CENTRES * u_stride + invocation % u_stride;
     int y = int(gl_GlobalInvocationID.y);
     if (x0 >= u_size.x || y >= u_size.y) {
         return;
     }
-    int first = y * (u_size.x + 2 * PAD) + PAD + x0 - RADIUS;  // taps index of line[0]
+    int first = y * (u_size.x + 2 * u_pad) + u_pad + x0 - RADIUS * u_stride;  // line[0]
     for (int i = 0; i < SPAN; ++i) {
-        line[i] = taps[first + i];
+        line[i] = taps[first + i * u_stride];
     }
     // By hand: the compiler does not unroll a loop over the centres (the walks make it too
     // large), and the line indices must be compile-time constants.
 #define CENTRE(c) \
-    if (c < CENTRES && x0 + c < u_size.x) { \
-        rows[(y + PAD) * u_size.x + x0 + c] = row_sum(c); \
+    if (c < CENTRES && x0 + c * u_stride < u_size.x) { \
+        rows[(y + u_pad) * u_size.x + x0 + c * u_stride] = row_sum(c); \
     }
     CENTRE(0) CENTRE(1) CENTRE(2) CENTRE(3) CENTRE(4) CENTRE(5) CENTRE(6) CENTRE(7)
     CENTRE(8) CENTRE(9) CENTRE(10) CENTRE(11) CENTRE(12) CENTRE(13) CENTRE(14) CENTRE(15)

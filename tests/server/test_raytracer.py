@@ -12,6 +12,7 @@ from common.camera import Camera, normalize, primary_ray_directions
 from common.environment import sample_equirect
 from common.scene import Environment, Light, Material, Mesh, Quad, Scene, Sphere
 from server.raytracer import Raytracer
+from server.smoothing_reference import smooth_normals_numpy
 from tests.server.reference import ray_quad, ray_sphere, ray_triangles
 
 WIDTH, HEIGHT = 96, 64
@@ -253,3 +254,24 @@ def test_smoothing_through_the_raytracer(ctx: moderngl.Context) -> None:
     np.testing.assert_allclose(
         np.linalg.norm(aware.reflection_normal[bumpy], axis=-1), 1, atol=1e-5
     )
+
+
+def test_aware_smoothing_steps_by_the_angle_of_the_view(ctx: moderngl.Context) -> None:
+    """A 15 degree view of 90 rows has 6 rows per degree: the smoother walks in steps of 2
+    pixels (1/3 degree), which the strided numpy reference reproduces from the frame's own
+    normals and depths."""
+    from server.builtin_scenes import builtin_scene
+
+    rough = Raytracer(builtin_scene("rough"), ctx)
+    camera = rough.scene.camera.with_fov(15.0)
+    assert rough.smoother.aware.stride_for(90, camera.fov_y_deg) == 2
+    aware = rough.render(camera, 160, 90, "aware")
+    depth = np.linalg.norm(aware.diffuse_position - camera.eye, axis=-1).astype(np.float32)
+    depth[aware.background] = -1.0
+    for stride, close in ((2, True), (1, False)):
+        expected, _ = smooth_normals_numpy(
+            "aware", aware.normal, aware.object_id, depth, rough.smoother.aware, stride
+        )
+        foreground = ~aware.background
+        error = np.abs(aware.reflection_normal - expected)[foreground].max()
+        assert (error < 1e-3) == close, (stride, error)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from server.smoothing import SMOOTHING_MODES, AwareSettings, NormalSmoother
+from server.smoothing import MAX_STRIDE, SMOOTHING_MODES, AwareSettings, NormalSmoother
 from server.smoothing_reference import smooth_normals_numpy
 
 Array = NDArray[np.float32]
@@ -132,6 +132,19 @@ def dilate(mask: NDArray[np.bool_], steps: int) -> NDArray[np.bool_]:
 
 def run_gpu(smoother: NormalSmoother, mode: str, scene: Scene) -> tuple[Array, NDArray[np.bool_]]:
     """Smooth ``scene`` on the GPU: returns (smoothed normals, modified mask)."""
+    return _run(smoother, mode, scene, 1)
+
+
+def run_gpu_strided(
+    smoother: NormalSmoother, scene: Scene, stride: int
+) -> tuple[Array, NDArray[np.bool_]]:
+    """``aware`` smoothing of ``scene`` on the GPU with ``stride``."""
+    return _run(smoother, "aware", scene, stride)
+
+
+def _run(
+    smoother: NormalSmoother, mode: str, scene: Scene, stride: int
+) -> tuple[Array, NDArray[np.bool_]]:
     normal, ids, depth = scene
     ctx = smoother.ctx
     height, width = ids.shape
@@ -142,7 +155,7 @@ def run_gpu(smoother: NormalSmoother, mode: str, scene: Scene) -> tuple[Array, N
     # NaN, not 0: every output pixel must be written.
     smoothed_buffer = ctx.buffer(np.full((height, width, 4), np.nan, np.float32).tobytes())
     try:
-        smoother.run(mode, normal_buffer, position_buffer, smoothed_buffer, width, height)
+        smoother.run(mode, normal_buffer, position_buffer, smoothed_buffer, width, height, stride)
         ctx.finish()
         assert ctx.error == "GL_NO_ERROR"
         out = np.frombuffer(smoothed_buffer.read(), dtype=np.float32).reshape(height, width, 4)
@@ -360,6 +373,90 @@ def test_images_smaller_than_the_walks_match_the_numpy_reference(
             assert np.array_equal(modified, expected_modified), (width, height)
     finally:
         smoother.release()
+
+
+@pytest.mark.parametrize("stride", [2, 3])
+@pytest.mark.parametrize("scene_name", ["floor", "bumpy wall and sphere"])
+def test_strided_gpu_matches_the_numpy_reference(
+    smoother: NormalSmoother, stride: int, scene_name: str
+) -> None:
+    """The reference smooths each interleaved grid as an image of its own; the shaders do it
+    with strided indices, blocks that straddle the grids and image sizes no multiple of the
+    stride."""
+    full = floor_scene() if scene_name == "floor" else wall_scene(bump_slope=0.6, sphere=True)
+    for width, height in ((160, 90), (37, 21), (5, 3)):
+        scene = (full[0][:height, :width], full[1][:height, :width], full[2][:height, :width])
+        smoothed, modified = run_gpu_strided(smoother, scene, stride)
+        expected, expected_modified = smooth_normals_numpy("aware", *scene, smoother.aware, stride)
+        assert np.abs(smoothed - expected).max() < 1e-5, (width, height)
+        assert np.array_equal(modified, expected_modified), (width, height)
+        if width == 160:
+            assert modified.mean() > 0.3  # measured 0.48-0.51 (floor), 0.91 (wall)
+
+
+def _wall_at(scale: int, wavelength_px: float) -> Scene:
+    """The bumpy wall of ``wall_scene`` (same bumps in the world) imaged at ``scale`` times
+    the resolution: ``wavelength_px`` is in pixels of the 160x90 image."""
+    d = _rays(WIDTH * scale, HEIGHT * scale)
+    depth = -10.0 / d[..., 2]
+    normal = _bump_normals(d * depth[..., None], (0, 1), 2, 0.6, wavelength_px)
+    return normal, np.zeros(depth.shape, np.int32), depth.astype(np.float32)
+
+
+@pytest.mark.parametrize("scale", [2, 4])
+def test_stride_keeps_the_smoothing_at_its_scale_in_finer_images(
+    smoother: NormalSmoother, scale: int
+) -> None:
+    """Bumps of 8 px are smoothed away at 160x90; imaged at 2 or 4 times the resolution they
+    are 16 or 32 px wide, second differences fall by scale^2 and stride 1 leaves them (the
+    harness at 1280x720 saw this), while stride = scale smooths them as at 160x90."""
+    base = _wall_at(1, 8)
+    base_after = neighbour_angle_deg(run_gpu(smoother, "aware", base)[0], base[1])
+    scene = _wall_at(scale, 8)
+    before = neighbour_angle_deg(scene[0], scene[1])
+    unstrided = neighbour_angle_deg(run_gpu_strided(smoother, scene, 1)[0], scene[1])
+    strided, modified = run_gpu_strided(smoother, scene, scale)
+    after = neighbour_angle_deg(strided, scene[1])
+    # Measured (before -> stride 1 -> stride = scale): 2x 8.30 -> 7.50 -> 0.0022 degrees,
+    # 4x 4.17 -> 4.17 (nothing modified) -> 0.0017; 160x90: 16.4 -> 0.0016.
+    assert unstrided > 0.8 * before
+    assert after < before / 100
+    assert after < 2 * base_after + 1e-3
+    assert modified.all()
+
+
+def test_stride_for_turns_the_step_angle_into_pixels() -> None:
+    settings = AwareSettings()
+    assert [settings.stride_for(rows, 60.0) for rows in (90, 180, 360, 720, 1080)] == [
+        1,
+        1,
+        2,
+        4,
+        6,
+    ]
+    assert settings.stride_for(720, 30.0) == 8  # a narrower view: more pixels per degree
+    assert settings.stride_for(100_000, 10.0) == MAX_STRIDE
+    assert AwareSettings(stride=3).stride_for(720, 60.0) == 3
+    assert AwareSettings(step_deg=0.25).stride_for(720, 60.0) == 3
+    with pytest.raises(ValueError, match="stride"):
+        AwareSettings(stride=0)
+    with pytest.raises(ValueError, match="step_deg"):
+        AwareSettings(step_deg=0.0)
+
+
+def test_stride_is_checked(smoother: NormalSmoother) -> None:
+    scene = wall_scene()
+    with pytest.raises(ValueError, match="stride"):
+        run_gpu_strided(smoother, scene, 0)
+    with pytest.raises(ValueError, match="stride"):
+        run_gpu_strided(smoother, scene, MAX_STRIDE + 1)
+    buffers = [smoother.ctx.buffer(reserve=16 * WIDTH * HEIGHT) for _ in range(3)]
+    try:
+        with pytest.raises(ValueError, match="stride"):
+            smoother.run("thesis", *buffers, WIDTH, HEIGHT, 2)
+    finally:
+        for buffer in buffers:
+            buffer.release()
 
 
 def test_buffers_must_hold_a_vec4_per_pixel(ctx: moderngl.Context) -> None:
