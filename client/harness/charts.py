@@ -74,17 +74,19 @@ def nanmedian(values: FloatArray) -> float:
 
 REQUIRED_COLUMNS = ("frame", "time_s", "method")
 NUMERIC_COLUMNS = (
-    "frame", "time_s", "reference_seq", "frame_age_ms", "psnr", "psnr_reflective", "ssim",
+    "frame", "time_s", "reference_seq", "frame_age_ms", "apparent_age_ms", "psnr",
+    "psnr_reflective", "ssim",
     "ssim_reflective", "flip", "coverage", "failed_share", "mean_steps", "flicker", "warp_ms",
     "splat_ms", "blend_ms",
 )  # fmt: skip
-MEDIAN_STATS = ("warp_ms", "frame_age_ms")  # summary.json gives medians of these, means of the rest
+# summary.json gives medians of these, means of the rest
+MEDIAN_STATS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 # The summary table: (statistic, heading, decimals).
 TABLE = (
     ("psnr", "PSNR (dB)", 2), ("psnr_reflective", "PSNR reflective (dB)", 2), ("ssim", "SSIM", 4),
     ("flip", "FLIP", 4), ("coverage", "coverage", 3), ("failed_share", "failed share", 3),
     ("mean_steps", "mean steps", 1), ("flicker", "flicker", 4), ("warp_ms", "warp ms", 2),
-    ("frame_age_ms", "frame age ms", 1),
+    ("frame_age_ms", "frame age ms", 1), ("apparent_age_ms", "apparent age ms", 1),
 )  # fmt: skip
 
 
@@ -426,6 +428,10 @@ def accuracy_vs_latency(
 def frame_age_vs_latency(
     latencies: Sequence[float], runs: Sequence[Stats], methods: Sequence[str], path: Path
 ) -> Path | None:
-    """Median frame age per method against latency, with the network round trip beside it."""
-    columns = (("frame_age_ms", "median frame age (ms)"),)
+    """Median frame age (of the reference shown) and apparent age (of the image the user
+    sees) per method against latency, with the network round trip beside them."""
+    columns = (
+        ("frame_age_ms", "median frame age (ms)"),
+        ("apparent_age_ms", "median apparent age (ms)"),
+    )
     return _by_latency(latencies, runs, methods, path, columns, "Frame age against latency", True)

@@ -298,8 +298,12 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
             charts.frame_age_vs_latency(
                 latencies, stats, methods, out_dir / "charts" / "frame_age_vs_latency.png"
             ),
-            "Median frame age per method (frames.csv frame_age_ms) against latency; the dotted "
-            "line is the network round trip (twice the one-way latency) for comparison.",
+            "Left: median frame age per method (frames.csv frame_age_ms, the age of the "
+            "camera the shown reference was rendered for) against latency. Right: median "
+            "apparent age (apparent_age_ms), how old the image the user sees looks: the age "
+            "of the past display frame whose ground truth it matches best. Warping keeps it "
+            "near 0 while the reference ages; the dotted line is the network round trip "
+            "(twice the one-way latency) for comparison.",
             "no method has a frame age",
         ),
         "<h2>Numbers per latency and method</h2>",

@@ -27,7 +27,7 @@ from client.harness.events import Reference, simulate
 from client.harness.netsim import NetworkProfile
 from client.harness.outputs import ServerLog, color8, heat, save, write_outputs
 from client.harness.paths import harness_path
-from client.harness.scoring import Method, score_frame
+from client.harness.scoring import ApparentAge, Method, score_frame
 from client.harness.server import LocalServer, ReferenceSource, hello_for
 from client.receiver import ReceivedFrame
 from client.warp import WarpPipeline, WarpResult, WarpSettings
@@ -279,6 +279,7 @@ class _Scorer:
         self.errors: dict[str, NDArray[np.float64]] = {}
         self.uploaded: dict[str, LayerSet] = {}
         self.host = tracer.allocate_host_frame(settings.width, settings.height)
+        self.apparent = ApparentAge(settings.display_hz, settings.width, settings.height)
 
     def frame(self, number: int, reference: Reference, layers: dict[str, LayerSet]) -> None:
         settings = self.settings
@@ -286,6 +287,7 @@ class _Scorer:
         camera = self.path.at(time_s)
         width, height = settings.width, settings.height
         truth = self.tracer.render(camera, width, height, "off", self.host)
+        self.apparent.add_truth(number, truth.final)
         for mode, pipeline in self.pipelines.items():
             if self.uploaded.get(mode) is not layers[mode]:
                 pipeline.upload(layers[mode])
@@ -313,6 +315,9 @@ class _Scorer:
                     "method": method.name,
                     "reference_seq": reference.camera_frame,
                     "frame_age_ms": round(age_ms, 3),
+                    "apparent_age_ms": round(
+                        self.apparent.age_ms(number, result.color, ~result.undefined), 3
+                    ),
                     **scores,
                     "warp_ms": warp_ms,
                 }

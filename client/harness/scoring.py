@@ -5,6 +5,7 @@ one warped display frame against its ground truth (``docs/harness.md``).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ CSV_COLUMNS = (
     "method",
     "reference_seq",
     "frame_age_ms",
+    "apparent_age_ms",
     "psnr",
     "psnr_reflective",
     "ssim",
@@ -41,7 +43,7 @@ MEAN_KEYS = (
     *("psnr", "psnr_reflective", "ssim", "flip", "coverage", "failed_share"),
     *("mean_steps", "flicker"),
 )
-MEDIAN_KEYS = ("warp_ms", "frame_age_ms")
+MEDIAN_KEYS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 
 
 @dataclass(frozen=True)
@@ -163,3 +165,45 @@ def summarize_rows(
 
 def _finite(value: object) -> bool:
     return isinstance(value, int | float) and math.isfinite(value)
+
+
+APPARENT_WINDOW_S = 0.5  # how far back ApparentAge looks
+APPARENT_PIXELS = 100_000  # about how many pixels it compares per image
+
+
+class ApparentAge:
+    """How old a shown image looks to the user: the age of the display frame, at most
+    ``window_s`` back, whose ground truth it matches best (least mean squared error over the
+    pixels the warp defined; ties go to the newest). A stale reference shown unchanged looks
+    as old as the camera it was rendered for; a warp that hides the latency looks 0 ms old.
+
+    Images are compared on every ``step``-th row and column (about ``APPARENT_PIXELS``).
+    """
+
+    def __init__(
+        self, display_hz: float, width: int, height: int, window_s: float = APPARENT_WINDOW_S
+    ) -> None:
+        self.display_hz = display_hz
+        self.step = max(1, math.ceil(math.sqrt(width * height / APPARENT_PIXELS)))
+        self.truths: deque[tuple[int, NDArray[np.float32]]] = deque(
+            maxlen=max(1, round(window_s * display_hz)) + 1
+        )
+
+    def add_truth(self, frame: int, final: NDArray[np.floating]) -> None:
+        """The ground truth of display frame ``frame`` (copied: callers may reuse the array)."""
+        sampled = np.array(final[:: self.step, :: self.step], dtype=np.float32)
+        self.truths.appendleft((frame, sampled))
+
+    def age_ms(self, frame: int, color: NDArray[np.floating], defined: NDArray[np.bool_]) -> float:
+        """The apparent age of ``color`` shown at display frame ``frame``; NaN when the image
+        defines no pixel or no truth was added."""
+        mask = defined[:: self.step, :: self.step]
+        if not self.truths or not mask.any():
+            return math.nan
+        shown = np.asarray(color[:: self.step, :: self.step], dtype=np.float32)[mask]
+        best_error, best_frame = math.inf, frame
+        for number, truth in self.truths:  # newest first
+            error = float(np.mean((shown - truth[mask]) ** 2))
+            if error < best_error:
+                best_error, best_frame = error, number
+        return 1e3 * (frame - best_frame) / self.display_hz

@@ -150,6 +150,17 @@ def test_frame_age_grows_with_latency_while_full_beats_stale(
     assert full["psnr_reflective"] > stale["psnr_reflective"] - 1.5
     stale_drop = near["methods"]["stale"]["psnr"] - far["methods"]["stale"]["psnr"]
     assert stale_drop > 0.5  # the staler the reference, the worse it looks
+    # What the user sees: the stale image looks exactly as old as its reference; the full
+    # warp looks (nearly) current however far the reference lags.
+    frames = [r for r in rows(tmp_path / "far") if int(r["frame"]) >= 20]
+    for row in frames:
+        if row["method"] == "stale":
+            assert float(row["apparent_age_ms"]) == pytest.approx(float(row["frame_age_ms"]))
+    stale_age = far["methods"]["stale"]["apparent_age_ms"]
+    assert stale_age == pytest.approx(far["methods"]["stale"]["frame_age_ms"])
+    # Measured at 96x54: stale 250 ms, full 33 ms (a coarse warp's error hardly differs from
+    # the truths of the last few frames, so the best match lands a frame or two back).
+    assert far["methods"]["full"]["apparent_age_ms"] < 0.25 * stale_age
 
 
 def test_summary_has_every_method_and_the_schema(

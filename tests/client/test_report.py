@@ -22,11 +22,11 @@ ALL_METHODS = (
     "stale", "diffuse", "full", "full@5", "full@20", "full@100", "full+aware", "full+aware+restore",
 )  # fmt: skip
 COLUMNS = (
-    "frame", "time_s", "method", "reference_seq", "frame_age_ms", "psnr", "psnr_reflective",
-    "ssim", "ssim_reflective", "flip", "coverage", "failed_share", "mean_steps", "flicker",
-    "warp_ms", "splat_ms", "blend_ms",
+    "frame", "time_s", "method", "reference_seq", "frame_age_ms", "apparent_age_ms", "psnr",
+    "psnr_reflective", "ssim", "ssim_reflective", "flip", "coverage", "failed_share",
+    "mean_steps", "flicker", "warp_ms", "splat_ms", "blend_ms",
 )  # fmt: skip
-MEDIANS = ("warp_ms", "frame_age_ms")
+MEDIANS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 PSNR = {
     "stale": 17.0,
     "diffuse": 24.0,
@@ -46,6 +46,7 @@ def _method_row(
     failed = 0.6 * math.exp(-steps / 20) if searched else math.nan
     return {
         "frame_age_ms": 2 * latency_ms + 20 + rng.normal(0, 3),
+        "apparent_age_ms": 2 * latency_ms + 20 if method == "stale" else 1000 / 60 * (k % 2),
         "psnr": psnr + rng.normal(0, 0.5),
         "psnr_reflective": (psnr - 3 if searched else psnr - 8) + rng.normal(0, 0.5),
         "ssim": 0.9 + rng.normal(0, 0.01),
