@@ -37,6 +37,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--display-hz", type=float, default=60.0, help="display rate (default 60)")
     add("--methods", default=DEFAULT_METHODS, help=f"comma-separated (default {DEFAULT_METHODS})")
     add("--steps", default="", help="add full@N for each N, e.g. 5,20,100")
+    add(
+        "--no-early-exit",
+        dest="early_exit",
+        action="store_false",
+        help="every search runs all its steps (the thesis's fixed count)",
+    )
     add("--render-ms", type=float, help="fixed server time per reference (default: measured)")
     add(
         "--latency-ms",
@@ -130,7 +136,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
     if args.render_ms is not None and not args.render_ms > 0:
         raise UserError(f"--render-ms must be positive, got {args.render_ms}")
     try:
-        methods = tuple(parse_methods(args.methods, args.steps))
+        methods = tuple(parse_methods(args.methods, args.steps, args.early_exit))
         network = NetworkProfile(
             latency_ms=latencies[0],
             jitter_ms=args.jitter_ms,

@@ -70,6 +70,7 @@ class HarnessSettings:
     def json(self) -> dict[str, Any]:
         values = asdict(self)
         values["methods"] = [method.name for method in self.methods]
+        values["early_exit"] = all(m.settings.early_exit for m in self.methods)
         values["frames"] = self.frames
         return values
 

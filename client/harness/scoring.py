@@ -55,7 +55,7 @@ class Method:
     smoothing: str = "off"  # the server's smooth_normals for the references it warps
 
 
-def parse_method(name: str, steps: int = 20) -> Method:
+def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
     ``full+aware+restore`` (and ``@N`` after any ``full`` form); ``ValueError`` otherwise."""
     base, _, step_text = name.partition("@")
@@ -80,19 +80,20 @@ def parse_method(name: str, steps: int = 20) -> Method:
     if rest:
         raise ValueError(f"method {name!r}: after full+ comes thesis or aware, then restore")
     try:
-        settings = WarpSettings("full", steps=steps, restore_detail=restore)
+        settings = WarpSettings("full", steps=steps, restore_detail=restore, early_exit=early_exit)
     except ValueError as error:
         raise ValueError(f"method {name!r}: {error}") from None
     return Method(name, settings, smoothing)
 
 
-def parse_methods(text: str, steps: str = "") -> list[Method]:
-    """A comma-separated method list plus ``full@N`` for each of the comma-separated ``steps``."""
+def parse_methods(text: str, steps: str = "", early_exit: bool = True) -> list[Method]:
+    """A comma-separated method list plus ``full@N`` for each of the comma-separated ``steps``;
+    ``early_exit=False``: the searches run all their steps."""
     names = [name.strip() for name in text.split(",") if name.strip()]
     names += [f"full@{value.strip()}" for value in steps.split(",") if value.strip()]
     if not names:
         raise ValueError("--methods: give at least one method")
-    methods = [parse_method(name) for name in names]
+    methods = [parse_method(name, early_exit=early_exit) for name in names]
     seen: set[str] = set()
     unique = [m for m in methods if not (m.name in seen or seen.add(m.name))]  # type: ignore[func-returns-value]
     return unique

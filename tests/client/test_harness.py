@@ -75,6 +75,9 @@ def test_methods_parse_to_warp_settings_and_smoothing() -> None:
     for bad in ("bogus", "stale@3", "full+restore", "full@x", "full@5000"):
         with pytest.raises(ValueError):
             parse_methods(bad)
+    assert all(m.settings.early_exit for m in methods.values())
+    fixed = parse_methods("full,full+aware", "5", early_exit=False)
+    assert [m.settings.early_exit for m in fixed] == [False, False, False]
 
 
 def test_event_simulation_renders_the_newest_camera_and_shows_the_newest_arrival() -> None:
