@@ -96,6 +96,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         action="store_false",
         help="always spend the whole step budget",
     )
+    warp.add_argument(
+        "--exit-px",
+        type=float,
+        default=DEFAULTS.exit_px,
+        metavar="PX",
+        help="exit early at the angle of PX display pixels instead of --threshold",
+    )
     warp.add_argument("--hole-fill", choices=HOLE_FILLS, default=DEFAULTS.hole_fill)
     warp.add_argument(
         "--fill-radius", type=int, default=DEFAULTS.fill_radius, help="hole search radius, px"
@@ -238,6 +245,7 @@ def run_warp(args: argparse.Namespace) -> int:
             threshold_rad=args.threshold,
             step_rule=args.step_rule,
             early_exit=args.early_exit,
+            exit_px=args.exit_px,
             hole_fill=args.hole_fill,
             fill_radius=args.fill_radius,
             max_footprint_px=args.footprint,

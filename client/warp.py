@@ -71,6 +71,10 @@ class WarpSettings:
     threshold_rad: float = 0.03
     step_rule: str = "gauss_newton"
     early_exit: bool = True
+    # Early exit once the match is within threshold_rad (None), or within the angle of
+    # exit_px display pixels if smaller. Measured (docs/warp.md): exit_px 1 gains 0.6-0.9 dB
+    # on thesis/rough at 1280x720 and loses 1.5 dB on a planar mirror, so it is not the default.
+    exit_px: float | None = None
     max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
     thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
     max_footprint_px: float = 4.0  # largest splat half-extent
@@ -98,10 +102,23 @@ class WarpSettings:
             (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
             (self.max_step_px > 0, f"max_step_px must be positive, got {self.max_step_px}"),
             (self.thesis_rate > 0, f"thesis_rate must be positive, got {self.thesis_rate}"),
+            (
+                self.exit_px is None or self.exit_px > 0,
+                f"exit_px must be positive or None, got {self.exit_px}",
+            ),
         ]
         for ok, message in checks:
             if not ok:
                 raise ValueError(message)
+
+    def exit_angle(self, camera: Camera, height: int) -> float:
+        """The early-exit angle in radians for a display of ``height`` rows through
+        ``camera``: ``threshold_rad``, or ``exit_px`` rows' share of the vertical field of
+        view if that is smaller."""
+        if self.exit_px is None:
+            return self.threshold_rad
+        pixel = np.radians(camera.fov_y_deg) / height
+        return float(min(self.exit_px * pixel, self.threshold_rad))
 
 
 @dataclass
@@ -359,6 +376,7 @@ class WarpPipeline:
             "eye": tuple(float(v) for v in camera.eye),
             "stale_scale": tuple(float(v) for v in display_tan / ref_tan),
             "threshold_chord": float(2.0 * np.sin(settings.threshold_rad / 2.0)),
+            "exit_chord": float(2.0 * np.sin(settings.exit_angle(camera, height) / 2.0)),
             "max_step": float(settings.max_step_px),
             "thesis_rate": float(settings.thesis_rate),
         }

@@ -10,7 +10,7 @@
 //   uv (bilinear over directions, so points at infinity mix correctly) matches r.
 // Start: the diffuse source uvDiff and the reflection splat's uvRef weighted by each
 // other's error (uvDiff alone when they tie); then up to MAX_STEPS steps of the chosen rule
-// with one-pixel finite differences, stopping once the angle is below the threshold and
+// with one-pixel finite differences, stopping once the angle is below the exit angle and
 // keeping the best uv seen. Pixels that never reach the threshold are "failed" and use the
 // best uv found.
 // Pixels no warped point reached show the stale image there (and are counted as undefined);
@@ -41,6 +41,7 @@ uniform ivec2 out_size;
 uniform vec3 eye;
 uniform vec2 stale_scale;      // display NDC -> reference NDC at the reference pose
 uniform float threshold_chord;  // 2 sin(threshold / 2): chord length of the angle threshold
+uniform float exit_chord;  // the same for the early-exit angle (<= the threshold)
 uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
 
@@ -231,7 +232,7 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
     float radius = max_step;
     steps = 0;
     for (int i = 0; i < MAX_STEPS; ++i) {
-        if ((EARLY_EXIT == 1 && best_error < threshold_chord) || error >= INVALID) break;
+        if ((EARLY_EXIT == 1 && best_error < exit_chord) || error >= INVALID) break;
         ++steps;
         vec2 delta = search_step(current, r, error, radius);
         Lookup trial = look_up(uv + delta);
@@ -267,7 +268,7 @@ Lookup restore_detail(Lookup found, vec2 uv, vec3 view_dir, uint source) {
     vec3 r_detail = reflect(view_dir, normalize(ref_shading_normal[source].xyz));
     float error = lookup_error(found, r_detail);
     float radius = max_step;
-    for (int i = 0; i < DETAIL_STEPS && error < INVALID && error >= threshold_chord; ++i) {
+    for (int i = 0; i < DETAIL_STEPS && error < INVALID && error >= exit_chord; ++i) {
         vec2 delta = search_step_gauss_newton(found, r_detail, radius);
         Lookup moved = look_up(uv + delta);
         float moved_error = lookup_error(moved, r_detail);
@@ -320,7 +321,7 @@ void main() {
     float error_diff = texel_error(source, r);
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
-    bool settled = EARLY_EXIT == 1 && error_diff < threshold_chord;
+    bool settled = EARLY_EXIT == 1 && error_diff < exit_chord;
     if (splat != NONE && !settled) {
         vec2 uv_ref = texel_uv(splat);
         float error_ref = texel_error(splat, r);

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
 import pytest
 
-from client.warp import WarpResult
+from client.warp import WarpResult, WarpSettings
 from common.camera import Camera
 from common.layers import LayerSet
 from tests.client.warp_bench import STEP_COUNTS, Bench, moved, psnr, turned
@@ -89,6 +90,28 @@ def test_early_exit_saves_steps_without_resolving_fewer(bench: Bench) -> None:
     assert stats[True]["mean_steps"] < 0.5 * stats[False]["mean_steps"]
     assert stats[True]["failed_share"] <= stats[False]["failed_share"]
     assert scores[True] > scores[False] - 0.5
+
+
+def test_a_pixel_sized_exit_angle_searches_on_to_it(bench: Bench) -> None:
+    """``exit_px`` stops the search at a display pixel's angle instead of the acceptance
+    threshold: more steps, matches as close as a pixel where the search converged, and the
+    same failures (failure is still judged by ``threshold_rad``)."""
+    layers, camera, _truth = curved_mirror_move(bench)
+    loose = bench.warp(layers, camera)
+    tight = bench.warp(layers, camera, exit_px=1.0)
+    exit_rad = WarpSettings(exit_px=1.0).exit_angle(camera, tight.angle.shape[0])
+    assert exit_rad == pytest.approx(np.radians(camera.fov_y_deg) / tight.angle.shape[0])
+    assert exit_rad < WarpSettings().threshold_rad  # 0.0116 against 0.03 rad at 160x90
+    searched = tight.reflective & ~tight.undefined & ~tight.failed
+    # Measured: mean steps 1.21 -> 1.73; final angle of the resolved pixels, 75th percentile
+    # 0.0177 -> 0.0051 rad (90th: 0.0244 -> 0.0093).
+    assert tight.stats()["mean_steps"] > 1.3 * loose.stats()["mean_steps"]
+    assert np.percentile(tight.angle[searched], 90) < exit_rad
+    assert np.percentile(loose.angle[searched], 75) > exit_rad
+    assert tight.stats()["failed_share"] <= loose.stats()["failed_share"]
+    assert WarpSettings(exit_px=1e6).exit_angle(camera, 90) == WarpSettings().threshold_rad
+    with pytest.raises(ValueError, match="exit_px"):
+        WarpSettings(exit_px=0.0)
 
 
 def test_gauss_newton_resolves_more_than_the_thesis_step(bench: Bench) -> None:
