@@ -32,7 +32,7 @@ from client.warp import (
     WarpResult,
     WarpSettings,
 )
-from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
+from common.cli import USER_ERROR_EXIT, UserError, make_out_dir, parse_vec3, positive_int
 from common.layers import SMOOTHING_MODES, LayerSet
 
 DEFAULTS = WarpSettings()
@@ -285,10 +285,7 @@ def run_warp(args: argparse.Namespace) -> int:
     finally:
         pipeline.release()
         pipeline.ctx.release()
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserError(f"--out {args.out}: cannot create directory ({error.strerror})") from None
+    make_out_dir(args.out)
     _write_pictures(args.out, diagnostic_pictures(result, settings))
     stats: dict[str, Any] = {
         "layers": str(path),

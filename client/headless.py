@@ -22,7 +22,7 @@ from typing import Any
 from client.camera_path import CameraPath
 from client.display import ClientOptions, DisplayFrame, DisplayLoop, receiver_json
 from client.receiver import Receiver
-from common.cli import UserError
+from common.cli import UserError, make_out_dir, user_gl_context
 
 LOG_FORMAT = "rwarp-headless-log"
 LOG_VERSION = 1
@@ -41,17 +41,10 @@ def run_headless(
     from PIL import Image
 
     from client.warp import WarpPipeline
-    from common.gl import GLError, create_context
     from common.visualize import color_to_8bit
 
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserError(f"--out {out}: cannot create directory ({error.strerror})") from None
-    try:
-        ctx = create_context()
-    except GLError as error:
-        raise UserError(str(error)) from None
+    make_out_dir(out)
+    ctx = user_gl_context()
     pipeline = WarpPipeline(ctx)
     receiver = options.receiver()
     receiver.start()

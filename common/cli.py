@@ -11,12 +11,37 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import moderngl
 
 USER_ERROR_EXIT = 2
 
 
 class UserError(ValueError):
     """A problem with the user's input, reported as one line without a traceback."""
+
+
+def make_out_dir(folder: Path, shown: Path | None = None) -> None:
+    """Create ``folder`` (and its parents), or raise a ``UserError`` naming ``--out shown``
+    (default ``folder``)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        name = folder if shown is None else shown
+        raise UserError(f"--out {name}: cannot create directory ({error.strerror})") from None
+
+
+def user_gl_context() -> moderngl.Context:
+    """``common.gl.create_context()``, with its ``GLError`` as a ``UserError``."""
+    from common.gl import GLError, create_context
+
+    try:
+        return create_context()
+    except GLError as error:
+        raise UserError(str(error)) from None
 
 
 def parse_vec3(text: str) -> tuple[float, float, float]:

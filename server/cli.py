@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from common.cli import UserError, parse_vec3, positive_int
+from common.cli import UserError, make_out_dir, parse_vec3, positive_int
 from common.layers import SMOOTHING_MODES
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
@@ -71,10 +71,7 @@ def run_render(args: argparse.Namespace) -> int:
         camera, width, height = guard_band(camera, args.width, args.height, args.guard_band)
     except ValueError as error:
         raise UserError(f"camera: {error}") from None
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserError(f"--out {args.out}: cannot create directory ({error.strerror})") from None
+    make_out_dir(args.out)
     try:
         tracer = Raytracer(scene)
     except GLError as error:

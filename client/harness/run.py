@@ -32,7 +32,7 @@ from client.harness.server import LocalServer, ReferenceSource, hello_for
 from client.receiver import ReceivedFrame
 from client.warp import WarpPipeline, WarpResult, WarpSettings
 from common.camera import Camera
-from common.cli import UserError
+from common.cli import UserError, make_out_dir, user_gl_context
 from common.layers import LayerSet
 
 
@@ -82,14 +82,10 @@ def run_harness(
     ctx: moderngl.Context | None = None,
 ) -> dict[str, Any]:
     """Run the harness and write its outputs to ``out``; returns the summary."""
-    from common.gl import GLError, create_context
     from server.builtin_scenes import builtin_scene
     from server.raytracer import Raytracer
 
-    try:
-        (out / "images").mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserError(f"--out {out}: cannot create directory ({error.strerror})") from None
+    make_out_dir(out / "images", shown=out)
     try:
         scene = builtin_scene(settings.scene)
     except (KeyError, ValueError) as error:
@@ -103,10 +99,7 @@ def run_harness(
             "--realtime: smoothed methods (full+thesis, full+aware) need the default mode"
         )
     own_ctx = ctx is None
-    try:
-        context = create_context() if ctx is None else ctx
-    except GLError as error:
-        raise UserError(str(error)) from None
+    context = user_gl_context() if ctx is None else ctx
     modes = sorted({method.smoothing for method in settings.methods}, key=_mode_order)
     pipelines = {mode: WarpPipeline(context) for mode in modes}
     tracer = Raytracer(scene, context)
@@ -298,7 +291,12 @@ class _Scorer:
         keep = number in settings.keep_frames
         if keep:
             save(self.images / f"frame_{number:05d}_truth.png", color8(truth.final))
-        for method in settings.methods:
+        # Each frame starts the methods one further along, so that no method always runs
+        # first (measured: the same settings timed 10 ms apart by their place in the order).
+        # Rows still follow settings.methods.
+        shift = number % len(settings.methods)
+        rows: dict[str, dict[str, Any]] = {}
+        for method in (*settings.methods[shift:], *settings.methods[:shift]):
             start = time.perf_counter()
             result: WarpResult = self.pipelines[method.smoothing].warp(
                 camera, width, height, method.settings
@@ -309,24 +307,23 @@ class _Scorer:
             )
             self.errors[method.name] = error
             age_ms = 1e3 * (time_s - reference.camera_frame / settings.display_hz)
-            self.rows.append(
-                {
-                    "frame": number,
-                    "time_s": round(time_s, 6),
-                    "method": method.name,
-                    "reference_seq": reference.camera_frame,
-                    "frame_age_ms": round(age_ms, 3),
-                    "apparent_age_ms": round(
-                        self.apparent.age_ms(number, result.color, ~result.undefined), 3
-                    ),
-                    **scores,
-                    "warp_ms": warp_ms,
-                }
-            )
+            rows[method.name] = {
+                "frame": number,
+                "time_s": round(time_s, 6),
+                "method": method.name,
+                "reference_seq": reference.camera_frame,
+                "frame_age_ms": round(age_ms, 3),
+                "apparent_age_ms": round(
+                    self.apparent.age_ms(number, result.color, ~result.undefined), 3
+                ),
+                **scores,
+                "warp_ms": warp_ms,
+            }
             if keep:
                 stem = self.images / f"frame_{number:05d}_{method.name}"
                 save(stem.with_name(stem.name + ".png"), color8(result.color))
                 save(stem.with_name(f"frame_{number:05d}_error_{method.name}.png"), heat(error))
+        self.rows.extend(rows[method.name] for method in settings.methods)
 
 
 def _progress(items: Iterable[int], total: int) -> Iterator[int]:

@@ -383,14 +383,10 @@ def run_suite(
 ) -> dict[str, Any]:
     """Run the named cases into ``out/<case>/``; writes ``stability.json`` and ``.html``."""
     from client.harness.server import LocalServer
-    from common.cli import UserError
-    from common.gl import GLError, create_context
+    from common.cli import make_out_dir, user_gl_context
 
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        context = create_context() if ctx is None else ctx
-    except GLError as error:
-        raise UserError(str(error)) from None
+    make_out_dir(out)
+    context = user_gl_context() if ctx is None else ctx
     local = LocalServer().__enter__() if server is None else None
     url = local.url if local is not None else server
     try:

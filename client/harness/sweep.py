@@ -40,22 +40,15 @@ def run_latency_sweep(
     """Run the harness at each latency into ``out/latency_<N>ms/``; returns the sweep report
     (``out/report.html``), or None with ``report=False`` (no per-run reports either)."""
     from client.harness.server import LocalServer
-    from common.cli import UserError
-    from common.gl import GLError, create_context
+    from common.cli import make_out_dir, user_gl_context
 
     if not latencies_ms:
         raise ValueError("run_latency_sweep: no latencies given")
     names = [latency_dir_name(latency) for latency in latencies_ms]
     if len(set(names)) != len(names):
         raise ValueError(f"run_latency_sweep: latencies repeat: {list(latencies_ms)}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserError(f"--out {out}: cannot create directory ({error.strerror})") from None
-    try:
-        context = create_context()
-    except GLError as error:
-        raise UserError(str(error)) from None
+    make_out_dir(out)
+    context = user_gl_context()
     local = LocalServer().__enter__() if settings.server is None else None
     shared = settings if local is None else replace(settings, server=local.url)
     run_dirs = [out / name for name in names]
