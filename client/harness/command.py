@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
@@ -68,6 +69,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--out", type=Path, required=True, help="folder for the outputs")
     add("--suite", choices=("stability",), help="run a named suite instead (docs/stability.md)")
     add("--quick", action="store_true", help="with --suite: the small, short versions")
+    add("--cases", help="with --suite: only these cases, e.g. at_rest,rough (default: all)")
     harness.set_defaults(handler=run_harness_command)
 
 
@@ -111,13 +113,23 @@ def _spike(text: str | None) -> tuple[float, float, float] | None:
     return start, duration, latency
 
 
+def _case_names(text: str, known: Sequence[str]) -> tuple[str, ...]:
+    """The --cases list: known names, each once, in the order given."""
+    names = tuple(dict.fromkeys(name.strip() for name in text.split(",") if name.strip()))
+    unknown = [name for name in names if name not in known]
+    if not names or unknown:
+        what = f"unknown case {unknown[0]!r}" if unknown else "no case named"
+        raise UserError(f"--cases {text!r}: {what} (expected some of {', '.join(known)})")
+    return names
+
+
 def run_harness_command(args: argparse.Namespace) -> int:
     from client.harness.netsim import NetworkProfile
     from client.harness.run import HarnessSettings, run_harness
     from client.harness.scoring import parse_methods
 
-    if args.quick and args.suite is None:
-        raise UserError("--quick goes with --suite stability")
+    if (args.quick or args.cases is not None) and args.suite is None:
+        raise UserError("--quick and --cases go with --suite stability")
     latencies = parse_latencies(args.latency_ms)
     if args.suite is not None and len(latencies) > 1:
         raise UserError(
@@ -125,10 +137,16 @@ def run_harness_command(args: argparse.Namespace) -> int:
             "(the suite's cases set their own networks)"
         )
     if args.suite == "stability":
-        from client.harness.stability import run_suite
+        from client.harness.stability import CASE_NAMES, run_suite
 
+        names = CASE_NAMES if args.cases is None else _case_names(args.cases, CASE_NAMES)
         document = run_suite(
-            args.out, quick=args.quick, server=args.server, flip=args.flip, report=args.report
+            args.out,
+            quick=args.quick,
+            names=names,
+            server=args.server,
+            flip=args.flip,
+            report=args.report,
         )
         return 0 if all(case["passed"] for case in document["cases"]) else 1
     if not (args.seconds > 0 and args.display_hz > 0):

@@ -15,7 +15,8 @@ from collections.abc import Iterator
 from client.camera_path import CameraPath
 from client.display import camera_update
 from client.harness.events import Reference
-from client.harness.netsim import DelayProxy, NetworkProfile
+from client.harness.netsim import NetworkProfile
+from client.harness.proxy import DelayProxy
 from client.receiver import ReceivedFrame, Receiver
 from client.stats import now_ms
 from common.cli import UserError

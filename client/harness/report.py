@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from client.harness.charts import TABLE, Run, load_run, method_order
+from client.harness.results import TABLE, Run, load_run, method_order
 
 T = TypeVar("T")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

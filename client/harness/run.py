@@ -57,7 +57,7 @@ class HarnessSettings:
     fov_deg: float = 60.0
     server: str | None = None  # an rwarp serve to use instead of starting one
     realtime: bool = (
-        False  # through netsim.DelayProxy on the wall clock (client/harness/realtime.py)
+        False  # through proxy.DelayProxy on the wall clock (client/harness/realtime.py)
     )
 
     @property

@@ -9,7 +9,6 @@ runs the cases on one server and one GL context and writes one run dir per case 
 
 from __future__ import annotations
 
-import csv
 import html
 import json
 import math
@@ -20,19 +19,27 @@ from pathlib import Path
 from typing import Any
 
 import moderngl
-import numpy as np
 
 from client.camera_path import CameraPath, Keyframe, RecordedPath, StrafePath, record, save_path
 from client.harness.netsim import NetworkProfile
 from client.harness.run import HarnessSettings, run_harness
 from client.harness.scoring import parse_methods
+from client.harness.stability_checks import (
+    Check,
+    check_at_rest,
+    check_borders,
+    check_disocclusion,
+    check_large_rotation,
+    check_reflective,
+    check_rough,
+    check_within_band,
+    read_rows,
+    spike_check,
+)
 from common.camera import Camera
 
-Rows = dict[str, list[dict[str, float]]]  # method -> its frames.csv rows (numbers)
-Check = Callable[[Rows], tuple[dict[str, float], bool]]
 PathMaker = Callable[[Camera], CameraPath]
 RENDER_MS = 20.0  # fixed server time per reference: the schedule is repeatable
-SETTLE_S = 0.15  # after a spike's last late reference: a round trip and a render, with margin
 NETWORK = NetworkProfile(latency_ms=50.0)  # one way: a 100 ms round trip
 
 
@@ -87,132 +94,6 @@ class Case:
         return self.quick_check if quick and self.quick_check is not None else self.check
 
 
-# --- numbers from the rows --------------------------------------------------------------------
-
-
-def _extreme(rows: Sequence[dict[str, float]], key: str, pick: Callable[..., Any]) -> float:
-    """``pick`` (min, max, np.mean) of the finite values of ``key``; NaN where none is."""
-    values = [row[key] for row in rows if math.isfinite(row[key])]
-    return float(pick(values)) if values else math.nan
-
-
-def _mean(rows: Sequence[dict[str, float]], key: str) -> float:
-    return _extreme(rows, key, np.mean)
-
-
-def _at_rest(rows: Rows) -> tuple[dict[str, float], bool]:
-    full = rows["full"]
-    numbers = {
-        "full_min_psnr": _extreme(full, "psnr", min),
-        "full_min_coverage": _extreme(full, "coverage", min),
-        "full_failed_share": _mean(full, "failed_share"),
-        "stale_min_psnr": _extreme(rows["stale"], "psnr", min),
-    }
-    ok = numbers["full_min_psnr"] > 50.0 and numbers["full_min_coverage"] >= 0.999
-    return numbers, ok
-
-
-def _large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:
-    full = rows["full"]
-    numbers = {
-        "full_first_coverage": full[0]["coverage"],
-        "full_min_coverage": _extreme(full, "coverage", min),
-        "full_mean_psnr": _mean(full, "psnr"),
-        "stale_mean_psnr": _mean(rows["stale"], "psnr"),
-    }
-    ok = numbers["full_first_coverage"] >= 0.999 and numbers["full_min_coverage"] < 0.99
-    return numbers, ok
-
-
-def _within_band(rows: Rows) -> tuple[dict[str, float], bool]:
-    numbers = {
-        "full_min_coverage": _extreme(rows["full"], "coverage", min),
-        "full_mean_psnr": _mean(rows["full"], "psnr"),
-        "stale_mean_psnr": _mean(rows["stale"], "psnr"),
-    }
-    return numbers, numbers["full_min_coverage"] >= 0.999
-
-
-def _disocclusion(rows: Rows) -> tuple[dict[str, float], bool]:
-    full, stale = rows["full"], rows["stale"]
-    numbers = {
-        "full_min_coverage": _extreme(full, "coverage", min),
-        "full_first_psnr": full[0]["psnr"],
-        "full_min_psnr": _extreme(full, "psnr", min),
-        "full_mean_psnr": _mean(full, "psnr"),
-        "stale_mean_psnr": _mean(stale, "psnr"),
-    }
-    ok = (
-        numbers["full_min_coverage"] < 1.0
-        and numbers["full_min_psnr"] < numbers["full_first_psnr"] - 10.0
-        and numbers["full_mean_psnr"] > numbers["stale_mean_psnr"]
-    )
-    return numbers, ok
-
-
-def _reflective(rows: Rows) -> tuple[dict[str, float], bool]:
-    full, diffuse = rows["full"], rows["diffuse"]
-    numbers = {
-        "full_psnr_reflective": _mean(full, "psnr_reflective"),
-        "diffuse_psnr_reflective": _mean(diffuse, "psnr_reflective"),
-        "full_failed_share": _mean(full, "failed_share"),
-        "full_mean_steps": _mean(full, "mean_steps"),
-    }
-    ok = numbers["full_psnr_reflective"] > numbers["diffuse_psnr_reflective"]
-    return numbers, ok
-
-
-def _rough(rows: Rows) -> tuple[dict[str, float], bool]:
-    numbers = {
-        "full_failed_share": _mean(rows["full"], "failed_share"),
-        "aware_failed_share": _mean(rows["full+aware"], "failed_share"),
-        "full_psnr_reflective": _mean(rows["full"], "psnr_reflective"),
-        "aware_psnr_reflective": _mean(rows["full+aware"], "psnr_reflective"),
-    }
-    ok = numbers["aware_failed_share"] <= 0.6 * numbers["full_failed_share"]
-    return numbers, ok
-
-
-def _borders(rows: Rows) -> tuple[dict[str, float], bool]:
-    numbers = {
-        "thesis_psnr_reflective": _mean(rows["full+thesis"], "psnr_reflective"),
-        "aware_psnr_reflective": _mean(rows["full+aware"], "psnr_reflective"),
-        "full_psnr_reflective": _mean(rows["full"], "psnr_reflective"),
-        "thesis_failed_share": _mean(rows["full+thesis"], "failed_share"),
-        "aware_failed_share": _mean(rows["full+aware"], "failed_share"),
-    }
-    aware, thesis = numbers["aware_psnr_reflective"], numbers["thesis_psnr_reflective"]
-    ok = aware - thesis >= 1.0 and abs(aware - numbers["full_psnr_reflective"]) < 0.5
-    return numbers, ok
-
-
-def spike_check(start_s: float, duration_s: float, latency_ms: float) -> Check:
-    """Frame age reaches the spike's latency during it and comes back to its level before."""
-
-    def check(rows: Rows) -> tuple[dict[str, float], bool]:
-        full = rows["full"]
-        end_s = start_s + duration_s
-        settled = end_s + 1e-3 * latency_ms + SETTLE_S  # the late references have arrived
-        before = [r for r in full if start_s / 2 <= r["time_s"] < start_s]
-        during = [r for r in full if start_s <= r["time_s"] < settled]
-        after = [r for r in full if r["time_s"] >= settled]
-        base = _extreme(before, "frame_age_ms", max)
-        late = [r["time_s"] for r in full if r["time_s"] >= end_s and r["frame_age_ms"] > base]
-        numbers = {
-            "age_before_ms": base,
-            "max_age_during_ms": _extreme(during, "frame_age_ms", max),
-            "max_age_after_ms": _extreme(after, "frame_age_ms", max),
-            "recovered_s_after_spike": (max(late) - end_s) if late else 0.0,
-            "full_min_psnr": _extreme(full, "psnr", min),
-        }
-        ok = (
-            numbers["max_age_during_ms"] >= latency_ms and numbers["max_age_after_ms"] <= base + 1.0
-        )
-        return numbers, ok
-
-    return check
-
-
 def _still(start: Camera) -> CameraPath:
     return RecordedPath((Keyframe(0.0, start),))
 
@@ -228,7 +109,7 @@ CASES: tuple[Case, ...] = (
         "reference exactly (a regression check of the resampling, the guard band crop and the "
         "search's settling)",
         "full reproduces the truth: min PSNR > 50 dB, coverage 1",
-        _at_rest,
+        check_at_rest,
         "stale,full",
         path=_still,
     ),
@@ -237,7 +118,7 @@ CASES: tuple[Case, ...] = (
         "a head shake (+-8 deg at 2.5 Hz, 126 deg/s) with a 100 ms round trip turns the view "
         "by more than the 5.2 deg the 0.2 guard band covers: the reference has no pixels there",
         "coverage 1 at frame 0, min coverage of full < 0.99 (beyond the guard band)",
-        _large_rotation,
+        check_large_rotation,
         "stale,full",
         path="shake",
     ),
@@ -246,7 +127,7 @@ CASES: tuple[Case, ...] = (
         "the contrast to large_rotation: a head turn (+-15 deg, 3 s period, 31 deg/s) turns the "
         "view by about 4 deg in a round trip, within the 5.2 deg of the guard band",
         "min coverage of full stays 1",
-        _within_band,
+        check_within_band,
         "stale,full",
         path="turn",
     ),
@@ -255,7 +136,7 @@ CASES: tuple[Case, ...] = (
         "strafing past the big sphere reveals floor and wall behind it that the reference never "
         "saw: the warp can only fill the holes from the background",
         "min coverage < 1, full's worst PSNR 10 dB below frame 0, full still beats stale",
-        _disocclusion,
+        check_disocclusion,
         "stale,full",
         path=_fast_strafe,
         eye=(1.5, 2.2, 3.0),
@@ -266,7 +147,7 @@ CASES: tuple[Case, ...] = (
         "low over the mirror floor the reflected rays graze it: reflected points move fast "
         "across the reference and the search must travel far",
         "full's reflective PSNR beats diffuse's",
-        _reflective,
+        check_reflective,
         "diffuse,full",
         eye=(0.0, 0.35, 4.5),
         target=(0.0, 0.3, -4.0),
@@ -276,7 +157,7 @@ CASES: tuple[Case, ...] = (
         "the mirrors reflect the sky (no ceiling, open front): reflected points at infinity "
         "have no depth, the search must follow directions only",
         "full's reflective PSNR beats diffuse's",
-        _reflective,
+        check_reflective,
         "diffuse,full",
         path=_fast_strafe,
         eye=(0.0, 2.0, 1.5),
@@ -287,7 +168,7 @@ CASES: tuple[Case, ...] = (
         "the bumpy mirror ball's neighbouring normals differ a lot: the search's linear model "
         "of the reflection fails on many pixels unless the normals are smoothed",
         "failed share with aware smoothing <= 0.6 x without",
-        _rough,
+        check_rough,
         "full,full+aware",
         scene="rough",
     ),
@@ -296,7 +177,7 @@ CASES: tuple[Case, ...] = (
         "the thesis's smoothing averages normals across object borders (sphere against floor "
         "and wall), bending the spheres' reflections; aware smoothing keeps the borders",
         "aware's reflective PSNR >= 1 dB above thesis's and within 0.5 dB of unsmoothed full",
-        _borders,
+        check_borders,
         "full,full+thesis,full+aware",
     ),
     Case(
@@ -323,15 +204,6 @@ def case_named(name: str) -> Case:
         if case.name == name:
             return case
     raise KeyError(f"unknown stability case {name!r} (expected {', '.join(CASE_NAMES)})")
-
-
-def read_rows(run_dir: Path) -> Rows:
-    rows: Rows = {}
-    with (run_dir / "frames.csv").open(newline="") as file:
-        for row in csv.DictReader(file):
-            numbers = {k: float(v) for k, v in row.items() if k != "method"}
-            rows.setdefault(row["method"], []).append(numbers)
-    return rows
 
 
 def run_case(

@@ -23,15 +23,8 @@ from hypothesis import strategies as st
 from websockets.asyncio.client import connect
 from websockets.asyncio.server import ServerConnection, serve
 
-from client.harness.netsim import (
-    DelayProxy,
-    Link,
-    NetworkProfile,
-    ProxyStats,
-    delivery_time,
-    frame_lost,
-    message_type,
-)
+from client.harness.netsim import Link, NetworkProfile, delivery_time, frame_lost
+from client.harness.proxy import DelayProxy, ProxyStats, message_type
 from common.protocol import (
     ErrorMessage,
     Frame,

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from client.harness.charts import TABLE, nanmean, nanmedian
 from client.harness.report import main, progress, write_report, write_sweep_report
+from client.harness.results import TABLE, nanmean, nanmedian
 
 ALL_METHODS = (
     "stale", "diffuse", "full", "full@5", "full@20", "full@100", "full+aware", "full+aware+restore",

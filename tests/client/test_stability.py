@@ -16,13 +16,8 @@ import pytest
 from numpy.typing import NDArray
 
 from client.harness.server import LocalServer
-from client.harness.stability import (
-    CASE_NAMES,
-    CASES,
-    case_named,
-    run_case,
-    spike_check,
-)
+from client.harness.stability import CASE_NAMES, CASES, case_named, run_case
+from client.harness.stability_checks import spike_check
 from common.cli import main
 
 
@@ -191,6 +186,34 @@ def test_quick_without_suite_is_a_one_line_error(
 ) -> None:
     assert main(["harness", "--quick", "--out", str(tmp_path)]) == 2
     assert "--suite" in capsys.readouterr().err.strip()
+
+
+def test_cases_runs_only_the_named_cases(
+    gl_context: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    args = ["harness", "--suite", "stability", "--quick", "--no-flip", "--no-report"]
+    try:
+        code = main([*args, "--cases", "at_rest", "--server", server_url, "--out", str(tmp_path)])
+    finally:
+        gl_context.__enter__()  # type: ignore[no-untyped-call]
+    assert code == 0
+    document = json.loads((tmp_path / "stability.json").read_text())
+    assert [case["name"] for case in document["cases"]] == ["at_rest"]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["at_rest"]
+    assert document["cases"][0]["numbers"]["full_min_psnr"] > 50.0
+
+
+@pytest.mark.parametrize(("cases", "named"), [("at_rest,bogus", "'bogus'"), (",", "no case named")])
+def test_bad_cases_are_a_one_line_error(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, cases: str, named: str
+) -> None:
+    out = tmp_path / "out"
+    assert main(["harness", "--suite", "stability", "--cases", cases, "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert named in error and "at_rest" in error and "\n" not in error
+    assert not out.exists()  # nothing ran, nothing was written
+    assert main(["harness", "--cases", "at_rest", "--out", str(out)]) == 2
+    assert "--suite" in capsys.readouterr().err
 
 
 def test_spike_check_fails_when_frame_age_stays_high() -> None:
