@@ -10,10 +10,10 @@ TEST_PACKAGES := xvfb libxrandr2 libxinerama1 libxcursor1 libxi6
 .PHONY: demo test setup system-deps test-deps lint bench clean
 
 demo: setup
-	$(BIN)/rwarp harness --scene thesis --path orbit --seconds 1 --display-hz 30 \
+	$(BIN)/rwarp harness --scene thesis --path orbit --seconds 2 --display-hz 30 \
 		--width 256 --height 144 --methods stale,diffuse,full --steps 5,20 \
-		--latency-ms 50 --jitter-ms 10 --keep-frames 0,15,29 --out out/demo
-	@echo "demo: open out/demo/report.html (a real server and client over loopback, 50 ms each way)"
+		--latency-ms 25,50,100 --jitter-ms 10 --keep-frames 15,30,59 --out out/demo
+	@echo "demo: open out/demo/report.html (a real server and client over loopback; one run per one-way latency, 25/50/100 ms, each with its own report)"
 
 test: setup test-deps
 	$(BIN)/python -m pytest -q

@@ -5,9 +5,10 @@ Usage: python bench/harness.py [--width 1280 --height 720 --seconds 1.0 --render
 
 1. thesis, orbit, 50 ms each way (100 ms round trip), 60 Hz: reflective-pixel PSNR of stale,
    diffuse and full (full must beat both by clear margins).
-2. rough, the same network, at the benchmark size and at 320x180: failed searches and
-   reflective PSNR of full without smoothing, with aware smoothing, and with aware smoothing
-   + detail restoration (target: failed searches down >= 50 %, PSNR loss <= 0.5 dB). Beside
+2. rough, the same network, at the benchmark size and at 320x180: failed searches,
+   reflective PSNR and flicker of full without smoothing, with thesis and aware smoothing,
+   and with aware smoothing + detail restoration (target: failed searches down >= 50 %, PSNR
+   loss <= 0.5 dB); the rough run's flicker chart goes to bench/charts/. Beside
    it, one warp measured directly (5 % move + 3 degree turn) for the failed share on the
    bumpy ball alone, with the smoothing's stride from the view and with stride 1.
 3. A latency sweep (`--latency-ms 10,50,150`, thesis, 320x180): the shown reference ages with
@@ -50,8 +51,8 @@ BUMPY_BALL = 4  # object id of the noise-displaced ball in the built-in rough sc
 
 Table = dict[str, dict[str, float]]
 RUN_HEADERS = [
-    "run", "method", "PSNR refl.", "PSNR", "SSIM", "failed", "frame age ms", "apparent age ms",
-    "warp ms",
+    "run", "method", "PSNR refl.", "PSNR", "SSIM", "SSIM refl.", "failed", "flicker",
+    "frame age ms", "apparent age ms", "warp ms",
 ]  # fmt: skip
 BALL_HEADERS = [
     "size", "reference", "failed (ball)", "failed (all refl.)", "PSNR refl.", "PSNR ball",
@@ -88,7 +89,9 @@ def method_row(label: str, name: str, m: dict[str, float]) -> list[str]:
         f"{m['psnr_reflective']:.2f}",
         f"{m['psnr']:.2f}",
         f"{m['ssim']:.3f}",
+        f"{m['ssim_reflective']:.3f}",
         f"{m['failed_share']:.4f}",
+        f"{m['flicker']:.4f}",
         f"{m['frame_age_ms']:.0f}",
         f"{m['apparent_age_ms']:.0f}",
         f"{m['warp_ms']:.1f}",
@@ -197,7 +200,7 @@ def main() -> None:
         return methods(summary_of(root / name))
 
     thesis = run("thesis", "thesis", *size, "--latency-ms", "50", "--methods", "stale,diffuse,full")
-    smoothing = "full,full+aware,full+aware+restore"
+    smoothing = "full,full+thesis,full+aware,full+aware+restore"
     rough = run("rough", "rough", *size, "--latency-ms", "50", "--methods", smoothing)
     rough_small = run("rough_320", "rough", *small, "--latency-ms", "50", "--methods", smoothing)
     ball = bumpy_ball_rows(args.width, args.height)
@@ -251,6 +254,7 @@ def main() -> None:
         sweep_dir, {"accuracy_vs_latency": "accuracy_vs_latency.png",
                     "frame_age_vs_latency": "frame_age_vs_latency.png"}
     )  # fmt: skip
+    charts += copy_charts(root / "rough", {"flicker": "flicker_rough.png"})
     charts += copy_charts(
         root / "steps_fixed", {"speed_accuracy": "speed_accuracy_steps.png",
                                "coverage_vs_steps": "coverage_vs_steps.png"}
@@ -260,7 +264,9 @@ def main() -> None:
         f"display {DISPLAY_HZ} Hz, {args.seconds:g} s orbit, {server_time}, FLIP off), 50 ms "
         "each way unless said; frame "
         "age = age of the shown reference, apparent age = how old the shown image looks (the "
-        "past display frame whose ground truth it matches best), both medians.\n\n"
+        "past display frame whose ground truth it matches best), both medians; flicker = mean "
+        "frame-to-frame change of the per-pixel error; means over the frames after the "
+        "start-up frame 0.\n\n"
         + markdown_table(RUN_HEADERS, rows)
         + f"\n\nTargets: full over diffuse / stale on reflective PSNR: +{margins[0]:.2f} / "
         f"+{margins[1]:.2f} dB. rough, aware + restoration vs no smoothing (failed share of "

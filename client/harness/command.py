@@ -12,6 +12,8 @@ from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
 
 DEFAULT_METHODS = "stale,diffuse,full"
 
+MAX_FRAMES = 100_000  # display frames per run (about 28 minutes at 60 Hz)
+
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from common.codec_format import CODECS
@@ -149,9 +151,22 @@ def run_harness_command(args: argparse.Namespace) -> int:
             report=args.report,
         )
         return 0 if all(case["passed"] for case in document["cases"]) else 1
-    if not (args.seconds > 0 and args.display_hz > 0):
-        raise UserError("--seconds and --display-hz must be positive")
-    if args.render_ms is not None and not args.render_ms > 0:
+    for option, value in (("--seconds", args.seconds), ("--display-hz", args.display_hz)):
+        if not (math.isfinite(value) and value > 0):
+            raise UserError(f"{option} must be a positive number, got {value}")
+    frames = round(args.seconds * args.display_hz)
+    if frames > MAX_FRAMES:
+        raise UserError(
+            f"--seconds {args.seconds:g} at --display-hz {args.display_hz:g} is {frames} "
+            f"display frames; at most {MAX_FRAMES} per run"
+        )
+    keep_frames = _ints("--keep-frames", args.keep_frames)
+    beyond = [frame for frame in keep_frames if frame >= max(1, frames)]
+    if beyond:
+        raise UserError(
+            f"--keep-frames {beyond[0]}: the run has display frames 0..{max(1, frames) - 1}"
+        )
+    if args.render_ms is not None and not (math.isfinite(args.render_ms) and args.render_ms > 0):
         raise UserError(f"--render-ms must be positive, got {args.render_ms}")
     try:
         methods = tuple(parse_methods(args.methods, args.steps, args.early_exit))
@@ -176,7 +191,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
         render_ms=args.render_ms,
         guard_band=args.guard_band,
         codec=args.codec,
-        keep_frames=_ints("--keep-frames", args.keep_frames),
+        keep_frames=keep_frames,
         flip=args.flip,
         eye=args.eye,
         target=args.target,

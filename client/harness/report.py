@@ -13,6 +13,7 @@ import base64
 import html
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence, Sized
@@ -25,7 +26,7 @@ from client.harness.results import TABLE, Run, load_run, method_order
 
 T = TypeVar("T")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-HIGHER_BETTER = ("psnr", "psnr_reflective", "ssim", "coverage")
+HIGHER_BETTER = ("psnr", "psnr_reflective", "ssim", "ssim_reflective", "coverage")
 LOWER_BETTER = ("flip", "failed_share", "flicker")
 
 # --- HTML ------------------------------------------------------------------------------------
@@ -243,6 +244,16 @@ def write_report(out_dir: Path) -> Path:
     return path
 
 
+def _run_link(run_dir: Path, out_dir: Path) -> str:
+    """The run's name, linked (relative to the sweep report) to its report where it has one."""
+    name = f"<code>{_esc(run_dir.name)}</code>"
+    report = run_dir / "report.html"
+    if not report.is_file():
+        return name
+    href = Path(os.path.relpath(report.resolve(), out_dir.resolve())).as_posix()
+    return f"<a href='{_esc(href)}'>{name}</a>"
+
+
 def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
     """Runs that differ in latency -> ``out_dir/charts/`` and ``out_dir/report.html``."""
     from client.harness import charts
@@ -265,7 +276,7 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
     _clear(out_dir / "charts", SWEEP_CHARTS)
     keys = ("latency_ms", "jitter_ms", "bandwidth_mbps", "loss")
     runs_rows = "".join(
-        f"<tr><td><code>{_esc(r.path.name)}</code></td>"
+        f"<tr><td>{_run_link(r.path, out_dir)}</td>"
         + "".join(f"<td class='num'>{_esc(r.summary['network'].get(k, 'n/a'))}</td>" for k in keys)
         + f"<td>{_esc(r.summary.get('scene', '?'))} / {_esc(r.summary.get('path', '?'))}</td></tr>"
         for r in runs
@@ -380,6 +391,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(write_report(run_dir))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. --sweep names an existing file
+        where = f" {e.filename}" if e.filename else ""
+        print(f"error:{where}: {e.strerror or e}", file=sys.stderr)
         return 2
     return 0
 

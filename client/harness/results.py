@@ -68,7 +68,8 @@ MEDIAN_STATS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 # The summary table: (statistic, heading, decimals).
 TABLE = (
     ("psnr", "PSNR (dB)", 2), ("psnr_reflective", "PSNR reflective (dB)", 2), ("ssim", "SSIM", 4),
-    ("flip", "FLIP", 4), ("coverage", "coverage", 3), ("failed_share", "failed share", 3),
+    ("ssim_reflective", "SSIM reflective", 4), ("flip", "FLIP", 4), ("coverage", "coverage", 3),
+    ("failed_share", "failed share", 3),
     ("mean_steps", "mean steps", 1), ("flicker", "flicker", 4), ("warp_ms", "warp ms", 2),
     ("frame_age_ms", "frame age ms", 1), ("apparent_age_ms", "apparent age ms", 1),
 )  # fmt: skip
@@ -192,6 +193,8 @@ def load_run(run_dir: Path) -> Run:
         for key, _, _ in TABLE:  # fill what summary.json lacks from frames.csv
             if key not in own:
                 values = frames[method][key]
+                if values.size > 1:  # as summary.json: frame 0 (the start-up frame) left out
+                    values = values[frames[method]["frame"] != 0]
                 own[key] = nanmedian(values) if key in MEDIAN_STATS else nanmean(values)
     methods = method_order([*summary["methods"], *frames])
     return Run(run_dir, summary, frames, stats, computed, methods, _find_images(run_dir / "images"))

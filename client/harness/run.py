@@ -86,6 +86,8 @@ def run_harness(
     from server.raytracer import Raytracer
 
     make_out_dir(out / "images", shown=out)
+    for old in (out / "images").glob("frame_*.png"):  # a new run's images only
+        old.unlink()
     try:
         scene = builtin_scene(settings.scene)
     except (KeyError, ValueError) as error:

@@ -40,7 +40,8 @@ CSV_COLUMNS = (
 # Columns measured on the wall clock: the only ones that differ between repeated runs.
 TIMING_COLUMNS = ("warp_ms", "splat_ms", "blend_ms")
 MEAN_KEYS = (
-    *("psnr", "psnr_reflective", "ssim", "flip", "coverage", "failed_share"),
+    *("psnr", "psnr_reflective", "ssim", "ssim_reflective", "flip", "coverage"),
+    "failed_share",
     *("mean_steps", "flicker"),
 )
 MEDIAN_KEYS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
@@ -147,10 +148,16 @@ def score_frame(
 def summarize_rows(
     rows: list[dict[str, object]], methods: list[str]
 ) -> dict[str, dict[str, float]]:
-    """Per method: the mean of each score (NaN and inf left out) and median times and age."""
+    """Per method: the mean of each score (NaN and inf left out) and median times and age.
+
+    Frame 0 is left out when there are later frames: it shows the start-up reference, rendered
+    at its own camera before any message crossed the network, so it is exact and age 0.
+    """
     summary: dict[str, dict[str, float]] = {}
     for method in methods:
         mine = [row for row in rows if row["method"] == method]
+        if len(mine) > 1:
+            mine = [row for row in mine if row["frame"] != 0]
         entry: dict[str, float] = {}
         for key in (*MEAN_KEYS, *MEDIAN_KEYS):
             values = [float(row[key]) for row in mine if _finite(row[key])]  # type: ignore[arg-type]

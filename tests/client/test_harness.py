@@ -179,6 +179,14 @@ def test_summary_has_every_method_and_the_schema(
     assert {"render_ms", "encode_ms", "bytes_per_frame"} <= set(summary["server"])
     assert summary["network"]["latency_ms"] == 50.0
     assert {row["method"] for row in rows(tmp_path)} == set(methods.split(","))
+    # Means and medians over the frames after the start-up frame 0 (exact, at age 0).
+    full = [row for row in rows(tmp_path) if row["method"] == "full"]
+    assert full[0]["frame"] == "0" and len(full) == 6
+    later = [row for row in full if row["frame"] != "0"]
+    for key, reduce in (("psnr", np.mean), ("ssim_reflective", np.mean), ("warp_ms", np.median)):
+        expected = float(reduce([float(row[key]) for row in later]))
+        assert summary["methods"]["full"][key] == pytest.approx(expected, rel=1e-5, abs=1e-6)
+    assert summary["methods"]["full"]["frame_age_ms"] > 0.0  # frame 0's age 0 is left out
 
 
 def test_cli_writes_csv_summary_and_kept_images(
@@ -199,13 +207,34 @@ def test_cli_writes_csv_summary_and_kept_images(
     assert "frame_00000_truth.png" in names
     assert (out / "report.html").is_file()
     assert json.loads((out / "summary.json").read_text())["server"]["render_ms"] > 0
+    # A second run into the same folder keeps none of the first run's images.
+    args[args.index("0,3")] = "1"
+    try:
+        assert main([*args, "--no-report", "--out", str(out)]) == 0
+    finally:
+        gl_context.__enter__()  # type: ignore[no-untyped-call]
+    assert {p.name.split("_")[1] for p in (out / "images").iterdir()} == {"00001"}
 
 
-def test_cli_errors_are_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    assert main(["harness", "--out", str(tmp_path), "--methods", "full@many"]) == 2
-    assert main(["harness", "--out", str(tmp_path), "--loss", "2"]) == 2
+@pytest.mark.parametrize(
+    ("options", "named"),
+    [
+        (["--methods", "full@many"], "full@many"),
+        (["--loss", "2"], "loss"),
+        (["--display-hz", "inf"], "--display-hz"),
+        (["--seconds", "nan"], "--seconds"),
+        (["--seconds", "1e300"], "at most"),
+        (["--render-ms", "inf"], "--render-ms"),
+        (["--seconds", "0.5", "--display-hz", "10", "--keep-frames", "2,5"], "0..4"),
+    ],
+)
+def test_cli_errors_are_one_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, options: list[str], named: str
+) -> None:
+    assert main(["harness", "--out", str(tmp_path / "out"), *options]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 2 and all("error" in line for line in lines)
+    assert len(lines) == 1 and "error" in lines[0] and named in lines[0]
+    assert not (tmp_path / "out").exists()
 
 
 def test_realtime_runs_through_the_delay_proxy(

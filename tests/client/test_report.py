@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import math
+import re
 from collections.abc import Sequence
 from html.parser import HTMLParser
 from pathlib import Path
@@ -286,6 +287,18 @@ def test_sweep_report_orders_latencies(tmp_path: Path) -> None:
         assert chart.read_bytes() in embedded
     for m in ALL_METHODS:
         assert m in html_path.read_text()
+    assert "href=" not in html_path.read_text()  # no run has its own report yet
+
+
+def test_sweep_report_links_each_runs_report(tmp_path: Path) -> None:
+    runs = [make_run(tmp_path / "runs" / f"r{x}", latency_ms=x, keep=()) for x in (10, 30)]
+    for run in runs:
+        write_report(run)
+    page = (write_sweep_report(runs, tmp_path / "sweep")).read_text()
+    links = re.findall(r"href='([^']+)'", page)
+    assert links == ["../runs/r10/report.html", "../runs/r30/report.html"]
+    for link in links:
+        assert ((tmp_path / "sweep") / link).resolve().is_file()
 
 
 def test_sweep_needs_latency_and_runs(tmp_path: Path) -> None:
@@ -363,6 +376,12 @@ def test_main_writes_reports_and_reports_errors(
     assert main([str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "not a directory" in err
+    taken = tmp_path / "taken"
+    taken.write_text("keep me")
+    assert main(["--sweep", str(taken), *map(str, runs)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and str(taken) in err and err.count("\n") == 1
+    assert taken.read_text() == "keep me"
 
 
 @pytest.mark.parametrize("force", [False, True])
