@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -178,8 +179,11 @@ def run_harness_command(args: argparse.Namespace) -> int:
             seed=args.seed,
             spike=_spike(args.spike),
         )
-    except ValueError as error:
-        raise UserError(str(error)) from None
+    except ValueError as error:  # NetworkProfile.<field> -> the option that set it
+        message = re.sub(
+            r"NetworkProfile\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"), str(error)
+        )
+        raise UserError(message) from None
     settings = HarnessSettings(
         methods=methods,
         scene=args.scene,

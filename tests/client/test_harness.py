@@ -220,7 +220,8 @@ def test_cli_writes_csv_summary_and_kept_images(
     ("options", "named"),
     [
         (["--methods", "full@many"], "full@many"),
-        (["--loss", "2"], "loss"),
+        (["--loss", "2"], "--loss"),
+        (["--jitter-ms", "-1"], "--jitter-ms"),
         (["--display-hz", "inf"], "--display-hz"),
         (["--seconds", "nan"], "--seconds"),
         (["--seconds", "1e300"], "at most"),
