@@ -260,6 +260,11 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
 
     if not run_dirs:
         raise ValueError("write_sweep_report: no run dirs given")
+    seen: set[Path] = set()
+    for run_dir in map(Path, run_dirs):
+        if run_dir.resolve() in seen:
+            raise ValueError(f"{run_dir}: given twice (each run dir once)")
+        seen.add(run_dir.resolve())
     runs = [load_run(d) for d in run_dirs]
     latencies = []
     for run in runs:

@@ -299,6 +299,9 @@ def test_sweep_report_links_each_runs_report(tmp_path: Path) -> None:
     assert links == ["../runs/r10/report.html", "../runs/r30/report.html"]
     for link in links:
         assert ((tmp_path / "sweep") / link).resolve().is_file()
+    with pytest.raises(ValueError, match="given twice"):
+        write_sweep_report([runs[0], runs[1], runs[0].parent / "." / runs[0].name], tmp_path / "s2")
+    assert not (tmp_path / "s2").exists()
 
 
 def test_sweep_needs_latency_and_runs(tmp_path: Path) -> None:
