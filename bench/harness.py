@@ -26,7 +26,6 @@ is skipped for time.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shutil
 import subprocess
@@ -34,13 +33,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table
+from bench.warp import moved_camera
 from client.warp import WarpPipeline, WarpSettings
-from common.camera import Camera
 from common.gl import create_context
 from common.metrics import psnr
 
@@ -105,16 +102,6 @@ def smoothing_change(table: Table) -> tuple[float, float]:
     return failed, full["psnr_reflective"] - restored["psnr_reflective"]
 
 
-def moved_and_turned(camera: Camera, right: float, degrees: float) -> Camera:
-    eye, target = np.asarray(camera.eye, float), np.asarray(camera.target, float)
-    offset = right * float(np.linalg.norm(target - eye)) * camera.basis()[0]
-    angle = np.radians(degrees)
-    c, s = np.cos(angle), np.sin(angle)
-    turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    eye = eye + offset
-    return dataclasses.replace(camera, eye=eye, target=eye + turn @ (target + offset - eye))
-
-
 def bumpy_ball_rows(width: int, height: int) -> list[list[str]]:
     """One reference of rough at its camera, warped to a 5 % move + 3 degree turn."""
     from server.builtin_scenes import builtin_scene
@@ -125,7 +112,7 @@ def bumpy_ball_rows(width: int, height: int) -> list[list[str]]:
     tracer = Raytracer(builtin_scene("rough"), ctx)
     pipeline = WarpPipeline(ctx)
     display = tracer.scene.camera
-    camera = moved_and_turned(display, 0.05, 3.0)
+    camera = moved_camera(display)  # the warp benchmark's move: 5 % sideways, 3 degrees
     truth = tracer.render(camera, width, height)
     ball = truth.object_id == BUMPY_BALL
     auto = AwareSettings().stride_for(height, display.fov_y_deg)

@@ -155,18 +155,16 @@ def run_harness_command(args: argparse.Namespace) -> int:
     for option, value in (("--seconds", args.seconds), ("--display-hz", args.display_hz)):
         if not (math.isfinite(value) and value > 0):
             raise UserError(f"{option} must be a positive number, got {value}")
-    frames = round(args.seconds * args.display_hz)
+    frames = max(1, round(args.seconds * args.display_hz))  # as HarnessSettings.frames
     if frames > MAX_FRAMES:
         raise UserError(
             f"--seconds {args.seconds:g} at --display-hz {args.display_hz:g} is {frames} "
             f"display frames; at most {MAX_FRAMES} per run"
         )
     keep_frames = _ints("--keep-frames", args.keep_frames)
-    beyond = [frame for frame in keep_frames if frame >= max(1, frames)]
+    beyond = [frame for frame in keep_frames if frame >= frames]
     if beyond:
-        raise UserError(
-            f"--keep-frames {beyond[0]}: the run has display frames 0..{max(1, frames) - 1}"
-        )
+        raise UserError(f"--keep-frames {beyond[0]}: the run has display frames 0..{frames - 1}")
     if args.render_ms is not None and not (math.isfinite(args.render_ms) and args.render_ms > 0):
         raise UserError(f"--render-ms must be positive, got {args.render_ms}")
     try:

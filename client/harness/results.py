@@ -23,8 +23,6 @@ FloatArray = NDArray[np.float64]
 # The order methods appear in: simplest first, then the search-step settings by steps.
 BASE_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
 _STEPS = re.compile(r"full@(\d+)")
-_DPI = 110
-_LABEL_OFFSETS = ((5, 5), (5, -12), (-5, 5), (-5, -12), (5, 16), (-5, 16), (5, -23), (-5, -23))
 
 
 def steps_of(method: str) -> int | None:

@@ -40,10 +40,9 @@ CSV_COLUMNS = (
 # Columns measured on the wall clock: the only ones that differ between repeated runs.
 TIMING_COLUMNS = ("warp_ms", "splat_ms", "blend_ms")
 MEAN_KEYS = (
-    *("psnr", "psnr_reflective", "ssim", "ssim_reflective", "flip", "coverage"),
-    "failed_share",
-    *("mean_steps", "flicker"),
-)
+    "psnr", "psnr_reflective", "ssim", "ssim_reflective", "flip", "coverage", "failed_share",
+    "mean_steps", "flicker",
+)  # fmt: skip
 MEDIAN_KEYS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 
 
