@@ -5,17 +5,27 @@ Shared by the server (raytracer, smoothing) and the client (warp): the one place
 same way. The same code runs on a GPU server (the vendor's EGL) and on a CPU machine (Mesa
 llvmpipe).
 Programs live one per file in a ``shaders/`` folder and are loaded by name; ``#define``
-lines are inserted after the ``#version`` line, and compile errors name the file and line.
+lines are inserted after the ``#version`` line, ``#include "other.glsl"`` pulls in a file of
+the same folder, and compile errors name the file and line.
+
+Long GL calls go through ``gl_calls(ctx)``: moderngl holds the interpreter lock for the whole
+of every call, and on llvmpipe a compute dispatch runs to completion inside its call, so a
+0.5 s warp would stall every other Python thread (the receiver, the decoder) for 0.5 s.
+``GLCalls`` makes the same calls through ctypes, which lets go of the lock while they run.
 """
 
 from __future__ import annotations
 
+import ctypes
 import re
 import time
+import weakref
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import moderngl
+import numpy as np
 
 GL_VERSION = 430
 MISSING_EGL_HINT = (
@@ -37,18 +47,54 @@ def create_context() -> moderngl.Context:
         raise GLError(f"{MISSING_EGL_HINT} ({error})") from error
 
 
-def shader_source(folder: Path, name: str, defines: Mapping[str, object] | None = None) -> str:
-    """Source of ``folder/name.glsl`` with ``#define`` lines for ``defines``.
+INCLUDE = re.compile(r'^\s*#include\s+"([A-Za-z0-9_]+\.glsl)"\s*$')
+Origin = tuple[Path, int]
 
-    A ``#line`` directive after the defines keeps compiler line numbers equal to file lines.
-    """
+
+def shader_source(folder: Path, name: str, defines: Mapping[str, object] | None = None) -> str:
+    """Source of ``folder/name.glsl`` with ``#define`` lines for ``defines`` and its
+    ``#include`` files pulled in (each once); a ``#line`` directive after the defines keeps
+    compiler line numbers equal to the lines of ``expanded_lines``."""
+    header, body, _ = _expand(folder, name)
+    define_lines = [f"#define {key} {value}" for key, value in (defines or {}).items()]
+    return "\n".join([header, *define_lines, "#line 2", *body]) + "\n"
+
+
+def _expand(folder: Path, name: str) -> tuple[str, list[str], list[Origin]]:
+    """The ``#version`` line, the body with includes expanded, and where each body line
+    (compiler line 2, 3, ...) comes from."""
     path = folder / f"{name}.glsl"
-    text = path.read_text()
-    lines = text.splitlines()
+    lines = path.read_text().splitlines()
     if not lines or not lines[0].startswith("#version"):
         raise GLError(f"{path}:1: a program must start with a #version line")
-    define_lines = [f"#define {key} {value}" for key, value in (defines or {}).items()]
-    return "\n".join([lines[0], *define_lines, "#line 2", *lines[1:]]) + "\n"
+    body: list[str] = []
+    origins: list[Origin] = []
+    _include(folder, path, lines[1:], 2, body, origins, seen=set())
+    return lines[0], body, origins
+
+
+def _include(
+    folder: Path,
+    path: Path,
+    lines: list[str],
+    first_line: int,
+    body: list[str],
+    origins: list[Origin],
+    seen: set[Path],
+) -> None:
+    for number, line in enumerate(lines, start=first_line):
+        match = INCLUDE.match(line)
+        if match is None:
+            body.append(line)
+            origins.append((path, number))
+            continue
+        included = folder / match.group(1)
+        if included in seen:  # each file once (a missing include guard stays harmless)
+            continue
+        if not included.is_file():
+            raise GLError(f"{path}:{number}: no such include {match.group(1)!r}")
+        seen.add(included)
+        _include(folder, included, included.read_text().splitlines(), 1, body, origins, seen)
 
 
 def compute_program(
@@ -59,15 +105,100 @@ def compute_program(
     try:
         return ctx.compute_shader(source)
     except moderngl.Error as error:
-        raise GLError(_locate_error(folder / f"{name}.glsl", str(error))) from error
+        raise GLError(
+            _locate_error(folder / f"{name}.glsl", _expand(folder, name)[2], str(error))
+        ) from error
 
 
-def _locate_error(path: Path, message: str) -> str:
-    """Rewrite driver messages such as ``0:12(3): error: ...`` as ``path:12: error: ...``."""
+def _locate_error(path: Path, origins: list[Origin], message: str) -> str:
+    """Rewrite driver messages such as ``0:12(3): error: ...`` as ``file:line: error: ...``
+    (compiler line 2 is the first body line, see ``shader_source``)."""
     found = []
     for match in re.finditer(r"\b0[:(](\d+)\)?(?:\(\d+\))?\s*:\s*(error.*)", message):
-        found.append(f"{path}:{match.group(1)}: {match.group(2).strip()}")
+        line = int(match.group(1))
+        where = origins[line - 2] if 2 <= line < len(origins) + 2 else (path, line)
+        found.append(f"{where[0]}:{where[1]}: {match.group(2).strip()}")
     return "\n".join(found) if found else f"{path}: {message.strip()}"
+
+
+class GLCalls:
+    """The few GL calls that can take long, made without holding the interpreter lock.
+
+    ctypes releases the lock around every foreign call; the function pointers come from the
+    context's own loader (glcontext), so this works for EGL and window contexts alike. Where
+    a context offers no loader the same calls go through moderngl (holding the lock).
+    """
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        loader = getattr(getattr(ctx.mglo, "_context", None), "load_opengl_function", None)
+        self._use: Any = None
+        if loader is None:
+            return
+        pointers = {name: loader(name) for name in _GL_FUNCTIONS}
+        if not all(pointers.values()):
+            return
+        self._use = ctypes.CFUNCTYPE(None, ctypes.c_uint)(pointers["glUseProgram"])
+        self._dispatch = _GL_FUNCTIONS["glDispatchCompute"](pointers["glDispatchCompute"])
+        self._barrier = _GL_FUNCTIONS["glMemoryBarrier"](pointers["glMemoryBarrier"])
+        self._finish = _GL_FUNCTIONS["glFinish"](pointers["glFinish"])
+        self._bind = _GL_FUNCTIONS["glBindBuffer"](pointers["glBindBuffer"])
+        self._read = _GL_FUNCTIONS["glGetBufferSubData"](pointers["glGetBufferSubData"])
+
+    @property
+    def releases_lock(self) -> bool:
+        return self._use is not None
+
+    def dispatch(self, program: moderngl.ComputeShader, groups: tuple[int, ...]) -> None:
+        """``program.run(*groups)`` followed by a memory barrier for all later reads."""
+        x, y, z = (*groups, 1, 1)[:3]
+        if self._use is None:
+            program.run(x, y, z)
+            self.ctx.memory_barrier()
+            return
+        self._use(program.glo)
+        self._dispatch(x, y, z)
+        self._barrier(_ALL_BARRIER_BITS)
+
+    def finish(self) -> None:
+        if self._use is None:
+            self.ctx.finish()
+        else:
+            self._finish()
+
+    def read_into(self, buffer: moderngl.Buffer, out: np.ndarray[Any, Any]) -> None:
+        """``buffer.read_into(out)`` for a C-contiguous ``out`` of at most the buffer's size."""
+        if not out.flags.c_contiguous or out.nbytes > buffer.size:
+            raise ValueError("out must be C-contiguous and fit the buffer")
+        if self._use is None:
+            buffer.read_into(out)
+            return
+        self._bind(_GL_COPY_READ_BUFFER, buffer.glo)
+        self._read(_GL_COPY_READ_BUFFER, 0, out.nbytes, out.ctypes.data)
+        self._bind(_GL_COPY_READ_BUFFER, 0)
+
+
+_ALL_BARRIER_BITS = 0xFFFFFFFF
+_GL_COPY_READ_BUFFER = 0x8F36
+_GL_FUNCTIONS: dict[str, Any] = {
+    "glUseProgram": ctypes.CFUNCTYPE(None, ctypes.c_uint),
+    "glDispatchCompute": ctypes.CFUNCTYPE(None, ctypes.c_uint, ctypes.c_uint, ctypes.c_uint),
+    "glMemoryBarrier": ctypes.CFUNCTYPE(None, ctypes.c_uint),
+    "glFinish": ctypes.CFUNCTYPE(None),
+    "glBindBuffer": ctypes.CFUNCTYPE(None, ctypes.c_uint, ctypes.c_uint),
+    "glGetBufferSubData": ctypes.CFUNCTYPE(
+        None, ctypes.c_uint, ctypes.c_ssize_t, ctypes.c_ssize_t, ctypes.c_void_p
+    ),
+}
+_CALLS: weakref.WeakKeyDictionary[moderngl.Context, GLCalls] = weakref.WeakKeyDictionary()
+
+
+def gl_calls(ctx: moderngl.Context) -> GLCalls:
+    """The ``GLCalls`` of ``ctx`` (made once per context)."""
+    calls = _CALLS.get(ctx)
+    if calls is None:
+        calls = _CALLS[ctx] = GLCalls(ctx)
+    return calls
 
 
 class PassTimer:
@@ -78,6 +209,7 @@ class PassTimer:
 
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
+        self.calls = gl_calls(ctx)
         self.uses_queries = _timer_queries_work(ctx)
         self.timings: dict[str, float] = {}
 
@@ -87,13 +219,11 @@ class PassTimer:
         if self.uses_queries:
             query = self.ctx.query(time=True)
             with query:
-                program.run(*groups)
-            self.ctx.memory_barrier()
+                self.calls.dispatch(program, groups)
             elapsed_ms = query.elapsed / 1e6
         else:
-            program.run(*groups)
-            self.ctx.memory_barrier()
-            self.ctx.finish()
+            self.calls.dispatch(program, groups)
+            self.calls.finish()
             elapsed_ms = 1e3 * (time.perf_counter() - start)
         self.timings[label] = self.timings.get(label, 0.0) + elapsed_ms
 

@@ -5,8 +5,13 @@ intersected analytically, all mesh triangles go through one BVH (``server.scene_
 Without normal smoothing a frame is one fused dispatch (camera ray and mirror bounce per
 pixel). With smoothing it is three: the primary pass writes diffuse colour, positions and
 normals; ``server.smoothing`` rewrites the normals the reflection rays use; the reflection
-pass traces one bounce per reflective pixel and writes the composite. The per-pixel
-storage buffers are then read back into a ``LayerSet``.
+pass traces one bounce per reflective pixel and writes the composite.
+
+Two outputs: ``render`` reads float layers back into a ``LayerSet`` (``rwarp render``,
+ground truth); ``render_packed`` has the same programs write the quantised words of a
+``PackedFrame`` instead (``PACKED_OUTPUT``, ``shaders/packing.glsl``), the form a frame is
+streamed in, so that no pass re-reads the float layers and the host reads back only the
+words (16 to 28 bytes a pixel instead of 112).
 """
 
 from __future__ import annotations
@@ -20,8 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import Camera, normalize
-from common.gl import compute_program, create_context
+from common.gl import compute_program, create_context, gl_calls
 from common.layers import SMOOTHING_MODES, LayerSet
+from common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
 from common.scene import Scene
 from server.bvh import MAX_DEPTH
 from server.scene_packing import pack_scene, shader_constants
@@ -42,6 +48,10 @@ FRAME_BUFFERS = (
     "reflected_position",
     "final",
 )
+# Float buffers the packed split (smoothing) path still needs: what the smoother and the
+# reflection pass read.
+SCRATCH_BUFFERS = ("position_t", "normal_id", "reflection_normal")
+PLANES_BINDING = 3
 
 
 @dataclass
@@ -72,14 +82,9 @@ class Raytracer:
             "LOCAL_X": LOCAL_SIZE[0],
             "LOCAL_Y": LOCAL_SIZE[1],
         }
-        self._programs = {
-            name: compute_program(self.ctx, SHADER_DIR, "raytrace", {**defines, **passes})
-            for name, passes in (
-                ("fused", {"PRIMARY_PASS": 1, "REFLECTION_PASS": 1}),
-                ("primary", {"PRIMARY_PASS": 1}),
-                ("reflection", {"REFLECTION_PASS": 1}),
-            )
-        }
+        self._defines = defines
+        self._programs: dict[str, moderngl.ComputeShader] = {}
+        self.calls = gl_calls(self.ctx)
         self.smoother = NormalSmoother(self.ctx)
         self._scene_buffers = [
             self.ctx.buffer(array.tobytes())
@@ -92,7 +97,24 @@ class Raytracer:
         self.environment = self._upload_environment(scene.environment.image)
         self._frame: dict[str, moderngl.Buffer] = {}
         self._frame_size = (0, 0)
-        self._set_scene_uniforms()
+        self._packed: dict[str, moderngl.Buffer] = {}
+        self._packed_size = (0, 0)
+        self.reflectivity = self.packed.materials[: max(1, len(scene.objects)), 3].copy()
+
+    def _program(self, name: str) -> moderngl.ComputeShader:
+        """One of fused / primary / reflection, optionally ``_packed`` (compiled on first use)."""
+        if name not in self._programs:
+            base, _, packed = name.partition("_")
+            passes = {
+                "fused": {"PRIMARY_PASS": 1, "REFLECTION_PASS": 1},
+                "primary": {"PRIMARY_PASS": 1},
+                "reflection": {"REFLECTION_PASS": 1},
+            }[base]
+            defines = {**self._defines, **passes, **({"PACKED_OUTPUT": 1} if packed else {})}
+            program = compute_program(self.ctx, SHADER_DIR, "raytrace", defines)
+            self._set_scene_uniforms(program)
+            self._programs[name] = program
+        return self._programs[name]
 
     def _upload_environment(self, image: NDArray[np.float32]) -> moderngl.Texture:
         rgba = np.ones((*image.shape[:2], 4), np.float32)
@@ -101,14 +123,13 @@ class Raytracer:
         texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
         return texture
 
-    def _set_scene_uniforms(self) -> None:
+    def _set_scene_uniforms(self, program: moderngl.ComputeShader) -> None:
         light = self.scene.light
         light_to = -normalize(np.asarray(light.direction, np.float64))
-        for program in self._programs.values():
-            program["light_to"] = tuple(light_to)
-            program["light_color"] = tuple(light.color)
-            program["ambient"] = float(light.ambient)
-            program["environment"] = 0
+        program["light_to"] = tuple(light_to)
+        program["light_color"] = tuple(light.color)
+        program["ambient"] = float(light.ambient)
+        program["environment"] = 0
 
     def _frame_buffers(self, width: int, height: int) -> dict[str, moderngl.Buffer]:
         if self._frame_size != (width, height):
@@ -141,6 +162,72 @@ class Raytracer:
         """
         if out is not None and out.shape != (len(FRAME_BUFFERS), height, width, 4):
             raise ValueError(f"out must have shape {(len(FRAME_BUFFERS), height, width, 4)}")
+        self._check_request(width, height, smooth_normals)
+        frame = self._frame_buffers(width, height)
+        proj = camera.proj(width / height)
+        start = time.perf_counter()
+        stages = self._trace(camera, width, height, smooth_normals, frame, "")
+        layers = self._read_back(
+            frame, width, height, smooth_normals != "off", camera.view(), proj, camera, out
+        )
+        layers.smooth_normals = smooth_normals
+        self.timings = RenderTimings(*stages, readback_ms=1e3 * (time.perf_counter() - start))
+        self.timings.readback_ms -= sum(stages)
+        return layers
+
+    def render_packed(
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        smooth_normals: str = "off",
+        codec: str | Quantisation = "lossless",
+        out: NDArray[np.uint32] | None = None,
+    ) -> PackedFrame:
+        """Trace one frame for ``camera`` straight into the words of a ``PackedFrame``,
+        quantised for ``codec`` (a codec name or explicit ``Quantisation``).
+
+        ``out`` (from ``allocate_packed_frame``) is reused for the planes when given; the
+        planes are then views into it.
+        """
+        self._check_request(width, height, smooth_normals)
+        quantisation = QUANTISATION[codec] if isinstance(codec, str) else codec
+        shape = (len(PLANE_NAMES), height, width)
+        if out is not None and (out.shape != shape or out.dtype != np.uint32):
+            raise ValueError(f"out must be uint32 of shape {shape}")
+        buffers = self._packed_buffers(width, height, smooth_normals != "off")
+        self._set_quantisation(quantisation, smooth_normals != "off")
+        start = time.perf_counter()
+        stages = self._trace(camera, width, height, smooth_normals, buffers, "_packed")
+        if out is None:
+            out = self.allocate_packed_frame(width, height)
+        names = [
+            name for name in PLANE_NAMES if smooth_normals != "off" or name != "reflection_normal"
+        ]
+        planes = buffers["planes"]
+        for index, name in enumerate(PLANE_NAMES):
+            if name in names:
+                self._read_plane(planes, index, out[index])
+        frame = PackedFrame(
+            width,
+            height,
+            {name: out[PLANE_NAMES.index(name)] for name in names},
+            self.reflectivity,
+            quantisation,
+        )
+        self.timings = RenderTimings(*stages, readback_ms=1e3 * (time.perf_counter() - start))
+        self.timings.readback_ms -= sum(stages)
+        return frame
+
+    @staticmethod
+    def allocate_packed_frame(width: int, height: int) -> NDArray[np.uint32]:
+        """Host memory for one packed frame, reusable through ``render_packed(out=...)``."""
+        return np.empty((len(PLANE_NAMES), height, width), np.uint32)
+
+    def _read_plane(self, planes: moderngl.Buffer, index: int, out: NDArray[np.uint32]) -> None:
+        planes.read_into(out, size=out.nbytes, offset=index * out.nbytes)
+
+    def _check_request(self, width: int, height: int, smooth_normals: str) -> None:
         if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
             raise ValueError(f"resolution must be within 1..{MAX_IMAGE_SIDE}, got {width}x{height}")
         if width * height > MAX_PIXELS:
@@ -149,45 +236,85 @@ class Raytracer:
             raise ValueError(
                 f"smooth_normals must be one of {SMOOTHING_MODES}, got {smooth_normals!r}"
             )
-        frame = self._frame_buffers(width, height)
-        self._bind(frame)
-        proj = camera.proj(width / height)
-        self._set_camera(camera, proj, width, height)
 
-        start = time.perf_counter()
+    def _trace(
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        smooth_normals: str,
+        buffers: dict[str, moderngl.Buffer],
+        output: str,
+    ) -> tuple[float, float, float]:
+        """Run the passes of one frame; milliseconds of primary, smoothing and reflection."""
+        self._bind(buffers)
+        proj = camera.proj(width / height)
         smoothed = smooth_normals != "off"
-        self._dispatch("primary" if smoothed else "fused", width, height)
+        first = ("primary" if smoothed else "fused") + output
+        self._set_camera(self._program(first), camera, proj, width, height)
+        start = time.perf_counter()
+        self._dispatch(first, width, height)
         after_primary = time.perf_counter()
-        if smoothed:
-            stride = self.smoother.aware.stride_for(height, camera.fov_y_deg)
-            self.smoother.run(
-                smooth_normals,
-                frame["normal_id"],
-                frame["position_t"],
-                frame["reflection_normal"],
-                width,
-                height,
-                stride if smooth_normals == "aware" else 1,
-            )
-            self.ctx.finish()
-        after_smoothing = time.perf_counter()
-        if smoothed:
-            self._bind(frame)  # the smoother leaves its own buffers bound
-            self._dispatch("reflection", width, height)
-        after_reflection = time.perf_counter()
-        layers = self._read_back(frame, width, height, smoothed, camera.view(), proj, camera, out)
-        layers.smooth_normals = smooth_normals
-        end = time.perf_counter()
-        self.timings = RenderTimings(
-            primary_ms=1e3 * (after_primary - start),
-            smoothing_ms=1e3 * (after_smoothing - after_primary),
-            reflection_ms=1e3 * (after_reflection - after_smoothing),
-            readback_ms=1e3 * (end - after_reflection),
+        if not smoothed:
+            return 1e3 * (after_primary - start), 0.0, 0.0
+        stride = self.smoother.aware.stride_for(height, camera.fov_y_deg)
+        self.smoother.run(
+            smooth_normals,
+            buffers["normal_id"],
+            buffers["position_t"],
+            buffers["reflection_normal"],
+            width,
+            height,
+            stride if smooth_normals == "aware" else 1,
         )
-        return layers
+        self.calls.finish()
+        after_smoothing = time.perf_counter()
+        self._bind(buffers)  # the smoother leaves its own buffers bound
+        self._set_camera(self._program("reflection" + output), camera, proj, width, height)
+        self._dispatch("reflection" + output, width, height)
+        after_reflection = time.perf_counter()
+        return (
+            1e3 * (after_primary - start),
+            1e3 * (after_smoothing - after_primary),
+            1e3 * (after_reflection - after_smoothing),
+        )
+
+    def _packed_buffers(
+        self, width: int, height: int, smoothed: bool
+    ) -> dict[str, moderngl.Buffer]:
+        if self._packed_size != (width, height):
+            for buffer in self._packed.values():
+                buffer.release()
+            self._packed = {
+                "planes": self.ctx.buffer(reserve=4 * len(PLANE_NAMES) * width * height)
+            }
+            self._packed_size = (width, height)
+        if smoothed and "position_t" not in self._packed:
+            for name in SCRATCH_BUFFERS:
+                self._packed[name] = self.ctx.buffer(reserve=16 * width * height)
+        return self._packed
+
+    def _set_quantisation(self, q: Quantisation, smoothed: bool) -> None:
+        values = {
+            "normal_top": float((1 << q.normal_bits) - 1),
+            "color_top": float((1 << q.color_bits) - 1),
+            "depth_step": float(q.depth_step or 0.0),
+            "distance_step": float(q.distance_step or 0.0),
+        }
+        for name in ("primary_packed", "reflection_packed") if smoothed else ("fused_packed",):
+            program = self._program(name)
+            for key, value in values.items():
+                member = program.get(key, None)
+                if isinstance(member, moderngl.Uniform):
+                    member.value = value
 
     def _set_camera(
-        self, camera: Camera, proj: NDArray[np.float64], width: int, height: int
+        self,
+        program: moderngl.ComputeShader,
+        camera: Camera,
+        proj: NDArray[np.float64],
+        width: int,
+        height: int,
     ) -> None:
         right, up, back = camera.basis()
         values = {
@@ -197,24 +324,28 @@ class Raytracer:
             "pixel_up": tuple(up / proj[1, 1]),
             "forward": tuple(-back),
         }
-        for program in self._programs.values():
-            for name, value in values.items():
-                member = program.get(name, None)  # a pass may not use every uniform
-                if isinstance(member, moderngl.Uniform):
-                    member.value = value
+        for name, value in values.items():
+            member = program.get(name, None)  # a pass may not use every uniform
+            if isinstance(member, moderngl.Uniform):
+                member.value = value
 
-    def _bind(self, frame: dict[str, moderngl.Buffer]) -> None:
+    def _bind(self, buffers: dict[str, moderngl.Buffer]) -> None:
         for binding, buffer in enumerate(self._scene_buffers):
             buffer.bind_to_storage_buffer(binding)
-        for binding, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
-            frame[name].bind_to_storage_buffer(binding)
+        if "planes" in buffers:
+            buffers["planes"].bind_to_storage_buffer(PLANES_BINDING)
+            for name in SCRATCH_BUFFERS:
+                if name in buffers:
+                    buffers[name].bind_to_storage_buffer(FRAME_BINDING + FRAME_BUFFERS.index(name))
+        else:
+            for binding, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
+                buffers[name].bind_to_storage_buffer(binding)
         self.environment.use(0)
 
     def _dispatch(self, program: str, width: int, height: int) -> None:
         groups = (-(-width // LOCAL_SIZE[0]), -(-height // LOCAL_SIZE[1]))
-        self._programs[program].run(*groups)
-        self.ctx.memory_barrier()
-        self.ctx.finish()
+        self.calls.dispatch(self._program(program), groups)
+        self.calls.finish()
 
     def _read_back(
         self,
@@ -259,10 +390,10 @@ class Raytracer:
         )
 
     def release(self) -> None:
-        for buffer in [*self._scene_buffers, *self._frame.values()]:
+        for buffer in [*self._scene_buffers, *self._frame.values(), *self._packed.values()]:
             buffer.release()
         self.environment.release()
         for program in self._programs.values():
             program.release()
-        self._frame = {}
-        self._frame_size = (0, 0)
+        self._frame, self._packed = {}, {}
+        self._frame_size = self._packed_size = (0, 0)

@@ -54,8 +54,8 @@ vec3 sample_environment(vec3 d) {
     ivec2 size = textureSize(environment, 0);
     float u = atan(d.x, d.z) / (2.0 * PI) + 0.5;
     float v = acos(clamp(d.y, -1.0, 1.0)) / PI;
-    float x = u * float(size.x) - 0.5;
-    float y = v * float(size.y) - 0.5;
+    precise float x = u * float(size.x) - 0.5;
+    precise float y = v * float(size.y) - 0.5;
     float x0f = floor(x);
     float y0f = floor(y);
     float fx = x - x0f;
@@ -65,11 +65,14 @@ vec3 sample_environment(vec3 d) {
     int x1 = (x0 + 1) % size.x;
     int y0 = clamp(int(y0f), 0, size.y - 1);
     int y1 = clamp(int(y0f) + 1, 0, size.y - 1);
-    vec3 top = mix(texelFetch(environment, ivec2(x0, y0), 0).rgb,
+    // precise: every program variant computes the same colour bits (no fused multiply-adds),
+    // so packed words match the float layers of another variant exactly.
+    precise vec3 top = mix(texelFetch(environment, ivec2(x0, y0), 0).rgb,
                    texelFetch(environment, ivec2(x1, y0), 0).rgb, fx);
-    vec3 bottom = mix(texelFetch(environment, ivec2(x0, y1), 0).rgb,
+    precise vec3 bottom = mix(texelFetch(environment, ivec2(x0, y1), 0).rgb,
                       texelFetch(environment, ivec2(x1, y1), 0).rgb, fx);
-    return mix(top, bottom, fy);
+    precise vec3 color = mix(top, bottom, fy);
+    return color;
 }
 
 // Branch-free loops: on llvmpipe (SIMD over invocations) selects beat divergent branches.
@@ -201,19 +204,9 @@ Hit trace(vec3 origin, vec3 dir) {
 
 vec3 shade_diffuse(int object_id, vec3 normal) {
     vec3 albedo = materials[object_id].rgb;
-    return albedo * (ambient + max(0.0, dot(normal, light_to))) * light_color;
+    precise vec3 color = albedo * (ambient + max(0.0, dot(normal, light_to))) * light_color;
+    return color;
 }
-
-// Per-pixel outputs, one vec4 per pixel at index row * width + column (row 0 = top). Storage
-// buffers, not images (image stores are several times slower on llvmpipe), and whole vec4s
-// (three scalar stores cost three scatters).
-layout(std430, binding = 3) buffer ColorK { vec4 color_k[]; };                // diffuse rgb, reflectivity
-layout(std430, binding = 4) buffer PositionT { vec4 position_t[]; };          // position or direction, t or -1
-layout(std430, binding = 5) buffer NormalId { vec4 normal_id[]; };            // normal, object id or -1
-layout(std430, binding = 6) buffer ReflectionNormal { vec4 reflection_normal[]; };
-layout(std430, binding = 7) buffer ReflectedColor { vec4 reflected_color[]; };   // rgb, 1 if escaped
-layout(std430, binding = 8) buffer ReflectedPosition { vec4 reflected_position[]; };  // position or direction
-layout(std430, binding = 9) buffer FinalColor { vec4 final_color[]; };
 
 uniform vec3 pixel_right;    // camera right * tan(fov_x / 2)
 uniform vec3 pixel_up;       // camera up * tan(fov_y / 2)
@@ -227,14 +220,97 @@ vec3 primary_direction(ivec2 pixel) {
     return normalize(forward + ndc.x * pixel_right + ndc.y * pixel_up);
 }
 
+// Per-pixel storage buffers at index row * width + column (row 0 = top). Storage buffers,
+// not images (image stores are several times slower on llvmpipe).
+#if defined PACKED_OUTPUT
+// PACKED_OUTPUT: the words of common/packed_frame.py, plane p of pixel i at p * pixels + i,
+// in the order of PLANE_NAMES. The split (smoothing) path keeps the floats the smoother and
+// the reflection pass read in the scratch buffers at bindings 4..6.
+#include "packing.glsl"
+layout(std430, binding = 3) buffer Planes { uint planes[]; };
+const int ID_FLAGS = 0;
+const int DEPTH = 1;
+const int NORMAL = 2;
+const int DIFFUSE_COLOR = 3;
+const int REFLECTION_NORMAL = 4;
+const int REFLECTED_COLOR = 5;
+const int REFLECTED_DISTANCE = 6;
+void put(int plane, int index, uint word) {
+    planes[plane * image_size.x * image_size.y + index] = word;
+}
+#else
+// Float layers (rwarp render, ground truth): whole vec4s (three scalar stores cost three
+// scatters).
+layout(std430, binding = 3) buffer ColorK { vec4 color_k[]; };                // diffuse rgb, reflectivity
+layout(std430, binding = 7) buffer ReflectedColor { vec4 reflected_color[]; };   // rgb, 1 if escaped
+layout(std430, binding = 8) buffer ReflectedPosition { vec4 reflected_position[]; };  // position or direction
+layout(std430, binding = 9) buffer FinalColor { vec4 final_color[]; };
+#endif
+layout(std430, binding = 4) buffer PositionT { vec4 position_t[]; };          // position or direction, t or -1
+layout(std430, binding = 5) buffer NormalId { vec4 normal_id[]; };            // normal, object id or -1
+layout(std430, binding = 6) buffer ReflectionNormal { vec4 reflection_normal[]; };
+
+#if defined PRIMARY_PASS
+void write_background(int index, vec3 dir, vec3 sky) {
+  #if defined PACKED_OUTPUT
+    put(ID_FLAGS, index, 0u);
+    put(DEPTH, index, 0u);
+    put(NORMAL, index, 0u);
+    put(DIFFUSE_COLOR, index, pack_color(sky));
+    put(REFLECTED_COLOR, index, 0u);
+    put(REFLECTED_DISTANCE, index, 0u);
+    #if !defined REFLECTION_PASS
+    put(REFLECTION_NORMAL, index, 0u);
+    position_t[index] = vec4(dir, -1.0);
+    normal_id[index] = vec4(0.0, 0.0, 0.0, -1.0);
+    #endif
+  #else
+    color_k[index] = vec4(sky, 0.0);
+    position_t[index] = vec4(dir, -1.0);
+    normal_id[index] = vec4(0.0, 0.0, 0.0, -1.0);
+    reflected_color[index] = vec4(0.0);
+    reflected_position[index] = vec4(0.0);
+    final_color[index] = vec4(sky, 1.0);
+  #endif
+}
+
+void write_surface(int index, vec3 surface, float t, Hit hit, vec4 diffuse) {
+  #if defined PACKED_OUTPUT
+    put(DEPTH, index, pack_distance(eye, surface, depth_step));
+    put(NORMAL, index, pack_octahedral(hit.normal));
+    put(DIFFUSE_COLOR, index, pack_color(diffuse.rgb));
+    #if !defined REFLECTION_PASS
+    position_t[index] = vec4(surface, t);
+    normal_id[index] = vec4(hit.normal, float(hit.object_id));
+    #endif
+  #else
+    color_k[index] = diffuse;
+    position_t[index] = vec4(surface, t);
+    normal_id[index] = vec4(hit.normal, float(hit.object_id));
+  #endif
+}
+#endif
+
 #if defined REFLECTION_PASS
-// One bounce from `surface`, seen along `incoming`: writes the reflection layers and the composite.
-void trace_reflection(int index, vec3 surface, vec3 incoming, vec3 raw_normal,
-                      vec3 mirror_normal, vec4 diffuse) {
+// One bounce from `surface`, seen along `incoming`: writes the reflection layers (and the
+// composite, or the pixel's ids and flags). `stored_normal` is the reflection normal as the
+// smoother wrote it (the reflection is traced along its normalised direction `mirror_normal`).
+void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec3 raw_normal,
+                      vec3 stored_normal, vec3 mirror_normal, vec4 diffuse) {
+  #if defined PACKED_OUTPUT && !defined PRIMARY_PASS
+    put(REFLECTION_NORMAL, index,
+        octahedral_delta(pack_octahedral(stored_normal), pack_octahedral(raw_normal)));
+  #endif
     if (diffuse.a <= 0.0) {
+  #if defined PACKED_OUTPUT
+        put(ID_FLAGS, index, pack_ids(object_id, false));
+        put(REFLECTED_COLOR, index, 0u);
+        put(REFLECTED_DISTANCE, index, 0u);
+  #else
         reflected_color[index] = vec4(0.0);
         reflected_position[index] = vec4(0.0);
         final_color[index] = vec4(diffuse.rgb, 1.0);
+  #endif
         return;
     }
     vec3 dir = reflect(incoming, mirror_normal);
@@ -242,11 +318,18 @@ void trace_reflection(int index, vec3 surface, vec3 incoming, vec3 raw_normal,
     Hit hit = trace(origin, dir);
     bool escaped = hit.object_id < 0;
     vec3 reflected = escaped ? sample_environment(dir) : shade_diffuse(hit.object_id, hit.normal);
+    // Along the ray from the surface point itself (not from the nudged origin), so that the
+    // direction from the surface to the hit is exactly the reflected direction.
+    precise vec3 hit_point = surface + hit.t * dir;
+  #if defined PACKED_OUTPUT
+    put(ID_FLAGS, index, pack_ids(object_id, escaped));
+    put(REFLECTED_COLOR, index, pack_color(reflected));
+    put(REFLECTED_DISTANCE, index, escaped ? 0u : pack_distance(surface, hit_point, distance_step));
+  #else
     reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
-    // Stored along the ray from the surface point itself (not from the nudged origin), so that
-    // the direction from the surface to the hit is exactly the reflected direction.
-    reflected_position[index] = vec4(escaped ? dir : surface + hit.t * dir, escaped ? -1.0 : hit.t);
+    reflected_position[index] = vec4(escaped ? dir : hit_point, escaped ? -1.0 : hit.t);
     final_color[index] = vec4(mix(diffuse.rgb, reflected, diffuse.a), 1.0);
+  #endif
 }
 #endif
 
@@ -258,27 +341,28 @@ void main() {
     vec3 dir = primary_direction(pixel);
     Hit hit = trace(eye, dir);
     if (hit.object_id < 0) {
-        vec3 sky = sample_environment(dir);
-        color_k[index] = vec4(sky, 0.0);
-        position_t[index] = vec4(dir, -1.0);
-        normal_id[index] = vec4(0.0, 0.0, 0.0, -1.0);
-        reflected_color[index] = vec4(0.0);
-        reflected_position[index] = vec4(0.0);
-        final_color[index] = vec4(sky, 1.0);
+        write_background(index, dir, sample_environment(dir));
         return;
     }
-    vec3 surface = eye + hit.t * dir;
+    precise vec3 surface = eye + hit.t * dir;
     vec4 diffuse = vec4(shade_diffuse(hit.object_id, hit.normal), materials[hit.object_id].a);
-    color_k[index] = diffuse;
-    position_t[index] = vec4(surface, hit.t);
-    normal_id[index] = vec4(hit.normal, float(hit.object_id));
+    write_surface(index, surface, hit.t, hit, diffuse);
   #if defined REFLECTION_PASS
-    trace_reflection(index, surface, dir, hit.normal, hit.normal, diffuse);
+    trace_reflection(index, hit.object_id, surface, dir, hit.normal, hit.normal, hit.normal,
+                     diffuse);
   #endif
 #else
     vec4 position = position_t[index];
     if (position.w < 0.0) return;  // background: the primary pass wrote everything
-    trace_reflection(index, position.xyz, primary_direction(pixel), normal_id[index].xyz,
-                     normalize(reflection_normal[index].xyz), color_k[index]);
+    vec4 normal = normal_id[index];
+    int object_id = int(normal.w);
+    vec3 stored = reflection_normal[index].xyz;
+  #if defined PACKED_OUTPUT
+    vec4 diffuse = vec4(0.0, 0.0, 0.0, materials[object_id].a);  // the colour is written
+  #else
+    vec4 diffuse = color_k[index];
+  #endif
+    trace_reflection(index, object_id, position.xyz, primary_direction(pixel), normal.xyz,
+                     stored, normalize(stored), diffuse);
 #endif
 }

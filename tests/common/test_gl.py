@@ -19,6 +19,77 @@ def test_defines_follow_version_and_keep_line_numbers(tmp_path: Path) -> None:
     assert lines[4] == "line two"
 
 
+def test_includes_are_expanded_once_and_errors_name_the_included_file(
+    tmp_path: Path, ctx: moderngl.Context
+) -> None:
+    (tmp_path / "helpers.glsl").write_text("float twice(float x) { return 2.0 * x; }\n")
+    (tmp_path / "broken_helpers.glsl").write_text("float ok = 1.0;\nfloat bad = nowhere;\n")
+    (tmp_path / "main.glsl").write_text(
+        '#version 430\n#include "helpers.glsl"\n#include "helpers.glsl"\n'
+        "layout(local_size_x = 1) in;\n"
+        "layout(std430, binding = 0) buffer Data { float values[]; };\n"
+        "void main() { values[0] = twice(values[0]); }\n"
+    )
+    program = compute_program(ctx, tmp_path, "main")
+    data = ctx.buffer(np.array([1.5], np.float32).tobytes())
+    data.bind_to_storage_buffer(0)
+    program.run(1)
+    assert np.frombuffer(data.read(), np.float32)[0] == 3.0
+    (tmp_path / "uses.glsl").write_text(
+        '#version 430\nlayout(local_size_x = 1) in;\n#include "broken_helpers.glsl"\n'
+        "void main() {}\n"
+    )
+    with pytest.raises(GLError, match=r"broken_helpers\.glsl:2:"):
+        compute_program(ctx, tmp_path, "uses")
+    (tmp_path / "missing.glsl").write_text('#version 430\n#include "nowhere.glsl"\n')
+    with pytest.raises(GLError, match=r"missing\.glsl:2: no such include"):
+        shader_source(tmp_path, "missing")
+
+
+def test_dispatches_let_other_threads_run(tmp_path: Path, ctx: moderngl.Context) -> None:
+    """A long dispatch through gl_calls() leaves the interpreter lock to other threads
+    (through moderngl the same dispatch blocks them for its whole length)."""
+    import threading
+
+    from common.gl import gl_calls
+
+    (tmp_path / "slow.glsl").write_text(
+        "#version 430\nlayout(local_size_x = 64) in;\n"
+        "layout(std430, binding = 0) buffer Data { float values[]; };\n"
+        "void main() { float x = values[gl_GlobalInvocationID.x];\n"
+        "  for (int i = 0; i < 4000; ++i) x = sin(x) + 1.0;\n"
+        "  values[gl_GlobalInvocationID.x] = x; }\n"
+    )
+    program = compute_program(ctx, tmp_path, "slow")
+    data = ctx.buffer(reserve=4 * 64 * 512)
+    data.bind_to_storage_buffer(0)
+    calls = gl_calls(ctx)
+    assert calls.releases_lock
+    counts = []
+    for dispatch in (
+        lambda: (program.run(512), ctx.finish()),
+        lambda: (calls.dispatch(program, (512,)), calls.finish()),
+    ):
+        ticks = [0]
+        stop = threading.Event()
+
+        def count(ticks: list[int] = ticks, stop: threading.Event = stop) -> None:
+            while not stop.is_set():
+                ticks[0] += 1
+
+        thread = threading.Thread(target=count)
+        thread.start()
+        dispatch()
+        stop.set()
+        thread.join()
+        counts.append(ticks[0])
+    # Measured on 2 cores: ~3e4 ticks beside moderngl's dispatch, ~2e7 beside gl_calls'.
+    assert counts[1] > 20 * counts[0]
+    out = np.empty(64 * 512, np.float32)
+    calls.read_into(data, out)
+    np.testing.assert_array_equal(out, np.frombuffer(data.read(), np.float32))
+
+
 def test_compile_error_names_file_and_line(tmp_path: Path, ctx: moderngl.Context) -> None:
     (tmp_path / "broken.glsl").write_text(
         "#version 430\nlayout(local_size_x = 1) in;\n"

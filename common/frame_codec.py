@@ -1,0 +1,308 @@
+"""The frame codec: a ``PackedFrame`` <-> the blobs of a ``Frame`` payload (``EncodedLayers``).
+
+The server's GPU has already quantised everything into words (``common.packed_frame``);
+what is left for the CPU is entropy coding, one blob per plane (``common.plane_coding``),
+run on a small thread pool (numpy's loops, zstd and Pillow let go of the interpreter lock).
+``docs/protocol.md`` documents every blob byte by byte. Two codecs:
+
+* ``lossless``: depth and reflected distance as exact float32 bits, normals as 16-bit
+  octahedral codes, colours as 8-bit codes with a power-of-two scale per pixel;
+* ``lossy``: depth and distance as codes of their logarithm, 10-bit normals, colours as
+  JPEG at the session's quality (the scale exponents beside it, losslessly).
+
+The decoder checks what it reads (sizes, zstd frames, ids against the reflectivity table,
+positive finite distances where they are used) and raises ``ProtocolError`` with
+``INVALID_DATA`` naming the blob; it never hands on words the warp could not use.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+from concurrent.futures import Future, ThreadPoolExecutor
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from PIL import Image
+
+from common.codec_format import CODECS, EncodedLayers
+from common.packed_frame import (
+    CORE_PLANES,
+    ESCAPED_BIT,
+    ID_MASK,
+    MAX_EXPONENT,
+    MAX_OBJECTS,
+    PLANE_NAMES,
+    REFLECTION_PLANES,
+    RESERVED_MASK,
+    PackedFrame,
+    Quantisation,
+)
+from common.plane_coding import (
+    PlaneCoding,
+    Predictor,
+    compress,
+    corrupt,
+    decode_plane,
+    decompress,
+    encode_plane,
+    split_header,
+)
+from common.protocol_checks import ProtocolError
+
+BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
+ZSTD_LEVEL = 5  # 2-6 % smaller than level 3 at 720p (bench/codec.py)
+
+
+class BlobFormat(IntEnum):
+    """First byte of every blob: how the rest is laid out (see docs/protocol.md)."""
+
+    WORDS = 1
+    FLOAT32 = 2
+    LOG = 3
+    OCTAHEDRAL = 4
+    COLOR = 5
+    JPEG = 6
+    TABLE = 7
+
+
+# How each plane is coded (measured in bench/codec.py: colours compress best as whole words
+# in pixel order after a left difference, distances and normals as shuffled gradients of
+# their fields, ids as they are).
+PLANE_CODING = {
+    "id_flags": PlaneCoding(1, Predictor.NONE, shuffle=True, level=3),
+    "depth": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+    "normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+    "reflection_normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+    "diffuse_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
+    "reflected_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
+    "reflected_distance": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+}
+_POOL = ThreadPoolExecutor(max(2, min(4, os.cpu_count() or 2)), thread_name_prefix="codec")
+
+
+def encode_frame(
+    frame: PackedFrame,
+    codec: str = "lossless",
+    quality: int = 90,
+    coding: dict[str, PlaneCoding] | None = None,
+) -> EncodedLayers:
+    """Entropy-code ``frame`` (its words already quantised for ``codec``); ``coding``
+    overrides the per-plane choices (benchmarks)."""
+    if codec not in CODECS:
+        raise ValueError(f"codec must be one of {CODECS}, got {codec!r}")
+    if not 1 <= quality <= 100:
+        raise ValueError(f"quality must be in 1..100, got {quality}")
+    codings = {**PLANE_CODING, **(coding or {})}
+    names = [*CORE_PLANES]
+    if "reflection_normal" in frame.planes and np.any(frame.planes["reflection_normal"]):
+        names.append("reflection_normal")
+    if frame.reflects:
+        names += [name for name in REFLECTION_PLANES if name in frame.planes]
+    jobs: dict[str, Future[bytes]] = {
+        name: _POOL.submit(_encode_blob, name, frame, codings[name], quality) for name in names
+    }
+    blobs = {"reflectivity": _encode_table(frame.reflectivity)}
+    blobs.update({name: job.result() for name, job in jobs.items()})
+    return EncodedLayers(frame.width, frame.height, codec, blobs)
+
+
+def _encode_blob(name: str, frame: PackedFrame, coding: PlaneCoding, quality: int) -> bytes:
+    plane, q = frame.planes[name], frame.quantisation
+    if name in ("depth", "reflected_distance"):
+        step = q.depth_step if name == "depth" else q.distance_step
+        if step is None:
+            return bytes([BlobFormat.FLOAT32]) + encode_plane(plane, coding)
+        return struct.pack("<Bd", BlobFormat.LOG, step) + encode_plane(plane, coding)
+    if name in ("normal", "reflection_normal"):
+        return struct.pack("<BB", BlobFormat.OCTAHEDRAL, q.normal_bits) + encode_plane(
+            plane, coding
+        )
+    if name.endswith("_color"):
+        if q.jpeg_colors:
+            return _encode_jpeg(plane, quality)
+        return struct.pack("<BB", BlobFormat.COLOR, q.color_bits) + encode_plane(plane, coding)
+    return bytes([BlobFormat.WORDS]) + encode_plane(plane, coding)
+
+
+def _encode_table(table: NDArray[np.float32]) -> bytes:
+    values = np.asarray(table, "<f4")
+    return struct.pack("<BI", BlobFormat.TABLE, len(values)) + values.tobytes()
+
+
+def _encode_jpeg(plane: NDArray[np.uint32], quality: int) -> bytes:
+    """Colour words as a JPEG of their 8-bit codes and, beside it, the exponent bytes."""
+    as_bytes = plane.view(np.uint8).reshape(*plane.shape, 4)
+    out = io.BytesIO()
+    image = Image.fromarray(np.ascontiguousarray(as_bytes[..., :3]), "RGB")
+    image.save(out, "JPEG", quality=quality, subsampling=2, optimize=True)
+    jpeg = out.getvalue()
+    exponents = compress(np.ascontiguousarray(as_bytes[..., 3]))
+    return struct.pack("<BI", BlobFormat.JPEG, len(jpeg)) + jpeg + exponents
+
+
+def decode_frame(encoded: EncodedLayers) -> PackedFrame:
+    """The planes of a ``Frame`` payload; ``ProtocolError`` (``INVALID_DATA``) naming the blob
+    for missing, unknown, truncated or corrupt blobs and for words that contradict each
+    other."""
+    width, height, blobs = encoded.width, encoded.height, encoded.layers
+    unknown = sorted(set(blobs) - set(BLOB_NAMES))
+    if unknown:
+        raise corrupt(unknown[0], "is not a blob of this protocol version")
+    missing = [name for name in ("reflectivity", *CORE_PLANES) if name not in blobs]
+    if missing:
+        raise corrupt(missing[0], "is missing")
+    table = _decode_table(blobs["reflectivity"])
+    reflects = bool(np.any(table > 0.0))
+    for name in REFLECTION_PLANES:
+        if reflects and name not in blobs:
+            raise corrupt(name, "is missing although objects reflect")
+        if not reflects and name in blobs:
+            raise corrupt(name, "is sent although no object reflects")
+    names = [name for name in PLANE_NAMES if name in blobs]
+    jobs = {name: _POOL.submit(_decode_blob, name, blobs[name], height, width) for name in names}
+    decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
+    planes = {name: plane for name, (plane, _) in decoded.items()}
+    quantisation = _quantisation(decoded)
+    _check_words(planes, table, quantisation)
+    return PackedFrame(width, height, planes, table, quantisation)
+
+
+def _decode_table(blob: bytes) -> NDArray[np.float32]:
+    (kind, count), rest = split_header(blob, "<BI", "reflectivity")
+    if kind != BlobFormat.TABLE:
+        raise corrupt("reflectivity", f"has format {kind}, expected {BlobFormat.TABLE}")
+    if not 1 <= count <= MAX_OBJECTS or len(rest) != 4 * count:
+        raise corrupt("reflectivity", f"has a table of {count} entries in {len(rest)} bytes")
+    table = np.frombuffer(rest, "<f4").astype(np.float32)
+    if not np.all((table >= 0.0) & (table <= 1.0)):
+        raise corrupt("reflectivity", "values must be in [0, 1]")
+    return table
+
+
+def _decode_blob(
+    name: str, blob: bytes, height: int, width: int
+) -> tuple[NDArray[np.uint32], dict[str, Any]]:
+    """The plane of one blob and what its header says about the quantisation."""
+    (kind,), rest = split_header(blob, "<B", name)
+    expected = _FORMATS[name]
+    if kind not in expected:
+        raise corrupt(name, f"has format {kind}, expected one of {sorted(expected)}")
+    if kind == BlobFormat.LOG:
+        (step,), rest = split_header(rest, "<d", name)
+        if not (np.isfinite(step) and 1e-7 <= step <= 1.0):
+            raise corrupt(name, f"has log step {step}")
+        return decode_plane(rest, height, width, name), {"step": step}
+    if kind in (BlobFormat.OCTAHEDRAL, BlobFormat.COLOR):
+        (bits,), rest = split_header(rest, "<B", name)
+        low, high = (4, 16) if kind == BlobFormat.OCTAHEDRAL else (1, 8)
+        if not low <= bits <= high:
+            raise corrupt(name, f"has {bits} bits per code, expected {low}..{high}")
+        return decode_plane(rest, height, width, name), {"bits": bits}
+    if kind == BlobFormat.JPEG:
+        return _decode_jpeg(rest, height, width, name), {"bits": 8, "jpeg": True}
+    return decode_plane(rest, height, width, name), {"step": None}
+
+
+_FORMATS = {
+    "id_flags": {BlobFormat.WORDS},
+    "depth": {BlobFormat.FLOAT32, BlobFormat.LOG},
+    "reflected_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
+    "normal": {BlobFormat.OCTAHEDRAL},
+    "reflection_normal": {BlobFormat.OCTAHEDRAL},
+    "diffuse_color": {BlobFormat.COLOR, BlobFormat.JPEG},
+    "reflected_color": {BlobFormat.COLOR, BlobFormat.JPEG},
+}
+
+
+def _decode_jpeg(rest: memoryview, height: int, width: int, name: str) -> NDArray[np.uint32]:
+    (length,), rest = split_header(rest, "<I", name)
+    if length > len(rest):
+        raise corrupt(name, f"declares a {length}-byte JPEG in {len(rest)} bytes")
+    try:
+        with Image.open(io.BytesIO(rest[:length]), formats=["JPEG"]) as image:
+            if image.size != (width, height) or image.mode != "RGB":
+                raise corrupt(name, f"is a {image.mode} image of {image.size}, expected RGB")
+            codes = np.asarray(image.convert("RGB"), np.uint8)
+    except ProtocolError:
+        raise
+    except Exception as error:  # Pillow raises many types for corrupt images
+        raise corrupt(name, f"is not a readable JPEG ({type(error).__name__})") from error
+    exponents = np.frombuffer(decompress(rest[length:], height * width, name), np.uint8)
+    words = np.empty((height, width, 4), np.uint8)
+    words[..., :3] = codes
+    words[..., 3] = exponents.reshape(height, width)
+    plane: NDArray[np.uint32] = words.view(np.uint32)[..., 0]
+    return plane
+
+
+def _quantisation(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]]) -> Quantisation:
+    normal_bits = decoded["normal"][1]["bits"]
+    if "reflection_normal" in decoded and decoded["reflection_normal"][1]["bits"] != normal_bits:
+        raise corrupt("reflection_normal", "has other bits than normal")
+    color = decoded["diffuse_color"][1]
+    if "reflected_color" in decoded and decoded["reflected_color"][1] != color:
+        raise corrupt("reflected_color", "is coded otherwise than diffuse_color")
+    distance = decoded.get("reflected_distance", (None, {"step": None}))[1]["step"]
+    return Quantisation(
+        normal_bits=normal_bits,
+        depth_step=decoded["depth"][1]["step"],
+        distance_step=distance,
+        color_bits=color["bits"],
+        jpeg_colors=bool(color.get("jpeg", False)),
+    )
+
+
+def _check_words(
+    planes: dict[str, NDArray[np.uint32]], table: NDArray[np.float32], q: Quantisation
+) -> None:
+    """Reject words the warp could not use (see the module docstring)."""
+    id_flags = planes["id_flags"]
+    if np.any(id_flags & np.uint32(RESERVED_MASK)):
+        raise corrupt("id_flags", "sets reserved bits")
+    ids = id_flags & np.uint32(ID_MASK)
+    if int(ids.max(initial=0)) > len(table):
+        raise corrupt("id_flags", f"holds object ids beyond the {len(table)}-entry table")
+    surface = ids != 0
+    escaped = (id_flags & np.uint32(ESCAPED_BIT)) != 0
+    reflective = np.concatenate([[False], table > 0.0])[ids]
+    if np.any(escaped & ~reflective):
+        raise corrupt("id_flags", "marks escaped reflections on pixels that do not reflect")
+    _check_distances(planes["depth"], surface, q.depth_step, "depth")
+    if "reflected_distance" in planes:
+        hits = reflective & ~escaped
+        _check_distances(planes["reflected_distance"], hits, q.distance_step, "reflected_distance")
+    if q.normal_bits < 16:
+        top = (1 << q.normal_bits) - 1
+        if np.any(planes["normal"] & np.uint32(~(top | top << 16) & 0xFFFFFFFF)):
+            raise corrupt("normal", f"codes exceed {q.normal_bits} bits")
+    for name in ("diffuse_color", "reflected_color"):
+        if name in planes:
+            _check_colors(planes[name], q.color_bits, name)
+
+
+def _check_distances(
+    plane: NDArray[np.uint32], mask: NDArray[np.bool_], step: float | None, name: str
+) -> None:
+    if step is None:
+        values = plane.view(np.float32)
+        with np.errstate(invalid="ignore"):
+            bad = ~((values > 0.0) & (values < np.inf))
+    else:
+        limit = int(80.0 / step)  # exp(code * step) stays finite and positive in float32
+        codes = plane.view(np.int32)
+        bad = (codes > limit) | (codes < -limit)
+    if np.any(bad & mask):
+        raise corrupt(name, "holds distances that are not positive and finite")
+
+
+def _check_colors(plane: NDArray[np.uint32], bits: int, name: str) -> None:
+    if np.any((plane >> np.uint32(24)) > MAX_EXPONENT):
+        raise corrupt(name, f"has scale exponents above {MAX_EXPONENT}")
+    if bits < 8:
+        top = (1 << bits) - 1
+        if np.any(plane & np.uint32(0x00FFFFFF & ~(top | top << 8 | top << 16))):
+            raise corrupt(name, f"codes exceed {bits} bits")

@@ -1,0 +1,103 @@
+"""One reference frame as the server's GPU packs it: planes of 32-bit words, one per pixel.
+
+The raytracer writes these words directly (``server/shaders/packing.glsl``), the codec
+entropy-codes them (``common.frame_codec``), and the client's warp reads them back from
+textures (``client/shaders/packed.glsl``) -- no pass in between re-reads float layers. The
+word formats are documented byte for byte in docs/protocol.md ("Words"):
+
+* ``id_flags``: ``object_id + 1`` in bits 0..23 (0: background), bit 31 set where the
+  reflection ray escaped (reflective pixels only), bits 24..30 zero;
+* ``depth``: the distance ``t = |diffuse_position - eye|`` at surface pixels (0 on
+  background), as float32 bits or, lossy, the int32 code ``round(ln(t) / depth_step)``;
+* ``normal``: the octahedral codes of the shading normal, ``u | v << 16`` (``normal_bits``
+  each; 0 on background);
+* ``reflection_normal`` (only when smoothing changed a code): the codes of the normal the
+  reflection was traced with minus ``normal``'s, per 16-bit field, modulo 2**16;
+* ``diffuse_color``, ``reflected_color``: ``r | g << 8 | b << 16 | e << 24`` with
+  ``colour = code / (2**color_bits - 1) * 2**e`` (``e = 0`` whenever all channels are at
+  most 1); the reflected colour is 0 where the surface does not reflect;
+* ``reflected_distance``: ``s = |reflected_position - diffuse_position|`` where the
+  reflection hit something (0 elsewhere), float32 bits or the code of ``ln(s) /
+  distance_step``.
+
+``reflectivity`` is the table of ``k`` per object id: reflectivity is a material property.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+ID_BITS = 24
+ID_MASK = (1 << ID_BITS) - 1
+ESCAPED_BIT = 1 << 31
+RESERVED_MASK = ~(ID_MASK | ESCAPED_BIT) & 0xFFFFFFFF
+MAX_OBJECTS = ID_MASK - 1  # ids 0 .. MAX_OBJECTS - 1 fit beside the background's 0
+MAX_EXPONENT = 64  # colour words: e in 0..MAX_EXPONENT (values up to 2**64)
+CORE_PLANES = ("id_flags", "depth", "normal", "diffuse_color")
+REFLECTION_PLANES = ("reflected_color", "reflected_distance")
+PLANE_NAMES = (*CORE_PLANES, "reflection_normal", *REFLECTION_PLANES)
+
+
+@dataclass(frozen=True)
+class Quantisation:
+    """How a codec turns values into words (the same numbers the blob headers carry)."""
+
+    normal_bits: int = 16
+    depth_step: float | None = None  # None: float32 bits; else codes of ln(t) / step
+    distance_step: float | None = None
+    color_bits: int = 8
+    jpeg_colors: bool = False  # lossy: colour words travel as JPEG (8-bit codes only)
+
+
+QUANTISATION = {
+    "lossless": Quantisation(),
+    # steps and bits from the sweep of bench/codec.py (docs/protocol.md)
+    "lossy": Quantisation(10, 5e-4, 4e-3, 8, jpeg_colors=True),
+}
+
+
+@dataclass
+class PackedFrame:
+    """The planes of one reference frame (width x height = the reference resolution)."""
+
+    width: int
+    height: int
+    planes: dict[str, NDArray[np.uint32]]  # (H, W) each, names from PLANE_NAMES
+    reflectivity: NDArray[np.float32]  # k of object id i at index i
+    quantisation: Quantisation = field(default_factory=Quantisation)
+
+    def __post_init__(self) -> None:
+        missing = [name for name in CORE_PLANES if name not in self.planes]
+        if missing:
+            raise ValueError(f"a packed frame needs the plane {missing[0]}")
+        for name, plane in self.planes.items():
+            if name not in PLANE_NAMES:
+                raise ValueError(f"{name} is not a plane name")
+            if plane.shape != (self.height, self.width) or plane.dtype != np.uint32:
+                raise ValueError(
+                    f"plane {name} must be uint32 of shape {(self.height, self.width)}"
+                )
+        if self.reflectivity.ndim != 1 or not 1 <= len(self.reflectivity) <= MAX_OBJECTS:
+            raise ValueError(f"reflectivity must be a table of 1..{MAX_OBJECTS} values")
+
+    @property
+    def reflects(self) -> bool:
+        """Whether any object reflects (then the reflection planes are part of the frame)."""
+        return bool(np.any(self.reflectivity > 0.0))
+
+    @property
+    def smoothed(self) -> bool:
+        """Whether the reflection normals differ from the shading normals anywhere."""
+        return "reflection_normal" in self.planes
+
+    def nbytes(self) -> int:
+        return sum(plane.nbytes for plane in self.planes.values())
+
+
+def object_ids(id_flags: NDArray[np.uint32]) -> NDArray[np.int32]:
+    """The object id per pixel, -1 on background."""
+    ids: NDArray[np.int32] = (id_flags & np.uint32(ID_MASK)).astype(np.int32) - 1
+    return ids
