@@ -1,8 +1,9 @@
-"""The client's warp pipeline: re-project the newest reference layers to the current camera.
+"""The client's warp pipeline: re-project the newest reference frame to the current camera.
 
-``WarpPipeline.upload(layers)`` copies one received ``LayerSet`` into storage buffers (once
-per received frame); ``WarpPipeline.warp(camera, width, height)`` runs the compute passes for
-one display frame (``client/shaders``):
+``WarpPipeline.upload(frame)`` copies one received ``PackedFrame`` (the server's words, see
+``common.packed_frame``) into integer textures, once per received frame;
+``WarpPipeline.warp(camera, width, height)`` runs the compute passes for one display frame
+(``client/shaders``), which decode the words where they read them (``reference.glsl``):
 
 1. ``warp_splat`` twice (depth, then index): every reference point is splatted with a
    footprint to the display camera, nearest wins; reflective pixels also splat the virtual
@@ -13,13 +14,14 @@ one display frame (``client/shaders``):
 
 Methods (``WarpSettings.method``): ``stale`` (the reference shown as is, i.e. plain video
 streaming), ``diffuse`` (depth reprojection of the composite, as VR runtimes do) and
-``full`` (reflective warping).
+``full`` (reflective warping). Dispatches go through ``common.gl.gl_calls``, so a warp
+never holds the interpreter lock while llvmpipe computes (the receiver and the decoder run
+beside it).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, overload
 
@@ -27,29 +29,23 @@ import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
+from client.warp_settings import FAILED_BIT as FAILED_BIT
+from client.warp_settings import FILLED as FILLED
+from client.warp_settings import HOLE_FILLS as HOLE_FILLS
+from client.warp_settings import METHODS as METHODS
+from client.warp_settings import NONE as NONE
+from client.warp_settings import SPLATTED as SPLATTED
+from client.warp_settings import STEP_RULES as STEP_RULES
+from client.warp_settings import UNDEFINED as UNDEFINED
+from client.warp_settings import WarpResult as WarpResult
+from client.warp_settings import WarpSettings as WarpSettings
+from client.warp_upload import UploadArrays, upload_arrays
 from common.camera import Camera
 from common.gl import PassTimer, compute_program, create_context
-from common.layers import LayerSet
+from common.packed_frame import PackedFrame
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (8, 8)
-METHODS = ("stale", "diffuse", "full")
-STEP_RULES = ("gauss_newton", "normalized", "thesis")
-HOLE_FILLS = ("farthest", "nearest", "off")
-NONE = 0xFFFFFFFF
-SPLATTED, FILLED, UNDEFINED, FAILED_BIT = 0, 1, 2, 4
-# Storage-buffer bindings shared by the warp shaders.
-REF_BINDINGS = {
-    "position": 0,
-    "normal": 1,
-    "reflected": 2,
-    "diffuse": 3,
-    "reflected_color": 4,
-    "final": 5,
-    "shading_normal": 6,
-    "keys": 16,
-    "footprint": 17,
-}
 OUT_BINDINGS = {
     "diffuse_depth": 8,
     "diffuse_index": 9,
@@ -60,97 +56,15 @@ OUT_BINDINGS = {
     "diagnostics": 15,
 }
 OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
-
-
-@dataclass(frozen=True)
-class WarpSettings:
-    """Everything a display frame's warp can be tuned by; all are compared by the harness."""
-
-    method: str = "full"
-    steps: int = 20
-    threshold_rad: float = 0.03
-    step_rule: str = "gauss_newton"
-    early_exit: bool = True
-    # Early exit once the match is within threshold_rad (None), or within the angle of
-    # exit_px display pixels if smaller. Measured (docs/warp.md): exit_px 1 gains 0.6-0.9 dB
-    # on thesis/rough at 1280x720 and loses 1.5 dB on a planar mirror, so it is not the default.
-    exit_px: float | None = None
-    max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
-    thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
-    max_footprint_px: float = 4.0  # largest splat half-extent
-    hole_fill: str = "farthest"
-    fill_radius: int = 4
-    restore_detail: bool = True  # only acts on layers rendered with smoothed normals
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.method in METHODS, f"method must be one of {METHODS}, got {self.method!r}"),
-            (
-                self.step_rule in STEP_RULES,
-                f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}",
-            ),
-            (
-                self.hole_fill in HOLE_FILLS,
-                f"hole_fill must be one of {HOLE_FILLS}, got {self.hole_fill!r}",
-            ),
-            (0 <= self.steps <= 1000, f"steps must be in 0..1000, got {self.steps}"),
-            (
-                0.0 < self.threshold_rad < np.pi,
-                f"threshold_rad must be in (0, pi), got {self.threshold_rad}",
-            ),
-            (0.5 <= self.max_footprint_px <= 16, "max_footprint_px must be in [0.5, 16]"),
-            (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
-            (self.max_step_px > 0, f"max_step_px must be positive, got {self.max_step_px}"),
-            (self.thesis_rate > 0, f"thesis_rate must be positive, got {self.thesis_rate}"),
-            (
-                self.exit_px is None or self.exit_px > 0,
-                f"exit_px must be positive or None, got {self.exit_px}",
-            ),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
-
-    def exit_angle(self, camera: Camera, height: int) -> float:
-        """The early-exit angle in radians for a display of ``height`` rows through
-        ``camera``: ``threshold_rad``, or ``exit_px`` rows' share of the vertical field of
-        view if that is smaller."""
-        if self.exit_px is None:
-            return self.threshold_rad
-        pixel = np.radians(camera.fov_y_deg) / height
-        return float(min(self.exit_px * pixel, self.threshold_rad))
-
-
-@dataclass
-class WarpResult:
-    """One warped display frame with its diagnostics."""
-
-    color: NDArray[np.float32]  # (H, W, 3) linear RGB
-    status: NDArray[np.uint32]  # SPLATTED / FILLED / UNDEFINED, | FAILED_BIT
-    steps: NDArray[np.float32]  # search steps per pixel (0 where no search ran)
-    angle: NDArray[np.float32]  # final search angle in radians (0 where no search ran)
-    reflective: NDArray[np.bool_]  # pixels where the reflection search ran
-    timings_ms: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def failed(self) -> NDArray[np.bool_]:
-        return np.asarray((self.status & FAILED_BIT) != 0)
-
-    @property
-    def undefined(self) -> NDArray[np.bool_]:
-        return np.asarray((self.status & 3) == UNDEFINED)
-
-    def stats(self) -> dict[str, float]:
-        pixels = self.status.size
-        reflective = int(self.reflective.sum())
-        return {
-            "coverage": float(1.0 - self.undefined.sum() / pixels),
-            "filled": float(((self.status & 3) == FILLED).sum() / pixels),
-            "reflective_share": reflective / pixels,
-            "failed_share": float(self.failed.sum() / reflective) if reflective else 0.0,
-            "mean_steps": float(self.steps[self.reflective].mean()) if reflective else 0.0,
-            **{f"{name}_ms": value for name, value in self.timings_ms.items()},
-        }
+# Texture units of the reference (reference.glsl) and their texture formats.
+TEXTURE_UNITS = {
+    "ref_geometry": 0,
+    "ref_colors": 1,
+    "ref_shading": 2,
+    "ref_reflectivity": 3,
+    "ref_hits": 4,
+}
+HITS_IMAGE_UNIT = 0
 
 
 class WarpPipeline:
@@ -159,60 +73,71 @@ class WarpPipeline:
     def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or create_context()
         self._programs: dict[tuple[object, ...], moderngl.ComputeShader] = {}
-        self._ref: dict[str, moderngl.Buffer] = {}
-        self._staging: dict[str, NDArray[np.float32]] = {}
+        self._textures: dict[str, moderngl.Texture] = {}
         self._out: dict[str, moderngl.Buffer] = {}
         self._out_size = (0, 0)
-        self.layers: LayerSet | None = None
+        self.reference: PackedFrame | None = None
         self._timer = PassTimer(self.ctx)
         self._empty_targets: NDArray[np.uint32] | None = None
-        self.upload_ms = 0.0
+        self.upload_ms = 0.0  # the last upload, unpack included
+        self.unpack_ms = 0.0
 
-    def upload(self, layers: LayerSet) -> None:
-        """Make ``layers`` the reference that following ``warp`` calls re-project."""
+    def upload(self, frame: PackedFrame, arrays: UploadArrays | None = None) -> None:
+        """Make ``frame`` the reference that following ``warp`` calls re-project.
+
+        ``arrays`` are its words already interleaved (``client.warp_upload``), as the
+        receiver's decoder leaves them; without them they are made here.
+        """
+        if frame.view is None or frame.proj is None or frame.eye is None:
+            raise ValueError("the frame must carry the camera it was rendered at")
         start = time.perf_counter()
-        surface = (~layers.background).astype(np.float32)
-        # w: 1 reflected hit, 0 escaped (a direction), -1 the surface does not reflect
-        hit = np.where(
-            layers.reflectivity > 0, (~layers.reflection_escaped).astype(np.float32), -1.0
-        )
-        sources: dict[str, tuple[NDArray[np.generic], NDArray[np.generic] | float]] = {
-            "position": (layers.diffuse_position, surface),
-            "normal": (layers.reflection_normal, layers.reflectivity),
-            "reflected": (layers.reflected_position, hit),
-            "diffuse": (layers.diffuse_color, layers.reflectivity),
-            "reflected_color": (layers.reflected_color, 1.0),
-            "final": (layers.final, 1.0),
-            "shading_normal": (layers.normal, 0.0),
-        }
-        data = {name: self._pack(name, xyz, w) for name, (xyz, w) in sources.items()}
-        for name, payload in data.items():
-            buffer = self._ref.get(name)
-            if buffer is not None and buffer.size == payload.nbytes:
-                buffer.write(payload)
-            else:
-                if buffer is not None:
-                    buffer.release()
-                self._ref[name] = self.ctx.buffer(payload)
-        pixels = layers.width * layers.height
-        for name, size in (("keys", 8 * pixels), ("footprint", 32 * pixels)):  # scratch
-            if name not in self._ref or self._ref[name].size != size:
-                if name in self._ref:
-                    self._ref[name].release()
-                self._ref[name] = self.ctx.buffer(reserve=size)
-        self.layers = layers
+        if arrays is None:
+            arrays = upload_arrays(frame)
+        size = (frame.width, frame.height)
+        self._write("ref_geometry", size, 4, "u4", arrays.geometry)
+        self._write("ref_colors", size, 2, "u4", arrays.colors)
+        if arrays.shading is not None:
+            self._write("ref_shading", size, 1, "u4", arrays.shading)
+        table = arrays.reflectivity
+        self._write("ref_reflectivity", (len(table), 1), 1, "f4", table)
+        self.reference = frame
+        self._unpack(frame)
         self.upload_ms = 1e3 * (time.perf_counter() - start)
 
-    def _pack(
-        self, name: str, xyz: NDArray[np.generic], w: NDArray[np.generic] | float
-    ) -> NDArray[np.float32]:
-        """One vec4 per pixel in a staging array reused between uploads (fresh pages cost)."""
-        staging = self._staging.get(name)
-        if staging is None or staging.shape[:2] != xyz.shape[:2]:
-            staging = self._staging[name] = np.empty((*xyz.shape[:2], 4), np.float32)
-        staging[..., :3] = xyz
-        staging[..., 3] = w
-        return staging
+    def _unpack(self, frame: PackedFrame) -> None:
+        """Decode the reflected points into ``ref_hits`` (warp_unpack.glsl)."""
+        hits = self._textures.get("ref_hits")
+        size = (frame.width, frame.height)
+        if hits is None or hits.size != size:
+            if hits is not None:
+                hits.release()
+            hits = self._textures["ref_hits"] = self.ctx.texture(size, 4, dtype="f4")
+            hits.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        for name, unit in TEXTURE_UNITS.items():
+            if name in self._textures and name != "ref_hits":
+                self._textures[name].use(unit)
+        hits.bind_to_image(HITS_IMAGE_UNIT, read=False, write=True)
+        self._timer.timings = {}
+        self._run("warp_unpack", {}, reference_uniforms(frame), _groups(*size), "unpack")
+        self.unpack_ms = self._timer.timings["unpack"]
+
+    def _write(
+        self,
+        name: str,
+        size: tuple[int, int],
+        components: int,
+        dtype: str,
+        data: NDArray[np.generic],
+    ) -> None:
+        """Write one reference texture, reusing it while its size stays the same."""
+        texture = self._textures.get(name)
+        if texture is None or texture.size != size:
+            if texture is not None:
+                texture.release()
+            texture = self.ctx.texture(size, components, dtype=dtype)
+            texture.filter = (moderngl.NEAREST, moderngl.NEAREST)  # integer textures need it
+            self._textures[name] = texture
+        texture.write(np.ascontiguousarray(data))
 
     def _program(self, name: str, defines: dict[str, object]) -> moderngl.ComputeShader:
         key = (name, *sorted(defines.items()))
@@ -265,21 +190,19 @@ class WarpPipeline:
 
         With ``read=False`` nothing is read back: a window draws ``color_buffer()`` instead.
         """
-        if self.layers is None:
-            raise RuntimeError("upload() a layer set before warping")
+        if self.reference is None:
+            raise RuntimeError("upload() a frame before warping")
         if not (0 < width <= 8192 and 0 < height <= 8192):
             raise ValueError(f"resolution must be within 1..8192, got {width}x{height}")
-        layers = self.layers
+        layers = self.reference
         out = self._outputs(width, height)
-        for name, binding in REF_BINDINGS.items():
-            self._ref[name].bind_to_storage_buffer(binding)
         for name, binding in OUT_BINDINGS.items():
             out[name].bind_to_storage_buffer(binding)
+        for name, unit in TEXTURE_UNITS.items():
+            if name in self._textures:
+                self._textures[name].use(unit)
         view_proj = camera.proj(width / height) @ camera.view()
-        common: dict[str, object] = {
-            "ref_size": (layers.width, layers.height),
-            "out_size": (width, height),
-        }
+        common: dict[str, object] = {**reference_uniforms(layers), "out_size": (width, height)}
         timings: dict[str, float] = {}
         self._timer.timings = timings
         if settings.method != "stale":
@@ -307,7 +230,7 @@ class WarpPipeline:
         label: str,
     ) -> None:
         program = self._program(name, defines)
-        for key, value in uniforms.items():
+        for key, value in {**uniforms, **TEXTURE_UNITS, "hits": HITS_IMAGE_UNIT}.items():
             member = program.get(key, None)
             if isinstance(member, moderngl.Uniform):
                 member.value = value
@@ -315,7 +238,7 @@ class WarpPipeline:
 
     def _splat(
         self,
-        layers: LayerSet,
+        layers: PackedFrame,
         view_proj: NDArray[np.float64],
         camera: Camera,
         settings: WarpSettings,
@@ -339,12 +262,12 @@ class WarpPipeline:
             **corner_uniforms(layers, view_proj),
         }
         groups = _groups(layers.width, layers.height)
-        for stage in ("PROJECT_PASS", "DEPTH_PASS", "INDEX_PASS"):
+        for stage in ("DEPTH_PASS", "INDEX_PASS"):
             self._run("warp_splat", {**defines, stage: 1}, uniforms, groups, "splat_" + stage)
 
     def _blend(
         self,
-        layers: LayerSet,
+        layers: PackedFrame,
         camera: Camera,
         settings: WarpSettings,
         common: dict[str, object],
@@ -367,6 +290,8 @@ class WarpPipeline:
                     ),
                 }
             )
+            if layers.smoothed:
+                defines["SHADING_NORMALS"] = 1
         display_tan = np.array(
             [1.0 / camera.proj(width / height)[0, 0], 1.0 / camera.proj(width / height)[1, 1]]
         )
@@ -399,15 +324,33 @@ class WarpPipeline:
         )
 
     def release(self) -> None:
-        for buffer in [*self._ref.values(), *self._out.values()]:
-            buffer.release()
-        for program in self._programs.values():
-            program.release()
-        self._ref, self._out, self._programs = {}, {}, {}
+        for resource in [*self._textures.values(), *self._out.values(), *self._programs.values()]:
+            resource.release()
+        self._textures, self._out, self._programs = {}, {}, {}
         self._out_size = (0, 0)
 
 
-def pixel_to_ray(layers: LayerSet) -> NDArray[np.float64]:
+def reference_uniforms(frame: PackedFrame) -> dict[str, object]:
+    """The uniforms of reference.glsl for ``frame``: its size, primary rays and word formats."""
+    assert frame.view is not None and frame.proj is not None and frame.eye is not None
+    q = frame.quantisation
+    right, up, back = frame.view[:3, :3]  # rows of the rigid view: the camera basis
+    return {
+        "ref_size": (frame.width, frame.height),
+        "ref_eye": tuple(float(v) for v in frame.eye),
+        "ref_forward": tuple(float(v) for v in -back),
+        "ref_right": tuple(float(v) for v in right / frame.proj[0, 0]),
+        "ref_up": tuple(float(v) for v in up / frame.proj[1, 1]),
+        "normal_scale": 2.0 / ((1 << q.normal_bits) - 1),
+        "color_scale": 1.0 / ((1 << q.color_bits) - 1),
+        "depth_step": float(q.depth_step or 0.0),
+        "distance_step": float(q.distance_step or 0.0),
+        "depth_shift": 23 - q.depth_mantissa,
+        "distance_shift": 23 - q.distance_mantissa,
+    }
+
+
+def pixel_to_ray(layers: PackedFrame) -> NDArray[np.float64]:
     """3x3 matrix taking (column, row, 1) at a reference pixel corner to its world ray."""
     proj = layers.proj
     to_camera = np.array(
@@ -421,7 +364,7 @@ def pixel_to_ray(layers: LayerSet) -> NDArray[np.float64]:
     return to_world
 
 
-def corner_uniforms(layers: LayerSet, view_proj: NDArray[np.float64]) -> dict[str, object]:
+def corner_uniforms(layers: PackedFrame, view_proj: NDArray[np.float64]) -> dict[str, object]:
     """Uniforms of warp_splat.glsl for reference pixel corners (see its comment)."""
     to_ray = pixel_to_ray(layers)
     rays = {"origin": to_ray[:, 2], "dx": to_ray[:, 0], "dy": to_ray[:, 1]}

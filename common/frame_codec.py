@@ -5,8 +5,9 @@ what is left for the CPU is entropy coding, one blob per plane (``common.plane_c
 run on a small thread pool (numpy's loops, zstd and Pillow let go of the interpreter lock).
 ``docs/protocol.md`` documents every blob byte by byte. Two codecs:
 
-* ``lossless``: depth and reflected distance as exact float32 bits, normals as 16-bit
-  octahedral codes, colours as 8-bit codes with a power-of-two scale per pixel;
+* ``lossless``: depth and reflected distance as float32 with 20 and 16 mantissa bits,
+  normals as 16-bit octahedral codes, colours as 8-bit codes with a power-of-two scale per
+  pixel (lossless up to this stated quantisation, with the bounds of docs/protocol.md);
 * ``lossy``: depth and distance as codes of their logarithm, 10-bit normals, colours as
   JPEG at the session's quality (the scale exponents beside it, losslessly).
 
@@ -20,6 +21,8 @@ from __future__ import annotations
 import io
 import os
 import struct
+import threading
+from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from enum import IntEnum
 from typing import Any
@@ -31,7 +34,6 @@ from PIL import Image
 from common.codec_format import CODECS, EncodedLayers
 from common.packed_frame import (
     CORE_PLANES,
-    ESCAPED_BIT,
     ID_MASK,
     MAX_EXPONENT,
     MAX_OBJECTS,
@@ -43,6 +45,7 @@ from common.packed_frame import (
 )
 from common.plane_coding import (
     PlaneCoding,
+    PlaneScratch,
     Predictor,
     compress,
     corrupt,
@@ -54,7 +57,7 @@ from common.plane_coding import (
 from common.protocol_checks import ProtocolError
 
 BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
-ZSTD_LEVEL = 5  # 2-6 % smaller than level 3 at 720p (bench/codec.py)
+ZSTD_LEVEL = 1  # level 3 is 2 % smaller and 20 % slower at 720p (bench/codec.py)
 
 
 class BlobFormat(IntEnum):
@@ -70,13 +73,14 @@ class BlobFormat(IntEnum):
 
 
 # How each plane is coded (measured in bench/codec.py: colours compress best as whole words
-# in pixel order after a left difference, distances and normals as shuffled gradients of
-# their fields, ids as they are).
+# in pixel order after a left difference, distances and normals as shuffled gradients, ids
+# as they are; predicting the two 16-bit normal codes apart saves 15 % of their bytes but
+# takes three times as long to decode).
 PLANE_CODING = {
-    "id_flags": PlaneCoding(1, Predictor.NONE, shuffle=True, level=3),
+    "id_flags": PlaneCoding(1, Predictor.NONE, shuffle=True, level=ZSTD_LEVEL),
     "depth": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
-    "normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
-    "reflection_normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+    "normal": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+    "reflection_normal": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
     "diffuse_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_distance": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
@@ -115,7 +119,8 @@ def _encode_blob(name: str, frame: PackedFrame, coding: PlaneCoding, quality: in
     if name in ("depth", "reflected_distance"):
         step = q.depth_step if name == "depth" else q.distance_step
         if step is None:
-            return bytes([BlobFormat.FLOAT32]) + encode_plane(plane, coding)
+            mantissa = q.depth_mantissa if name == "depth" else q.distance_mantissa
+            return struct.pack("<BB", BlobFormat.FLOAT32, mantissa) + encode_plane(plane, coding)
         return struct.pack("<Bd", BlobFormat.LOG, step) + encode_plane(plane, coding)
     if name in ("normal", "reflection_normal"):
         return struct.pack("<BB", BlobFormat.OCTAHEDRAL, q.normal_bits) + encode_plane(
@@ -144,31 +149,57 @@ def _encode_jpeg(plane: NDArray[np.uint32], quality: int) -> bytes:
     return struct.pack("<BI", BlobFormat.JPEG, len(jpeg)) + jpeg + exponents
 
 
+class FrameDecoder:
+    """Decodes one frame after another, reusing its working memory (one decode at a time)."""
+
+    def __init__(self) -> None:
+        self._scratch = {name: PlaneScratch() for name in PLANE_NAMES}
+        self._lock = threading.Lock()
+
+    def decode(
+        self, encoded: EncodedLayers, out: Mapping[str, NDArray[np.uint32]] | None = None
+    ) -> PackedFrame:
+        """The planes of a ``Frame`` payload, written into ``out[name]`` where given ((H, W)
+        uint32 arrays, strided views allowed), else into fresh arrays.
+
+        Raises ``ProtocolError`` (``INVALID_DATA``) naming the blob for missing, unknown,
+        truncated, oversized or corrupt blobs and for words the warp could not use.
+        """
+        with self._lock:
+            return self._decode(encoded, out or {})
+
+    def _decode(self, encoded: EncodedLayers, out: Mapping[str, NDArray[np.uint32]]) -> PackedFrame:
+        width, height, blobs = encoded.width, encoded.height, encoded.layers
+        unknown = sorted(set(blobs) - set(BLOB_NAMES))
+        if unknown:
+            raise corrupt(unknown[0], "is not a blob of this protocol version")
+        missing = [name for name in ("reflectivity", *CORE_PLANES) if name not in blobs]
+        if missing:
+            raise corrupt(missing[0], "is missing")
+        table = _decode_table(blobs["reflectivity"])
+        reflects = bool(np.any(table > 0.0))
+        for name in REFLECTION_PLANES:
+            if reflects and name not in blobs:
+                raise corrupt(name, "is missing although objects reflect")
+            if not reflects and name in blobs:
+                raise corrupt(name, "is sent although no object reflects")
+        jobs = {
+            name: _POOL.submit(
+                _decode_blob, name, blobs[name], height, width, out.get(name), self._scratch[name]
+            )
+            for name in PLANE_NAMES
+            if name in blobs
+        }
+        decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
+        planes = {name: plane for name, (plane, _) in decoded.items()}
+        quantisation = _quantisation(decoded)
+        _check_words(planes, table, quantisation)
+        return PackedFrame(width, height, planes, table, quantisation)
+
+
 def decode_frame(encoded: EncodedLayers) -> PackedFrame:
-    """The planes of a ``Frame`` payload; ``ProtocolError`` (``INVALID_DATA``) naming the blob
-    for missing, unknown, truncated or corrupt blobs and for words that contradict each
-    other."""
-    width, height, blobs = encoded.width, encoded.height, encoded.layers
-    unknown = sorted(set(blobs) - set(BLOB_NAMES))
-    if unknown:
-        raise corrupt(unknown[0], "is not a blob of this protocol version")
-    missing = [name for name in ("reflectivity", *CORE_PLANES) if name not in blobs]
-    if missing:
-        raise corrupt(missing[0], "is missing")
-    table = _decode_table(blobs["reflectivity"])
-    reflects = bool(np.any(table > 0.0))
-    for name in REFLECTION_PLANES:
-        if reflects and name not in blobs:
-            raise corrupt(name, "is missing although objects reflect")
-        if not reflects and name in blobs:
-            raise corrupt(name, "is sent although no object reflects")
-    names = [name for name in PLANE_NAMES if name in blobs]
-    jobs = {name: _POOL.submit(_decode_blob, name, blobs[name], height, width) for name in names}
-    decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
-    planes = {name: plane for name, (plane, _) in decoded.items()}
-    quantisation = _quantisation(decoded)
-    _check_words(planes, table, quantisation)
-    return PackedFrame(width, height, planes, table, quantisation)
+    """``FrameDecoder().decode(encoded)``: one frame into fresh arrays."""
+    return FrameDecoder().decode(encoded)
 
 
 def _decode_table(blob: bytes) -> NDArray[np.float32]:
@@ -184,9 +215,18 @@ def _decode_table(blob: bytes) -> NDArray[np.float32]:
 
 
 def _decode_blob(
-    name: str, blob: bytes, height: int, width: int
+    name: str,
+    blob: bytes,
+    height: int,
+    width: int,
+    out: NDArray[np.uint32] | None,
+    scratch: PlaneScratch,
 ) -> tuple[NDArray[np.uint32], dict[str, Any]]:
     """The plane of one blob and what its header says about the quantisation."""
+
+    def plane(body: memoryview) -> NDArray[np.uint32]:
+        return decode_plane(body, height, width, name, out, scratch)
+
     (kind,), rest = split_header(blob, "<B", name)
     expected = _FORMATS[name]
     if kind not in expected:
@@ -195,16 +235,25 @@ def _decode_blob(
         (step,), rest = split_header(rest, "<d", name)
         if not (np.isfinite(step) and 1e-7 <= step <= 1.0):
             raise corrupt(name, f"has log step {step}")
-        return decode_plane(rest, height, width, name), {"step": step}
+        return plane(rest), {"step": step}
+    if kind == BlobFormat.FLOAT32:
+        (mantissa,), rest = split_header(rest, "<B", name)
+        if not 1 <= mantissa <= 23:
+            raise corrupt(name, f"keeps {mantissa} mantissa bits, expected 1..23")
+        return plane(rest), {"step": None, "mantissa": mantissa}
     if kind in (BlobFormat.OCTAHEDRAL, BlobFormat.COLOR):
         (bits,), rest = split_header(rest, "<B", name)
         low, high = (4, 16) if kind == BlobFormat.OCTAHEDRAL else (1, 8)
         if not low <= bits <= high:
             raise corrupt(name, f"has {bits} bits per code, expected {low}..{high}")
-        return decode_plane(rest, height, width, name), {"bits": bits}
+        return plane(rest), {"bits": bits}
     if kind == BlobFormat.JPEG:
-        return _decode_jpeg(rest, height, width, name), {"bits": 8, "jpeg": True}
-    return decode_plane(rest, height, width, name), {"step": None}
+        words = _decode_jpeg(rest, height, width, name)
+        if out is None:
+            return words, {"bits": 8, "jpeg": True}
+        out[...] = words
+        return out, {"bits": 8, "jpeg": True}
+    return plane(rest), {}
 
 
 _FORMATS = {
@@ -246,63 +295,65 @@ def _quantisation(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]])
     color = decoded["diffuse_color"][1]
     if "reflected_color" in decoded and decoded["reflected_color"][1] != color:
         raise corrupt("reflected_color", "is coded otherwise than diffuse_color")
-    distance = decoded.get("reflected_distance", (None, {"step": None}))[1]["step"]
+    depth = decoded["depth"][1]
+    distance = decoded.get("reflected_distance", (None, {"step": None, "mantissa": 23}))[1]
     return Quantisation(
         normal_bits=normal_bits,
-        depth_step=decoded["depth"][1]["step"],
-        distance_step=distance,
+        depth_step=depth["step"],
+        distance_step=distance["step"],
         color_bits=color["bits"],
         jpeg_colors=bool(color.get("jpeg", False)),
+        depth_mantissa=depth.get("mantissa", 23),
+        distance_mantissa=distance.get("mantissa", 23),
     )
 
 
 def _check_words(
     planes: dict[str, NDArray[np.uint32]], table: NDArray[np.float32], q: Quantisation
 ) -> None:
-    """Reject words the warp could not use (see the module docstring)."""
+    """Reject words the warp could not use: reserved bits, ids past the table, distances
+    that decode to infinities or NaN, colour exponents or codes out of range. One pass
+    (a reduction) per check, so a bad frame costs no more than a good one."""
     id_flags = planes["id_flags"]
-    if np.any(id_flags & np.uint32(RESERVED_MASK)):
+    if int(np.bitwise_or.reduce(id_flags, axis=None)) & RESERVED_MASK:
         raise corrupt("id_flags", "sets reserved bits")
-    ids = id_flags & np.uint32(ID_MASK)
-    if int(ids.max(initial=0)) > len(table):
+    largest_id = int(np.max(id_flags & np.uint32(ID_MASK), initial=0))
+    if largest_id > len(table):
         raise corrupt("id_flags", f"holds object ids beyond the {len(table)}-entry table")
-    surface = ids != 0
-    escaped = (id_flags & np.uint32(ESCAPED_BIT)) != 0
-    reflective = np.concatenate([[False], table > 0.0])[ids]
-    if np.any(escaped & ~reflective):
-        raise corrupt("id_flags", "marks escaped reflections on pixels that do not reflect")
-    _check_distances(planes["depth"], surface, q.depth_step, "depth")
+    _check_distances(planes["depth"], q.depth_step, q.depth_mantissa, "depth")
     if "reflected_distance" in planes:
-        hits = reflective & ~escaped
-        _check_distances(planes["reflected_distance"], hits, q.distance_step, "reflected_distance")
+        _check_distances(
+            planes["reflected_distance"], q.distance_step, q.distance_mantissa, "reflected_distance"
+        )
     if q.normal_bits < 16:
         top = (1 << q.normal_bits) - 1
-        if np.any(planes["normal"] & np.uint32(~(top | top << 16) & 0xFFFFFFFF)):
-            raise corrupt("normal", f"codes exceed {q.normal_bits} bits")
+        for name in ("normal", "reflection_normal"):
+            if name in planes and int(np.bitwise_or.reduce(planes[name], axis=None)) & ~(
+                top | top << 16
+            ):
+                raise corrupt(name, f"codes exceed {q.normal_bits} bits")
     for name in ("diffuse_color", "reflected_color"):
         if name in planes:
             _check_colors(planes[name], q.color_bits, name)
 
 
 def _check_distances(
-    plane: NDArray[np.uint32], mask: NDArray[np.bool_], step: float | None, name: str
+    plane: NDArray[np.uint32], step: float | None, mantissa: int, name: str
 ) -> None:
-    if step is None:
-        values = plane.view(np.float32)
-        with np.errstate(invalid="ignore"):
-            bad = ~((values > 0.0) & (values < np.inf))
-    else:
-        limit = int(80.0 / step)  # exp(code * step) stays finite and positive in float32
+    if step is None:  # at most the largest finite float32 (sign bit clear), shifted down
+        bad = int(plane.max(initial=0)) > (0x7F7FFFFF >> (23 - mantissa))
+    else:  # exp(code * step) stays finite and positive in float32
+        limit = int(80.0 / step)
         codes = plane.view(np.int32)
-        bad = (codes > limit) | (codes < -limit)
-    if np.any(bad & mask):
-        raise corrupt(name, "holds distances that are not positive and finite")
+        bad = int(codes.max(initial=0)) > limit or int(codes.min(initial=0)) < -limit
+    if bad:
+        raise corrupt(name, "holds distances that are not finite and positive")
 
 
 def _check_colors(plane: NDArray[np.uint32], bits: int, name: str) -> None:
-    if np.any((plane >> np.uint32(24)) > MAX_EXPONENT):
+    if int(plane.max(initial=0)) >> 24 > MAX_EXPONENT:
         raise corrupt(name, f"has scale exponents above {MAX_EXPONENT}")
     if bits < 8:
         top = (1 << bits) - 1
-        if np.any(plane & np.uint32(0x00FFFFFF & ~(top | top << 8 | top << 16))):
+        if int(np.bitwise_or.reduce(plane, axis=None)) & 0x00FFFFFF & ~(top | top << 8 | top << 16):
             raise corrupt(name, f"codes exceed {bits} bits")

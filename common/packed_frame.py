@@ -5,10 +5,14 @@ entropy-codes them (``common.frame_codec``), and the client's warp reads them ba
 textures (``client/shaders/packed.glsl``) -- no pass in between re-reads float layers. The
 word formats are documented byte for byte in docs/protocol.md ("Words"):
 
-* ``id_flags``: ``object_id + 1`` in bits 0..23 (0: background), bit 31 set where the
-  reflection ray escaped (reflective pixels only), bits 24..30 zero;
+* ``id_flags``: ``object_id + 1`` in bits 0..23 (0: background), bit 30 set where the
+  surface reflects (its reflectivity is above 0), bit 31 where, besides, the reflection
+  ray escaped; bits 24..29 zero. (Bit 30 repeats what the table says, so that the warp's
+  inner loops need no second look-up.)
 * ``depth``: the distance ``t = |diffuse_position - eye|`` at surface pixels (0 on
-  background), as float32 bits or, lossy, the int32 code ``round(ln(t) / depth_step)``;
+  background): float32 bits rounded to ``depth_mantissa`` mantissa bits and shifted down by
+  the ``23 - depth_mantissa`` bits dropped, or, lossy, the int32 code
+  ``round(ln(t) / depth_step)``;
 * ``normal``: the octahedral codes of the shading normal, ``u | v << 16`` (``normal_bits``
   each; 0 on background);
 * ``reflection_normal`` (only when smoothing changed a code): the codes of the normal the
@@ -17,8 +21,8 @@ word formats are documented byte for byte in docs/protocol.md ("Words"):
   ``colour = code / (2**color_bits - 1) * 2**e`` (``e = 0`` whenever all channels are at
   most 1); the reflected colour is 0 where the surface does not reflect;
 * ``reflected_distance``: ``s = |reflected_position - diffuse_position|`` where the
-  reflection hit something (0 elsewhere), float32 bits or the code of ``ln(s) /
-  distance_step``.
+  reflection hit something (0 elsewhere), as ``depth`` with ``distance_mantissa`` or
+  ``distance_step``.
 
 ``reflectivity`` is the table of ``k`` per object id: reflectivity is a material property.
 """
@@ -32,8 +36,9 @@ from numpy.typing import NDArray
 
 ID_BITS = 24
 ID_MASK = (1 << ID_BITS) - 1
+REFLECTIVE_BIT = 1 << 30
 ESCAPED_BIT = 1 << 31
-RESERVED_MASK = ~(ID_MASK | ESCAPED_BIT) & 0xFFFFFFFF
+RESERVED_MASK = ~(ID_MASK | REFLECTIVE_BIT | ESCAPED_BIT) & 0xFFFFFFFF
 MAX_OBJECTS = ID_MASK - 1  # ids 0 .. MAX_OBJECTS - 1 fit beside the background's 0
 MAX_EXPONENT = 64  # colour words: e in 0..MAX_EXPONENT (values up to 2**64)
 CORE_PLANES = ("id_flags", "depth", "normal", "diffuse_color")
@@ -50,6 +55,12 @@ class Quantisation:
     distance_step: float | None = None
     color_bits: int = 8
     jpeg_colors: bool = False  # lossy: colour words travel as JPEG (8-bit codes only)
+    # Mantissa bits kept of float32 distances (23: exact). 20 keeps positions within the
+    # documented 1e-6 relative bound; 16 keeps the reflected distance's error (7.6e-6 of it)
+    # far below what 16-bit normals already cause (2.2e-4 of it). Measured: 40 % and 50 %
+    # fewer bytes than exact floats (bench/codec.py).
+    depth_mantissa: int = 20
+    distance_mantissa: int = 16
 
 
 QUANTISATION = {
@@ -68,6 +79,12 @@ class PackedFrame:
     planes: dict[str, NDArray[np.uint32]]  # (H, W) each, names from PLANE_NAMES
     reflectivity: NDArray[np.float32]  # k of object id i at index i
     quantisation: Quantisation = field(default_factory=Quantisation)
+    # The reference camera (as in a Frame's header) and how reflection normals were made;
+    # the warp needs them, the codec does not.
+    view: NDArray[np.float64] | None = None
+    proj: NDArray[np.float64] | None = None
+    eye: NDArray[np.float64] | None = None
+    smooth_normals: str = "off"
 
     def __post_init__(self) -> None:
         missing = [name for name in CORE_PLANES if name not in self.planes]

@@ -78,29 +78,61 @@ def encode_plane(words: Words, coding: PlaneCoding) -> bytes:
     return header + compressor.compress(data)
 
 
-def decode_plane(body: bytes | memoryview, height: int, width: int, name: str) -> Words:
-    """Inverse of ``encode_plane``: the (H, W) uint32 words; ``ProtocolError`` naming ``name``
-    for anything malformed (header, zstd frame, size)."""
+class PlaneScratch:
+    """Working memory of one plane decoder, reused from frame to frame (fresh pages cost a
+    quarter of a plane's decode time at 720p). Not for two threads at once."""
+
+    def __init__(self) -> None:
+        self._arrays: dict[tuple[str, tuple[int, ...], str], NDArray[Any]] = {}
+
+    def array(self, role: str, shape: tuple[int, ...], dtype: Any) -> NDArray[Any]:
+        key = (role, shape, np.dtype(dtype).str)
+        array = self._arrays.get(key)
+        if array is None:
+            self._arrays = {k: v for k, v in self._arrays.items() if k[0] != role}
+            array = self._arrays[key] = np.empty(shape, dtype)
+        return array
+
+
+def decode_plane(
+    body: bytes | memoryview,
+    height: int,
+    width: int,
+    name: str,
+    out: Words | None = None,
+    scratch: PlaneScratch | None = None,
+) -> Words:
+    """Inverse of ``encode_plane``: the (H, W) uint32 words (written into ``out`` when given,
+    which may be a strided view); ``ProtocolError`` naming ``name`` for anything malformed
+    (header, zstd frame, size)."""
     (fields, predictor, shuffled), data = split_header(body, PLANE_HEADER, name)
     if fields not in UINT_BY_SIZE or predictor not in Predictor.__members__.values():
         raise corrupt(name, f"has fields {fields} and predictor {predictor}")
     if shuffled not in (0, 1):
         raise corrupt(name, f"has shuffle flag {shuffled}")
-    raw = decompress(data, 4 * height * width, name)
+    scratch = scratch or PlaneScratch()
+    pixels = height * width
+    raw = scratch.array("raw", (4 * pixels,), np.uint8)
+    decompress_into(data, raw, name)
     size = 4 // fields
     if shuffled:
-        planes = np.frombuffer(raw, np.uint8).reshape(4, height * width)
-        split = np.empty((fields, height * width, size), np.uint8)
+        planes = raw.reshape(4, pixels)
+        split = scratch.array("split", (fields, pixels, size), np.uint8)
         for byte in range(4):  # word byte 4c + b is byte b of field c
             split[byte // size, :, byte % size] = planes[byte]
         residual = split.view(UINT_BY_SIZE[size]).reshape(fields, height, width)
+    elif fields == 1:
+        residual = raw.view(np.uint32).reshape(1, height, width)
     else:
-        words = np.frombuffer(raw, np.uint32).reshape(height, width)
-        residual = _split_fields(words, fields, copy=True)
+        residual = _split_fields(raw.view(np.uint32).reshape(height, width), fields)
     if predictor != Predictor.NONE:
-        _unzigzag(residual)
+        _unzigzag(residual, scratch.array("low", residual.shape, residual.dtype))
         _integrate(residual, Predictor(predictor))
-    return _join_fields_to_words(residual)
+    words = _join_fields_to_words(residual)
+    if out is None:
+        return words.copy()
+    out[...] = words
+    return out
 
 
 def split_header(
@@ -119,24 +151,50 @@ def compress(data: bytes | memoryview, level: int = 3) -> bytes:
 
 def decompress(data: bytes | memoryview, size: int, name: str) -> bytes:
     """Inflate one zstd frame that must hold exactly ``size`` bytes and nothing after it."""
+    out = np.empty(size, np.uint8)
+    decompress_into(data, out, name)
+    return out.tobytes()
+
+
+def decompress_into(data: bytes | memoryview, out: NDArray[np.uint8], name: str) -> None:
+    """Inflate one zstd frame into ``out``, which it must fill exactly; the frame must end
+    the blob (checked by walking its block headers) and its checksum must match."""
+    size = out.size
     try:
         params = zstandard.get_frame_parameters(data)
     except zstandard.ZstdError as error:
         raise corrupt(name, f"bad zstd data ({_first_line(error)})") from error
     if params.content_size != size:
         raise corrupt(name, f"declares {params.content_size} bytes, expected {size}")
+    length = _frame_length(data, params.has_checksum, name)
+    if length > len(data):
+        raise corrupt(name, "ends inside its zstd frame")
+    if length < len(data):
+        raise corrupt(name, f"has {len(data) - length} bytes after its zstd frame")
     try:
-        decompressor = zstandard.ZstdDecompressor().decompressobj()
-        inflated = decompressor.decompress(data)
+        with zstandard.ZstdDecompressor().stream_reader(data) as reader:
+            filled = reader.readinto(out)
     except zstandard.ZstdError as error:
         raise corrupt(name, f"bad zstd data ({_first_line(error)})") from error
-    if not decompressor.eof:
-        raise corrupt(name, "ends inside its zstd frame")
-    if decompressor.unused_data:
-        raise corrupt(name, f"has {len(decompressor.unused_data)} bytes after its zstd frame")
-    if len(inflated) != size:
-        raise corrupt(name, f"holds {len(inflated)} bytes, expected {size}")
-    return inflated
+    if filled != size:
+        raise corrupt(name, f"holds {filled} bytes, expected {size}")
+
+
+def _frame_length(data: bytes | memoryview, has_checksum: bool, name: str) -> int:
+    """Bytes of the zstd frame at the start of ``data``: its header, blocks and checksum
+    (RFC 8878 section 3.1.1)."""
+    view = memoryview(data)
+    position = zstandard.frame_header_size(view)
+    while True:
+        if position + 3 > len(view):
+            raise corrupt(name, "ends inside its zstd frame")
+        header = view[position] | view[position + 1] << 8 | view[position + 2] << 16
+        kind, block_size = (header >> 1) & 3, header >> 3
+        if kind == 3:
+            raise corrupt(name, "has a reserved zstd block type")
+        position += 3 + (1 if kind == 1 else block_size)  # RLE blocks carry one byte
+        if header & 1:
+            return position + (4 if has_checksum else 0)
 
 
 def _first_line(error: Exception) -> str:
@@ -200,10 +258,12 @@ def _zigzag(values: NDArray[Any]) -> None:
     np.bitwise_xor(values, sign.view(values.dtype), out=values)
 
 
-def _unzigzag(values: NDArray[Any]) -> None:
-    low = values & values.dtype.type(1)
+def _unzigzag(values: NDArray[Any], low: NDArray[Any]) -> None:
+    """In place, ``low`` a scratch array of the same shape and type."""
+    np.bitwise_and(values, values.dtype.type(1), out=low)
     np.right_shift(values, 1, out=values)
-    np.negative(low.view(INT_BY_SIZE[values.itemsize]), out=low.view(INT_BY_SIZE[values.itemsize]))
+    signed = low.view(INT_BY_SIZE[values.itemsize])
+    np.negative(signed, out=signed)
     np.bitwise_xor(values, low, out=values)
 
 

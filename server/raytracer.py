@@ -214,6 +214,10 @@ class Raytracer:
             {name: out[PLANE_NAMES.index(name)] for name in names},
             self.reflectivity,
             quantisation,
+            view=camera.view(),
+            proj=camera.proj(width / height),
+            eye=camera.eye.astype(np.float64),
+            smooth_normals=smooth_normals,
         )
         self.timings = RenderTimings(*stages, readback_ms=1e3 * (time.perf_counter() - start))
         self.timings.readback_ms -= sum(stages)
@@ -300,6 +304,8 @@ class Raytracer:
             "color_top": float((1 << q.color_bits) - 1),
             "depth_step": float(q.depth_step or 0.0),
             "distance_step": float(q.distance_step or 0.0),
+            "depth_mantissa": q.depth_mantissa,
+            "distance_mantissa": q.distance_mantissa,
         }
         for name in ("primary_packed", "reflection_packed") if smoothed else ("fused_packed",):
             program = self._program(name)

@@ -21,13 +21,8 @@
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-layout(std430, binding = 0) readonly buffer RefPosition { vec4 ref_position[]; };
-layout(std430, binding = 1) readonly buffer RefNormal { vec4 ref_normal[]; };       // mirror normal, k
-layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };
-layout(std430, binding = 3) readonly buffer RefDiffuse { vec4 ref_diffuse[]; };     // rgb, reflectivity
-layout(std430, binding = 4) readonly buffer RefReflectedColor { vec4 ref_reflected_color[]; };
-layout(std430, binding = 5) readonly buffer RefFinal { vec4 ref_final[]; };
-layout(std430, binding = 6) readonly buffer RefShadingNormal { vec4 ref_shading_normal[]; };  // unsmoothed
+#include "reference.glsl"
+
 layout(std430, binding = 8) readonly buffer DiffuseDepth { uint diffuse_depth[]; };
 layout(std430, binding = 9) readonly buffer DiffuseIndex { uint diffuse_index[]; };
 layout(std430, binding = 11) readonly buffer ReflectionIndex { uint reflection_index[]; };
@@ -36,7 +31,6 @@ layout(std430, binding = 14) writeonly buffer Output { vec4 output_color[]; };
 // x: search steps taken, y: final angle (radians), z: 1 if the search failed, w: 1 if reflective
 layout(std430, binding = 15) writeonly buffer Diagnostics { vec4 diagnostics[]; };
 
-uniform ivec2 ref_size;
 uniform ivec2 out_size;
 uniform vec3 eye;
 uniform vec2 stale_scale;      // display NDC -> reference NDC at the reference pose
@@ -52,6 +46,14 @@ const uint UNDEFINED = 2u;
 const uint FAILED_BIT = 4u;
 const float INVALID = 4.0;  // larger than any chord between unit vectors
 
+// The reference composite (1 - k) * diffuse + k * reflected at a texel.
+vec3 final_color(ivec2 texel) {
+    uvec4 g = geometry_at(texel);
+    uvec2 c = colors_at(texel);
+    return reflects(g) ? mix(diffuse_color(c), reflected_color_of(c), reflectivity(g))
+                       : diffuse_color(c);
+}
+
 // The reference composite at the display pixel, seen from the reference pose; false (and
 // black) where the display sees past the reference's edge.
 bool stale_color(ivec2 pixel, out vec3 color) {
@@ -62,7 +64,7 @@ bool stale_color(ivec2 pixel, out vec3 color) {
     if (any(greaterThan(abs(ref_ndc), vec2(1.0)))) return false;
     ivec2 texel = ivec2(floor(vec2(ref_ndc.x + 1.0, 1.0 - ref_ndc.y) * 0.5 * vec2(ref_size)));
     texel = clamp(texel, ivec2(0), ref_size - 1);
-    color = ref_final[texel.y * ref_size.x + texel.x].rgb;
+    color = final_color(texel);
     return true;
 }
 
@@ -108,16 +110,16 @@ uint resolve_source(ivec2 pixel, out uint state) {
 #if defined METHOD_FULL
 vec3 surface_point;  // x' of the current pixel
 
-// Direction from x' toward the reflected hit of reference texel `index` (a direction if
-// escaped); zero for texels that do not reflect (w < 0: one load tells all three cases).
-vec3 texel_direction(int index) {
-    vec4 hit = ref_reflected[index];
+// Direction from x' toward the reflected hit of reference texel `texel` (a direction if
+// escaped); zero for texels that do not reflect (one fetch tells all three cases).
+vec3 texel_direction(ivec2 texel) {
+    vec4 hit = hit_at(texel);
     if (hit.w < 0.0) return vec3(0.0);
     return hit.w == 0.0 ? hit.xyz : normalize(hit.xyz - surface_point);
 }
 
 float texel_error(uint index, vec3 r) {
-    vec3 d = texel_direction(int(index));
+    vec3 d = texel_direction(texel_of(index));
     return dot(d, d) > 0.0 ? length(d - r) : INVALID;
 }
 
@@ -141,11 +143,10 @@ Lookup look_up(vec2 uv) {
     result.base = min(ivec2(floor(p)), max(ref_size - 2, ivec2(0)));
     vec2 f = clamp(p - vec2(result.base), 0.0, 1.0);
     ivec2 far_corner = min(result.base + 1, ref_size - 1);
-    int w = ref_size.x;
-    vec3 d00 = texel_direction(result.base.y * w + result.base.x);
-    vec3 d10 = texel_direction(result.base.y * w + far_corner.x);
-    vec3 d01 = texel_direction(far_corner.y * w + result.base.x);
-    vec3 d11 = texel_direction(far_corner.y * w + far_corner.x);
+    vec3 d00 = texel_direction(result.base);
+    vec3 d10 = texel_direction(ivec2(far_corner.x, result.base.y));
+    vec3 d01 = texel_direction(ivec2(result.base.x, far_corner.y));
+    vec3 d11 = texel_direction(far_corner);
     vec4 valid = vec4(dot(d00, d00) > 0.0, dot(d10, d10) > 0.0, dot(d01, d01) > 0.0, dot(d11, d11) > 0.0);
     vec3 fill = d00 + d10 + d01 + d11;
     result.weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y) * valid;
@@ -177,17 +178,16 @@ float lookup_error(Lookup lookup, vec3 r) {
 vec3 reflected_color(Lookup lookup) {
     ivec2 base = lookup.base;
     ivec2 far_corner = min(base + 1, ref_size - 1);
-    int w = ref_size.x;
     vec3 color = vec3(0.0);
-    if (lookup.weights.x > 0.0) color += lookup.weights.x * ref_reflected_color[base.y * w + base.x].rgb;
-    if (lookup.weights.y > 0.0) color += lookup.weights.y * ref_reflected_color[base.y * w + far_corner.x].rgb;
-    if (lookup.weights.z > 0.0) color += lookup.weights.z * ref_reflected_color[far_corner.y * w + base.x].rgb;
-    if (lookup.weights.w > 0.0) color += lookup.weights.w * ref_reflected_color[far_corner.y * w + far_corner.x].rgb;
+    if (lookup.weights.x > 0.0) color += lookup.weights.x * reflected_color_of(colors_at(base));
+    if (lookup.weights.y > 0.0) color += lookup.weights.y * reflected_color_of(colors_at(ivec2(far_corner.x, base.y)));
+    if (lookup.weights.z > 0.0) color += lookup.weights.z * reflected_color_of(colors_at(ivec2(base.x, far_corner.y)));
+    if (lookup.weights.w > 0.0) color += lookup.weights.w * reflected_color_of(colors_at(far_corner));
     return color;
 }
 
 vec2 texel_uv(uint index) {
-    return vec2(float(index % uint(ref_size.x)), float(index / uint(ref_size.x))) + 0.5;
+    return vec2(texel_of(index)) + 0.5;
 }
 
 // Gauss-Newton on the 3-D residual d(uv) - r (least squares on the 2-D mismatch), clamped
@@ -264,8 +264,8 @@ const int DETAIL_STEPS = 4;
 // matched the smooth reflection. A few Gauss-Newton steps from there toward the reflection
 // of the unsmoothed normal move the look-up by the detail the smoothing removed (never to
 // a worse match than where they started).
-Lookup restore_detail(Lookup found, vec2 uv, vec3 view_dir, uint source) {
-    vec3 r_detail = reflect(view_dir, normalize(ref_shading_normal[source].xyz));
+Lookup restore_detail(Lookup found, vec2 uv, vec3 view_dir, ivec2 source, uvec4 g) {
+    vec3 r_detail = reflect(view_dir, shading_normal(source, g));
     float error = lookup_error(found, r_detail);
     float radius = max_step;
     for (int i = 0; i < DETAIL_STEPS && error < INVALID && error >= exit_chord; ++i) {
@@ -304,19 +304,21 @@ void main() {
         output_color[here] = vec4(stale, 0.0);
         return;
     }
+    ivec2 source_texel = texel_of(source);
   #if defined METHOD_DIFFUSE
-    output_color[here] = vec4(ref_final[source].rgb, 1.0);
+    output_color[here] = vec4(final_color(source_texel), 1.0);
   #else
-    vec4 diffuse_k = ref_diffuse[source];  // non-reflective pixels need no other layer
-    vec3 diffuse = diffuse_k.rgb;
-    float k = diffuse_k.w;
-    if (k <= 0.0) {
+    uvec4 g = geometry_at(source_texel);
+    uvec2 colors = colors_at(source_texel);
+    vec3 diffuse = diffuse_color(colors);
+    if (!reflects(g)) {  // non-reflective pixels need no other layer
         output_color[here] = vec4(diffuse, 1.0);
         return;
     }
-    surface_point = ref_position[source].xyz;
+    float k = reflectivity(g);
+    surface_point = texel_position(g, source_texel).xyz;
     vec3 view_dir = normalize(surface_point - eye);
-    vec3 r = reflect(view_dir, normalize(ref_normal[source].xyz));
+    vec3 r = reflect(view_dir, word_normal(g.y));
     vec2 uv_diff = texel_uv(source);
     float error_diff = texel_error(source, r);
     vec2 start = uv_diff;
@@ -347,9 +349,9 @@ void main() {
     }
 #if RESTORE_DETAIL == 1
     if (at_source) best = look_up(uv_diff);
-    vec3 reflected = reflected_color(restore_detail(best, uv, view_dir, source));
+    vec3 reflected = reflected_color(restore_detail(best, uv, view_dir, source_texel, g));
 #else
-    vec3 reflected = at_source ? ref_reflected_color[source].rgb : reflected_color(best);
+    vec3 reflected = at_source ? reflected_color_of(colors) : reflected_color(best);
 #endif
     bool failed = best_error >= threshold_chord;
     output_color[here] = vec4(mix(diffuse, reflected, k), 1.0);

@@ -1,42 +1,34 @@
 #version 430
 // Forward warp of the reference points to the display camera, as compute-shader splats.
-// One invocation per reference pixel, in three passes:
-//
-// PROJECT_PASS: project the pixel's diffuse point (the primary hit, or a direction at
-//   infinity for background) and, for reflective pixels, the virtual image of its reflected
-//   hit, z = x - normalize(reflect(x - p, n)) * |x - p| (a direction if the reflection
-//   escaped); store display position and depth key, and the point's footprint: the display
-//   box covered by the reference pixel's own square, mapped through the surface's tangent
-//   plane (for background: through the sky directions), at least the pixel nearest the
-//   projection and at most MAX_FOOTPRINT pixels from it. Magnified surfaces leave no cracks.
-//   Reflection splats only seed the reflection search, so they cover a single pixel.
+// One invocation per reference pixel, in two passes that both project the pixel's points
+// from its packed words (reference.glsl; recomputing is cheaper than storing and reloading
+// them): the diffuse point (the primary hit, or a direction at infinity for background) and,
+// for reflective pixels, the virtual image of its reflected hit,
+// z = x - normalize(reflect(x - p, n)) * |x - p| (a direction if the reflection escaped).
+// A diffuse point covers its footprint: the display box covered by the reference pixel's own
+// square, mapped through the surface's tangent plane (for background: through the sky
+// directions), at least the pixel nearest the projection and at most MAX_FOOTPRINT pixels
+// from it, so magnified surfaces leave no cracks. Reflection splats only seed the reflection
+// search, so they cover a single pixel.
 // DEPTH_PASS: atomicMin of each point's depth key over its footprint (nearest wins).
 // INDEX_PASS: where a point's key equals the stored key, atomicMin its reference index, so
 //   equal keys (all background directions) resolve deterministically to the lowest index.
 //
-// Defines: LOCAL_X, LOCAL_Y, MAX_FOOTPRINT, WITH_REFLECTION, one of the three passes.
+// Defines: LOCAL_X, LOCAL_Y, MAX_FOOTPRINT, WITH_REFLECTION, DEPTH_PASS or INDEX_PASS.
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-// Reference layers, one vec4 per reference pixel, index row * width + column.
-layout(std430, binding = 0) readonly buffer RefPosition { vec4 ref_position[]; };    // xyz, w: 1 point, 0 direction
-layout(std430, binding = 1) readonly buffer RefNormal { vec4 ref_normal[]; };        // mirror normal, reflectivity
-layout(std430, binding = 2) readonly buffer RefReflected { vec4 ref_reflected[]; };  // xyz, w: 1 point, 0 direction, -1 none
-// Per reference pixel and target (diffuse at 2i, reflection at 2i + 1):
-// depth key (0xFFFFFFFF where the point is not splatted) and footprint box.
-layout(std430, binding = 16) buffer Keys { uint keys[]; };
-layout(std430, binding = 17) buffer Footprint { ivec4 footprint[]; };  // low.xy, high.xy
+#include "reference.glsl"
+
 // Display targets, one uint per display pixel.
 layout(std430, binding = 8) coherent buffer DiffuseDepth { uint diffuse_depth[]; };
 layout(std430, binding = 9) coherent buffer DiffuseIndex { uint diffuse_index[]; };
 layout(std430, binding = 10) coherent buffer ReflectionDepth { uint reflection_depth[]; };
 layout(std430, binding = 11) coherent buffer ReflectionIndex { uint reflection_index[]; };
 
-uniform ivec2 ref_size;
 uniform ivec2 out_size;
 uniform mat4 view_proj;      // display camera
 uniform float near_w;        // smallest clip w accepted (the near plane)
-uniform vec3 ref_eye;
 // A reference pixel corner (column c, row r) has the world ray ray_origin + c ray_dx + r ray_dy
 // (not normalised) and, as a point at infinity, the display clip coordinates
 // clip_origin + c clip_dx + r clip_dy; clip_eye is the reference eye in display clip space.
@@ -52,7 +44,6 @@ const uint BACKGROUND_KEY = 0xFF000000u;  // behind every finite depth (float bi
 
 const uint NO_KEY = 0xFFFFFFFFu;
 
-#if defined PROJECT_PASS
 // Display pixel coordinates (centres at +0.5) of a homogeneous world point; false when it is
 // behind the camera or far outside the view.
 bool to_display(vec4 point, out vec2 pixel, out float depth) {
@@ -64,10 +55,7 @@ bool to_display(vec4 point, out vec2 pixel, out float depth) {
     return in_front && all(lessThan(abs(ndc), vec2(4.0)));
 }
 
-vec4 virtual_image(int index) {
-    vec4 position = ref_position[index];
-    vec4 reflected = ref_reflected[index];
-    vec3 n = ref_normal[index].xyz;
+vec4 virtual_image(vec4 position, vec4 reflected, vec3 n) {
     if (reflected.w == 0.0) return vec4(reflect(reflected.xyz, n), 0.0);
     vec3 to_hit = position.xyz - reflected.xyz;
     return vec4(position.xyz - normalize(reflect(to_hit, n)) * length(to_hit), 1.0);
@@ -110,30 +98,21 @@ ivec4 footprint_box(ivec2 texel, vec4 point, vec3 normal, vec2 centre) {
     ivec2 nearest = ivec2(floor(centre));
     return ivec4(min(first, nearest), max(last, nearest));
 }
-#endif
 
-void process(int index, int target) {
-    int slot = 2 * index + target;
-#if defined PROJECT_PASS
-    keys[slot] = NO_KEY;
-    if (target == 1 && ref_normal[index].w <= 0.0) return;
-    vec4 point = target == 0 ? ref_position[index] : virtual_image(index);
+// Where a point lands: its depth key (NO_KEY if it is not splatted) and display box.
+uint splat_of(vec4 point, bool footprint, ivec2 texel, vec3 normal, out ivec4 box) {
     vec2 centre;
     float depth;
-    if (!to_display(point, centre, depth)) return;
-    ivec2 texel = ivec2(index % ref_size.x, index / ref_size.x);
+    if (!to_display(point, centre, depth)) return NO_KEY;
     ivec2 nearest = ivec2(floor(centre));
-    ivec4 box = target == 0 ? footprint_box(texel, point, ref_normal[index].xyz, centre)
-                            : ivec4(nearest, nearest);
+    box = footprint ? footprint_box(texel, point, normal, centre) : ivec4(nearest, nearest);
     box.xy = max(box.xy, ivec2(0));
     box.zw = min(box.zw, out_size - 1);
-    if (any(greaterThan(box.xy, box.zw))) return;  // entirely outside the display
-    footprint[slot] = box;
-    keys[slot] = point.w == 0.0 ? BACKGROUND_KEY : floatBitsToUint(depth);
-#else
-    uint key = keys[slot];
-    if (key == NO_KEY) return;
-    ivec4 box = footprint[slot];
+    if (any(greaterThan(box.xy, box.zw))) return NO_KEY;  // entirely outside the display
+    return point.w == 0.0 ? BACKGROUND_KEY : floatBitsToUint(depth);
+}
+
+void splat(uint index, int target, uint key, ivec4 box) {
     for (int y = box.y; y <= box.w; ++y) {
         for (int x = box.x; x <= box.z; ++x) {
             int pixel = y * out_size.x + x;
@@ -142,22 +121,29 @@ void process(int index, int target) {
             else atomicMin(reflection_depth[pixel], key);
   #else
             if (target == 0) {
-                if (diffuse_depth[pixel] == key) atomicMin(diffuse_index[pixel], uint(index));
+                if (diffuse_depth[pixel] == key) atomicMin(diffuse_index[pixel], index);
             } else if (reflection_depth[pixel] == key) {
-                atomicMin(reflection_index[pixel], uint(index));
+                atomicMin(reflection_index[pixel], index);
             }
   #endif
         }
     }
-#endif
 }
 
 void main() {
     ivec2 texel = ivec2(gl_GlobalInvocationID.xy);
     if (any(greaterThanEqual(texel, ref_size))) return;
-    int index = texel.y * ref_size.x + texel.x;
-    process(index, 0);
+    uint index = uint(texel.y * ref_size.x + texel.x);
+    uvec4 g = geometry_at(texel);
+    vec4 position = texel_position(g, texel);
+    vec3 normal = is_background(g) ? vec3(0.0) : word_normal(g.y);
+    ivec4 box;
+    uint key = splat_of(position, true, texel, normal, box);
+    if (key != NO_KEY) splat(index, 0, key, box);
 #if defined WITH_REFLECTION
-    process(index, 1);
+    if (!reflects(g)) return;
+    vec4 image = virtual_image(position, hit_at(texel), normal);
+    key = splat_of(image, false, texel, normal, box);
+    if (key != NO_KEY) splat(index, 1, key, box);
 #endif
 }

@@ -3,13 +3,17 @@
 // `precise` (no fused multiply-adds), so the codes equal the numpy reference's bit for bit.
 // Uniforms set by server/raytracer.py: normal_top = 2^bits - 1 of the octahedral codes,
 // color_top = 2^bits - 1 of the colour codes, depth_step / distance_step = 0 for float32
-// bits, else the step of the logarithm codes.
+// bits (rounded to depth_mantissa / distance_mantissa mantissa bits, the word holding the
+// bits above the dropped ones), else the step of the logarithm codes.
 
 uniform float normal_top;
 uniform float color_top;
 uniform float depth_step;
 uniform float distance_step;
+uniform int depth_mantissa;
+uniform int distance_mantissa;
 
+const uint REFLECTIVE_BIT = 0x40000000u;
 const uint ESCAPED_BIT = 0x80000000u;
 const int MAX_EXPONENT = 64;
 
@@ -40,12 +44,17 @@ uint pack_color(vec3 color) {
     return uint(code.r) | (uint(code.g) << 8) | (uint(code.b) << 16) | (uint(e) << 24);
 }
 
-// |b - a| as float32 bits, or the code of its logarithm.
-uint pack_distance(vec3 a, vec3 b, float log_step) {
+// |b - a| as float32 bits rounded (to nearest, ties to even) to `mantissa` mantissa bits and
+// shifted down by the 23 - mantissa bits dropped, or the code of its logarithm.
+uint pack_distance(vec3 a, vec3 b, float log_step, int mantissa) {
     precise vec3 d = b - a;
     precise float length_ab = sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
-    if (log_step <= 0.0) return floatBitsToUint(length_ab);
-    return uint(int(roundEven(log(length_ab) / log_step)));
+    if (log_step > 0.0) return uint(int(roundEven(log(length_ab) / log_step)));
+    uint bits = floatBitsToUint(length_ab);
+    int dropped = 23 - mantissa;
+    if (dropped <= 0) return bits;
+    uint half_unit = 1u << (dropped - 1);
+    return (bits + half_unit - 1u + ((bits >> dropped) & 1u)) >> dropped;
 }
 
 // Codes of the reflection normal minus those of the shading normal, per 16-bit field.
@@ -55,6 +64,6 @@ uint octahedral_delta(uint reflection_code, uint shading_code) {
     return u | (v << 16);
 }
 
-uint pack_ids(int object_id, bool escaped) {
-    return uint(object_id + 1) | (escaped ? ESCAPED_BIT : 0u);
+uint pack_ids(int object_id, bool reflective, bool escaped) {
+    return uint(object_id + 1) | (reflective ? REFLECTIVE_BIT : 0u) | (escaped ? ESCAPED_BIT : 0u);
 }

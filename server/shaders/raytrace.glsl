@@ -276,7 +276,7 @@ void write_background(int index, vec3 dir, vec3 sky) {
 
 void write_surface(int index, vec3 surface, float t, Hit hit, vec4 diffuse) {
   #if defined PACKED_OUTPUT
-    put(DEPTH, index, pack_distance(eye, surface, depth_step));
+    put(DEPTH, index, pack_distance(eye, surface, depth_step, depth_mantissa));
     put(NORMAL, index, pack_octahedral(hit.normal));
     put(DIFFUSE_COLOR, index, pack_color(diffuse.rgb));
     #if !defined REFLECTION_PASS
@@ -303,7 +303,7 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
   #endif
     if (diffuse.a <= 0.0) {
   #if defined PACKED_OUTPUT
-        put(ID_FLAGS, index, pack_ids(object_id, false));
+        put(ID_FLAGS, index, pack_ids(object_id, false, false));
         put(REFLECTED_COLOR, index, 0u);
         put(REFLECTED_DISTANCE, index, 0u);
   #else
@@ -322,9 +322,9 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
     // direction from the surface to the hit is exactly the reflected direction.
     precise vec3 hit_point = surface + hit.t * dir;
   #if defined PACKED_OUTPUT
-    put(ID_FLAGS, index, pack_ids(object_id, escaped));
+    put(ID_FLAGS, index, pack_ids(object_id, true, escaped));
     put(REFLECTED_COLOR, index, pack_color(reflected));
-    put(REFLECTED_DISTANCE, index, escaped ? 0u : pack_distance(surface, hit_point, distance_step));
+    put(REFLECTED_DISTANCE, index, escaped ? 0u : pack_distance(surface, hit_point, distance_step, distance_mantissa));
   #else
     reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
     reflected_position[index] = vec4(escaped ? dir : hit_point, escaped ? -1.0 : hit.t);

@@ -24,7 +24,14 @@ from PIL import Image
 from common.camera import primary_ray_directions
 from common.codec_format import EncodedLayers
 from common.layers import LayerSet
-from common.packed_frame import ESCAPED_BIT, ID_MASK, MAX_EXPONENT, PackedFrame, Quantisation
+from common.packed_frame import (
+    ESCAPED_BIT,
+    ID_MASK,
+    MAX_EXPONENT,
+    REFLECTIVE_BIT,
+    PackedFrame,
+    Quantisation,
+)
 
 F32 = NDArray[np.float32]
 U32 = NDArray[np.uint32]
@@ -91,22 +98,27 @@ def color_values(words: U32, bits: int = 8) -> F32:
     return colors
 
 
-def distance_words(a: F32, b: F32, step: float | None) -> U32:
-    """``|b - a|`` as float32 bits, or ``round(ln(|b - a|) / step)`` as int32."""
+def distance_words(a: F32, b: F32, step: float | None, mantissa: int = 23) -> U32:
+    """``|b - a|`` as float32 bits rounded to ``mantissa`` bits and shifted down by the
+    bits dropped, or ``round(ln(|b - a|) / step)`` as int32."""
     d = np.asarray(b, np.float32) - np.asarray(a, np.float32)
     length = np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2])
     if step is None:
-        bits: U32 = length.astype(np.float32).view(np.uint32)
-        return bits
+        bits = length.astype(np.float32).view(np.uint32).astype(np.uint64)
+        dropped = 23 - mantissa
+        if dropped > 0:  # round to nearest, ties to even, on the bit pattern
+            bits = (bits + (1 << (dropped - 1)) - 1 + ((bits >> dropped) & 1)) >> dropped
+        words: U32 = bits.astype(np.uint32)
+        return words
     with np.errstate(divide="ignore"):
         codes = np.rint(np.log(length.astype(np.float64)) / step)
     codes = np.where(length > 0, codes, 0.0)
     return codes.astype(np.int32).view(np.uint32)
 
 
-def distance_values(words: U32, step: float | None) -> F32:
+def distance_values(words: U32, step: float | None, mantissa: int = 23) -> F32:
     if step is None:
-        values: F32 = words.view(np.float32).copy()
+        values: F32 = (words << np.uint32(23 - mantissa)).view(np.float32)
         return values
     return np.exp(words.view(np.int32).astype(np.float64) * step).astype(np.float32)
 
@@ -127,10 +139,13 @@ def quantise(
     shading = octahedral_codes(layers.normal, q.normal_bits)
     planes = {
         "id_flags": np.where(surface, (layers.object_id + 1).astype(np.uint32), zero)
+        | np.where(reflective, np.uint32(REFLECTIVE_BIT), zero)
         | np.where(escaped, np.uint32(ESCAPED_BIT), zero),
         "depth": np.where(
             surface,
-            distance_words(np.broadcast_to(eye, position.shape), position, q.depth_step),
+            distance_words(
+                np.broadcast_to(eye, position.shape), position, q.depth_step, q.depth_mantissa
+            ),
             zero,
         ),
         "normal": np.where(surface, shading, zero),
@@ -139,7 +154,11 @@ def quantise(
             reflective, color_words(layers.reflected_color, q.color_bits), zero
         ),
         "reflected_distance": np.where(
-            hits, distance_words(position, layers.reflected_position, q.distance_step), zero
+            hits,
+            distance_words(
+                position, layers.reflected_position, q.distance_step, q.distance_mantissa
+            ),
+            zero,
         ),
     }
     if layers.smooth_normals != "off":
@@ -180,7 +199,7 @@ def dequantise(
     reflective = k > 0
     escaped = reflective & ((planes["id_flags"] & np.uint32(ESCAPED_BIT)) != 0)
     d = primary_ray_directions(view, proj, frame.width, frame.height).astype(np.float32)
-    t = distance_values(planes["depth"], q.depth_step)
+    t = distance_values(planes["depth"], q.depth_step, q.depth_mantissa)
     position = np.where(surface[..., None], eye.astype(np.float32) + t[..., None] * d, d)
     normal = np.where(surface[..., None], octahedral_vectors(planes["normal"], q.normal_bits), 0)
     mirror = normal
@@ -199,7 +218,7 @@ def dequantise(
         )
         r = d - 2.0 * np.sum(d * mirror, axis=-1, keepdims=True) * mirror
         r /= np.linalg.norm(r, axis=-1, keepdims=True)
-        s = distance_values(planes["reflected_distance"], q.distance_step)
+        s = distance_values(planes["reflected_distance"], q.distance_step, q.distance_mantissa)
         reflected = np.where(escaped[..., None], r, position + s[..., None] * r)
         reflected = np.where(reflective[..., None], reflected, 0)
     return LayerSet(
@@ -226,13 +245,13 @@ def dequantise(
 # (format, header values, fields, predictor, shuffled, zstd level) per plane, as documented.
 FLOAT, LOG, WORDS, OCT, COLOR, JPEG, TABLE = 2, 3, 1, 4, 5, 6, 7
 LAYOUT = {
-    "id_flags": (1, 0, True, 3),
-    "depth": (1, 2, True, 5),
-    "normal": (2, 2, True, 5),
-    "reflection_normal": (2, 2, True, 5),
-    "diffuse_color": (1, 1, False, 5),
-    "reflected_color": (1, 1, False, 5),
-    "reflected_distance": (1, 2, True, 5),
+    "id_flags": (1, 0, True, 1),
+    "depth": (1, 2, True, 1),
+    "normal": (1, 2, True, 1),
+    "reflection_normal": (1, 2, True, 1),
+    "diffuse_color": (1, 1, False, 1),
+    "reflected_color": (1, 1, False, 1),
+    "reflected_distance": (1, 2, True, 1),
 }
 
 
@@ -286,7 +305,12 @@ def encode_blobs(frame: PackedFrame, codec: str = "lossless", quality: int = 90)
             continue
         if name in ("depth", "reflected_distance"):
             step = q.depth_step if name == "depth" else q.distance_step
-            head = bytes([FLOAT]) if step is None else struct.pack("<Bd", LOG, step)
+            mantissa = q.depth_mantissa if name == "depth" else q.distance_mantissa
+            head = (
+                struct.pack("<BB", FLOAT, mantissa)
+                if step is None
+                else struct.pack("<Bd", LOG, step)
+            )
         elif name in ("normal", "reflection_normal"):
             head = struct.pack("<BB", OCT, q.normal_bits)
         elif name.endswith("_color"):

@@ -1,0 +1,101 @@
+// The reference frame as the warp passes read it: the words of common/packed_frame.py
+// (docs/protocol.md "Words"), uploaded once per received frame into integer textures and
+// decoded where they are used. texelFetch from textures is about three times as fast as
+// storage-buffer loads on llvmpipe, and one fetch of the geometry texture gives a texel's
+// position, normal and reflected point (the passes are bound by these gathers).
+//
+// ref_geometry (RGBA32UI): depth word, reflection normal codes, reflected distance word,
+//   id flags (object id + 1 in bits 0..23, bit 30 reflective, bit 31 escaped);
+// ref_colors (RG32UI): diffuse colour word, reflected colour word;
+// ref_shading (R32UI): shading normal codes (bound only with SHADING_NORMALS, i.e. when the
+//   reflection normals were smoothed; otherwise they are the shading normals);
+// ref_reflectivity (R32F, one row): k of id + 1 (texel 0: background, 0);
+// ref_hits (RGBA32F): the reflected point of each texel, decoded once per received frame
+//   (warp_unpack.glsl): xyz, w = 1 hit, 0 escaped (a direction), -1 the texel does not reflect.
+
+uniform usampler2D ref_geometry;
+uniform usampler2D ref_colors;
+uniform usampler2D ref_shading;
+uniform sampler2D ref_reflectivity;
+uniform sampler2D ref_hits;
+uniform ivec2 ref_size;
+// Primary rays of the reference, as the server traced them (server/shaders/raytrace.glsl):
+// normalize(ref_forward + ndc.x * ref_right + ndc.y * ref_up) from ref_eye.
+uniform vec3 ref_eye;
+uniform vec3 ref_forward;
+uniform vec3 ref_right;
+uniform vec3 ref_up;
+uniform float normal_scale;    // 2 / (2^bits - 1) of the octahedral codes
+uniform float color_scale;     // 1 / (2^bits - 1) of the colour codes
+uniform float depth_step;      // 0: depth words are float32 bits shifted down by depth_shift
+uniform float distance_step;
+uniform int depth_shift;
+uniform int distance_shift;
+
+const uint ID_MASK = 0x00FFFFFFu;
+const uint REFLECTIVE_BIT = 0x40000000u;
+const uint ESCAPED_BIT = 0x80000000u;
+
+uvec4 geometry_at(ivec2 texel) { return texelFetch(ref_geometry, texel, 0); }
+uvec2 colors_at(ivec2 texel) { return texelFetch(ref_colors, texel, 0).rg; }
+vec4 hit_at(ivec2 texel) { return texelFetch(ref_hits, texel, 0); }
+ivec2 texel_of(uint index) { return ivec2(int(index % uint(ref_size.x)), int(index / uint(ref_size.x))); }
+
+bool is_background(uvec4 g) { return (g.w & ID_MASK) == 0u; }
+bool reflects(uvec4 g) { return (g.w & REFLECTIVE_BIT) != 0u; }
+bool escaped(uvec4 g) { return (g.w & ESCAPED_BIT) != 0u; }
+
+float reflectivity(uvec4 g) {
+    return texelFetch(ref_reflectivity, ivec2(int(g.w & ID_MASK), 0), 0).r;
+}
+
+vec3 ref_ray(ivec2 texel) {
+    vec2 ndc = vec2((float(texel.x) + 0.5) / float(ref_size.x) * 2.0 - 1.0,
+                    1.0 - (float(texel.y) + 0.5) / float(ref_size.y) * 2.0);
+    precise vec3 ray = ref_forward + ndc.x * ref_right + ndc.y * ref_up;
+    return normalize(ray);
+}
+
+float word_distance(uint word, float log_step, int shift) {
+    if (log_step > 0.0) return exp(float(int(word)) * log_step);  // uniform: a real branch
+    return uintBitsToFloat(word << shift);
+}
+
+vec3 word_normal(uint codes) {
+    vec2 uv = vec2(float(codes & 0xFFFFu), float(codes >> 16)) * normal_scale - 1.0;
+    float z = 1.0 - abs(uv.x) - abs(uv.y);
+    float fold = max(-z, 0.0);
+    uv -= vec2(uv.x >= 0.0 ? fold : -fold, uv.y >= 0.0 ? fold : -fold);
+    return normalize(vec3(uv, z));
+}
+
+vec3 word_color(uint word) {
+    vec3 codes = vec3(float(word & 0xFFu), float((word >> 8) & 0xFFu), float((word >> 16) & 0xFFu));
+    return codes * ldexp(color_scale, int(word >> 24));
+}
+
+// The primary hit of a texel, or its ray direction on background (w = 0).
+vec4 texel_position(uvec4 g, ivec2 texel) {
+    vec3 ray = ref_ray(texel);
+    if (is_background(g)) return vec4(ray, 0.0);
+    precise vec3 point = ref_eye + word_distance(g.x, depth_step, depth_shift) * ray;
+    return vec4(point, 1.0);
+}
+
+// The reflected hit of a reflective texel (w = 1), its direction where the reflection
+// escaped (w = 0); `position` is the texel's primary hit.
+vec4 reflected_point(uvec4 g, ivec2 texel, vec3 position) {
+    vec3 r = normalize(reflect(ref_ray(texel), word_normal(g.y)));
+    if (escaped(g)) return vec4(r, 0.0);
+    precise vec3 point = position + word_distance(g.z, distance_step, distance_shift) * r;
+    return vec4(point, 1.0);
+}
+
+vec3 diffuse_color(uvec2 c) { return word_color(c.x); }
+vec3 reflected_color_of(uvec2 c) { return word_color(c.y); }
+
+#if defined SHADING_NORMALS
+vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(texelFetch(ref_shading, texel, 0).r); }
+#else
+vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(g.y); }
+#endif

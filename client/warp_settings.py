@@ -1,0 +1,108 @@
+"""What a display frame's warp is tuned by (``WarpSettings``) and what it gives back
+(``WarpResult``): the settings every method shares and the per-pixel diagnostics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.camera import Camera
+
+METHODS = ("stale", "diffuse", "full")
+STEP_RULES = ("gauss_newton", "normalized", "thesis")
+HOLE_FILLS = ("farthest", "nearest", "off")
+NONE = 0xFFFFFFFF
+SPLATTED, FILLED, UNDEFINED, FAILED_BIT = 0, 1, 2, 4
+
+
+@dataclass(frozen=True)
+class WarpSettings:
+    """Everything a display frame's warp can be tuned by; all are compared by the harness."""
+
+    method: str = "full"
+    steps: int = 20
+    threshold_rad: float = 0.03
+    step_rule: str = "gauss_newton"
+    early_exit: bool = True
+    # Early exit once the match is within threshold_rad (None), or within the angle of
+    # exit_px display pixels if smaller. Measured (docs/warp.md): exit_px 1 gains 0.6-0.9 dB
+    # on thesis/rough at 1280x720 and loses 1.5 dB on a planar mirror, so it is not the default.
+    exit_px: float | None = None
+    max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
+    thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
+    max_footprint_px: float = 4.0  # largest splat half-extent
+    hole_fill: str = "farthest"
+    fill_radius: int = 4
+    restore_detail: bool = True  # only acts on layers rendered with smoothed normals
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.method in METHODS, f"method must be one of {METHODS}, got {self.method!r}"),
+            (
+                self.step_rule in STEP_RULES,
+                f"step_rule must be one of {STEP_RULES}, got {self.step_rule!r}",
+            ),
+            (
+                self.hole_fill in HOLE_FILLS,
+                f"hole_fill must be one of {HOLE_FILLS}, got {self.hole_fill!r}",
+            ),
+            (0 <= self.steps <= 1000, f"steps must be in 0..1000, got {self.steps}"),
+            (
+                0.0 < self.threshold_rad < np.pi,
+                f"threshold_rad must be in (0, pi), got {self.threshold_rad}",
+            ),
+            (0.5 <= self.max_footprint_px <= 16, "max_footprint_px must be in [0.5, 16]"),
+            (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
+            (self.max_step_px > 0, f"max_step_px must be positive, got {self.max_step_px}"),
+            (self.thesis_rate > 0, f"thesis_rate must be positive, got {self.thesis_rate}"),
+            (
+                self.exit_px is None or self.exit_px > 0,
+                f"exit_px must be positive or None, got {self.exit_px}",
+            ),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    def exit_angle(self, camera: Camera, height: int) -> float:
+        """The early-exit angle in radians for a display of ``height`` rows through
+        ``camera``: ``threshold_rad``, or ``exit_px`` rows' share of the vertical field of
+        view if that is smaller."""
+        if self.exit_px is None:
+            return self.threshold_rad
+        pixel = np.radians(camera.fov_y_deg) / height
+        return float(min(self.exit_px * pixel, self.threshold_rad))
+
+
+@dataclass
+class WarpResult:
+    """One warped display frame with its diagnostics."""
+
+    color: NDArray[np.float32]  # (H, W, 3) linear RGB
+    status: NDArray[np.uint32]  # SPLATTED / FILLED / UNDEFINED, | FAILED_BIT
+    steps: NDArray[np.float32]  # search steps per pixel (0 where no search ran)
+    angle: NDArray[np.float32]  # final search angle in radians (0 where no search ran)
+    reflective: NDArray[np.bool_]  # pixels where the reflection search ran
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> NDArray[np.bool_]:
+        return np.asarray((self.status & FAILED_BIT) != 0)
+
+    @property
+    def undefined(self) -> NDArray[np.bool_]:
+        return np.asarray((self.status & 3) == UNDEFINED)
+
+    def stats(self) -> dict[str, float]:
+        pixels = self.status.size
+        reflective = int(self.reflective.sum())
+        return {
+            "coverage": float(1.0 - self.undefined.sum() / pixels),
+            "filled": float(((self.status & 3) == FILLED).sum() / pixels),
+            "reflective_share": reflective / pixels,
+            "failed_share": float(self.failed.sum() / reflective) if reflective else 0.0,
+            "mean_steps": float(self.steps[self.reflective].mean()) if reflective else 0.0,
+            **{f"{name}_ms": value for name, value in self.timings_ms.items()},
+        }
