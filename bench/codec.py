@@ -28,10 +28,6 @@ from numpy.typing import NDArray
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import common.codec_packing as packing
-from bench.common import append_section, machine_description, markdown_table, median_ms
-from bench.warp import moved_camera
-from client.warp import WarpPipeline, WarpSettings
-from common.camera import Camera
 from common.codecs import (
     BLOB_NAMES,
     CODEC_PARAMETERS,
@@ -41,6 +37,11 @@ from common.codecs import (
     decode_layers,
     encode_layers,
 )
+
+from bench.common import append_section, machine_description, markdown_table, median_ms
+from bench.warp import moved_camera
+from client.warp import WarpPipeline, WarpSettings
+from common.camera import Camera
 from common.gl import create_context
 from common.layers import LayerSet
 from common.metrics import psnr

@@ -276,10 +276,18 @@ def run_warp(args: argparse.Namespace) -> int:
     except GLError as error:
         raise UserError(str(error)) from None
     try:
+        # The reference as a client would receive it from the server (lossless codec). The
+        # packer is the server's GPU code: this tool sits above both sides.
+        from server.layer_packer import pack_layers
+
+        try:
+            frame = pack_layers(pipeline.ctx, layers)
+        except ValueError as error:
+            raise UserError(f"{path}: {error}") from None
         # The first upload and warp allocate buffers and compile the shaders; time the second.
-        pipeline.upload(layers)
+        pipeline.upload(frame)
         pipeline.warp(camera, width, height, settings)
-        pipeline.upload(layers)
+        pipeline.upload(frame)
         result = pipeline.warp(camera, width, height, settings)
         upload_ms = pipeline.upload_ms
     finally:

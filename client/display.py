@@ -203,7 +203,7 @@ class DisplayLoop:
         upload_ms = 0.0
         latest = self.receiver.latest()
         if latest is not None and latest is not self.shown:
-            self.pipeline.upload(latest.layers)
+            self.pipeline.upload(latest.frame, latest.arrays)
             upload_ms = self.pipeline.upload_ms
             self.shown = latest
         result: WarpResult | None = None

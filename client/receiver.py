@@ -4,8 +4,12 @@
 then the newest camera only (``send_camera`` overwrites an unsent one: a busy socket drops
 older cameras), ``SessionSettings`` in order, and a ``Ping`` every ``ping_interval_s``.
 Received frames are decoded in a worker thread, newest first: a frame that arrives while
-another decodes replaces any older undecoded one. The render loop reads ``latest()`` (a
-lock-protected slot; it never waits on the network) and ``stats()``.
+another decodes replaces any older undecoded one. Decoding (``common.frame_codec``: zstd and
+numpy, which let go of the interpreter lock) writes the planes straight into the layout the
+warp's textures take (``client.warp_upload``), so the render thread only copies them to the
+GPU; the warp's own GL calls let go of the lock too, so neither waits for the other. The
+render loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and
+``stats()``.
 
 When the connection is lost the last frame stays in the slot, the state turns
 ``disconnected`` and the receiver reconnects with exponential backoff (``backoff_max_s``),
@@ -33,8 +37,9 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.uri import parse_uri
 
 from client.stats import ConnectionState, RateMeter, ReceiverStats, now_ms
-from common.codecs import decode_layers
-from common.layers import LayerSet
+from client.warp_upload import UploadArrays, decode_targets, finish
+from common.frame_codec import FrameDecoder
+from common.packed_frame import PackedFrame
 from common.protocol import (
     CameraUpdate,
     CloseCode,
@@ -67,10 +72,12 @@ FINAL_CLOSE_CODES = frozenset(
 
 @dataclass(frozen=True)
 class ReceivedFrame:
-    """One decoded frame: the server's header (camera, seq, stage times) and its layers."""
+    """One decoded frame: the server's header (camera, seq, stage times), its planes (with
+    the header's camera) and the same words interleaved for the warp's textures."""
 
     header: Frame
-    layers: LayerSet
+    frame: PackedFrame
+    arrays: UploadArrays
     number: int  # counts decoded frames on this client, from 1
     received_ms: float
     decode_ms: float
@@ -126,6 +133,7 @@ class Receiver:
         self._stopping: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
         self._decoder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="decode")
+        self._frame_decoder = FrameDecoder()
 
     # --- the render thread's side -------------------------------------------------------
 
@@ -383,7 +391,9 @@ class Receiver:
             frame, nbytes, received = pending
             start = time.perf_counter()
             try:
-                layers = await loop.run_in_executor(self._decoder, _decode_frame, frame)
+                decoded, arrays = await loop.run_in_executor(
+                    self._decoder, decode_frame, self._frame_decoder, frame
+                )
             except ValueError as error:  # a damaged payload: skip it, keep the session
                 with self._lock:
                     self._error = f"frame {frame.frame_number} not decoded: {error}"
@@ -392,7 +402,9 @@ class Receiver:
             with self._changed:
                 self._counts["frames_decoded"] += 1
                 number = self._counts["frames_decoded"]
-                self._latest = ReceivedFrame(frame, layers, number, received, decode_ms, nbytes)
+                self._latest = ReceivedFrame(
+                    frame, decoded, arrays, number, received, decode_ms, nbytes
+                )
                 self._decode_ms = decode_ms
                 self._changed.notify_all()
 
@@ -412,8 +424,21 @@ def check_server_url(url: str) -> None:
         raise ValueError(f"--server: {error}") from None
 
 
-def _decode_frame(frame: Frame) -> LayerSet:
-    return decode_layers(frame.payload, frame.view, frame.proj, frame.eye, frame.smooth_normals)
+def decode_frame(decoder: FrameDecoder, frame: Frame) -> tuple[PackedFrame, UploadArrays]:
+    """A received frame's planes with its camera, and the arrays for the warp's textures
+    (decoded into them directly). ``ProtocolError`` (a ``ValueError``) for a bad payload."""
+    payload = frame.payload
+    smoothed = "reflection_normal" in payload.layers
+    arrays = UploadArrays.allocate(payload.width, payload.height, smoothed)
+    decoded = decoder.decode(payload, decode_targets(arrays))
+    decoded = dataclasses.replace(
+        decoded,
+        view=frame.view,
+        proj=frame.proj,
+        eye=frame.eye,
+        smooth_normals=frame.smooth_normals,
+    )
+    return decoded, finish(arrays, decoded)
 
 
 def _as_bytes(data: str | bytes) -> bytes:

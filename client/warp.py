@@ -65,6 +65,7 @@ TEXTURE_UNITS = {
     "ref_hits": 4,
 }
 HITS_IMAGE_UNIT = 0
+DEFAULT_SETTINGS = WarpSettings()
 
 
 class WarpPipeline:
@@ -183,7 +184,7 @@ class WarpPipeline:
         camera: Camera,
         width: int,
         height: int,
-        settings: WarpSettings = WarpSettings(),
+        settings: WarpSettings = DEFAULT_SETTINGS,
         read: bool = True,
     ) -> WarpResult | None:
         """Warp the uploaded reference to ``camera`` at ``width`` x ``height``.

@@ -296,7 +296,8 @@ def _quantisation(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]])
     if "reflected_color" in decoded and decoded["reflected_color"][1] != color:
         raise corrupt("reflected_color", "is coded otherwise than diffuse_color")
     depth = decoded["depth"][1]
-    distance = decoded.get("reflected_distance", (None, {"step": None, "mantissa": 23}))[1]
+    absent = {"step": None, "mantissa": Quantisation().distance_mantissa}  # no reflections
+    distance = decoded.get("reflected_distance", (None, absent))[1]
     return Quantisation(
         normal_bits=normal_bits,
         depth_step=depth["step"],
@@ -327,11 +328,8 @@ def _check_words(
         )
     if q.normal_bits < 16:
         top = (1 << q.normal_bits) - 1
-        for name in ("normal", "reflection_normal"):
-            if name in planes and int(np.bitwise_or.reduce(planes[name], axis=None)) & ~(
-                top | top << 16
-            ):
-                raise corrupt(name, f"codes exceed {q.normal_bits} bits")
+        if int(np.bitwise_or.reduce(planes["normal"], axis=None)) & ~(top | top << 16):
+            raise corrupt("normal", f"codes exceed {q.normal_bits} bits")
     for name in ("diffuse_color", "reflected_color"):
         if name in planes:
             _check_colors(planes[name], q.color_bits, name)

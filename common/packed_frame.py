@@ -66,7 +66,7 @@ class Quantisation:
 QUANTISATION = {
     "lossless": Quantisation(),
     # steps and bits from the sweep of bench/codec.py (docs/protocol.md)
-    "lossy": Quantisation(10, 5e-4, 4e-3, 8, jpeg_colors=True),
+    "lossy": Quantisation(10, 5e-4, 4e-3, 8, True, depth_mantissa=23, distance_mantissa=23),
 }
 
 

@@ -35,7 +35,7 @@ from common.protocol_checks import SCENE_NAME, FieldChecks, show_value
 from common.protocol_checks import CloseCode as CloseCode
 from common.protocol_checks import ProtocolError as ProtocolError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: frames carry packed planes (common.frame_codec)
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
 MAX_REFERENCE_SIDE = 8192  # reference resolution (display plus guard band) in a frame

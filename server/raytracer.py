@@ -68,6 +68,18 @@ class RenderTimings:
         return self.primary_ms + self.smoothing_ms + self.reflection_ms + self.readback_ms
 
 
+def quantisation_uniforms(q: Quantisation) -> dict[str, object]:
+    """The uniforms of shaders/packing.glsl for a codec's quantisation."""
+    return {
+        "normal_top": float((1 << q.normal_bits) - 1),
+        "color_top": float((1 << q.color_bits) - 1),
+        "depth_step": float(q.depth_step or 0.0),
+        "distance_step": float(q.distance_step or 0.0),
+        "depth_mantissa": q.depth_mantissa,
+        "distance_mantissa": q.distance_mantissa,
+    }
+
+
 class Raytracer:
     """Renders layer sets of one scene for any camera and resolution."""
 
@@ -299,14 +311,7 @@ class Raytracer:
         return self._packed
 
     def _set_quantisation(self, q: Quantisation, smoothed: bool) -> None:
-        values = {
-            "normal_top": float((1 << q.normal_bits) - 1),
-            "color_top": float((1 << q.color_bits) - 1),
-            "depth_step": float(q.depth_step or 0.0),
-            "distance_step": float(q.distance_step or 0.0),
-            "depth_mantissa": q.depth_mantissa,
-            "distance_mantissa": q.distance_mantissa,
-        }
+        values = quantisation_uniforms(q)
         for name in ("primary_packed", "reflection_packed") if smoothed else ("fused_packed",):
             program = self._program(name)
             for key, value in values.items():

@@ -32,12 +32,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import Camera
-from common.codecs import encode_layers
+from common.frame_codec import encode_frame
 from common.gl import create_context
-from common.layers import LayerSet
+from common.packed_frame import PackedFrame
 from common.protocol import Frame, serialize
 from common.scene import Scene
-from server.raytracer import FRAME_BUFFERS, Raytracer
+from server.raytracer import Raytracer
 
 logger = logging.getLogger("rwarp.server")
 
@@ -94,7 +94,7 @@ class _Slot:
     in_flight: bool = False
     closed: bool = False
     frames: int = 0
-    host_frame: NDArray[np.float32] | None = None
+    host_frame: NDArray[np.uint32] | None = None  # the planes of its frames, reused
 
 
 @dataclass(frozen=True)
@@ -265,15 +265,22 @@ class RenderWorker:
             with self._condition:
                 tracer = self._tracers[request.scene]
                 self._tracers.move_to_end(request.scene)
-            shape = (len(FRAME_BUFFERS), request.height, request.width, 4)
-            if slot.host_frame is None or slot.host_frame.shape != shape:
-                slot.host_frame = Raytracer.allocate_host_frame(request.width, request.height)
-            layers = tracer.render(
+            host = (
+                Raytracer.allocate_packed_frame(0, 0)
+                if slot.host_frame is None
+                else slot.host_frame
+            )
+            if host.shape[1:] != (request.height, request.width):
+                host = slot.host_frame = Raytracer.allocate_packed_frame(
+                    request.width, request.height
+                )
+            layers = tracer.render_packed(
                 request.camera,
                 request.width,
                 request.height,
                 request.smooth_normals,
-                out=slot.host_frame,
+                request.codec,
+                out=host,
             )
         except Exception as error:
             logger.exception("session %s: render failed", session_id)
@@ -289,13 +296,13 @@ class RenderWorker:
         session_id: str,
         slot: _Slot,
         request: FrameRequest,
-        layers: LayerSet,
+        layers: PackedFrame,
         queue_ms: float,
         render_ms: float,
     ) -> None:
         start = time.perf_counter()
         try:
-            payload = encode_layers(layers, request.codec, request.quality)
+            payload = encode_frame(layers, request.codec, request.quality)
             encode_ms = 1e3 * (time.perf_counter() - start)
             frame = Frame(
                 frame_number=slot.frames,

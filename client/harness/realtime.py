@@ -20,7 +20,6 @@ from client.harness.proxy import DelayProxy
 from client.receiver import ReceivedFrame, Receiver
 from client.stats import now_ms
 from common.cli import UserError
-from common.layers import LayerSet
 from common.protocol import Hello
 
 FIRST_FRAME_TIMEOUT_S = 60.0
@@ -59,7 +58,3 @@ def realtime_schedule(
         nan = float("nan")
         reference = Reference(frame.number, camera_frame, nan, nan, arrival_s, frame.nbytes)
         yield k, reference, frame
-
-
-def layers_of(frame: ReceivedFrame) -> dict[str, LayerSet]:
-    return {"off": frame.layers}

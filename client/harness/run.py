@@ -33,7 +33,6 @@ from client.receiver import ReceivedFrame
 from client.warp import WarpPipeline, WarpResult, WarpSettings
 from common.camera import Camera
 from common.cli import UserError, make_out_dir, user_gl_context
-from common.layers import LayerSet
 
 
 @dataclass(frozen=True)
@@ -167,7 +166,7 @@ def _simulate_and_score(
 ) -> tuple[list[dict[str, Any]], ServerLog]:
     hz = settings.display_hz
     log = ServerLog()
-    fetched: dict[int, dict[str, LayerSet]] = {}
+    fetched: dict[int, dict[str, ReceivedFrame]] = {}
 
     def camera_time_ms(frame: int) -> float:
         return 1e3 * frame / hz
@@ -183,7 +182,7 @@ def _simulate_and_score(
         log.render_ms.append(first.header.render_ms)
         log.encode_ms.append(first.header.encode_ms)
         log.nbytes.append(first.nbytes)
-        fetched[len(log.nbytes) - 1] = {mode: got.layers for mode, got in received.items()}
+        fetched[len(log.nbytes) - 1] = received
         measured = 1e-3 * (first.header.render_ms + first.header.encode_ms)
         server_s = measured if settings.render_ms is None else 1e-3 * settings.render_ms
         return server_s, first.nbytes
@@ -234,7 +233,7 @@ def _realtime_and_score(
             log.render_ms.append(frame.header.render_ms)
             log.encode_ms.append(frame.header.encode_ms)
             log.nbytes.append(frame.nbytes)
-        scorer.frame(number, reference, {"off": frame.layers})
+        scorer.frame(number, reference, {"off": frame})
         next(bar, None)
     next(bar, None)
     return scorer.rows, log
@@ -244,13 +243,13 @@ class _Shown:
     """The references that have arrived or are on the way, in arrival order."""
 
     def __init__(self) -> None:
-        self.queue: deque[tuple[Reference, dict[str, LayerSet]]] = deque()
-        self.current: tuple[Reference, dict[str, LayerSet]] | None = None
+        self.queue: deque[tuple[Reference, dict[str, ReceivedFrame]]] = deque()
+        self.current: tuple[Reference, dict[str, ReceivedFrame]] | None = None
 
-    def add(self, reference: Reference, layers: dict[str, LayerSet]) -> None:
+    def add(self, reference: Reference, layers: dict[str, ReceivedFrame]) -> None:
         self.queue.append((reference, layers))
 
-    def at(self, time_s: float) -> tuple[Reference, dict[str, LayerSet]]:
+    def at(self, time_s: float) -> tuple[Reference, dict[str, ReceivedFrame]]:
         """The newest reference arrived by ``time_s``."""
         while self.queue and (self.queue[0][0].arrival_s or 0.0) <= time_s:
             self.current = self.queue.popleft()
@@ -273,11 +272,11 @@ class _Scorer:
         self.images = out / "images"
         self.rows: list[dict[str, Any]] = []
         self.errors: dict[str, NDArray[np.float64]] = {}
-        self.uploaded: dict[str, LayerSet] = {}
+        self.uploaded: dict[str, ReceivedFrame] = {}
         self.host = tracer.allocate_host_frame(settings.width, settings.height)
         self.apparent = ApparentAge(settings.display_hz, settings.width, settings.height)
 
-    def frame(self, number: int, reference: Reference, layers: dict[str, LayerSet]) -> None:
+    def frame(self, number: int, reference: Reference, layers: dict[str, ReceivedFrame]) -> None:
         settings = self.settings
         time_s = number / settings.display_hz
         camera = self.path.at(time_s)
@@ -286,7 +285,7 @@ class _Scorer:
         self.apparent.add_truth(number, truth.final)
         for mode, pipeline in self.pipelines.items():
             if self.uploaded.get(mode) is not layers[mode]:
-                pipeline.upload(layers[mode])
+                pipeline.upload(layers[mode].frame, layers[mode].arrays)
                 self.uploaded[mode] = layers[mode]
         base = self.pipelines["off" if "off" in self.pipelines else next(iter(self.pipelines))]
         source_reflects = base.warp(camera, width, height, WarpSettings("full", steps=0)).reflective

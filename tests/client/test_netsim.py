@@ -26,6 +26,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from client.harness.netsim import Link, NetworkProfile, delivery_time, frame_lost
 from client.harness.proxy import DelayProxy, ProxyStats, message_type
 from common.protocol import (
+    PROTOCOL_VERSION,
     ErrorMessage,
     Frame,
     Hello,
@@ -240,7 +241,9 @@ def test_proxy_drops_frames_never_control_messages(server: RunningServer) -> Non
 def test_proxy_passes_the_close_code_on(server: RunningServer) -> None:
     profile = NetworkProfile(latency_ms=20.0)
     with DelayProxy(server.ws_url, profile) as proxy, Client(proxy.url) as client:
-        client.send(Hello(version=1, token="wrong", scene="thesis", width=64, height=36))
+        client.send(
+            Hello(version=PROTOCOL_VERSION, token="wrong", scene="thesis", width=64, height=36)
+        )
         code, reason, errors = client.closed()
     assert (code, reason) == (1008, "wrong token")
     assert [error.code for error in errors] == [1008]
@@ -253,7 +256,9 @@ def test_async_proxy_and_client_close(server: RunningServer) -> None:
         profile = NetworkProfile(latency_ms=30.0)
         async with DelayProxy(server.ws_url, profile) as proxy:
             async with connect(proxy.url, max_size=None) as ws:
-                hello = Hello(version=1, token=TOKEN, scene="thesis", width=64, height=36)
+                hello = Hello(
+                    version=PROTOCOL_VERSION, token=TOKEN, scene="thesis", width=64, height=36
+                )
                 await ws.send(serialize(hello))
                 assert message_type(await ws.recv()) == MessageType.WELCOME
                 start = time.monotonic()

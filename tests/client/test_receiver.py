@@ -67,7 +67,8 @@ def test_frames_answer_the_newest_camera_sent(server: LiveServer) -> None:
     assert stats.cameras_sent + stats.cameras_dropped == len(cameras)
     assert stats.cameras_dropped >= len(cameras) - 2  # at most one sent before the rest came
     assert stats.welcome is not None and stats.welcome.width == WIDTH
-    assert frame.layers.width == stats.welcome.reference_width
+    assert frame.frame.width == stats.welcome.reference_width
+    assert frame.arrays.geometry.shape == (frame.frame.height, frame.frame.width, 4)
     assert stats.rtt_ms is None or stats.rtt_ms >= 0.0
 
 

@@ -41,7 +41,7 @@ def test_color_buffer_holds_what_a_readback_returns(
 ) -> None:
     pipeline = WarpPipeline(ctx)
     try:
-        pipeline.upload(tracer.render(START, 64, 36))
+        pipeline.upload(tracer.render_packed(START, 64, 36))
         moved = Camera(START.eye + np.array([0.3, 0.0, 0.0]), START.target)
         assert pipeline.warp(moved, 64, 36, read=False) is None
         buffer = np.frombuffer(pipeline.color_buffer().read(), np.float32).reshape(36, 64, 4)

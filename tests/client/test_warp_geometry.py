@@ -12,6 +12,7 @@ from common.camera import Camera, guard_band, pixel_ndc
 from common.layers import LayerSet
 from tests.client import reference
 from tests.client.warp_bench import (
+    COLOR_CODE_ERROR,
     HEIGHT,
     WALL,
     WALL_ID,
@@ -136,7 +137,8 @@ def test_magnified_wall_has_no_cracks(
     truth = bench.render("wall", camera)
     wall = truth.object_id == WALL_ID
     colour = lambert(WALL, WALL_NORMAL)
-    assert float(colour_error(truth.final[wall], colour).max()) < 1e-5  # the scene is as built
+    # The scene is as built (up to the colour codes).
+    assert float(colour_error(truth.final[wall], colour).max()) < COLOR_CODE_ERROR
     result = bench.warp(
         bench.reference("wall"),
         camera,
@@ -148,7 +150,7 @@ def test_magnified_wall_has_no_cracks(
     # The 1-px band along the outline follows the reference's silhouette, quantised to
     # reference pixels: 67 of its 312 pixels show the back wall even with footprints.
     interior = ndimage.binary_erosion(wall)
-    wrong = interior & (result.undefined | (error > 1e-3))
+    wrong = interior & (result.undefined | (error > COLOR_CODE_ERROR))
     if cracks:
         # Measured: 1-px splats leave cracks, and 37 % (fill farthest: back-wall points seen
         # through them and filled in) or 63 % (fill off: 45 % undefined) of the interior wrong.
@@ -157,7 +159,7 @@ def test_magnified_wall_has_no_cracks(
         assert not wrong.any()  # measured 0 pixels
         # Nor does the wall spread: measured one pixel 2 px beyond its outline at a corner.
         outside = ~ndimage.binary_dilation(wall, iterations=2)
-        assert not (outside & (error < 1e-3)).any()
+        assert not (outside & (error < COLOR_CODE_ERROR)).any()
 
 
 # --- 6. the numpy reference --------------------------------------------------------------------
@@ -170,12 +172,16 @@ def test_virtual_image_of_a_planar_mirror_is_the_mirror_image(bench: Bench) -> N
     hits = layers.reflected_position.reshape(-1, 3).astype(np.float64)
     finite = on_floor & (points.w == 1.0)
     escaped = on_floor & (points.w == 0.0)
-    # Measured: 7019 floor pixels reflect, 686 of them see a sphere; max error 4.8e-7.
+    # Measured: 7019 floor pixels reflect, 686 of them see a sphere. The normals the frame
+    # carries are 16-bit octahedral codes, off by up to 1e-4 rad: the virtual image moves by
+    # up to 2.2e-4 times the reflected distance (measured at most 9e-5 of it).
     assert finite.sum() > 300 and escaped.sum() > 3000
     up = np.array([0.0, 1.0, 0.0])
     mirrored = reference.mirror_through_plane(hits[finite], np.zeros(3), up)
-    np.testing.assert_allclose(points.xyz[finite], mirrored, atol=1e-5)
-    np.testing.assert_allclose(points.xyz[escaped], hits[escaped] * [1.0, -1.0, 1.0], atol=1e-6)
+    surface = layers.diffuse_position.reshape(-1, 3)[finite]
+    reach = np.linalg.norm(hits[finite] - surface, axis=-1)
+    assert np.all(np.linalg.norm(points.xyz[finite] - mirrored, axis=-1) <= 2.2e-4 * reach + 1e-6)
+    np.testing.assert_allclose(points.xyz[escaped], hits[escaped] * [1.0, -1.0, 1.0], atol=2.2e-4)
 
 
 def reference_points(layers: LayerSet, target: str) -> reference.HomogeneousPoints:
@@ -308,7 +314,7 @@ def test_warp_requires_layers_and_a_valid_resolution(bench: Bench) -> None:
     camera = bench.camera("thesis")
     with pytest.raises(RuntimeError, match="upload"):
         pipeline.warp(camera, WIDTH, HEIGHT)
-    pipeline.upload(bench.reference("thesis"))
+    pipeline.upload(bench.packed(bench.reference("thesis")))
     for width, height in ((0, HEIGHT), (WIDTH, 8193)):
         with pytest.raises(ValueError, match="resolution"):
             pipeline.warp(camera, width, height)

@@ -1,7 +1,10 @@
 """Scenes, camera moves, metrics and the ``Bench`` the warp tests share.
 
-Real GL through EGL, real raytraced layers at 160 x 90. Ground truth for a warped frame is a
-fresh raytrace at the display camera (DESIGN.md section 6). The numbers quoted in the tests'
+Real GL through EGL, real raytraced frames at 160 x 90, packed by the raytracer as the server
+streams them (lossless codec); the tests see them as ``LayerSet`` s rebuilt by the numpy
+reference of the codec (``tests.common.reference_codec``), i.e. exactly the values the warp
+reads. Ground truth for a warped frame is a fresh raytrace at the display camera (DESIGN.md
+section 6), seen the same way. The numbers quoted in the tests'
 comments were measured on llvmpipe (Mesa 22.3.6, 2 cores); the assertions leave headroom.
 
 Camera moves: ``moved(c, f)`` shifts eye and target sideways (to the camera's right) by ``f``
@@ -24,15 +27,19 @@ from client.warp import NONE, WarpPipeline, WarpResult, WarpSettings
 from common.camera import Camera, normalize
 from common.environment import procedural_sky
 from common.layers import LayerSet
+from common.packed_frame import PackedFrame
 from common.scene import Environment, Light, Material, Quad, Scene, Sphere
 from server.builtin_scenes import builtin_scene
 from server.raytracer import Raytracer
 from tests.client import reference
+from tests.common.reference_codec import dequantise
 
 WIDTH, HEIGHT = 160, 90
 LIGHT = Light(ambient=0.3)
 SKY = Environment(image=procedural_sky(256, 128), source="sky")
 STEP_COUNTS = (0, 1, 2, 5, 20, 50)
+# Largest error of a colour against its analytic value: the codec's 8-bit colour codes.
+COLOR_CODE_ERROR = 0.5 / 255 + 1e-5
 
 Image = NDArray[np.float32]
 Mask = NDArray[np.bool_]
@@ -176,6 +183,8 @@ class Bench:
     pipeline: WarpPipeline
     tracers: dict[str, Raytracer] = dataclasses.field(default_factory=dict)
     references: dict[str, LayerSet] = dataclasses.field(default_factory=dict)
+    # The packed frame behind each rendered LayerSet (keyed by id; the value keeps it alive).
+    frames: dict[int, tuple[LayerSet, PackedFrame]] = dataclasses.field(default_factory=dict)
 
     def tracer(self, scene: str) -> Raytracer:
         if scene not in self.tracers:
@@ -188,7 +197,16 @@ class Bench:
     def render(
         self, scene: str, camera: Camera, width: int = WIDTH, height: int = HEIGHT, **kw: Any
     ) -> LayerSet:
-        return self.tracer(scene).render(camera, width, height, **kw)
+        """The scene at ``camera`` as a client receives it: packed, seen as float layers."""
+        frame = self.tracer(scene).render_packed(camera, width, height, **kw)
+        assert frame.view is not None and frame.proj is not None and frame.eye is not None
+        layers = dequantise(frame, frame.view, frame.proj, frame.eye, frame.smooth_normals)
+        self.frames[id(layers)] = (layers, frame)
+        return layers
+
+    def packed(self, layers: LayerSet) -> PackedFrame:
+        """The packed frame ``layers`` were rebuilt from."""
+        return self.frames[id(layers)][1]
 
     def reference(self, scene: str) -> LayerSet:
         """The scene rendered at its own camera (cached)."""
@@ -197,8 +215,9 @@ class Bench:
         return self.references[scene]
 
     def warp(self, layers: LayerSet, camera: Camera, **settings: Any) -> WarpResult:
-        if self.pipeline.layers is not layers:
-            self.pipeline.upload(layers)
+        frame = self.packed(layers)
+        if self.pipeline.reference is not frame:
+            self.pipeline.upload(frame)
         return self.pipeline.warp(camera, WIDTH, HEIGHT, WarpSettings(**settings))
 
     def splat_index(self, target: str) -> NDArray[np.int64]:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from common.camera import guard_band
-from common.codecs import decode_layers
+from common.frame_codec import decode_frame
 from common.protocol import (
     PROTOCOL_VERSION,
     CloseCode,
@@ -62,7 +62,7 @@ def server(scene_dir: Path) -> Iterator[RunningServer]:
 
 def test_health_and_scenes(server: RunningServer) -> None:
     health = server.get("/health")
-    assert health["status"] == "ok" and health["protocol_version"] == 1
+    assert health["status"] == "ok" and health["protocol_version"] == PROTOCOL_VERSION
     assert health["sessions"] == 0 and health["renderer"]
     assert server.get("/scenes") == {"scenes": [*BUILTIN_SCENES, "ball", "broken"]}
 
@@ -90,11 +90,18 @@ def test_frames_carry_their_camera_and_match_a_direct_render(
             assert (frame.payload.width, frame.payload.height) == (width, height)
             expected = tracer.render(reference, width, height, "aware")
             check_decodes_to(frame, expected.final, expected.background)
+            # The words on the wire are those the raytracer packs for the same camera.
+            packed = tracer.render_packed(reference, width, height, "aware")
+            for name, plane in decode_frame(frame.payload).planes.items():
+                np.testing.assert_array_equal(plane, packed.planes[name], name)
         tracer.release()
 
 
 def check_decodes_to(frame: Frame, final: np.ndarray, background: np.ndarray) -> None:
-    decoded = decode_layers(frame.payload, frame.view, frame.proj, frame.eye, frame.smooth_normals)
+    from tests.common.reference_codec import dequantise
+
+    words = decode_frame(frame.payload)
+    decoded = dequantise(words, frame.view, frame.proj, frame.eye, frame.smooth_normals)
     np.testing.assert_array_equal(decoded.background, background)
     # Lossless mode keeps 8-bit colours: within one step of 1/255 (plus rounding) of float.
     error = np.abs(np.clip(decoded.final, 0, 1) - np.clip(final, 0, 1))
