@@ -185,16 +185,21 @@ class FrameDecoder:
                 raise corrupt(name, "is sent although no object reflects")
         jobs = {
             name: _POOL.submit(
-                _decode_blob, name, blobs[name], height, width, out.get(name), self._scratch[name]
+                _decode_checked,
+                name,
+                blobs[name],
+                height,
+                width,
+                out.get(name),
+                self._scratch[name],
+                len(table),
             )
             for name in PLANE_NAMES
             if name in blobs
         }
         decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
         planes = {name: plane for name, (plane, _) in decoded.items()}
-        quantisation = _quantisation(decoded)
-        _check_words(planes, table, quantisation)
-        return PackedFrame(width, height, planes, table, quantisation)
+        return PackedFrame(width, height, planes, table, _quantisation(decoded))
 
 
 def decode_frame(encoded: EncodedLayers) -> PackedFrame:
@@ -212,6 +217,21 @@ def _decode_table(blob: bytes) -> NDArray[np.float32]:
     if not np.all((table >= 0.0) & (table <= 1.0)):
         raise corrupt("reflectivity", "values must be in [0, 1]")
     return table
+
+
+def _decode_checked(
+    name: str,
+    blob: bytes,
+    height: int,
+    width: int,
+    out: NDArray[np.uint32] | None,
+    scratch: PlaneScratch,
+    objects: int,
+) -> tuple[NDArray[np.uint32], dict[str, Any]]:
+    """``_decode_blob`` followed by the checks of its plane (on the same pool thread)."""
+    plane, header = _decode_blob(name, blob, height, width, out, scratch)
+    _check_plane(name, plane, header, objects)
+    return plane, header
 
 
 def _decode_blob(
@@ -309,30 +329,25 @@ def _quantisation(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]])
     )
 
 
-def _check_words(
-    planes: dict[str, NDArray[np.uint32]], table: NDArray[np.float32], q: Quantisation
+def _check_plane(
+    name: str, plane: NDArray[np.uint32], header: dict[str, Any], objects: int
 ) -> None:
-    """Reject words the warp could not use: reserved bits, ids past the table, distances
-    that decode to infinities or NaN, colour exponents or codes out of range. One pass
-    (a reduction) per check, so a bad frame costs no more than a good one."""
-    id_flags = planes["id_flags"]
-    if int(np.bitwise_or.reduce(id_flags, axis=None)) & RESERVED_MASK:
-        raise corrupt("id_flags", "sets reserved bits")
-    largest_id = int(np.max(id_flags & np.uint32(ID_MASK), initial=0))
-    if largest_id > len(table):
-        raise corrupt("id_flags", f"holds object ids beyond the {len(table)}-entry table")
-    _check_distances(planes["depth"], q.depth_step, q.depth_mantissa, "depth")
-    if "reflected_distance" in planes:
-        _check_distances(
-            planes["reflected_distance"], q.distance_step, q.distance_mantissa, "reflected_distance"
-        )
-    if q.normal_bits < 16:
-        top = (1 << q.normal_bits) - 1
-        if int(np.bitwise_or.reduce(planes["normal"], axis=None)) & ~(top | top << 16):
-            raise corrupt("normal", f"codes exceed {q.normal_bits} bits")
-    for name in ("diffuse_color", "reflected_color"):
-        if name in planes:
-            _check_colors(planes[name], q.color_bits, name)
+    """Reject words the warp could not use: reserved bits, ids past the reflectivity table,
+    distances that decode to infinities or NaN, colour exponents or codes out of range. A
+    reduction or two per plane, so a bad frame costs no more than a good one."""
+    if name == "id_flags":
+        if int(np.bitwise_or.reduce(plane, axis=None)) & RESERVED_MASK:
+            raise corrupt(name, "sets reserved bits")
+        if int(np.max(plane & np.uint32(ID_MASK), initial=0)) > objects:
+            raise corrupt(name, f"holds object ids beyond the {objects}-entry table")
+    elif name in ("depth", "reflected_distance"):
+        _check_distances(plane, header["step"], header.get("mantissa", 23), name)
+    elif name == "normal" and header["bits"] < 16:
+        top = (1 << header["bits"]) - 1
+        if int(np.bitwise_or.reduce(plane, axis=None)) & ~(top | top << 16):
+            raise corrupt(name, f"codes exceed {header['bits']} bits")
+    elif name.endswith("_color"):
+        _check_colors(plane, header["bits"], name)
 
 
 def _check_distances(

@@ -39,7 +39,7 @@ const uint ESCAPED_BIT = 0x80000000u;
 uvec4 geometry_at(ivec2 texel) { return texelFetch(ref_geometry, texel, 0); }
 uvec2 colors_at(ivec2 texel) { return texelFetch(ref_colors, texel, 0).rg; }
 vec4 hit_at(ivec2 texel) { return texelFetch(ref_hits, texel, 0); }
-ivec2 texel_of(uint index) { return ivec2(int(index % uint(ref_size.x)), int(index / uint(ref_size.x))); }
+ivec2 texel_of(uint index) { return ivec2(int(index) % ref_size.x, int(index) / ref_size.x); }
 
 bool is_background(uvec4 g) { return (g.w & ID_MASK) == 0u; }
 bool reflects(uvec4 g) { return (g.w & REFLECTIVE_BIT) != 0u; }
@@ -61,8 +61,10 @@ float word_distance(uint word, float log_step, int shift) {
     return uintBitsToFloat(word << shift);
 }
 
+// Codes go through int: unsigned-to-float conversions cost several instructions on CPUs
+// without them (llvmpipe on AVX2), and every field here is below 2^24.
 vec3 word_normal(uint codes) {
-    vec2 uv = vec2(float(codes & 0xFFFFu), float(codes >> 16)) * normal_scale - 1.0;
+    vec2 uv = vec2(float(int(codes & 0xFFFFu)), float(int(codes >> 16))) * normal_scale - 1.0;
     float z = 1.0 - abs(uv.x) - abs(uv.y);
     float fold = max(-z, 0.0);
     uv -= vec2(uv.x >= 0.0 ? fold : -fold, uv.y >= 0.0 ? fold : -fold);
@@ -70,7 +72,8 @@ vec3 word_normal(uint codes) {
 }
 
 vec3 word_color(uint word) {
-    vec3 codes = vec3(float(word & 0xFFu), float((word >> 8) & 0xFFu), float((word >> 16) & 0xFFu));
+    vec3 codes = vec3(float(int(word & 0xFFu)), float(int((word >> 8) & 0xFFu)),
+                      float(int((word >> 16) & 0xFFu)));
     return codes * ldexp(color_scale, int(word >> 24));
 }
 
@@ -85,7 +88,7 @@ vec4 texel_position(uvec4 g, ivec2 texel) {
 // The reflected hit of a reflective texel (w = 1), its direction where the reflection
 // escaped (w = 0); `position` is the texel's primary hit.
 vec4 reflected_point(uvec4 g, ivec2 texel, vec3 position) {
-    vec3 r = normalize(reflect(ref_ray(texel), word_normal(g.y)));
+    vec3 r = reflect(ref_ray(texel), word_normal(g.y));  // unit: both are unit vectors
     if (escaped(g)) return vec4(r, 0.0);
     precise vec3 point = position + word_distance(g.z, distance_step, distance_shift) * r;
     return vec4(point, 1.0);
