@@ -1,188 +1,220 @@
-"""Layer codecs at 1280x720: bytes per layer, encode/decode time, and fidelity after the warp.
+"""The frame codecs at 1280x720: bytes per blob, encode/decode time, and fidelity after the warp.
 
 Usage: python bench/codec.py [--width 1280 --height 720 --runs 5 --no-sweep --no-record]
 
-For each scene and smoothing mode a reference is raytraced at the scene camera; each codec
-encodes and decodes it (median of ``--runs``). The original and the decoded layers are then
-both warped (full method, 20 steps) to the moved camera of bench/warp.py and compared with
-each other (PSNR of the decoded warp against the original warp) and with a fresh raytrace at
-the moved camera (the PSNR loss the codec adds to the warp). The sweep re-encodes one frame
-with other quantisation settings and zstd levels: the measurements the defaults come from.
+For each scene the raytracer packs the reference at the scene camera (as the server does);
+each codec encodes it and a persistent ``FrameDecoder`` decodes it (medians of ``--runs``).
+The decoded frame is warped (full, 20 steps) to the moved camera of bench/warp.py and scored
+against a fresh raytrace there. The warp reads packed words only, so the reference for the
+loss is the finest frame the word format can hold (exact float32 distances, 16-bit normals,
+8-bit colour codes): loss = PSNR(finest) - PSNR(codec). What the 8-bit colour codes
+themselves cost is bounded separately: their error in the reference's composite, added as
+independent noise to the warp's error (``colour codes`` column).
+
+The sweep re-codes the rough/aware frame with other quantisations, zstd levels and field
+layouts -- what the defaults were chosen from -- and puts the lossy codec's JPEG colours
+beside colours quantised on the GPU to fewer bits and entropy-coded like the other planes
+(the GPU-side alternative to JPEG). A chart of bytes against codec time goes to
+bench/charts/codec_tradeoff.png.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import statistics
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import replace
 from pathlib import Path
 
 import moderngl
 import numpy as np
-import zstandard
-from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import common.codec_packing as packing
-from common.codecs import (
-    BLOB_NAMES,
-    CODEC_PARAMETERS,
-    CODECS,
-    CodecParameters,
-    EncodedLayers,
-    decode_layers,
-    encode_layers,
-)
-
-from bench.common import append_section, machine_description, markdown_table, median_ms
+from bench.common import append_section, machine_description, markdown_table
+from bench.raytrace import mesh70k_scene
 from bench.warp import moved_camera
 from client.warp import WarpPipeline, WarpSettings
-from common.camera import Camera
+from common.codec_format import EncodedLayers
+from common.frame_codec import BLOB_NAMES, PLANE_CODING, FrameDecoder, encode_frame
 from common.gl import create_context
 from common.layers import LayerSet
 from common.metrics import psnr
+from common.packed_frame import QUANTISATION, PackedFrame, Quantisation
+from common.plane_coding import PlaneCoding
+from common.scene import Scene
 from server.builtin_scenes import builtin_scene
 from server.raytracer import Raytracer
 
-CASES = (("thesis", "off"), ("thesis", "aware"), ("rough", "off"), ("rough", "aware"))
-TARGET_BYTES = {"lossless": 1.5e6, "lossy": 0.4e6}
-TARGET_LOSS_DB = 1.0
+CHART = Path(__file__).resolve().parent / "charts" / "codec_tradeoff.png"
+FINEST = Quantisation(depth_mantissa=23, distance_mantissa=23)
+TARGET_BYTES = {"lossless": 951_606, "lossy": 316_000}  # BENCHMARKS.md 2026-12-12, thesis
+TARGET_LOSS_DB = 0.1
 WARP = WarpSettings("full", steps=20)
-WarpedImage = tuple[NDArray[np.float32], NDArray[np.bool_]]
 QUALITY = 90
 
 
-class Warper:
-    """Warps layer sets to one display camera and scores them against its raytrace."""
+@dataclasses.dataclass
+class Case:
+    """One reference and what its warps are scored against."""
 
-    def __init__(self, ctx: moderngl.Context, camera: Camera, truth: LayerSet) -> None:
+    name: str
+    tracer: Raytracer
+    smooth: str
+    truth: LayerSet
+    finest_psnr: float
+    colour_noise_mse: float  # MSE of the 8-bit colour codes in the reference composite
+
+
+class Bench:
+    def __init__(self, ctx: moderngl.Context, width: int, height: int, runs: int) -> None:
+        self.ctx, self.width, self.height, self.runs = ctx, width, height, runs
         self.pipeline = WarpPipeline(ctx)
-        self.camera, self.truth = camera, truth
+        self.decoder = FrameDecoder()
 
-    def warp(self, layers: LayerSet) -> WarpedImage:
-        self.pipeline.upload(layers)
-        result = self.pipeline.warp(self.camera, self.truth.width, self.truth.height, WARP)
-        return result.color, ~result.undefined
+    def case(self, name: str, scene: Scene, smooth: str) -> Case:
+        tracer = Raytracer(scene, self.ctx)
+        truth = tracer.render(moved_camera(scene.camera), self.width, self.height, smooth)
+        self._moved = moved_camera(scene.camera)
+        finest = tracer.render_packed(scene.camera, self.width, self.height, smooth, FINEST)
+        finest_psnr = self.warp_psnr(finest, truth)
+        floats = tracer.render(scene.camera, self.width, self.height, smooth)
+        from client.warp_upload import upload_arrays
 
+        words = upload_arrays(finest).colors
+        coded = _colours(words[..., 0]), _colours(words[..., 1])
+        k = floats.reflectivity[..., None]
+        composite = coded[0] + k * (coded[1] - coded[0])
+        noise = float(np.mean((composite - floats.final) ** 2))
+        return Case(name, tracer, smooth, truth, finest_psnr, noise)
 
-def coded(
-    layers: LayerSet, codec: str, runs: int, params: CodecParameters | None = None
-) -> tuple[EncodedLayers, LayerSet, float, float]:
-    encode_s, decode_s = [], []
-    for _ in range(runs):
-        start = time.perf_counter()
-        encoded = encode_layers(layers, codec, QUALITY, params)
-        encode_s.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        decoded = decode_layers(
-            encoded, layers.view, layers.proj, layers.eye, layers.smooth_normals
+    def warp_psnr(self, frame: PackedFrame, truth: LayerSet) -> float:
+        self.pipeline.upload(frame)
+        result = self.pipeline.warp(self._moved, self.width, self.height, WARP)
+        return psnr(result.color, truth.final, ~result.undefined)
+
+    def code(
+        self,
+        case: Case,
+        codec: str,
+        quantisation: Quantisation,
+        coding: dict[str, PlaneCoding] | None = None,
+        quality: int = QUALITY,
+    ) -> dict[str, float | dict[str, int]]:
+        frame = case.tracer.render_packed(
+            case.tracer.scene.camera, self.width, self.height, case.smooth, quantisation
         )
-        decode_s.append(time.perf_counter() - start)
-    return encoded, decoded, median_ms(encode_s), median_ms(decode_s)
+        encode_s, decode_s = [], []
+        encoded: EncodedLayers | None = None
+        decoded: PackedFrame | None = None
+        for _ in range(self.runs):
+            start = time.perf_counter()
+            encoded = encode_frame(frame, codec, quality, coding)
+            encode_s.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            decoded = self.decoder.decode(encoded)
+            decode_s.append(time.perf_counter() - start)
+        assert encoded is not None and decoded is not None
+        decoded = dataclasses.replace(
+            decoded, view=frame.view, proj=frame.proj, eye=frame.eye, smooth_normals=case.smooth
+        )
+        warped = self.warp_psnr(decoded, case.truth)
+        return {
+            "bytes": float(encoded.total_bytes),
+            "blobs": encoded.nbytes(),
+            "encode_ms": 1e3 * statistics.median(encode_s),
+            "decode_ms": 1e3 * statistics.median(decode_s),
+            "psnr": warped,
+            "loss": case.finest_psnr - warped,
+        }
 
 
-def fidelity(warper: Warper, reference: WarpedImage, decoded: LayerSet) -> tuple[float, float]:
-    """PSNR of the decoded warp against the original warp, and its loss against the truth."""
-    color, defined = warper.warp(decoded)
-    original_color, original_defined = reference
-    both = defined & original_defined
-    loss = psnr(original_color, warper.truth.final, original_defined) - psnr(
-        color, warper.truth.final, defined
+def _colours(words: np.ndarray) -> np.ndarray:
+    codes = np.stack([(words >> np.uint32(8 * c)) & np.uint32(0xFF) for c in range(3)], -1)
+    return (
+        codes.astype(np.float32)
+        / 255.0
+        * np.exp2((words >> np.uint32(24)).astype(np.float32))[..., None]
     )
-    return psnr(color, original_color, both), loss
 
 
-def bench_case(
-    ctx: moderngl.Context, scene_name: str, mode: str, width: int, height: int, runs: int
-) -> tuple[list[list[str]], list[list[str]], tuple[LayerSet, Warper, WarpedImage]]:
-    scene = builtin_scene(scene_name)
-    tracer = Raytracer(scene, ctx)
-    layers = tracer.render(scene.camera, width, height, mode)
-    moved = moved_camera(scene.camera)
-    truth = tracer.render(moved, width, height, mode)
-    tracer.release()
-    warper = Warper(ctx, moved, truth)
-    reference = warper.warp(layers)
-    totals, per_layer = [], []
-    for codec in CODECS:
-        encoded, decoded, encode_ms, decode_ms = coded(layers, codec, runs)
-        versus_original, loss = fidelity(warper, reference, decoded)
-        total = encoded.total_bytes
-        met = total <= TARGET_BYTES[codec] and loss <= TARGET_LOSS_DB
-        totals.append(
-            [
-                scene_name,
-                mode,
-                codec,
-                f"{total / 1e6:.3f}",
-                f"{total * 8 * 30 / 1e6:.0f}",
-                f"{encode_ms:.0f}",
-                f"{decode_ms:.0f}",
-                f"{versus_original:.2f}",
-                f"{psnr(reference[0], truth.final, reference[1]):.2f}",
-                f"{loss:.3f}",
-                "met" if met else "MISSED",
-            ]
+def colour_code_loss(case: Case) -> float:
+    """dB the colour codes can take off the warp's PSNR: their noise added to its error."""
+    warp_mse = 10.0 ** (-case.finest_psnr / 10.0)
+    return float(10.0 * np.log10(1.0 + case.colour_noise_mse / warp_mse))
+
+
+def sweep_variants() -> list[tuple[str, str, Quantisation, dict[str, PlaneCoding] | None, int]]:
+    lossless, lossy = QUANTISATION["lossless"], QUANTISATION["lossy"]
+    variants: list[tuple[str, str, Quantisation, dict[str, PlaneCoding] | None, int]] = []
+    for level in (1, 3, 5):
+        coding = {n: dataclasses.replace(c, level=level) for n, c in PLANE_CODING.items()}
+        variants.append((f"zstd level {level}", "lossless", lossless, coding, QUALITY))
+    fields = {
+        n: dataclasses.replace(PLANE_CODING[n], fields=2) for n in ("normal", "reflection_normal")
+    }
+    variants.append(("normals as two 16-bit fields", "lossless", lossless, fields, QUALITY))
+    for depth, distance in ((23, 23), (20, 20), (20, 16), (18, 16), (20, 12)):
+        q = dataclasses.replace(lossless, depth_mantissa=depth, distance_mantissa=distance)
+        variants.append((f"mantissa bits {depth}/{distance}", "lossless", q, None, QUALITY))
+    for bits in (8, 12):
+        variants.append(
+            (
+                f"lossy, normals {bits} bits",
+                "lossy",
+                dataclasses.replace(lossy, normal_bits=bits),
+                None,
+                QUALITY,
+            )
         )
-        sizes = encoded.nbytes()
-        per_layer.append(
-            [scene_name, mode, codec, *[f"{sizes.get(name, 0) / 1e3:.1f}" for name in BLOB_NAMES]]
+    for step in (2e-4, 1e-3):
+        variants.append(
+            (
+                f"lossy, depth step {step:g}",
+                "lossy",
+                dataclasses.replace(lossy, depth_step=step),
+                None,
+                QUALITY,
+            )
         )
-        print(" | ".join(totals[-1]), flush=True)
-    return totals, per_layer, (layers, warper, reference)
-
-
-@contextmanager
-def zstd_level(level: int) -> Iterator[None]:
-    saved = packing._COMPRESSOR
-    packing._COMPRESSOR = zstandard.ZstdCompressor(level=level, write_checksum=True)
-    try:
-        yield
-    finally:
-        packing._COMPRESSOR = saved
-
-
-def sweep(layers: LayerSet, warper: Warper, reference: WarpedImage, runs: int) -> list[list[str]]:
-    lossy = CODEC_PARAMETERS["lossy"]
-    variants: list[tuple[str, str, CodecParameters, int]] = []
-    variants += [(f"zstd level {lv}", "lossless", CODEC_PARAMETERS["lossless"], lv)
-                 for lv in (1, 3, 6, 9)]  # fmt: skip
-    variants += [(f"lossy, normals {b} bits", "lossy", replace(lossy, normal_bits=b), 3)
-                 for b in (8, 10, 12, 16)]  # fmt: skip
-    variants += [(f"lossy, depth step {s:g}", "lossy", replace(lossy, depth_step=s), 3)
-                 for s in (2e-4, 5e-4, 1e-3)]  # fmt: skip
-    variants += [(f"lossy, distance step {s:g}", "lossy", replace(lossy, distance_step=s), 3)
-                 for s in (1e-3, 4e-3, 1e-2)]  # fmt: skip
-    variants += [("lossy, 8-bit colours + zstd", "lossy", replace(lossy, image_colors=False), 3)]
-    rows = []
-    for label, codec, params, level in variants:
-        with zstd_level(level):
-            encoded, decoded, encode_ms, decode_ms = coded(layers, codec, runs, params)
-        versus_original, loss = fidelity(warper, reference, decoded)
-        rows.append(
-            [
-                label,
-                f"{encoded.total_bytes / 1e6:.3f}",
-                f"{encode_ms:.0f}",
-                f"{decode_ms:.0f}",
-                f"{versus_original:.2f}",
-                f"{loss:.3f}",
-            ]
+    for step in (1e-3, 1e-2):
+        variants.append(
+            (
+                f"lossy, distance step {step:g}",
+                "lossy",
+                dataclasses.replace(lossy, distance_step=step),
+                None,
+                QUALITY,
+            )
         )
-        print(" | ".join(rows[-1]), flush=True)
     for quality in (70, 80, 95):
-        encoded = encode_layers(layers, "lossy", quality)
-        decoded = decode_layers(encoded, layers.view, layers.proj, layers.eye, "aware")
-        versus_original, loss = fidelity(warper, reference, decoded)
-        size = f"{encoded.total_bytes / 1e6:.3f}"
-        rows.append([f"lossy, JPEG quality {quality}", size, "", "", f"{versus_original:.2f}",
-                     f"{loss:.3f}"])  # fmt: skip
-        print(" | ".join(rows[-1]), flush=True)
-    return rows
+        variants.append((f"lossy, JPEG quality {quality}", "lossy", lossy, None, quality))
+    for bits in (5, 6, 7):  # the GPU-side colour quantiser, entropy-coded like the other planes
+        q = dataclasses.replace(lossy, jpeg_colors=False, color_bits=bits)
+        variants.append((f"lossy, GPU colours {bits} bits + zstd", "lossy", q, None, QUALITY))
+    return variants
+
+
+def chart(points: list[tuple[str, float, float, float]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(9, 5.5))
+    for label, megabytes, codec_ms, loss in points:
+        colour = "tab:blue" if "lossy" not in label else "tab:orange"
+        axes.scatter(codec_ms, megabytes, color=colour)
+        axes.annotate(f"{label} ({loss:+.2f} dB)", (codec_ms, megabytes), fontsize=7,
+                      xytext=(4, 2), textcoords="offset points")  # fmt: skip
+    axes.set_xlabel("encode + decode ms (median)")
+    axes.set_ylabel("MB per frame")
+    axes.set_title("Codec variants on rough/aware 1280x720 (loss: warp PSNR lost, dB)")
+    figure.tight_layout()
+    CHART.parent.mkdir(exist_ok=True)
+    figure.savefig(CHART, dpi=110)
+    plt.close(figure)
 
 
 def main() -> None:
@@ -194,36 +226,77 @@ def main() -> None:
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args()
     ctx = create_context()
-    totals, per_layer = [], []
-    for scene_name, mode in CASES:
-        case_totals, case_layers, sweep_input = bench_case(
-            ctx, scene_name, mode, args.width, args.height, args.runs
-        )
-        totals += case_totals
-        per_layer += case_layers
+    bench = Bench(ctx, args.width, args.height, args.runs)
+    totals, per_blob = [], []
+    sweep_case: Case | None = None
+    for name, scene, smooth in (
+        ("thesis", builtin_scene("thesis"), "off"),
+        ("rough", builtin_scene("rough"), "off"),
+        ("rough", builtin_scene("rough"), "aware"),
+        ("mesh70k", mesh70k_scene(), "off"),
+    ):
+        case = bench.case(name, scene, smooth)
+        if (name, smooth) == ("rough", "aware"):
+            sweep_case = case
+        for codec in ("lossless", "lossy"):
+            r = bench.code(case, codec, QUANTISATION[codec])
+            target = TARGET_BYTES[codec] if name == "thesis" else None
+            met = r["loss"] <= TARGET_LOSS_DB and (target is None or r["bytes"] <= target)
+            totals.append([
+                name, smooth, codec, f"{r['bytes'] / 1e6:.3f}", f"{8 * r['bytes'] * 30 / 1e6:.0f}",
+                f"{r['encode_ms']:.1f}", f"{r['decode_ms']:.1f}", f"{r['psnr']:.2f}",
+                f"{case.finest_psnr:.2f}", f"{r['loss']:.3f}", f"{colour_code_loss(case):.3f}",
+                "met" if met else "MISSED",
+            ])  # fmt: skip
+            blobs = r["blobs"]
+            assert isinstance(blobs, dict)
+            per_blob.append(
+                [name, smooth, codec, *(f"{blobs.get(b, 0) / 1e3:.1f}" for b in BLOB_NAMES)]
+            )
+            print(" | ".join(totals[-1]), flush=True)
+        if name != "rough" or smooth != "aware":
+            case.tracer.release()
+    sweep_rows: list[list[str]] = []
+    points: list[tuple[str, float, float, float]] = []
+    if not args.no_sweep and sweep_case is not None:
+        for label, codec, q, coding, quality in sweep_variants():
+            r = bench.code(sweep_case, codec, q, coding, quality)
+            codec_ms = float(r["encode_ms"]) + float(r["decode_ms"])
+            points.append((label, float(r["bytes"]) / 1e6, codec_ms, float(r["loss"])))
+            sweep_rows.append([
+                label, f"{r['bytes'] / 1e6:.3f}", f"{r['encode_ms']:.1f}", f"{r['decode_ms']:.1f}",
+                f"{r['psnr']:.2f}", f"{r['loss']:.3f}",
+            ])  # fmt: skip
+            print(" | ".join(sweep_rows[-1]), flush=True)
+        chart(points)
     columns = ["scene", "smoothing", "codec", "MB/frame", "Mbit/s at 30 fps", "encode ms"]
-    columns += ["decode ms", "PSNR vs uncoded warp", "PSNR uncoded vs truth", "loss dB", "target"]
-    header = (
-        f"Codecs at {args.width}x{args.height}: the reference at the scene camera, encoded and "
-        f"decoded (median of {args.runs}; quality {QUALITY}); the original and the decoded "
-        "layers warped (full, 20 steps) to the camera of bench/warp.py (5 % sideways, 3° turn). "
-        "PSNR vs uncoded warp: decoded warp against original warp over pixels both define; "
-        "loss: PSNR(original warp, raytrace) - PSNR(decoded warp, raytrace). Targets: lossless "
-        f"≤ {TARGET_BYTES['lossless'] / 1e6} MB, lossy ≤ {TARGET_BYTES['lossy'] / 1e6} MB, "
-        f"loss ≤ {TARGET_LOSS_DB} dB.\n\n"
+    columns += ["decode ms", "warp PSNR", "PSNR finest", "loss dB", "colour codes dB", "target"]
+    body = (
+        f"Codecs at {args.width}x{args.height}: the reference at the scene camera packed by the "
+        f"raytracer, encoded and decoded (median of {args.runs}; quality {QUALITY}; encode on "
+        "the codec pool, decode by a persistent FrameDecoder), then warped (full, 20 steps) to "
+        "the camera of bench/warp.py (5 % sideways, 3° turn) and scored against a fresh "
+        "raytrace. loss = warp PSNR of the finest frame the words can hold (float32 distances, "
+        "16-bit normals) minus that of the codec; colour codes = what the 8-bit colour codes "
+        "can cost at most (their error in the composite added to the warp's). Targets: thesis "
+        f"bytes ≤ today's (lossless {TARGET_BYTES['lossless'] / 1e6:.3f} MB, lossy "
+        f"{TARGET_BYTES['lossy'] / 1e6:.3f} MB), loss ≤ {TARGET_LOSS_DB} dB.\n\n"
+        + markdown_table(columns, totals)
+        + "\n\nkB per blob (one frame):\n\n"
+        + markdown_table(["scene", "smoothing", "codec", *BLOB_NAMES], per_blob)
     )
-    body = header + markdown_table(columns, totals)
-    body += "\n\nkB per blob (one frame):\n\n"
-    body += markdown_table(["scene", "smoothing", "codec", *BLOB_NAMES], per_layer)
-    if not args.no_sweep:
-        layers, warper, reference = sweep_input  # the last case: rough with aware smoothing
-        rows = sweep(layers, warper, reference, max(1, args.runs // 2))
-        body += "\n\nSettings sweep on rough/aware (what the defaults were chosen from):\n\n"
-        columns = ["variant", "MB/frame", "encode ms", "decode ms", "PSNR vs uncoded", "loss dB"]
-        body += markdown_table(columns, rows)
-    print(body)
+    if sweep_rows:
+        body += (
+            "\n\nSweep on rough/aware (the defaults: lossless = zstd level 1, mantissa bits 20/16, "
+            "normals as one word; lossy = normals 10 bits, steps 5e-4/4e-3, JPEG 90):\n\n"
+            + markdown_table(
+                ["variant", "MB/frame", "encode ms", "decode ms", "warp PSNR", "loss dB"],
+                sweep_rows,
+            )
+            + "\n\n![codec_tradeoff.png](bench/charts/codec_tradeoff.png)\n"
+        )
     if not args.no_record:
-        append_section("Layer codecs", "python bench/codec.py", machine_description(ctx), body)
+        append_section("Frame codecs", "python bench/codec.py", machine_description(ctx), body)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import struct
 import threading
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
 from enum import IntEnum
 from typing import Any
 
@@ -34,11 +35,13 @@ from PIL import Image
 from common.codec_format import CODECS, EncodedLayers
 from common.packed_frame import (
     CORE_PLANES,
+    ESCAPED_BIT,
     ID_MASK,
     MAX_EXPONENT,
     MAX_OBJECTS,
     PLANE_NAMES,
     REFLECTION_PLANES,
+    REFLECTIVE_BIT,
     RESERVED_MASK,
     PackedFrame,
     Quantisation,
@@ -85,6 +88,16 @@ PLANE_CODING = {
     "reflected_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_distance": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
 }
+# The lossy codec is for thin links: it spends more time for fewer bytes (bench/codec.py:
+# level 5 and the normal codes predicted apart save 20 % of its bytes).
+LOSSY_CODING = {
+    **{name: replace(coding, level=5) for name, coding in PLANE_CODING.items()},
+    "normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=5),
+    "reflection_normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=5),
+}
+# Lossy planes whose pixels outside the ones read are filled from above before coding (the
+# warp never reads them; a hard edge to 0 costs bytes): masks by plane, from the id flags.
+FILLED = {"reflected_distance": "hits", "reflected_color": "reflective"}
 _POOL = ThreadPoolExecutor(max(2, min(4, os.cpu_count() or 2)), thread_name_prefix="codec")
 
 
@@ -100,7 +113,10 @@ def encode_frame(
         raise ValueError(f"codec must be one of {CODECS}, got {codec!r}")
     if not 1 <= quality <= 100:
         raise ValueError(f"quality must be in 1..100, got {quality}")
-    codings = {**PLANE_CODING, **(coding or {})}
+    lossy = frame.quantisation.jpeg_colors or frame.quantisation.depth_step is not None
+    codings = {**(LOSSY_CODING if lossy else PLANE_CODING), **(coding or {})}
+    if lossy:
+        frame = _filled(frame)
     names = [*CORE_PLANES]
     if "reflection_normal" in frame.planes and np.any(frame.planes["reflection_normal"]):
         names.append("reflection_normal")
@@ -112,6 +128,27 @@ def encode_frame(
     blobs = {"reflectivity": _encode_table(frame.reflectivity)}
     blobs.update({name: job.result() for name, job in jobs.items()})
     return EncodedLayers(frame.width, frame.height, codec, blobs)
+
+
+def _filled(frame: PackedFrame) -> PackedFrame:
+    """``frame`` with the planes of ``FILLED`` filled down their columns outside their masks."""
+    id_flags = frame.planes["id_flags"]
+    reflective = (id_flags & np.uint32(REFLECTIVE_BIT)) != 0
+    masks = {"reflective": reflective, "hits": reflective & (id_flags < np.uint32(ESCAPED_BIT))}
+    planes = dict(frame.planes)
+    for name, mask in FILLED.items():
+        if name in planes:
+            planes[name] = fill_down(planes[name], masks[mask])
+    return replace(frame, planes=planes)
+
+
+def fill_down(words: NDArray[np.uint32], keep: NDArray[np.bool_]) -> NDArray[np.uint32]:
+    """A copy of ``words`` where every pixel outside ``keep`` repeats the pixel above it
+    (row 0 keeps its words): constant runs down a column cost the gradient nothing."""
+    out = words.copy()
+    for row in range(1, words.shape[0]):
+        np.copyto(out[row], out[row - 1], where=~keep[row])
+    return out
 
 
 def _encode_blob(name: str, frame: PackedFrame, coding: PlaneCoding, quality: int) -> bytes:

@@ -253,6 +253,28 @@ LAYOUT = {
     "reflected_color": (1, 1, False, 1),
     "reflected_distance": (1, 2, True, 1),
 }
+LOSSY_LAYOUT = {
+    **{name: (*layout[:3], 5) for name, layout in LAYOUT.items()},
+    "normal": (2, 2, True, 5),
+    "reflection_normal": (2, 2, True, 5),
+}
+
+
+def hit_pixels(frame: PackedFrame) -> NDArray[np.bool_]:
+    """Where the reflection hit something: the pixels whose reflected distance is read."""
+    id_flags = frame.planes["id_flags"]
+    reflective = (id_flags & np.uint32(REFLECTIVE_BIT)) != 0
+    hits: NDArray[np.bool_] = reflective & ((id_flags & np.uint32(ESCAPED_BIT)) == 0)
+    return hits
+
+
+def filled(words: U32, keep: NDArray[np.bool_]) -> U32:
+    """Pixels outside ``keep`` take the nearest kept pixel above (row 0 its own words)."""
+    rows = np.arange(words.shape[0])[:, None]
+    source = np.where(keep | (rows == 0), rows, 0)
+    source = np.maximum.accumulate(source, axis=0)
+    result: U32 = np.take_along_axis(words, source, axis=0)
+    return result
 
 
 def plane_bytes(words: U32, fields: int, predictor: int, shuffled: bool) -> bytes:
@@ -288,6 +310,12 @@ def plane_bytes(words: U32, fields: int, predictor: int, shuffled: bool) -> byte
 def encode_blobs(frame: PackedFrame, codec: str = "lossless", quality: int = 90) -> EncodedLayers:
     """Every blob of ``frame`` the plain way (zstd single-threaded at the documented levels)."""
     q = frame.quantisation
+    lossy = q.jpeg_colors or q.depth_step is not None
+    layout = LOSSY_LAYOUT if lossy else LAYOUT
+    id_flags = frame.planes["id_flags"]
+    reflective = (id_flags & np.uint32(REFLECTIVE_BIT)) != 0
+    hits = reflective & ((id_flags & np.uint32(ESCAPED_BIT)) == 0)
+    keep = {"reflected_color": reflective, "reflected_distance": hits}
     blobs = {
         "reflectivity": struct.pack("<BI", TABLE, len(frame.reflectivity))
         + np.asarray(frame.reflectivity, "<f4").tobytes()
@@ -299,7 +327,9 @@ def encode_blobs(frame: PackedFrame, codec: str = "lossless", quality: int = 90)
         names += ["reflected_color", "reflected_distance"]
     for name in names:
         words = frame.planes[name]
-        fields, predictor, shuffled, level = LAYOUT[name]
+        if lossy and name in keep:
+            words = filled(words, keep[name])
+        fields, predictor, shuffled, level = layout[name]
         if name.endswith("_color") and q.jpeg_colors:
             blobs[name] = _jpeg_blob(words, quality)
             continue

@@ -184,12 +184,14 @@ def test_blobs_equal_the_reference_byte_for_byte_and_decode_exactly(
     assert encoded.layers == ref.encode_blobs(packed, codec, 90).layers
     decoded = decode_frame(encoded)
     assert decoded.quantisation == packed.quantisation
+    read = {"reflected_distance": ref.hit_pixels(packed)}  # lossy fills the pixels not read
     for name, plane in packed.planes.items():
         if name.endswith("_color") and codec == "lossy":
             continue  # JPEG
         if name == "reflection_normal" and not plane.any():
             continue  # not sent
-        np.testing.assert_array_equal(decoded.planes[name], plane, name)
+        mask = read.get(name, np.ones(plane.shape, bool)) if codec == "lossy" else ...
+        np.testing.assert_array_equal(decoded.planes[name][mask], plane[mask], name)
 
 
 def test_lossy_words_round_as_the_reference_does(rendered) -> None:  # type: ignore[no-untyped-def]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import moderngl
@@ -47,9 +48,10 @@ def test_includes_are_expanded_once_and_errors_name_the_included_file(
 
 
 def test_dispatches_let_other_threads_run(tmp_path: Path, ctx: moderngl.Context) -> None:
-    """A long dispatch through gl_calls() leaves the interpreter lock to other threads
-    (through moderngl the same dispatch blocks them for its whole length)."""
+    """A long dispatch through gl_calls() leaves the interpreter lock to other threads;
+    through moderngl the same dispatch blocks them for its whole length."""
     import threading
+    import time
 
     from common.gl import gl_calls
 
@@ -65,26 +67,34 @@ def test_dispatches_let_other_threads_run(tmp_path: Path, ctx: moderngl.Context)
     data.bind_to_storage_buffer(0)
     calls = gl_calls(ctx)
     assert calls.releases_lock
-    counts = []
-    for dispatch in (
-        lambda: (program.run(512), ctx.finish()),
-        lambda: (calls.dispatch(program, (512,)), calls.finish()),
-    ):
-        ticks = [0]
+
+    def longest_stall(dispatch: Callable[[], object]) -> tuple[float, float]:
+        """The longest a busy Python thread went without running, and the dispatch time."""
+        stall = [0.0]
         stop = threading.Event()
 
-        def count(ticks: list[int] = ticks, stop: threading.Event = stop) -> None:
+        def watch() -> None:
+            last = time.perf_counter()
             while not stop.is_set():
-                ticks[0] += 1
+                now = time.perf_counter()
+                stall[0] = max(stall[0], now - last)
+                last = now
 
-        thread = threading.Thread(target=count)
+        thread = threading.Thread(target=watch)
         thread.start()
+        time.sleep(0.01)
+        start = time.perf_counter()
         dispatch()
+        elapsed = time.perf_counter() - start
         stop.set()
         thread.join()
-        counts.append(ticks[0])
-    # Measured on 2 cores: ~3e4 ticks beside moderngl's dispatch, ~2e7 beside gl_calls'.
-    assert counts[1] > 20 * counts[0]
+        return stall[0], elapsed
+
+    blocked, blocked_s = longest_stall(lambda: (program.run(512), ctx.finish()))
+    free, free_s = longest_stall(lambda: (calls.dispatch(program, (512,)), calls.finish()))
+    # Measured on 2 cores: stalls of 100 % of a moderngl dispatch, a few ms beside gl_calls'.
+    assert blocked > 0.8 * blocked_s
+    assert free < 0.3 * free_s
     out = np.empty(64 * 512, np.float32)
     calls.read_into(data, out)
     np.testing.assert_array_equal(out, np.frombuffer(data.read(), np.float32))
