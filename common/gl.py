@@ -131,6 +131,7 @@ class GLCalls:
 
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
+        self.lock_free = True  # False: through moderngl anyway (bench/decode_beside_warp.py)
         loader = getattr(getattr(ctx.mglo, "_context", None), "load_opengl_function", None)
         self._use: Any = None
         if loader is None:
@@ -147,12 +148,12 @@ class GLCalls:
 
     @property
     def releases_lock(self) -> bool:
-        return self._use is not None
+        return self._use is not None and self.lock_free
 
     def dispatch(self, program: moderngl.ComputeShader, groups: tuple[int, ...]) -> None:
         """``program.run(*groups)`` followed by a memory barrier for all later reads."""
         x, y, z = (*groups, 1, 1)[:3]
-        if self._use is None:
+        if not self.releases_lock:
             program.run(x, y, z)
             self.ctx.memory_barrier()
             return
@@ -161,7 +162,7 @@ class GLCalls:
         self._barrier(_ALL_BARRIER_BITS)
 
     def finish(self) -> None:
-        if self._use is None:
+        if not self.releases_lock:
             self.ctx.finish()
         else:
             self._finish()
@@ -170,7 +171,7 @@ class GLCalls:
         """``buffer.read_into(out)`` for a C-contiguous ``out`` of at most the buffer's size."""
         if not out.flags.c_contiguous or out.nbytes > buffer.size:
             raise ValueError("out must be C-contiguous and fit the buffer")
-        if self._use is None:
+        if not self.releases_lock:
             buffer.read_into(out)
             return
         self._bind(_GL_COPY_READ_BUFFER, buffer.glo)
