@@ -166,7 +166,8 @@ def main() -> None:
         memory.unlink()
     body = (
         f"Decoding a lossless {ref_width}x{ref_height} thesis frame "
-        f"({encoded.total_bytes / 1e3:.0f} kB, the viewer's reference at {args.width}x{args.height} with guard band 0.2) every "
+        f"({encoded.total_bytes / 1e3:.0f} kB, the viewer's reference at "
+        f"{args.width}x{args.height} with guard band 0.2) every "
         f"{PERIOD_S} s, {args.decodes} times, while the main thread warps it without pause (full, "
         "20 steps, readback). Latency = from handing over the encoded frame to the warp's "
         "arrays being ready.\n\n"
