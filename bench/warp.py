@@ -1,6 +1,12 @@
 """Client warp speed and accuracy at 1280x720, next to the raytrace of the same frame.
 
 Usage: python bench/warp.py [--width 1280 --height 720 --runs 5 --no-record]
+       python bench/warp.py --baseline REVISION [--rounds 4]
+
+With ``--baseline`` the warp of this checkout is timed against the warp of an earlier git
+revision in the same run: both trees run the same timing snippet (``BASELINE_SNIPPET``, which
+copes with either upload API) alternately, ``--rounds`` times each, so that both see the same
+machine at the same time (these machines drift by 20 % and more within minutes).
 
 For each scene a reference is raytraced at the scene camera (with a 10 % guard band), the
 display camera then moves sideways by 5 % of the viewing distance and turns by 3 degrees,
@@ -91,14 +97,14 @@ def bench_scene(
     tracer = Raytracer(scene, ctx)
     display = scene.camera
     reference_camera, ref_width, ref_height = guard_band(display, width, height, GUARD_BAND)
-    reference = tracer.render(reference_camera, ref_width, ref_height)
+    reference = tracer.render_packed(reference_camera, ref_width, ref_height)
     moved = moved_camera(display)
-    out = tracer.allocate_host_frame(width, height)
-    tracer.render(moved, width, height, "off", out)
+    out = tracer.allocate_packed_frame(width, height)
+    tracer.render_packed(moved, width, height, "off", out=out)
     raytrace = []
-    for _ in range(runs):
+    for _ in range(runs):  # the product's raytrace: packed words, read back
         start = time.perf_counter()
-        truth = tracer.render(moved, width, height, "off", out)
+        tracer.render_packed(moved, width, height, "off", out=out)
         raytrace.append(time.perf_counter() - start)
     raytrace_ms = median_ms(raytrace)
     truth = tracer.render(moved, width, height)
@@ -152,14 +158,108 @@ def settings_grid() -> list[tuple[str, WarpSettings]]:
     return grid
 
 
+BASELINE_SNIPPET = """
+import json, sys, time
+sys.path.insert(0, ".")
+from bench.warp import moved_camera
+from client.warp import WarpPipeline, WarpSettings
+from common.camera import guard_band
+from common.gl import create_context
+from server.builtin_scenes import builtin_scene
+from server.raytracer import Raytracer
+ctx = create_context()
+scene = builtin_scene("thesis")
+tracer = Raytracer(scene, ctx)
+width, height = int(sys.argv[1]), int(sys.argv[2])
+camera, ref_width, ref_height = guard_band(scene.camera, width, height, 0.2)
+render = getattr(tracer, "render_packed", tracer.render)  # before the packed path: floats
+reference = render(camera, ref_width, ref_height)
+pipeline = WarpPipeline(ctx)
+pipeline.upload(reference)
+moved = moved_camera(scene.camera)
+times = {}
+for method in ("stale", "diffuse", "full"):
+    settings = WarpSettings(method)
+    pipeline.warp(moved, width, height, settings)
+    samples = []
+    for _ in range(7):
+        start = time.perf_counter()
+        pipeline.warp(moved, width, height, settings)
+        samples.append(1e3 * (time.perf_counter() - start))
+    times[method] = min(samples)
+print(json.dumps(times))
+"""
+
+
+def compare_with_baseline(revision: str, width: int, height: int, rounds: int) -> str:
+    """A table of this checkout's warp against ``revision``'s, measured alternately."""
+    import json
+    import subprocess
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    results: dict[str, list[dict[str, float]]] = {"baseline": [], "this": []}
+    with tempfile.TemporaryDirectory() as folder:
+        tree = Path(folder) / "baseline"
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(tree), revision],
+            cwd=root, check=True, capture_output=True,
+        )  # fmt: skip
+        try:
+            for _ in range(rounds):
+                for label, cwd in (("baseline", tree), ("this", root)):
+                    output = subprocess.run(
+                        [sys.executable, "-c", BASELINE_SNIPPET, str(width), str(height)],
+                        cwd=cwd, check=True, capture_output=True, text=True,
+                    ).stdout  # fmt: skip
+                    results[label].append(json.loads(output.splitlines()[-1]))
+                    print(label, results[label][-1], flush=True)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=root)
+    rows = []
+    for method in ("stale", "diffuse", "full"):
+        before = [run[method] for run in results["baseline"]]
+        after = [run[method] for run in results["this"]]
+        ratios = [a / b for a, b in zip(after, before, strict=True)]
+        rows.append(
+            [
+                method,
+                f"{min(before):.1f}",
+                f"{min(after):.1f}",
+                f"{np.median(ratios):.2f} ({min(ratios):.2f}..{max(ratios):.2f})",
+                f"{100 * (1 - float(np.median(ratios))):.0f} %",
+            ]
+        )
+    return (
+        f"Warp at {width}x{height} (thesis, guard band 0.2, 5 % move + 3° turn; the call, "
+        f"readback included), this checkout against {revision}, {rounds} alternating rounds of "
+        "7 warps per method in each tree; ms = fastest warp of all rounds, ratio = median "
+        "(range) of the per-round ratios of the fastest warps.\n\n"
+        + markdown_table(
+            ["method", f"{revision} ms", "this ms", "ratio this / baseline", "faster by"], rows
+        )
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--baseline", help="git revision to time the warp against")
+    parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args()
     ctx = create_context()
+    if args.baseline:
+        body = compare_with_baseline(args.baseline, args.width, args.height, args.rounds)
+        print(body)
+        if not args.no_record:
+            command = f"python bench/warp.py --baseline {args.baseline}"
+            append_section(
+                "Client warp against a baseline", command, machine_description(ctx), body
+            )
+        return
     rows = []
     for name in ("thesis", "rough"):
         rows += bench_scene(ctx, name, args.width, args.height, args.runs)
@@ -172,8 +272,9 @@ def main() -> None:
         f"{args.runs} warps after a warm-up; passes = splat + fill/blend, each ended by "
         "glFinish (the GPU work of a display frame); readback = colour and diagnostics to "
         "numpy (headless runs only); call = the whole warp() call; raytrace = the same frame "
-        "rendered fresh (the ground truth, 1280x720 without guard band); upload = one received "
-        f"frame's layers to the GPU. Target: full with 20 steps ≤ {TARGET_FULL_20_MS:.0f} ms.\n\n"
+        "raytraced into packed words and read back (the server's work, 1280x720 without guard "
+        "band); upload = one received frame's textures to the GPU and their unpack pass. "
+        f"Target: full with 20 steps ≤ {TARGET_FULL_20_MS:.0f} ms.\n\n"
     )
     body = header + markdown_table(columns, rows)
     if not args.no_record:

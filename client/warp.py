@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Literal, overload
+from typing import Any, Literal, overload
 
 import moderngl
 import numpy as np
@@ -89,8 +89,7 @@ class WarpPipeline:
         ``arrays`` are its words already interleaved (``client.warp_upload``), as the
         receiver's decoder leaves them; without them they are made here.
         """
-        if frame.view is None or frame.proj is None or frame.eye is None:
-            raise ValueError("the frame must carry the camera it was rendered at")
+        frame.camera()  # raises for a frame without its camera
         start = time.perf_counter()
         if arrays is None:
             arrays = upload_arrays(frame)
@@ -296,7 +295,8 @@ class WarpPipeline:
         display_tan = np.array(
             [1.0 / camera.proj(width / height)[0, 0], 1.0 / camera.proj(width / height)[1, 1]]
         )
-        ref_tan = np.array([1.0 / layers.proj[0, 0], 1.0 / layers.proj[1, 1]])
+        ref_proj = layers.camera()[1]
+        ref_tan = np.array([1.0 / ref_proj[0, 0], 1.0 / ref_proj[1, 1]])
         uniforms = {
             **common,
             "eye": tuple(float(v) for v in camera.eye),
@@ -325,7 +325,8 @@ class WarpPipeline:
         )
 
     def release(self) -> None:
-        for resource in [*self._textures.values(), *self._out.values(), *self._programs.values()]:
+        resources: list[Any] = [*self._textures.values(), *self._out.values()]
+        for resource in [*resources, *self._programs.values()]:
             resource.release()
         self._textures, self._out, self._programs = {}, {}, {}
         self._out_size = (0, 0)
@@ -333,15 +334,15 @@ class WarpPipeline:
 
 def reference_uniforms(frame: PackedFrame) -> dict[str, object]:
     """The uniforms of reference.glsl for ``frame``: its size, primary rays and word formats."""
-    assert frame.view is not None and frame.proj is not None and frame.eye is not None
+    view, proj, eye = frame.camera()
     q = frame.quantisation
-    right, up, back = frame.view[:3, :3]  # rows of the rigid view: the camera basis
+    right, up, back = view[:3, :3]  # rows of the rigid view: the camera basis
     return {
         "ref_size": (frame.width, frame.height),
-        "ref_eye": tuple(float(v) for v in frame.eye),
+        "ref_eye": tuple(float(v) for v in eye),
         "ref_forward": tuple(float(v) for v in -back),
-        "ref_right": tuple(float(v) for v in right / frame.proj[0, 0]),
-        "ref_up": tuple(float(v) for v in up / frame.proj[1, 1]),
+        "ref_right": tuple(float(v) for v in right / proj[0, 0]),
+        "ref_up": tuple(float(v) for v in up / proj[1, 1]),
         "normal_scale": 2.0 / ((1 << q.normal_bits) - 1),
         "color_scale": 1.0 / ((1 << q.color_bits) - 1),
         "depth_step": float(q.depth_step or 0.0),
@@ -353,7 +354,7 @@ def reference_uniforms(frame: PackedFrame) -> dict[str, object]:
 
 def pixel_to_ray(layers: PackedFrame) -> NDArray[np.float64]:
     """3x3 matrix taking (column, row, 1) at a reference pixel corner to its world ray."""
-    proj = layers.proj
+    view, proj, _ = layers.camera()
     to_camera = np.array(
         [
             [2.0 / (layers.width * proj[0, 0]), 0.0, -1.0 / proj[0, 0]],
@@ -361,19 +362,20 @@ def pixel_to_ray(layers: PackedFrame) -> NDArray[np.float64]:
             [0.0, 0.0, -1.0],
         ]
     )
-    to_world: NDArray[np.float64] = layers.view[:3, :3].T @ to_camera
+    to_world: NDArray[np.float64] = view[:3, :3].T @ to_camera
     return to_world
 
 
 def corner_uniforms(layers: PackedFrame, view_proj: NDArray[np.float64]) -> dict[str, object]:
     """Uniforms of warp_splat.glsl for reference pixel corners (see its comment)."""
     to_ray = pixel_to_ray(layers)
+    eye = layers.camera()[2]
     rays = {"origin": to_ray[:, 2], "dx": to_ray[:, 0], "dy": to_ray[:, 1]}
-    uniforms: dict[str, object] = {"ref_eye": tuple(float(v) for v in layers.eye)}
+    uniforms: dict[str, object] = {"ref_eye": tuple(float(v) for v in eye)}
     for name, ray in rays.items():
         uniforms[f"ray_{name}"] = tuple(float(v) for v in ray)
         uniforms[f"clip_{name}"] = tuple(float(v) for v in view_proj @ np.append(ray, 0.0))
-    uniforms["clip_eye"] = tuple(float(v) for v in view_proj @ np.append(layers.eye, 1.0))
+    uniforms["clip_eye"] = tuple(float(v) for v in view_proj @ np.append(eye, 1.0))
     return uniforms
 
 

@@ -182,7 +182,7 @@ def _encode_jpeg(plane: NDArray[np.uint32], quality: int) -> bytes:
     image = Image.fromarray(np.ascontiguousarray(as_bytes[..., :3]), "RGB")
     image.save(out, "JPEG", quality=quality, subsampling=2, optimize=True)
     jpeg = out.getvalue()
-    exponents = compress(np.ascontiguousarray(as_bytes[..., 3]))
+    exponents = compress(np.ascontiguousarray(as_bytes[..., 3]).data)
     return struct.pack("<BI", BlobFormat.JPEG, len(jpeg)) + jpeg + exponents
 
 
@@ -353,7 +353,7 @@ def _quantisation(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]])
     if "reflected_color" in decoded and decoded["reflected_color"][1] != color:
         raise corrupt("reflected_color", "is coded otherwise than diffuse_color")
     depth = decoded["depth"][1]
-    absent = {"step": None, "mantissa": Quantisation().distance_mantissa}  # no reflections
+    absent: dict[str, Any] = {"step": None, "mantissa": Quantisation().distance_mantissa}
     distance = decoded.get("reflected_distance", (None, absent))[1]
     return Quantisation(
         normal_bits=normal_bits,

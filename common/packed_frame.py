@@ -113,6 +113,12 @@ class PackedFrame:
     def nbytes(self) -> int:
         return sum(plane.nbytes for plane in self.planes.values())
 
+    def camera(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(view, proj, eye)``; ``ValueError`` for a frame that does not carry them."""
+        if self.view is None or self.proj is None or self.eye is None:
+            raise ValueError("the frame must carry the camera it was rendered at")
+        return self.view, self.proj, self.eye
+
 
 def object_ids(id_flags: NDArray[np.uint32]) -> NDArray[np.int32]:
     """The object id per pixel, -1 on background."""

@@ -74,7 +74,7 @@ def encode_plane(words: Words, coding: PlaneCoding) -> bytes:
     data = _shuffle(residual) if coding.shuffle else _join_fields(residual)
     header = struct.pack(PLANE_HEADER, coding.fields, coding.predictor, int(coding.shuffle))
     compressor = zstandard.ZstdCompressor(level=coding.level, write_checksum=True)
-    return header + compressor.compress(data)
+    return header + compressor.compress(data.data)
 
 
 class PlaneScratch:

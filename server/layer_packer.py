@@ -49,7 +49,7 @@ def pack_layers(
         },
     )
     surface = (~layers.background).astype(np.float32)
-    sources = (
+    sources: tuple[tuple[NDArray[np.float32], NDArray[np.generic] | float], ...] = (
         (layers.diffuse_color, layers.reflectivity),
         (layers.diffuse_position, np.where(surface > 0, 1.0, -1.0)),
         (layers.normal, layers.object_id.astype(np.float32)),
@@ -57,7 +57,7 @@ def pack_layers(
         (layers.reflected_color, layers.reflection_escaped.astype(np.float32)),
         (layers.reflected_position, 0.0),
     )
-    buffers = []
+    buffers: list[moderngl.Buffer] = []
     for binding, (xyz, w) in enumerate(sources, start=FRAME_BINDING):
         data = np.empty((layers.height, layers.width, 4), np.float32)
         data[..., :3] = xyz
@@ -81,8 +81,9 @@ def pack_layers(
     calls.dispatch(program, (-(-layers.width // LOCAL_SIZE[0]), -(-layers.height // LOCAL_SIZE[1])))
     out = np.empty((len(PLANE_NAMES), layers.height, layers.width), np.uint32)
     calls.read_into(planes_buffer, out)
-    for resource in (*buffers, planes_buffer, program):
-        resource.release()
+    for buffer in (*buffers, planes_buffer):
+        buffer.release()
+    program.release()
     names = [name for name in PLANE_NAMES if smoothed or name != "reflection_normal"]
     return PackedFrame(
         layers.width,
