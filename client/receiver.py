@@ -37,7 +37,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.uri import parse_uri
 
 from client.stats import ConnectionState, RateMeter, ReceiverStats, now_ms
-from client.warp_upload import UploadArrays, decode_targets, finish
+from client.warp_upload import UploadArrays, decode_received
 from common.frame_codec import FrameDecoder
 from common.packed_frame import PackedFrame
 from common.protocol import (
@@ -392,7 +392,7 @@ class Receiver:
             start = time.perf_counter()
             try:
                 decoded, arrays = await loop.run_in_executor(
-                    self._decoder, decode_frame, self._frame_decoder, frame
+                    self._decoder, decode_received, self._frame_decoder, frame
                 )
             except ValueError as error:  # a damaged payload: skip it, keep the session
                 with self._lock:
@@ -422,23 +422,6 @@ def check_server_url(url: str) -> None:
         parse_uri(url)
     except websockets.InvalidURI as error:
         raise ValueError(f"--server: {error}") from None
-
-
-def decode_frame(decoder: FrameDecoder, frame: Frame) -> tuple[PackedFrame, UploadArrays]:
-    """A received frame's planes with its camera, and the arrays for the warp's textures
-    (decoded into them directly). ``ProtocolError`` (a ``ValueError``) for a bad payload."""
-    payload = frame.payload
-    smoothed = "reflection_normal" in payload.layers
-    arrays = UploadArrays.allocate(payload.width, payload.height, smoothed)
-    decoded = decoder.decode(payload, decode_targets(arrays))
-    decoded = dataclasses.replace(
-        decoded,
-        view=frame.view,
-        proj=frame.proj,
-        eye=frame.eye,
-        smooth_normals=frame.smooth_normals,
-    )
-    return decoded, finish(arrays, decoded)
 
 
 def _as_bytes(data: str | bytes) -> bytes:

@@ -10,12 +10,15 @@ these arrays, so that a received frame is interleaved in the same pass that deco
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from common.frame_codec import FrameDecoder
 from common.packed_frame import PackedFrame
+from common.protocol import Frame
 
 Words = NDArray[np.uint32]
 
@@ -96,3 +99,20 @@ def upload_arrays(frame: PackedFrame) -> UploadArrays:
         if name in targets:
             targets[name][...] = plane
     return finish(arrays, frame)
+
+
+def decode_received(decoder: FrameDecoder, frame: Frame) -> tuple[PackedFrame, UploadArrays]:
+    """A received frame's planes with its camera, and the arrays for the warp's textures
+    (decoded into them directly). ``ProtocolError`` (a ``ValueError``) for a bad payload."""
+    payload = frame.payload
+    smoothed = "reflection_normal" in payload.layers
+    arrays = UploadArrays.allocate(payload.width, payload.height, smoothed)
+    decoded = decoder.decode(payload, decode_targets(arrays))
+    decoded = dataclasses.replace(
+        decoded,
+        view=frame.view,
+        proj=frame.proj,
+        eye=frame.eye,
+        smooth_normals=frame.smooth_normals,
+    )
+    return decoded, finish(arrays, decoded)

@@ -1,7 +1,7 @@
-"""The encoded form of one frame's layers, as it travels inside a ``Frame`` message.
+"""The encoded form of one frame, as it travels inside a ``Frame`` message.
 
-It lives apart from ``common.codecs`` (which re-exports it) so that ``common.protocol`` can
-carry it without importing the codecs, which in turn raise ``common.protocol.ProtocolError``.
+It lives apart from ``common.frame_codec`` so that ``common.protocol`` can carry it without
+importing the codec, which in turn raises ``common.protocol.ProtocolError``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ CODECS = ("lossless", "lossy")
 
 @dataclass(frozen=True)
 class EncodedLayers:
-    """One frame's layers as compressed blobs, one per transmitted layer.
+    """One frame's planes as compressed blobs, one per transmitted plane.
 
     ``width`` x ``height`` is the reference resolution (guard band included). ``layers`` maps
     a blob name to its bytes; which blobs a frame carries and what each holds is documented in

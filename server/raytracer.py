@@ -68,6 +68,41 @@ class RenderTimings:
         return self.primary_ms + self.smoothing_ms + self.reflection_ms + self.readback_ms
 
 
+def read_layers(
+    buffers: dict[str, moderngl.Buffer],
+    out: NDArray[np.float32],
+    smoothed: bool,
+    view: NDArray[np.float64],
+    proj: NDArray[np.float64],
+    eye: NDArray[np.float64],
+) -> LayerSet:
+    """The float layers of a traced frame, as views into ``out`` (the host copies of the vec4
+    buffers, ``Raytracer.allocate_host_frame``): no per-layer copies."""
+    arrays: dict[str, NDArray[np.float32]] = dict(zip(FRAME_BUFFERS, out, strict=True))
+    for name in FRAME_BUFFERS:
+        if name != "reflection_normal" or smoothed:
+            buffers[name].read_into(arrays[name])
+    color_k, position_t, normal_id = arrays["color_k"], arrays["position_t"], arrays["normal_id"]
+    reflected_color = arrays["reflected_color"]
+    mirror = arrays["reflection_normal"] if smoothed else normal_id
+    return LayerSet(
+        diffuse_color=color_k[..., :3],
+        diffuse_position=position_t[..., :3],
+        normal=normal_id[..., :3],
+        reflection_normal=mirror[..., :3],
+        reflected_color=reflected_color[..., :3],
+        reflected_position=arrays["reflected_position"][..., :3],
+        reflectivity=color_k[..., 3],
+        object_id=normal_id[..., 3].astype(np.int32),
+        background=position_t[..., 3] < 0.0,
+        reflection_escaped=reflected_color[..., 3] > 0.5,
+        final=arrays["final"][..., :3],
+        view=view,
+        proj=proj,
+        eye=np.array(eye, np.float64),
+    )
+
+
 def quantisation_uniforms(q: Quantisation) -> dict[str, object]:
     """The uniforms of shaders/packing.glsl for a codec's quantisation."""
     return {
@@ -179,9 +214,9 @@ class Raytracer:
         proj = camera.proj(width / height)
         start = time.perf_counter()
         stages = self._trace(camera, width, height, smooth_normals, frame, "")
-        layers = self._read_back(
-            frame, width, height, smooth_normals != "off", camera.view(), proj, camera, out
-        )
+        if out is None:
+            out = self.allocate_host_frame(width, height)
+        layers = read_layers(frame, out, smooth_normals != "off", camera.view(), proj, camera.eye)
         layers.smooth_normals = smooth_normals
         self.timings = RenderTimings(*stages, readback_ms=1e3 * (time.perf_counter() - start))
         self.timings.readback_ms -= sum(stages)
@@ -357,48 +392,6 @@ class Raytracer:
         groups = (-(-width // LOCAL_SIZE[0]), -(-height // LOCAL_SIZE[1]))
         self.calls.dispatch(self._program(program), groups)
         self.calls.finish()
-
-    def _read_back(
-        self,
-        frame: dict[str, moderngl.Buffer],
-        width: int,
-        height: int,
-        smoothed: bool,
-        view: NDArray[np.float64],
-        proj: NDArray[np.float64],
-        camera: Camera,
-        out: NDArray[np.float32] | None,
-    ) -> LayerSet:
-        if out is None:
-            out = self.allocate_host_frame(width, height)
-        arrays: dict[str, NDArray[np.float32]] = dict(zip(FRAME_BUFFERS, out, strict=True))
-
-        def read(name: str) -> NDArray[np.float32]:
-            array = arrays[name]
-            frame[name].read_into(array)
-            return array
-
-        # The layers are views into the host copies of the vec4 buffers: no per-layer copies.
-        color_k, position_t, normal_id = read("color_k"), read("position_t"), read("normal_id")
-        reflected_color = read("reflected_color")
-        return LayerSet(
-            diffuse_color=color_k[..., :3],
-            diffuse_position=position_t[..., :3],
-            normal=normal_id[..., :3],
-            reflection_normal=read("reflection_normal")[..., :3]
-            if smoothed
-            else normal_id[..., :3],
-            reflected_color=reflected_color[..., :3],
-            reflected_position=read("reflected_position")[..., :3],
-            reflectivity=color_k[..., 3],
-            object_id=normal_id[..., 3].astype(np.int32),
-            background=position_t[..., 3] < 0.0,
-            reflection_escaped=reflected_color[..., 3] > 0.5,
-            final=read("final")[..., :3],
-            view=view,
-            proj=proj,
-            eye=camera.eye.copy(),
-        )
 
     def release(self) -> None:
         for buffer in [*self._scene_buffers, *self._frame.values(), *self._packed.values()]:

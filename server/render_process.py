@@ -1,10 +1,10 @@
 """The render thread in a process of its own, so that rendering never stalls the event loop.
 
-moderngl holds the GIL for the whole of a GL call (a dispatch on llvmpipe, ``glFinish``, a
-buffer read), and encoding is mostly Python: a render thread inside the server process
-stalls the event loop, and with it every session's I/O, for as long as each call takes
-(measured on 2 cores while one session streamed: another session's pings took 19-22 ms at
-the 99th percentile, against 6-8 ms with this process). So the ``RenderWorker`` (the render
+A render thread inside the server process would compete with the event loop, and with it
+every session's I/O, for the interpreter lock (measured on 2 cores while one session
+streamed, when moderngl still held the lock through every dispatch: another session's pings
+took 19-22 ms at the 99th percentile, against 6-8 ms with this process), and a crash in the
+GL driver would take the server down. So the ``RenderWorker`` (the render
 thread, see ``server.render_worker``) runs in a child process started with ``spawn``, and
 ``RenderProcess`` offers the parent the same methods, forwarding them over a pipe. The
 child also loads the scenes (by catalog name) and sends each finished frame back as

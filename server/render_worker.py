@@ -2,19 +2,15 @@
 
 GL contexts are bound to the thread that made them current, so one thread creates the EGL
 context and does all rendering. It runs in the render process (``server.render_process``),
-never beside the event loop: moderngl holds the GIL during GL calls. Each session has one
+never beside the event loop. Each session has one
 slot here holding its newest ``FrameRequest`` (a new request replaces the one waiting, so
 there is never a backlog) and whether its previous frame is still on its way (``in_flight``:
 a session gets its next render only once the server has written the previous frame to its
 socket, so a slow receiver never piles up frames). The thread renders the waiting sessions
-round-robin, encodes and serialises each frame itself and hands the bytes to the session's
-``deliver`` callback (called on the render thread).
-
-Encoding stays on the render thread because a second thread cannot overlap with rendering:
-moderngl keeps the GIL during each GL call, and the encoder is mostly Python. Measured on a
-2-core CPU machine (llvmpipe, ``thesis`` at 320x180, sessions asking for their next frame as
-soon as one arrives): one session 42 frames/s either way; two sessions 46 frames/s in all with
-encoding here, 26 with an encode thread (the two threads convoy on the GIL).
+round-robin: it traces each frame straight into the packed words of the session's codec
+(``Raytracer.render_packed``), entropy-codes them (``common.frame_codec.encode_frame``, whose
+planes are coded in parallel on the codec's thread pool), serialises the frame and hands the
+bytes to the session's ``deliver`` callback (called on the render thread).
 """
 
 from __future__ import annotations

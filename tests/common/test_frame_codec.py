@@ -4,7 +4,6 @@ bounds of docs/protocol.md, and corrupt payloads end in INVALID_DATA naming the 
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
 
 import moderngl
@@ -14,90 +13,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from common.camera import Camera, primary_ray_directions
-from common.codec_format import EncodedLayers
+from common.camera import primary_ray_directions
 from common.frame_codec import FrameDecoder, decode_frame, encode_frame
 from common.layers import LayerSet
 from common.metrics import psnr
 from common.packed_frame import QUANTISATION, PackedFrame, Quantisation
 from common.plane_coding import PlaneCoding, Predictor, encode_plane
-from common.protocol import CloseCode, Frame, ProtocolError, parse, serialize
-from server.builtin_scenes import builtin_scene
+from common.protocol import Frame, parse, serialize
 from server.layer_packer import pack_layers
-from server.raytracer import Raytracer
 from tests.common import reference_codec as ref
+from tests.common.codec_cases import CASES, synthetic
 
 F64 = NDArray[np.float64]
 NUDGE = 3e-5  # the raytracer's offset of reflection rays, times max(1, |x|), with margin
 # Normal angle bounds (radians) per octahedral bit depth; measured maxima 6.4e-5 (16 bits),
 # 4.1e-3 (10).
 NORMAL_BOUND = {16: 1e-4, 10: 6e-3}
-CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
-
-
-@pytest.fixture(scope="module")
-def rendered(gl_context: moderngl.Context) -> dict[str, tuple[LayerSet, dict[str, PackedFrame]]]:
-    """Float layers and the packed frames of both codecs, all of one camera."""
-    out = {}
-    for name, mode in CASES:
-        scene = builtin_scene(name)
-        tracer = Raytracer(scene, gl_context)
-        layers = tracer.render(scene.camera, 96, 54, mode)
-        frames = {
-            codec: tracer.render_packed(scene.camera, 96, 54, mode, codec) for codec in QUANTISATION
-        }
-        out[f"{name}-{mode}"] = (layers, frames)
-        tracer.release()
-    return out
-
-
-def synthetic(
-    height: int = 20,
-    width: int = 28,
-    seed: int = 1,
-    reflect: float = 0.5,
-    escape: float = 0.3,
-    objects: int = 300,
-    brightest: float = 1.3,
-) -> LayerSet:
-    """Layers that keep the conventions of common.layers (one reflectivity per object)."""
-    rng = np.random.default_rng(seed)
-    camera = Camera(eye=np.array([0.5, 1.5, 4.0]), target=np.array([0.0, 0.5, 0.0]))
-    view, proj = camera.view(), camera.proj(width / height)
-    d = primary_ray_directions(view, proj, width, height)
-    background = rng.random((height, width)) < 0.2
-    t = rng.uniform(0.5, 40.0, (height, width))
-    x = camera.eye + t[..., None] * d
-    n = rng.normal(size=(height, width, 3))
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    n *= -np.sign(np.sum(n * d, axis=-1, keepdims=True))  # facing the viewer
-    object_id = np.where(background, -1, rng.integers(0, objects, (height, width)))
-    per_object = np.where(rng.random(objects) < reflect, rng.uniform(0.05, 1.0, objects), 0.0)
-    k = np.where(background, 0.0, per_object[np.maximum(object_id, 0)]).astype(np.float32)
-    reflective = k > 0
-    escaped = reflective & (rng.random((height, width)) < escape)
-    r = d - 2.0 * np.sum(d * n, axis=-1, keepdims=True) * n
-    s = rng.uniform(1e-3, 20.0, (height, width))
-    reflected = np.where(escaped[..., None], r, x + s[..., None] * r)
-    reflected = np.where(reflective[..., None], reflected, 0.0)
-    diffuse = rng.uniform(0.0, brightest, (height, width, 3)).astype(np.float32)
-    reflected_color = np.where(reflective[..., None], rng.uniform(0, 1, (height, width, 3)), 0)
-    return LayerSet(
-        diffuse_color=diffuse,
-        diffuse_position=np.where(background[..., None], d, x).astype(np.float32),
-        normal=np.where(background[..., None], 0.0, n).astype(np.float32),
-        reflection_normal=np.where(background[..., None], 0.0, n).astype(np.float32),
-        reflected_color=reflected_color.astype(np.float32),
-        reflected_position=reflected.astype(np.float32),
-        reflectivity=k,
-        object_id=object_id.astype(np.int32),
-        background=background,
-        reflection_escaped=escaped,
-        final=((1 - k[..., None]) * diffuse + k[..., None] * reflected_color).astype(np.float32),
-        view=view,
-        proj=proj,
-        eye=camera.eye,
-    )
 
 
 def round_trip(frame: PackedFrame, codec: str = "lossless", quality: int = 90) -> LayerSet:
@@ -342,97 +273,3 @@ def test_planes_round_trip_and_match_the_reference(
     np.testing.assert_array_equal(decode_plane(blob, height, width, "x"), words)
     content = decompress(memoryview(blob)[3:], 4 * height * width, "x")
     assert content == ref.plane_bytes(words, fields, int(predictor), shuffle)
-
-
-# --- corrupt payloads ------------------------------------------------------------------------
-
-Corruption = Callable[[dict[str, bytes]], None]
-
-
-def _truncate(name: str, keep: int) -> Corruption:
-    def corrupt(blobs: dict[str, bytes]) -> None:
-        blobs[name] = blobs[name][:keep]
-
-    return corrupt
-
-
-def _flip(name: str, index: int) -> Corruption:
-    def corrupt(blobs: dict[str, bytes]) -> None:
-        blob = bytearray(blobs[name])
-        blob[index % len(blob)] ^= 0x5A
-        blobs[name] = bytes(blob)
-
-    return corrupt
-
-
-def _plane(name: str, words: Callable[[NDArray[np.uint32]], NDArray[np.uint32]]) -> Corruption:
-    """Replace a plane by other (well-compressed) words, keeping its blob header."""
-
-    def corrupt(blobs: dict[str, bytes]) -> None:
-        header_size = {"id_flags": 1, "depth": 2, "reflected_distance": 2, "diffuse_color": 2}[name]
-        decoded = decode_frame(EncodedLayers(96, 54, "lossless", blobs)).planes[name]
-        coding = PlaneCoding(1, Predictor.NONE, shuffle=True, level=1)
-        blobs[name] = blobs[name][:header_size] + encode_plane(words(decoded), coding)
-
-    return corrupt
-
-
-CORRUPTIONS: dict[str, Corruption] = {
-    **{f"truncated {n}": _truncate(n, -3) for n in ("depth", "normal", "reflected_distance")},
-    **{f"header of {n}": _truncate(n, 1) for n in ("diffuse_color", "reflectivity", "id_flags")},
-    "oversized depth": lambda blobs: blobs.update(depth=blobs["depth"] + b"\0\0"),
-    "format byte": _flip("depth", 0),
-    "plane header": _flip("normal", 3),
-    "zstd body": _flip("reflected_distance", 20),
-    "jpeg body": _flip("diffuse_color", 200),
-    "missing depth": lambda blobs: blobs.pop("depth") and None,
-    "missing reflected colour": lambda blobs: blobs.pop("reflected_color") and None,
-    "unknown blob": lambda blobs: blobs.update(final=b"\x00"),
-    "swapped": lambda blobs: blobs.update(depth=blobs["normal"]),
-    "table out of range": lambda blobs: blobs.update(
-        reflectivity=blobs["reflectivity"][:5]
-        + np.float32(2.0).tobytes() * ((len(blobs["reflectivity"]) - 5) // 4)
-    ),
-    "reserved bits": _plane("id_flags", lambda w: w | np.uint32(1 << 26)),
-    "ids past the table": _plane("id_flags", lambda w: w + np.uint32(50)),
-    "infinite depth": _plane("depth", lambda w: np.full_like(w, 0x7FF00000 >> 3)),
-    "huge colour scale": _plane("diffuse_color", lambda w: w | np.uint32(0x7F000000)),
-}
-
-
-@pytest.mark.parametrize("corruption", CORRUPTIONS)
-def test_corrupt_payloads_raise_invalid_data(rendered, corruption: str) -> None:  # type: ignore[no-untyped-def]
-    codec = "lossy" if "jpeg" in corruption else "lossless"
-    packed = rendered["thesis-off"][1][codec]
-    blobs = dict(encode_frame(packed, codec).layers)
-    CORRUPTIONS[corruption](blobs)
-    encoded = EncodedLayers(packed.width, packed.height, codec, blobs)
-    with pytest.raises(ProtocolError, match=r"^payload\.\w+") as info:
-        decode_frame(encoded)
-    assert info.value.close_code == CloseCode.INVALID_DATA
-    assert "\n" not in str(info.value)
-
-
-def test_wrong_size_payload_is_invalid(rendered) -> None:  # type: ignore[no-untyped-def]
-    packed = rendered["thesis-off"][1]["lossless"]
-    encoded = encode_frame(packed)
-    smaller = EncodedLayers(packed.width - 1, packed.height, "lossless", encoded.layers)
-    with pytest.raises(ProtocolError, match=r"payload\.\w+: declares"):
-        decode_frame(smaller)
-
-
-@settings(max_examples=60, deadline=None)
-@given(
-    st.sampled_from(["reflectivity", "id_flags", "depth", "normal", "diffuse_color"]),
-    st.integers(0, 10_000),
-    st.integers(1, 255),
-)
-def test_mutated_blobs_raise_only_protocol_errors(name: str, index: int, value: int) -> None:
-    blobs = dict(encode_frame(ref.quantise(synthetic(seed=5))).layers)
-    blob = bytearray(blobs[name])
-    blob[index % len(blob)] ^= value
-    blobs[name] = bytes(blob[: len(blob) - index % 3])
-    try:
-        decode_frame(EncodedLayers(28, 20, "lossless", blobs))
-    except ProtocolError as error:
-        assert error.close_code == CloseCode.INVALID_DATA

@@ -1,0 +1,251 @@
+"""The blobs of an encoded frame, one per plane plus the reflectivity table: each starts with
+a ``BlobFormat`` byte and a little-endian header (docs/protocol.md, "Blobs"), then a plane
+body (``common.plane_coding``), a JPEG or the table. Decoders raise ``ProtocolError``
+(``INVALID_DATA``) naming the blob for anything they cannot read, and check the words of
+their plane: reserved id-flag bits, ids past the table, distances that decode to infinities
+or NaN, colour exponents or codes out of range -- a reduction or two per plane, so that a bad
+frame costs no more than a good one and the warp never gets words it cannot use.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from PIL import Image
+
+from common.packed_frame import (
+    ID_MASK,
+    MAX_EXPONENT,
+    MAX_OBJECTS,
+    RESERVED_MASK,
+    PackedFrame,
+    Quantisation,
+)
+from common.plane_coding import (
+    PlaneCoding,
+    PlaneScratch,
+    compress,
+    corrupt,
+    decode_plane,
+    decompress,
+    encode_plane,
+    split_header,
+)
+from common.protocol_checks import ProtocolError
+
+
+class BlobFormat(IntEnum):
+    """First byte of every blob: how the rest is laid out (see docs/protocol.md)."""
+
+    WORDS = 1
+    FLOAT32 = 2
+    LOG = 3
+    OCTAHEDRAL = 4
+    COLOR = 5
+    JPEG = 6
+    TABLE = 7
+
+
+def encode_blob(name: str, frame: PackedFrame, coding: PlaneCoding, quality: int) -> bytes:
+    plane, q = frame.planes[name], frame.quantisation
+    if name in ("depth", "reflected_distance"):
+        step = q.depth_step if name == "depth" else q.distance_step
+        if step is None:
+            mantissa = q.depth_mantissa if name == "depth" else q.distance_mantissa
+            return struct.pack("<BB", BlobFormat.FLOAT32, mantissa) + encode_plane(plane, coding)
+        return struct.pack("<Bd", BlobFormat.LOG, step) + encode_plane(plane, coding)
+    if name in ("normal", "reflection_normal"):
+        return struct.pack("<BB", BlobFormat.OCTAHEDRAL, q.normal_bits) + encode_plane(
+            plane, coding
+        )
+    if name.endswith("_color"):
+        if q.jpeg_colors:
+            return _encode_jpeg(plane, quality)
+        return struct.pack("<BB", BlobFormat.COLOR, q.color_bits) + encode_plane(plane, coding)
+    return bytes([BlobFormat.WORDS]) + encode_plane(plane, coding)
+
+
+def encode_table(table: NDArray[np.float32]) -> bytes:
+    values = np.asarray(table, "<f4")
+    return struct.pack("<BI", BlobFormat.TABLE, len(values)) + values.tobytes()
+
+
+def _encode_jpeg(plane: NDArray[np.uint32], quality: int) -> bytes:
+    """Colour words as a JPEG of their 8-bit codes and, beside it, the exponent bytes."""
+    as_bytes = plane.view(np.uint8).reshape(*plane.shape, 4)
+    out = io.BytesIO()
+    image = Image.fromarray(np.ascontiguousarray(as_bytes[..., :3]), "RGB")
+    image.save(out, "JPEG", quality=quality, subsampling=2, optimize=True)
+    jpeg = out.getvalue()
+    exponents = compress(np.ascontiguousarray(as_bytes[..., 3]).data)
+    return struct.pack("<BI", BlobFormat.JPEG, len(jpeg)) + jpeg + exponents
+
+
+def decode_table(blob: bytes) -> NDArray[np.float32]:
+    (kind, count), rest = split_header(blob, "<BI", "reflectivity")
+    if kind != BlobFormat.TABLE:
+        raise corrupt("reflectivity", f"has format {kind}, expected {BlobFormat.TABLE}")
+    if not 1 <= count <= MAX_OBJECTS or len(rest) != 4 * count:
+        raise corrupt("reflectivity", f"has a table of {count} entries in {len(rest)} bytes")
+    table = np.frombuffer(rest, "<f4").astype(np.float32)
+    if not np.all((table >= 0.0) & (table <= 1.0)):
+        raise corrupt("reflectivity", "values must be in [0, 1]")
+    return table
+
+
+def decode_checked(
+    name: str,
+    blob: bytes,
+    height: int,
+    width: int,
+    out: NDArray[np.uint32] | None,
+    scratch: PlaneScratch,
+    objects: int,
+) -> tuple[NDArray[np.uint32], dict[str, Any]]:
+    """``_decode_blob`` followed by the checks of its plane (on the same pool thread)."""
+    plane, header = _decode_blob(name, blob, height, width, out, scratch)
+    _check_plane(name, plane, header, objects)
+    return plane, header
+
+
+def _decode_blob(
+    name: str,
+    blob: bytes,
+    height: int,
+    width: int,
+    out: NDArray[np.uint32] | None,
+    scratch: PlaneScratch,
+) -> tuple[NDArray[np.uint32], dict[str, Any]]:
+    """The plane of one blob and what its header says about the quantisation."""
+
+    def plane(body: memoryview) -> NDArray[np.uint32]:
+        return decode_plane(body, height, width, name, out, scratch)
+
+    (kind,), rest = split_header(blob, "<B", name)
+    expected = _FORMATS[name]
+    if kind not in expected:
+        raise corrupt(name, f"has format {kind}, expected one of {sorted(expected)}")
+    if kind == BlobFormat.LOG:
+        (step,), rest = split_header(rest, "<d", name)
+        if not (np.isfinite(step) and 1e-7 <= step <= 1.0):
+            raise corrupt(name, f"has log step {step}")
+        return plane(rest), {"step": step}
+    if kind == BlobFormat.FLOAT32:
+        (mantissa,), rest = split_header(rest, "<B", name)
+        if not 1 <= mantissa <= 23:
+            raise corrupt(name, f"keeps {mantissa} mantissa bits, expected 1..23")
+        return plane(rest), {"step": None, "mantissa": mantissa}
+    if kind in (BlobFormat.OCTAHEDRAL, BlobFormat.COLOR):
+        (bits,), rest = split_header(rest, "<B", name)
+        low, high = (4, 16) if kind == BlobFormat.OCTAHEDRAL else (1, 8)
+        if not low <= bits <= high:
+            raise corrupt(name, f"has {bits} bits per code, expected {low}..{high}")
+        return plane(rest), {"bits": bits}
+    if kind == BlobFormat.JPEG:
+        words = _decode_jpeg(rest, height, width, name)
+        if out is None:
+            return words, {"bits": 8, "jpeg": True}
+        out[...] = words
+        return out, {"bits": 8, "jpeg": True}
+    return plane(rest), {}
+
+
+_FORMATS = {
+    "id_flags": {BlobFormat.WORDS},
+    "depth": {BlobFormat.FLOAT32, BlobFormat.LOG},
+    "reflected_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
+    "normal": {BlobFormat.OCTAHEDRAL},
+    "reflection_normal": {BlobFormat.OCTAHEDRAL},
+    "diffuse_color": {BlobFormat.COLOR, BlobFormat.JPEG},
+    "reflected_color": {BlobFormat.COLOR, BlobFormat.JPEG},
+}
+
+
+def _decode_jpeg(rest: memoryview, height: int, width: int, name: str) -> NDArray[np.uint32]:
+    (length,), rest = split_header(rest, "<I", name)
+    if length > len(rest):
+        raise corrupt(name, f"declares a {length}-byte JPEG in {len(rest)} bytes")
+    try:
+        with Image.open(io.BytesIO(rest[:length]), formats=["JPEG"]) as image:
+            if image.size != (width, height) or image.mode != "RGB":
+                raise corrupt(name, f"is a {image.mode} image of {image.size}, expected RGB")
+            codes = np.asarray(image.convert("RGB"), np.uint8)
+    except ProtocolError:
+        raise
+    except Exception as error:  # Pillow raises many types for corrupt images
+        raise corrupt(name, f"is not a readable JPEG ({type(error).__name__})") from error
+    exponents = np.frombuffer(decompress(rest[length:], height * width, name), np.uint8)
+    words = np.empty((height, width, 4), np.uint8)
+    words[..., :3] = codes
+    words[..., 3] = exponents.reshape(height, width)
+    plane: NDArray[np.uint32] = words.view(np.uint32)[..., 0]
+    return plane
+
+
+def quantisation_of(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]]) -> Quantisation:
+    normal_bits = decoded["normal"][1]["bits"]
+    if "reflection_normal" in decoded and decoded["reflection_normal"][1]["bits"] != normal_bits:
+        raise corrupt("reflection_normal", "has other bits than normal")
+    color = decoded["diffuse_color"][1]
+    if "reflected_color" in decoded and decoded["reflected_color"][1] != color:
+        raise corrupt("reflected_color", "is coded otherwise than diffuse_color")
+    depth = decoded["depth"][1]
+    absent: dict[str, Any] = {"step": None, "mantissa": Quantisation().distance_mantissa}
+    distance = decoded.get("reflected_distance", (None, absent))[1]
+    return Quantisation(
+        normal_bits=normal_bits,
+        depth_step=depth["step"],
+        distance_step=distance["step"],
+        color_bits=color["bits"],
+        jpeg_colors=bool(color.get("jpeg", False)),
+        depth_mantissa=depth.get("mantissa", 23),
+        distance_mantissa=distance.get("mantissa", 23),
+    )
+
+
+def _check_plane(
+    name: str, plane: NDArray[np.uint32], header: dict[str, Any], objects: int
+) -> None:
+    """Reject words the warp could not use: reserved bits, ids past the reflectivity table,
+    distances that decode to infinities or NaN, colour exponents or codes out of range. A
+    reduction or two per plane, so a bad frame costs no more than a good one."""
+    if name == "id_flags":
+        if int(np.bitwise_or.reduce(plane, axis=None)) & RESERVED_MASK:
+            raise corrupt(name, "sets reserved bits")
+        if int(np.max(plane & np.uint32(ID_MASK), initial=0)) > objects:
+            raise corrupt(name, f"holds object ids beyond the {objects}-entry table")
+    elif name in ("depth", "reflected_distance"):
+        _check_distances(plane, header["step"], header.get("mantissa", 23), name)
+    elif name == "normal" and header["bits"] < 16:
+        top = (1 << header["bits"]) - 1
+        if int(np.bitwise_or.reduce(plane, axis=None)) & ~(top | top << 16):
+            raise corrupt(name, f"codes exceed {header['bits']} bits")
+    elif name.endswith("_color"):
+        _check_colors(plane, header["bits"], name)
+
+
+def _check_distances(
+    plane: NDArray[np.uint32], step: float | None, mantissa: int, name: str
+) -> None:
+    if step is None:  # at most the largest finite float32 (sign bit clear), shifted down
+        bad = int(plane.max(initial=0)) > (0x7F7FFFFF >> (23 - mantissa))
+    else:  # exp(code * step) stays finite and positive in float32
+        limit = int(80.0 / step)
+        codes = plane.view(np.int32)
+        bad = int(codes.max(initial=0)) > limit or int(codes.min(initial=0)) < -limit
+    if bad:
+        raise corrupt(name, "holds distances that are not finite and positive")
+
+
+def _check_colors(plane: NDArray[np.uint32], bits: int, name: str) -> None:
+    if int(plane.max(initial=0)) >> 24 > MAX_EXPONENT:
+        raise corrupt(name, f"has scale exponents above {MAX_EXPONENT}")
+    if bits < 8:
+        top = (1 << bits) - 1
+        if int(np.bitwise_or.reduce(plane, axis=None)) & 0x00FFFFFF & ~(top | top << 8 | top << 16):
+            raise corrupt(name, f"codes exceed {bits} bits")

@@ -1,0 +1,60 @@
+"""Cases of the codec tests: the built-in scenes rendered, and random layers that keep the
+conventions of common.layers (one reflectivity per object)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.camera import Camera, primary_ray_directions
+from common.layers import LayerSet
+
+CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
+
+
+def synthetic(
+    height: int = 20,
+    width: int = 28,
+    seed: int = 1,
+    reflect: float = 0.5,
+    escape: float = 0.3,
+    objects: int = 300,
+    brightest: float = 1.3,
+) -> LayerSet:
+    """Layers that keep the conventions of common.layers (one reflectivity per object)."""
+    rng = np.random.default_rng(seed)
+    camera = Camera(eye=np.array([0.5, 1.5, 4.0]), target=np.array([0.0, 0.5, 0.0]))
+    view, proj = camera.view(), camera.proj(width / height)
+    d = primary_ray_directions(view, proj, width, height)
+    background = rng.random((height, width)) < 0.2
+    t = rng.uniform(0.5, 40.0, (height, width))
+    x = camera.eye + t[..., None] * d
+    n = rng.normal(size=(height, width, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n *= -np.sign(np.sum(n * d, axis=-1, keepdims=True))  # facing the viewer
+    object_id = np.where(background, -1, rng.integers(0, objects, (height, width)))
+    per_object = np.where(rng.random(objects) < reflect, rng.uniform(0.05, 1.0, objects), 0.0)
+    k = np.where(background, 0.0, per_object[np.maximum(object_id, 0)]).astype(np.float32)
+    reflective = k > 0
+    escaped = reflective & (rng.random((height, width)) < escape)
+    r = d - 2.0 * np.sum(d * n, axis=-1, keepdims=True) * n
+    s = rng.uniform(1e-3, 20.0, (height, width))
+    reflected = np.where(escaped[..., None], r, x + s[..., None] * r)
+    reflected = np.where(reflective[..., None], reflected, 0.0)
+    diffuse = rng.uniform(0.0, brightest, (height, width, 3)).astype(np.float32)
+    reflected_color = np.where(reflective[..., None], rng.uniform(0, 1, (height, width, 3)), 0)
+    return LayerSet(
+        diffuse_color=diffuse,
+        diffuse_position=np.where(background[..., None], d, x).astype(np.float32),
+        normal=np.where(background[..., None], 0.0, n).astype(np.float32),
+        reflection_normal=np.where(background[..., None], 0.0, n).astype(np.float32),
+        reflected_color=reflected_color.astype(np.float32),
+        reflected_position=reflected.astype(np.float32),
+        reflectivity=k,
+        object_id=object_id.astype(np.int32),
+        background=background,
+        reflection_escaped=escaped,
+        final=((1 - k[..., None]) * diffuse + k[..., None] * reflected_color).astype(np.float32),
+        view=view,
+        proj=proj,
+        eye=camera.eye,
+    )

@@ -1,0 +1,111 @@
+"""Corrupt payloads end in INVALID_DATA naming the blob, and only ever in a ProtocolError."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.typing import NDArray
+
+from common.codec_format import EncodedLayers
+from common.frame_codec import decode_frame, encode_frame
+from common.plane_coding import PlaneCoding, Predictor, encode_plane
+from common.protocol import CloseCode, ProtocolError
+from tests.common import reference_codec as ref
+from tests.common.codec_cases import synthetic
+
+# --- corrupt payloads ------------------------------------------------------------------------
+
+Corruption = Callable[[dict[str, bytes]], None]
+
+
+def _truncate(name: str, keep: int) -> Corruption:
+    def corrupt(blobs: dict[str, bytes]) -> None:
+        blobs[name] = blobs[name][:keep]
+
+    return corrupt
+
+
+def _flip(name: str, index: int) -> Corruption:
+    def corrupt(blobs: dict[str, bytes]) -> None:
+        blob = bytearray(blobs[name])
+        blob[index % len(blob)] ^= 0x5A
+        blobs[name] = bytes(blob)
+
+    return corrupt
+
+
+def _plane(name: str, words: Callable[[NDArray[np.uint32]], NDArray[np.uint32]]) -> Corruption:
+    """Replace a plane by other (well-compressed) words, keeping its blob header."""
+
+    def corrupt(blobs: dict[str, bytes]) -> None:
+        header_size = {"id_flags": 1, "depth": 2, "reflected_distance": 2, "diffuse_color": 2}[name]
+        decoded = decode_frame(EncodedLayers(96, 54, "lossless", blobs)).planes[name]
+        coding = PlaneCoding(1, Predictor.NONE, shuffle=True, level=1)
+        blobs[name] = blobs[name][:header_size] + encode_plane(words(decoded), coding)
+
+    return corrupt
+
+
+CORRUPTIONS: dict[str, Corruption] = {
+    **{f"truncated {n}": _truncate(n, -3) for n in ("depth", "normal", "reflected_distance")},
+    **{f"header of {n}": _truncate(n, 1) for n in ("diffuse_color", "reflectivity", "id_flags")},
+    "oversized depth": lambda blobs: blobs.update(depth=blobs["depth"] + b"\0\0"),
+    "format byte": _flip("depth", 0),
+    "plane header": _flip("normal", 3),
+    "zstd body": _flip("reflected_distance", 20),
+    "jpeg body": _flip("diffuse_color", 200),
+    "missing depth": lambda blobs: blobs.pop("depth") and None,
+    "missing reflected colour": lambda blobs: blobs.pop("reflected_color") and None,
+    "unknown blob": lambda blobs: blobs.update(final=b"\x00"),
+    "swapped": lambda blobs: blobs.update(depth=blobs["normal"]),
+    "table out of range": lambda blobs: blobs.update(
+        reflectivity=blobs["reflectivity"][:5]
+        + np.float32(2.0).tobytes() * ((len(blobs["reflectivity"]) - 5) // 4)
+    ),
+    "reserved bits": _plane("id_flags", lambda w: w | np.uint32(1 << 26)),
+    "ids past the table": _plane("id_flags", lambda w: w + np.uint32(50)),
+    "infinite depth": _plane("depth", lambda w: np.full_like(w, 0x7FF00000 >> 3)),
+    "huge colour scale": _plane("diffuse_color", lambda w: w | np.uint32(0x7F000000)),
+}
+
+
+@pytest.mark.parametrize("corruption", CORRUPTIONS)
+def test_corrupt_payloads_raise_invalid_data(rendered, corruption: str) -> None:  # type: ignore[no-untyped-def]
+    codec = "lossy" if "jpeg" in corruption else "lossless"
+    packed = rendered["thesis-off"][1][codec]
+    blobs = dict(encode_frame(packed, codec).layers)
+    CORRUPTIONS[corruption](blobs)
+    encoded = EncodedLayers(packed.width, packed.height, codec, blobs)
+    with pytest.raises(ProtocolError, match=r"^payload\.\w+") as info:
+        decode_frame(encoded)
+    assert info.value.close_code == CloseCode.INVALID_DATA
+    assert "\n" not in str(info.value)
+
+
+def test_wrong_size_payload_is_invalid(rendered) -> None:  # type: ignore[no-untyped-def]
+    packed = rendered["thesis-off"][1]["lossless"]
+    encoded = encode_frame(packed)
+    smaller = EncodedLayers(packed.width - 1, packed.height, "lossless", encoded.layers)
+    with pytest.raises(ProtocolError, match=r"payload\.\w+: declares"):
+        decode_frame(smaller)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(["reflectivity", "id_flags", "depth", "normal", "diffuse_color"]),
+    st.integers(0, 10_000),
+    st.integers(1, 255),
+)
+def test_mutated_blobs_raise_only_protocol_errors(name: str, index: int, value: int) -> None:
+    blobs = dict(encode_frame(ref.quantise(synthetic(seed=5))).layers)
+    blob = bytearray(blobs[name])
+    blob[index % len(blob)] ^= value
+    blobs[name] = bytes(blob[: len(blob) - index % 3])
+    try:
+        decode_frame(EncodedLayers(28, 20, "lossless", blobs))
+    except ProtocolError as error:
+        assert error.close_code == CloseCode.INVALID_DATA
