@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import append_section, machine_description, markdown_table
+from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.raytrace import mesh70k_scene
 from bench.warp import moved_camera
 from client.warp import WarpPipeline, WarpSettings
@@ -158,36 +158,13 @@ def sweep_variants() -> list[tuple[str, str, Quantisation, dict[str, PlaneCoding
     for depth, distance in ((23, 23), (20, 20), (20, 16), (18, 16), (20, 12)):
         q = dataclasses.replace(lossless, depth_mantissa=depth, distance_mantissa=distance)
         variants.append((f"mantissa bits {depth}/{distance}", "lossless", q, None, QUALITY))
-    for bits in (8, 12):
-        variants.append(
-            (
-                f"lossy, normals {bits} bits",
-                "lossy",
-                dataclasses.replace(lossy, normal_bits=bits),
-                None,
-                QUALITY,
-            )
-        )
-    for step in (2e-4, 1e-3):
-        variants.append(
-            (
-                f"lossy, depth step {step:g}",
-                "lossy",
-                dataclasses.replace(lossy, depth_step=step),
-                None,
-                QUALITY,
-            )
-        )
-    for step in (1e-3, 1e-2):
-        variants.append(
-            (
-                f"lossy, distance step {step:g}",
-                "lossy",
-                dataclasses.replace(lossy, distance_step=step),
-                None,
-                QUALITY,
-            )
-        )
+    changes: list[tuple[str, dict[str, float]]] = [
+        *((f"lossy, normals {bits} bits", {"normal_bits": bits}) for bits in (8, 12)),
+        *((f"lossy, depth step {step:g}", {"depth_step": step}) for step in (2e-4, 1e-3)),
+        *((f"lossy, distance step {step:g}", {"distance_step": step}) for step in (1e-3, 1e-2)),
+    ]
+    for label, change in changes:
+        variants.append((label, "lossy", dataclasses.replace(lossy, **change), None, QUALITY))
     for quality in (70, 80, 95):
         variants.append((f"lossy, JPEG quality {quality}", "lossy", lossy, None, quality))
     for bits in (5, 6, 7):  # the GPU-side colour quantiser, entropy-coded like the other planes
@@ -211,10 +188,7 @@ def chart(points: list[tuple[str, float, float, float]]) -> None:
     axes.set_xlabel("encode + decode ms (median)")
     axes.set_ylabel("MB per frame")
     axes.set_title("Codec variants on rough/aware 1280x720 (loss: warp PSNR lost, dB)")
-    figure.tight_layout()
-    CHART.parent.mkdir(exist_ok=True)
-    figure.savefig(CHART, dpi=110)
-    plt.close(figure)
+    save_chart(figure, CHART)
 
 
 def main() -> None:

@@ -8,6 +8,7 @@ import platform
 import statistics
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import moderngl
 
@@ -66,3 +67,13 @@ def markdown_table(headers: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def save_chart(figure: Any, path: Path) -> None:
+    """Lay out ``figure``, write it to ``path`` (its folder made if missing) and close it."""
+    import matplotlib.pyplot as plt
+
+    figure.tight_layout()
+    path.parent.mkdir(exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)

@@ -25,7 +25,7 @@ import moderngl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import append_section, machine_description, markdown_table
+from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.raytrace import mesh70k_scene
 from bench.warp import moved_camera
 from client.warp import WarpPipeline, WarpSettings
@@ -39,6 +39,7 @@ from server.raytracer import Raytracer
 CHART = Path(__file__).resolve().parent / "charts" / "frame_path.png"
 STAGES = ("trace", "readback", "encode", "decode", "upload", "warp")
 WARP = WarpSettings("full", steps=20)
+WARM_UP = 3  # frames: a stream's steady state (the decoder's first frames fault pages in)
 
 
 def scenes() -> list[tuple[str, Scene, str]]:
@@ -63,7 +64,7 @@ def measure(
     def add(name: str, value: float) -> None:
         samples.setdefault(name, []).append(value)
 
-    for run in range(runs + 1):  # the first run compiles and allocates: left out
+    for run in range(runs + WARM_UP):  # the first runs compile and grow the heap: left out
         tracer.render(scene.camera, width, height, smooth, out=floats)
         float_timings = tracer.timings
         frame = tracer.render_packed(scene.camera, width, height, smooth, out=host)
@@ -81,7 +82,7 @@ def measure(
         start = time.perf_counter()
         pipeline.warp(moved, width, height, WARP, read=False)
         warp_ms = 1e3 * (time.perf_counter() - start)
-        if run == 0:
+        if run < WARM_UP:
             continue
         add("trace", timings.total_ms - timings.readback_ms)
         add("readback", timings.readback_ms)
@@ -115,10 +116,7 @@ def chart(results: list[tuple[str, dict[str, float]]]) -> None:
     axes.set_xlabel("ms per frame (median)")
     axes.set_title("Frame path per stage: server trace to client warp (lossless codec)")
     axes.legend(ncol=len(STAGES), fontsize=8, loc="lower right")
-    figure.tight_layout()
-    CHART.parent.mkdir(exist_ok=True)
-    figure.savefig(CHART, dpi=110)
-    plt.close(figure)
+    save_chart(figure, CHART)
 
 
 def main() -> None:
@@ -146,6 +144,7 @@ def main() -> None:
                     *(f"{numbers[key]:.1f}" for key in ("decode", "upload", "unpack", "warp")),
                     f"{numbers['encode'] / trace:.2f}",
                     f"{(numbers['decode'] + numbers['upload']) / trace:.2f}",
+                    f"{(numbers['decode'] + numbers['upload'] - numbers['unpack']) / trace:.2f}",
                     f"{numbers['float_trace']:.1f} + {numbers['float_readback']:.1f}",
                 ]
             )
@@ -153,10 +152,11 @@ def main() -> None:
     chart(results)
     columns = ["scene", "size", "trace ms", "readback", "encode", "kB", "decode", "upload"]
     columns += ["of which unpack", "warp", "encode / raytrace", "(decode + upload) / raytrace"]
+    columns += ["the same without the unpack pass"]
     columns += ["float layers: trace + readback"]
     body = (
-        "Per-stage medians of "
-        f"{args.runs} frames (after one warm-up) at the scene camera, no guard band, lossless "
+        f"Per-stage medians of {args.runs} frames (after {WARM_UP} warm-up frames) at the "
+        "scene camera, no guard band, lossless "
         "codec. trace = the raytrace writing packed words (GPU, ended by glFinish); readback = "
         "the planes to host memory; encode = `encode_frame` (prediction, zstd; 2 threads); "
         "decode = a persistent `FrameDecoder` writing the warp's texture layout; upload = the "

@@ -31,7 +31,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import append_section, machine_description, markdown_table
+from bench.common import append_section, machine_description, markdown_table, save_chart
 from common.gl import create_context
 
 CHART = Path(__file__).resolve().parent / "charts" / "viewer.png"
@@ -134,10 +134,7 @@ def chart(rows: list[tuple[str, dict[str, float]]]) -> None:
     age_axes.set_ylabel("frame age, ms")
     age_axes.legend()
     figure.suptitle("rwarp serve + rwarp view --headless on one machine (thesis, orbit)")
-    figure.tight_layout()
-    CHART.parent.mkdir(exist_ok=True)
-    figure.savefig(CHART, dpi=110)
-    plt.close(figure)
+    save_chart(figure, CHART)
 
 
 def main() -> None:

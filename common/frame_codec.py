@@ -51,15 +51,15 @@ BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
 ZSTD_LEVEL = 1  # level 3 is 2 % smaller and 20 % slower at 720p (bench/codec.py)
 
 
-# How each plane is coded (measured in bench/codec.py: colours compress best as whole words
-# in pixel order after a left difference, distances and normals as shuffled gradients, ids
-# as they are; predicting the two 16-bit normal codes apart saves 15 % of their bytes but
-# takes three times as long to decode).
+# How each plane is coded (measured in bench/codec.py: distances compress best as shuffled
+# gradients, normals as gradients of whole words and colours after a left difference, both
+# in pixel order, ids as they are; predicting the two 16-bit normal codes apart saves 10 % of
+# their bytes but takes three times as long to decode).
 PLANE_CODING = {
-    "id_flags": PlaneCoding(1, Predictor.NONE, shuffle=True, level=ZSTD_LEVEL),
+    "id_flags": PlaneCoding(1, Predictor.NONE, shuffle=False, level=ZSTD_LEVEL),
     "depth": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
-    "normal": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
-    "reflection_normal": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
+    "normal": PlaneCoding(1, Predictor.GRADIENT, shuffle=False, level=ZSTD_LEVEL),
+    "reflection_normal": PlaneCoding(1, Predictor.GRADIENT, shuffle=False, level=ZSTD_LEVEL),
     "diffuse_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_distance": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),

@@ -25,9 +25,12 @@ uniform vec3 ref_eye;
 uniform vec3 ref_forward;
 uniform vec3 ref_right;
 uniform vec3 ref_up;
+uniform vec2 ref_pixel;        // 2 / ref_size: NDC per reference pixel
 uniform float normal_scale;    // 2 / (2^bits - 1) of the octahedral codes
 uniform float color_scale;     // 1 / (2^bits - 1) of the colour codes
-uniform float depth_step;      // 0: depth words are float32 bits shifted down by depth_shift
+// Distance words (defines, so that no pass carries both decodings): DEPTH_LOG_WORDS /
+// DISTANCE_LOG_WORDS for codes of the logarithm (lossy), else float32 bits shifted down.
+uniform float depth_step;
 uniform float distance_step;
 uniform int depth_shift;
 uniform int distance_shift;
@@ -50,15 +53,25 @@ float reflectivity(uvec4 g) {
 }
 
 vec3 ref_ray(ivec2 texel) {
-    vec2 ndc = vec2((float(texel.x) + 0.5) / float(ref_size.x) * 2.0 - 1.0,
-                    1.0 - (float(texel.y) + 0.5) / float(ref_size.y) * 2.0);
-    precise vec3 ray = ref_forward + ndc.x * ref_right + ndc.y * ref_up;
+    vec2 ndc = (vec2(texel) + 0.5) * ref_pixel - 1.0;
+    precise vec3 ray = ref_forward + ndc.x * ref_right - ndc.y * ref_up;  // row 0 on top
     return normalize(ray);
 }
 
-float word_distance(uint word, float log_step, int shift) {
-    if (log_step > 0.0) return exp(float(int(word)) * log_step);  // uniform: a real branch
-    return uintBitsToFloat(word << shift);
+float depth_of(uint word) {
+#if defined DEPTH_LOG_WORDS
+    return exp(float(int(word)) * depth_step);
+#else
+    return uintBitsToFloat(word << depth_shift);
+#endif
+}
+
+float distance_of(uint word) {
+#if defined DISTANCE_LOG_WORDS
+    return exp(float(int(word)) * distance_step);
+#else
+    return uintBitsToFloat(word << distance_shift);
+#endif
 }
 
 // Codes go through int: unsigned-to-float conversions cost several instructions on CPUs
@@ -81,7 +94,7 @@ vec3 word_color(uint word) {
 vec4 texel_position(uvec4 g, ivec2 texel) {
     vec3 ray = ref_ray(texel);
     if (is_background(g)) return vec4(ray, 0.0);
-    precise vec3 point = ref_eye + word_distance(g.x, depth_step, depth_shift) * ray;
+    precise vec3 point = ref_eye + depth_of(g.x) * ray;
     return vec4(point, 1.0);
 }
 
@@ -90,7 +103,7 @@ vec4 texel_position(uvec4 g, ivec2 texel) {
 vec4 reflected_point(uvec4 g, ivec2 texel, vec3 position) {
     vec3 r = reflect(ref_ray(texel), word_normal(g.y));  // unit: both are unit vectors
     if (escaped(g)) return vec4(r, 0.0);
-    precise vec3 point = position + word_distance(g.z, distance_step, distance_shift) * r;
+    precise vec3 point = position + distance_of(g.z) * r;
     return vec4(point, 1.0);
 }
 

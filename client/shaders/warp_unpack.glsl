@@ -15,7 +15,6 @@ void main() {
     ivec2 texel = ivec2(gl_GlobalInvocationID.xy);
     if (any(greaterThanEqual(texel, ref_size))) return;
     uvec4 g = geometry_at(texel);
-    vec4 hit = vec4(0.0, 0.0, 0.0, -1.0);
-    if (reflects(g)) hit = reflected_point(g, texel, texel_position(g, texel).xyz);
-    imageStore(hits, texel, hit);
+    if (!reflects(g)) return;  // the texture was cleared to (0, 0, 0, -1)
+    imageStore(hits, texel, reflected_point(g, texel, texel_position(g, texel).xyz));
 }

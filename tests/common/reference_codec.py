@@ -245,10 +245,10 @@ def dequantise(
 # (format, header values, fields, predictor, shuffled, zstd level) per plane, as documented.
 FLOAT, LOG, WORDS, OCT, COLOR, JPEG, TABLE = 2, 3, 1, 4, 5, 6, 7
 LAYOUT = {
-    "id_flags": (1, 0, True, 1),
+    "id_flags": (1, 0, False, 1),
     "depth": (1, 2, True, 1),
-    "normal": (1, 2, True, 1),
-    "reflection_normal": (1, 2, True, 1),
+    "normal": (1, 2, False, 1),
+    "reflection_normal": (1, 2, False, 1),
     "diffuse_color": (1, 1, False, 1),
     "reflected_color": (1, 1, False, 1),
     "reflected_distance": (1, 2, True, 1),
