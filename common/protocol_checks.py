@@ -114,6 +114,9 @@ class FieldChecks:
         rotation = view[:3, :3]
         rigid = (
             np.allclose(view[3], (0.0, 0.0, 0.0, 1.0), atol=1e-6)
+            # Entries of an orthonormal matrix are at most 1: checked first, so that huge
+            # (finite) ones cannot overflow the product below.
+            and np.abs(rotation).max() <= 1.0 + 1e-4
             and np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4)
             and np.linalg.det(rotation) > 0.0
         )

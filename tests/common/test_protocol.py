@@ -218,10 +218,14 @@ def bad_view(change: str) -> np.ndarray:
         view[3, 2] = 0.5
     elif change == "far":
         view[0, 3] = 1e9
+    elif change == "huge":  # finite, but its product overflowed (a warning, not a clear error)
+        view[0, 0] = 1e200
     return view
 
 
-@pytest.mark.parametrize("change", ["nan", "inf", "scaled", "mirrored", "projective", "far"])
+@pytest.mark.parametrize(
+    "change", ["nan", "inf", "scaled", "mirrored", "projective", "far", "huge"]
+)
 def test_view_must_be_finite_and_rigid(change: str) -> None:
     body = raw(camera_update())
     data = bad_view(change).astype("<f8").tobytes()
