@@ -26,6 +26,8 @@ lint: setup
 bench: setup
 	$(BIN)/python bench/raytrace.py
 	$(BIN)/python bench/warp.py
+	$(BIN)/python bench/frame_path.py
+	$(BIN)/python bench/viewer.py
 
 setup: system-deps $(STAMP)
 
