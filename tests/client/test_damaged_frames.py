@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import replace
 
 import moderngl
@@ -22,32 +22,20 @@ from common.camera import Camera
 from common.codec_format import EncodedLayers
 from common.protocol import Frame, parse_server_message, serialize
 from tests.client.live_server import LiveServer, free_port
+from tests.common.codec_cases import Corruption, flip, truncate
 
 START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
 WAIT_S = 120.0
 
-Damage = Callable[[dict[str, bytes]], None]
-
-
-def truncate(name: str) -> Damage:
-    return lambda blobs: blobs.update({name: blobs[name][:-5]})
+Damage = Corruption
 
 
 def oversize(name: str) -> Damage:
     return lambda blobs: blobs.update({name: blobs[name] + b"\0" * 7})
 
 
-def flip(name: str, index: int) -> Damage:
-    def damage(blobs: dict[str, bytes]) -> None:
-        blob = bytearray(blobs[name])
-        blob[index % len(blob)] ^= 0x5A
-        blobs[name] = bytes(blob)
-
-    return damage
-
-
 DAMAGES: list[tuple[str, Damage]] = [
-    ("depth", truncate("depth")),
+    ("depth", truncate("depth", -5)),
     ("normal", oversize("normal")),
     ("reflected_distance", flip("reflected_distance", 40)),
     ("id_flags", flip("id_flags", 0)),

@@ -3,12 +3,35 @@ conventions of common.layers (one reflectivity per object)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from common.camera import Camera, primary_ray_directions
 from common.layers import LayerSet
 
 CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
+Corruption = Callable[[dict[str, bytes]], None]  # damage done to a payload's blobs
+
+
+def truncate(name: str, keep: int) -> Corruption:
+    """Keep the first ``keep`` bytes of blob ``name`` (negative: drop that many)."""
+
+    def corrupt(blobs: dict[str, bytes]) -> None:
+        blobs[name] = blobs[name][:keep]
+
+    return corrupt
+
+
+def flip(name: str, index: int) -> Corruption:
+    """Flip bits of one byte of blob ``name``."""
+
+    def corrupt(blobs: dict[str, bytes]) -> None:
+        blob = bytearray(blobs[name])
+        blob[index % len(blob)] ^= 0x5A
+        blobs[name] = bytes(blob)
+
+    return corrupt
 
 
 def synthetic(

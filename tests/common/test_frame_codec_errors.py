@@ -15,27 +15,9 @@ from common.frame_codec import decode_frame, encode_frame
 from common.plane_coding import PlaneCoding, Predictor, encode_plane
 from common.protocol import CloseCode, ProtocolError
 from tests.common import reference_codec as ref
-from tests.common.codec_cases import synthetic
+from tests.common.codec_cases import Corruption, flip, synthetic, truncate
 
 # --- corrupt payloads ------------------------------------------------------------------------
-
-Corruption = Callable[[dict[str, bytes]], None]
-
-
-def _truncate(name: str, keep: int) -> Corruption:
-    def corrupt(blobs: dict[str, bytes]) -> None:
-        blobs[name] = blobs[name][:keep]
-
-    return corrupt
-
-
-def _flip(name: str, index: int) -> Corruption:
-    def corrupt(blobs: dict[str, bytes]) -> None:
-        blob = bytearray(blobs[name])
-        blob[index % len(blob)] ^= 0x5A
-        blobs[name] = bytes(blob)
-
-    return corrupt
 
 
 def _plane(name: str, words: Callable[[NDArray[np.uint32]], NDArray[np.uint32]]) -> Corruption:
@@ -51,13 +33,13 @@ def _plane(name: str, words: Callable[[NDArray[np.uint32]], NDArray[np.uint32]])
 
 
 CORRUPTIONS: dict[str, Corruption] = {
-    **{f"truncated {n}": _truncate(n, -3) for n in ("depth", "normal", "reflected_distance")},
-    **{f"header of {n}": _truncate(n, 1) for n in ("diffuse_color", "reflectivity", "id_flags")},
+    **{f"truncated {n}": truncate(n, -3) for n in ("depth", "normal", "reflected_distance")},
+    **{f"header of {n}": truncate(n, 1) for n in ("diffuse_color", "reflectivity", "id_flags")},
     "oversized depth": lambda blobs: blobs.update(depth=blobs["depth"] + b"\0\0"),
-    "format byte": _flip("depth", 0),
-    "plane header": _flip("normal", 3),
-    "zstd body": _flip("reflected_distance", 20),
-    "jpeg body": _flip("diffuse_color", 200),
+    "format byte": flip("depth", 0),
+    "plane header": flip("normal", 3),
+    "zstd body": flip("reflected_distance", 20),
+    "jpeg body": flip("diffuse_color", 200),
     "missing depth": lambda blobs: blobs.pop("depth") and None,
     "missing reflected colour": lambda blobs: blobs.pop("reflected_color") and None,
     "unknown blob": lambda blobs: blobs.update(final=b"\x00"),
