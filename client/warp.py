@@ -39,6 +39,7 @@ from client.warp_settings import STEP_RULES as STEP_RULES
 from client.warp_settings import UNDEFINED as UNDEFINED
 from client.warp_settings import WarpResult as WarpResult
 from client.warp_settings import WarpSettings as WarpSettings
+from client.warp_uniforms import corner_uniforms, reference_defines, reference_uniforms
 from client.warp_upload import UploadArrays, upload_arrays
 from common.camera import Camera
 from common.gl import PassTimer, compute_program, create_context
@@ -343,65 +344,6 @@ class WarpPipeline:
             resource.release()
         self._textures, self._out, self._programs = {}, {}, {}
         self._out_size = (0, 0)
-
-
-def reference_uniforms(frame: PackedFrame) -> dict[str, object]:
-    """The uniforms of reference.glsl for ``frame``: its size, primary rays and word formats."""
-    view, proj, eye = frame.camera()
-    q = frame.quantisation
-    right, up, back = view[:3, :3]  # rows of the rigid view: the camera basis
-    return {
-        "ref_size": (frame.width, frame.height),
-        "ref_pixel": (2.0 / frame.width, 2.0 / frame.height),
-        "ref_eye": tuple(float(v) for v in eye),
-        "ref_forward": tuple(float(v) for v in -back),
-        "ref_right": tuple(float(v) for v in right / proj[0, 0]),
-        "ref_up": tuple(float(v) for v in up / proj[1, 1]),
-        "normal_scale": 2.0 / ((1 << q.normal_bits) - 1),
-        "color_scale": 1.0 / ((1 << q.color_bits) - 1),
-        "depth_step": float(q.depth_step or 0.0),
-        "distance_step": float(q.distance_step or 0.0),
-        "depth_shift": 23 - q.depth_mantissa,
-        "distance_shift": 23 - q.distance_mantissa,
-    }
-
-
-def reference_defines(frame: PackedFrame) -> dict[str, object]:
-    """The defines of reference.glsl for ``frame``'s word formats."""
-    q = frame.quantisation
-    defines: dict[str, object] = {}
-    if q.depth_step is not None:
-        defines["DEPTH_LOG_WORDS"] = 1
-    if q.distance_step is not None:
-        defines["DISTANCE_LOG_WORDS"] = 1
-    return defines
-
-
-def pixel_to_ray(layers: PackedFrame) -> NDArray[np.float64]:
-    """3x3 matrix taking (column, row, 1) at a reference pixel corner to its world ray."""
-    view, proj, _ = layers.camera()
-    to_camera = np.array(
-        [
-            [2.0 / (layers.width * proj[0, 0]), 0.0, -1.0 / proj[0, 0]],
-            [0.0, -2.0 / (layers.height * proj[1, 1]), 1.0 / proj[1, 1]],
-            [0.0, 0.0, -1.0],
-        ]
-    )
-    to_world: NDArray[np.float64] = view[:3, :3].T @ to_camera
-    return to_world
-
-
-def corner_uniforms(layers: PackedFrame, view_proj: NDArray[np.float64]) -> dict[str, object]:
-    """Uniforms of warp_splat.glsl for reference pixel corners (see its comment)."""
-    to_ray = pixel_to_ray(layers)
-    eye = layers.camera()[2]
-    rays = {"origin": to_ray[:, 2], "dx": to_ray[:, 0], "dy": to_ray[:, 1]}
-    uniforms: dict[str, object] = {"ref_eye": tuple(float(v) for v in eye)}
-    for name, ray in rays.items():
-        uniforms[f"ray_{name}"] = tuple(float(v) for v in ray)
-        uniforms[f"clip_{name}"] = tuple(float(v) for v in view_proj @ np.append(ray, 0.0))
-    uniforms["clip_eye"] = tuple(float(v) for v in view_proj @ np.append(eye, 1.0))
-    return uniforms
 
 
 def _groups(width: int, height: int) -> tuple[int, int]:

@@ -30,6 +30,7 @@ from common.layers import SMOOTHING_MODES, LayerSet
 from common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
 from common.scene import Scene
 from server.bvh import MAX_DEPTH
+from server.float_layers import FRAME_BUFFERS, read_layers
 from server.scene_packing import pack_scene, shader_constants
 from server.smoothing import NormalSmoother
 
@@ -37,17 +38,8 @@ SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (8, 8)
 MAX_IMAGE_SIDE = 8192
 MAX_PIXELS = (1 << 27) // 16  # one vec4 per pixel must fit a 128 MiB storage buffer
-# Per-pixel vec4 output buffers, in binding order from FRAME_BINDING (raytrace.glsl).
+# Per-pixel vec4 output buffers (FRAME_BUFFERS) bind in order from FRAME_BINDING (raytrace.glsl).
 FRAME_BINDING = 3
-FRAME_BUFFERS = (
-    "color_k",
-    "position_t",
-    "normal_id",
-    "reflection_normal",
-    "reflected_color",
-    "reflected_position",
-    "final",
-)
 # Float buffers the packed split (smoothing) path still needs: what the smoother and the
 # reflection pass read.
 SCRATCH_BUFFERS = ("position_t", "normal_id", "reflection_normal")
@@ -66,41 +58,6 @@ class RenderTimings:
     @property
     def total_ms(self) -> float:
         return self.primary_ms + self.smoothing_ms + self.reflection_ms + self.readback_ms
-
-
-def read_layers(
-    buffers: dict[str, moderngl.Buffer],
-    out: NDArray[np.float32],
-    smoothed: bool,
-    view: NDArray[np.float64],
-    proj: NDArray[np.float64],
-    eye: NDArray[np.float64],
-) -> LayerSet:
-    """The float layers of a traced frame, as views into ``out`` (the host copies of the vec4
-    buffers, ``Raytracer.allocate_host_frame``): no per-layer copies."""
-    arrays: dict[str, NDArray[np.float32]] = dict(zip(FRAME_BUFFERS, out, strict=True))
-    for name in FRAME_BUFFERS:
-        if name != "reflection_normal" or smoothed:
-            buffers[name].read_into(arrays[name])
-    color_k, position_t, normal_id = arrays["color_k"], arrays["position_t"], arrays["normal_id"]
-    reflected_color = arrays["reflected_color"]
-    mirror = arrays["reflection_normal"] if smoothed else normal_id
-    return LayerSet(
-        diffuse_color=color_k[..., :3],
-        diffuse_position=position_t[..., :3],
-        normal=normal_id[..., :3],
-        reflection_normal=mirror[..., :3],
-        reflected_color=reflected_color[..., :3],
-        reflected_position=arrays["reflected_position"][..., :3],
-        reflectivity=color_k[..., 3],
-        object_id=normal_id[..., 3].astype(np.int32),
-        background=position_t[..., 3] < 0.0,
-        reflection_escaped=reflected_color[..., 3] > 0.5,
-        final=arrays["final"][..., :3],
-        view=view,
-        proj=proj,
-        eye=np.array(eye, np.float64),
-    )
 
 
 def quantisation_uniforms(q: Quantisation) -> dict[str, object]:
