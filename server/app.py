@@ -1,8 +1,10 @@
 """The FastAPI application of ``rwarp serve``, built by ``create_app(settings)``.
 
-Endpoints: ``GET /health`` (readiness and load), ``GET /scenes`` (the scene names a HELLO
-may ask for) and the websocket ``/ws`` (one rendering session per connection, see
-``server.session`` and ``docs/serve.md``). The render process is started by the lifespan
+Endpoints: ``GET /health`` (readiness and load; HTTP 503 while the render process is
+being restarted), ``GET /scenes`` (the scene names a HELLO may ask for, and the scene files
+that do not load), ``GET /metrics`` (Prometheus text format, ``server.metrics``) and the
+websocket ``/ws`` (one rendering session per connection, see ``server.session`` and
+``docs/serve.md``). The render process is started by the lifespan
 (or before, by ``rwarp serve``, to report a missing GL driver in one line) and stopped after
 the last session closed.
 """
@@ -14,11 +16,12 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 
-from fastapi import FastAPI, WebSocket
+from fastapi import FastAPI, Response, WebSocket
+from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel
 
 from common.protocol import PROTOCOL_VERSION
-from server.hub import SessionHub
+from server.hub import SessionHub, public_error
 from server.settings import ServerSettings
 
 
@@ -30,17 +33,22 @@ def package_version() -> str:
 
 
 class Health(BaseModel):
-    status: str
+    status: str  # "ok", or "degraded" (with HTTP 503) while the render process is down
+    render_process: str  # "running", "restarting" or "stopped"
+    problem: str | None  # why the last render process ended, while restarting
+    render_process_restarts: int
     version: str
     protocol_version: int
     sessions: int
     max_sessions: int
+    pending: int
     frames_rendered: int
     renderer: str
 
 
 class SceneList(BaseModel):
     scenes: list[str]
+    broken: dict[str, str]  # scene files that do not load: name -> one-line error
 
 
 def create_app(settings: ServerSettings, hub: SessionHub | None = None) -> FastAPI:
@@ -66,20 +74,36 @@ def create_app(settings: ServerSettings, hub: SessionHub | None = None) -> FastA
     )
 
     @app.get("/health")
-    async def health() -> Health:
+    async def health(response: Response) -> Health:
+        worker = sessions.worker
+        ok = worker.alive
+        if not ok:
+            response.status_code = 503
         return Health(
-            status="ok" if sessions.worker.alive else "render process stopped",
+            status="ok" if ok else "degraded",
+            render_process=worker.state,
+            problem=worker.problem,
+            render_process_restarts=worker.restarts,
             version=package_version(),
             protocol_version=PROTOCOL_VERSION,
             sessions=len(sessions.sessions),
             max_sessions=settings.max_sessions,
-            frames_rendered=sessions.worker.frames_rendered,
-            renderer=sessions.worker.renderer,
+            pending=sessions.pending,
+            frames_rendered=worker.frames_rendered,
+            renderer=worker.renderer,
         )
 
     @app.get("/scenes")
     async def scenes() -> SceneList:
-        return SceneList(scenes=list(await asyncio.to_thread(sessions.catalog.names)))
+        listing = await asyncio.to_thread(sessions.catalog.check)
+        broken = {
+            name: public_error(error, settings.scene_dir) for name, error in listing.broken.items()
+        }
+        return SceneList(scenes=list(listing.names), broken=broken)
+
+    @app.get("/metrics")
+    async def metrics() -> Response:
+        return Response(sessions.metrics.exposition(), media_type=CONTENT_TYPE_LATEST)
 
     @app.websocket("/ws")
     async def session(websocket: WebSocket) -> None:

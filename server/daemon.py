@@ -10,6 +10,8 @@ they are buffered whole, and per-message deflate is off: frames are compressed a
 from __future__ import annotations
 
 import copy
+import logging
+import re
 import socket
 from typing import Any
 
@@ -18,15 +20,39 @@ from uvicorn.config import LOGGING_CONFIG
 
 from common.protocol import MAX_CLIENT_MESSAGE_BYTES
 from server.app import create_app
+from server.connection_timeouts import protocol_classes
 from server.hub import SessionHub
 from server.settings import ServerSettings
 
 GRACEFUL_SHUTDOWN_S = 5
+# Websocket keepalive: a client whose socket stops answering pings is dropped after
+# WS_PING_INTERVAL_S + WS_PING_TIMEOUT_S.
+WS_PING_INTERVAL_S = 10.0
+WS_PING_TIMEOUT_S = 10.0
+# Connections beyond sessions and pending ones that uvicorn still serves (HTTP: /health,
+# /scenes, /metrics); past the sum it answers 503.
+HTTP_CONNECTIONS = 32
+QUERY = re.compile(r"\?[^\s\"]+")
+
+
+class QueryRedactor(logging.Filter):
+    """Drops query strings from uvicorn's request lines: a client may put a token there."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.name.startswith("uvicorn") and isinstance(record.args, tuple):
+            record.args = tuple(
+                QUERY.sub("?<redacted>", arg) if isinstance(arg, str) else arg
+                for arg in record.args
+            )
+        return True
 
 
 def logging_config(level: str) -> dict[str, Any]:
     """uvicorn's logging, with the ``rwarp`` loggers on its default handler."""
     config: dict[str, Any] = copy.deepcopy(LOGGING_CONFIG)
+    config.setdefault("filters", {})["redact_queries"] = {"()": QueryRedactor}
+    for handler in config["handlers"].values():
+        handler.setdefault("filters", []).append("redact_queries")
     config["loggers"]["rwarp"] = {
         "handlers": ["default"],
         "level": "DEBUG" if level == "trace" else level.upper(),
@@ -39,13 +65,18 @@ class Daemon(uvicorn.Server):
     def __init__(self, settings: ServerSettings) -> None:
         self.settings = settings
         self.hub = SessionHub(settings)
+        http, ws = protocol_classes(settings.header_timeout_s, settings.send_timeout_s)
         config = uvicorn.Config(
             create_app(settings, self.hub),
             host=settings.host,
             port=settings.port,
-            ws="websockets-sansio",
+            http=http,
+            ws=ws,
             ws_max_size=MAX_CLIENT_MESSAGE_BYTES,
             ws_per_message_deflate=False,
+            ws_ping_interval=WS_PING_INTERVAL_S,
+            ws_ping_timeout=WS_PING_TIMEOUT_S,
+            limit_concurrency=settings.max_sessions + settings.max_pending + HTTP_CONNECTIONS,
             lifespan="on",
             log_level=settings.log_level,
             log_config=logging_config(settings.log_level),

@@ -23,15 +23,16 @@ import logging
 import multiprocessing
 import signal
 import threading
+import time
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
-from multiprocessing.connection import Connection
+from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
 from common.gl import GLError
-from server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure, RenderWorker
-from server.scene_catalog import SceneCatalog
+from server.render_child import child_main
+from server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure
 
 logger = logging.getLogger("rwarp.server")
 
@@ -64,6 +65,14 @@ class RenderProcess:
         self._writer = threading.Thread(target=self._write, name="rwarp-render-writer", daemon=True)
         self.renderer = ""
         self.frames_rendered = 0
+        # Heartbeat: when the child last answered one, and how long its render thread had
+        # then been inside one piece of work (see ``server.render_supervisor``).
+        self.last_alive = time.monotonic()
+        self.busy_s = 0.0
+        self._kill_reason: str | None = None
+        self.exit_reason: str | None = None
+        self.on_exit: Callable[[str], None] | None = None  # called once, with exit_reason
+        self.on_frame: Callable[[RenderedFrame], None] | None = None
 
     def start(self) -> None:
         """Start the child and wait for its GL context; raises ``GLError`` without one."""
@@ -77,12 +86,13 @@ class RenderProcess:
             self._process.join(STOP_TIMEOUT_S)
             raise GLError(detail)
         self.renderer = detail
+        self.last_alive = time.monotonic()
         self._reader.start()
         self._writer.start()
 
     def stop(self) -> None:
+        self._send("stop")  # also wakes the writer when the child is gone already
         if self._process.is_alive():
-            self._send("stop")
             self._process.join(STOP_TIMEOUT_S)
         if self._process.is_alive():
             logger.warning("the render process did not stop; killing it")
@@ -92,6 +102,15 @@ class RenderProcess:
             if thread.is_alive():
                 thread.join(STOP_TIMEOUT_S)
         self._conn.close()
+
+    def kill(self, reason: str) -> None:
+        """End the child now (it hung); its sessions are failed with ``reason``."""
+        self._kill_reason = reason
+        with contextlib.suppress(OSError, ValueError):
+            self._process.kill()
+
+    def heartbeat(self, number: int) -> None:
+        self._send("heartbeat", number)
 
     @property
     def alive(self) -> bool:
@@ -175,8 +194,12 @@ class RenderProcess:
                 self.frames_rendered = rendered
                 with self._lock:
                     deliver = self._deliveries.get(session_id)
+                if isinstance(result, RenderedFrame) and self.on_frame is not None:
+                    self.on_frame(result)
                 if deliver is not None:
                     _call(deliver, result)
+            elif kind == "alive":
+                self.last_alive, self.busy_s = time.monotonic(), message[2]
             elif kind == "scene":
                 self._scene_ready(message[1], message[2])
             elif kind == "stopped":
@@ -192,16 +215,29 @@ class RenderProcess:
             future.set_exception(RuntimeError(error))
 
     def _child_died(self) -> None:
-        logger.critical("the render process exited; sessions get no more frames")
+        self._process.join(STOP_TIMEOUT_S)  # reap it: no zombie left behind
+        reason = self._kill_reason or _exit_description(self._process.exitcode)
+        self.exit_reason = reason
+        logger.error("%s; its sessions are closed", reason)
         with self._lock:
             self._dead = True
             deliveries = list(self._deliveries.values())
             futures = list(self._scene_futures.values())
             self._scene_futures.clear()
         for deliver in deliveries:
-            _call(deliver, RenderFailure("the render process exited"))
+            _call(deliver, RenderFailure(reason))
         for future in futures:
-            future.set_exception(RuntimeError("the render process exited"))
+            future.set_exception(RuntimeError(reason))
+        if self.on_exit is not None:
+            self.on_exit(reason)
+
+
+def _exit_description(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        with contextlib.suppress(ValueError):
+            return f"the render process was killed by {signal.Signals(-exitcode).name}"
+        return f"the render process was killed by signal {-exitcode}"
+    return f"the render process exited (status {exitcode})"
 
 
 def _call(deliver: Delivery, result: RenderedFrame | RenderFailure) -> None:
@@ -209,72 +245,3 @@ def _call(deliver: Delivery, result: RenderedFrame | RenderFailure) -> None:
         deliver(result)
     except Exception:  # the session's event loop may be closed already
         logger.exception("delivering a frame failed")
-
-
-def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None:
-    """The render process: a ``RenderWorker`` driven by the commands from the pipe.
-
-    It ignores SIGINT and SIGTERM (a terminal's Ctrl+C or systemd reach the whole process
-    group): it lives exactly as long as its pipe to the server, which stops it after the
-    sessions were closed, or whose end it sees when the server is gone.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    level = logging.DEBUG if log_level == "trace" else getattr(logging, log_level.upper())
-    logging.basicConfig(level=level, format="%(levelname)s:     [render] %(message)s")
-    send_lock = threading.Lock()
-
-    def send(*message: Any) -> None:
-        with send_lock:
-            conn.send(message)
-
-    worker = RenderWorker()
-    try:
-        worker.start()
-    except Exception as error:
-        send("failed", str(error))
-        return
-    send("started", worker.renderer)
-    catalog = SceneCatalog(scene_dir)
-    loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rwarp-scene")
-
-    def load(name: str) -> None:
-        try:
-            worker.add_scene(name, catalog.load(name)).result()
-        except Exception as error:
-            logger.exception("scene %s could not be loaded", name)
-            send("scene", name, f"{type(error).__name__}: {error}")
-            return
-        send("scene", name, None)
-
-    def delivery(session_id: str) -> Delivery:
-        def deliver(result: RenderedFrame | RenderFailure) -> None:
-            send("result", session_id, result, worker.frames_rendered)
-
-        return deliver
-
-    try:
-        while True:
-            try:
-                command = conn.recv()
-            except (EOFError, OSError):  # the server is gone
-                break
-            kind = command[0]
-            if kind == "stop":
-                break
-            if kind == "scene":
-                loader.submit(load, command[1])
-            elif kind == "open":
-                worker.open_session(command[1], delivery(command[1]))
-            elif kind == "close":
-                worker.close_session(command[1])
-            elif kind == "submit":
-                worker.submit(command[1], command[2])
-            elif kind == "sent":
-                worker.frame_sent(command[1])
-    finally:
-        loader.shutdown(wait=True, cancel_futures=True)
-        worker.stop()
-        with contextlib.suppress(OSError, ValueError):
-            send("stopped")
-        conn.close()

@@ -40,6 +40,7 @@ logger = logging.getLogger("rwarp.server")
 # Raytracers (GPU copies of a scene) kept for scenes no session is using any more.
 MAX_IDLE_SCENES = 4
 START_TIMEOUT_S = 60.0
+NOT_BUILT = object()  # the scene version of a scene without a raytracer
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class _Slot:
 class _Preparation:
     name: str
     scene: Scene
+    version: object
     future: Future[None]
 
 
@@ -115,6 +117,8 @@ class RenderWorker:
         self._slots: OrderedDict[str, _Slot] = OrderedDict()  # round-robin order
         self._preparing: list[_Preparation] = []
         self._tracers: OrderedDict[str, Raytracer] = OrderedDict()  # least recently used first
+        self._versions: dict[str, object] = {}  # of each raytracer's scene (file version)
+        self._busy_since: float | None = None  # time.monotonic() when the current work began
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="rwarp-render", daemon=True)
         self._started = threading.Event()
@@ -144,16 +148,27 @@ class RenderWorker:
     def alive(self) -> bool:
         return self._thread.is_alive()
 
-    def add_scene(self, name: str, scene: Scene) -> Future[None]:
-        """Build the scene's raytracer on the render thread; the future is done when it is."""
+    def busy_s(self) -> float:
+        """Seconds the render thread has been inside its current render or preparation."""
+        since = self._busy_since
+        return 0.0 if since is None else time.monotonic() - since
+
+    def scene_version(self, name: str) -> object:
+        """The version of scene ``name`` whose raytracer is built, or ``NOT_BUILT``."""
+        with self._condition:
+            return self._versions[name] if name in self._tracers else NOT_BUILT
+
+    def add_scene(self, name: str, scene: Scene, version: object = None) -> Future[None]:
+        """Build the scene's raytracer on the render thread (replacing one of another
+        version); the future is done when it is built."""
         future: Future[None] = Future()
         with self._condition:
             if self._stopping:
                 future.set_exception(RuntimeError("the server is shutting down"))
-            elif name in self._tracers:
+            elif name in self._tracers and self._versions.get(name) == version:
                 future.set_result(None)
             else:
-                self._preparing.append(_Preparation(name, scene, future))
+                self._preparing.append(_Preparation(name, scene, version, future))
                 self._condition.notify_all()
         return future
 
@@ -205,10 +220,12 @@ class RenderWorker:
 
     def _serve(self, ctx: moderngl.Context) -> None:
         while (work := self._wait_for_work()) is not None:
+            self._busy_since = time.monotonic()
             if isinstance(work, _Preparation):
-                self._prepare(ctx, work.name, work.scene, work.future)
+                self._prepare(ctx, work)
             else:
                 self._render(work.session_id, work.slot, work.request)
+            self._busy_since = None
 
     def _wait_for_work(self) -> _Preparation | _Job | None:
         """The next piece of work, or None once the worker is stopping."""
@@ -231,21 +248,23 @@ class RenderWorker:
                 return _Job(session_id, slot, request)
         return None
 
-    def _prepare(
-        self, ctx: moderngl.Context, name: str, scene: Scene, future: Future[None]
-    ) -> None:
-        if not future.set_running_or_notify_cancel():
+    def _prepare(self, ctx: moderngl.Context, work: _Preparation) -> None:
+        if not work.future.set_running_or_notify_cancel():
             return
         try:
-            tracer = Raytracer(scene, ctx)
+            tracer = Raytracer(work.scene, ctx)
         except Exception as error:
-            logger.exception("scene %s: building its raytracer failed", name)
-            future.set_exception(error)
+            logger.exception("scene %s: building its raytracer failed", work.name)
+            work.future.set_exception(error)
             return
         with self._condition:
-            self._tracers[name] = tracer
+            old = self._tracers.pop(work.name, None)
+            self._tracers[work.name] = tracer
+            self._versions[work.name] = work.version
             self._evict_idle_scenes()
-        future.set_result(None)
+        if old is not None:  # the file changed: sessions render the new version from now on
+            old.release()
+        work.future.set_result(None)
 
     def _evict_idle_scenes(self) -> None:
         """Release the least recently used raytracers beyond ``MAX_IDLE_SCENES`` that no
@@ -254,6 +273,7 @@ class RenderWorker:
         idle = [name for name in self._tracers if name not in needed]
         for name in idle[: max(0, len(idle) - MAX_IDLE_SCENES)]:
             self._tracers.pop(name).release()
+            del self._versions[name]
 
     def _render(self, session_id: str, slot: _Slot, request: FrameRequest) -> None:
         start = time.perf_counter()

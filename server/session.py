@@ -1,17 +1,24 @@
 """One client session: the websocket conversation, from HELLO to close.
 
 Order on the wire: the client sends ``Hello``; the server checks the token (``hmac``, before
-anything else), the settings and the scene, and answers ``Welcome`` or ``ErrorMessage`` plus
-a close. Then the client sends ``CameraUpdate``, ``SessionSettings`` and ``Ping`` at any time.
-Every camera update becomes the session's newest render request at the render thread (an
-older one still waiting is dropped); a settings change re-renders the last camera. Frames go
-out one at a time: the next render starts only after the previous frame was written.
+anything else), then takes a session slot (until then the connection is one of the hub's
+pending ones), checks the settings and the scene, and answers ``Welcome`` or
+``ErrorMessage`` plus a close. Then the client sends ``CameraUpdate``, ``SessionSettings``
+and ``Ping`` at any time. Frames go out one at a time: the next render starts only after the
+previous frame was written.
 
-Two tasks run per session: the receive loop (parse, validate, hand over; it never waits on a
-render or a send) and the send loop (``Pong`` and recoverable ``ErrorMessage``s first, then
-the newest frame). A message that does not parse ends the session with the ``ProtocolError``'s
-close code; a bad ``SessionSettings`` value or a camera the guard band cannot widen is
-answered by an ``ErrorMessage`` and the session goes on.
+Three tasks run per session. The receive loop takes every message off the socket and yields
+to the event loop after each; a camera update is only peeked at (its msgpack type) and kept
+as the newest, so a flood of them costs one cheap unpack each (latest wins before the
+validation, ~0.3 ms a camera, piles up). The camera loop validates the newest camera and
+makes it the session's render request at the render process. The send loop writes ``Pong``
+and recoverable ``ErrorMessage``s first, then the newest frame. PINGs over
+``max_pings_per_s`` and an outbox over its bounds (``server.connection_budget``) end the
+session with 1008; other messages over ``OTHER_MESSAGES_PER_S`` are read more slowly, which
+pushes back on the client through TCP. A message that does not parse ends the session with
+the ``ProtocolError``'s close code, except a bad ``SessionSettings`` value, which (like a
+camera the guard band cannot widen) is answered by an ``ErrorMessage`` while the session
+goes on.
 """
 
 from __future__ import annotations
@@ -20,14 +27,12 @@ import asyncio
 import hmac
 import logging
 import time
-from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+import msgpack
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from common.camera import Camera, eye_from_view, guard_band, guard_band_size
 from common.protocol import (
     MAX_SCENES,
     PROTOCOL_VERSION,
@@ -36,6 +41,7 @@ from common.protocol import (
     ErrorMessage,
     Hello,
     Message,
+    MessageType,
     Ping,
     Pong,
     ProtocolError,
@@ -44,15 +50,22 @@ from common.protocol import (
     parse_client_message,
     serialize,
 )
-from server.render_worker import FrameRequest, RenderedFrame, RenderFailure
+from server.connection_budget import Outbox, OutboxFullError, TokenBucket
+from server.render_worker import RenderedFrame, RenderFailure
 from server.scene_catalog import UnknownSceneError
+from server.session_config import SessionConfig, close_reason, frame_request
 
 if TYPE_CHECKING:
     from server.hub import SessionHub
 
 logger = logging.getLogger("rwarp.server")
 
-MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
+# SessionSettings (and anything else that is neither a camera nor a PING) beyond this rate
+# are read more slowly: each may make the render process look at a scene.
+OTHER_MESSAGES_PER_S = 50.0
+# The closing ErrorMessage and close frame get this long; a client that does not read them
+# is dropped by the websocket layer (``server.connection_timeouts``).
+CLOSE_TIMEOUT_S = 2.0
 
 
 class SessionEndError(Exception):
@@ -77,52 +90,18 @@ class SettingsError(Exception):
         self.message = message
 
 
-@dataclass(frozen=True)
-class SessionConfig:
-    """What a session renders; set by ``Hello`` and changed by ``SessionSettings``."""
-
-    scene: str
-    width: int
-    height: int
-    smooth_normals: str
-    codec: str
-    quality: int
-    guard_band: float
-
-    @classmethod
-    def from_hello(cls, hello: Hello) -> SessionConfig:
-        return cls(
-            hello.scene,
-            hello.width,
-            hello.height,
-            hello.smooth_normals,
-            hello.codec,
-            hello.quality,
-            hello.guard_band,
-        )
-
-    def changed(self, settings: SessionSettings) -> SessionConfig:
-        names = ("scene", "width", "height", "smooth_normals", "codec", "quality", "guard_band")
-        changes = {name: getattr(settings, name) for name in names}
-        return replace(self, **{k: v for k, v in changes.items() if v is not None})
-
-    @property
-    def reference_size(self) -> tuple[int, int]:
-        """The rendered size, guard band included."""
-        return guard_band_size(self.width, self.height, self.guard_band)
+class BrokenSceneError(LookupError):
+    """A scene file of the catalog that does not load (its one-line error)."""
 
 
-def camera_from_update(update: CameraUpdate) -> Camera:
-    """The display camera of a (validated, rigid) world-to-camera matrix."""
-    view = update.view
-    eye = eye_from_view(view)
-    back, up = view[2, :3], view[1, :3]
-    return Camera(eye, eye - back, up, update.fov_y_deg, update.near, update.far)
-
-
-def close_reason(text: str) -> str:
-    """``text`` cut to what fits a close frame, at a character boundary."""
-    return text.encode()[:MAX_CLOSE_REASON_BYTES].decode(errors="ignore")
+def message_type(data: bytes) -> int | None:
+    """The ``type`` field of a msgpack map, without validating anything else."""
+    try:
+        body = msgpack.unpackb(data)
+    except Exception:  # anything that is not msgpack: the full parse says why
+        return None
+    kind = body.get("type") if isinstance(body, dict) else None
+    return kind if isinstance(kind, int) and not isinstance(kind, bool) else None
 
 
 class Session:
@@ -131,11 +110,17 @@ class Session:
         self.hub = hub
         self.id = session_id
         self.config: SessionConfig | None = None
+        self.admitted = False  # holds a session slot (its HELLO passed the token check)
         self.frames_sent = 0
         self._last_camera: CameraUpdate | None = None
+        self._newest_camera: tuple[bytes, float] | None = None  # not parsed yet
+        self._camera_ready = asyncio.Event()
         self._stop = asyncio.Event()
         self._wake = asyncio.Event()
-        self._outbox: deque[bytes] = deque()
+        self._outbox = Outbox()
+        ping_rate = hub.settings.max_pings_per_s
+        self._pings = TokenBucket(ping_rate, 2.0 * ping_rate)
+        self._others = TokenBucket(OTHER_MESSAGES_PER_S, 2.0 * OTHER_MESSAGES_PER_S)
         self._result: RenderedFrame | RenderFailure | None = None
         self._loop = asyncio.get_running_loop()
         self._client = (
@@ -164,6 +149,7 @@ class Session:
             self.frames_sent,
         )
         if end is not None:
+            self.hub.metrics.closed(end.code)
             await self._close(end)
 
     def _end_of(self, group: ExceptionGroup) -> SessionEndError | None:
@@ -184,6 +170,7 @@ class Session:
     async def _converse(self, tasks: asyncio.TaskGroup) -> None:
         hello = await self._receive_hello()
         self._check_token(hello)
+        self.hub.admit(self)
         try:
             config = await self._checked(SessionConfig.from_hello(hello))
         except SettingsError as error:
@@ -208,22 +195,33 @@ class Session:
         await self._send(serialize(welcome))
         logger.info("session %s (%s) started: %s", self.id, self._client, config)
         tasks.create_task(self._send_loop())
+        tasks.create_task(self._camera_loop())
         while True:
-            await self._handle(await self._receive())
+            data = await self._receive_bytes()
+            await asyncio.sleep(0)  # a flooding client must not starve the other sessions
+            if message_type(data) == MessageType.CAMERA:
+                if self._newest_camera is not None:
+                    self.hub.metrics.cameras.labels("superseded").inc()
+                self._newest_camera = (data, time.perf_counter())
+                self._camera_ready.set()
+                continue
+            message = self._parse(data)
+            if message is not None:
+                await self._handle(message)
 
     async def _receive_hello(self) -> Hello:
         timeout = self.hub.settings.hello_timeout_s
         try:
             async with asyncio.timeout(timeout):
-                message = await self._receive()
+                message = self._parse(await self._receive_bytes())
         except TimeoutError:
             raise SessionEndError(
                 CloseCode.PROTOCOL_ERROR, f"no HELLO within {timeout:g} s of connecting"
             ) from None
         if not isinstance(message, Hello):
+            name = "an invalid SESSION_SETTINGS" if message is None else message.TYPE.name
             raise SessionEndError(
-                CloseCode.PROTOCOL_ERROR,
-                f"the first message must be HELLO, got {message.TYPE.name}",
+                CloseCode.PROTOCOL_ERROR, f"the first message must be HELLO, got {name}"
             )
         return message
 
@@ -236,7 +234,7 @@ class Session:
             reason = "missing token" if hello.token is None else "wrong token"
             raise SessionEndError(CloseCode.POLICY_VIOLATION, reason)
 
-    async def _receive(self) -> Message:
+    async def _receive_bytes(self) -> bytes:
         event = await self.websocket.receive()
         if event["type"] == "websocket.disconnect":
             raise ClientGoneError
@@ -245,16 +243,32 @@ class Session:
             raise SessionEndError(
                 CloseCode.UNSUPPORTED, "text messages are not part of the protocol (binary msgpack)"
             )
+        return bytes(data)
+
+    def _parse(self, data: bytes) -> Message | None:
+        """The message in ``data``; None for a bad SessionSettings value (answered)."""
         try:
             return parse_client_message(data)
         except ProtocolError as error:
+            settings = error.message_type == MessageType.SETTINGS
+            if settings and error.close_code == CloseCode.INVALID_DATA:
+                self._post(ErrorMessage(int(CloseCode.INVALID_DATA), str(error)))
+                return None
             raise SessionEndError(error.close_code, str(error)) from None
 
     async def _handle(self, message: Message) -> None:
         assert self.config is not None
-        if isinstance(message, CameraUpdate):
-            self._camera(message, time.perf_counter())
-        elif isinstance(message, SessionSettings):
+        if isinstance(message, Ping):
+            if self._pings.take() > 0.0:
+                rate = self.hub.settings.max_pings_per_s
+                raise SessionEndError(
+                    CloseCode.POLICY_VIOLATION, f"more than {rate:g} PINGs a second"
+                )
+            self._post(Pong(message.client_time_ms, 1e3 * time.time()))
+            return
+        if (delay := self._others.take()) > 0.0:
+            await asyncio.sleep(delay)
+        if isinstance(message, SessionSettings):
             try:
                 self.config = await self._checked(self.config.changed(message))
             except SettingsError as error:
@@ -262,41 +276,33 @@ class Session:
                 return
             if self._last_camera is not None:
                 self._camera(self._last_camera, time.perf_counter())
-        elif isinstance(message, Ping):
-            self._post(Pong(message.client_time_ms, 1e3 * time.time()))
         else:
             raise SessionEndError(
                 CloseCode.PROTOCOL_ERROR, f"{message.TYPE.name} is only valid as the first message"
             )
 
+    async def _camera_loop(self) -> None:
+        while True:
+            await self._camera_ready.wait()
+            self._camera_ready.clear()
+            if self._newest_camera is None:
+                continue
+            (data, received_at), self._newest_camera = self._newest_camera, None
+            message = self._parse(data)
+            assert isinstance(message, CameraUpdate)  # its type was CAMERA and it parsed
+            self.hub.metrics.cameras.labels("used").inc()
+            self._camera(message, received_at)
+
     def _camera(self, update: CameraUpdate, received_at: float) -> None:
         """Make ``update`` the newest render request (or answer why it cannot be rendered)."""
         assert self.config is not None
         try:
-            request = self._request(update, self.config, received_at)
+            request = frame_request(update, self.config, received_at)
         except ValueError as error:
             self._post(ErrorMessage(int(CloseCode.INVALID_DATA), f"CameraUpdate: {error}"))
             return
         self._last_camera = update
         self.hub.worker.submit(self.id, request)
-
-    @staticmethod
-    def _request(update: CameraUpdate, config: SessionConfig, received_at: float) -> FrameRequest:
-        camera, width, height = guard_band(
-            camera_from_update(update), config.width, config.height, config.guard_band
-        )
-        return FrameRequest(
-            scene=config.scene,
-            camera=camera,
-            width=width,
-            height=height,
-            smooth_normals=config.smooth_normals,
-            codec=config.codec,
-            quality=config.quality,
-            seq=update.seq,
-            client_time_ms=update.client_time_ms,
-            received_at=received_at,
-        )
 
     async def _checked(self, config: SessionConfig) -> SessionConfig:
         """``config`` if the server can run it (its scene loaded), else ``SettingsError``."""
@@ -310,7 +316,7 @@ class Session:
             )
         if self._last_camera is not None:
             try:
-                self._request(self._last_camera, config, 0.0)
+                frame_request(self._last_camera, config, 0.0)
             except ValueError as error:
                 raise SettingsError(CloseCode.INVALID_DATA, str(error)) from None
         await self._prepare_scene(config.scene)
@@ -323,14 +329,24 @@ class Session:
             raise SettingsError(
                 CloseCode.INVALID_DATA, f"unknown scene {name!r} (GET /scenes lists them)"
             ) from None
-        except Exception:
-            logger.exception("session %s: scene %s could not be loaded", self.id, name)
+        except BrokenSceneError as error:
+            raise SettingsError(CloseCode.INVALID_DATA, str(error)) from None
+        except TimeoutError:
+            timeout = self.hub.settings.scene_timeout_s
             raise SettingsError(
-                CloseCode.INTERNAL_ERROR, f"scene {name!r} could not be loaded (see the server log)"
+                CloseCode.INTERNAL_ERROR, f"scene {name!r} was not ready within {timeout:g} s"
+            ) from None
+        except RuntimeError as error:  # the render process failed it (reason in the log)
+            logger.error("session %s: scene %s could not be prepared: %s", self.id, name, error)
+            raise SettingsError(
+                CloseCode.INTERNAL_ERROR, f"scene {name!r} could not be prepared: {error}"
             ) from None
 
     def _post(self, message: Message) -> None:
-        self._outbox.append(serialize(message))
+        try:
+            self._outbox.append(serialize(message))
+        except OutboxFullError as error:
+            raise SessionEndError(CloseCode.POLICY_VIOLATION, str(error)) from None
         self._wake.set()
 
     def _deliver_threadsafe(self, result: RenderedFrame | RenderFailure) -> None:
@@ -349,11 +365,11 @@ class Session:
                 await self._send(self._outbox.popleft())
             result, self._result = self._result, None
             if isinstance(result, RenderFailure):
-                raise SessionEndError(
-                    CloseCode.INTERNAL_ERROR, "rendering failed (see the server log)"
-                )
+                raise SessionEndError(CloseCode.INTERNAL_ERROR, result.message)
             if result is not None:
+                start = time.perf_counter()
                 await self._send(result.data)
+                self.hub.metrics.observe_send(len(result.data), time.perf_counter() - start)
                 self.frames_sent += 1
                 self.hub.worker.frame_sent(self.id)
 
@@ -366,10 +382,11 @@ class Session:
     async def _close(self, end: SessionEndError) -> None:
         """Send the reason as an ``ErrorMessage``, then the close frame (if the client is there)."""
         try:
-            await self.websocket.send_bytes(serialize(ErrorMessage(int(end.code), end.reason)))
-            await self.websocket.close(int(end.code), close_reason(end.reason))
-        except (WebSocketDisconnect, RuntimeError, OSError):
-            pass  # the client left first
+            async with asyncio.timeout(CLOSE_TIMEOUT_S):
+                await self.websocket.send_bytes(serialize(ErrorMessage(int(end.code), end.reason)))
+                await self.websocket.close(int(end.code), close_reason(end.reason))
+        except (WebSocketDisconnect, RuntimeError, OSError, TimeoutError):
+            pass  # the client left first, or does not read
 
 
 def _leaves(group: BaseExceptionGroup[BaseException]) -> Iterator[BaseException]:

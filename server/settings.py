@@ -58,11 +58,46 @@ class ServerSettings(BaseSettings):
         "in pixels",
         json_schema_extra={"metavar": "N"},
     )
+    max_pending: int = Field(
+        default=32,
+        ge=1,
+        le=4096,
+        description="connections that have not sent a valid HELLO yet; they never take a "
+        "session slot, and the next one is closed with 1013",
+        json_schema_extra={"metavar": "N"},
+    )
     hello_timeout_s: float = Field(
-        default=10.0,
+        default=5.0,
         gt=0.0,
         description="seconds a new connection has to send its HELLO",
         json_schema_extra={"metavar": "SECONDS"},
+    )
+    header_timeout_s: float = Field(
+        default=5.0,
+        gt=0.0,
+        description="seconds an HTTP connection has to send a complete request header",
+        json_schema_extra={"metavar": "SECONDS"},
+    )
+    send_timeout_s: float = Field(
+        default=15.0,
+        gt=0.0,
+        description="seconds a session's socket may stay unwritable (a client that does not "
+        "read) before the connection is dropped",
+        json_schema_extra={"metavar": "SECONDS"},
+    )
+    scene_timeout_s: float = Field(
+        default=120.0,
+        gt=0.0,
+        description="seconds the render process may take to load a scene and build its "
+        "raytracer before the HELLO is refused with 1011",
+        json_schema_extra={"metavar": "SECONDS"},
+    )
+    max_pings_per_s: float = Field(
+        default=20.0,
+        gt=0.0,
+        description="sustained PING rate per session (bursts of twice that pass); a client "
+        "over it is closed with 1008",
+        json_schema_extra={"metavar": "RATE"},
     )
     log_level: str = Field(default="info", description="uvicorn log level")
 

@@ -61,6 +61,23 @@ class RunningServer:
     def get(self, path: str) -> Any:
         return get_json(self.http_url + path)
 
+    def health(self) -> tuple[int, Any]:
+        """``GET /health``: its HTTP status and body, 503 (degraded) included."""
+        try:
+            with urllib.request.urlopen(self.http_url + "/health", timeout=TIMEOUT_S) as response:
+                return response.status, json.loads(response.read())
+        except urllib.error.HTTPError as error:
+            return error.code, json.loads(error.read())
+
+    def wait_health(self, status: str, timeout_s: float = 30.0) -> Any:
+        """Poll /health until its status is ``status``; its body then."""
+        deadline = time.monotonic() + timeout_s
+        while (health := self.health()[1])["status"] != status:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"/health did not become {status!r}: {health}")
+            time.sleep(POLL_S)
+        return health
+
     def wait_sessions(self, count: int) -> None:
         """Poll /health until the server counts ``count`` open sessions."""
         deadline = time.monotonic() + TIMEOUT_S

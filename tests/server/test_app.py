@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import moderngl
+import msgpack
 import numpy as np
 import pytest
 
@@ -22,6 +23,7 @@ from common.protocol import (
     ErrorMessage,
     Frame,
     Hello,
+    MessageType,
     SessionSettings,
 )
 from server.builtin_scenes import BUILTIN_SCENES, builtin_scene
@@ -64,7 +66,10 @@ def test_health_and_scenes(server: RunningServer) -> None:
     health = server.get("/health")
     assert health["status"] == "ok" and health["protocol_version"] == PROTOCOL_VERSION
     assert health["sessions"] == 0 and health["renderer"]
-    assert server.get("/scenes") == {"scenes": [*BUILTIN_SCENES, "ball", "broken"]}
+    scenes = server.get("/scenes")
+    assert scenes["scenes"] == [*BUILTIN_SCENES, "ball"]
+    assert list(scenes["broken"]) == ["broken"]
+    assert scenes["broken"]["broken"].startswith("broken.json: invalid JSON at line 1")
 
 
 def test_frames_carry_their_camera_and_match_a_direct_render(
@@ -121,11 +126,16 @@ def test_settings_change_re_renders_the_last_camera(server: RunningServer) -> No
         for settings, code in [
             (SessionSettings(width=400, height=200), CloseCode.INVALID_DATA),
             (SessionSettings(scene="nope"), CloseCode.INVALID_DATA),
-            (SessionSettings(scene="broken"), CloseCode.INTERNAL_ERROR),
+            (SessionSettings(scene="broken"), CloseCode.INVALID_DATA),
         ]:
             client.send(settings)
             error = client.receive()
             assert isinstance(error, ErrorMessage) and error.code == code, error
+        # So is a value that does not parse (the docs promise an ErrorMessage, not a close).
+        client.ws.send(msgpack.packb({"type": int(MessageType.SETTINGS), "width": "x"}))
+        error = client.receive()
+        assert isinstance(error, ErrorMessage) and error.code == CloseCode.INVALID_DATA, error
+        assert "width" in error.message
         client.camera(4, look_at((1.0, 4.0, 8.0), (0.0, 1.0, -1.0)))
         frame = client.frame()
         assert (frame.seq, frame.payload.width, frame.payload.codec) == (4, 96, "lossy")
@@ -163,14 +173,16 @@ def test_latest_camera_wins_under_a_burst(server: RunningServer) -> None:
         assert client.ping() == [], "no frame may follow the one for the last camera"
 
 
-def test_a_broken_scene_file_closes_only_that_session(server: RunningServer) -> None:
+def test_a_broken_scene_file_is_refused_with_its_error(server: RunningServer) -> None:
     with Client(server.ws_url) as client:
         client.hello(scene="ball")
         with Client(server.ws_url) as failing:
             failing.send(Hello(PROTOCOL_VERSION, None, "broken", WIDTH, HEIGHT))
             code, reason, errors = failing.closed()
-            assert code == CloseCode.INTERNAL_ERROR and "broken" in reason
-            assert errors and errors[0].code == CloseCode.INTERNAL_ERROR
+            assert code == CloseCode.INVALID_DATA
+            assert reason.startswith("scene 'broken' does not load: broken.json: invalid JSON")
+            assert [error.code for error in errors] == [CloseCode.INVALID_DATA]
+            assert "/" not in errors[0].message.split("broken.json")[0], "no server paths"
         client.camera(1, look_at((0.0, 2.0, 6.0), (0.0, 1.0, 0.0)))
         assert client.frame().seq == 1
     check_serves(server)

@@ -201,6 +201,7 @@ def test_too_many_sessions_are_told_to_try_again_later(server: RunningServer) ->
         for client in clients:
             client.hello()
         with Client(server.ws_url) as refused:
+            refused.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", WIDTH, HEIGHT))
             code, reason, _ = refused.closed()
         assert code == CloseCode.TRY_AGAIN_LATER and "try again later" in reason
         clients.pop().close()
@@ -249,17 +250,3 @@ def test_sigterm_closes_sessions_with_going_away(tmp_path: Path) -> None:
             process.wait()
         log.close()
     assert "Traceback" not in (tmp_path / "serve.log").read_text()
-
-
-def test_a_dead_render_process_fails_sessions_but_not_the_server() -> None:
-    with running_server(token=TOKEN) as server, Client(server.ws_url) as client:
-        client.hello()
-        pid = server.daemon.hub.worker.pid
-        assert pid is not None
-        os.kill(pid, signal.SIGKILL)
-        code, reason, _ = client.closed()
-        assert code == CloseCode.INTERNAL_ERROR and "render" in reason
-        assert server.get("/health")["status"] == "render process stopped"
-        with Client(server.ws_url) as late:
-            late.send(Hello(PROTOCOL_VERSION, TOKEN, "rough", WIDTH, HEIGHT))
-            assert late.closed()[0] == CloseCode.INTERNAL_ERROR

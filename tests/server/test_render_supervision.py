@@ -1,0 +1,93 @@
+"""The supervised render process: a hung or killed child is noticed, replaced and reported.
+
+Real server on loopback, real render process: the tests stop it with SIGSTOP or kill it with
+SIGKILL and watch what a client and ``/health`` see.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import urllib.request
+from pathlib import Path
+
+from prometheus_client.parser import text_string_to_metric_families
+
+from common.protocol import CloseCode
+from tests.server.app_harness import TOKEN, Client, RunningServer, check_serves, running_server
+
+
+def process_state(pid: int) -> str | None:
+    """The state letter of process ``pid`` (``Z`` for a zombie), None once it is reaped."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return None
+    return next(line.split()[1] for line in status.splitlines() if line.startswith("State:"))
+
+
+def metric(server: RunningServer, name: str, **labels: str) -> float:
+    with urllib.request.urlopen(server.http_url + "/metrics") as response:
+        text = response.read().decode()
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            if sample.name == name and all(sample.labels.get(k) == v for k, v in labels.items()):
+                return float(sample.value)
+    raise KeyError(name)
+
+
+def test_a_killed_render_process_is_restarted_and_serves_again() -> None:
+    with running_server(token=TOKEN) as server:
+        with Client(server.ws_url) as client:
+            client.hello()
+            old = server.daemon.hub.worker.pid
+            assert old is not None
+            os.kill(old, signal.SIGKILL)
+            code, reason, errors = client.closed()
+        assert code == CloseCode.INTERNAL_ERROR and "SIGKILL" in reason, reason
+        assert [error.message for error in errors] == [reason]
+        health = server.wait_health("ok")
+        assert health["render_process_restarts"] == 1
+        assert server.daemon.hub.worker.pid != old
+        assert process_state(old) is None, "the killed child must be reaped, not left a zombie"
+        check_serves(server)
+        assert metric(server, "rwarp_render_process_restarts_total") == 1.0
+        assert metric(server, "rwarp_closes_total", code="1011") == 1.0
+
+
+def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
+    with running_server(token=TOKEN) as server:
+        with Client(server.ws_url) as client:
+            client.hello()
+            old = server.daemon.hub.worker.pid
+            assert old is not None
+            os.kill(old, signal.SIGSTOP)
+            try:
+                code, reason, _ = client.closed()
+            finally:
+                if process_state(old) is not None:
+                    os.kill(old, signal.SIGCONT)
+        assert code == CloseCode.INTERNAL_ERROR and "stopped answering" in reason, reason
+        status, health = server.health()
+        if health["status"] == "degraded":  # unless the new process is up already
+            assert status == 503 and "stopped answering" in health["problem"]
+        assert server.wait_health("ok")["render_process_restarts"] == 1
+        assert process_state(old) is None
+        check_serves(server)
+
+
+def test_health_is_degraded_while_the_render_process_is_down() -> None:
+    with running_server(token=TOKEN) as server:
+        pid = server.daemon.hub.worker.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            health = server.wait_health("degraded")
+        finally:
+            if process_state(pid) is not None:
+                os.kill(pid, signal.SIGCONT)
+        status, _ = server.health()
+        assert status in (503, 200)  # 200 once the new process is up
+        assert health["render_process"] == "restarting"
+        server.wait_health("ok")
+        check_serves(server)
