@@ -3,12 +3,13 @@
 Every websocket message is one binary msgpack map: ``"type"`` holds the ``MessageType``
 number and the other keys are the fields of that message's dataclass, by name. Arrays travel
 as ``{"dtype": "<f8", "shape": [4, 4], "data": <bytes>}`` (little-endian, C order, dtype from
-``ARRAY_DTYPES``). ``docs/protocol.md`` describes every message for client writers.
+``protocol_checks.ARRAY_DTYPES``). ``docs/protocol.md`` describes every message for clients.
 
 ``serialize()`` and ``parse()`` are a matching pair with no I/O. Constructing a message
 validates it (types, finiteness, shapes, ranges) and raises ``ProtocolError`` naming the field,
 so ``parse()``, which builds the message from the wire, is also the one place that checks what
-a peer sent: whatever bytes it gets, it returns a valid message or raises ``ProtocolError``.
+a peer sent: whatever bytes it gets, it returns a valid message or raises ``ProtocolError``
+(whose ``message_type`` says which message it was, once that is known).
 
 Conventions: ``view`` is world -> camera (rigid, as in ``common.camera``); ``proj`` is
 OpenGL's perspective matrix of the reference image (guard band included); times are
@@ -19,8 +20,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import MISSING, dataclass, fields
-from enum import IntEnum
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
 import msgpack
@@ -31,8 +31,9 @@ from common.camera import eye_from_view
 from common.codec_format import CODECS
 from common.codec_format import EncodedLayers as EncodedLayers
 from common.layers import SMOOTHING_MODES
-from common.protocol_checks import SCENE_NAME, FieldChecks, show_value
+from common.protocol_checks import SCENE_NAME, FieldChecks, from_wire, show_value
 from common.protocol_checks import CloseCode as CloseCode
+from common.protocol_checks import MessageType as MessageType
 from common.protocol_checks import ProtocolError as ProtocolError
 
 PROTOCOL_VERSION = 2  # 2: frames carry packed planes (common.frame_codec)
@@ -46,18 +47,11 @@ MAX_SCENES = 1024
 MAX_FRAME_LAYERS = 64
 MAX_COUNTER = 2**63 - 1
 LAYER_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
-ARRAY_DTYPES: dict[str, type[np.floating[Any]]] = {"<f8": np.float64, "<f4": np.float32}
-
-
-class MessageType(IntEnum):
-    HELLO = 1
-    WELCOME = 2
-    CAMERA = 3
-    SETTINGS = 4
-    FRAME = 5
-    ERROR = 6
-    PING = 7
-    PONG = 8
+# Farthest a camera may be from the world origin. The GPU traces in float32: reconstructed
+# positions err by about 3e-7 |eye| (docs/protocol.md), 0.03 scene units here, 0.3 at 1e6.
+MAX_CAMERA_DISTANCE = 1e5
+# A Frame's camera is a client's rebuilt and rounded to float32 (2**-24 of it per component).
+FRAME_DISTANCE_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
@@ -66,7 +60,7 @@ class Hello(FieldChecks):
 
     TYPE: ClassVar[MessageType] = MessageType.HELLO
     version: int
-    token: str | None
+    token: str | None = field(repr=False)  # a credential: never in a repr or an error
     scene: str
     width: int  # display resolution; the server adds the guard band
     height: int
@@ -77,8 +71,7 @@ class Hello(FieldChecks):
 
     def __post_init__(self) -> None:
         self._int("version", 0, MAX_COUNTER)
-        if self.token is not None:
-            self._text("token", None, MAX_TOKEN_CHARS)
+        self._secret("token", MAX_TOKEN_CHARS)
         self._scene("scene")
         self._int("width", MIN_SIDE, MAX_SIDE)
         self._int("height", MIN_SIDE, MAX_SIDE)
@@ -142,7 +135,7 @@ class CameraUpdate(FieldChecks):
     def __post_init__(self) -> None:
         self._int("seq", 0, MAX_COUNTER)
         self._float("client_time_ms", -math.inf, math.inf)
-        self._view("view")
+        self._view("view", MAX_CAMERA_DISTANCE)
         self._float("fov_y_deg", 1.0, 179.0)
         self._float("near", 1e-6, 1e6)
         self._float("far", 1e-6, 1e7)
@@ -201,7 +194,7 @@ class Frame(FieldChecks):
         self._int("frame_number", 0, MAX_COUNTER)
         self._int("seq", 0, MAX_COUNTER)
         self._float("client_time_ms", -math.inf, math.inf)
-        view = self._view("view")
+        view = self._view("view", MAX_CAMERA_DISTANCE, slack=FRAME_DISTANCE_SLACK)
         proj = self._array("proj", (4, 4))
         if not (proj[0, 0] > 0.0 and proj[1, 1] > 0.0):
             self._fail("proj", "must have positive focal terms [0, 0] and [1, 1]", proj[0, 0])
@@ -285,14 +278,13 @@ CLIENT_MESSAGE_TYPES = frozenset(
     {MessageType.HELLO, MessageType.CAMERA, MessageType.SETTINGS, MessageType.PING}
 )
 SERVER_MESSAGE_TYPES = frozenset(MessageType) - CLIENT_MESSAGE_TYPES
-_ARRAY_SHAPES = {"view": (4, 4), "proj": (4, 4), "eye": (3,)}
 
 
 def serialize(message: Message) -> bytes:
     """The wire form of ``message``: a msgpack map with ``"type"`` and every field."""
     body: dict[str, object] = {"type": int(message.TYPE)}
-    for field in fields(message):
-        value = getattr(message, field.name)
+    for spec in fields(message):
+        value = getattr(message, spec.name)
         if isinstance(value, np.ndarray):
             data = np.ascontiguousarray(value, dtype="<f8")
             value = {"dtype": "<f8", "shape": list(data.shape), "data": data.tobytes()}
@@ -300,7 +292,7 @@ def serialize(message: Message) -> bytes:
             value = {k: getattr(value, k) for k in ("width", "height", "codec", "layers")}
         elif isinstance(value, tuple):
             value = list(value)
-        body[field.name] = value
+        body[spec.name] = value
     packed: bytes = msgpack.packb(body, use_bin_type=True)
     return packed
 
@@ -311,6 +303,37 @@ def parse(data: bytes, *, max_bytes: int | None = None) -> Message:
     Messages other than ``Frame`` longer than ``MAX_CLIENT_MESSAGE_BYTES`` are refused, and
     any message longer than ``max_bytes`` when given (both with ``MESSAGE_TOO_BIG``).
     """
+    return _parse(data, max_bytes, frozenset(MessageType), "anyone")
+
+
+def parse_client_message(data: bytes) -> Message:
+    """``parse`` for the server: size-capped, and only the messages a client may send."""
+    return _parse(data, MAX_CLIENT_MESSAGE_BYTES, CLIENT_MESSAGE_TYPES, "clients")
+
+
+def parse_server_message(data: bytes) -> Message:
+    """``parse`` for the client: only the messages a server sends."""
+    return _parse(data, None, SERVER_MESSAGE_TYPES, "servers")
+
+
+def _parse(
+    data: bytes, max_bytes: int | None, allowed: frozenset[MessageType], sender: str
+) -> Message:
+    body = _unpack(data, max_bytes)
+    message_type = _message_type(body)
+    try:
+        # The direction first: a message sent the wrong way is refused whatever its fields.
+        if message_type not in allowed:
+            raise ProtocolError(
+                f"type {message_type.name} is not sent by {sender}", CloseCode.PROTOCOL_ERROR
+            )
+        return _build(MESSAGE_CLASSES[message_type], body, len(data))
+    except ProtocolError as error:
+        error.message_type = message_type
+        raise
+
+
+def _unpack(data: bytes, max_bytes: int | None) -> dict[Any, Any]:
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ProtocolError("message must be binary msgpack", CloseCode.UNSUPPORTED)
     if max_bytes is not None and len(data) > max_bytes:
@@ -320,25 +343,33 @@ def parse(data: bytes, *, max_bytes: int | None = None) -> Message:
     try:
         body = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
     except Exception as error:  # msgpack raises many types for corrupt input
+        # from None: the cause may quote the bytes, a token's among them
         raise ProtocolError(
             f"message is not valid msgpack ({type(error).__name__})", CloseCode.PROTOCOL_ERROR
-        ) from error
+        ) from None
     if not isinstance(body, dict):
         raise ProtocolError("message must be a msgpack map", CloseCode.PROTOCOL_ERROR)
+    return body
+
+
+def _message_type(body: dict[Any, Any]) -> MessageType:
     tag = body.get("type")
     if isinstance(tag, bool) or not isinstance(tag, int) or tag not in set(MessageType):
         raise ProtocolError(
             f"type {show_value(tag)} is not a message type", CloseCode.PROTOCOL_ERROR
         )
-    cls = MESSAGE_CLASSES[MessageType(tag)]
-    if cls is not Frame and len(data) > MAX_CLIENT_MESSAGE_BYTES:
+    return MessageType(tag)
+
+
+def _build(cls: type[Message], body: dict[Any, Any], size: int) -> Message:
+    if cls is not Frame and size > MAX_CLIENT_MESSAGE_BYTES:
         raise ProtocolError(
-            f"{cls.__name__} of {len(data)} bytes exceeds {MAX_CLIENT_MESSAGE_BYTES}",
+            f"{cls.__name__} of {size} bytes exceeds {MAX_CLIENT_MESSAGE_BYTES}",
             CloseCode.MESSAGE_TOO_BIG,
         )
     if cls in (Hello, Welcome):
         _check_version(cls.__name__, body.get("version"))
-    names = {field.name for field in fields(cls)}
+    names = {spec.name for spec in fields(cls)}
     unknown = sorted(show_value(key) for key in body if key != "type" and key not in names)
     if unknown:
         raise ProtocolError(
@@ -350,30 +381,10 @@ def parse(data: bytes, *, max_bytes: int | None = None) -> Message:
             f"{cls.__name__} lacks field(s) {', '.join(missing)}", CloseCode.PROTOCOL_ERROR
         )
     values: dict[str, Any] = {
-        key: _from_wire(cls.__name__, key, value) for key, value in body.items()
+        key: from_wire(cls.__name__, key, value) for key, value in body.items()
     }
     del values["type"]
     return cls(**values)
-
-
-def parse_client_message(data: bytes) -> Message:
-    """``parse`` for the server: size-capped, and only the messages a client may send."""
-    message = parse(data, max_bytes=MAX_CLIENT_MESSAGE_BYTES)
-    if message.TYPE not in CLIENT_MESSAGE_TYPES:
-        raise ProtocolError(
-            f"type {message.TYPE.name} is not sent by clients", CloseCode.PROTOCOL_ERROR
-        )
-    return message
-
-
-def parse_server_message(data: bytes) -> Message:
-    """``parse`` for the client: only the messages a server sends."""
-    message = parse(data)
-    if message.TYPE not in SERVER_MESSAGE_TYPES:
-        raise ProtocolError(
-            f"type {message.TYPE.name} is not sent by servers", CloseCode.PROTOCOL_ERROR
-        )
-    return message
 
 
 def _check_version(owner: str, version: object) -> None:
@@ -386,30 +397,3 @@ def _check_version(owner: str, version: object) -> None:
             f"{PROTOCOL_VERSION}",
             CloseCode.UNSUPPORTED,
         )
-
-
-def _from_wire(owner: str, name: str, value: object) -> Any:
-    if name in _ARRAY_SHAPES:
-        return _decode_array(f"{owner}.{name}", value, _ARRAY_SHAPES[name])
-    if name == "payload":
-        keys = {"width", "height", "codec", "layers"}
-        if not isinstance(value, dict) or set(value) != keys:
-            raise ProtocolError(f"{owner}.payload must be a map of {', '.join(sorted(keys))}")
-        return EncodedLayers(**value)
-    if name == "scenes" and isinstance(value, list):
-        return tuple(value)
-    return value
-
-
-def _decode_array(field: str, value: object, shape: tuple[int, ...]) -> NDArray[np.float64]:
-    if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
-        raise ProtocolError(f"{field} must be a map of dtype, shape and data")
-    dtype_name, wire_shape, data = value["dtype"], value["shape"], value["data"]
-    if not isinstance(dtype_name, str) or dtype_name not in ARRAY_DTYPES:
-        raise ProtocolError(f"{field}.dtype must be one of {', '.join(ARRAY_DTYPES)}")
-    if wire_shape != list(shape) or any(isinstance(side, bool) for side in wire_shape):
-        raise ProtocolError(f"{field}.shape must be {list(shape)}, got {show_value(wire_shape)}")
-    dtype = np.dtype(ARRAY_DTYPES[dtype_name]).newbyteorder("<")
-    if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
-        raise ProtocolError(f"{field}.data must be {math.prod(shape) * dtype.itemsize} bytes")
-    return np.frombuffer(data, dtype).reshape(shape).astype(np.float64)

@@ -1,21 +1,22 @@
-"""Wire messages: serialize/parse round trips, strict validation, fuzzed input."""
+"""Wire messages: strict validation, error texts and codes (property tests and fuzzing are
+in test_protocol_properties)."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import fields, replace
+import traceback
+from dataclasses import replace
 from typing import Any
 
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from common.camera import Camera
-from common.codec_format import EncodedLayers
+from common.camera import Camera, eye_from_view
 from common.protocol import (
+    MAX_CAMERA_DISTANCE,
     MAX_CLIENT_MESSAGE_BYTES,
+    MAX_TOKEN_CHARS,
     PROTOCOL_VERSION,
     CameraUpdate,
     CloseCode,
@@ -34,123 +35,16 @@ from common.protocol import (
     parse_server_message,
     serialize,
 )
-
-CAMERA = Camera(eye=np.array([1.0, 2.0, 5.0]), target=np.array([0.0, 1.0, 0.0]))
-
-
-def same(a: Message, b: Message) -> bool:
-    if type(a) is not type(b):
-        return False
-    for field in fields(a):
-        x, y = getattr(a, field.name), getattr(b, field.name)
-        if isinstance(x, np.ndarray):
-            if not np.array_equal(x, y):
-                return False
-        elif x != y:
-            return False
-    return True
-
-
-def hello(**changes: Any) -> Hello:
-    return replace(Hello(PROTOCOL_VERSION, "secret", "thesis", 1280, 720), **changes)
-
-
-def camera_update(view: np.ndarray | None = None) -> CameraUpdate:
-    return CameraUpdate(3, 12.5, CAMERA.view() if view is None else view, 60.0)
-
-
-def frame(**payload_changes: Any) -> Frame:
-    payload: dict[str, Any] = {"width": 32, "height": 18, "codec": "lossless"}
-    payload["layers"] = {"depth": b"\x00" * 9}
-    payload.update(payload_changes)
-    return Frame(
-        7, 3, 12.5, CAMERA.view(), CAMERA.proj(16 / 9), CAMERA.eye, "aware", 1.0, 20.0, 3.0,
-        1e12, EncodedLayers(**payload),
-    )  # fmt: skip
-
-
-def raw(message: Message) -> dict[str, Any]:
-    body: dict[str, Any] = msgpack.unpackb(serialize(message))
-    return body
-
-
-def error_of(body: object) -> ProtocolError:
-    with pytest.raises(ProtocolError) as info:
-        parse(msgpack.packb(body))
-    assert "\n" not in str(info.value)
-    return info.value
-
-
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
-scene_names = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
-
-
-def view_looking(eye: tuple[float, float, float], yaw: float, pitch: float) -> np.ndarray:
-    direction = np.array([np.cos(pitch) * np.sin(yaw), np.sin(pitch), -np.cos(pitch) * np.cos(yaw)])
-    return Camera(np.array(eye), np.array(eye) + direction).view()
-
-
-views = st.builds(
-    view_looking, st.tuples(*[st.floats(-1e3, 1e3)] * 3), st.floats(-3.1, 3.1), st.floats(-1.4, 1.4)
+from tests.common.protocol_cases import (
+    CAMERA,
+    WELCOME,
+    camera_update,
+    error_of,
+    frame,
+    frame_rendered_for,
+    hello,
+    raw,
 )
-hellos = st.builds(
-    Hello,
-    version=st.just(PROTOCOL_VERSION),
-    token=st.none() | st.text(max_size=256),
-    scene=scene_names,
-    width=st.integers(16, 4096),
-    height=st.integers(16, 4096),
-    smooth_normals=st.sampled_from(["off", "thesis", "aware"]),
-    codec=st.sampled_from(["lossless", "lossy"]),
-    quality=st.integers(1, 100),
-    guard_band=st.floats(0.0, 1.0),
-)
-settings_messages = st.builds(
-    SessionSettings,
-    scene=st.none() | scene_names,
-    width=st.none() | st.integers(16, 4096),
-    quality=st.none() | st.integers(1, 100),
-    guard_band=st.none() | st.floats(0.0, 1.0),
-)
-simple_messages = st.one_of(
-    hellos,
-    settings_messages,
-    st.builds(ErrorMessage, st.integers(1000, 4999), st.text(max_size=1024)),
-    st.builds(Ping, finite),
-    st.builds(Pong, finite, finite),
-)
-
-
-@settings(max_examples=60, deadline=None)
-@given(simple_messages)
-def test_simple_messages_round_trip(message: Message) -> None:
-    assert parse(serialize(message)) == message
-
-
-@settings(max_examples=30, deadline=None)
-@given(views, st.integers(0, 2**63 - 1), finite, st.floats(1.0, 179.0))
-def test_camera_update_round_trips_exactly(view: Any, seq: int, time: float, fov: float) -> None:
-    message = CameraUpdate(seq, time, view, fov, 0.1, 100.0)
-    parsed = parse_client_message(serialize(message))
-    assert same(parsed, message)
-
-
-@settings(max_examples=20, deadline=None)
-@given(st.dictionaries(st.from_regex(r"[a-z][a-z0-9_]{0,31}", fullmatch=True), st.binary()))
-def test_frame_round_trips_exactly(layers: dict[str, bytes]) -> None:
-    message = frame(layers=layers)
-    parsed = parse_server_message(serialize(message))
-    assert isinstance(parsed, Frame)
-    assert same(parsed, message)
-    assert parsed.payload.nbytes() == {name: len(blob) for name, blob in layers.items()}
-
-
-def test_welcome_round_trips() -> None:
-    welcome = Welcome(
-        PROTOCOL_VERSION, "s-1", "rough", 640, 360, 768, 432, "off", "lossy", 80, 0.2,
-        ("rough", "thesis"),
-    )  # fmt: skip
-    assert parse_server_message(serialize(welcome)) == welcome
 
 
 def test_other_protocol_version_is_unsupported_and_names_both() -> None:
@@ -245,6 +139,9 @@ def test_view_must_be_finite_and_rigid(change: str) -> None:
         ({"shape": [16]}, "shape"),
         ({"shape": [4, 4, 1]}, "shape"),
         ({"shape": [True, 4]}, "shape"),
+        ({"shape": [4.0, 4.0]}, "shape"),  # == [4, 4] in Python, but not integers
+        ({"shape": [4, 4.0]}, "shape"),
+        ({"shape": "44"}, "shape"),
         ({"data": b"\x00" * 127}, "data"),
         ({"data": "text"}, "data"),
         ({"extra": 1}, "dtype, shape and data"),
@@ -255,6 +152,15 @@ def test_array_maps_are_checked(array: dict[str, Any], message: str) -> None:
     error = error_of({**body, "view": {**body["view"], **array}})
     assert "CameraUpdate.view" in str(error)
     assert message in str(error)
+
+
+@pytest.mark.parametrize("name", ["view", "proj", "eye"])
+def test_shape_entries_must_be_integers(name: str) -> None:
+    body = raw(frame())
+    float_shape = [float(side) for side in body[name]["shape"]]
+    error = error_of({**body, name: {**body[name], "shape": float_shape}})
+    assert error.close_code == CloseCode.INVALID_DATA
+    assert f"Frame.{name}.shape must be a list of integers" in str(error)
 
 
 def test_float32_arrays_are_accepted() -> None:
@@ -320,12 +226,28 @@ def test_frames_may_be_large_but_client_messages_may_not() -> None:
     assert info.value.close_code == CloseCode.MESSAGE_TOO_BIG
 
 
-def test_direction_of_messages_is_checked() -> None:
-    with pytest.raises(ProtocolError, match="not sent by clients") as info:
-        parse_client_message(serialize(frame()))
-    assert info.value.close_code == CloseCode.PROTOCOL_ERROR
-    with pytest.raises(ProtocolError, match="not sent by servers"):
-        parse_server_message(serialize(hello()))
+WRONG_WAY = [
+    *[(m, parse_client_message, "clients") for m in (WELCOME, frame(), Pong(1.0, 2.0))],
+    (ErrorMessage(1007, "bad"), parse_client_message, "clients"),
+    *[(m, parse_server_message, "servers") for m in (hello(), camera_update(), Ping(1.0))],
+    (SessionSettings(width=640), parse_server_message, "servers"),
+]
+
+
+@pytest.mark.parametrize(
+    ("message", "parser", "sender"), WRONG_WAY, ids=[type(m).__name__ for m, _, _ in WRONG_WAY]
+)
+def test_a_message_sent_the_wrong_way_is_refused_before_its_fields(
+    message: Message, parser: Any, sender: str
+) -> None:
+    body = raw(message)
+    first = next(name for name in body if name != "type")
+    bad_field = msgpack.packb({**body, first: [1.5]})  # a value wrong for every field
+    for data in (serialize(message), bad_field, msgpack.packb({"type": body["type"]})):
+        with pytest.raises(ProtocolError, match=f"not sent by {sender}") as info:
+            parser(data)
+        assert info.value.close_code == CloseCode.PROTOCOL_ERROR
+        assert info.value.message_type == message.TYPE
 
 
 @pytest.mark.parametrize(
@@ -344,64 +266,9 @@ def test_text_messages_are_unsupported() -> None:
 
 
 def test_message_type_numbers_are_fixed() -> None:
-    assert [m.TYPE for m in (Hello, Welcome, CameraUpdate, SessionSettings, Frame)] == [
-        1,
-        2,
-        3,
-        4,
-        5,
-    ]
-    assert [m.TYPE for m in (ErrorMessage, Ping, Pong)] == [MessageType.ERROR, 7, 8]
+    classes = (Hello, Welcome, CameraUpdate, SessionSettings, Frame, ErrorMessage, Ping, Pong)
+    assert [m.TYPE for m in classes] == [1, 2, 3, 4, 5, 6, 7, 8]
     assert raw(Ping(2.0)) == {"type": 7, "client_time_ms": 2.0}
-
-
-def only_protocol_errors(data: bytes) -> None:
-    try:
-        parse(data)
-    except ProtocolError as error:
-        assert "\n" not in str(error)
-        assert isinstance(error.close_code, CloseCode)
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=300))
-def test_fuzzed_bytes_raise_only_protocol_errors(data: bytes) -> None:
-    only_protocol_errors(data)
-
-
-VALID = [serialize(m) for m in (hello(), camera_update(), frame(), Ping(1.0), SessionSettings())]
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.sampled_from(VALID), st.data())
-def test_mutated_messages_raise_only_protocol_errors(data: bytes, draw: st.DataObject) -> None:
-    mutated = bytearray(data)
-    for _ in range(draw.draw(st.integers(1, 4))):
-        index = draw.draw(st.integers(0, len(mutated) - 1))
-        mutated[index] = draw.draw(st.integers(0, 255))
-    cut = draw.draw(st.integers(0, len(mutated)))
-    only_protocol_errors(bytes(mutated[:cut]))
-
-
-wire_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text()
-    | st.binary(),
-    lambda children: st.lists(children, max_size=4)
-    | st.dictionaries(st.text(max_size=8), children, max_size=4),
-    max_leaves=12,
-)  # fmt: skip
-
-
-@settings(max_examples=300, deadline=None)
-@given(
-    st.integers(0, 9),
-    st.dictionaries(
-        st.sampled_from(["version", "scene", "width", "view", "payload", "seq", "scenes", "x"]),
-        wire_values,
-    ),
-)
-def test_structured_fuzz_raises_only_protocol_errors(tag: int, body: dict[str, Any]) -> None:
-    only_protocol_errors(msgpack.packb({"type": tag, **body}))
 
 
 def test_constructing_a_bad_message_raises_protocol_error() -> None:
@@ -420,3 +287,106 @@ def test_arrays_are_read_only_copies() -> None:
     assert message.view[0, 3] != 99.0
     with pytest.raises(ValueError, match="read-only"):
         message.view[0, 0] = 1.0
+
+
+SECRET = "Tk-7f3a9c-SECRET-9b2e"
+BAD_TOKENS = {  # id: (token, the secret text it holds)
+    "bytes": (SECRET.encode(), SECRET),
+    "too long": (SECRET * 20, SECRET),
+    "int": (7314159265358979, "7314159265358979"),
+    "float": (7314159265.358979, "7314159265"),
+    "list": ([SECRET], SECRET),
+    "nested map": ({"token": {"value": SECRET}}, SECRET),
+    "map key": ({SECRET: 1}, SECRET),
+    "newline": (SECRET + "\n", SECRET),
+    "escape sequence": ("\x1b[2J" + SECRET, SECRET),
+    "nul": (SECRET + "\x00", SECRET),
+}
+
+
+def shows_secret(error: ProtocolError, secret: str) -> bool:
+    """Whether the error, as a close reason, repr or logged traceback, shows ``secret`` in any
+    form: itself, its repr, its bytes' repr or hex, a piece of it, an int's hex."""
+    data = secret.encode()
+    forms = [secret, repr(secret), repr(data), data.hex(), secret[4:14]]
+    if secret.isdigit():
+        forms.append(f"{int(secret):x}")
+    logged = "".join(traceback.format_exception(error))
+    return any(form in text for form in forms for text in (str(error), repr(error), logged))
+
+
+@pytest.mark.parametrize(("token", "secret"), BAD_TOKENS.values(), ids=BAD_TOKENS.keys())
+def test_a_bad_token_is_refused_without_showing_it(token: object, secret: str) -> None:
+    errors = [error_of({**raw(hello()), "token": token})]
+    with pytest.raises(ProtocolError) as info:
+        hello(token=token)
+    for error in [*errors, info.value]:
+        assert error.close_code == CloseCode.INVALID_DATA
+        assert f"Hello.token must be a string of at most {MAX_TOKEN_CHARS}" in str(error)
+        assert not shows_secret(error, secret)
+
+
+def test_tokens_are_not_shown_when_undecodable_or_valid() -> None:
+    placeholder = "#" * (len(SECRET) + 1)
+    data = msgpack.packb(raw(hello(token=placeholder)))
+    data = data.replace(placeholder.encode(), b"\xff" + SECRET.encode())  # invalid UTF-8
+    with pytest.raises(ProtocolError) as info:
+        parse_client_message(data)
+    assert info.value.close_code == CloseCode.PROTOCOL_ERROR
+    assert not shows_secret(info.value, SECRET)
+    assert SECRET not in repr(hello(token=SECRET))  # a logged Hello does not show it either
+
+
+def test_protocol_errors_name_the_message_type() -> None:
+    with pytest.raises(ProtocolError) as info:
+        parse_client_message(msgpack.packb({**raw(SessionSettings()), "width": "x"}))
+    assert info.value.close_code == CloseCode.INVALID_DATA
+    assert info.value.message_type == MessageType.SETTINGS  # the server answers, goes on
+    with pytest.raises(ProtocolError) as info:
+        SessionSettings(quality=0)
+    assert info.value.message_type == MessageType.SETTINGS
+    for body, message_type in [
+        ({**raw(hello()), "width": 5}, MessageType.HELLO),
+        ({**raw(hello()), "version": PROTOCOL_VERSION + 1}, MessageType.HELLO),
+        ({**raw(frame()), "extra": 1}, MessageType.FRAME),
+        ({"type": int(MessageType.PING)}, MessageType.PING),
+        ({"type": 99}, None),
+        ([1, 2], None),
+    ]:
+        assert error_of(body).message_type == message_type
+    with pytest.raises(ProtocolError) as info:
+        parse(bytes(range(7, 250, 3)))
+    assert info.value.message_type is None
+
+
+def test_a_far_camera_is_refused_naming_the_limit() -> None:
+    view = np.eye(4)
+    view[:3, 3] = (1e6, -1e6, 1e6)  # the outside tester's camera
+    body = raw(camera_update())
+    error = error_of({**body, "view": {**body["view"], "data": view.tobytes()}})
+    assert error.close_code == CloseCode.INVALID_DATA
+    assert str(error) == (
+        "CameraUpdate.view must place the camera within 100000 of the world origin, "
+        "got 1732050.8075688772"
+    )
+    past = Camera(np.array([1.001 * MAX_CAMERA_DISTANCE, 0.0, 0.0]), np.zeros(3)).view()
+    with pytest.raises(ProtocolError, match=r"CameraUpdate\.view must place the camera"):
+        camera_update(past)
+    with pytest.raises(ProtocolError, match=r"Frame\.view must place the camera"):
+        replace(frame(), view=past)
+
+
+def test_a_camera_at_the_limit_gives_a_frame_that_parses() -> None:
+    rng = np.random.default_rng(5)
+    for index in range(24):
+        eye, forward = rng.normal(size=3), rng.normal(size=3)
+        view = Camera(eye, eye + forward).view()
+        if index % 2:  # rigid only within the tolerance a client is allowed
+            view[:3, :3] += rng.uniform(-5e-5, 5e-5, (3, 3))
+        # as far as accepted: 1e-12 under the limit, float64 rounding of the view's product
+        view[:3, 3] *= MAX_CAMERA_DISTANCE * (1 - 1e-12) / np.linalg.norm(eye_from_view(view))
+        update = parse_client_message(serialize(camera_update(view)))
+        assert isinstance(update, CameraUpdate)
+        for rounding in (np.float64, np.float32):
+            frame = frame_rendered_for(update, rounding)
+            assert isinstance(parse_server_message(serialize(frame)), Frame)
