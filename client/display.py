@@ -9,6 +9,7 @@ connection loss it keeps warping the last frame.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -20,6 +21,8 @@ from common.camera import Camera
 from common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello
 
 DEFAULT_SERVER = "ws://127.0.0.1:8765/ws"
+# Long enough for a server being started beside the client, short enough for a typo.
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
 DEFAULT_WARP = WarpSettings()
 
 
@@ -38,6 +41,7 @@ class ClientOptions:
     codec: str = "lossless"
     quality: int = 90
     warp: WarpSettings = DEFAULT_WARP
+    connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S  # start-up only: see Receiver
 
     def hello(self) -> Hello:
         return Hello(
@@ -52,8 +56,11 @@ class ClientOptions:
             guard_band=self.guard_band,
         )
 
-    def receiver(self) -> Receiver:
-        return Receiver(self.server, self.hello())
+    def receiver(self, notify: Callable[[str], None] | None = None) -> Receiver:
+        """A receiver for this session; ``notify`` gets its start-up notices."""
+        return Receiver(
+            self.server, self.hello(), connect_timeout_s=self.connect_timeout_s, notify=notify
+        )
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -65,6 +72,7 @@ class ClientOptions:
             "smooth_normals": self.smooth_normals,
             "codec": self.codec,
             "quality": self.quality,
+            "connect_timeout_s": self.connect_timeout_s,
             "start": pose_json(self.start),
             "warp": asdict(self.warp),
         }

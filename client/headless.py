@@ -5,7 +5,9 @@ the first frame (start-up only; the loop itself never waits on the network), the
 ``frames`` display frames at ``fps`` with the camera of ``path`` at ``i / fps`` seconds,
 paced to the wall clock unless ``paced`` is off. Every frame is written as
 ``frame_NNNNN.png`` (``round(clip(c, 0, 1) * 255)`` of linear RGB, like ``rwarp warp``) and
-described in ``log.json`` (format in ``docs/view.md``).
+described in ``log.json`` (format in ``docs/view.md``). Start-up notices go to stderr; a
+server that refuses the session, or none within the connect timeout, ends the run with a
+``UserError`` naming the server and the cause.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 from client.camera_path import CameraPath
 from client.display import ClientOptions, DisplayFrame, DisplayLoop, receiver_json
 from client.receiver import Receiver
+from client.stats import ConnectionState, ReceiverStats
 from common.cli import UserError, make_out_dir, user_gl_context
 
 LOG_FORMAT = "rwarp-headless-log"
@@ -46,7 +49,7 @@ def run_headless(
     make_out_dir(out)
     ctx = user_gl_context()
     pipeline = WarpPipeline(ctx)
-    receiver = options.receiver()
+    receiver = options.receiver(notify=print_notice)
     receiver.start()
     shown: list[DisplayFrame] = []
     # PNG compression runs beside the loop (Pillow lets go of the GIL while it deflates).
@@ -95,11 +98,29 @@ def run_headless(
     return summary
 
 
+def print_notice(line: str) -> None:
+    """A start-up notice of the receiver (called on its thread) as a line on stderr."""
+    print(f"rwarp view: {line}", file=sys.stderr, flush=True)
+
+
+def gave_up_reason(stats: ReceiverStats, url: str) -> str | None:
+    """Why the receiver has stopped trying, in one line; ``None`` while it goes on."""
+    if stats.state == ConnectionState.REFUSED:
+        return f"the server at {url} refused the session: {stats.error or 'no reason given'}"
+    if stats.state == ConnectionState.FAILED:
+        return stats.error  # names the address and the cause (client.session_rules)
+    return None
+
+
 def wait_for_first_frame(receiver: Receiver, timeout_s: float) -> None:
-    """Block until the receiver has a frame; ``UserError`` naming the state if none comes."""
+    """Block until the receiver has a frame; ``UserError`` naming the state if none comes
+    (at once when the receiver gives up)."""
     if receiver.wait_for("frame", timeout_s):
         return
     stats = receiver.stats()
+    gave_up = gave_up_reason(stats, receiver.url)
+    if gave_up is not None:
+        raise UserError(gave_up)
     reason = f": {stats.error}" if stats.error else ""
     raise UserError(f"no frame from {receiver.url} within {timeout_s:g} s ({stats.state}{reason})")
 

@@ -3,18 +3,18 @@
 ``Receiver`` runs an asyncio event loop in its own thread. It connects, sends ``Hello``,
 then the newest camera only (``send_camera`` overwrites an unsent one: a busy socket drops
 older cameras), ``SessionSettings`` in order, and a ``Ping`` every ``ping_interval_s``.
-Received frames are decoded in a worker thread, newest first: a frame that arrives while
-another decodes replaces any older undecoded one. Decoding (``common.frame_codec``: zstd and
-numpy, which let go of the interpreter lock) writes the planes straight into the layout the
-warp's textures take (``client.warp_upload``), so the render thread only copies them to the
-GPU; the warp's own GL calls let go of the lock too, so neither waits for the other. The
-render loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and
+Received frames are decoded in a worker thread, newest first (``client.decoding``), into the
+layout the warp's textures take, so the render thread only copies them to the GPU; the warp's
+own GL calls let go of the interpreter lock, like the decoder, so neither waits for the other.
+The render loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and
 ``stats()``.
 
 When the connection is lost the last frame stays in the slot, the state turns
 ``disconnected`` and the receiver reconnects with exponential backoff (``backoff_max_s``),
 re-sending ``Hello`` (with every setting asked for so far) and the newest camera. A close that
-retrying cannot fix (bad token, protocol error) ends in the ``refused`` state instead.
+retrying cannot fix (bad token, protocol error) ends in the ``refused`` state instead. Before
+the first session, retries stop after ``connect_timeout_s`` (state ``failed``), and each new
+cause of failure is reported once through ``notify`` (``client.session_rules``).
 
 All times are on the client's clock, ``client.stats.now_ms()``.
 """
@@ -23,26 +23,32 @@ from __future__ import annotations
 
 import asyncio
 import collections
-import concurrent.futures
 import contextlib
-import dataclasses
 import threading
 import time
-from collections.abc import Coroutine
-from dataclasses import dataclass
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 import websockets
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.uri import parse_uri
 
-from client.stats import ConnectionState, RateMeter, ReceiverStats, now_ms
-from client.warp_upload import UploadArrays, decode_received
-from common.frame_codec import FrameDecoder
-from common.packed_frame import PackedFrame
+from client.decoding import DamagedFrameError, NewestFirstDecoder
+from client.decoding import ReceivedFrame as ReceivedFrame
+from client.session_rules import (
+    SETTINGS_REFUSALS,
+    FirstConnection,
+    RefusedError,
+    ServerError,
+    check_server_url,
+    describe,
+    hello_refusal,
+    merged,
+    raise_if_final,
+    raise_if_final_code,
+)
+from client.stats import GAVE_UP_STATES, ConnectionState, RateMeter, ReceiverStats, now_ms
 from common.protocol import (
     CameraUpdate,
-    CloseCode,
     ErrorMessage,
     Frame,
     Hello,
@@ -56,36 +62,8 @@ from common.protocol import (
 )
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
-# Error codes with which the server refuses a SessionSettings and keeps the session.
-SETTINGS_REFUSALS = frozenset({CloseCode.INVALID_DATA, CloseCode.INTERNAL_ERROR})
-# Closes that the same Hello would meet again: retrying cannot help.
-FINAL_CLOSE_CODES = frozenset(
-    {
-        CloseCode.POLICY_VIOLATION,
-        CloseCode.PROTOCOL_ERROR,
-        CloseCode.UNSUPPORTED,
-        CloseCode.INVALID_DATA,
-        CloseCode.MESSAGE_TOO_BIG,
-    }
-)
-
-
-@dataclass(frozen=True)
-class ReceivedFrame:
-    """One decoded frame: the server's header (camera, seq, stage times), its planes (with
-    the header's camera) and the same words interleaved for the warp's textures."""
-
-    header: Frame
-    frame: PackedFrame
-    arrays: UploadArrays
-    number: int  # counts decoded frames on this client, from 1
-    received_ms: float
-    decode_ms: float
-    nbytes: int
-
-
-class _RefusedError(Exception):
-    """The server closed the session for good (see ``FINAL_CLOSE_CODES``)."""
+# What a connection attempt may fail with and be tried again.
+RETRIED = (OSError, ServerError, ProtocolError, websockets.WebSocketException)
 
 
 class Receiver:
@@ -102,9 +80,16 @@ class Receiver:
         rate_window_s: float = 1.0,
         handshake_timeout_s: float = 10.0,
         silence_timeout_s: float = 10.0,
+        connect_timeout_s: float | None = None,
+        notify: Callable[[str], None] | None = None,
     ) -> None:
+        """``connect_timeout_s``: give up when no session came up within it from ``start()``
+        (``None``: retry for ever); ``notify`` is called on the receiver's thread with each
+        start-up notice (a new cause of failed attempts)."""
         check_server_url(url)
         self.url = url
+        self.connect_timeout_s = connect_timeout_s
+        self.notify = notify
         self.silence_timeout_s = silence_timeout_s
         self._last_heard_ms = 0.0
         self.ping_interval_s = ping_interval_s
@@ -119,7 +104,6 @@ class Receiver:
         self._camera_unsent = False
         self._settings: list[SessionSettings] = []
         self._latest: ReceivedFrame | None = None
-        self._pending: tuple[Frame, int, float] | None = None
         self._rates = RateMeter(1e3 * rate_window_s)
         self._counts = collections.Counter[str]()
         self._state = ConnectionState.STOPPED
@@ -129,11 +113,9 @@ class Receiver:
         self._error: str | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._wake: asyncio.Event | None = None  # something to send
-        self._frame_ready: asyncio.Event | None = None
         self._stopping: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
-        self._decoder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="decode")
-        self._frame_decoder = FrameDecoder()
+        self._decoding = NewestFirstDecoder()
 
     # --- the render thread's side -------------------------------------------------------
 
@@ -155,7 +137,7 @@ class Receiver:
             loop.call_soon_threadsafe(stopping.set)
         self._thread.join(timeout_s)
         self._thread = None
-        self._decoder.shutdown(wait=True, cancel_futures=True)
+        self._decoding.shutdown()
         self._set_state(ConnectionState.STOPPED)
 
     def __enter__(self) -> Receiver:
@@ -208,7 +190,8 @@ class Receiver:
             )
 
     def wait_for(self, condition: str, timeout_s: float, after: int = 0) -> bool:
-        """Block until ``condition`` holds or ``timeout_s`` passes; for start-up and tests.
+        """Block until ``condition`` holds, ``timeout_s`` passes or the receiver gives up
+        (refused, failed); returns whether it holds. For start-up and tests.
 
         ``condition``: ``"frame"`` (a frame numbered above ``after`` was decoded) or a
         ``ConnectionState`` value. The render loop itself never calls this.
@@ -220,7 +203,8 @@ class Receiver:
             return self._state == condition
 
         with self._changed:
-            return self._changed.wait_for(holds, timeout_s)
+            self._changed.wait_for(lambda: holds() or self._state in GAVE_UP_STATES, timeout_s)
+            return holds()
 
     # --- the receiver thread --------------------------------------------------------------
 
@@ -240,7 +224,7 @@ class Receiver:
     def _run(self, ready: threading.Event) -> None:
         loop = asyncio.new_event_loop()
         self._loop = loop
-        self._wake, self._frame_ready, self._stopping = (asyncio.Event() for _ in range(3))
+        self._wake, self._stopping = asyncio.Event(), asyncio.Event()
         ready.set()
         try:
             loop.run_until_complete(self._main())
@@ -251,23 +235,42 @@ class Receiver:
     async def _main(self) -> None:
         assert self._stopping is not None
         delay = self.backoff_initial_s
+        first = FirstConnection(self.url, self.connect_timeout_s, time.monotonic())
         while not self._stopping.is_set():
             self._set_state(ConnectionState.CONNECTING)
             connections = self._counts["connections"]
+            open_timeout = self.handshake_timeout_s
+            if connections == 0:
+                open_timeout = first.open_timeout_s(open_timeout, time.monotonic())
             try:
-                await self._until_stopped(self._session())
-            except _RefusedError as error:
+                await self._until_stopped(self._session(open_timeout))
+            except RefusedError as error:
                 self._set_state(ConnectionState.REFUSED, str(error))
                 return
-            except (OSError, TimeoutError, ProtocolError, websockets.WebSocketException) as error:
-                self._set_state(ConnectionState.DISCONNECTED, _describe(error))
+            except RETRIED as error:
+                self._set_state(ConnectionState.DISCONNECTED, describe(error))
+                if self._counts["connections"] == 0 and self._give_up(first, error):
+                    return
             else:
                 self._set_state(ConnectionState.DISCONNECTED)
+            wait = delay
             if self._counts["connections"] > connections:
-                delay = self.backoff_initial_s  # it was up: retry soon
+                wait = delay = self.backoff_initial_s  # it was up: retry soon
+            elif self._counts["connections"] == 0:
+                wait = first.wait_s(delay, time.monotonic())
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._stopping.wait(), delay)
+                await asyncio.wait_for(self._stopping.wait(), wait)
             delay = min(2.0 * delay, self.backoff_max_s)
+
+    def _give_up(self, first: FirstConnection, error: BaseException) -> bool:
+        """Before the first session: report a new cause once; ``True`` past the deadline."""
+        if first.failed(error, time.monotonic()):
+            self._set_state(ConnectionState.FAILED, first.gave_up())
+            return True
+        notice = first.notice()
+        if notice is not None and self.notify is not None:
+            self.notify(notice)
+        return False
 
     async def _until_stopped(self, session: Coroutine[Any, Any, None]) -> None:
         """Run ``session`` until it ends or ``stop()`` is called."""
@@ -281,12 +284,12 @@ class Receiver:
         with contextlib.suppress(asyncio.CancelledError):
             await task
 
-    async def _session(self) -> None:
+    async def _session(self, open_timeout_s: float) -> None:
         async with connect(
             self.url,
             max_size=MAX_FRAME_BYTES,
             compression=None,  # frames are entropy-coded already
-            open_timeout=self.handshake_timeout_s,
+            open_timeout=open_timeout_s,
             ping_interval=None,  # Ping/Pong messages measure the round trip instead
         ) as socket:
             try:
@@ -305,22 +308,19 @@ class Receiver:
                 for task in done:
                     task.result()
             except websockets.ConnectionClosed as closed:
-                _raise_if_final(closed)
+                raise_if_final(closed)
                 raise
-            _raise_if_final_code(socket.close_code, socket.close_reason)
+            raise_if_final_code(socket.close_code, socket.close_reason)
 
     async def _handshake(self, socket: ClientConnection) -> None:
         with self._lock:
-            hello = self._hello = _merged(self._hello, self._asked)
+            hello = self._hello = merged(self._hello, self._asked)
             self._asked, self._settings = [], []  # the Hello carries them
             self._camera_unsent = self._camera is not None  # a new session needs one
         await socket.send(serialize(hello))
         reply = parse_server_message(_as_bytes(await socket.recv()))
         if isinstance(reply, ErrorMessage):
-            reason = f"server error {reply.code}: {reply.message}"
-            if reply.code in FINAL_CLOSE_CODES:
-                raise _RefusedError(reason)
-            raise ConnectionError(reason)  # busy (1013), shutting down (1001): retry
+            raise hello_refusal(reply)  # busy (1013), shutting down (1001), 1011: retried
         if not isinstance(reply, Welcome):
             raise ProtocolError(f"expected Welcome, got {reply.TYPE.name}")
         with self._changed:
@@ -359,7 +359,6 @@ class Receiver:
             await asyncio.sleep(self.ping_interval_s)
 
     async def _receive(self, socket: ClientConnection) -> None:
-        assert self._frame_ready is not None
         async for data in socket:
             received = self._last_heard_ms = now_ms()
             message = parse_server_message(_as_bytes(data))
@@ -367,10 +366,8 @@ class Receiver:
                 self._rates.add(received, len(data))
                 if isinstance(message, Frame):
                     self._counts["frames_received"] += 1
-                    if self._pending is not None:
+                    if self._decoding.offer(message, len(data), received):
                         self._counts["frames_skipped"] += 1
-                    self._pending = (message, len(data), received)
-                    self._frame_ready.set()
                 elif isinstance(message, Pong):
                     self._rtt_ms = received - message.client_time_ms
                 elif isinstance(message, ErrorMessage):
@@ -379,68 +376,21 @@ class Receiver:
                         self._asked.pop()  # not asked for again on a reconnect
 
     async def _decode(self) -> None:
-        assert self._frame_ready is not None
-        loop = asyncio.get_running_loop()
         while True:
-            await self._frame_ready.wait()
-            self._frame_ready.clear()
-            with self._lock:
-                pending, self._pending = self._pending, None
-            if pending is None:
-                continue
-            frame, nbytes, received = pending
-            start = time.perf_counter()
             try:
-                decoded, arrays = await loop.run_in_executor(
-                    self._decoder, decode_received, self._frame_decoder, frame
-                )
-            except ValueError as error:  # a damaged payload: skip it, keep the session
+                received = await self._decoding.next()
+            except DamagedFrameError as error:  # skip it, keep the session
                 with self._lock:
-                    self._error = f"frame {frame.frame_number} not decoded: {error}"
+                    self._error = str(error)
                 continue
-            decode_ms = 1e3 * (time.perf_counter() - start)
             with self._changed:
-                self._counts["frames_decoded"] += 1
-                number = self._counts["frames_decoded"]
-                self._latest = ReceivedFrame(
-                    frame, decoded, arrays, number, received, decode_ms, nbytes
-                )
-                self._decode_ms = decode_ms
+                self._counts["frames_decoded"] = received.number
+                self._latest = received
+                self._decode_ms = received.decode_ms
                 self._changed.notify_all()
-
-
-def _merged(hello: Hello, asked: list[SessionSettings]) -> Hello:
-    for settings in asked:
-        changes = {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
-        hello = dataclasses.replace(hello, **changes)
-    return hello
-
-
-def check_server_url(url: str) -> None:
-    """``ValueError`` unless ``url`` is a ws:// or wss:// address."""
-    try:
-        parse_uri(url)
-    except websockets.InvalidURI as error:
-        raise ValueError(f"--server: {error}") from None
 
 
 def _as_bytes(data: str | bytes) -> bytes:
     if isinstance(data, str):
         raise ProtocolError("the server sent a text message; rwarp messages are binary")
     return data
-
-
-def _raise_if_final_code(code: int | None, reason: str | None) -> None:
-    if code in FINAL_CLOSE_CODES:
-        raise _RefusedError(f"closed by the server ({code}): {reason or 'no reason given'}")
-
-
-def _raise_if_final(closed: websockets.ConnectionClosed) -> None:
-    if closed.rcvd is not None:
-        _raise_if_final_code(closed.rcvd.code, closed.rcvd.reason)
-
-
-def _describe(error: BaseException) -> str:
-    if isinstance(error, websockets.ConnectionClosed) and error.rcvd is not None:
-        return f"connection closed ({error.rcvd.code}): {error.rcvd.reason or 'no reason'}"
-    return f"{type(error).__name__}: {error}" if str(error) else type(error).__name__

@@ -24,7 +24,12 @@ class ConnectionState(StrEnum):
     CONNECTED = "connected"
     DISCONNECTED = "disconnected"
     REFUSED = "refused"  # the server closed for a reason a retry would meet again
+    FAILED = "failed"  # no session within the connect timeout: the receiver gave up
     STOPPED = "stopped"
+
+
+# States in which the receiver has stopped trying: nothing more will arrive.
+GAVE_UP_STATES = frozenset({ConnectionState.REFUSED, ConnectionState.FAILED})
 
 
 @dataclass(frozen=True)

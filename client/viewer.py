@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from client.camera_path import FlyCamera, Keyframe, RecordedPath, save_path
 from client.display import ClientOptions, DisplayFrame, DisplayLoop
-from client.headless import wait_for_first_frame
+from client.headless import gave_up_reason, print_notice, wait_for_first_frame
 from client.warp import METHODS, WarpSettings
 from common.camera import Camera
 from common.cli import UserError
@@ -241,7 +241,7 @@ def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
     ctx = moderngl.create_context(require=430)
     pipeline = WarpPipeline(ctx)
     presenter = Presenter(ctx)
-    receiver = options.receiver()
+    receiver = options.receiver(notify=print_notice)
     loop = DisplayLoop(pipeline, receiver, options.width, options.height, options.warp)
     controls = Controls(window, options.start)
     smoothing = [options.smooth_normals]
@@ -268,6 +268,9 @@ def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
             frame = loop.step(camera, read=read)
             if read:
                 next_read = now + STATS_READ_S
+            gave_up = gave_up_reason(frame.receiver, options.server)
+            if gave_up is not None:
+                raise UserError(gave_up)  # refused or unreachable: nothing more will come
             waiting = frame.shown is None and run.frames is not None
             if waiting and now - start > run.first_frame_timeout_s:
                 wait_for_first_frame(receiver, 0.0)  # raises, naming the state

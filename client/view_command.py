@@ -1,0 +1,129 @@
+"""``rwarp view``: its options (registered from ``client/cli.py``) and its handler, which
+checks them and runs the window (``client.viewer``) or the headless client
+(``client.headless``). What it prints and how it exits: ``docs/view.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from client.warp import METHODS, WarpSettings
+from common.cli import UserError, parse_vec3, positive_int
+from common.layers import SMOOTHING_MODES
+
+DEFAULTS = WarpSettings()
+
+
+def register(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
+    """Add ``view`` to ``subparsers``; returns its parser."""
+    from client.display import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_SERVER
+    from common.codec_format import CODECS
+
+    view = subparsers.add_parser(
+        "view",
+        help="the streaming client: a window that warps the server's newest frame",
+        description="Connect to rwarp serve and show the scene in a window, warping the "
+        "newest received frame to the live camera; --headless runs offscreen along a camera "
+        "path and writes frames and log.json to --out.",
+    )
+    view.add_argument("--server", default=DEFAULT_SERVER, help=f"default {DEFAULT_SERVER}")
+    view.add_argument(
+        "--token", default=os.environ.get("RWARP_TOKEN"), help="default: $RWARP_TOKEN"
+    )
+    view.add_argument("--scene", default="thesis", help="a scene name the server knows")
+    view.add_argument("--width", type=positive_int, default=960)
+    view.add_argument("--height", type=positive_int, default=540)
+    view.add_argument("--guard-band", type=float, default=0.2, metavar="MARGIN")
+    view.add_argument("--smooth-normals", choices=SMOOTHING_MODES, default="off")
+    view.add_argument("--codec", choices=CODECS, default="lossless")
+    view.add_argument("--quality", type=int, default=90, help="lossy codec quality, 1..100")
+    view.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
+    view.add_argument("--steps", type=int, default=DEFAULTS.steps, help="search step budget")
+    view.add_argument("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
+    view.add_argument("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
+    view.add_argument("--fov", type=float, default=60.0, help="vertical field of view, deg")
+    view.add_argument(
+        "--frames", type=positive_int, help="stop after N frames (from the first received)"
+    )
+    view.add_argument("--screenshot", type=Path, help="window: save the last frame as PNG")
+    view.add_argument("--record", type=Path, help="window: save the camera path flown")
+    view.add_argument("--no-vsync", dest="vsync", action="store_false")
+    view.add_argument("--headless", action="store_true", help="offscreen (EGL), no window")
+    view.add_argument("--path", default="orbit", help="headless: orbit, strafe, turn or FILE")
+    view.add_argument("--out", type=Path, help="headless: folder for frames and log.json")
+    view.add_argument("--fps", type=float, default=30.0, help="headless display rate")
+    view.add_argument("--unpaced", action="store_true", help="headless: run as fast as possible")
+    view.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=DEFAULT_CONNECT_TIMEOUT_S,
+        metavar="S",
+        help="give up when no session came up within S seconds "
+        f"(default {DEFAULT_CONNECT_TIMEOUT_S:g}); later losses are retried for ever",
+    )
+    view.add_argument("--first-frame-timeout", type=float, default=60.0, metavar="S")
+    view.set_defaults(handler=run_view)
+    return view
+
+
+def run_view(args: argparse.Namespace) -> int:
+    from client.camera_path import make_path
+    from client.display import ClientOptions
+    from client.session_rules import check_server_url
+    from common.camera import Camera
+
+    if args.headless and (args.frames is None or args.out is None):
+        raise UserError("--headless needs --frames and --out")
+    if args.headless and (args.screenshot or args.record):
+        raise UserError("--screenshot and --record are for the window, not --headless")
+    if args.screenshot and args.frames is None:
+        raise UserError("--screenshot needs --frames (the frame to save)")
+    if not args.fps > 0:
+        raise UserError(f"--fps must be positive, got {args.fps}")
+    if not 0 < args.connect_timeout < math.inf:
+        raise UserError(f"--connect-timeout must be positive seconds, got {args.connect_timeout}")
+    try:
+        start = Camera(np.array(args.eye), np.array(args.target), fov_y_deg=args.fov)
+        options = ClientOptions(
+            start=start,
+            server=args.server,
+            token=args.token,
+            scene=args.scene,
+            width=args.width,
+            height=args.height,
+            guard_band=args.guard_band,
+            smooth_normals=args.smooth_normals,
+            codec=args.codec,
+            quality=args.quality,
+            warp=WarpSettings(method=args.method, steps=args.steps),
+            connect_timeout_s=args.connect_timeout,
+        )
+        options.hello()  # checks the session settings the server would refuse
+        check_server_url(args.server)
+    except ValueError as error:
+        raise UserError(str(error)) from None
+    if args.headless:
+        from client.headless import run_headless
+
+        path = make_path(args.path, start)
+        run_headless(
+            options,
+            path,
+            args.frames,
+            args.out,
+            args.fps,
+            not args.unpaced,
+            args.first_frame_timeout,
+        )
+        return 0
+    from client.viewer import ViewerRun, run_viewer
+
+    run = ViewerRun(args.frames, args.screenshot, args.record, args.first_frame_timeout, args.vsync)
+    return run_viewer(options, run)

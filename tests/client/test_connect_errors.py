@@ -1,0 +1,191 @@
+"""``rwarp view`` at start-up, as a user meets it: the real command against a port nobody
+listens on, a real server that refuses the session, and a server that fails every Hello."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import moderngl
+import pytest
+from websockets.asyncio.server import ServerConnection, serve
+
+from client.session_rules import FirstConnection, failure_of
+from common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
+from tests.client.live_server import LiveServer, free_port
+from tests.client.test_viewer import start_xvfb
+
+# Far above the connect timeouts passed below: a run that ends before it gave up on time,
+# without asserting how fast the machine is.
+ENDED_WITHIN_S = 30.0
+
+
+def run_view(url: str, *extra: str, env: dict[str, str] | None = None) -> tuple[str, int, float]:
+    """Run ``rwarp view`` (small, no first-frame deadline to speak of): stderr, status, time."""
+    command = [
+        *(sys.executable, "-m", "common.cli", "view", "--server", url),
+        *("--width", "32", "--height", "18", "--first-frame-timeout", "300", *extra),
+    ]
+    start = time.monotonic()
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    return result.stderr, result.returncode, time.monotonic() - start
+
+
+def headless(out: Path) -> tuple[str, ...]:
+    return ("--headless", "--frames", "2", "--out", str(out))
+
+
+def test_no_server_gives_up_after_the_connect_timeout(
+    gl_context: moderngl.Context, tmp_path: Path
+) -> None:
+    url = f"ws://127.0.0.1:{free_port()}/ws"
+    stderr, status, took_s = run_view(url, "--connect-timeout", "2", *headless(tmp_path))
+    assert status == 2 and "Traceback" not in stderr
+    # One notice however many retries, then the reason for giving up.
+    assert stderr.splitlines() == [
+        f"rwarp view: no server at {url} yet (connection refused); retrying for up to 2 s",
+        f"rwarp view: error: no server at {url}: connection refused "
+        '(tried for 2 s; is "rwarp serve" running?)',
+    ]
+    assert took_s < ENDED_WITHIN_S
+
+
+@pytest.fixture
+def display() -> Iterator[str]:
+    process, name = start_xvfb()
+    yield name
+    process.terminate()
+    process.wait(timeout=10)
+
+
+def test_the_window_gives_up_too(display: str) -> None:
+    url = f"ws://127.0.0.1:{free_port()}/ws"
+    env = {**os.environ, "DISPLAY": display}
+    stderr, status, took_s = run_view(url, "--connect-timeout", "1", "--no-vsync", env=env)
+    assert status == 2 and "Traceback" not in stderr
+    assert stderr.splitlines()[-1].startswith(f"rwarp view: error: no server at {url}: ")
+    assert took_s < ENDED_WITHIN_S  # without --frames the window would otherwise stay open
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    scenes = tmp_path_factory.mktemp("scenes")
+    (scenes / "broken.json").write_text('{"format": "rwarp-scene", "objects": [\n')
+    with LiveServer(scene_dir=scenes) as live:
+        yield live
+
+
+def test_an_unknown_scene_is_refused_at_once(
+    gl_context: moderngl.Context, server: LiveServer, tmp_path: Path
+) -> None:
+    stderr, status, took_s = run_view(
+        server.url, "--scene", "no-such-scene", "--connect-timeout", "120", *headless(tmp_path)
+    )
+    assert status == 2 and "Traceback" not in stderr
+    [line] = stderr.splitlines()  # no retry notice: 1007 is final
+    assert line.startswith(
+        f"rwarp view: error: the server at {server.url} refused the session: server error 1007: "
+    )
+    assert "'no-such-scene'" in line
+    assert took_s < ENDED_WITHIN_S  # long before the connect timeout
+
+
+def test_a_broken_scene_file_is_refused_with_the_servers_reason(
+    gl_context: moderngl.Context, server: LiveServer, tmp_path: Path
+) -> None:
+    stderr, status, took_s = run_view(
+        server.url, "--scene", "broken", "--connect-timeout", "120", *headless(tmp_path)
+    )
+    assert status == 2 and "Traceback" not in stderr
+    [line] = stderr.splitlines()
+    assert line.startswith(
+        f"rwarp view: error: the server at {server.url} refused the session: "
+        "server error 1007: scene 'broken' does not load: "
+    )
+    assert "broken.json" in line  # the server's own words about the file
+    assert took_s < ENDED_WITHIN_S
+
+
+class FailingServer:
+    """A websocket server on loopback that answers every Hello as a server whose render
+    process is down does: ``ErrorMessage`` 1011, then a 1011 close."""
+
+    REASON = "render process unavailable"
+
+    def __init__(self) -> None:
+        self.port = free_port()
+        self.hellos = 0
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._stop: asyncio.Event | None = None
+        self._thread = threading.Thread(target=self._loop.run_until_complete, args=(self._run(),))
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    async def _answer(self, socket: ServerConnection) -> None:
+        message = parse_client_message(bytes(await socket.recv()))
+        assert isinstance(message, Hello)
+        self.hellos += 1
+        await socket.send(serialize(ErrorMessage(int(CloseCode.INTERNAL_ERROR), self.REASON)))
+        await socket.close(int(CloseCode.INTERNAL_ERROR), self.REASON)
+
+    async def _run(self) -> None:
+        self._stop = asyncio.Event()
+        async with serve(self._answer, "127.0.0.1", self.port):
+            self._ready.set()
+            await self._stop.wait()
+
+    def __enter__(self) -> FailingServer:
+        self._thread.start()
+        assert self._ready.wait(30.0), "the failing server did not start"
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        assert self._stop is not None
+        self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(30.0)
+        self._loop.close()
+
+
+def test_an_internal_error_at_hello_is_retried_said_once_and_given_up_on(
+    gl_context: moderngl.Context, tmp_path: Path
+) -> None:
+    with FailingServer() as failing:
+        stderr, status, took_s = run_view(
+            failing.url, "--connect-timeout", "2", *headless(tmp_path)
+        )
+    assert status == 2 and "Traceback" not in stderr
+    cause = f"server error 1011: {FailingServer.REASON}"
+    assert stderr.splitlines() == [
+        f"rwarp view: {failing.url}: {cause}; retrying for up to 2 s",
+        f"rwarp view: error: no session from {failing.url}: {cause} (tried for 2 s)",
+    ]
+    assert failing.hellos >= 2  # retried, with backoff
+    assert took_s < ENDED_WITHIN_S
+
+
+def test_first_connection_notices_each_cause_once_and_gives_up_at_the_deadline() -> None:
+    first = FirstConnection("ws://h:1/ws", timeout_s=5.0, start_s=100.0)
+    assert not first.failed(ConnectionRefusedError(111, "refused"), 100.1)
+    assert (
+        first.notice()
+        == "no server at ws://h:1/ws yet (connection refused); retrying for up to 5 s"
+    )
+    assert not first.failed(ConnectionRefusedError(111, "refused"), 101.0)
+    assert first.notice() is None  # the same cause again: said already
+    assert first.wait_s(2.0, 104.5) == pytest.approx(0.5)  # the last try on the deadline
+    assert first.open_timeout_s(10.0, 104.9) == 0.5  # a short but real last handshake
+    assert first.failed(TimeoutError(), 105.0)
+    assert (
+        first.gave_up() == "no server at ws://h:1/ws: timed out without an answer (tried for 5 s)"
+    )
+    several = OSError("Multiple exceptions: [Errno 111] Connect call failed ('::1', 1), ...")
+    assert failure_of(several).cause == "connection refused"  # localhost: ::1 and 127.0.0.1
