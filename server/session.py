@@ -10,8 +10,9 @@ previous frame was written.
 Three tasks run per session. The receive loop takes every message off the socket and yields
 to the event loop after each; a camera update is only peeked at (its msgpack type) and kept
 as the newest, so a flood of them costs one cheap unpack each (latest wins before the
-validation, ~0.3 ms a camera, piles up). The camera loop validates the newest camera and
-makes it the session's render request at the render process. The send loop writes ``Pong``
+validation, ~0.3 ms a camera, piles up). The camera loop validates the newest camera (at
+most ``CAMERAS_PER_S`` a second) and makes it the session's render request at the render
+process. The send loop writes ``Pong``
 and recoverable ``ErrorMessage``s first, then the newest frame. PINGs over
 ``max_pings_per_s`` and an outbox over its bounds (``server.connection_budget``) end the
 session with 1008; other messages over ``OTHER_MESSAGES_PER_S`` are read more slowly, which
@@ -63,6 +64,9 @@ logger = logging.getLogger("rwarp.server")
 # SessionSettings (and anything else that is neither a camera nor a PING) beyond this rate
 # are read more slowly: each may make the render process look at a scene.
 OTHER_MESSAGES_PER_S = 50.0
+# Camera updates are validated at most this often per session (above any display's rate);
+# the ones in between are superseded by the newest unparsed.
+CAMERAS_PER_S = 240.0
 # The closing ErrorMessage and close frame get this long; a client that does not read them
 # is dropped by the websocket layer (``server.connection_timeouts``).
 CLOSE_TIMEOUT_S = 2.0
@@ -292,6 +296,7 @@ class Session:
             assert isinstance(message, CameraUpdate)  # its type was CAMERA and it parsed
             self.hub.metrics.cameras.labels("used").inc()
             self._camera(message, received_at)
+            await asyncio.sleep(1.0 / CAMERAS_PER_S)
 
     def _camera(self, update: CameraUpdate, received_at: float) -> None:
         """Make ``update`` the newest render request (or answer why it cannot be rendered)."""

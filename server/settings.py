@@ -113,6 +113,9 @@ class ServerSettings(BaseSettings):
     def _token_not_empty(cls, value: SecretStr | None) -> SecretStr | None:
         if value is not None and not value.get_secret_value():
             raise ValueError("must not be empty (leave it unset to disable the token check)")
+        if value is not None and not value.get_secret_value().isprintable():
+            # HELLO refuses tokens with control characters (a newline from a file, say).
+            raise ValueError("must be printable characters only (no newline or control code)")
         return value
 
     @field_validator("log_level")

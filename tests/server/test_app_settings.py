@@ -42,6 +42,9 @@ def test_serve_options_are_the_settings_fields(capsys: pytest.CaptureFixture[str
         (["--max-sessions", "0"], "--max-sessions"),
         (["--scene-dir", "/nonexistent/scenes"], "--scene-dir"),
         (["--token", ""], "--token"),
+        (["--token", "secret\n"], "--token"),
+        (["--max-pending", "0"], "--max-pending"),
+        (["--send-timeout-s", "0"], "--send-timeout-s"),
         (["--log-level", "loud"], "--log-level"),
     ],
 )

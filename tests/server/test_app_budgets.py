@@ -1,0 +1,164 @@
+"""What one connection may cost the server: pending connections, readers that stop, floods.
+
+Real server on loopback. Each test plays one misbehaving client and checks that it is
+bounded (closed with its code, or dropped) while a client with the token is still served.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import time
+from collections.abc import Iterator
+
+import pytest
+from websockets.exceptions import ConnectionClosed
+
+from common.camera import Camera
+from common.protocol import PROTOCOL_VERSION, CameraUpdate, CloseCode, Hello, Ping, serialize
+from tests.server.app_harness import (
+    HEIGHT,
+    TOKEN,
+    WIDTH,
+    Client,
+    RunningServer,
+    check_serves,
+    look_at,
+    running_server,
+)
+from tests.server.raw_client import RawClient
+from tests.server.test_render_supervision import metric
+
+SQUATTERS = 10
+MAX_SESSIONS = 2
+MAX_PENDING = 12
+MAX_PINGS_PER_S = 20.0
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[RunningServer]:
+    with running_server(
+        token=TOKEN,
+        max_sessions=MAX_SESSIONS,
+        max_pending=MAX_PENDING,
+        hello_timeout_s=2.0,
+        header_timeout_s=1.0,
+        send_timeout_s=1.0,
+        max_pings_per_s=MAX_PINGS_PER_S,
+    ) as running:
+        yield running
+
+
+def test_connections_without_hello_never_lock_out_a_token_holder(server: RunningServer) -> None:
+    squatters = [Client(server.ws_url) for _ in range(SQUATTERS)]
+    try:
+        for _ in range(3):
+            with Client(server.ws_url) as client:
+                client.hello()
+        # The pending connections have a cap of their own.
+        extra = [Client(server.ws_url) for _ in range(MAX_PENDING - SQUATTERS)]
+        with Client(server.ws_url) as refused:
+            code, reason, _ = refused.closed()
+        assert code == CloseCode.TRY_AGAIN_LATER and "waiting to send HELLO" in reason
+        for client in extra:
+            client.close()
+    finally:
+        for client in squatters:
+            client.close()
+    check_serves(server)
+
+
+def test_a_client_that_stops_reading_is_dropped(server: RunningServer) -> None:
+    server.wait_sessions(0)
+    raw = RawClient(server.ws_url)
+    try:
+        raw.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", 320, 180))
+        camera = look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0))
+        deadline = time.monotonic() + 60.0
+        seq = 0
+        # Frames of ~0.1 MB each fill the socket buffers within a few dozen cameras.
+        while server.get("/health")["sessions"] > 0:
+            assert time.monotonic() < deadline, "a client that reads nothing kept its session"
+            seq += 1
+            try:
+                raw.send(camera_message(seq, camera))
+            except OSError:
+                break  # dropped while writing
+            time.sleep(0.03)
+        server.wait_sessions(0)
+    finally:
+        raw.close()
+    check_serves(server)
+
+
+def camera_message(seq: int, camera: Camera) -> bytes:
+    return serialize(CameraUpdate(seq, float(seq), camera.view(), 60.0))
+
+
+def test_a_ping_flood_without_reading_is_closed(server: RunningServer) -> None:
+    server.wait_sessions(0)
+    raw = RawClient(server.ws_url)
+    try:
+        raw.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", WIDTH, HEIGHT))
+        server.wait_sessions(1)
+        with pytest.raises(OSError):
+            for number in range(100_000):
+                raw.send(Ping(float(number)))
+        server.wait_sessions(0)
+    finally:
+        raw.close()
+    check_serves(server)
+
+
+def test_too_many_pings_close_the_session_with_policy_violation(server: RunningServer) -> None:
+    with Client(server.ws_url) as client:
+        client.hello()
+        with contextlib.suppress(ConnectionClosed):
+            for number in range(int(10 * MAX_PINGS_PER_S)):
+                client.send(Ping(float(number)))
+        code, reason, _ = client.closed()
+    assert code == CloseCode.POLICY_VIOLATION and "PINGs a second" in reason
+    with Client(server.ws_url) as client:  # a client at the limit is fine
+        client.hello()
+        for _ in range(5):
+            assert client.ping() == []
+            time.sleep(1.0 / MAX_PINGS_PER_S)
+
+
+def test_a_camera_burst_is_coalesced_before_parsing(server: RunningServer) -> None:
+    superseded = metric(server, "rwarp_camera_updates_total", outcome="superseded")
+    used = metric(server, "rwarp_camera_updates_total", outcome="used")
+    burst = 2000
+    cameras = [look_at((0.001 * i, 4.0, 8.0), (0.0, 1.0, -1.0)) for i in range(burst)]
+    with Client(server.ws_url) as client:
+        client.hello()
+        for seq, camera in enumerate(cameras):
+            client.ws.send(camera_message(seq, camera))
+        frame, _ = client.frame_with_seq(burst - 1)
+        assert frame.seq == burst - 1
+    parsed = metric(server, "rwarp_camera_updates_total", outcome="used") - used
+    dropped = metric(server, "rwarp_camera_updates_total", outcome="superseded") - superseded
+    assert parsed + dropped == burst
+    assert dropped > burst // 2, f"only {dropped} of {burst} cameras were coalesced"
+
+
+def test_half_sent_request_headers_are_dropped(server: RunningServer) -> None:
+    sockets = []
+    for _ in range(20):
+        sock = socket.create_connection(("127.0.0.1", server.port), timeout=10.0)
+        sock.sendall(b"GET /health HTTP/1.1\r\nHost: x\r\n")  # no blank line: never complete
+        sockets.append(sock)
+    try:
+        for sock in sockets:
+            assert dropped(sock), "a half-sent request header must not hold its connection"
+    finally:
+        for sock in sockets:
+            sock.close()
+    assert server.get("/health")["status"] == "ok"
+
+
+def dropped(sock: socket.socket) -> bool:
+    try:
+        return sock.recv(1024) == b""
+    except ConnectionResetError:
+        return True  # aborted
