@@ -32,18 +32,24 @@ WS_PING_TIMEOUT_S = 10.0
 # Connections beyond sessions and pending ones that uvicorn still serves (HTTP: /health,
 # /scenes, /metrics); past the sum it answers 503.
 HTTP_CONNECTIONS = 32
-QUERY = re.compile(r"\?[^\s\"]+")
+# A query string in a request line, and the scope's query_string in uvicorn's trace lines.
+QUERY = re.compile(r"\?(?!<redacted>)[^\s\"']+|(?<='query_string': )b'[^']*'")
 
 
 class QueryRedactor(logging.Filter):
-    """Drops query strings from uvicorn's request lines: a client may put a token there."""
+    """Drops query strings from uvicorn's log lines: a client may put a token there."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if record.name.startswith("uvicorn") and isinstance(record.args, tuple):
+        if not record.name.startswith("uvicorn"):
+            return True
+        if isinstance(record.args, tuple):  # the access formatter needs its five arguments
             record.args = tuple(
                 QUERY.sub("?<redacted>", arg) if isinstance(arg, str) else arg
                 for arg in record.args
             )
+        message = record.getMessage()
+        if QUERY.search(message):  # in a dict argument (a scope, at log level trace)
+            record.msg, record.args = QUERY.sub("?<redacted>", message), ()
         return True
 
 

@@ -8,7 +8,10 @@ SIGTERM does. ``Client`` is a blocking ``websockets`` client speaking ``common.p
 from __future__ import annotations
 
 import json
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.error
@@ -16,6 +19,7 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -122,6 +126,35 @@ def running_server(**settings: Any) -> Iterator[RunningServer]:
         thread.join(TIMEOUT_S)
         listener.close()
         assert not thread.is_alive(), "the server did not shut down"
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+@contextmanager
+def served_process(log_path: Path, *args: str, token: str = TOKEN) -> Iterator[tuple[int, Any]]:
+    """``rwarp serve ARGS`` in a process of its own, its output in ``log_path``: yields the
+    port and the ``subprocess.Popen``; killed on leaving if it still runs."""
+    port = free_port()
+    env = {**os.environ, "RWARP_PORT": str(port), "RWARP_TOKEN": token}
+    with log_path.open("w") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "common.cli", "serve", *args],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            wait_ready(f"http://127.0.0.1:{port}", lambda: process.poll() is None)
+            yield port, process
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
 
 
 def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> Camera:

@@ -9,12 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import random
 import signal
-import socket
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -42,7 +38,7 @@ from tests.server.app_harness import (
     check_serves,
     look_at,
     running_server,
-    wait_ready,
+    served_process,
 )
 
 MAX_SESSIONS = 4
@@ -86,6 +82,16 @@ def pack(body: object) -> bytes:
     return data
 
 
+def far_view(translation: tuple[float, float, float]) -> list[float]:
+    view = np.eye(4)
+    view[:3, 3] = translation
+    return [float(value) for value in view.ravel()]
+
+
+def float_shape_view() -> dict[str, object]:
+    return {"dtype": "<f8", "shape": [4.0, 4.0], "data": np.asarray(GOOD_VIEW, "<f8").tobytes()}
+
+
 GOOD_HELLO = pack(hello_body())
 NAN_VIEW = [math.nan] * 16
 # (what is sent, in order; the close code expected)
@@ -112,6 +118,19 @@ BAD_SESSIONS: dict[str, tuple[list[bytes | str], CloseCode]] = {
     ),
     "inf fov": ([GOOD_HELLO, pack(camera_body(fov_y_deg=math.inf))], CloseCode.INVALID_DATA),
     "second hello": ([GOOD_HELLO, GOOD_HELLO], CloseCode.PROTOCOL_ERROR),
+    "far camera": (
+        [GOOD_HELLO, pack(camera_body(far_view((1e6, -1e6, 1e6))))],
+        CloseCode.INVALID_DATA,
+    ),
+    "float shape": (
+        [GOOD_HELLO, pack({**camera_body(), "view": float_shape_view()})],
+        CloseCode.INVALID_DATA,
+    ),
+    "welcome from a client": (
+        [pack({"type": int(MessageType.WELCOME), "version": PROTOCOL_VERSION})],
+        CloseCode.PROTOCOL_ERROR,
+    ),
+    "invalid utf-8 text": ([b"\xff\xfe not text"], CloseCode.INVALID_DATA),
     "oversized": (
         [GOOD_HELLO, pack({"type": 7, "pad": b"x" * MAX_CLIENT_MESSAGE_BYTES})],
         CloseCode.MESSAGE_TOO_BIG,
@@ -121,7 +140,9 @@ BAD_SESSIONS: dict[str, tuple[list[bytes | str], CloseCode]] = {
 
 def send_raw(client: Client, items: list[bytes | str]) -> None:
     for item in items:
-        client.ws.send(item)
+        # Bytes that start like no msgpack map go out as a text frame that is not UTF-8.
+        not_utf8 = isinstance(item, bytes) and item.startswith(b"\xff\xfe")
+        client.ws.send(item, text=True if not_utf8 else None)
 
 
 @pytest.mark.parametrize("case", BAD_SESSIONS)
@@ -134,7 +155,7 @@ def test_bad_messages_close_only_that_session(server: RunningServer, case: str) 
             closed_code, reason, errors = bad.closed()
         assert closed_code == code, (closed_code, reason)
         assert reason, "a close must say why"
-        if code != CloseCode.MESSAGE_TOO_BIG:  # refused by the websocket layer itself
+        if case not in ("oversized", "invalid utf-8 text"):  # closed by the websocket layer
             assert [error.code for error in errors] == [code]
         bystander.camera(5, look_at((1.0, 4.0, 8.0), (0.0, 1.0, -1.0)))
         assert bystander.frame().seq == 5
@@ -212,29 +233,9 @@ def test_too_many_sessions_are_told_to_try_again_later(server: RunningServer) ->
             client.close()
 
 
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
 def test_sigterm_closes_sessions_with_going_away(tmp_path: Path) -> None:
-    port = free_port()
-    env = {**os.environ, "RWARP_PORT": str(port), "RWARP_TOKEN": TOKEN}
-    log = (tmp_path / "serve.log").open("w")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "serve", "--log-level", "warning"],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-
-    def alive() -> bool:
-        return process.poll() is None
-
-    try:
-        wait_ready(f"http://127.0.0.1:{port}", alive)
+    log = tmp_path / "serve.log"
+    with served_process(log, "--log-level", "warning") as (port, process):
         with Client(f"ws://127.0.0.1:{port}/ws") as client:
             client.hello()
             client.camera(1, look_at((0.0, 5.0, 9.0), (0.0, 1.0, -1.0)))
@@ -244,9 +245,4 @@ def test_sigterm_closes_sessions_with_going_away(tmp_path: Path) -> None:
         assert code == CloseCode.GOING_AWAY and "shutting down" in reason
         assert [error.code for error in errors] == [CloseCode.GOING_AWAY]
         assert process.wait(30) in (0, -signal.SIGTERM)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-        log.close()
-    assert "Traceback" not in (tmp_path / "serve.log").read_text()
+    assert "Traceback" not in log.read_text()
