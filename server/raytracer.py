@@ -44,6 +44,20 @@ FRAME_BINDING = 3
 # reflection pass read.
 SCRATCH_BUFFERS = ("position_t", "normal_id", "reflection_normal")
 PLANES_BINDING = 3
+# Touches every storage binding a render uses (in a branch never taken), so dispatching it
+# makes the driver drop the buffers bound there before.
+BINDINGS_IN_USE = 10
+EMPTY_PROGRAM = (
+    "#version 430\nlayout(local_size_x = 1) in;\n"
+    + "".join(
+        f"layout(std430, binding = {b}) buffer B{b} {{ uint w{b}[]; }};\n"
+        for b in range(BINDINGS_IN_USE)
+    )
+    + "void main() {\n    if (gl_GlobalInvocationID.x > 1000000u) {\n"
+    + "".join(f"        w{b}[0] = 0u;\n" for b in range(BINDINGS_IN_USE))
+    + "    }\n}\n"
+)
+assert FRAME_BINDING + len(FRAME_BUFFERS) <= BINDINGS_IN_USE
 
 
 @dataclass
@@ -103,6 +117,7 @@ class Raytracer:
         self._frame_size = (0, 0)
         self._packed: dict[str, moderngl.Buffer] = {}
         self._packed_size = (0, 0)
+        self._empty_program: moderngl.ComputeShader | None = None
         self.reflectivity = self.packed.materials[: max(1, len(scene.objects)), 3].copy()
 
     def _program(self, name: str) -> moderngl.ComputeShader:
@@ -350,11 +365,30 @@ class Raytracer:
         self.calls.dispatch(self._program(program), groups)
         self.calls.finish()
 
-    def release(self) -> None:
-        for buffer in [*self._scene_buffers, *self._frame.values(), *self._packed.values()]:
+    def release_frame_buffers(self) -> None:
+        """Free the per-size output buffers (made again at the next render's size)."""
+        # A deleted buffer lives on while a storage binding (the smoother's too) holds it, and
+        # llvmpipe lets go of a binding only at the next dispatch: bind a placeholder
+        # everywhere and dispatch an empty program (every render binds what it uses afresh).
+        placeholder = self.ctx.buffer(reserve=16)
+        for binding in range(BINDINGS_IN_USE):
+            placeholder.bind_to_storage_buffer(binding)
+        for buffer in [*self._frame.values(), *self._packed.values()]:
             buffer.release()
-        self.environment.release()
-        for program in self._programs.values():
-            program.release()
+        self.smoother.release_scratch()
+        if self._empty_program is None:
+            self._empty_program = self.ctx.compute_shader(EMPTY_PROGRAM)
+        self.calls.dispatch(self._empty_program, (1, 1, 1))
+        self.calls.finish()
+        placeholder.release()
         self._frame, self._packed = {}, {}
         self._frame_size = self._packed_size = (0, 0)
+
+    def release(self) -> None:
+        self.release_frame_buffers()
+        for buffer in self._scene_buffers:
+            buffer.release()
+        self.environment.release()
+        for program in [*self._programs.values(), self._empty_program]:
+            if program is not None:
+                program.release()

@@ -15,6 +15,8 @@ bytes to the session's ``deliver`` callback (called on the render thread).
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import threading
 import time
@@ -37,10 +39,16 @@ from server.raytracer import Raytracer
 
 logger = logging.getLogger("rwarp.server")
 
+_LIBC_NAME = ctypes.util.find_library("c")
+_LIBC = ctypes.CDLL(_LIBC_NAME) if _LIBC_NAME else None
+if _LIBC is not None and not hasattr(_LIBC, "malloc_trim"):  # not glibc (musl, macOS)
+    _LIBC = None
+
 # Raytracers (GPU copies of a scene) kept for scenes no session is using any more.
 MAX_IDLE_SCENES = 4
 START_TIMEOUT_S = 60.0
 NOT_BUILT = object()  # the scene version of a scene without a raytracer
+TRIM = object()  # work item: give memory back after a session closed
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,7 @@ class RenderWorker:
         self._versions: dict[str, object] = {}  # of each raytracer's scene (file version)
         self._busy_since: float | None = None  # time.monotonic() when the current work began
         self._stopping = False
+        self._trim = False  # a session closed: free what only it needed (see _give_back)
         self._thread = threading.Thread(target=self._run, name="rwarp-render", daemon=True)
         self._started = threading.Event()
         self._start_error: BaseException | None = None
@@ -181,6 +190,8 @@ class RenderWorker:
             slot = self._slots.pop(session_id, None)
             if slot is not None:
                 slot.closed = True
+                self._trim = True
+                self._condition.notify_all()
 
     def submit(self, session_id: str, request: FrameRequest) -> None:
         """Make ``request`` the session's next render, replacing any request still waiting."""
@@ -223,11 +234,13 @@ class RenderWorker:
             self._busy_since = time.monotonic()
             if isinstance(work, _Preparation):
                 self._prepare(ctx, work)
-            else:
+            elif isinstance(work, _Job):
                 self._render(work.session_id, work.slot, work.request)
+            else:
+                self._give_back()
             self._busy_since = None
 
-    def _wait_for_work(self) -> _Preparation | _Job | None:
+    def _wait_for_work(self) -> _Preparation | _Job | object | None:
         """The next piece of work, or None once the worker is stopping."""
         with self._condition:
             while not self._stopping:
@@ -237,8 +250,9 @@ class RenderWorker:
                 self._condition.wait()
             return None
 
-    def _next_work(self) -> _Preparation | _Job | None:
-        """Scene preparations first, then the next ready session in round-robin order."""
+    def _next_work(self) -> _Preparation | _Job | object | None:
+        """Scene preparations first, then the next ready session in round-robin order, then
+        giving memory back."""
         if self._preparing:
             return self._preparing.pop(0)
         for session_id, slot in self._slots.items():
@@ -246,7 +260,23 @@ class RenderWorker:
                 request, slot.pending, slot.in_flight = slot.pending, None, True
                 self._slots.move_to_end(session_id)
                 return _Job(session_id, slot, request)
+        if self._trim:
+            self._trim = False
+            return TRIM
         return None
+
+    def _give_back(self) -> None:
+        """After a session closed: free the output buffers of raytracers no session uses and
+        hand freed heap pages back to the system. Without it a 1280x720 session's ~100 MB
+        (buffers, readback frame, codec temporaries) stayed with the process after it left:
+        glibc keeps freed heap memory for reuse."""
+        with self._condition:
+            needed = {slot.scene for slot in self._slots.values()}
+            idle = [tracer for name, tracer in self._tracers.items() if name not in needed]
+        for tracer in idle:
+            tracer.release_frame_buffers()
+        if _LIBC is not None:
+            _LIBC.malloc_trim(0)
 
     def _prepare(self, ctx: moderngl.Context, work: _Preparation) -> None:
         if not work.future.set_running_or_notify_cancel():

@@ -253,7 +253,7 @@ class NormalSmoother:
 
     def release(self) -> None:
         """Free the programs and scratch buffers."""
-        self._release_scratch()
+        self.release_scratch()
         for program in self._programs.values():
             program.release()
         self._programs.clear()
@@ -313,13 +313,14 @@ class NormalSmoother:
         """A zero-filled vec4 scratch buffer for ``size`` = (width, height, pad); the passes
         never write its padding."""
         if self._scratch_size != size:
-            self._release_scratch()
+            self.release_scratch()
             self._scratch_size = size
         if name not in self._scratch:
             self._scratch[name] = self.ctx.buffer(bytes(VEC4_BYTES * pixels))
         return self._scratch[name]
 
-    def _release_scratch(self) -> None:
+    def release_scratch(self) -> None:
+        """Free the scratch buffers (made again at the next run's size)."""
         for buffer in self._scratch.values():
             buffer.release()
         self._scratch.clear()

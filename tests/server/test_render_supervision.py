@@ -8,13 +8,21 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 import urllib.request
 from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
 from common.protocol import CloseCode
-from tests.server.app_harness import TOKEN, Client, RunningServer, check_serves, running_server
+from tests.server.app_harness import (
+    TOKEN,
+    Client,
+    RunningServer,
+    check_serves,
+    look_at,
+    running_server,
+)
 
 
 def process_state(pid: int) -> str | None:
@@ -91,3 +99,32 @@ def test_health_is_degraded_while_the_render_process_is_down() -> None:
         assert health["render_process"] == "restarting"
         server.wait_health("ok")
         check_serves(server)
+
+
+def rss_mb(pid: int) -> float:
+    status = Path(f"/proc/{pid}/status").read_text()
+    line = next(line for line in status.splitlines() if line.startswith("VmRSS:"))
+    return int(line.split()[1]) / 1024
+
+
+def test_a_closed_session_gives_its_memory_back() -> None:
+    with running_server(token=TOKEN) as server:
+        pid = server.daemon.hub.worker.pid
+        assert pid is not None
+        settings = {"scene": "rough", "smooth_normals": "aware", "codec": "lossy"}
+        with Client(server.ws_url) as client:  # compiles the programs at a small size
+            client.hello(**settings)
+            client.camera(0, look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0)))
+            client.frame()
+        before = rss_mb(pid)
+        with Client(server.ws_url) as client:
+            client.hello(width=960, height=540, guard_band=0.2, **settings)
+            for seq in range(3):
+                client.camera(seq, look_at((0.5 + 0.1 * seq, 4.0, 8.0), (0.0, 1.0, -1.0)))
+                client.frame_with_seq(seq)
+            peak = rss_mb(pid)
+        assert peak - before > 40, "the session's buffers should be measurable"
+        deadline = time.monotonic() + 20.0
+        while rss_mb(pid) > before + 0.5 * (peak - before):
+            assert time.monotonic() < deadline, (before, peak, rss_mb(pid))
+            time.sleep(0.1)
