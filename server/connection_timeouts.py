@@ -3,7 +3,8 @@
 * **Header timeout** (``header_timeout_s``): uvicorn's keep-alive timer only runs between
   requests, so a socket that sends half a request header holds its file descriptor (and a
   slot of ``limit_concurrency``) for as long as the client likes. ``HeaderTimeoutProtocol``
-  aborts a connection whose request header is not complete in time.
+  aborts a connection whose request header is not complete in time, or not within
+  ``MAX_HEADER_BYTES``.
 * **Send timeout** (``send_timeout_s``): a websocket client that stops reading fills its
   socket, uvicorn's ``send`` then waits for the transport to drain for ever, and even
   uvicorn's keepalive-ping timeout only *closes* the transport, which waits to flush data the
@@ -26,6 +27,10 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 from uvicorn.protocols.utils import ClientDisconnected
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 
+# A request header (with the websocket handshake's) is a few hundred bytes; httptools
+# itself buffers headers without a bound.
+MAX_HEADER_BYTES = 64 * 1024
+
 
 class HeaderTimeoutProtocol(HttpToolsProtocol):
     header_timeout_s = 5.0
@@ -33,10 +38,20 @@ class HeaderTimeoutProtocol(HttpToolsProtocol):
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         self._header_timer: asyncio.TimerHandle | None = None
+        self._header_bytes = 0
         self._start_header_timer()
+
+    def data_received(self, data: bytes) -> None:
+        if self._header_timer is not None:  # still reading a request header
+            self._header_bytes += len(data)
+            if self._header_bytes > MAX_HEADER_BYTES:
+                self.transport.abort()
+                return
+        super().data_received(data)
 
     def _start_header_timer(self) -> None:
         self._cancel_header_timer()
+        self._header_bytes = 0
         self._header_timer = self.loop.call_later(self.header_timeout_s, self._header_late)
 
     def _cancel_header_timer(self) -> None:

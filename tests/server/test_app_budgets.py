@@ -157,6 +157,21 @@ def test_half_sent_request_headers_are_dropped(server: RunningServer) -> None:
     assert server.get("/health")["status"] == "ok"
 
 
+def test_an_endless_request_header_is_cut_off() -> None:
+    # A header timeout far beyond the socket's: only the size limit can drop it in time.
+    with (
+        running_server(header_timeout_s=120.0) as server,
+        socket.create_connection(("127.0.0.1", server.port), timeout=10.0) as sock,
+    ):
+        sock.sendall(b"GET /health HTTP/1.1\r\n")
+        line = b"X-Padding: " + b"p" * 1000 + b"\r\n"
+        with contextlib.suppress(ConnectionResetError, BrokenPipeError):
+            for _ in range(100):  # 100 kB of header, more than MAX_HEADER_BYTES
+                sock.sendall(line)
+        assert dropped(sock)
+        assert server.get("/health")["status"] == "ok"
+
+
 def dropped(sock: socket.socket) -> bool:
     try:
         return sock.recv(1024) == b""
