@@ -5,6 +5,9 @@ when it shuts down (SIGTERM, SIGINT, or ``should_exit`` set by a test) before uv
 the remaining connections, which it would otherwise answer with 1012. Client messages above
 ``MAX_CLIENT_MESSAGE_BYTES`` are refused by the websocket layer itself (close 1009) before
 they are buffered whole, and per-message deflate is off: frames are compressed already.
+Connections are bounded by uvicorn's ``limit_concurrency`` and websocket keepalive pings, and
+by the header and send timeouts of ``server.connection_timeouts``; query strings (where a
+client may put its token) are cut from uvicorn's log lines.
 """
 
 from __future__ import annotations

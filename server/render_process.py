@@ -5,15 +5,16 @@ every session's I/O, for the interpreter lock (measured on 2 cores while one ses
 streamed, when moderngl still held the lock through every dispatch: another session's pings
 took 19-22 ms at the 99th percentile, against 6-8 ms with this process), and a crash in the
 GL driver would take the server down. So the ``RenderWorker`` (the render
-thread, see ``server.render_worker``) runs in a child process started with ``spawn``, and
-``RenderProcess`` offers the parent the same methods, forwarding them over a pipe. The
-child also loads the scenes (by catalog name) and sends each finished frame back as
-serialised bytes; a reader thread in the parent hands them to the sessions' ``deliver``
-callbacks. Commands go out through a writer thread, so the event loop never waits on the
-pipe while the child is inside a long GL call (and reads nothing); render requests not yet
-written are replaced by newer ones (latest wins already here). A crash in the GL driver
-ends the child, not the server: every session is then told its render failed (close 1011)
-and ``/health`` says so.
+thread, see ``server.render_worker``) runs in a child process started with ``spawn``
+(``server.render_child``), and ``RenderProcess`` offers the parent the same methods,
+forwarding them over a pipe. The child also loads the scenes (by catalog name) and sends
+each finished frame back as serialised bytes; a reader thread in the parent hands them to
+the sessions' ``deliver`` callbacks. Commands go out through a writer thread, so the event
+loop never waits on the pipe while the child is inside a long GL call (and reads nothing);
+render requests not yet written are replaced by newer ones (latest wins already here). A
+crash in the GL driver ends the child, not the server: the reader reaps it and tells every
+session its render process ended, with how (close 1011). ``heartbeat`` and ``kill`` are
+for ``server.render_supervisor``, which notices a hang and starts a new process.
 """
 
 from __future__ import annotations
