@@ -10,8 +10,8 @@
   uvicorn's keepalive-ping timeout only *closes* the transport, which waits to flush data the
   client will never read. ``StallAbortingWebSocketProtocol`` aborts the connection when a send
   waited ``send_timeout_s``, when the keepalive ping got no pong, and when the app has
-  returned but the transport still has not closed ``send_timeout_s`` later. The session then
-  sees an ordinary disconnect.
+  returned but the transport still has not closed ``CLOSE_REPLY_TIMEOUT_S`` (plus 1 s)
+  later. The session then sees an ordinary disconnect.
 
 The websocket class also closes a text message that is not UTF-8 with 1007 in one log line
 (uvicorn logs a traceback for each). Both are built per server by ``protocol_classes``
@@ -27,6 +27,7 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 from uvicorn.protocols.utils import ClientDisconnected
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 
+CLOSE_REPLY_TIMEOUT_S = 2.0
 # A request header (with the websocket handshake's) is a few hundred bytes; httptools
 # itself buffers headers without a bound.
 MAX_HEADER_BYTES = 64 * 1024
@@ -80,6 +81,12 @@ class HeaderTimeoutProtocol(HttpToolsProtocol):
 class StallAbortingWebSocketProtocol(WebSocketsSansIOProtocol):
     send_timeout_s = 15.0
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # uvicorn waits 10 s for the client's close reply, reading (and dropping) whatever a
+        # flooding client still sends meanwhile; a well-behaved client replies in a round trip.
+        self.close_timeout = CLOSE_REPLY_TIMEOUT_S
+
     async def send(self, message: Any) -> None:
         if not self.writable.is_set():
             try:
@@ -112,7 +119,7 @@ class StallAbortingWebSocketProtocol(WebSocketsSansIOProtocol):
         await super().run_asgi()
         # A close frame (or a frame) the client never reads keeps ``transport.close()``
         # waiting to flush: give the closing handshake its time, then let go.
-        self.loop.call_later(self.send_timeout_s, self._abort)
+        self.loop.call_later(CLOSE_REPLY_TIMEOUT_S + 1.0, self._abort)
 
     def _abort(self) -> None:
         if not self.disconnected:

@@ -5,9 +5,9 @@ when it shuts down (SIGTERM, SIGINT, or ``should_exit`` set by a test) before uv
 the remaining connections, which it would otherwise answer with 1012. Client messages above
 ``MAX_CLIENT_MESSAGE_BYTES`` are refused by the websocket layer itself (close 1009) before
 they are buffered whole, and per-message deflate is off: frames are compressed already.
-Connections are bounded by uvicorn's ``limit_concurrency`` and websocket keepalive pings, and
-by the header and send timeouts of ``server.connection_timeouts``; query strings (where a
-client may put its token) are cut from uvicorn's log lines.
+Connections are bounded by websocket keepalive pings and by the header and send timeouts of
+``server.connection_timeouts`` (sessions and pending connections by the hub's caps); query
+strings (where a client may put its token) are cut from uvicorn's log lines.
 """
 
 from __future__ import annotations
@@ -32,9 +32,6 @@ GRACEFUL_SHUTDOWN_S = 5
 # WS_PING_INTERVAL_S + WS_PING_TIMEOUT_S.
 WS_PING_INTERVAL_S = 10.0
 WS_PING_TIMEOUT_S = 10.0
-# Connections beyond sessions and pending ones that uvicorn still serves (HTTP: /health,
-# /scenes, /metrics); past the sum it answers 503.
-HTTP_CONNECTIONS = 32
 # A query string in a request line, and the scope's query_string in uvicorn's trace lines.
 QUERY = re.compile(r"\?(?!<redacted>)[^\s\"']+|(?<='query_string': )b'[^']*'")
 
@@ -85,7 +82,10 @@ class Daemon(uvicorn.Server):
             ws_per_message_deflate=False,
             ws_ping_interval=WS_PING_INTERVAL_S,
             ws_ping_timeout=WS_PING_TIMEOUT_S,
-            limit_concurrency=settings.max_sessions + settings.max_pending + HTTP_CONNECTIONS,
+            # No limit_concurrency: it counts connections still sending their header, so a
+            # flood of half-open sockets made /health answer 503 (measured: 1,000 sockets, 5 s)
+            # and a container health check would restart a working server. The header
+            # timeout bounds those sockets; sessions and pending ones have caps of their own.
             lifespan="on",
             log_level=settings.log_level,
             log_config=logging_config(settings.log_level),

@@ -144,11 +144,13 @@ def test_a_camera_burst_is_coalesced_before_parsing(server: RunningServer) -> No
 
 def test_half_sent_request_headers_are_dropped(server: RunningServer) -> None:
     sockets = []
-    for _ in range(20):
+    for _ in range(5 * (MAX_SESSIONS + MAX_PENDING)):
         sock = socket.create_connection(("127.0.0.1", server.port), timeout=10.0)
         sock.sendall(b"GET /health HTTP/1.1\r\nHost: x\r\n")  # no blank line: never complete
         sockets.append(sock)
     try:
+        # They must not make the server look down meanwhile (a health check would restart it).
+        assert server.health()[0] == 200
         for sock in sockets:
             assert dropped(sock), "a half-sent request header must not hold its connection"
     finally:
