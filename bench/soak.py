@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench import soak_connection_cases as connection
 from bench import soak_input_cases as bad_input
 from bench import soak_render_cases as render
-from bench.common import machine_description, markdown_table, save_chart
+from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.soak_context import FULL, QUICK, Case, Context, Outcome, Plan
 from bench.soak_fuzz import fuzz
 from bench.soak_server import REPO, ServerPool
@@ -211,7 +211,16 @@ def main() -> int:
     for result in results:
         if result["name"] == "soak" and result["status"] != "error":
             draw_rss(result, [out_dir / "soak_rss.png"] + ([] if plan.quick else [CHART]))
-    print("\n" + write_report(out_dir, header, results), flush=True)
+    text = write_report(out_dir, header, results)
+    if not (plan.quick or args.only or header["interrupted"]):
+        append_section(
+            "Server reliability (soak)",
+            header["command"],
+            header["machine"],
+            text[text.index("| test |") :] + f"\nTook {header['seconds']:.0f} s; details in "
+            "`docs/reliability.md` (what each test does) and `out/soak/results.json`.",
+        )
+    print("\n" + text, flush=True)
     print(f"results: {out_dir}/results.json, results.md, logs/, metrics/", flush=True)
     return 0
 
