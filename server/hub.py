@@ -22,8 +22,8 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from common.protocol import CloseCode, ErrorMessage, serialize
 from server.metrics import ServerMetrics
 from server.render_supervisor import RenderSupervisor
-from server.scene_catalog import SceneCatalog, UnknownSceneError
-from server.session import BrokenSceneError, Session, SessionEndError
+from server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
+from server.session import Session, SessionEndError
 from server.session_config import close_reason
 from server.settings import ServerSettings
 

@@ -39,6 +39,10 @@ class UnknownSceneError(LookupError):
     """A name that is not in the catalog."""
 
 
+class BrokenSceneError(LookupError):
+    """A scene file of the catalog that does not load (its one-line error)."""
+
+
 @dataclass(frozen=True)
 class Listing:
     """What ``check`` found: the names a client may ask for, and the files that do not load."""

@@ -53,7 +53,7 @@ from common.protocol import (
 )
 from server.connection_budget import Outbox, OutboxFullError, TokenBucket
 from server.render_worker import RenderedFrame, RenderFailure
-from server.scene_catalog import UnknownSceneError
+from server.scene_catalog import BrokenSceneError, UnknownSceneError
 from server.session_config import SessionConfig, close_reason, frame_request
 
 if TYPE_CHECKING:
@@ -92,10 +92,6 @@ class SettingsError(Exception):
         super().__init__(message)
         self.code = code
         self.message = message
-
-
-class BrokenSceneError(LookupError):
-    """A scene file of the catalog that does not load (its one-line error)."""
 
 
 def message_type(data: bytes) -> int | None:
