@@ -135,7 +135,9 @@ class SessionHub:
         async with asyncio.timeout(timeout):
             if not await asyncio.to_thread(self.worker.wait_running, timeout):
                 raise TimeoutError
-            await asyncio.wrap_future(self.worker.add_scene(name))
+            # Shielded: a timeout must not cancel the shared future other sessions (and the
+            # render process's reader) still hold.
+            await asyncio.shield(asyncio.wrap_future(self.worker.add_scene(name)))
 
     async def _refuse(self, websocket: WebSocket, code: CloseCode, reason: str) -> None:
         logger.info("refused a connection: %d %s", code, reason)

@@ -209,7 +209,9 @@ class RenderProcess:
 
     def _scene_ready(self, name: str, error: str | None) -> None:
         with self._lock:
-            future = self._scene_futures.pop(name)
+            future = self._scene_futures.pop(name, None)
+        if future is None or future.done():
+            return
         if error is None:
             future.set_result(None)
         else:
@@ -228,7 +230,8 @@ class RenderProcess:
         for deliver in deliveries:
             _call(deliver, RenderFailure(reason))
         for future in futures:
-            future.set_exception(RuntimeError(reason))
+            if not future.done():
+                future.set_exception(RuntimeError(reason))
         if self.on_exit is not None:
             self.on_exit(reason)
 

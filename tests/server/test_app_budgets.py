@@ -179,3 +179,23 @@ def dropped(sock: socket.socket) -> bool:
         return sock.recv(1024) == b""
     except ConnectionResetError:
         return True  # aborted
+
+
+def test_metrics_count_what_a_session_received(server: RunningServer) -> None:
+    names = ("rwarp_frames_sent_total", "rwarp_frame_bytes_sent_total")
+    before = [metric(server, name) for name in names]
+    received = []
+    with Client(server.ws_url) as client:
+        client.hello()
+        for seq in range(3):
+            client.camera(seq, look_at((0.2 * seq, 4.0, 8.0), (0.0, 1.0, -1.0)))
+            data = client.ws.recv(20.0)
+            assert isinstance(data, bytes)
+            received.append(len(data))
+    after = [metric(server, name) for name in names]
+    assert after[0] - before[0] == len(received)
+    assert after[1] - before[1] == sum(received)
+    for stage in ("queue", "render", "encode", "send"):
+        assert metric(server, "rwarp_stage_seconds_count", stage=stage) >= len(received)
+    assert metric(server, "rwarp_sessions") == 0.0
+    assert metric(server, "rwarp_render_process_up") == 1.0

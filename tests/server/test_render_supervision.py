@@ -14,9 +14,11 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from common.protocol import CloseCode
+from common.protocol import PROTOCOL_VERSION, CloseCode, Hello
 from tests.server.app_harness import (
+    HEIGHT,
     TOKEN,
+    WIDTH,
     Client,
     RunningServer,
     check_serves,
@@ -128,3 +130,21 @@ def test_a_closed_session_gives_its_memory_back() -> None:
         while rss_mb(pid) > before + 0.5 * (peak - before):
             assert time.monotonic() < deadline, (before, peak, rss_mb(pid))
             time.sleep(0.1)
+
+
+def test_a_scene_that_is_not_prepared_in_time_is_refused_with_the_reason() -> None:
+    with running_server(token=TOKEN, scene_timeout_s=1.0) as server:
+        pid = server.daemon.hub.worker.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)  # it cannot prepare anything now
+        try:
+            with Client(server.ws_url) as client:
+                client.send(Hello(PROTOCOL_VERSION, TOKEN, "rough", WIDTH, HEIGHT))
+                code, reason, _ = client.closed()
+        finally:
+            if process_state(pid) is not None:
+                os.kill(pid, signal.SIGCONT)
+        assert code == CloseCode.INTERNAL_ERROR
+        assert reason == "scene 'rough' was not ready within 1 s"
+        server.wait_health("ok")
+        check_serves(server)

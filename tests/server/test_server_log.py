@@ -54,3 +54,21 @@ def test_the_token_and_bad_input_leave_no_trace_in_the_log(tmp_path: Path) -> No
         assert form not in text, f"the token appears in the log as {form!r}"
     assert "Traceback" not in text
     assert TOKEN not in text
+
+
+def test_a_broken_scene_file_is_reported_once(tmp_path: Path) -> None:
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    (scenes / "broken.json").write_text('{"camera": ')
+    log = tmp_path / "serve.log"
+    with served_process(log, "--scene-dir", str(scenes)) as (port, _):
+        for _ in range(3):
+            send_and_wait_close(f"ws://127.0.0.1:{port}/ws", pack(hello_body(scene="broken")))
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/scenes") as reply:
+                assert "broken" in reply.read().decode()
+    text = log.read_text()
+    # One warning at start-up; each refused session then has its one INFO line.
+    lines = [line for line in text.splitlines() if "scene broken does not load" in line]
+    assert len(lines) == 1 and "invalid JSON" in lines[0], lines
+    assert text.count("ended: 1007 scene 'broken' does not load") == 3
+    assert "Traceback" not in log.read_text()
