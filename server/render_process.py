@@ -189,23 +189,29 @@ class RenderProcess:
                 message = self._conn.recv()
             except (EOFError, OSError):
                 break
-            kind = message[0]
-            if kind == "result":
-                _, session_id, result, rendered = message
-                self.frames_rendered = rendered
-                with self._lock:
-                    deliver = self._deliveries.get(session_id)
-                if isinstance(result, RenderedFrame) and self.on_frame is not None:
-                    self.on_frame(result)
-                if deliver is not None:
-                    _call(deliver, result)
-            elif kind == "alive":
-                self.last_alive, self.busy_s = time.monotonic(), message[2]
-            elif kind == "scene":
-                self._scene_ready(message[1], message[2])
-            elif kind == "stopped":
+            if message[0] == "stopped":
                 return
+            try:
+                self._handle(message)
+            except Exception:  # one bad message must not end the reader (and all frames)
+                logger.exception("handling a message of the render process failed")
         self._child_died()
+
+    def _handle(self, message: tuple[Any, ...]) -> None:
+        kind = message[0]
+        if kind == "result":
+            _, session_id, result, rendered = message
+            self.frames_rendered = rendered
+            with self._lock:
+                deliver = self._deliveries.get(session_id)
+            if isinstance(result, RenderedFrame) and self.on_frame is not None:
+                self.on_frame(result)
+            if deliver is not None:
+                _call(deliver, result)
+        elif kind == "alive":
+            self.last_alive, self.busy_s = time.monotonic(), message[2]
+        elif kind == "scene":
+            self._scene_ready(message[1], message[2])
 
     def _scene_ready(self, name: str, error: str | None) -> None:
         with self._lock:
