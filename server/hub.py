@@ -133,11 +133,19 @@ class SessionHub:
             raise UnknownSceneError(f"unknown scene {name!r}")
         timeout = self.settings.scene_timeout_s
         async with asyncio.timeout(timeout):
-            if not await asyncio.to_thread(self.worker.wait_running, timeout):
-                raise TimeoutError
-            # Shielded: a timeout must not cancel the shared future other sessions (and the
-            # render process's reader) still hold.
-            await asyncio.shield(asyncio.wrap_future(self.worker.add_scene(name)))
+            for attempt in range(2):
+                if not await asyncio.to_thread(self.worker.wait_running, timeout):
+                    raise TimeoutError
+                try:
+                    # Shielded: a timeout must not cancel the shared future other sessions
+                    # (and the render process's reader) still hold.
+                    await asyncio.shield(asyncio.wrap_future(self.worker.add_scene(name)))
+                    return
+                except RuntimeError:
+                    if attempt or self.worker.alive:
+                        raise
+                    # The process died meanwhile (a client reconnecting after a crash gets
+                    # here first): prepare the scene again on the one that replaces it.
 
     async def _refuse(self, websocket: WebSocket, code: CloseCode, reason: str) -> None:
         logger.info("refused a connection: %d %s", code, reason)

@@ -233,13 +233,13 @@ class RenderProcess:
             deliveries = list(self._deliveries.values())
             futures = list(self._scene_futures.values())
             self._scene_futures.clear()
+        if self.on_exit is not None:  # first: whoever hears of the failures asks the supervisor
+            self.on_exit(reason)
         for deliver in deliveries:
             _call(deliver, RenderFailure(reason))
         for future in futures:
             if not future.done():
                 future.set_exception(RuntimeError(reason))
-        if self.on_exit is not None:
-            self.on_exit(reason)
 
 
 def _exit_description(exitcode: int | None) -> str:

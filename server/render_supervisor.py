@@ -57,6 +57,7 @@ class RenderSupervisor:
         self.restarts = 0
         self._running = threading.Event()
         self._stopping = threading.Event()
+        self._wake = threading.Event()  # the monitor's: a process exited, or stop()
         self._backoff_s = FIRST_BACKOFF_S
         self._started_at = 0.0
         self._monitor = threading.Thread(target=self._watch, name="rwarp-render-watch", daemon=True)
@@ -68,6 +69,7 @@ class RenderSupervisor:
 
     def stop(self) -> None:
         self._stopping.set()
+        self._wake.set()
         if self._monitor.is_alive():
             self._monitor.join()
         self._running.clear()
@@ -120,15 +122,27 @@ class RenderSupervisor:
             process.on_frame = lambda frame: self.metrics.observe_frame(  # type: ignore[union-attr]
                 frame.queue_ms, frame.render_ms, frame.encode_ms
             )
+        process.on_exit = lambda reason: self._exited(process, reason)
         process.start()
         self.process = process
         self._started_at = time.monotonic()
         self.state, self.problem = RUNNING, None
         self._running.set()
 
+    def _exited(self, process: RenderProcess, reason: str) -> None:
+        """``process``'s reader saw it end: no new session may go to it from now on."""
+        if process is self.process and self.state == RUNNING:
+            self._running.clear()
+            self.state, self.problem = RESTARTING, reason
+        self._wake.set()
+
     def _watch(self) -> None:
         beat = 0
-        while not self._stopping.wait(HEARTBEAT_S):
+        while True:
+            self._wake.wait(HEARTBEAT_S)
+            self._wake.clear()
+            if self._stopping.is_set():
+                return
             process = self.process
             if self.state == RUNNING:
                 beat += 1
@@ -139,10 +153,10 @@ class RenderSupervisor:
                     continue
                 self._running.clear()
                 self.state, self.problem = RESTARTING, problem
-                logger.error("%s; restarting it", problem)
                 if process.alive:
                     process.kill(problem)
-                process.stop()  # joins the reader, which fails the sessions with the reason
+            logger.error("%s; restarting it", self.problem)
+            process.stop()  # reaps it; its reader has failed the sessions with the reason
             self._restart()
 
     def _check(self, process: RenderProcess, beat: int) -> str | None:
