@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -17,6 +18,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import moderngl
 
+# The entry point imports this module first: commands report their wall time from here.
+PROCESS_STARTED = time.perf_counter()
 USER_ERROR_EXIT = 2
 
 
@@ -68,11 +71,13 @@ def positive_int(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from client import cli as client_cli
+    from common.version import package_version
     from server import cli as server_cli
 
     parser = argparse.ArgumentParser(
         prog="rwarp", description="Remote rendering with reflective warping."
     )
+    parser.add_argument("--version", action="version", version=f"rwarp {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     server_cli.register(subparsers)
     client_cli.register(subparsers)

@@ -110,11 +110,21 @@ class LayerSet:
             raise LayerFormatError("eye does not match the camera position encoded in view")
 
 
+# zlib level 1 instead of numpy's 6: at 1280x720 1.1 s instead of 1.9 s for a file 2 % larger
+# (18.8 against 18.4 MB); np.load reads both, it is the same .npz format.
+NPZ_DEFLATE_LEVEL = 1
+
+
 def save_npz(path: str | Path, layers: LayerSet) -> None:
-    """Write ``layers`` to ``path`` (compressed ``.npz``, no pickles)."""
+    """Write ``layers`` to ``path`` (a compressed ``.npz`` numpy reads, no pickles)."""
     arrays = {f.name: getattr(layers, f.name) for f in fields(layers)}
     arrays["smooth_normals"] = np.array(layers.smooth_normals)
-    np.savez_compressed(path, **arrays)
+    with zipfile.ZipFile(
+        path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=NPZ_DEFLATE_LEVEL
+    ) as archive:
+        for name, array in arrays.items():
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
 
 
 def load_npz(path: str | Path) -> LayerSet:

@@ -14,22 +14,15 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from importlib.metadata import PackageNotFoundError, version
 
 from fastapi import FastAPI, Response, WebSocket
 from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel
 
 from common.protocol import PROTOCOL_VERSION
+from common.version import package_version
 from server.hub import SessionHub, public_error
 from server.settings import ServerSettings
-
-
-def package_version() -> str:
-    try:
-        return version("rwarp")
-    except PackageNotFoundError:  # running from a source tree that was never installed
-        return "unknown"
 
 
 class Health(BaseModel):

@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common.cli import UserError, make_out_dir, parse_vec3, positive_int
+from common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
 from common.layers import SMOOTHING_MODES
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
@@ -50,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run_render(args: argparse.Namespace) -> int:
+    started = PROCESS_STARTED
     from common.camera import Camera, guard_band
     from common.gl import GLError
     from common.layers import save_npz
@@ -57,6 +60,8 @@ def run_render(args: argparse.Namespace) -> int:
     from server.builtin_scenes import load_scene
     from server.raytracer import Raytracer
 
+    wall = {"start-up": time.perf_counter() - started}  # interpreter, imports, arguments
+    mark = time.perf_counter()
     scene = load_scene(args.scene)
     base = scene.camera
     try:
@@ -76,9 +81,14 @@ def run_render(args: argparse.Namespace) -> int:
         tracer = Raytracer(scene)
     except GLError as error:
         raise UserError(str(error)) from None
+    wall["scene"], mark = time.perf_counter() - mark, time.perf_counter()
     layers = tracer.render(camera, width, height, args.smooth_normals)
+    wall["render"], mark = time.perf_counter() - mark, time.perf_counter()
     save_npz(args.out / "layers.npz", layers)
+    wall["layers.npz"], mark = time.perf_counter() - mark, time.perf_counter()
     _write_pictures(args.out, layer_pictures(layers))
+    wall["pictures"] = time.perf_counter() - mark
+    wall["total"] = time.perf_counter() - started
     report = {
         "scene": scene.name,
         "width": width,
@@ -87,28 +97,47 @@ def run_render(args: argparse.Namespace) -> int:
         "smooth_normals": args.smooth_normals,
         "triangles": tracer.packed.counts["triangles"],
         "bvh_build_s": round(tracer.packed.bvh_build_s, 4),
-        "timings_ms": {
-            "primary": round(tracer.timings.primary_ms, 2),
-            "smoothing": round(tracer.timings.smoothing_ms, 2),
-            "reflection": round(tracer.timings.reflection_ms, 2),
-            "readback": round(tracer.timings.readback_ms, 2),
-            "total": round(tracer.timings.total_ms, 2),
-        },
+        "timings_ms": gpu_timings(tracer.timings, args.smooth_normals),
+        "wall_s": {stage: round(seconds, 3) for stage, seconds in wall.items()},
     }
+    wall = report["wall_s"]  # the line says what the file says
     (args.out / "render.json").write_text(json.dumps(report, indent=2) + "\n")
+    stages = ", ".join(f"{stage} {wall[stage]:.1f} s" for stage in WALL_STAGES)
     print(
-        f"rendered {scene.name} at {width}x{height} in {tracer.timings.total_ms:.0f} ms "
-        f"(first frame, includes shader JIT) -> {args.out}",
+        f"rendered {scene.name} at {width}x{height}: raytrace {tracer.timings.total_ms:.0f} ms "
+        f"(first frame, shader JIT included); {wall['total']:.1f} s in all ({stages}) "
+        f"-> {args.out}",
         file=sys.stderr,
     )
     return 0
 
 
+WALL_STAGES = ("start-up", "scene", "render", "layers.npz", "pictures")
+
+
+def gpu_timings(timings: Any, smooth_normals: str) -> dict[str, float]:
+    """The raytrace's stage times; without smoothing one fused pass traces both bounces, so
+    there is no separate reflection time (and no smoothing) to report."""
+    stages: dict[str, float] = {}
+    if smooth_normals == "off":
+        stages["primary_and_reflection"] = timings.primary_ms
+    else:
+        stages |= {
+            "primary": timings.primary_ms,
+            "smoothing": timings.smoothing_ms,
+            "reflection": timings.reflection_ms,
+        }
+    stages |= {"readback": timings.readback_ms, "total": timings.total_ms}
+    return {stage: round(ms, 2) for stage, ms in stages.items()}
+
+
 def _write_pictures(folder: Path, pictures: Mapping[str, NDArray[np.uint8]]) -> None:
     from PIL import Image
 
+    # zlib level 1: the 11 views at 1280x720 in 0.21 s instead of 0.45 s (PIL's default 6),
+    # 1.0 MB instead of 0.63 MB.
     for name, picture in pictures.items():
-        Image.fromarray(picture).save(folder / f"{name}.png")
+        Image.fromarray(picture).save(folder / f"{name}.png", compress_level=1)
 
 
 def register_serve(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

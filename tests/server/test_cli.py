@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import subprocess
 import sys
@@ -58,6 +59,32 @@ def test_render_writes_layers_pictures_and_report(tmp_path: Path) -> None:
         assert picture(out / f"{name}.png").shape == (36, 64, 3)
     report = json.loads((out / "render.json").read_text())
     assert report["scene"] == "thesis" and report["timings_ms"]["total"] > 0
+    timings = report["timings_ms"]
+    assert set(timings) == {"primary", "smoothing", "reflection", "readback", "total"}
+    assert timings["reflection"] > 0 and timings["smoothing"] > 0
+    wall = report["wall_s"]
+    assert set(wall) == {"start-up", "scene", "render", "layers.npz", "pictures", "total"}
+    stages = sum(seconds for stage, seconds in wall.items() if stage != "total")
+    assert wall["total"] >= stages - 0.01  # each rounded to 1 ms
+    # The line says the whole command's time beside the raytrace's.
+    assert f"{wall['total']:.1f} s in all" in result.stderr and "raytrace" in result.stderr
+
+
+def test_a_fused_render_reports_no_separate_reflection(tmp_path: Path) -> None:
+    out = tmp_path / "frame"
+    result = run_cli("render", "--width", "32", "--height", "18", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    timings = json.loads((out / "render.json").read_text())["timings_ms"]
+    assert set(timings) == {"primary_and_reflection", "readback", "total"}
+    assert timings["total"] == pytest.approx(
+        timings["primary_and_reflection"] + timings["readback"], abs=0.02
+    )
+
+
+def test_version_is_the_package_version() -> None:
+    result = run_cli("--version")
+    assert result.returncode == 0
+    assert result.stdout.strip() == f"rwarp {importlib.metadata.version('rwarp')}"
 
 
 def test_guard_band_widens_view_and_size(tmp_path: Path) -> None:
