@@ -13,29 +13,29 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from client.harness.labels import freeze_layout, place_labels
 from client.harness.results import FloatArray, steps_of
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.transforms import Bbox
 
 Stats = Mapping[str, Mapping[str, float]]
 FrameColumns = Mapping[str, Mapping[str, FloatArray]]
+Color = tuple[float, float, float, float]
 _DPI = 110
-_LABEL_OFFSETS = ((5, 5), (5, -12), (-5, 5), (-5, -12), (5, 16), (-5, 16), (5, -23), (-5, -23))
+_DOT_AREA = 36.0  # scatter marker area of the speed-accuracy dots, points^2
 
 
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def _colors(methods: Sequence[str]) -> dict[str, tuple[float, float, float, float]]:
+def _colors(methods: Sequence[str]) -> dict[str, Color]:
     """One colour per method, the same in every chart of a report."""
     import matplotlib
 
@@ -47,7 +47,7 @@ def _figure(width: float, height: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=_DPI, layout="constrained")  # measured as saved
     FigureCanvasAgg(fig)
     return fig
 
@@ -97,55 +97,85 @@ def accuracy_over_time(frames: FrameColumns, methods: Sequence[str], path: Path)
     return _save(fig, path)
 
 
-def _place_labels(fig: Figure, ax: Axes, points: Sequence[tuple[str, float, float]]) -> None:
-    """Label each point at the first nearby spot where its text overlaps no earlier label."""
-    engine = fig.get_layout_engine()
-    if engine is not None:
-        engine.execute(fig)  # final axes positions, so the text boxes below are where they land
-    renderer = cast("FigureCanvasAgg", fig.canvas).get_renderer()  # type: ignore[no-untyped-call]
-    placed: list[Bbox] = []
-    for name, x, y in points:
-        for dx, dy in _LABEL_OFFSETS:
-            text = ax.annotate(name, (x, y), textcoords="offset points", xytext=(dx, dy),
-                               fontsize=8, ha="left" if dx > 0 else "right")  # fmt: skip
-            box = text.get_window_extent(renderer)
-            if not any(box.overlaps(other) for other in placed) or (dx, dy) == _LABEL_OFFSETS[-1]:
-                break
-            text.remove()
-        placed.append(box)
-
-
-def speed_accuracy(stats: Stats, methods: Sequence[str], path: Path) -> Path | None:
-    """Mean PSNR (whole image, reflective pixels) against the client's warp ms per frame."""
+def speed_accuracy_figure(
+    stats: Stats,
+    methods: Sequence[str],
+    method_of: Mapping[str, str] | None = None,
+    label_of: Mapping[str, str] | None = None,
+) -> Figure | None:
+    """The speed-accuracy chart (see ``speed_accuracy``); each dot and its label carry the
+    point's name as their ``gid``."""
     points = [m for m in methods if m in stats and math.isfinite(stats[m].get("warp_ms", math.nan))]
     if not points:
         return None
-    colors = _colors(methods)
+    method, label = dict(method_of or {}).get, dict(label_of or {}).get
+    palette = list(dict.fromkeys(method(m, m) for m in methods))
+    colors = _colors(palette)  # indexed as in the other charts of the report
     fig = _figure(10.0, 4.5)
     axes = fig.subplots(1, 2)
-    for ax, column, label in zip(
+    panels = []
+    for ax, column, name in zip(
         axes, ("psnr", "psnr_reflective"), ("PSNR (dB)", "PSNR reflective (dB)"), strict=True
     ):
-        steps = sorted((s, m) for m in points if (s := steps_of(m)) is not None)
+        steps = sorted((s, m) for m in points if (s := steps_of(method(m, m))) is not None)
         curve = [(stats[m]["warp_ms"], stats[m].get(column, math.nan)) for _, m in steps]
         curve = [(x, y) for x, y in curve if _finite(x, y)]
-        if len(curve) > 1:
+        if len(curve) > 1 and len(steps) == len({s for s, _ in steps}):  # not across sweep runs
             xs, ys = zip(*curve, strict=True)
             ax.plot(xs, ys, color="0.6", lw=1, ls="--", zorder=1, label="full@N (by steps)")
         labelled = []
         for m in points:
             x, y = stats[m]["warp_ms"], stats[m].get(column, math.nan)
             if _finite(x, y):
-                ax.scatter([x], [y], color=colors[m], s=36, zorder=2, alpha=0.8, ec="k", lw=0.5)
-                labelled.append((m, x, y))
-        ax.margins(0.12)  # room for the labels of the outermost points
-        _place_labels(fig, ax, labelled)
+                ax.scatter([x], [y], color=colors[method(m, m)], s=_DOT_AREA, zorder=2,
+                           alpha=0.8, ec="k", lw=0.5, gid=m)  # fmt: skip
+                labelled.append((m, label(m, m), x, y))
+        ax.margins(0.15)  # room for the labels of the outermost points
         ax.set_xlabel("client warp time per frame (ms, median)")
-        ax.set_ylabel(f"mean {label}")
+        ax.set_ylabel(f"mean {name}")
         ax.grid(alpha=0.3)
-        _legend(ax)
+        panels.append((ax, labelled))
+    _speed_legend(fig, axes, palette if method_of else [], colors)
     fig.suptitle("Speed against accuracy")
-    return _save(fig, path)
+    freeze_layout(fig)
+    dot_px = math.sqrt(_DOT_AREA) / 2 * fig.dpi / 72 + 1.0  # marker radius and its edge
+    for ax, labelled in panels:
+        place_labels(ax, labelled, dot_px)
+    return fig
+
+
+def _speed_legend(
+    fig: Figure, axes: Sequence[Axes], methods: Sequence[str], colors: Mapping[str, Color]
+) -> None:
+    """Under the panels (no label has to dodge it): the steps line, and the colour of each
+    method where the labels do not name it (the sweep's)."""
+    from matplotlib.lines import Line2D
+
+    handles, names = max((ax.get_legend_handles_labels() for ax in axes), key=lambda h: len(h[0]))
+    for m in methods:
+        handles.append(Line2D([], [], ls="", marker="o", color=colors[m], mec="k", mew=0.5))
+        names.append(m)
+    if handles:
+        fig.legend(handles, names, loc="outside lower center", fontsize="small",
+                   ncols=min(len(handles), 6))  # fmt: skip
+
+
+def speed_accuracy(
+    stats: Stats,
+    methods: Sequence[str],
+    path: Path,
+    method_of: Mapping[str, str] | None = None,
+    label_of: Mapping[str, str] | None = None,
+) -> Path | None:
+    """Mean PSNR (whole image, reflective pixels) against the client's warp ms per frame.
+
+    One labelled dot per name in ``methods``. For points that are not named by their method
+    (the sweep report's "full, 50 ms"), ``method_of`` maps a name to its method (its colour,
+    shown in the legend, and for ``full@N`` its place on the dashed steps line) and
+    ``label_of`` to the text of its label ("50 ms").
+    """
+    fig = speed_accuracy_figure(stats, methods, method_of, label_of)
+    return None if fig is None else _save(fig, path)
 
 
 def coverage_vs_steps(stats: Stats, methods: Sequence[str], path: Path) -> Path | None:

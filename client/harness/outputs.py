@@ -13,11 +13,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from client.harness.netsim import NetworkProfile
-from client.harness.scoring import CSV_COLUMNS, summarize_rows
-
 if TYPE_CHECKING:
+    from client.harness.netsim import NetworkProfile
     from client.harness.run import HarnessSettings
+
+# The mean absolute error (linear RGB, 0..1) that the heat maps show as white; the report's
+# colour bar under each error map is drawn from heat() with it.
+ERROR_FULL_SCALE = 0.25
 
 
 @dataclass
@@ -35,7 +37,7 @@ def color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
     return color_to_8bit(color)
 
 
-def heat(error: NDArray[np.float64], full_scale: float = 0.25) -> NDArray[np.uint8]:
+def heat(error: NDArray[np.float64], full_scale: float = ERROR_FULL_SCALE) -> NDArray[np.uint8]:
     """Black (no error) over red to yellow-white at ``full_scale`` mean absolute error."""
     t = np.clip(error / full_scale, 0.0, 1.0)
     rgb = np.stack([np.clip(3 * t, 0, 1), np.clip(3 * t - 1, 0, 1), np.clip(3 * t - 2, 0, 1)], -1)
@@ -65,6 +67,9 @@ def write_outputs(
     log: ServerLog,
     out: Path,
 ) -> dict[str, Any]:
+    # scoring pulls in the warp and the metrics: not needed by the report, which uses heat()
+    from client.harness.scoring import CSV_COLUMNS, summarize_rows
+
     with (out / "frames.csv").open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(CSV_COLUMNS)

@@ -4,164 +4,36 @@
 chart and image embedded as a base64 data URI, so the file opens alone (no server, nothing
 beside it). ``write_sweep_report(run_dirs, out_dir)`` does the same for runs that differ in
 network latency. ``progress()`` is the progress bar of long harness runs (stderr only).
-The schema and every chart are described in ``docs/report.md``.
+The tables, sections and page are built by ``report_html``, the charts by ``charts``. The
+schema and every chart are described in ``docs/report.md``.
 """
 
 from __future__ import annotations
 
-import base64
-import html
-import json
 import math
 import os
 import sys
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence, Sized
+from collections.abc import Iterable, Iterator, Sequence, Sized
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import numpy as np
 
-from client.harness.results import TABLE, Run, load_run, method_order
+from client.harness.report_html import (
+    best_values,
+    chart_section,
+    esc,
+    images_section,
+    kv_table,
+    number_cells,
+    page,
+    shown_value,
+    summary_table,
+)
+from client.harness.results import TABLE, load_run, method_order
 
 T = TypeVar("T")
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-HIGHER_BETTER = ("psnr", "psnr_reflective", "ssim", "ssim_reflective", "coverage")
-LOWER_BETTER = ("flip", "failed_share", "flicker")
-
-# --- HTML ------------------------------------------------------------------------------------
-
-CSS = """
-body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px}
-td.num{text-align:right;font-variant-numeric:tabular-nums}th{background:#f3f3f3}
-img.chart{max-width:100%;border:1px solid #ddd}p.explain{max-width:60em;color:#444}
-table.frames img{width:100%;min-width:240px;image-rendering:pixelated}
-table.frames td{vertical-align:top}.scroll{overflow-x:auto}
-.note{color:#a40}td.best{font-weight:bold}.row{display:flex;gap:2em;flex-wrap:wrap}
-"""
-
-
-def data_uri(path: Path) -> str | None:
-    """A PNG as a base64 data URI; None when the file is not a readable PNG."""
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return None
-    if not data.startswith(PNG_SIGNATURE):
-        return None
-    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
-
-
-def _esc(value: object) -> str:
-    return html.escape(str(value), quote=True)
-
-
-def _fmt(value: float, decimals: int) -> str:
-    return f"{value:.{decimals}f}" if math.isfinite(value) else "n/a"
-
-
-def _kv_table(title: str, items: Mapping[str, Any]) -> str:
-    if not items:
-        return f"<div><h3>{_esc(title)}</h3><p class='note'>not in summary.json</p></div>"
-    rows = "".join(
-        f"<tr><th>{_esc(k)}</th><td>{_esc(json.dumps(v) if not isinstance(v, str) else v)}</td>"
-        "</tr>"
-        for k, v in items.items()
-    )
-    return f"<div><h3>{_esc(title)}</h3><table>{rows}</table></div>"
-
-
-def _best(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:
-    """The best value of each accuracy column (higher or lower); no best for costs/steps."""
-    best = {}
-    for key, pick in (*((k, max) for k in HIGHER_BETTER), *((k, min) for k in LOWER_BETTER)):
-        values = [v for r in rows if math.isfinite(v := r.get(key, math.nan))]
-        if values:
-            best[key] = pick(values)
-    return best
-
-
-def _cells(stats: Mapping[str, float], best: Mapping[str, float]) -> str:
-    """One table row's number cells: text rounded, exact value in data-value, best in bold."""
-    cells = []
-    for key, _, decimals in TABLE:
-        value = stats.get(key, math.nan)
-        cls = "num best" if key in best and value == best[key] else "num"
-        cells.append(
-            f"<td class='{cls}' data-key='{key}' data-value='{value!r}'>"
-            f"{_fmt(value, decimals)}</td>"
-        )
-    return "".join(cells)
-
-
-def summary_table(run: Run) -> str:
-    """The summary numbers, one row per method; each cell's exact value is in data-value."""
-    head = "".join(f"<th>{_esc(h)}</th>" for _, h, _ in TABLE)
-    best = _best([run.stats[m] for m in run.methods])
-    rows = []
-    for m in run.methods:
-        cells = _cells(run.stats[m], best)
-        mark = " *" if m in run.computed else ""
-        rows.append(f"<tr><th data-method='{_esc(m)}'>{_esc(m)}{mark}</th>{cells}</tr>")
-    note = (
-        "<p class='note'>* not in summary.json: computed here from frames.csv.</p>"
-        if run.computed
-        else ""
-    )
-    return (
-        f"<table id='summary'><tr><th>method</th>{head}</tr>{''.join(rows)}</table>{note}"
-        "<p class='explain'>Means over the displayed frames (warp ms and frame age: medians), "
-        "as in summary.json. PSNR/SSIM: higher is better; FLIP and flicker: lower is better; "
-        "coverage: share of pixels the warp filled; failed share: share of pixels whose "
-        "reflection search failed. n/a: undefined for that method (e.g. no search). Bold: the "
-        "best value of an accuracy column.</p>"
-    )
-
-
-def chart_section(title: str, png: Path | None, explain: str, why_not: str) -> str:
-    uri = data_uri(png) if png is not None else None
-    body = (
-        f"<img class='chart' alt='{_esc(title)}' src='{uri}'>"
-        if uri
-        else f"<p class='note'>Not drawn: {_esc(why_not)}.</p>"
-    )
-    return f"<h3>{_esc(title)}</h3>{body}<p class='explain'>{_esc(explain)}</p>"
-
-
-def images_section(run: Run) -> str:
-    if not run.images:
-        return "<p class='note'>No kept frames (images/ is missing or empty).</p>"
-    parts = [
-        "<p class='explain'>The ground-truth raytrace at the displayed camera, then what each "
-        "method displayed for that frame; under each, its error heat map (brighter = larger "
-        "error). Compare reflections, object edges and disoccluded areas.</p>"
-    ]
-    for frame, named in sorted(run.images.items()):
-        shown = [m for m in method_order(list(named)) if m != "truth" and m in run.methods]
-        columns = ["truth", *shown]
-        head = "".join(f"<th>{_esc(c)}</th>" for c in columns)
-
-        def cell(name: str, alt: str, named: dict[str, Path] = named) -> str:
-            uri = data_uri(named[name]) if name in named else None
-            return f"<td><img alt='{_esc(alt)}' src='{uri}'></td>" if uri else "<td></td>"
-
-        pictures = "".join(cell(c, c) for c in columns)
-        errors = "".join(cell(f"error_{c}", f"error {c}") for c in columns)
-        parts.append(
-            f"<h3>Frame {frame}</h3><div class='scroll'><table class='frames'><tr>{head}</tr>"
-            f"<tr>{pictures}</tr><tr>{errors}</tr></table></div>"
-        )
-    return "".join(parts)
-
-
-def _page(title: str, body: Sequence[str]) -> str:
-    return (
-        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{_esc(title)}"
-        f"</title><style>{CSS}</style></head><body><h1>{_esc(title)}</h1>{''.join(body)}"
-        "</body></html>\n"
-    )
-
 
 EXPLAIN = {
     "accuracy_over_time": "Each line is one method's PSNR on every displayed frame (top: whole "
@@ -181,7 +53,7 @@ EXPLAIN = {
 
 
 REPORT_CHARTS = ("accuracy_over_time", "speed_accuracy", "coverage_vs_steps", "flicker")
-SWEEP_CHARTS = ("accuracy_vs_latency", "frame_age_vs_latency")
+SWEEP_CHARTS = ("accuracy_vs_latency", "frame_age_vs_latency", "speed_accuracy")
 
 
 def _clear(chart_dir: Path, names: Sequence[str]) -> None:
@@ -201,11 +73,11 @@ def write_report(out_dir: Path) -> Path:
     n_frames = max((int(np.isfinite(c["frame"]).sum()) for c in run.frames.values()), default=0)
     title = f"rwarp harness report: {s.get('scene', '?')} / {s.get('path', '?')}"
     body = [
-        f"<p>Run dir <code>{_esc(run.path.name)}</code>: {len(run.methods)} methods "
-        f"({_esc(', '.join(run.methods))}), {n_frames} displayed frames.</p>",
+        f"<p>Run dir <code>{esc(run.path.name)}</code>: {len(run.methods)} methods "
+        f"({esc(', '.join(run.methods))}), {n_frames} displayed frames.</p>",
         "<h2>Run settings and network</h2>",
         "<div class='row'>",
-        *(_kv_table(key, s.get(key, {})) for key in ("settings", "network", "server")),
+        *(kv_table(key, s.get(key, {})) for key in ("settings", "network", "server")),
         "</div>",
         "<h2>Summary per method</h2>",
         summary_table(run),
@@ -240,18 +112,18 @@ def write_report(out_dir: Path) -> Path:
         images_section(run),
     ]
     path = run.path / "report.html"
-    path.write_text(_page(title, body), encoding="utf-8")
+    path.write_text(page(title, body), encoding="utf-8")
     return path
 
 
 def _run_link(run_dir: Path, out_dir: Path) -> str:
     """The run's name, linked (relative to the sweep report) to its report where it has one."""
-    name = f"<code>{_esc(run_dir.name)}</code>"
+    name = f"<code>{esc(run_dir.name)}</code>"
     report = run_dir / "report.html"
     if not report.is_file():
         return name
     href = Path(os.path.relpath(report.resolve(), out_dir.resolve())).as_posix()
-    return f"<a href='{_esc(href)}'>{name}</a>"
+    return f"<a href='{esc(href)}'>{name}</a>"
 
 
 def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
@@ -279,17 +151,26 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _clear(out_dir / "charts", SWEEP_CHARTS)
+    # One speed-accuracy point per (method, latency): the sweep's configurations.
+    points = {
+        f"{m}, {x:g} ms": (m, f"{x:g} ms", s[m])
+        for m in methods
+        for x, s in zip(latencies, stats, strict=True)
+        if m in s
+    }
     keys = ("latency_ms", "jitter_ms", "bandwidth_mbps", "loss")
     runs_rows = "".join(
         f"<tr><td>{_run_link(r.path, out_dir)}</td>"
-        + "".join(f"<td class='num'>{_esc(r.summary['network'].get(k, 'n/a'))}</td>" for k in keys)
-        + f"<td>{_esc(r.summary.get('scene', '?'))} / {_esc(r.summary.get('path', '?'))}</td></tr>"
+        + "".join(
+            f"<td class='num'>{esc(shown_value(k, r.summary['network'].get(k)))}</td>" for k in keys
+        )
+        + f"<td>{esc(r.summary.get('scene', '?'))} / {esc(r.summary.get('path', '?'))}</td></tr>"
         for r in runs
     )
     head = "".join(f"<th>{k}</th>" for k in keys)
     sweep_rows = "".join(
-        f"<tr><td class='num' data-latency='{x!r}'>{x:g}</td><th>{_esc(m)}</th>"
-        + _cells(s[m], _best([s[n] for n in s]))
+        f"<tr><td class='num' data-latency='{x!r}'>{x:g}</td><th>{esc(m)}</th>"
+        + number_cells(s[m], best_values([s[n] for n in s]))
         + "</tr>"
         for x, s in zip(latencies, stats, strict=True)
         for m in methods
@@ -322,12 +203,27 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
             "(twice the one-way latency) for comparison.",
             "no method has a frame age",
         ),
+        chart_section(
+            "Speed against accuracy",
+            charts.speed_accuracy(
+                {name: point for name, (_, _, point) in points.items()},
+                list(points),
+                out_dir / "charts" / "speed_accuracy.png",
+                method_of={name: m for name, (m, _, _) in points.items()},
+                label_of={name: label for name, (_, label, _) in points.items()},
+            ),
+            "Each point is one method (its colour, in the legend) at one latency (its label): "
+            "further right costs the client more time per frame, higher is more accurate, so "
+            "up and to the left is best. A method's points drift down as latency grows; warp "
+            "time hardly changes with latency.",
+            "no method has a warp time",
+        ),
         "<h2>Numbers per latency and method</h2>",
         f"<table id='sweep'><tr><th>latency ms</th><th>method</th>"
-        f"{''.join(f'<th>{_esc(h)}</th>' for _, h, _ in TABLE)}</tr>{sweep_rows}</table>",
+        f"{''.join(f'<th>{esc(h)}</th>' for _, h, _ in TABLE)}</tr>{sweep_rows}</table>",
     ]
     path = out_dir / "report.html"
-    path.write_text(_page("rwarp harness sweep: accuracy against latency", body), "utf-8")
+    path.write_text(page("rwarp harness sweep: accuracy against latency", body), "utf-8")
     return path
 
 

@@ -10,15 +10,16 @@ import csv
 import json
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+T = TypeVar("T")
 
 # The order methods appear in: simplest first, then the search-step settings by steps.
 BASE_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
@@ -41,6 +42,40 @@ def method_order(methods: Sequence[str]) -> list[str]:
         return (1, steps, method) if steps is not None else (2, 0, method)
 
     return sorted(dict.fromkeys(methods), key=key)
+
+
+def shown_names(methods: Sequence[str]) -> dict[str, str]:
+    """Each method -> the one name its configuration is shown under.
+
+    Names that parse to the same warp settings and reference smoothing are one configuration
+    (``full`` and ``full@20``: 20 steps is the default), so ``--steps 5,20`` does not draw the
+    same run twice. A ``full@N`` name is kept, so the search-step charts keep that point;
+    otherwise the first in method order (``full+aware`` over ``full+aware@20``). A name the
+    harness does not know is its own configuration.
+    """
+    from client.harness.scoring import parse_method  # imported here: it pulls in the warp
+
+    groups: dict[object, list[str]] = {}
+    for name in method_order(methods):
+        try:
+            method = parse_method(name)
+            key: object = (method.settings, method.smoothing)
+        except ValueError:
+            key = name
+        groups.setdefault(key, []).append(name)
+    shown = {}
+    for names in groups.values():
+        kept = next((n for n in names if steps_of(n) is not None), names[0])
+        shown.update(dict.fromkeys(names, kept))
+    return shown
+
+
+def _merge(table: Mapping[str, T], shown: Mapping[str, str]) -> dict[str, T]:
+    """``table`` keyed by shown names: a kept name's own entry wins over its aliases'."""
+    merged = {name: value for name, value in table.items() if shown.get(name, name) == name}
+    for name, value in table.items():
+        merged.setdefault(shown.get(name, name), value)
+    return merged
 
 
 def nanmean(values: FloatArray) -> float:
@@ -182,8 +217,10 @@ def load_run(run_dir: Path) -> Run:
         raise ValueError(f"{run_dir}: not a directory (expected a harness --out dir)")
     summary = _read_summary(run_dir / "summary.json")
     frames = _read_frames(run_dir / "frames.csv")
+    shown = shown_names([*summary["methods"], *frames])
+    frames = _merge(frames, shown)
     stats: dict[str, dict[str, float]] = {}
-    for method, given in summary["methods"].items():
+    for method, given in _merge(summary["methods"], shown).items():
         stats[method] = {k: _number(v, "") for k, v in given.items()}
     computed = frozenset(m for m in frames if m not in stats)
     for method in frames:
@@ -194,5 +231,7 @@ def load_run(run_dir: Path) -> Run:
                 if values.size > 1:  # as summary.json: frame 0 (the start-up frame) left out
                     values = values[frames[method]["frame"] != 0]
                 own[key] = nanmedian(values) if key in MEDIAN_STATS else nanmean(values)
-    methods = method_order([*summary["methods"], *frames])
-    return Run(run_dir, summary, frames, stats, computed, methods, _find_images(run_dir / "images"))
+    methods = method_order(list(stats))
+    image_names = {**shown, **{f"error_{m}": f"error_{s}" for m, s in shown.items()}}
+    images = {k: _merge(v, image_names) for k, v in _find_images(run_dir / "images").items()}
+    return Run(run_dir, summary, frames, stats, computed, methods, images)

@@ -2,171 +2,24 @@
 
 from __future__ import annotations
 
-import base64
-import csv
-import io
 import json
 import math
 import re
-from collections.abc import Sequence
-from html.parser import HTMLParser
 from pathlib import Path
 
-import numpy as np
 import pytest
-from PIL import Image
 
+from client.harness import charts as drawing
 from client.harness.report import main, progress, write_report, write_sweep_report
-from client.harness.results import TABLE, nanmean, nanmedian
-
-ALL_METHODS = (
-    "stale", "diffuse", "full", "full@5", "full@20", "full@100", "full+aware", "full+aware+restore",
-)  # fmt: skip
-COLUMNS = (
-    "frame", "time_s", "method", "reference_seq", "frame_age_ms", "apparent_age_ms", "psnr",
-    "psnr_reflective", "ssim", "ssim_reflective", "flip", "coverage", "failed_share",
-    "mean_steps", "flicker", "warp_ms", "splat_ms", "blend_ms",
-)  # fmt: skip
-MEDIANS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
-PSNR = {
-    "stale": 17.0,
-    "diffuse": 24.0,
-    "full": 30.0,
-    "full+aware": 29.8,
-    "full+aware+restore": 30.1,
-}
-WARP_MS = {"stale": 0.05, "diffuse": 1.2, "full": 4.0, "full+aware": 4.3, "full+aware+restore": 4.6}
-
-
-def _method_row(
-    method: str, k: int, latency_ms: float, rng: np.random.Generator
-) -> dict[str, float]:
-    steps = int(method.split("@")[1]) if "@" in method else 40
-    searched = method not in ("stale", "diffuse")
-    psnr = PSNR.get(method, 30.0 - 8.0 * math.exp(-steps / 12)) - latency_ms / 100
-    failed = 0.6 * math.exp(-steps / 20) if searched else math.nan
-    return {
-        "frame_age_ms": 2 * latency_ms + 20 + rng.normal(0, 3),
-        "apparent_age_ms": 2 * latency_ms + 20 if method == "stale" else 1000 / 60 * (k % 2),
-        "psnr": psnr + rng.normal(0, 0.5),
-        "psnr_reflective": (psnr - 3 if searched else psnr - 8) + rng.normal(0, 0.5),
-        "ssim": 0.9 + rng.normal(0, 0.01),
-        "ssim_reflective": 0.8 + rng.normal(0, 0.01),
-        "flip": 0.1 + rng.normal(0, 0.01),
-        "coverage": 1.0 - 0.3 * math.exp(-steps / 15) if method != "stale" else 1.0,
-        "failed_share": failed,
-        "mean_steps": min(steps, 30.0) if searched else math.nan,
-        "flicker": math.nan if k == 0 else abs(rng.normal(0.01, 0.003)),
-        "warp_ms": WARP_MS.get(method, 0.4 + 0.04 * steps) + abs(rng.normal(0, 0.05)),
-        "splat_ms": 0.5,
-        "blend_ms": 0.2,
-    }
-
-
-def make_run(
-    root: Path,
-    *,
-    latency_ms: float = 50.0,
-    methods: Sequence[str] = ALL_METHODS,
-    frames: int = 24,
-    keep: Sequence[int] = (0, 12),
-    seed: int = 0,
-    all_nan: bool = False,
-) -> Path:
-    """A run dir as the harness writes it: frames.csv, summary.json from it, images/."""
-    rng = np.random.default_rng(seed)
-    root.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, object]] = []
-    for k in range(frames):
-        for m in methods:
-            values = _method_row(m, k, latency_ms, rng)
-            if all_nan:
-                values = dict.fromkeys(values, math.nan)
-            rows.append(
-                {"frame": k, "time_s": k / 60, "method": m, "reference_seq": k // 3, **values}
-            )
-    with (root / "frames.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    stats = {}
-    for m in methods:
-        own = [r for r in rows if r["method"] == m]
-        stats[m] = {}
-        for key, _, _ in TABLE:
-            column = np.array([float(r[key]) for r in own])  # type: ignore[arg-type]
-            stats[m][key] = nanmedian(column) if key in MEDIANS else nanmean(column)
-    summary = {
-        "settings": {"display_hz": 60, "width": 64, "height": 36, "frames": frames},
-        "network": {"latency_ms": latency_ms, "jitter_ms": 5.0, "bandwidth_mbps": 100, "loss": 0},
-        "scene": "thesis",
-        "path": "orbit",
-        "methods": stats,
-        "server": {"render_ms": 30.0, "encode_ms": 5.0, "bytes_per_frame": 120000},
-    }
-    (root / "summary.json").write_text(json.dumps(summary, indent=1))
-    images = root / "images"
-    images.mkdir(exist_ok=True)
-    for k in keep:
-        for name in ("truth", *[n for m in methods for n in (m, f"error_{m}")]):
-            shade = int(rng.integers(0, 255))
-            Image.new("RGB", (16, 9), (shade, 80, 160)).save(images / f"frame_{k:05d}_{name}.png")
-    return root
-
-
-class _Html(HTMLParser):
-    """Every tag's attributes, and the text of each table cell by table id."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.tags: list[tuple[str, dict[str, str | None]]] = []
-        self.tables: dict[str, list[list[tuple[dict[str, str | None], str]]]] = {}
-        self._table: str | None = None
-        self._cell: dict[str, str | None] | None = None
-        self._text = ""
-
-    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
-        self.tags.append((tag, dict(attrs)))
-        if tag == "table":
-            self._table = dict(attrs).get("id") or f"table{len(self.tables)}"
-            self.tables[self._table] = []
-        elif tag == "tr" and self._table:
-            self.tables[self._table].append([])
-        elif tag in ("td", "th") and self._table:
-            self._cell, self._text = dict(attrs), ""
-
-    def handle_data(self, data: str) -> None:
-        if self._cell is not None:
-            self._text += data
-
-    def handle_endtag(self, tag: str) -> None:
-        if tag in ("td", "th") and self._cell is not None and self._table:
-            self.tables[self._table][-1].append((self._cell, self._text.strip()))
-            self._cell = None
-        elif tag == "table":
-            self._table = None
-
-
-def parse(path: Path) -> _Html:
-    parser = _Html()
-    parser.feed(path.read_text(encoding="utf-8"))
-    return parser
-
-
-def embedded_pngs(page: _Html) -> list[bytes]:
-    prefix = "data:image/png;base64,"
-    out = []
-    for tag, attrs in page.tags:
-        src = attrs.get("src")
-        if tag == "img" and src and src.startswith(prefix):
-            out.append(base64.b64decode(src[len(prefix) :]))
-    return out
-
-
-def assert_valid_png(data: bytes) -> None:
-    assert data.startswith(b"\x89PNG\r\n\x1a\n")
-    with Image.open(io.BytesIO(data)) as image:
-        image.verify()
+from client.harness.results import TABLE, load_run
+from tests.client.report_runs import (
+    COLUMNS,
+    SHOWN,
+    assert_valid_png,
+    embedded_pngs,
+    make_run,
+    parse,
+)
 
 
 def test_report_is_self_contained_and_complete(tmp_path: Path) -> None:
@@ -180,7 +33,7 @@ def test_report_is_self_contained_and_complete(tmp_path: Path) -> None:
             value = attrs.get(key)
             assert value is None or value.startswith("data:"), (key, value)
     assert "<script" not in text and "<link" not in text and "url(" not in text
-    for m in ALL_METHODS:
+    for m in SHOWN:
         assert f"data-method='{m}'" in text or f'data-method="{m}"' in text, m
     charts = sorted((run / "charts").glob("*.png"))
     assert [p.name for p in charts] == [
@@ -217,7 +70,7 @@ def test_summary_table_equals_summary_json(tmp_path: Path) -> None:
             else:
                 assert exact == expected, (method, key)
                 assert float(text) == pytest.approx(expected, abs=0.51 * 10 ** -decimals[key])
-    assert seen == set(ALL_METHODS)
+    assert seen == set(SHOWN)
 
 
 def test_side_by_side_images_of_kept_frames(tmp_path: Path) -> None:
@@ -226,10 +79,13 @@ def test_side_by_side_images_of_kept_frames(tmp_path: Path) -> None:
     text = (run / "report.html").read_text()
     assert "Frame 0" in text and "Frame 12" in text
     embedded = embedded_pngs(page)
-    images = sorted((run / "images").glob("*.png"))
-    for image in images:
+    pictures = [
+        run / "images" / f"frame_{k:05d}_{m}.png" for k in (0, 12) for m in ("truth", *SHOWN)
+    ]
+    for image in pictures:
         assert image.read_bytes() in embedded, image.name
-    assert len(embedded) == 4 + len(images)
+    errors = 2 * len(SHOWN)  # each with its colour bar (test_report_charts.py)
+    assert len(embedded) == 4 + len(pictures) + errors
 
 
 def test_missing_methods_images_and_nan(tmp_path: Path) -> None:
@@ -281,11 +137,13 @@ def test_sweep_report_orders_latencies(tmp_path: Path) -> None:
     assert order == sorted(order) and set(order) == set(latencies)
     assert [row[0][1] for row in page.tables["runs"][1:]] == ["run20", "run50", "run100"]
     charts = sorted((tmp_path / "sweep" / "charts").glob("*.png"))
-    assert [p.name for p in charts] == ["accuracy_vs_latency.png", "frame_age_vs_latency.png"]
+    assert [p.name for p in charts] == [
+        "accuracy_vs_latency.png", "frame_age_vs_latency.png", "speed_accuracy.png",
+    ]  # fmt: skip
     embedded = embedded_pngs(page)
     for chart in charts:
         assert chart.read_bytes() in embedded
-    for m in ALL_METHODS:
+    for m in SHOWN:
         assert m in html_path.read_text()
     assert "href=" not in html_path.read_text()  # no run has its own report yet
 
@@ -417,8 +275,8 @@ def test_best_accuracy_values_are_marked(tmp_path: Path) -> None:
         for attrs, _ in row[1:]
         if "best" in str(attrs.get("class"))
     }
-    assert best["psnr"] == max(summary, key=lambda m: summary[m]["psnr"])
-    assert best["flicker"] == min(summary, key=lambda m: summary[m]["flicker"])
+    assert best["psnr"] == max(SHOWN, key=lambda m: summary[m]["psnr"])
+    assert best["flicker"] == min(SHOWN, key=lambda m: summary[m]["flicker"])
     assert "warp_ms" not in best  # a cost, not an accuracy: no winner
 
 
@@ -430,3 +288,76 @@ def test_null_in_summary_is_nan(tmp_path: Path) -> None:
     rows = parse(write_report(run)).tables["summary"]
     stale = {str(a["data-key"]): t for a, t in rows[1][1:]}
     assert rows[1][0][1] == "stale" and stale["failed_share"] == "n/a"
+
+
+def test_one_configuration_is_one_series(tmp_path: Path) -> None:
+    # --steps 5,20,100 beside full: full and full@20 are the same 20-step search, once each
+    run = make_run(tmp_path / "run", keep=(3,))
+    summary = json.loads((run / "summary.json").read_text())["methods"]
+    loaded = load_run(run)
+    assert loaded.methods == list(SHOWN)
+    assert loaded.stats["full@20"] == summary["full@20"]  # its own numbers, not full's
+    assert set(loaded.images[3]) == {"truth", *SHOWN, *(f"error_{m}" for m in SHOWN)}
+    rows = parse(write_report(run)).tables["summary"]
+    assert [row[0][1] for row in rows[1:]] == list(SHOWN)
+    figure = drawing.speed_accuracy_figure(loaded.stats, loaded.methods)
+    assert figure is not None
+    for ax in figure.axes:
+        dots = [c.get_gid() for c in ax.collections]
+        assert sorted(dots) == sorted(SHOWN)
+        steps_line = [line for line in ax.lines if line.get_label() == "full@N (by steps)"]
+        assert [len(line.get_xdata()) for line in steps_line] == [3]  # full@5, full@20, full@100
+
+
+def test_smoothed_forms_and_unknown_names_are_kept_apart(tmp_path: Path) -> None:
+    methods = ("stale", "full+aware", "full+aware@20", "full+aware@5", "mystery")
+    run = make_run(tmp_path / "run", methods=methods, keep=())
+    assert load_run(run).methods == ["stale", "full+aware", "full+aware@5", "mystery"]
+
+
+def test_sweep_report_has_a_speed_accuracy_point_per_configuration(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    latencies = (20.0, 100.0)
+    methods = ("stale", "diffuse", "full", "full@5", "full@20")
+    runs = [
+        make_run(tmp_path / f"r{x:g}", latency_ms=x, methods=methods, keep=()) for x in latencies
+    ]
+    drawn = []
+    figure_of = drawing.speed_accuracy_figure
+
+    def keep(*args: object, **kwargs: object) -> object:
+        drawn.append(figure_of(*args, **kwargs))  # type: ignore[arg-type]
+        return drawn[-1]
+
+    monkeypatch.setattr(drawing, "speed_accuracy_figure", keep)
+    page = parse(write_sweep_report(runs, tmp_path / "sweep"))
+    chart = tmp_path / "sweep" / "charts" / "speed_accuracy.png"
+    assert chart.read_bytes() in embedded_pngs(page)
+    expected = {
+        f"{m}, {x:g} ms" for m in ("stale", "diffuse", "full@5", "full@20") for x in latencies
+    }
+    assert len(drawn) == 1
+    for ax in drawn[0].axes:
+        assert {c.get_gid() for c in ax.collections} == expected
+        assert {t.get_gid() for t in ax.texts} == expected
+        assert {t.get_text() for t in ax.texts} == {"20 ms", "100 ms"}  # the legend names methods
+        colours = {c.get_gid(): tuple(c.get_facecolor()[0]) for c in ax.collections}
+        assert colours["full@5, 20 ms"] == colours["full@5, 100 ms"] != colours["stale, 20 ms"]
+
+
+def test_no_bandwidth_cap_reads_unlimited(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "run", keep=(), bandwidth_mbps=None)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["network"]["bandwidth_mbps"] is None  # summary.json keeps null
+    other = make_run(tmp_path / "capped", keep=(), latency_ms=80.0)
+    runs = parse(write_sweep_report([run, other], tmp_path / "sweep")).tables["runs"]
+    assert [row[3][1] for row in runs[1:]] == ["unlimited", "100.0"]
+    summary["settings"]["render_ms"] = None  # measured: no fixed render time
+    (run / "summary.json").write_text(json.dumps(summary))
+    tables = parse(write_report(run)).tables
+    network, settings = (
+        dict((r[0][1], r[1][1]) for r in tables[k]) for k in ("network", "settings")
+    )
+    assert network["bandwidth_mbps"] == "unlimited" and settings["render_ms"] == "n/a"
+    assert not {"None", "null", "NaN"} & {*network.values(), *settings.values()}

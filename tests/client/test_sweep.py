@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
@@ -9,11 +10,14 @@ from pathlib import Path
 from typing import Any
 
 import moderngl
+import numpy as np
 import pytest
+from PIL import Image
 
 from client.harness.command import parse_latencies
 from client.harness.sweep import latency_dir_name
 from common.cli import UserError, main
+from tests.client.report_runs import embedded_by_alt, embedded_pngs, parse
 
 HZ = 60.0
 NEAR_MS, FAR_MS = 10.0, 80.0
@@ -42,7 +46,9 @@ def sweep(
     gl_context: moderngl.Context, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[Path, subprocess.CompletedProcess[str]]:
     out = tmp_path_factory.mktemp("sweep")
-    result = harness("--latency-ms", "10,80", "--methods", "stale,full", "--out", str(out))
+    # --steps 20 beside full: the same configuration twice, as a user may ask for it
+    methods = ("--methods", "stale,full", "--steps", "20", "--keep-frames", "12")
+    result = harness("--latency-ms", "10,80", *methods, "--out", str(out))
     assert result.returncode == 0, result.stderr
     return out, result
 
@@ -54,7 +60,7 @@ def test_one_run_dir_per_latency_with_its_own_report(
     for latency in (NEAR_MS, FAR_MS):
         run_dir = out / f"latency_{latency:.0f}ms"
         assert summary(run_dir)["network"]["latency_ms"] == latency
-        assert list(summary(run_dir)["methods"]) == ["stale", "full"]
+        assert list(summary(run_dir)["methods"]) == ["stale", "full", "full@20"]
         assert (run_dir / "frames.csv").is_file() and (run_dir / "report.html").is_file()
     lines = result.stderr.splitlines()
     assert "sweep: latency 10 ms (1/2)" in lines and "sweep: latency 80 ms (2/2)" in lines
@@ -70,7 +76,42 @@ def test_the_sweep_report_covers_both_latencies(
         assert f"data-latency='{latency!r}'" in page
         assert latency_dir_name(latency) in page
     charts = {path.name for path in (out / "charts").iterdir()}
-    assert {"accuracy_vs_latency.png", "frame_age_vs_latency.png"} <= charts
+    assert charts == {"accuracy_vs_latency.png", "frame_age_vs_latency.png", "speed_accuracy.png"}
+    assert (out / "charts" / "speed_accuracy.png").read_bytes() in embedded_pngs(
+        parse(out / "report.html")
+    )
+
+
+def test_full_and_full_at_20_are_shown_once(
+    sweep: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, _ = sweep
+    rows = parse(out / "report.html").tables["sweep"][1:]
+    assert [row[1][1] for row in rows] == ["stale", "full@20"] * 2
+    for latency in (NEAR_MS, FAR_MS):
+        run_dir = out / latency_dir_name(latency)
+        table = parse(run_dir / "report.html").tables["summary"]
+        assert [row[0][1] for row in table[1:]] == ["stale", "full@20"]
+        methods = summary(run_dir)["methods"]
+        assert methods["full"]["psnr"] == methods["full@20"]["psnr"]  # one search, run twice
+
+
+def test_the_error_maps_shown_have_their_colour_bar(
+    sweep: tuple[Path, subprocess.CompletedProcess[str]],
+) -> None:
+    out, _ = sweep
+    run_dir = out / latency_dir_name(FAR_MS)
+    shown = embedded_by_alt(parse(run_dir / "report.html"))
+    for method in ("stale", "full@20"):
+        with Image.open(run_dir / "images" / f"frame_00012_error_{method}.png") as image:
+            written = np.asarray(image.convert("RGB"))
+        with Image.open(io.BytesIO(shown[f"error {method}"])) as image:
+            picture = np.asarray(image.convert("RGB"))
+        assert written.shape == (36, 64, 3)  # the run's size, enlarged 5 times in the report
+        top = written.repeat(5, 0).repeat(5, 1)
+        assert picture.shape[1] == 320 and picture.shape[0] > top.shape[0] + 20
+        assert np.array_equal(picture[: top.shape[0]], top)
+        assert not np.array_equal(picture[top.shape[0] :], 255)  # a bar, not a white margin
 
 
 def test_frame_age_grows_by_the_added_round_trip(
