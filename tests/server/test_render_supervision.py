@@ -6,6 +6,7 @@ SIGKILL and watch what a client and ``/health`` see.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -34,6 +35,12 @@ def process_state(pid: int) -> str | None:
     except FileNotFoundError:
         return None
     return next(line.split()[1] for line in status.splitlines() if line.startswith("State:"))
+
+
+def resume(pid: int) -> None:
+    """SIGCONT for a stopped process the supervisor may have killed and reaped meanwhile."""
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGCONT)
 
 
 def metric(server: RunningServer, name: str, **labels: str) -> float:
@@ -75,8 +82,7 @@ def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
             try:
                 code, reason, _ = client.closed()
             finally:
-                if process_state(old) is not None:
-                    os.kill(old, signal.SIGCONT)
+                resume(old)
         assert code == CloseCode.INTERNAL_ERROR and "stopped answering" in reason, reason
         status, health = server.health()
         if health["status"] == "degraded":  # unless the new process is up already
@@ -94,8 +100,7 @@ def test_health_is_degraded_while_the_render_process_is_down() -> None:
         try:
             health = server.wait_health("degraded")
         finally:
-            if process_state(pid) is not None:
-                os.kill(pid, signal.SIGCONT)
+            resume(pid)
         status, _ = server.health()
         assert status in (503, 200)  # 200 once the new process is up
         assert health["render_process"] == "restarting"
@@ -142,8 +147,7 @@ def test_a_scene_that_is_not_prepared_in_time_is_refused_with_the_reason() -> No
                 client.send(Hello(PROTOCOL_VERSION, TOKEN, "rough", WIDTH, HEIGHT))
                 code, reason, _ = client.closed()
         finally:
-            if process_state(pid) is not None:
-                os.kill(pid, signal.SIGCONT)
+            resume(pid)
         assert code == CloseCode.INTERNAL_ERROR
         assert reason == "scene 'rough' was not ready within 1 s"
         server.wait_health("ok")
