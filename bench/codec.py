@@ -32,20 +32,21 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.common.codec_format import EncodedLayers
+from rwarp.common.frame_codec import BLOB_NAMES, PLANE_CODING, FrameDecoder, encode_frame
+from rwarp.common.gl import create_context
+from rwarp.common.layers import LayerSet
+from rwarp.common.metrics import psnr
+from rwarp.common.packed_frame import QUANTISATION, PackedFrame, Quantisation
+from rwarp.common.plane_coding import PlaneCoding
+from rwarp.common.scene import Scene
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
+
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.raytrace import mesh70k_scene
 from bench.warp import moved_camera
-from client.warp import WarpPipeline, WarpSettings
-from common.codec_format import EncodedLayers
-from common.frame_codec import BLOB_NAMES, PLANE_CODING, FrameDecoder, encode_frame
-from common.gl import create_context
-from common.layers import LayerSet
-from common.metrics import psnr
-from common.packed_frame import QUANTISATION, PackedFrame, Quantisation
-from common.plane_coding import PlaneCoding
-from common.scene import Scene
-from server.builtin_scenes import builtin_scene
-from server.raytracer import Raytracer
 
 CHART = Path(__file__).resolve().parent / "charts" / "codec_tradeoff.png"
 FINEST = Quantisation(depth_mantissa=23, distance_mantissa=23)
@@ -80,7 +81,7 @@ class Bench:
         finest = tracer.render_packed(scene.camera, self.width, self.height, smooth, FINEST)
         finest_psnr = self.warp_psnr(finest, truth)
         floats = tracer.render(scene.camera, self.width, self.height, smooth)
-        from client.warp_upload import upload_arrays
+        from rwarp.client.warp_upload import upload_arrays
 
         words = upload_arrays(finest).colors
         coded = _colours(words[..., 0]), _colours(words[..., 1])

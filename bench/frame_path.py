@@ -25,16 +25,17 @@ import moderngl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.client.warp_upload import UploadArrays, decode_targets, finish
+from rwarp.common.frame_codec import FrameDecoder, encode_frame
+from rwarp.common.gl import create_context
+from rwarp.common.scene import Scene
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
+
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.raytrace import mesh70k_scene
 from bench.warp import moved_camera
-from client.warp import WarpPipeline, WarpSettings
-from client.warp_upload import UploadArrays, decode_targets, finish
-from common.frame_codec import FrameDecoder, encode_frame
-from common.gl import create_context
-from common.scene import Scene
-from server.builtin_scenes import builtin_scene
-from server.raytracer import Raytracer
 
 CHART = Path(__file__).resolve().parent / "charts" / "frame_path.png"
 STAGES = ("trace", "readback", "encode", "decode", "upload", "warp")

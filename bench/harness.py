@@ -35,11 +35,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.common.gl import create_context
+from rwarp.common.metrics import psnr
+
 from bench.common import append_section, machine_description, markdown_table
 from bench.warp import moved_camera
-from client.warp import WarpPipeline, WarpSettings
-from common.gl import create_context
-from common.metrics import psnr
 
 DISPLAY_HZ = 60
 CHARTS = Path(__file__).resolve().parent / "charts"
@@ -62,7 +63,7 @@ SWEEP_HEADERS = [
 
 
 def harness(out: Path, *args: str) -> None:
-    command = [sys.executable, "-m", "common.cli", "harness", "--no-flip", "--out", str(out)]
+    command = [sys.executable, "-m", "rwarp", "harness", "--no-flip", "--out", str(out)]
     command += ["--display-hz", str(DISPLAY_HZ), *args]
     print("+", " ".join(command[2:]), file=sys.stderr, flush=True)
     subprocess.run(command, check=True)
@@ -104,9 +105,9 @@ def smoothing_change(table: Table) -> tuple[float, float]:
 
 def bumpy_ball_rows(width: int, height: int) -> list[list[str]]:
     """One reference of rough at its camera, warped to a 5 % move + 3 degree turn."""
-    from server.builtin_scenes import builtin_scene
-    from server.raytracer import Raytracer
-    from server.smoothing import AwareSettings, NormalSmoother
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
+    from rwarp.server.smoothing import AwareSettings, NormalSmoother
 
     ctx = create_context()
     tracer = Raytracer(builtin_scene("rough"), ctx)

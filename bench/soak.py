@@ -6,7 +6,7 @@ Each test starts (or reuses) a real ``rwarp serve`` subprocess on a free loopbac
 ``RWARP_TOKEN`` set, attacks or loads it with real clients (the tests:
 ``bench/soak_*_cases.py`` and ``bench/soak_fuzz.py``; their tools: the other
 ``bench/soak_*.py``) and reports its load, the measured figures, the target and whether it
-was met. Nothing of the server is imported: it is run as ``python -m common.cli serve``,
+was met. Nothing of the server is imported: it is run as ``python -m rwarp serve``,
 watched through HTTP and ``/proc`` (memory of the server and, separately, of its render
 child; file descriptors; process states), and its stdout and stderr are captured to count
 tracebacks and look for the token.
@@ -129,7 +129,7 @@ def git(*args: str) -> str:
 
 def describe_machine() -> str:
     try:
-        from common.gl import create_context
+        from rwarp.common.gl import create_context
 
         context = create_context()
         try:

@@ -1,6 +1,6 @@
 """The ``rwarp serve`` subprocesses of ``bench/soak.py``, and how they are watched from outside.
 
-A server is run as ``python -m common.cli serve`` on a free loopback port with
+A server is run as ``python -m rwarp serve`` on a free loopback port with
 ``RWARP_TOKEN`` set (nothing of it is imported) and watched through HTTP (``/health``,
 ``/metrics``) and ``/proc``: the memory, file descriptors, CPU time and state of the server
 process and of its render child. Its stdout and stderr go to a log file.
@@ -125,7 +125,7 @@ class ServerProcess:
             self.port: int = probe.getsockname()[1]
         env = {k: v for k, v in os.environ.items() if not k.startswith("RWARP_")}
         env |= {"RWARP_TOKEN": TOKEN, "PYTHONUNBUFFERED": "1"}
-        command = [sys.executable, "-m", "common.cli", "serve", "--port", str(self.port)]
+        command = [sys.executable, "-m", "rwarp", "serve", "--port", str(self.port)]
         self._log = log_path.open("wb")
         self.process = subprocess.Popen(
             [*command, *spec.args()], cwd=REPO, env=env, stdin=subprocess.DEVNULL,

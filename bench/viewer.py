@@ -31,8 +31,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rwarp.common.gl import create_context
+
 from bench.common import append_section, machine_description, markdown_table, save_chart
-from common.gl import create_context
 
 CHART = Path(__file__).resolve().parent / "charts" / "viewer.png"
 READY_TIMEOUT_S = 120.0
@@ -47,7 +48,7 @@ def free_port() -> int:
 
 def rwarp() -> list[str]:
     """The ``rwarp`` command of this checkout (its entry point run by this interpreter)."""
-    return [sys.executable, "-m", "common.cli"]
+    return [sys.executable, "-m", "rwarp"]
 
 
 def start_server(port: int) -> subprocess.Popen[bytes]:

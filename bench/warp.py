@@ -28,14 +28,15 @@ from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
+from rwarp.common.camera import Camera, guard_band
+from rwarp.common.gl import create_context
+from rwarp.common.layers import LayerSet
+from rwarp.common.metrics import psnr
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
+
 from bench.common import append_section, machine_description, markdown_table, median_ms
-from client.warp import WarpPipeline, WarpResult, WarpSettings
-from common.camera import Camera, guard_band
-from common.gl import create_context
-from common.layers import LayerSet
-from common.metrics import psnr
-from server.builtin_scenes import builtin_scene
-from server.raytracer import Raytracer
 
 GUARD_BAND = 0.2
 TARGET_FULL_20_MS = 80.0
@@ -162,11 +163,11 @@ BASELINE_SNIPPET = """
 import json, sys, time
 sys.path.insert(0, ".")
 from bench.warp import moved_camera
-from client.warp import WarpPipeline, WarpSettings
-from common.camera import guard_band
-from common.gl import create_context
-from server.builtin_scenes import builtin_scene
-from server.raytracer import Raytracer
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.common.camera import guard_band
+from rwarp.common.gl import create_context
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
 ctx = create_context()
 scene = builtin_scene("thesis")
 tracer = Raytracer(scene, ctx)

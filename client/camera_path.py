@@ -25,8 +25,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-
-from common.camera import Camera, FloatArray, normalize
+from rwarp.common.camera import Camera, FloatArray, normalize
 
 PATH_FORMAT = "rwarp-camera-path"
 PATH_VERSION = 1

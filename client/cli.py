@@ -20,8 +20,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
-
-from client.warp import (
+from rwarp.client.warp import (
     FILLED,
     HOLE_FILLS,
     METHODS,
@@ -31,8 +30,8 @@ from client.warp import (
     WarpResult,
     WarpSettings,
 )
-from common.cli import USER_ERROR_EXIT, UserError, make_out_dir, parse_vec3, positive_int
-from common.layers import LayerSet
+from rwarp.common.cli import USER_ERROR_EXIT, UserError, make_out_dir, parse_vec3, positive_int
+from rwarp.common.layers import LayerSet
 
 DEFAULTS = WarpSettings()
 # coverage.png: one colour per pixel status (docs/warp.md).
@@ -121,11 +120,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     warp.add_argument("--out", type=Path, required=True, help="output directory")
     warp.set_defaults(handler=run_warp)
-    from client.harness.command import register as register_harness
-    from client.view_command import register as register_view
+    from rwarp.client.view_command import register as register_view
 
     _one_line_errors(register_view(subparsers))
-    register_harness(subparsers)
 
 
 def _one_line_errors(parser: argparse.ArgumentParser) -> None:
@@ -138,9 +135,9 @@ def _one_line_errors(parser: argparse.ArgumentParser) -> None:
 
 
 def run_warp(args: argparse.Namespace) -> int:
-    from client.warp import WarpPipeline
-    from common.camera import Camera
-    from common.gl import GLError
+    from rwarp.client.warp import WarpPipeline
+    from rwarp.common.camera import Camera
+    from rwarp.common.gl import GLError
 
     try:
         settings = WarpSettings(
@@ -182,7 +179,7 @@ def run_warp(args: argparse.Namespace) -> int:
     try:
         # The reference as a client would receive it from the server (lossless codec). The
         # packer is the server's GPU code: this tool sits above both sides.
-        from server.layer_packer import pack_layers
+        from rwarp.server.layer_packer import pack_layers
 
         try:
             frame = pack_layers(pipeline.ctx, layers)
@@ -229,7 +226,7 @@ def run_warp(args: argparse.Namespace) -> int:
 
 
 def _load_layers(path: Path) -> LayerSet:
-    from common.layers import load_npz
+    from rwarp.common.layers import load_npz
 
     try:
         return load_npz(path)
@@ -254,7 +251,7 @@ def _display_size(
 
 def _near_far(proj: NDArray[np.float64]) -> tuple[float, float]:
     """Near and far planes of an OpenGL perspective matrix (the camera defaults if odd)."""
-    from common.camera import DEFAULT_FAR, DEFAULT_NEAR
+    from rwarp.common.camera import DEFAULT_FAR, DEFAULT_NEAR
 
     a, b = float(proj[2, 2]), float(proj[2, 3])
     if a == 1.0 or a == -1.0:
@@ -294,7 +291,7 @@ def warp_report(result: WarpResult, settings: WarpSettings, upload_ms: float) ->
 
 def diagnostic_pictures(result: WarpResult, settings: WarpSettings) -> dict[str, NDArray[np.uint8]]:
     """warped, coverage, failed and steps pictures (8-bit RGB), keyed by file stem."""
-    from common.visualize import color_to_8bit
+    from rwarp.common.visualize import color_to_8bit
 
     warped = color_to_8bit(result.color)
     coverage = np.zeros_like(warped)

@@ -13,10 +13,10 @@ import concurrent.futures
 import time
 from dataclasses import dataclass
 
-from client.warp_upload import UploadArrays, decode_received
-from common.frame_codec import FrameDecoder
-from common.packed_frame import PackedFrame
-from common.protocol import Frame
+from rwarp.client.warp_upload import UploadArrays, decode_received
+from rwarp.common.frame_codec import FrameDecoder
+from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.protocol import Frame
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from client.camera_path import camera_json as pose_json
-from client.receiver import ReceivedFrame, Receiver
-from client.stats import RateMeter, ReceiverStats, now_ms
-from client.warp import WarpPipeline, WarpResult, WarpSettings
-from common.camera import Camera
-from common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello
+from rwarp.client.camera_path import camera_json as pose_json
+from rwarp.client.receiver import ReceivedFrame, Receiver
+from rwarp.client.stats import RateMeter, ReceiverStats, now_ms
+from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
+from rwarp.common.camera import Camera
+from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello
 
 DEFAULT_SERVER = "ws://127.0.0.1:8765/ws"
 # Long enough for a server being started beside the client, short enough for a typo.

@@ -21,11 +21,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from client.camera_path import CameraPath
-from client.display import ClientOptions, DisplayFrame, DisplayLoop, receiver_json
-from client.receiver import Receiver
-from client.stats import ConnectionState, ReceiverStats
-from common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.client.camera_path import CameraPath
+from rwarp.client.display import ClientOptions, DisplayFrame, DisplayLoop, receiver_json
+from rwarp.client.receiver import Receiver
+from rwarp.client.stats import ConnectionState, ReceiverStats
+from rwarp.common.cli import UserError, make_out_dir, user_gl_context
 
 LOG_FORMAT = "rwarp-headless-log"
 LOG_VERSION = 1
@@ -42,9 +42,8 @@ def run_headless(
 ) -> dict[str, Any]:
     """Run the client offscreen; returns the log's summary (also written to out/log.json)."""
     from PIL import Image
-
-    from client.warp import WarpPipeline
-    from common.visualize import color_to_8bit
+    from rwarp.client.warp import WarpPipeline
+    from rwarp.common.visualize import color_to_8bit
 
     make_out_dir(out)
     ctx = user_gl_context()

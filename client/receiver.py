@@ -30,11 +30,9 @@ from collections.abc import Callable, Coroutine
 from typing import Any
 
 import websockets
-from websockets.asyncio.client import ClientConnection, connect
-
-from client.decoding import DamagedFrameError, NewestFirstDecoder
-from client.decoding import ReceivedFrame as ReceivedFrame
-from client.session_rules import (
+from rwarp.client.decoding import DamagedFrameError, NewestFirstDecoder
+from rwarp.client.decoding import ReceivedFrame as ReceivedFrame
+from rwarp.client.session_rules import (
     SETTINGS_REFUSALS,
     FirstConnection,
     RefusedError,
@@ -46,8 +44,8 @@ from client.session_rules import (
     raise_if_final,
     raise_if_final_code,
 )
-from client.stats import GAVE_UP_STATES, ConnectionState, RateMeter, ReceiverStats, now_ms
-from common.protocol import (
+from rwarp.client.stats import GAVE_UP_STATES, ConnectionState, RateMeter, ReceiverStats, now_ms
+from rwarp.common.protocol import (
     CameraUpdate,
     ErrorMessage,
     Frame,
@@ -60,6 +58,7 @@ from common.protocol import (
     parse_server_message,
     serialize,
 )
+from websockets.asyncio.client import ClientConnection, connect
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
 # What a connection attempt may fail with and be tried again.

@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass
 from enum import StrEnum
 
-from common.protocol import Welcome
+from rwarp.common.protocol import Welcome
 
 
 def now_ms() -> float:

@@ -11,10 +11,9 @@ import os
 from pathlib import Path
 
 import numpy as np
-
-from client.warp import METHODS, WarpSettings
-from common.cli import UserError, parse_vec3, positive_int
-from common.layers import SMOOTHING_MODES
+from rwarp.client.warp import METHODS, WarpSettings
+from rwarp.common.cli import UserError, parse_vec3, positive_int
+from rwarp.common.layers import SMOOTHING_MODES
 
 DEFAULTS = WarpSettings()
 
@@ -23,8 +22,8 @@ def register(
     subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
 ) -> argparse.ArgumentParser:
     """Add ``view`` to ``subparsers``; returns its parser."""
-    from client.display import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_SERVER
-    from common.codec_format import CODECS
+    from rwarp.client.display import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_SERVER
+    from rwarp.common.codec_format import CODECS
 
     view = subparsers.add_parser(
         "view",
@@ -74,10 +73,10 @@ def register(
 
 
 def run_view(args: argparse.Namespace) -> int:
-    from client.camera_path import make_path
-    from client.display import ClientOptions
-    from client.session_rules import check_server_url
-    from common.camera import Camera
+    from rwarp.client.camera_path import make_path
+    from rwarp.client.display import ClientOptions
+    from rwarp.client.session_rules import check_server_url
+    from rwarp.common.camera import Camera
 
     if args.headless and (args.frames is None or args.out is None):
         raise UserError("--headless needs --frames and --out")
@@ -110,7 +109,7 @@ def run_view(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise UserError(str(error)) from None
     if args.headless:
-        from client.headless import run_headless
+        from rwarp.client.headless import run_headless
 
         path = make_path(args.path, start)
         run_headless(
@@ -123,7 +122,7 @@ def run_view(args: argparse.Namespace) -> int:
             args.first_frame_timeout,
         )
         return 0
-    from client.viewer import ViewerRun, run_viewer
+    from rwarp.client.viewer import ViewerRun, run_viewer
 
     run = ViewerRun(args.frames, args.screenshot, args.record, args.first_frame_timeout, args.vsync)
     return run_viewer(options, run)

@@ -21,16 +21,15 @@ from typing import Any
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from client.camera_path import FlyCamera, Keyframe, RecordedPath, save_path
-from client.display import ClientOptions, DisplayFrame, DisplayLoop
-from client.headless import gave_up_reason, print_notice, wait_for_first_frame
-from client.warp import METHODS, WarpSettings
-from common.camera import Camera
-from common.cli import UserError
-from common.gl import GLError, shader_source
-from common.layers import SMOOTHING_MODES
-from common.protocol import SessionSettings
+from rwarp.client.camera_path import FlyCamera, Keyframe, RecordedPath, save_path
+from rwarp.client.display import ClientOptions, DisplayFrame, DisplayLoop
+from rwarp.client.headless import gave_up_reason, print_notice, wait_for_first_frame
+from rwarp.client.warp import METHODS, WarpSettings
+from rwarp.common.camera import Camera
+from rwarp.common.cli import UserError
+from rwarp.common.gl import GLError, shader_source
+from rwarp.common.layers import SMOOTHING_MODES
+from rwarp.common.protocol import SessionSettings
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOOK_DEG_PER_PX = 0.15
@@ -234,8 +233,7 @@ def open_window(width: int, height: int, vsync: bool) -> Any:
 
 def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
     import glfw
-
-    from client.warp import WarpPipeline
+    from rwarp.client.warp import WarpPipeline
 
     window = open_window(options.width, options.height, run.vsync)
     ctx = moderngl.create_context(require=430)

@@ -28,22 +28,21 @@ from typing import Any, Literal, overload
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from client.warp_settings import FAILED_BIT as FAILED_BIT
-from client.warp_settings import FILLED as FILLED
-from client.warp_settings import HOLE_FILLS as HOLE_FILLS
-from client.warp_settings import METHODS as METHODS
-from client.warp_settings import NONE as NONE
-from client.warp_settings import SPLATTED as SPLATTED
-from client.warp_settings import STEP_RULES as STEP_RULES
-from client.warp_settings import UNDEFINED as UNDEFINED
-from client.warp_settings import WarpResult as WarpResult
-from client.warp_settings import WarpSettings as WarpSettings
-from client.warp_uniforms import corner_uniforms, reference_defines, reference_uniforms
-from client.warp_upload import UploadArrays, upload_arrays
-from common.camera import Camera
-from common.gl import PassTimer, compute_program, create_context
-from common.packed_frame import PackedFrame
+from rwarp.client.warp_settings import FAILED_BIT as FAILED_BIT
+from rwarp.client.warp_settings import FILLED as FILLED
+from rwarp.client.warp_settings import HOLE_FILLS as HOLE_FILLS
+from rwarp.client.warp_settings import METHODS as METHODS
+from rwarp.client.warp_settings import NONE as NONE
+from rwarp.client.warp_settings import SPLATTED as SPLATTED
+from rwarp.client.warp_settings import STEP_RULES as STEP_RULES
+from rwarp.client.warp_settings import UNDEFINED as UNDEFINED
+from rwarp.client.warp_settings import WarpResult as WarpResult
+from rwarp.client.warp_settings import WarpSettings as WarpSettings
+from rwarp.client.warp_uniforms import corner_uniforms, reference_defines, reference_uniforms
+from rwarp.client.warp_upload import UploadArrays, upload_arrays
+from rwarp.common.camera import Camera
+from rwarp.common.gl import PassTimer, compute_program, create_context
+from rwarp.common.packed_frame import PackedFrame
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (16, 16)  # measured: 15-25 % faster warps than 8x8 on llvmpipe (fewer groups)

@@ -7,8 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import Camera
+from rwarp.common.camera import Camera
 
 METHODS = ("stale", "diffuse", "full")
 STEP_RULES = ("gauss_newton", "normalized", "thesis")

@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.packed_frame import PackedFrame
+from rwarp.common.packed_frame import PackedFrame
 
 
 def reference_uniforms(frame: PackedFrame) -> dict[str, object]:

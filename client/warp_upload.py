@@ -15,10 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.frame_codec import FrameDecoder
-from common.packed_frame import PackedFrame
-from common.protocol import Frame
+from rwarp.common.frame_codec import FrameDecoder
+from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.protocol import Frame
 
 Words = NDArray[np.uint32]
 

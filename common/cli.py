@@ -1,17 +1,13 @@
-"""The ``rwarp`` command: one entry point whose subcommands live with the side they run on.
+"""What the subcommands of ``rwarp`` (``rwarp.cli``) share: argument types and user errors.
 
-Each side module exposes ``register(subparsers)``; a subcommand sets ``handler`` to a
-function taking the parsed arguments and returning an exit code. Errors caused by the
-user's input (bad arguments, unreadable or invalid files) end in one line on stderr and
-exit status 2, never a traceback.
+Errors caused by the user's input (bad arguments, unreadable or invalid files) end in one
+line on stderr and exit status 2, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,7 +35,7 @@ def make_out_dir(folder: Path, shown: Path | None = None) -> None:
 
 def user_gl_context() -> moderngl.Context:
     """``common.gl.create_context()``, with its ``GLError`` as a ``UserError``."""
-    from common.gl import GLError, create_context
+    from rwarp.common.gl import GLError, create_context
 
     try:
         return create_context()
@@ -67,34 +63,3 @@ def positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
     return value
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from client import cli as client_cli
-    from common.version import package_version
-    from server import cli as server_cli
-
-    parser = argparse.ArgumentParser(
-        prog="rwarp", description="Remote rendering with reflective warping."
-    )
-    parser.add_argument("--version", action="version", version=f"rwarp {package_version()}")
-    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    server_cli.register(subparsers)
-    client_cli.register(subparsers)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.handler(args))
-    except (UserError, ValueError, OSError) as error:
-        print(f"rwarp {args.command}: error: {error}", file=sys.stderr)
-        return USER_ERROR_EXIT
-    except KeyboardInterrupt:
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -17,8 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
-
-from common.packed_frame import (
+from rwarp.common.packed_frame import (
     ID_MASK,
     MAX_EXPONENT,
     MAX_OBJECTS,
@@ -26,7 +25,7 @@ from common.packed_frame import (
     PackedFrame,
     Quantisation,
 )
-from common.plane_coding import (
+from rwarp.common.plane_coding import (
     PlaneCoding,
     PlaneScratch,
     compress,
@@ -36,7 +35,7 @@ from common.plane_coding import (
     encode_plane,
     split_header,
 )
-from common.protocol_checks import ProtocolError
+from rwarp.common.protocol_checks import ProtocolError
 
 
 class BlobFormat(IntEnum):

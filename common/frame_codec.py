@@ -27,17 +27,16 @@ from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.codec_format import CODECS, EncodedLayers
-from common.frame_blobs import BlobFormat as BlobFormat
-from common.frame_blobs import (
+from rwarp.common.codec_format import CODECS, EncodedLayers
+from rwarp.common.frame_blobs import BlobFormat as BlobFormat
+from rwarp.common.frame_blobs import (
     decode_checked,
     decode_table,
     encode_blob,
     encode_table,
     quantisation_of,
 )
-from common.packed_frame import (
+from rwarp.common.packed_frame import (
     CORE_PLANES,
     ESCAPED_BIT,
     PLANE_NAMES,
@@ -45,7 +44,7 @@ from common.packed_frame import (
     REFLECTIVE_BIT,
     PackedFrame,
 )
-from common.plane_coding import PlaneCoding, PlaneScratch, Predictor, corrupt
+from rwarp.common.plane_coding import PlaneCoding, PlaneScratch, Predictor, corrupt
 
 BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
 ZSTD_LEVEL = 1  # level 3 is 2 % smaller and 20 % slower at 720p (bench/codec.py)

@@ -27,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import eye_from_view
+from rwarp.common.camera import eye_from_view
 
 COLOR_LAYERS = ("diffuse_color", "reflected_color", "final")
 VECTOR_LAYERS = ("diffuse_position", "normal", "reflection_normal", "reflected_position")

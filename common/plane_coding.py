@@ -29,8 +29,7 @@ from typing import Any
 import numpy as np
 import zstandard
 from numpy.typing import NDArray
-
-from common.protocol_checks import CloseCode, ProtocolError
+from rwarp.common.protocol_checks import CloseCode, ProtocolError
 
 if sys.byteorder != "little":  # the wire is little-endian and words are viewed in place
     raise ImportError("rwarp's frame codec needs a little-endian machine")

@@ -26,15 +26,14 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import eye_from_view
-from common.codec_format import CODECS
-from common.codec_format import EncodedLayers as EncodedLayers
-from common.layers import SMOOTHING_MODES
-from common.protocol_checks import SCENE_NAME, FieldChecks, from_wire, show_value
-from common.protocol_checks import CloseCode as CloseCode
-from common.protocol_checks import MessageType as MessageType
-from common.protocol_checks import ProtocolError as ProtocolError
+from rwarp.common.camera import eye_from_view
+from rwarp.common.codec_format import CODECS
+from rwarp.common.codec_format import EncodedLayers as EncodedLayers
+from rwarp.common.layers import SMOOTHING_MODES
+from rwarp.common.protocol_checks import SCENE_NAME, FieldChecks, from_wire, show_value
+from rwarp.common.protocol_checks import CloseCode as CloseCode
+from rwarp.common.protocol_checks import MessageType as MessageType
+from rwarp.common.protocol_checks import ProtocolError as ProtocolError
 
 PROTOCOL_VERSION = 2  # 2: frames carry packed planes (common.frame_codec)
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024

@@ -17,9 +17,8 @@ from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import eye_from_view
-from common.codec_format import EncodedLayers
+from rwarp.common.camera import eye_from_view
+from rwarp.common.codec_format import EncodedLayers
 
 SCENE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 ARRAY_DTYPES: dict[str, type[np.floating[Any]]] = {"<f8": np.float64, "<f4": np.float32}

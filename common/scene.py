@@ -15,8 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import Camera
+from rwarp.common.camera import Camera
 
 
 @dataclass(frozen=True)

@@ -19,9 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from common.camera import Camera
-from common.scene import Light, Material, Quad, Sphere
+from rwarp.common.camera import Camera
+from rwarp.common.scene import Light, Material, Quad, Sphere
 
 Vec3 = tuple[float, float, float]
 

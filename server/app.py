@@ -18,11 +18,10 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, Response, WebSocket
 from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel
-
-from common.protocol import PROTOCOL_VERSION
-from common.version import package_version
-from server.hub import SessionHub, public_error
-from server.settings import ServerSettings
+from rwarp.common.protocol import PROTOCOL_VERSION
+from rwarp.common.version import package_version
+from rwarp.server.hub import SessionHub, public_error
+from rwarp.server.settings import ServerSettings
 
 
 class Health(BaseModel):

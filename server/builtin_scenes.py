@@ -14,12 +14,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
-
-from common.camera import Camera
-from common.environment import procedural_sky
-from common.scene import Environment, Light, Material, Mesh, Quad, Scene, SceneObject, Sphere
-from common.scene_json import SceneError
-from server.scene_loader import load_scene_file
+from rwarp.common.camera import Camera
+from rwarp.common.environment import procedural_sky
+from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, SceneObject, Sphere
+from rwarp.common.scene_json import SceneError
+from rwarp.server.scene_loader import load_scene_file
 
 BUILTIN_SCENES = ("thesis", "rough")
 

@@ -12,9 +12,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
-from common.layers import SMOOTHING_MODES
+from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
+from rwarp.common.layers import SMOOTHING_MODES
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
 
@@ -53,12 +52,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def run_render(args: argparse.Namespace) -> int:
     started = PROCESS_STARTED
-    from common.camera import Camera, guard_band
-    from common.gl import GLError
-    from common.layers import save_npz
-    from common.visualize import layer_pictures
-    from server.builtin_scenes import load_scene
-    from server.raytracer import Raytracer
+    from rwarp.common.camera import Camera, guard_band
+    from rwarp.common.gl import GLError
+    from rwarp.common.layers import save_npz
+    from rwarp.common.visualize import layer_pictures
+    from rwarp.server.builtin_scenes import load_scene
+    from rwarp.server.raytracer import Raytracer
 
     wall = {"start-up": time.perf_counter() - started}  # interpreter, imports, arguments
     mark = time.perf_counter()
@@ -142,7 +141,7 @@ def _write_pictures(folder: Path, pictures: Mapping[str, NDArray[np.uint8]]) -> 
 
 def register_serve(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``rwarp serve``: one option per ``ServerSettings`` field (env ``RWARP_<FIELD>``)."""
-    from server.settings import ServerSettings
+    from rwarp.server.settings import ServerSettings
 
     serve = subparsers.add_parser(
         "serve",
@@ -166,10 +165,9 @@ def register_serve(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
 
 def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
-
-    from common.gl import GLError
-    from server.daemon import Daemon
-    from server.settings import ServerSettings
+    from rwarp.common.gl import GLError
+    from rwarp.server.daemon import Daemon
+    from rwarp.server.settings import ServerSettings
 
     given = {k: v for k, v in vars(args).items() if k in ServerSettings.model_fields}
     try:

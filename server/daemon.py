@@ -19,13 +19,12 @@ import socket
 from typing import Any
 
 import uvicorn
+from rwarp.common.protocol import MAX_CLIENT_MESSAGE_BYTES
+from rwarp.server.app import create_app
+from rwarp.server.connection_timeouts import protocol_classes
+from rwarp.server.hub import SessionHub
+from rwarp.server.settings import ServerSettings
 from uvicorn.config import LOGGING_CONFIG
-
-from common.protocol import MAX_CLIENT_MESSAGE_BYTES
-from server.app import create_app
-from server.connection_timeouts import protocol_classes
-from server.hub import SessionHub
-from server.settings import ServerSettings
 
 GRACEFUL_SHUTDOWN_S = 5
 # Websocket keepalive: a client whose socket stops answering pings is dropped after

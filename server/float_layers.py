@@ -6,8 +6,7 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from common.layers import LayerSet
+from rwarp.common.layers import LayerSet
 
 FRAME_BUFFERS = (
     "color_k",

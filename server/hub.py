@@ -17,15 +17,14 @@ import secrets
 import threading
 from typing import TYPE_CHECKING
 
+from rwarp.common.protocol import CloseCode, ErrorMessage, serialize
+from rwarp.server.metrics import ServerMetrics
+from rwarp.server.render_supervisor import RenderSupervisor
+from rwarp.server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
+from rwarp.server.session import Session, SessionEndError
+from rwarp.server.session_config import close_reason
+from rwarp.server.settings import ServerSettings
 from starlette.websockets import WebSocket, WebSocketDisconnect
-
-from common.protocol import CloseCode, ErrorMessage, serialize
-from server.metrics import ServerMetrics
-from server.render_supervisor import RenderSupervisor
-from server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
-from server.session import Session, SessionEndError
-from server.session_config import close_reason
-from server.settings import ServerSettings
 
 if TYPE_CHECKING:
     from pathlib import Path

@@ -9,11 +9,10 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from common.gl import compute_program, gl_calls
-from common.layers import LayerSet
-from common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
-from server.raytracer import FRAME_BINDING, LOCAL_SIZE, SHADER_DIR, quantisation_uniforms
+from rwarp.common.gl import compute_program, gl_calls
+from rwarp.common.layers import LayerSet
+from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
+from rwarp.server.raytracer import FRAME_BINDING, LOCAL_SIZE, SHADER_DIR, quantisation_uniforms
 
 
 def reflectivity_table(layers: LayerSet) -> NDArray[np.float32]:

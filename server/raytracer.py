@@ -23,16 +23,15 @@ from pathlib import Path
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import Camera, normalize
-from common.gl import compute_program, create_context, gl_calls
-from common.layers import SMOOTHING_MODES, LayerSet
-from common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
-from common.scene import Scene
-from server.bvh import MAX_DEPTH
-from server.float_layers import FRAME_BUFFERS, read_layers
-from server.scene_packing import pack_scene, shader_constants
-from server.smoothing import NormalSmoother
+from rwarp.common.camera import Camera, normalize
+from rwarp.common.gl import compute_program, create_context, gl_calls
+from rwarp.common.layers import SMOOTHING_MODES, LayerSet
+from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
+from rwarp.common.scene import Scene
+from rwarp.server.bvh import MAX_DEPTH
+from rwarp.server.float_layers import FRAME_BUFFERS, read_layers
+from rwarp.server.scene_packing import pack_scene, shader_constants
+from rwarp.server.smoothing import NormalSmoother
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (8, 8)

@@ -18,10 +18,10 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from common.scene import Scene
-from common.scene_json import SceneError
-from server.render_worker import Delivery, RenderedFrame, RenderFailure, RenderWorker
-from server.scene_catalog import SceneCatalog, SceneVersion
+from rwarp.common.scene import Scene
+from rwarp.common.scene_json import SceneError
+from rwarp.server.render_worker import Delivery, RenderedFrame, RenderFailure, RenderWorker
+from rwarp.server.scene_catalog import SceneCatalog, SceneVersion
 
 logger = logging.getLogger("rwarp.server")
 

@@ -31,9 +31,9 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
-from common.gl import GLError
-from server.render_child import child_main
-from server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure
+from rwarp.common.gl import GLError
+from rwarp.server.render_child import child_main
+from rwarp.server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure
 
 logger = logging.getLogger("rwarp.server")
 

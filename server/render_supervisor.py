@@ -25,9 +25,9 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from pathlib import Path
 
-from server.metrics import ServerMetrics
-from server.render_process import RenderProcess
-from server.render_worker import Delivery, FrameRequest
+from rwarp.server.metrics import ServerMetrics
+from rwarp.server.render_process import RenderProcess
+from rwarp.server.render_worker import Delivery, FrameRequest
 
 logger = logging.getLogger("rwarp.server")
 

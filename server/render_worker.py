@@ -28,14 +28,13 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import Camera
-from common.frame_codec import encode_frame
-from common.gl import create_context
-from common.packed_frame import PackedFrame
-from common.protocol import Frame, serialize
-from common.scene import Scene
-from server.raytracer import Raytracer
+from rwarp.common.camera import Camera
+from rwarp.common.frame_codec import encode_frame
+from rwarp.common.gl import create_context
+from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.protocol import Frame, serialize
+from rwarp.common.scene import Scene
+from rwarp.server.raytracer import Raytracer
 
 logger = logging.getLogger("rwarp.server")
 

@@ -22,10 +22,10 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.scene import Scene
-from common.scene_json import SceneError
-from server.builtin_scenes import BUILTIN_SCENES, builtin_scene
-from server.scene_loader import load_scene_file
+from rwarp.common.scene import Scene
+from rwarp.common.scene_json import SceneError
+from rwarp.server.builtin_scenes import BUILTIN_SCENES, builtin_scene
+from rwarp.server.scene_loader import load_scene_file
 
 logger = logging.getLogger("rwarp.server")
 

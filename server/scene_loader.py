@@ -17,11 +17,10 @@ import OpenEXR
 import trimesh
 from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
-
-from common.camera import normalize
-from common.environment import procedural_sky
-from common.scene import Environment, Material, Mesh, Scene, SceneObject
-from common.scene_json import (
+from rwarp.common.camera import normalize
+from rwarp.common.environment import procedural_sky
+from rwarp.common.scene import Environment, Material, Mesh, Scene, SceneObject
+from rwarp.common.scene_json import (
     IMAGE_SUFFIXES,
     MESH_SUFFIXES,
     ImageEnvironmentSpec,

@@ -12,10 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import normalize
-from common.scene import Mesh, Quad, Scene, Sphere
-from server.bvh import NODE_DTYPE, build_bvh
+from rwarp.common.camera import normalize
+from rwarp.common.scene import Mesh, Quad, Scene, Sphere
+from rwarp.server.bvh import NODE_DTYPE, build_bvh
 
 MAX_ANALYTIC_OBJECTS = 256  # spheres plus quads compiled into the program as constants
 

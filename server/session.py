@@ -32,9 +32,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import msgpack
-from starlette.websockets import WebSocket, WebSocketDisconnect
-
-from common.protocol import (
+from rwarp.common.protocol import (
     MAX_SCENES,
     PROTOCOL_VERSION,
     CameraUpdate,
@@ -51,13 +49,14 @@ from common.protocol import (
     parse_client_message,
     serialize,
 )
-from server.connection_budget import Outbox, OutboxFullError, TokenBucket
-from server.render_worker import RenderedFrame, RenderFailure
-from server.scene_catalog import BrokenSceneError, UnknownSceneError
-from server.session_config import SessionConfig, close_reason, frame_request
+from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
+from rwarp.server.render_worker import RenderedFrame, RenderFailure
+from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
+from rwarp.server.session_config import SessionConfig, close_reason, frame_request
+from starlette.websockets import WebSocket, WebSocketDisconnect
 
 if TYPE_CHECKING:
-    from server.hub import SessionHub
+    from rwarp.server.hub import SessionHub
 
 logger = logging.getLogger("rwarp.server")
 

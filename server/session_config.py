@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from common.camera import Camera, eye_from_view, guard_band, guard_band_size
-from common.protocol import CameraUpdate, Hello, SessionSettings
-from server.render_worker import FrameRequest
+from rwarp.common.camera import Camera, eye_from_view, guard_band, guard_band_size
+from rwarp.common.protocol import CameraUpdate, Hello, SessionSettings
+from rwarp.server.render_worker import FrameRequest
 
 MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
 

@@ -62,9 +62,8 @@ from pathlib import Path
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from common.gl import compute_program
-from common.layers import SMOOTHING_MODES
+from rwarp.common.gl import compute_program
+from rwarp.common.layers import SMOOTHING_MODES
 
 __all__ = ["SMOOTHING_MODES", "AwareSettings", "NormalSmoother"]
 

@@ -11,8 +11,7 @@ import dataclasses
 
 import numpy as np
 from numpy.typing import NDArray
-
-from server.smoothing import (
+from rwarp.server.smoothing import (
     LINK_DOWN,
     LINK_LEFT,
     LINK_RIGHT,

@@ -13,7 +13,7 @@ SHARED_ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
 
 @pytest.fixture(scope="session")
 def gl_context() -> Iterator[moderngl.Context]:
-    from common.gl import GLError, create_context
+    from rwarp.common.gl import GLError, create_context
 
     try:
         ctx = create_context()

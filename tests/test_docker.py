@@ -147,7 +147,7 @@ def env_values(stage: Stage) -> dict[str, str]:
 
 def parse_rwarp(command: list[str], where: str) -> argparse.Namespace:
     """Parse ``rwarp ARGS`` with the real parser; a rejected command fails the test."""
-    from common.cli import build_parser
+    from rwarp.cli import build_parser
 
     assert command and command[0] == "rwarp", f"{where}: {command} does not run rwarp"
     parser = build_parser()
@@ -170,7 +170,7 @@ def parse_rwarp(command: list[str], where: str) -> argparse.Namespace:
 
 def serve_port(args: argparse.Namespace, environment: dict[str, str]) -> int:
     """The port ``rwarp serve`` listens on: --port, else RWARP_PORT, else the default."""
-    from server.settings import DEFAULT_PORT
+    from rwarp.server.settings import DEFAULT_PORT
 
     if getattr(args, "port", None) is not None:
         return int(args.port)
@@ -179,7 +179,7 @@ def serve_port(args: argparse.Namespace, environment: dict[str, str]) -> int:
 
 def check_serve_settings(args: argparse.Namespace) -> None:
     """The options also pass ServerSettings validation (as ``rwarp serve`` does first)."""
-    from server.settings import ServerSettings
+    from rwarp.server.settings import ServerSettings
 
     given = {k: v for k, v in vars(args).items() if k in ServerSettings.model_fields}
     ServerSettings(**given)
@@ -412,16 +412,14 @@ def test_build_context_holds_what_pip_install_needs_and_nothing_private() -> Non
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
     patterns = dockerignore_patterns()
     needed = ["pyproject.toml", pyproject["project"]["readme"]]
-    includes = pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
-    for include in includes:
-        for package in REPO.glob(include.split(".")[0]):
-            if (package / "__init__.py").is_file():
-                needed += [
-                    str(p.relative_to(REPO)) for p in package.rglob("*") if p.suffix == ".py"
-                ]
+    folders = pyproject["tool"]["setuptools"]["package-dir"]
+    for package in pyproject["tool"]["setuptools"]["packages"]:
+        folder = REPO / folders[package]
+        assert (folder / "__init__.py").is_file(), package
+        needed += [str(p.relative_to(REPO)) for p in folder.glob("*.py")]
     for package, globs in pyproject["tool"]["setuptools"].get("package-data", {}).items():
         for pattern in globs:
-            needed += [str(p.relative_to(REPO)) for p in (REPO / package).glob(pattern)]
+            needed += [str(p.relative_to(REPO)) for p in (REPO / folders[package]).glob(pattern)]
     missing = [path for path in needed if dockerignored(path, patterns)]
     assert not missing, f".dockerignore leaves out files the package needs: {missing[:5]}"
     for private in (".venv/bin/python", ".git/config", "out/demo/x.png", ".env", "tests/x.py"):
@@ -703,7 +701,7 @@ def test_compose_balancer_uses_this_nginx_conf() -> None:
 
 def test_rwarp_variables_named_in_docs_and_compose_exist() -> None:
     """Each RWARP_* is a server setting (env RWARP_<FIELD>) or a variable compose reads."""
-    from server.settings import ServerSettings
+    from rwarp.server.settings import ServerSettings
 
     settings = {f"RWARP_{name.upper()}" for name in ServerSettings.model_fields}
     compose_text = COMPOSE_FILE.read_text()

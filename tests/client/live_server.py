@@ -12,8 +12,8 @@ import urllib.error
 import urllib.request
 from typing import Any
 
-from server.daemon import Daemon
-from server.settings import ServerSettings
+from rwarp.server.daemon import Daemon
+from rwarp.server.settings import ServerSettings
 
 READY_TIMEOUT_S = 120.0  # the render thread compiles its shaders before /health answers
 

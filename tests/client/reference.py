@@ -12,9 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
-from common.camera import Camera, clip_to_pixel, normalize, project
-from common.layers import LayerSet
+from rwarp.common.camera import Camera, clip_to_pixel, normalize, project
+from rwarp.common.layers import LayerSet
 
 Array = NDArray[np.float64]
 IndexArray = NDArray[np.int64]

@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-
-from client.harness.outputs import heat
-from client.harness.results import TABLE, nanmean, nanmedian
+from rwarp.harness.outputs import heat
+from rwarp.harness.results import TABLE, nanmean, nanmedian
 
 # What --methods stale,diffuse,full,full+aware,full+aware+restore --steps 5,20,100 writes;
 # full is full@20 (the default steps): one configuration, shown once as full@20 (SHOWN).

@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 import pytest
-
-from client.harness.scoring import ApparentAge
+from rwarp.harness.scoring import ApparentAge
 
 HZ = 60.0
 

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from client.camera_path import (
+from rwarp.client.camera_path import (
     BUILTIN_PATHS,
     CameraPathError,
     FlyCamera,
@@ -25,7 +24,7 @@ from client.camera_path import (
     record,
     save_path,
 )
-from common.camera import Camera, normalize
+from rwarp.common.camera import Camera, normalize
 
 START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
 STEP_S = 1.0 / 240.0

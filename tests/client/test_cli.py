@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from PIL import Image
+from rwarp.client.cli import COVERAGE_COLORS, FAILED_COLOR, FAILED_DIM, NO_SEARCH_COLOR
+from rwarp.client.warp import FILLED, UNDEFINED
 
-from client.cli import COVERAGE_COLORS, FAILED_COLOR, FAILED_DIM, NO_SEARCH_COLOR
-from client.warp import FILLED, UNDEFINED
-from common.cli import main
+from rwarp.cli import main
 
 REF_EYE, REF_TARGET = "0,5,9", "0,1,-1"
 MOVED_EYE = "0.8,4.6,8.5"
@@ -35,7 +35,7 @@ def run_in_process(gl_context: moderngl.Context, *args: str) -> None:
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "common.cli", *args], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "rwarp", *args], capture_output=True, text=True, timeout=120
     )
 
 

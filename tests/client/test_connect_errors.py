@@ -14,10 +14,10 @@ from pathlib import Path
 
 import moderngl
 import pytest
+from rwarp.client.session_rules import FirstConnection, failure_of
+from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
 from websockets.asyncio.server import ServerConnection, serve
 
-from client.session_rules import FirstConnection, failure_of
-from common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
 from tests.client.live_server import LiveServer, free_port
 from tests.client.test_viewer import start_xvfb
 
@@ -29,7 +29,7 @@ ENDED_WITHIN_S = 30.0
 def run_view(url: str, *extra: str, env: dict[str, str] | None = None) -> tuple[str, int, float]:
     """Run ``rwarp view`` (small, no first-frame deadline to speak of): stderr, status, time."""
     command = [
-        *(sys.executable, "-m", "common.cli", "view", "--server", url),
+        *(sys.executable, "-m", "rwarp", "view", "--server", url),
         *("--width", "32", "--height", "18", "--first-frame-timeout", "300", *extra),
     ]
     start = time.monotonic()

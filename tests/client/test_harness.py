@@ -12,23 +12,24 @@ from typing import Any
 import moderngl
 import numpy as np
 import pytest
-
-from client.camera_path import OrbitPath
-from client.harness.command import DEFAULT_METHODS
-from client.harness.events import Reference, camera_arrivals, shown_reference, simulate
-from client.harness.netsim import NetworkProfile
-from client.harness.paths import harness_path
-from client.harness.run import HarnessSettings, run_harness
-from client.harness.scoring import (
+from rwarp.client.camera_path import OrbitPath
+from rwarp.common.camera import normalize
+from rwarp.common.cli import UserError
+from rwarp.harness.command import DEFAULT_METHODS
+from rwarp.harness.events import Reference, camera_arrivals, shown_reference, simulate
+from rwarp.harness.netsim import NetworkProfile
+from rwarp.harness.paths import harness_path
+from rwarp.harness.run import HarnessSettings, run_harness
+from rwarp.harness.scoring import (
     CSV_COLUMNS,
     MEAN_KEYS,
     MEDIAN_KEYS,
     TIMING_COLUMNS,
     parse_methods,
 )
-from client.harness.server import LocalServer
-from common.camera import normalize
-from common.cli import UserError, main
+from rwarp.harness.server import LocalServer
+
+from rwarp.cli import main
 
 HZ = 60.0
 SUMMARY_KEYS = {"settings", "network", "scene", "path", "methods", "server"}

@@ -15,14 +15,14 @@ import moderngl
 import numpy as np
 import pytest
 from PIL import Image
+from rwarp.client.camera_path import make_path
+from rwarp.client.display import ClientOptions, DisplayLoop, camera_update
+from rwarp.client.receiver import Receiver
+from rwarp.client.stats import ConnectionState, RateMeter
+from rwarp.client.warp import WarpPipeline
+from rwarp.common.camera import Camera
+from rwarp.common.protocol import SessionSettings
 
-from client.camera_path import make_path
-from client.display import ClientOptions, DisplayLoop, camera_update
-from client.receiver import Receiver
-from client.stats import ConnectionState, RateMeter
-from client.warp import WarpPipeline
-from common.camera import Camera
-from common.protocol import SessionSettings
 from tests.client.live_server import LiveServer
 
 START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
@@ -78,7 +78,7 @@ def test_headless_run_writes_frames_for_the_cameras_it_sent(
     out = tmp_path / "run"
     result = subprocess.run(
         [
-            *(sys.executable, "-m", "common.cli", "view", "--headless", "--server", server.url),
+            *(sys.executable, "-m", "rwarp", "view", "--headless", "--server", server.url),
             *("--width", str(WIDTH), "--height", str(HEIGHT), "--frames", "24", "--fps", "20"),
             *("--path", "orbit", "--out", str(out)),
         ],

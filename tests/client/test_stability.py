@@ -14,11 +14,11 @@ import moderngl
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+from rwarp.harness.server import LocalServer
+from rwarp.harness.stability import CASE_NAMES, CASES, case_named, run_case
+from rwarp.harness.stability_checks import spike_check
 
-from client.harness.server import LocalServer
-from client.harness.stability import CASE_NAMES, CASES, case_named, run_case
-from client.harness.stability_checks import spike_check
-from common.cli import main
+from rwarp.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -111,9 +111,9 @@ def test_full_still_beats_diffuse_on_hard_reflections(
 
 
 def test_environment_case_sees_the_sky_in_its_mirrors(ctx: moderngl.Context) -> None:
-    from common.camera import Camera
-    from server.builtin_scenes import builtin_scene
-    from server.raytracer import Raytracer
+    from rwarp.common.camera import Camera
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
 
     tracer = Raytracer(builtin_scene("thesis"), ctx)
     try:
@@ -146,10 +146,9 @@ def test_thesis_smoothing_degrades_the_sphere_pixels(
     ctx: moderngl.Context, suite: tuple[Path, dict[str, Any]]
 ) -> None:
     from PIL import Image
-
-    from client.harness.paths import harness_path
-    from server.builtin_scenes import builtin_scene
-    from server.raytracer import Raytracer
+    from rwarp.harness.paths import harness_path
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
 
     settings = case_named("smoothing_borders").settings(True, None, False, "orbit")
     last = settings.frames - 1

@@ -13,10 +13,11 @@ import moderngl
 import numpy as np
 import pytest
 from PIL import Image
+from rwarp.common.cli import UserError
+from rwarp.harness.command import parse_latencies
+from rwarp.harness.sweep import latency_dir_name
 
-from client.harness.command import parse_latencies
-from client.harness.sweep import latency_dir_name
-from common.cli import UserError, main
+from rwarp.cli import main
 from tests.client.report_runs import embedded_by_alt, embedded_pngs, parse
 
 HZ = 60.0
@@ -29,7 +30,7 @@ TINY = ("--width", "64", "--height", "36", "--seconds", "0.6", "--render-ms", "1
 
 def harness(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "common.cli", "harness", *TINY, *args],
+        [sys.executable, "-m", "rwarp", "harness", *TINY, *args],
         capture_output=True,
         text=True,
         timeout=300,

@@ -21,16 +21,16 @@ from typing import Any
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+from rwarp.client.warp import NONE, WarpPipeline, WarpResult, WarpSettings
+from rwarp.common.camera import Camera, normalize
+from rwarp.common.environment import procedural_sky
+from rwarp.common.layers import LayerSet
+from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.scene import Environment, Light, Material, Quad, Scene, Sphere
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
 from scipy import ndimage
 
-from client.warp import NONE, WarpPipeline, WarpResult, WarpSettings
-from common.camera import Camera, normalize
-from common.environment import procedural_sky
-from common.layers import LayerSet
-from common.packed_frame import PackedFrame
-from common.scene import Environment, Light, Material, Quad, Scene, Sphere
-from server.builtin_scenes import builtin_scene
-from server.raytracer import Raytracer
 from tests.client import reference
 from tests.common.reference_codec import dequantise
 

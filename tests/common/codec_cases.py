@@ -6,9 +6,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-
-from common.camera import Camera, primary_ray_directions
-from common.layers import LayerSet
+from rwarp.common.camera import Camera, primary_ray_directions
+from rwarp.common.layers import LayerSet
 
 CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
 Corruption = Callable[[dict[str, bytes]], None]  # damage done to a payload's blobs

@@ -8,10 +8,9 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-
-from common.camera import Camera, eye_from_view, guard_band
-from common.codec_format import EncodedLayers
-from common.protocol import (
+from rwarp.common.camera import Camera, eye_from_view, guard_band
+from rwarp.common.codec_format import EncodedLayers
+from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     CameraUpdate,
     Frame,

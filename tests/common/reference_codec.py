@@ -20,11 +20,10 @@ import numpy as np
 import zstandard
 from numpy.typing import NDArray
 from PIL import Image
-
-from common.camera import primary_ray_directions
-from common.codec_format import EncodedLayers
-from common.layers import LayerSet
-from common.packed_frame import (
+from rwarp.common.camera import primary_ray_directions
+from rwarp.common.codec_format import EncodedLayers
+from rwarp.common.layers import LayerSet
+from rwarp.common.packed_frame import (
     ESCAPED_BIT,
     ID_MASK,
     MAX_EXPONENT,

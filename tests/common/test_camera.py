@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from common.camera import (
+from rwarp.common.camera import (
     Camera,
     clip_to_pixel,
     eye_from_view,

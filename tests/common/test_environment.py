@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from common.environment import (
+from rwarp.common.environment import (
     SUN_DIRECTION,
     direction_to_uv,
     procedural_sky,

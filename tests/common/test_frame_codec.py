@@ -12,15 +12,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+from rwarp.common.camera import primary_ray_directions
+from rwarp.common.frame_codec import FrameDecoder, decode_frame, encode_frame
+from rwarp.common.layers import LayerSet
+from rwarp.common.metrics import psnr
+from rwarp.common.packed_frame import QUANTISATION, PackedFrame, Quantisation
+from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
+from rwarp.common.protocol import Frame, parse, serialize
+from rwarp.server.layer_packer import pack_layers
 
-from common.camera import primary_ray_directions
-from common.frame_codec import FrameDecoder, decode_frame, encode_frame
-from common.layers import LayerSet
-from common.metrics import psnr
-from common.packed_frame import QUANTISATION, PackedFrame, Quantisation
-from common.plane_coding import PlaneCoding, Predictor, encode_plane
-from common.protocol import Frame, parse, serialize
-from server.layer_packer import pack_layers
 from tests.common import reference_codec as ref
 from tests.common.codec_cases import CASES, synthetic
 
@@ -268,7 +268,7 @@ def test_planes_round_trip_and_match_the_reference(
     rng = np.random.default_rng(seed)
     words = rng.integers(0, 2**32, (height, width), dtype=np.uint64).astype(np.uint32)
     blob = encode_plane(words, PlaneCoding(fields, predictor, shuffle, level=1))
-    from common.plane_coding import decode_plane, decompress
+    from rwarp.common.plane_coding import decode_plane, decompress
 
     np.testing.assert_array_equal(decode_plane(blob, height, width, "x"), words)
     content = decompress(memoryview(blob)[3:], 4 * height * width, "x")

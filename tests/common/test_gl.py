@@ -8,8 +8,7 @@ from pathlib import Path
 import moderngl
 import numpy as np
 import pytest
-
-from common.gl import GLError, compute_program, shader_source
+from rwarp.common.gl import GLError, compute_program, shader_source
 
 
 def test_defines_follow_version_and_keep_line_numbers(tmp_path: Path) -> None:
@@ -53,7 +52,7 @@ def test_dispatches_let_other_threads_run(tmp_path: Path, ctx: moderngl.Context)
     import threading
     import time
 
-    from common.gl import gl_calls
+    from rwarp.common.gl import gl_calls
 
     (tmp_path / "slow.glsl").write_text(
         "#version 430\nlayout(local_size_x = 64) in;\n"
@@ -118,7 +117,7 @@ def test_program_without_version_is_rejected(tmp_path: Path) -> None:
 
 
 def test_pass_timer_accumulates_per_label(tmp_path: Path, ctx: moderngl.Context) -> None:
-    from common.gl import PassTimer
+    from rwarp.common.gl import PassTimer
 
     (tmp_path / "busy.glsl").write_text(
         "#version 430\nlayout(local_size_x = 64) in;\n"

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from common.camera import Camera
-from common.layers import LayerFormatError, LayerSet, load_npz, save_npz
+from rwarp.common.camera import Camera
+from rwarp.common.layers import LayerFormatError, LayerSet, load_npz, save_npz
 
 
 def small_layers(height: int = 4, width: int = 6) -> LayerSet:

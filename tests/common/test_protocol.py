@@ -11,9 +11,8 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-
-from common.camera import Camera, eye_from_view
-from common.protocol import (
+from rwarp.common.camera import Camera, eye_from_view
+from rwarp.common.protocol import (
     MAX_CAMERA_DISTANCE,
     MAX_CLIENT_MESSAGE_BYTES,
     MAX_TOKEN_CHARS,
@@ -35,6 +34,7 @@ from common.protocol import (
     parse_server_message,
     serialize,
 )
+
 from tests.common.protocol_cases import (
     CAMERA,
     WELCOME,

@@ -10,9 +10,8 @@ import msgpack
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from common.camera import Camera
-from common.protocol import (
+from rwarp.common.camera import Camera
+from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     CameraUpdate,
     CloseCode,
@@ -29,6 +28,7 @@ from common.protocol import (
     parse_server_message,
     serialize,
 )
+
 from tests.common.protocol_cases import VALID, WELCOME, frame
 
 

@@ -10,9 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from common.scene import Light, Material, Quad, Sphere
-from common.scene_json import (
+from rwarp.common.scene import Light, Material, Quad, Sphere
+from rwarp.common.scene_json import (
     ImageEnvironmentSpec,
     MeshSpec,
     SceneError,

@@ -23,11 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import ClientConnection, connect
-
-from common.camera import Camera
-from common.protocol import (
+from rwarp.common.camera import Camera
+from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     CameraUpdate,
     ErrorMessage,
@@ -40,8 +37,10 @@ from common.protocol import (
     parse_server_message,
     serialize,
 )
-from server.daemon import Daemon
-from server.settings import ServerSettings
+from rwarp.server.daemon import Daemon
+from rwarp.server.settings import ServerSettings
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
 
 TOKEN = "test-token-7f3a"
 WIDTH, HEIGHT = 64, 36
@@ -143,7 +142,7 @@ def served_process(log_path: Path, *args: str, token: str = TOKEN) -> Iterator[t
     env = {**os.environ, "RWARP_PORT": str(port), "RWARP_TOKEN": token}
     with log_path.open("w") as log:
         process = subprocess.Popen(
-            [sys.executable, "-m", "common.cli", "serve", *args],
+            [sys.executable, "-m", "rwarp", "serve", *args],
             env=env,
             stdout=log,
             stderr=subprocess.STDOUT,

@@ -11,10 +11,9 @@ from __future__ import annotations
 import socket
 import time
 
+from rwarp.common.protocol import Message, serialize
 from websockets.client import ClientProtocol
 from websockets.uri import parse_uri
-
-from common.protocol import Message, serialize
 
 
 class RawClient:

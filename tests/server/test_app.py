@@ -14,10 +14,9 @@ import moderngl
 import msgpack
 import numpy as np
 import pytest
-
-from common.camera import guard_band
-from common.frame_codec import decode_frame
-from common.protocol import (
+from rwarp.common.camera import guard_band
+from rwarp.common.frame_codec import decode_frame
+from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     CloseCode,
     ErrorMessage,
@@ -26,8 +25,9 @@ from common.protocol import (
     MessageType,
     SessionSettings,
 )
-from server.builtin_scenes import BUILTIN_SCENES, builtin_scene
-from server.raytracer import Raytracer
+from rwarp.server.builtin_scenes import BUILTIN_SCENES, builtin_scene
+from rwarp.server.raytracer import Raytracer
+
 from tests.server.app_harness import (
     HEIGHT,
     WIDTH,

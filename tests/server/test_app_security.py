@@ -17,9 +17,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from websockets.exceptions import ConnectionClosed
-
-from common.protocol import (
+from rwarp.common.protocol import (
     MAX_CLIENT_MESSAGE_BYTES,
     PROTOCOL_VERSION,
     CameraUpdate,
@@ -29,6 +27,8 @@ from common.protocol import (
     Ping,
     serialize,
 )
+from websockets.exceptions import ConnectionClosed
+
 from tests.server.app_harness import (
     HEIGHT,
     TOKEN,

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 import trimesh
 from numpy.typing import NDArray
-
-from common.camera import normalize
-from common.scene import Mesh, Quad, Scene, Sphere
-from common.scene_json import SceneError
-from server.builtin_scenes import (
+from rwarp.common.camera import normalize
+from rwarp.common.scene import Mesh, Quad, Scene, Sphere
+from rwarp.common.scene_json import SceneError
+from rwarp.server.builtin_scenes import (
     BUILTIN_SCENES,
     ROOM_HALF_WIDTH,
     builtin_scene,

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 from numpy.typing import NDArray
-
-from server.bvh import (
+from rwarp.server.bvh import (
     MAX_DEPTH,
     MAX_FORCED_LEAF,
     NODE_DTYPE,

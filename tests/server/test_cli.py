@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-
-from common.layers import load_npz
+from rwarp.common.layers import load_npz
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "common.cli", *args], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "rwarp", *args], capture_output=True, text=True, timeout=120
     )
 
 

@@ -6,13 +6,13 @@ import moderngl
 import numpy as np
 import pytest
 import trimesh
+from rwarp.common.camera import Camera, normalize, primary_ray_directions
+from rwarp.common.environment import sample_equirect
+from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, Sphere
+from rwarp.server.raytracer import Raytracer
+from rwarp.server.smoothing_reference import smooth_normals_numpy
 from scipy import ndimage
 
-from common.camera import Camera, normalize, primary_ray_directions
-from common.environment import sample_equirect
-from common.scene import Environment, Light, Material, Mesh, Quad, Scene, Sphere
-from server.raytracer import Raytracer
-from server.smoothing_reference import smooth_normals_numpy
 from tests.server.reference import ray_quad, ray_sphere, ray_triangles
 
 WIDTH, HEIGHT = 96, 64
@@ -220,7 +220,7 @@ def test_rejects_bad_render_arguments(ctx: moderngl.Context) -> None:
 
 def test_smoothing_through_the_raytracer(ctx: moderngl.Context) -> None:
     """Smoothing changes the normals the reflection rays use, and only those."""
-    from server.builtin_scenes import builtin_scene
+    from rwarp.server.builtin_scenes import builtin_scene
 
     thesis = Raytracer(builtin_scene("thesis"), ctx)
     camera = thesis.scene.camera
@@ -260,7 +260,7 @@ def test_aware_smoothing_steps_by_the_angle_of_the_view(ctx: moderngl.Context) -
     """A 15 degree view of 90 rows has 6 rows per degree: the smoother walks in steps of 2
     pixels (1/3 degree), which the strided numpy reference reproduces from the frame's own
     normals and depths."""
-    from server.builtin_scenes import builtin_scene
+    from rwarp.server.builtin_scenes import builtin_scene
 
     rough = Raytracer(builtin_scene("rough"), ctx)
     camera = rough.scene.camera.with_fov(15.0)

@@ -14,10 +14,9 @@ import pytest
 import trimesh
 from numpy.typing import NDArray
 from PIL import Image
-
-from common.scene import Mesh, Quad, Sphere
-from common.scene_json import MeshSpec, SceneError, parse_scene_text
-from server.scene_loader import (
+from rwarp.common.scene import Mesh, Quad, Sphere
+from rwarp.common.scene_json import MeshSpec, SceneError, parse_scene_text
+from rwarp.server.scene_loader import (
     build_scene,
     load_environment_image,
     load_mesh,

@@ -19,8 +19,7 @@ from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
-
-from client.harness.report_html import (
+from rwarp.harness.report_html import (
     best_values,
     chart_section,
     esc,
@@ -31,7 +30,7 @@ from client.harness.report_html import (
     shown_value,
     summary_table,
 )
-from client.harness.results import TABLE, load_run, method_order
+from rwarp.harness.results import TABLE, load_run, method_order
 
 T = TypeVar("T")
 
@@ -64,7 +63,7 @@ def _clear(chart_dir: Path, names: Sequence[str]) -> None:
 
 def write_report(out_dir: Path) -> Path:
     """Charts into ``out_dir/charts/`` and ``out_dir/report.html``; returns the HTML path."""
-    from client.harness import charts
+    from rwarp.harness import charts
 
     run = load_run(out_dir)
     chart_dir = run.path / "charts"
@@ -128,7 +127,7 @@ def _run_link(run_dir: Path, out_dir: Path) -> str:
 
 def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
     """Runs that differ in latency -> ``out_dir/charts/`` and ``out_dir/report.html``."""
-    from client.harness import charts
+    from rwarp.harness import charts
 
     if not run_dirs:
         raise ValueError("write_sweep_report: no run dirs given")

@@ -10,10 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
-from client.warp import WarpResult, WarpSettings
-from common.layers import LayerSet
-from common.metrics import error_map, flip, psnr, ssim
+from rwarp.client.warp import WarpResult, WarpSettings
+from rwarp.common.layers import LayerSet
+from rwarp.common.metrics import error_map, flip, psnr, ssim
 
 DEFAULT_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
 SMOOTHINGS = ("thesis", "aware")

@@ -14,8 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    from client.harness.netsim import NetworkProfile
-    from client.harness.run import HarnessSettings
+    from rwarp.harness.netsim import NetworkProfile
+    from rwarp.harness.run import HarnessSettings
 
 # The mean absolute error (linear RGB, 0..1) that the heat maps show as white; the report's
 # colour bar under each error map is drawn from heat() with it.
@@ -32,7 +32,7 @@ class ServerLog:
 
 
 def color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
-    from common.visualize import color_to_8bit
+    from rwarp.common.visualize import color_to_8bit
 
     return color_to_8bit(color)
 
@@ -68,7 +68,7 @@ def write_outputs(
     out: Path,
 ) -> dict[str, Any]:
     # scoring pulls in the warp and the metrics: not needed by the report, which uses heat()
-    from client.harness.scoring import CSV_COLUMNS, summarize_rows
+    from rwarp.harness.scoring import CSV_COLUMNS, summarize_rows
 
     with (out / "frames.csv").open("w", newline="") as file:
         writer = csv.writer(file)

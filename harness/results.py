@@ -53,7 +53,7 @@ def shown_names(methods: Sequence[str]) -> dict[str, str]:
     otherwise the first in method order (``full+aware`` over ``full+aware@20``). A name the
     harness does not know is its own configuration.
     """
-    from client.harness.scoring import parse_method  # imported here: it pulls in the warp
+    from rwarp.harness.scoring import parse_method  # imported here: it pulls in the warp
 
     groups: dict[object, list[str]] = {}
     for name in method_order(methods):

@@ -15,9 +15,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
-from client.harness.netsim import NetworkProfile
-from client.harness.run import HarnessSettings, run_harness
+from rwarp.harness.netsim import NetworkProfile
+from rwarp.harness.run import HarnessSettings, run_harness
 
 
 def compact_ms(latency_ms: float) -> str:
@@ -39,8 +38,8 @@ def run_latency_sweep(
 ) -> Path | None:
     """Run the harness at each latency into ``out/latency_<N>ms/``; returns the sweep report
     (``out/report.html``), or None with ``report=False`` (no per-run reports either)."""
-    from client.harness.server import LocalServer
-    from common.cli import make_out_dir, user_gl_context
+    from rwarp.common.cli import make_out_dir, user_gl_context
+    from rwarp.harness.server import LocalServer
 
     if not latencies_ms:
         raise ValueError("run_latency_sweep: no latencies given")
@@ -61,7 +60,7 @@ def run_latency_sweep(
             )
             run_harness(shared, replace(network, latency_ms=latency), run_dir, context)
             if report:
-                from client.harness.report import write_report
+                from rwarp.harness.report import write_report
 
                 write_report(run_dir)
     finally:
@@ -70,6 +69,6 @@ def run_latency_sweep(
         context.release()
     if not report:
         return None
-    from client.harness.report import write_sweep_report
+    from rwarp.harness.report import write_sweep_report
 
     return write_sweep_report(run_dirs, out)

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from client.harness.netsim import NetworkProfile, delivery_time, frame_lost
+from rwarp.harness.netsim import NetworkProfile, delivery_time, frame_lost
 
 CAMERA_BYTES = 160  # a serialized CameraUpdate: header and a 4x4 view matrix
 

@@ -21,18 +21,17 @@ from typing import Any
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
-
-from client.camera_path import CameraPath
-from client.harness.events import Reference, simulate
-from client.harness.netsim import NetworkProfile
-from client.harness.outputs import ServerLog, color8, heat, save, write_outputs
-from client.harness.paths import harness_path
-from client.harness.scoring import ApparentAge, Method, score_frame
-from client.harness.server import LocalServer, ReferenceSource, hello_for
-from client.receiver import ReceivedFrame
-from client.warp import WarpPipeline, WarpResult, WarpSettings
-from common.camera import Camera
-from common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.client.camera_path import CameraPath
+from rwarp.client.receiver import ReceivedFrame
+from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
+from rwarp.common.camera import Camera
+from rwarp.common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.harness.events import Reference, simulate
+from rwarp.harness.netsim import NetworkProfile
+from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
+from rwarp.harness.paths import harness_path
+from rwarp.harness.scoring import ApparentAge, Method, score_frame
+from rwarp.harness.server import LocalServer, ReferenceSource, hello_for
 
 
 @dataclass(frozen=True)
@@ -81,8 +80,8 @@ def run_harness(
     ctx: moderngl.Context | None = None,
 ) -> dict[str, Any]:
     """Run the harness and write its outputs to ``out``; returns the summary."""
-    from server.builtin_scenes import builtin_scene
-    from server.raytracer import Raytracer
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
 
     make_out_dir(out / "images", shown=out)
     for old in (out / "images").glob("frame_*.png"):  # a new run's images only
@@ -218,7 +217,7 @@ def _realtime_and_score(
     tracer: Any,
     out: Path,
 ) -> tuple[list[dict[str, Any]], ServerLog]:
-    from client.harness.realtime import realtime_schedule
+    from rwarp.harness.realtime import realtime_schedule
 
     hello = hello_for(
         settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
@@ -329,7 +328,7 @@ class _Scorer:
 
 def _progress(items: Iterable[int], total: int) -> Iterator[int]:
     try:
-        from client.harness.report import progress
+        from rwarp.harness.report import progress
     except ImportError:
         return _counter(items, total)
     return iter(progress(items, total, "harness"))

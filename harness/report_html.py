@@ -15,9 +15,9 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from client.harness.error_maps import PNG_SIGNATURE, SCALE_LABEL, with_scale
-from client.harness.outputs import ERROR_FULL_SCALE
-from client.harness.results import TABLE, Run, method_order
+from rwarp.harness.error_maps import PNG_SIGNATURE, SCALE_LABEL, with_scale
+from rwarp.harness.outputs import ERROR_FULL_SCALE
+from rwarp.harness.results import TABLE, Run, method_order
 
 HIGHER_BETTER = ("psnr", "psnr_reflective", "ssim", "ssim_reflective", "coverage")
 LOWER_BETTER = ("flip", "failed_share", "flicker")

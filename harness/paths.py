@@ -8,9 +8,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from client.camera_path import BUILTIN_PATHS, CameraPath, make_path
-from common.camera import Camera, normalize
+from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, make_path
+from rwarp.common.camera import Camera, normalize
 
 HARNESS_PATHS = (*BUILTIN_PATHS, "shake")
 

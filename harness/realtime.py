@@ -12,15 +12,15 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 
-from client.camera_path import CameraPath
-from client.display import camera_update
-from client.harness.events import Reference
-from client.harness.netsim import NetworkProfile
-from client.harness.proxy import DelayProxy
-from client.receiver import ReceivedFrame, Receiver
-from client.stats import now_ms
-from common.cli import UserError
-from common.protocol import Hello
+from rwarp.client.camera_path import CameraPath
+from rwarp.client.display import camera_update
+from rwarp.client.receiver import ReceivedFrame, Receiver
+from rwarp.client.stats import now_ms
+from rwarp.common.cli import UserError
+from rwarp.common.protocol import Hello
+from rwarp.harness.events import Reference
+from rwarp.harness.netsim import NetworkProfile
+from rwarp.harness.proxy import DelayProxy
 
 FIRST_FRAME_TIMEOUT_S = 60.0
 START_SEQ = 1  # the camera of frame 0, sent before the loop; frame k sends seq k + 2

@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from client.harness.labels import freeze_layout, place_labels
-from client.harness.results import FloatArray, steps_of
+from rwarp.harness.labels import freeze_layout, place_labels
+from rwarp.harness.results import FloatArray, steps_of
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

@@ -19,12 +19,19 @@ from pathlib import Path
 from typing import Any
 
 import moderngl
-
-from client.camera_path import CameraPath, Keyframe, RecordedPath, StrafePath, record, save_path
-from client.harness.netsim import NetworkProfile
-from client.harness.run import HarnessSettings, run_harness
-from client.harness.scoring import parse_methods
-from client.harness.stability_checks import (
+from rwarp.client.camera_path import (
+    CameraPath,
+    Keyframe,
+    RecordedPath,
+    StrafePath,
+    record,
+    save_path,
+)
+from rwarp.common.camera import Camera
+from rwarp.harness.netsim import NetworkProfile
+from rwarp.harness.run import HarnessSettings, run_harness
+from rwarp.harness.scoring import parse_methods
+from rwarp.harness.stability_checks import (
     Check,
     check_at_rest,
     check_borders,
@@ -36,7 +43,6 @@ from client.harness.stability_checks import (
     read_rows,
     spike_check,
 )
-from common.camera import Camera
 
 PathMaker = Callable[[Camera], CameraPath]
 RENDER_MS = 20.0  # fixed server time per reference: the schedule is repeatable
@@ -228,7 +234,7 @@ def run_case(
     summary = run_harness(settings, case.profile(quick), out, ctx)
     numbers, passed = case.checker(quick)(read_rows(out))
     if report:
-        from client.harness.report import write_report
+        from rwarp.harness.report import write_report
 
         write_report(out)
     return {
@@ -254,8 +260,8 @@ def run_suite(
     report: bool = True,
 ) -> dict[str, Any]:
     """Run the named cases into ``out/<case>/``; writes ``stability.json`` and ``.html``."""
-    from client.harness.server import LocalServer
-    from common.cli import make_out_dir, user_gl_context
+    from rwarp.common.cli import make_out_dir, user_gl_context
+    from rwarp.harness.server import LocalServer
 
     make_out_dir(out)
     context = user_gl_context() if ctx is None else ctx

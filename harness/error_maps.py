@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-
-from client.harness.outputs import ERROR_FULL_SCALE, heat
+from rwarp.harness.outputs import ERROR_FULL_SCALE, heat
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SCALE_LABEL = "mean absolute error per pixel (linear RGB, 0 to 1)"

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
+from rwarp.common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
 
 DEFAULT_METHODS = "stale,diffuse,full"
 
@@ -17,7 +17,7 @@ MAX_FRAMES = 100_000  # display frames per run (about 28 minutes at 60 Hz)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from common.codec_format import CODECS
+    from rwarp.common.codec_format import CODECS
 
     harness = subparsers.add_parser(
         "harness",
@@ -127,9 +127,9 @@ def _case_names(text: str, known: Sequence[str]) -> tuple[str, ...]:
 
 
 def run_harness_command(args: argparse.Namespace) -> int:
-    from client.harness.netsim import NetworkProfile
-    from client.harness.run import HarnessSettings, run_harness
-    from client.harness.scoring import parse_methods
+    from rwarp.harness.netsim import NetworkProfile
+    from rwarp.harness.run import HarnessSettings, run_harness
+    from rwarp.harness.scoring import parse_methods
 
     if (args.quick or args.cases is not None) and args.suite is None:
         raise UserError("--quick and --cases go with --suite stability")
@@ -140,7 +140,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
             "(the suite's cases set their own networks)"
         )
     if args.suite == "stability":
-        from client.harness.stability import CASE_NAMES, run_suite
+        from rwarp.harness.stability import CASE_NAMES, run_suite
 
         names = CASE_NAMES if args.cases is None else _case_names(args.cases, CASE_NAMES)
         document = run_suite(
@@ -202,7 +202,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
         realtime=args.realtime,
     )
     if len(latencies) > 1:
-        from client.harness.sweep import run_latency_sweep
+        from rwarp.harness.sweep import run_latency_sweep
 
         report = run_latency_sweep(settings, network, latencies, args.out, args.report)
         if report is not None:
@@ -210,7 +210,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
         return 0
     run_harness(settings, network, args.out)
     if args.report:
-        from client.harness.report import write_report
+        from rwarp.harness.report import write_report
 
         print(f"harness: report {write_report(args.out)}", file=sys.stderr)
     return 0

@@ -13,12 +13,12 @@ import urllib.error
 import urllib.request
 from dataclasses import replace
 
-from client.receiver import ReceivedFrame, Receiver
-from common.camera import Camera
-from common.cli import UserError
-from common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
-from server.daemon import Daemon
-from server.settings import ServerSettings
+from rwarp.client.receiver import ReceivedFrame, Receiver
+from rwarp.common.camera import Camera
+from rwarp.common.cli import UserError
+from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
+from rwarp.server.daemon import Daemon
+from rwarp.server.settings import ServerSettings
 
 READY_TIMEOUT_S = 120.0  # the render process compiles its shaders before /health answers
 
