@@ -32,6 +32,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import append_section, machine_description, markdown_table, save_chart
+from bench.raytrace import mesh70k_scene
+from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.frame_codec import BLOB_NAMES, PLANE_CODING, FrameDecoder, encode_frame
@@ -43,10 +46,6 @@ from rwarp.common.plane_coding import PlaneCoding
 from rwarp.common.scene import Scene
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-
-from bench.common import append_section, machine_description, markdown_table, save_chart
-from bench.raytrace import mesh70k_scene
-from bench.warp import moved_camera
 
 CHART = Path(__file__).resolve().parent / "charts" / "codec_tradeoff.png"
 FINEST = Quantisation(depth_mantissa=23, distance_mantissa=23)

@@ -34,6 +34,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import append_section, machine_description, markdown_table
+from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.client.warp_upload import UploadArrays, decode_targets, finish
 from rwarp.common.camera import guard_band
@@ -42,9 +44,6 @@ from rwarp.common.frame_codec import FrameDecoder, encode_frame
 from rwarp.common.gl import create_context, gl_calls
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-
-from bench.common import append_section, machine_description, markdown_table
-from bench.warp import moved_camera
 
 PERIOD_S = 0.15
 WARP = WarpSettings("full", steps=20)

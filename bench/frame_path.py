@@ -25,6 +25,9 @@ import moderngl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import append_section, machine_description, markdown_table, save_chart
+from bench.raytrace import mesh70k_scene
+from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.client.warp_upload import UploadArrays, decode_targets, finish
 from rwarp.common.frame_codec import FrameDecoder, encode_frame
@@ -32,10 +35,6 @@ from rwarp.common.gl import create_context
 from rwarp.common.scene import Scene
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-
-from bench.common import append_section, machine_description, markdown_table, save_chart
-from bench.raytrace import mesh70k_scene
-from bench.warp import moved_camera
 
 CHART = Path(__file__).resolve().parent / "charts" / "frame_path.png"
 STAGES = ("trace", "readback", "encode", "decode", "upload", "warp")

@@ -35,12 +35,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import append_section, machine_description, markdown_table
+from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.gl import create_context
 from rwarp.common.metrics import psnr
-
-from bench.common import append_section, machine_description, markdown_table
-from bench.warp import moved_camera
 
 DISPLAY_HZ = 60
 CHARTS = Path(__file__).resolve().parent / "charts"

@@ -21,12 +21,11 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import append_section, machine_description, markdown_table, median_ms
 from rwarp.common.gl import create_context
 from rwarp.common.scene import Material, Mesh, Scene
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-
-from bench.common import append_section, machine_description, markdown_table, median_ms
 
 STAGE_COLUMNS = ("total_ms", "primary_ms", "smoothing_ms", "reflection_ms", "readback_ms")
 TARGETS_MS = {"thesis": 60.0, "mesh70k": 200.0}

@@ -31,9 +31,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rwarp.common.gl import create_context
-
 from bench.common import append_section, machine_description, markdown_table, save_chart
+from rwarp.common.gl import create_context
 
 CHART = Path(__file__).resolve().parent / "charts" / "viewer.png"
 READY_TIMEOUT_S = 120.0

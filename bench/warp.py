@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import append_section, machine_description, markdown_table, median_ms
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
@@ -35,8 +36,6 @@ from rwarp.common.layers import LayerSet
 from rwarp.common.metrics import psnr
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-
-from bench.common import append_section, machine_description, markdown_table, median_ms
 
 GUARD_BAND = 0.2
 TARGET_FULL_20_MS = 80.0

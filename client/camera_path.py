@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+
 from rwarp.common.camera import Camera, FloatArray, normalize
 
 PATH_FORMAT = "rwarp-camera-path"

@@ -42,6 +42,7 @@ def run_headless(
 ) -> dict[str, Any]:
     """Run the client offscreen; returns the log's summary (also written to out/log.json)."""
     from PIL import Image
+
     from rwarp.client.warp import WarpPipeline
     from rwarp.common.visualize import color_to_8bit
 

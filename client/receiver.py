@@ -30,6 +30,8 @@ from collections.abc import Callable, Coroutine
 from typing import Any
 
 import websockets
+from websockets.asyncio.client import ClientConnection, connect
+
 from rwarp.client.decoding import DamagedFrameError, NewestFirstDecoder
 from rwarp.client.decoding import ReceivedFrame as ReceivedFrame
 from rwarp.client.session_rules import (
@@ -58,7 +60,6 @@ from rwarp.common.protocol import (
     parse_server_message,
     serialize,
 )
-from websockets.asyncio.client import ClientConnection, connect
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
 # What a connection attempt may fail with and be tried again.

@@ -15,8 +15,9 @@ import socket
 from dataclasses import dataclass
 
 import websockets
-from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, ProtocolError, SessionSettings
 from websockets.uri import parse_uri
+
+from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, ProtocolError, SessionSettings
 
 # Error codes with which the server refuses a SessionSettings and keeps the session.
 SETTINGS_REFUSALS = frozenset({CloseCode.INVALID_DATA, CloseCode.INTERNAL_ERROR})

@@ -1,4 +1,4 @@
-"""``rwarp view``: its options (registered from ``client/cli.py``) and its handler, which
+"""``rwarp view``: its options (registered by ``rwarp.cli``) and its handler, which
 checks them and runs the window (``client.viewer``) or the headless client
 (``client.headless``). What it prints and how it exits: ``docs/view.md``.
 """
@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+
 from rwarp.client.warp import METHODS, WarpSettings
 from rwarp.common.cli import UserError, parse_vec3, positive_int
 from rwarp.common.layers import SMOOTHING_MODES

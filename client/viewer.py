@@ -21,6 +21,7 @@ from typing import Any
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.client.camera_path import FlyCamera, Keyframe, RecordedPath, save_path
 from rwarp.client.display import ClientOptions, DisplayFrame, DisplayLoop
 from rwarp.client.headless import gave_up_reason, print_notice, wait_for_first_frame
@@ -233,6 +234,7 @@ def open_window(width: int, height: int, vsync: bool) -> Any:
 
 def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
     import glfw
+
     from rwarp.client.warp import WarpPipeline
 
     window = open_window(options.width, options.height, run.vsync)

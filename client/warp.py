@@ -28,6 +28,7 @@ from typing import Any, Literal, overload
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.client.warp_settings import FAILED_BIT as FAILED_BIT
 from rwarp.client.warp_settings import FILLED as FILLED
 from rwarp.client.warp_settings import HOLE_FILLS as HOLE_FILLS

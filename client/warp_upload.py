@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.frame_codec import FrameDecoder
 from rwarp.common.packed_frame import PackedFrame
 from rwarp.common.protocol import Frame

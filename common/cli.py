@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 if TYPE_CHECKING:
     import moderngl
@@ -63,3 +63,12 @@ def positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
     return value
+
+
+def one_line_errors(parser: argparse.ArgumentParser) -> None:
+    """Report argument errors of ``parser`` in one line (no usage block), exit status 2."""
+
+    def error(message: str) -> NoReturn:
+        parser.exit(USER_ERROR_EXIT, f"{parser.prog}: error: {message}\n")
+
+    parser.error = error  # type: ignore[method-assign]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import normalize
 
 FloatArray = NDArray[np.float64]

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
+
 from rwarp.common.packed_frame import (
     ID_MASK,
     MAX_EXPONENT,

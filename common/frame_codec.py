@@ -27,6 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.codec_format import CODECS, EncodedLayers
 from rwarp.common.frame_blobs import BlobFormat as BlobFormat
 from rwarp.common.frame_blobs import (

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import eye_from_view
 
 COLOR_LAYERS = ("diffuse_color", "reflected_color", "final")

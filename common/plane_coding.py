@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import zstandard
 from numpy.typing import NDArray
+
 from rwarp.common.protocol_checks import CloseCode, ProtocolError
 
 if sys.byteorder != "little":  # the wire is little-endian and words are viewed in place

@@ -26,6 +26,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import eye_from_view
 from rwarp.common.codec_format import CODECS
 from rwarp.common.codec_format import EncodedLayers as EncodedLayers

@@ -17,6 +17,7 @@ from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import eye_from_view
 from rwarp.common.codec_format import EncodedLayers
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from rwarp.common.camera import Camera
 from rwarp.common.scene import Light, Material, Quad, Sphere
 

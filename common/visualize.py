@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.layers import LayerSet
 
 Image8 = NDArray[np.uint8]

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from rwarp.harness.labels import freeze_layout, place_labels
 from rwarp.harness.results import FloatArray, steps_of
 

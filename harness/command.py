@@ -1,4 +1,4 @@
-"""``rwarp harness``: its options (registered from ``client/cli.py``) and its handler."""
+"""``rwarp harness``: its options (registered by ``rwarp.cli``) and its handler."""
 
 from __future__ import annotations
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.harness.outputs import ERROR_FULL_SCALE, heat
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

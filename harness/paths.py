@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, make_path
 from rwarp.common.camera import Camera, normalize
 

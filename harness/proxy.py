@@ -16,13 +16,14 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import msgpack
-from rwarp.common.protocol import CloseCode, MessageType
-from rwarp.harness.netsim import Link, NetworkProfile, frame_lost
 from websockets.asyncio.client import connect
 from websockets.asyncio.connection import Connection
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.typing import Data
+
+from rwarp.common.protocol import CloseCode, MessageType
+from rwarp.harness.netsim import Link, NetworkProfile, frame_lost
 
 BAD_GATEWAY = 1014  # close code of a proxy whose upstream does not answer
 

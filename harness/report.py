@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
+
 from rwarp.harness.report_html import (
     best_values,
     chart_section,

@@ -21,6 +21,7 @@ from typing import Any
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.client.camera_path import CameraPath
 from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings

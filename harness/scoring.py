@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.client.warp import WarpResult, WarpSettings
 from rwarp.common.layers import LayerSet
 from rwarp.common.metrics import error_map, flip, psnr, ssim

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import moderngl
+
 from rwarp.client.camera_path import (
     CameraPath,
     Keyframe,

@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.run import HarnessSettings, run_harness
 

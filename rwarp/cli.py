@@ -11,12 +11,13 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from rwarp.common.cli import USER_ERROR_EXIT, UserError
+from rwarp.common.cli import USER_ERROR_EXIT, UserError, one_line_errors
 from rwarp.common.version import package_version
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rwarp.client import cli as client_cli
+    from rwarp import warp_command
+    from rwarp.client.view_command import register as register_view
     from rwarp.harness.command import register as register_harness
     from rwarp.server import cli as server_cli
 
@@ -26,7 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"rwarp {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     server_cli.register(subparsers)
-    client_cli.register(subparsers)
+    warp_command.register(subparsers)
+    one_line_errors(register_view(subparsers))
     register_harness(subparsers)
     return parser
 

@@ -18,6 +18,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, Response, WebSocket
 from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel
+
 from rwarp.common.protocol import PROTOCOL_VERSION
 from rwarp.common.version import package_version
 from rwarp.server.hub import SessionHub, public_error

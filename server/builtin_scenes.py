@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
+
 from rwarp.common.camera import Camera
 from rwarp.common.environment import procedural_sky
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, SceneObject, Sphere

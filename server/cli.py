@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
 from rwarp.common.layers import SMOOTHING_MODES
 
@@ -165,6 +166,7 @@ def register_serve(subparsers: argparse._SubParsersAction[argparse.ArgumentParse
 
 def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
+
     from rwarp.common.gl import GLError
     from rwarp.server.daemon import Daemon
     from rwarp.server.settings import ServerSettings

@@ -19,12 +19,13 @@ import socket
 from typing import Any
 
 import uvicorn
+from uvicorn.config import LOGGING_CONFIG
+
 from rwarp.common.protocol import MAX_CLIENT_MESSAGE_BYTES
 from rwarp.server.app import create_app
 from rwarp.server.connection_timeouts import protocol_classes
 from rwarp.server.hub import SessionHub
 from rwarp.server.settings import ServerSettings
-from uvicorn.config import LOGGING_CONFIG
 
 GRACEFUL_SHUTDOWN_S = 5
 # Websocket keepalive: a client whose socket stops answering pings is dropped after

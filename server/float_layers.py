@@ -6,6 +6,7 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.layers import LayerSet
 
 FRAME_BUFFERS = (

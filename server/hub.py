@@ -17,6 +17,8 @@ import secrets
 import threading
 from typing import TYPE_CHECKING
 
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
 from rwarp.common.protocol import CloseCode, ErrorMessage, serialize
 from rwarp.server.metrics import ServerMetrics
 from rwarp.server.render_supervisor import RenderSupervisor
@@ -24,7 +26,6 @@ from rwarp.server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSc
 from rwarp.server.session import Session, SessionEndError
 from rwarp.server.session_config import close_reason
 from rwarp.server.settings import ServerSettings
-from starlette.websockets import WebSocket, WebSocketDisconnect
 
 if TYPE_CHECKING:
     from pathlib import Path

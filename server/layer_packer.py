@@ -9,6 +9,7 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.gl import compute_program, gl_calls
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation

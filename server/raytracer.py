@@ -23,6 +23,7 @@ from pathlib import Path
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import Camera, normalize
 from rwarp.common.gl import compute_program, create_context, gl_calls
 from rwarp.common.layers import SMOOTHING_MODES, LayerSet

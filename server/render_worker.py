@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import Camera
 from rwarp.common.frame_codec import encode_frame
 from rwarp.common.gl import create_context

@@ -17,6 +17,7 @@ import OpenEXR
 import trimesh
 from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
+
 from rwarp.common.camera import normalize
 from rwarp.common.environment import procedural_sky
 from rwarp.common.scene import Environment, Material, Mesh, Scene, SceneObject

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import normalize
 from rwarp.common.scene import Mesh, Quad, Scene, Sphere
 from rwarp.server.bvh import NODE_DTYPE, build_bvh

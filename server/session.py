@@ -32,6 +32,8 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import msgpack
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
 from rwarp.common.protocol import (
     MAX_SCENES,
     PROTOCOL_VERSION,
@@ -53,7 +55,6 @@ from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
 from rwarp.server.render_worker import RenderedFrame, RenderFailure
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_config import SessionConfig, close_reason, frame_request
-from starlette.websockets import WebSocket, WebSocketDisconnect
 
 if TYPE_CHECKING:
     from rwarp.server.hub import SessionHub

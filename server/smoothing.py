@@ -62,6 +62,7 @@ from pathlib import Path
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.gl import compute_program
 from rwarp.common.layers import SMOOTHING_MODES
 

@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.server.smoothing import (
     LINK_DOWN,
     LINK_LEFT,

@@ -6,8 +6,8 @@ from collections.abc import Iterator
 
 import moderngl
 import pytest
-from rwarp.client.warp import WarpPipeline
 
+from rwarp.client.warp import WarpPipeline
 from tests.client.warp_bench import Bench
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.common.camera import Camera, clip_to_pixel, normalize, project
 from rwarp.common.layers import LayerSet
 

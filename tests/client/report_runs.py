@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
 from rwarp.harness.outputs import heat
 from rwarp.harness.results import TABLE, nanmean, nanmedian
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from rwarp.harness.scoring import ApparentAge
 
 HZ = 60.0

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from rwarp.client.camera_path import (
     BUILTIN_PATHS,
     CameraPathError,

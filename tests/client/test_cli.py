@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from PIL import Image
-from rwarp.client.cli import COVERAGE_COLORS, FAILED_COLOR, FAILED_DIM, NO_SEARCH_COLOR
-from rwarp.client.warp import FILLED, UNDEFINED
 
 from rwarp.cli import main
+from rwarp.client.warp import FILLED, UNDEFINED
+from rwarp.warp_command import COVERAGE_COLORS, FAILED_COLOR, FAILED_DIM, NO_SEARCH_COLOR
 
 REF_EYE, REF_TARGET = "0,5,9", "0,1,-1"
 MOVED_EYE = "0.8,4.6,8.5"

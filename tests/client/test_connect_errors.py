@@ -14,10 +14,10 @@ from pathlib import Path
 
 import moderngl
 import pytest
-from rwarp.client.session_rules import FirstConnection, failure_of
-from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
 from websockets.asyncio.server import ServerConnection, serve
 
+from rwarp.client.session_rules import FirstConnection, failure_of
+from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
 from tests.client.live_server import LiveServer, free_port
 from tests.client.test_viewer import start_xvfb
 

@@ -13,14 +13,14 @@ from dataclasses import replace
 import moderngl
 import numpy as np
 import pytest
+from websockets.asyncio.client import connect
+from websockets.asyncio.server import ServerConnection, serve
+
 from rwarp.client.display import ClientOptions, DisplayLoop
 from rwarp.client.warp import WarpPipeline
 from rwarp.common.camera import Camera
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.protocol import Frame, parse_server_message, serialize
-from websockets.asyncio.client import connect
-from websockets.asyncio.server import ServerConnection, serve
-
 from tests.client.live_server import LiveServer, free_port
 from tests.common.codec_cases import Corruption, flip, truncate
 

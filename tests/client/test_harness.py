@@ -12,6 +12,8 @@ from typing import Any
 import moderngl
 import numpy as np
 import pytest
+
+from rwarp.cli import main
 from rwarp.client.camera_path import OrbitPath
 from rwarp.common.camera import normalize
 from rwarp.common.cli import UserError
@@ -28,8 +30,6 @@ from rwarp.harness.scoring import (
     parse_methods,
 )
 from rwarp.harness.server import LocalServer
-
-from rwarp.cli import main
 
 HZ = 60.0
 SUMMARY_KEYS = {"settings", "network", "scene", "path", "methods", "server"}

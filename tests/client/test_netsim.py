@@ -20,6 +20,9 @@ from functools import partial
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from websockets.asyncio.client import connect
+from websockets.asyncio.server import ServerConnection, serve
+
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     ErrorMessage,
@@ -34,9 +37,6 @@ from rwarp.common.protocol import (
 )
 from rwarp.harness.netsim import Link, NetworkProfile, delivery_time, frame_lost
 from rwarp.harness.proxy import DelayProxy, ProxyStats, message_type
-from websockets.asyncio.client import connect
-from websockets.asyncio.server import ServerConnection, serve
-
 from tests.client.live_server import free_port
 from tests.server.app_harness import TOKEN, Client, RunningServer, look_at, running_server
 

@@ -15,6 +15,7 @@ import moderngl
 import numpy as np
 import pytest
 from PIL import Image
+
 from rwarp.client.camera_path import make_path
 from rwarp.client.display import ClientOptions, DisplayLoop, camera_update
 from rwarp.client.receiver import Receiver
@@ -22,7 +23,6 @@ from rwarp.client.stats import ConnectionState, RateMeter
 from rwarp.client.warp import WarpPipeline
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import SessionSettings
-
 from tests.client.live_server import LiveServer
 
 START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)

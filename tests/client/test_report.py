@@ -8,10 +8,10 @@ import re
 from pathlib import Path
 
 import pytest
+
 from rwarp.harness import charts as drawing
 from rwarp.harness.report import main, progress, write_report, write_sweep_report
 from rwarp.harness.results import TABLE, load_run
-
 from tests.client.report_runs import (
     COLUMNS,
     SHOWN,

@@ -11,11 +11,11 @@ import pytest
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 from PIL import Image
+
 from rwarp.harness.charts import speed_accuracy_figure
 from rwarp.harness.error_maps import MIN_WIDTH_PX, SCALE_LABEL
 from rwarp.harness.outputs import ERROR_FULL_SCALE, heat
 from rwarp.harness.report import write_report
-
 from tests.client.report_runs import embedded_by_alt, make_run, parse
 
 # docs/harness.md, the example run (--steps 5,100): PSNR, PSNR refl., warp ms per method;

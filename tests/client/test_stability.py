@@ -14,11 +14,11 @@ import moderngl
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+
+from rwarp.cli import main
 from rwarp.harness.server import LocalServer
 from rwarp.harness.stability import CASE_NAMES, CASES, case_named, run_case
 from rwarp.harness.stability_checks import spike_check
-
-from rwarp.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -146,6 +146,7 @@ def test_thesis_smoothing_degrades_the_sphere_pixels(
     ctx: moderngl.Context, suite: tuple[Path, dict[str, Any]]
 ) -> None:
     from PIL import Image
+
     from rwarp.harness.paths import harness_path
     from rwarp.server.builtin_scenes import builtin_scene
     from rwarp.server.raytracer import Raytracer

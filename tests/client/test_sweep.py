@@ -13,11 +13,11 @@ import moderngl
 import numpy as np
 import pytest
 from PIL import Image
+
+from rwarp.cli import main
 from rwarp.common.cli import UserError
 from rwarp.harness.command import parse_latencies
 from rwarp.harness.sweep import latency_dir_name
-
-from rwarp.cli import main
 from tests.client.report_runs import embedded_by_alt, embedded_pngs, parse
 
 HZ = 60.0

@@ -14,13 +14,13 @@ import moderngl
 import numpy as np
 import pytest
 from PIL import Image
+
 from rwarp.client.viewer import render_text
 from rwarp.client.warp import WarpPipeline
 from rwarp.common.camera import Camera
 from rwarp.common.visualize import color_to_8bit
 from rwarp.server.builtin_scenes import load_scene
 from rwarp.server.raytracer import Raytracer
-
 from tests.client.live_server import LiveServer
 
 START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
+
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera, guard_band, pixel_ndc
 from rwarp.common.layers import LayerSet
-from scipy import ndimage
-
 from tests.client import reference
 from tests.client.warp_bench import (
     COLOR_CODE_ERROR,

@@ -7,10 +7,10 @@ import itertools
 
 import numpy as np
 import pytest
+
 from rwarp.client.warp import WarpResult, WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.layers import LayerSet
-
 from tests.client.warp_bench import STEP_COUNTS, Bench, moved, psnr, turned
 
 # --- 3. planar mirror under translation --------------------------------------------------------

@@ -21,6 +21,8 @@ from typing import Any
 import moderngl
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
+
 from rwarp.client.warp import NONE, WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera, normalize
 from rwarp.common.environment import procedural_sky
@@ -29,8 +31,6 @@ from rwarp.common.packed_frame import PackedFrame
 from rwarp.common.scene import Environment, Light, Material, Quad, Scene, Sphere
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-from scipy import ndimage
-
 from tests.client import reference
 from tests.common.reference_codec import dequantise
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+
 from rwarp.common.camera import Camera, primary_ray_directions
 from rwarp.common.layers import LayerSet
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import moderngl
 import pytest
+
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import QUANTISATION, PackedFrame
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
-
 from tests.common.codec_cases import CASES
 
 

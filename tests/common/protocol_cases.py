@@ -8,6 +8,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+
 from rwarp.common.camera import Camera, eye_from_view, guard_band
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.protocol import (

@@ -20,6 +20,7 @@ import numpy as np
 import zstandard
 from numpy.typing import NDArray
 from PIL import Image
+
 from rwarp.common.camera import primary_ray_directions
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.layers import LayerSet

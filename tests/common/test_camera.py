@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from rwarp.common.camera import (
     Camera,
     clip_to_pixel,

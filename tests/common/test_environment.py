@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from rwarp.common.environment import (
     SUN_DIRECTION,
     direction_to_uv,

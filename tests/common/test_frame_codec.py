@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+
 from rwarp.common.camera import primary_ray_directions
 from rwarp.common.frame_codec import FrameDecoder, decode_frame, encode_frame
 from rwarp.common.layers import LayerSet
@@ -20,7 +21,6 @@ from rwarp.common.packed_frame import QUANTISATION, PackedFrame, Quantisation
 from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
 from rwarp.common.protocol import Frame, parse, serialize
 from rwarp.server.layer_packer import pack_layers
-
 from tests.common import reference_codec as ref
 from tests.common.codec_cases import CASES, synthetic
 

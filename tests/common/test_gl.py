@@ -8,6 +8,7 @@ from pathlib import Path
 import moderngl
 import numpy as np
 import pytest
+
 from rwarp.common.gl import GLError, compute_program, shader_source
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rwarp.common.camera import Camera
 from rwarp.common.layers import LayerFormatError, LayerSet, load_npz, save_npz
 

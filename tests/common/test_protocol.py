@@ -11,6 +11,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+
 from rwarp.common.camera import Camera, eye_from_view
 from rwarp.common.protocol import (
     MAX_CAMERA_DISTANCE,
@@ -34,7 +35,6 @@ from rwarp.common.protocol import (
     parse_server_message,
     serialize,
 )
-
 from tests.common.protocol_cases import (
     CAMERA,
     WELCOME,

@@ -10,6 +10,7 @@ import msgpack
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
@@ -28,7 +29,6 @@ from rwarp.common.protocol import (
     parse_server_message,
     serialize,
 )
-
 from tests.common.protocol_cases import VALID, WELCOME, frame
 
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from rwarp.common.scene import Light, Material, Quad, Sphere
 from rwarp.common.scene_json import (
     ImageEnvironmentSpec,

@@ -23,6 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
@@ -39,8 +42,6 @@ from rwarp.common.protocol import (
 )
 from rwarp.server.daemon import Daemon
 from rwarp.server.settings import ServerSettings
-from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import ClientConnection, connect
 
 TOKEN = "test-token-7f3a"
 WIDTH, HEIGHT = 64, 36

@@ -11,9 +11,10 @@ from __future__ import annotations
 import socket
 import time
 
-from rwarp.common.protocol import Message, serialize
 from websockets.client import ClientProtocol
 from websockets.uri import parse_uri
+
+from rwarp.common.protocol import Message, serialize
 
 
 class RawClient:

@@ -14,6 +14,7 @@ import moderngl
 import msgpack
 import numpy as np
 import pytest
+
 from rwarp.common.camera import guard_band
 from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import (
@@ -27,7 +28,6 @@ from rwarp.common.protocol import (
 )
 from rwarp.server.builtin_scenes import BUILTIN_SCENES, builtin_scene
 from rwarp.server.raytracer import Raytracer
-
 from tests.server.app_harness import (
     HEIGHT,
     WIDTH,

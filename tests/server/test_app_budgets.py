@@ -12,10 +12,10 @@ import time
 from collections.abc import Iterator
 
 import pytest
-from rwarp.common.camera import Camera
-from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, CloseCode, Hello, Ping, serialize
 from websockets.exceptions import ConnectionClosed
 
+from rwarp.common.camera import Camera
+from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, CloseCode, Hello, Ping, serialize
 from tests.server.app_harness import (
     HEIGHT,
     TOKEN,

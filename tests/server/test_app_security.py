@@ -17,6 +17,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from websockets.exceptions import ConnectionClosed
+
 from rwarp.common.protocol import (
     MAX_CLIENT_MESSAGE_BYTES,
     PROTOCOL_VERSION,
@@ -27,8 +29,6 @@ from rwarp.common.protocol import (
     Ping,
     serialize,
 )
-from websockets.exceptions import ConnectionClosed
-
 from tests.server.app_harness import (
     HEIGHT,
     TOKEN,

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from rwarp.common.cli import USER_ERROR_EXIT
-from rwarp.server.settings import ServerSettings
 
 from rwarp.cli import build_parser, main
+from rwarp.common.cli import USER_ERROR_EXIT
+from rwarp.server.settings import ServerSettings
 
 
 def test_environment_variables_fill_settings_and_arguments_win(

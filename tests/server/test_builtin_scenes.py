@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 from numpy.typing import NDArray
+
 from rwarp.common.camera import normalize
 from rwarp.common.scene import Mesh, Quad, Scene, Sphere
 from rwarp.common.scene_json import SceneError

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 from numpy.typing import NDArray
+
 from rwarp.server.bvh import (
     MAX_DEPTH,
     MAX_FORCED_LEAF,

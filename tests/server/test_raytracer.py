@@ -6,13 +6,13 @@ import moderngl
 import numpy as np
 import pytest
 import trimesh
+from scipy import ndimage
+
 from rwarp.common.camera import Camera, normalize, primary_ray_directions
 from rwarp.common.environment import sample_equirect
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, Sphere
 from rwarp.server.raytracer import Raytracer
 from rwarp.server.smoothing_reference import smooth_normals_numpy
-from scipy import ndimage
-
 from tests.server.reference import ray_quad, ray_sphere, ray_triangles
 
 WIDTH, HEIGHT = 96, 64

@@ -14,8 +14,8 @@ import urllib.request
 from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
-from rwarp.common.protocol import PROTOCOL_VERSION, CloseCode, Hello
 
+from rwarp.common.protocol import PROTOCOL_VERSION, CloseCode, Hello
 from tests.server.app_harness import (
     HEIGHT,
     TOKEN,

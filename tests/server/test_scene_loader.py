@@ -14,6 +14,7 @@ import pytest
 import trimesh
 from numpy.typing import NDArray
 from PIL import Image
+
 from rwarp.common.scene import Mesh, Quad, Sphere
 from rwarp.common.scene_json import MeshSpec, SceneError, parse_scene_text
 from rwarp.server.scene_loader import (

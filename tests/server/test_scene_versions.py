@@ -8,9 +8,9 @@ import os
 from pathlib import Path
 
 import numpy as np
+
 from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import Frame
-
 from tests.server.app_harness import Client, RunningServer, look_at, running_server
 from tests.server.test_scene_loader import TETRAHEDRON_FACES, TETRAHEDRON_VERTICES, write_obj
 

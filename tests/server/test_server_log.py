@@ -11,9 +11,9 @@ import urllib.request
 from pathlib import Path
 
 import msgpack
-from rwarp.common.protocol import PROTOCOL_VERSION, MessageType
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
+from rwarp.common.protocol import PROTOCOL_VERSION, MessageType
 from tests.server.app_harness import TOKEN, Client, served_process
 from tests.server.test_app_security import camera_body, far_view, hello_body, pack
 

@@ -13,6 +13,7 @@ import moderngl
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+
 from rwarp.server.smoothing import MAX_STRIDE, SMOOTHING_MODES, AwareSettings, NormalSmoother
 from rwarp.server.smoothing_reference import smooth_normals_numpy
 

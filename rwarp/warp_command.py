@@ -1,9 +1,9 @@
-"""Client-side subcommands of ``rwarp``: ``warp`` (one reference warped to a display camera)
-and ``view`` (the streaming client: a window, or headless along a camera path).
+"""``rwarp warp``: one reference (``layers.npz``) warped to a display camera, with diagnostics.
 
-``rwarp warp`` loads a ``layers.npz``, warps it to the camera given on the command line and
-writes the warped frame with diagnostic pictures and ``stats.json`` (``docs/warp.md``).
-``rwarp view`` connects to ``rwarp serve`` (``client/view_command.py``, ``docs/view.md``).
+It loads a ``layers.npz``, packs it into a frame's words with the server's GLSL packer (so
+it warps exactly what a streamed frame would), warps it to the camera given on the command
+line and writes the warped frame with diagnostic pictures and ``stats.json``
+(``docs/warp.md``). It uses both the client and the server, so it sits on the top floor.
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from rwarp.client.warp import (
     FILLED,
     HOLE_FILLS,
@@ -30,7 +31,7 @@ from rwarp.client.warp import (
     WarpResult,
     WarpSettings,
 )
-from rwarp.common.cli import USER_ERROR_EXIT, UserError, make_out_dir, parse_vec3, positive_int
+from rwarp.common.cli import UserError, make_out_dir, one_line_errors, parse_vec3, positive_int
 from rwarp.common.layers import LayerSet
 
 DEFAULTS = WarpSettings()
@@ -61,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description="Warp the reference layers to the display camera --eye/--target and "
         "write warped.png, coverage.png, failed.png, steps.png and stats.json to --out.",
     )
-    _one_line_errors(warp)
+    one_line_errors(warp)
     warp.add_argument(
         "--layers", type=Path, required=True, help="a layers.npz (or the folder holding one)"
     )
@@ -120,18 +121,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     warp.add_argument("--out", type=Path, required=True, help="output directory")
     warp.set_defaults(handler=run_warp)
-    from rwarp.client.view_command import register as register_view
-
-    _one_line_errors(register_view(subparsers))
-
-
-def _one_line_errors(parser: argparse.ArgumentParser) -> None:
-    """Report argument errors of ``parser`` in one line (no usage block), exit status 2."""
-
-    def error(message: str) -> NoReturn:
-        parser.exit(USER_ERROR_EXIT, f"{parser.prog}: error: {message}\n")
-
-    parser.error = error  # type: ignore[method-assign]
 
 
 def run_warp(args: argparse.Namespace) -> int:
