@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -94,9 +94,16 @@ def parse_methods(text: str, steps: str = "", early_exit: bool = True) -> list[M
     if not names:
         raise ValueError("--methods: give at least one method")
     methods = [parse_method(name, early_exit=early_exit) for name in names]
-    seen: set[str] = set()
-    unique = [m for m in methods if not (m.name in seen or seen.add(m.name))]  # type: ignore[func-returns-value]
-    return unique
+    # One run per configuration: `full` and `full@20` (20 steps is the default) are the same
+    # warp, so `--steps 5,20` must not warp and score it twice. The `full@N` name is kept (the
+    # search-step charts want that point), otherwise the first; the place is the first one's.
+    chosen: dict[tuple[WarpSettings, str], Method] = {}
+    for method in methods:
+        key = (method.settings, method.smoothing)
+        kept = chosen.get(key)
+        if kept is None or ("@" in method.name and "@" not in kept.name):
+            chosen[key] = method if kept is None else replace(kept, name=method.name)
+    return list(chosen.values())
 
 
 def reflective_mask(

@@ -61,7 +61,8 @@ def test_one_run_dir_per_latency_with_its_own_report(
     for latency in (NEAR_MS, FAR_MS):
         run_dir = out / f"latency_{latency:.0f}ms"
         assert summary(run_dir)["network"]["latency_ms"] == latency
-        assert list(summary(run_dir)["methods"]) == ["stale", "full", "full@20"]
+        # `full` and `full@20` are one configuration: warped and scored once, as full@20.
+        assert list(summary(run_dir)["methods"]) == ["stale", "full@20"]
         assert (run_dir / "frames.csv").is_file() and (run_dir / "report.html").is_file()
     lines = result.stderr.splitlines()
     assert "sweep: latency 10 ms (1/2)" in lines and "sweep: latency 80 ms (2/2)" in lines
@@ -93,8 +94,6 @@ def test_full_and_full_at_20_are_shown_once(
         run_dir = out / latency_dir_name(latency)
         table = parse(run_dir / "report.html").tables["summary"]
         assert [row[0][1] for row in table[1:]] == ["stale", "full@20"]
-        methods = summary(run_dir)["methods"]
-        assert methods["full"]["psnr"] == methods["full@20"]["psnr"]  # one search, run twice
 
 
 def test_the_error_maps_shown_have_their_colour_bar(
