@@ -50,7 +50,7 @@ primary ray (-1 on background). Output: xyz = unit smoothed normal (0 on backgro
 where the pixel was modified, else 0. The ``aware`` intermediates live in scratch storage
 buffers padded with zero pixels around the image, so the walks read "no link" past the edge
 without bounds checks. ``NormalSmoother.run`` binds buffers to storage-buffer bindings 0..4
-and leaves them bound there. ``server.smoothing_reference.smooth_normals_numpy`` is a
+and leaves them bound there. ``tests.server.smoothing_reference.smooth_normals_numpy`` is a
 numpy reference of all modes that the shaders match to float rounding.
 """
 

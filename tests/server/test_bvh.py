@@ -15,9 +15,9 @@ from rwarp.server.bvh import (
     NODE_DTYPE,
     Bvh,
     build_bvh,
-    intersect_numpy,
     sah_cost,
 )
+from tests.server.bvh_reference import intersect_numpy
 
 F64 = NDArray[np.float64]
 Floats = NDArray[np.floating[Any]]

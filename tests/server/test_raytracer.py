@@ -12,8 +12,8 @@ from rwarp.common.camera import Camera, normalize, primary_ray_directions
 from rwarp.common.environment import sample_equirect
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, Sphere
 from rwarp.server.raytracer import Raytracer
-from rwarp.server.smoothing_reference import smooth_normals_numpy
 from tests.server.reference import ray_quad, ray_sphere, ray_triangles
+from tests.server.smoothing_reference import smooth_normals_numpy
 
 WIDTH, HEIGHT = 96, 64
 LIGHT = Light(direction=np.array([-0.3, -1.0, -0.5]), color=(0.9, 1.0, 0.8), ambient=0.15)

@@ -15,7 +15,7 @@ import pytest
 from numpy.typing import NDArray
 
 from rwarp.server.smoothing import MAX_STRIDE, SMOOTHING_MODES, AwareSettings, NormalSmoother
-from rwarp.server.smoothing_reference import smooth_normals_numpy
+from tests.server.smoothing_reference import smooth_normals_numpy
 
 Array = NDArray[np.float32]
 Scene = tuple[Array, NDArray[np.int32], Array]  # normal, object id, depth (-1 = background)
