@@ -29,7 +29,7 @@ import hmac
 import logging
 import time
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import msgpack
 from starlette.websockets import WebSocket, WebSocketDisconnect
@@ -52,12 +52,13 @@ from rwarp.common.protocol import (
     serialize,
 )
 from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
+from rwarp.server.metrics import ServerMetrics
+from rwarp.server.render_supervisor import RenderSupervisor
 from rwarp.server.render_worker import RenderedFrame, RenderFailure
-from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
+from rwarp.server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
 from rwarp.server.session_config import SessionConfig, close_reason, frame_request
-
-if TYPE_CHECKING:
-    from rwarp.server.hub import SessionHub
+from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
+from rwarp.server.settings import ServerSettings
 
 logger = logging.getLogger("rwarp.server")
 
@@ -72,26 +73,17 @@ CAMERAS_PER_S = 240.0
 CLOSE_TIMEOUT_S = 2.0
 
 
-class SessionEndError(Exception):
-    """Ends the session with this close code; the reason is also sent as an ``ErrorMessage``."""
+class SessionHost(Protocol):
+    """What a session needs of the hub that runs it (``server.hub.SessionHub``)."""
 
-    def __init__(self, code: CloseCode, reason: str) -> None:
-        super().__init__(reason)
-        self.code = code
-        self.reason = reason
+    settings: ServerSettings
+    metrics: ServerMetrics
+    worker: RenderSupervisor
+    catalog: SceneCatalog
 
+    def admit(self, session: Session) -> None: ...
 
-class ClientGoneError(Exception):
-    """The client closed the connection or it broke."""
-
-
-class SettingsError(Exception):
-    """Settings the server cannot run; ``code`` is the close code / error code to answer with."""
-
-    def __init__(self, code: CloseCode, message: str) -> None:
-        super().__init__(message)
-        self.code = code
-        self.message = message
+    async def prepare_scene(self, name: str) -> None: ...
 
 
 def message_type(data: bytes) -> int | None:
@@ -105,7 +97,7 @@ def message_type(data: bytes) -> int | None:
 
 
 class Session:
-    def __init__(self, websocket: WebSocket, hub: SessionHub, session_id: str) -> None:
+    def __init__(self, websocket: WebSocket, hub: SessionHost, session_id: str) -> None:
         self.websocket = websocket
         self.hub = hub
         self.id = session_id
