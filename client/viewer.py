@@ -28,6 +28,7 @@ from rwarp.client.headless import gave_up_reason, print_notice, wait_for_first_f
 from rwarp.client.warp import METHODS, WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.cli import UserError
+from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.gl import GLError, shader_source
 from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol import SessionSettings
@@ -233,6 +234,10 @@ def open_window(width: int, height: int, vsync: bool) -> Any:
 
 
 def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
+    try:
+        require("viewer", "the viewer's window (or use --headless)")
+    except MissingExtraError as error:
+        raise UserError(str(error)) from None
     import glfw
 
     from rwarp.client.warp import WarpPipeline

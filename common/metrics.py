@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 Image = NDArray[np.floating]
 Mask = NDArray[np.bool_]
@@ -53,6 +52,8 @@ def psnr(a: Image, b: Image, mask: Mask | None = None) -> float:
 
 def ssim_map(a: Image, b: Image) -> NDArray[np.float64]:
     """Per-pixel SSIM averaged over channels, shape (H, W)."""
+    from scipy import ndimage  # the harness extra: scoring is the harness's
+
     x, y = _clipped(a), _clipped(b)
     if x.ndim == 2:
         x, y = x[..., None], y[..., None]

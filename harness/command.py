@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rwarp.common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
+from rwarp.common.extras import MissingExtraError, require
 
 DEFAULT_METHODS = "stale,diffuse,full"
 
@@ -127,6 +128,12 @@ def _case_names(text: str, known: Sequence[str]) -> tuple[str, ...]:
 
 
 def run_harness_command(args: argparse.Namespace) -> int:
+    try:
+        require("harness", "rwarp harness")
+        if args.flip:
+            require("flip", "FLIP scores (or use --no-flip)")
+    except MissingExtraError as error:
+        raise UserError(str(error)) from None
     from rwarp.harness.netsim import NetworkProfile
     from rwarp.harness.run import HarnessSettings, run_harness
     from rwarp.harness.scoring import parse_methods

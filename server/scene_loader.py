@@ -13,13 +13,13 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-import OpenEXR
 import trimesh
 from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
 
 from rwarp.common.camera import normalize
 from rwarp.common.environment import procedural_sky
+from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.scene import Environment, Material, Mesh, Scene, SceneObject
 from rwarp.common.scene_json import (
     IMAGE_SUFFIXES,
@@ -119,6 +119,12 @@ def load_environment_image(path: Path) -> ImageArray:
 
 
 def _read_exr(path: Path) -> ImageArray:
+    try:
+        require("exr", "reading an OpenEXR environment")
+    except MissingExtraError as error:
+        raise SceneError(f"{path}: {error}") from None
+    import OpenEXR
+
     try:
         with OpenEXR.File(str(path), separate_channels=True) as exr_file:
             channels = {name: channel.pixels for name, channel in exr_file.channels().items()}

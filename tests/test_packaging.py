@@ -124,3 +124,60 @@ def importlib_version() -> str:
     from importlib.metadata import version
 
     return version("rwarp")
+
+
+# Makes the extras' modules unimportable, as in a core install.
+CORE_ONLY = """
+import importlib.abc, sys
+BLOCKED = {"glfw", "matplotlib", "scipy", "tqdm", "flip_evaluator", "OpenEXR", "Imath"}
+class Blocked(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+sys.meta_path.insert(0, Blocked())
+"""
+
+
+def core_only(code: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-c", CORE_ONLY + textwrap.dedent(code)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_the_core_imports_without_the_extras(tmp_path: Path) -> None:
+    result = core_only(
+        """
+        import pkgutil, rwarp, rwarp.cli
+        for part in ("common", "server", "client"):
+            package = __import__(f"rwarp.{part}", fromlist=["x"])
+            for module in pkgutil.walk_packages(package.__path__, f"rwarp.{part}."):
+                __import__(module.name)
+        rwarp.cli.build_parser().parse_args(["serve", "--help"])
+        """,
+        tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "rwarp serve" in result.stdout
+
+
+def test_commands_that_need_an_extra_say_which(tmp_path: Path) -> None:
+    scene = tmp_path / "lit.json"
+    (tmp_path / "sky.exr").write_bytes(b"not read")
+    scene.write_text(
+        '{"camera": {"eye": [0, 1, 5], "target": [0, 0, 0]},'
+        ' "environment": {"type": "image", "path": "sky.exr"},'
+        ' "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1}]}'
+    )
+    cases = {
+        "harness": (["harness", "--out", str(tmp_path / "h")], "pip install 'rwarp[harness]'"),
+        "viewer": (["view", "--frames", "1"], "pip install 'rwarp[viewer]'"),
+        "exr": (["render", "--scene", str(scene), "--out", str(tmp_path / "r")], "rwarp[exr]"),
+    }
+    for extra, (argv, hint) in cases.items():
+        result = core_only(f"import rwarp.cli, sys; sys.exit(rwarp.cli.main({argv!r}))", tmp_path)
+        assert result.returncode == 2, (extra, result.stderr)
+        assert result.stderr.count("\n") == 1 and hint in result.stderr, (extra, result.stderr)
