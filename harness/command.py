@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
     harness.error = error  # type: ignore[method-assign,assignment]
     add = harness.add_argument
-    add("--scene", default="thesis", help="a built-in scene")
+    add("--scene", default="thesis", help="a built-in scene or a .json scene file (docs/scenes.md)")
     add("--path", default="orbit", help="orbit, strafe, turn, shake or a camera path FILE")
     add("--seconds", type=float, default=3.0, help="simulated time (default 3)")
     add("--width", type=positive_int, default=320)

@@ -32,7 +32,7 @@ from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
 from rwarp.harness.paths import harness_path
 from rwarp.harness.scoring import ApparentAge, Method, score_frame
-from rwarp.harness.server import LocalServer, ReferenceSource, hello_for
+from rwarp.harness.server import LocalServer, ReferenceSource, hello_for, scene_source
 
 
 @dataclass(frozen=True)
@@ -81,16 +81,18 @@ def run_harness(
     ctx: moderngl.Context | None = None,
 ) -> dict[str, Any]:
     """Run the harness and write its outputs to ``out``; returns the summary."""
-    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.common.scene_json import SceneError
+    from rwarp.server.builtin_scenes import load_scene
     from rwarp.server.raytracer import Raytracer
 
     make_out_dir(out / "images", shown=out)
     for old in (out / "images").glob("frame_*.png"):  # a new run's images only
         old.unlink()
+    scene_dir = scene_source(settings.scene).scene_dir  # checks the name before any work
     try:
-        scene = builtin_scene(settings.scene)
-    except (KeyError, ValueError) as error:
-        raise UserError(f"--scene {settings.scene}: {error}") from None
+        scene = load_scene(settings.scene)  # the harness's own copy, for the ground truth
+    except SceneError as error:
+        raise UserError(f"--scene: {error}") from None
     try:
         path = harness_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
@@ -106,7 +108,7 @@ def run_harness(
     tracer = Raytracer(scene, context)
     started = time.perf_counter()
     try:
-        with _server(settings.server) as url:
+        with _server(settings.server, scene_dir) as url:
             hello = hello_for(
                 settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
             )
@@ -135,14 +137,15 @@ def run_harness(
 
 
 class _server:  # noqa: N801 - used as a context manager
-    def __init__(self, url: str | None) -> None:
+    def __init__(self, url: str | None, scene_dir: Path | None) -> None:
         self.url = url
+        self.scene_dir = scene_dir
         self.local: LocalServer | None = None
 
     def __enter__(self) -> str:
         if self.url is not None:
             return self.url
-        self.local = LocalServer().__enter__()
+        self.local = LocalServer(self.scene_dir).__enter__()
         return self.local.url
 
     def __exit__(self, *exc_info: object) -> None:

@@ -11,13 +11,16 @@ import threading
 import time
 import urllib.error
 import urllib.request
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.common.camera import Camera
 from rwarp.common.cli import UserError
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
+from rwarp.server.builtin_scenes import BUILTIN_SCENES
 from rwarp.server.daemon import Daemon
+from rwarp.server.scene_catalog import SCENE_NAME
 from rwarp.server.settings import ServerSettings
 
 READY_TIMEOUT_S = 120.0  # the render process compiles its shaders before /health answers
@@ -30,12 +33,42 @@ def free_port() -> int:
         return port
 
 
-class LocalServer:
-    """``rwarp serve`` in this process on 127.0.0.1 (``with LocalServer() as server: ...``)."""
+@dataclass(frozen=True)
+class SceneSource:
+    """Where the harness's ``--scene`` comes from: the name a HELLO asks for, and the folder a
+    local server offers it from (None for a built-in scene)."""
 
-    def __init__(self) -> None:
+    name: str
+    scene_dir: Path | None
+
+
+def scene_source(scene: str) -> SceneSource:
+    """A built-in name, or a ``.json`` scene file served by its name (the file's stem)."""
+    if scene in BUILTIN_SCENES:
+        return SceneSource(scene, None)
+    path = Path(scene)
+    if path.suffix.lower() != ".json":
+        raise UserError(
+            f"--scene {scene}: expected a built-in scene ({', '.join(BUILTIN_SCENES)}) "
+            "or a .json scene file"
+        )
+    if not SCENE_NAME.fullmatch(path.stem) or path.stem in BUILTIN_SCENES:
+        raise UserError(
+            f"--scene {scene}: a server offers a file by its name, which must match "
+            "[A-Za-z0-9_-]{1,64} and not be a built-in scene's: rename the file"
+        )
+    return SceneSource(path.stem, path.resolve().parent)
+
+
+class LocalServer:
+    """``rwarp serve`` in this process on 127.0.0.1 (``with LocalServer() as server: ...``),
+    offering the scene files of ``scene_dir`` beside the built-ins."""
+
+    def __init__(self, scene_dir: Path | None = None) -> None:
         self.port = free_port()
-        self.settings = ServerSettings(host="127.0.0.1", port=self.port, log_level="warning")
+        self.settings = ServerSettings(
+            host="127.0.0.1", port=self.port, log_level="warning", scene_dir=scene_dir
+        )
         self._daemon = Daemon(self.settings)
         self._thread = threading.Thread(target=self._daemon.run, name="rwarp-serve", daemon=True)
 
@@ -114,5 +147,7 @@ class ReferenceSource:
 
 
 def hello_for(scene: str, width: int, height: int, guard_band: float, codec: str) -> Hello:
-    hello = Hello(PROTOCOL_VERSION, None, scene, width, height, guard_band=guard_band)
+    """The HELLO for ``--scene`` (a built-in name or a scene file, asked for by its name)."""
+    name = scene_source(scene).name
+    hello = Hello(PROTOCOL_VERSION, None, name, width, height, guard_band=guard_band)
     return replace(hello, codec=codec)

@@ -40,7 +40,7 @@ def run_latency_sweep(
     """Run the harness at each latency into ``out/latency_<N>ms/``; returns the sweep report
     (``out/report.html``), or None with ``report=False`` (no per-run reports either)."""
     from rwarp.common.cli import make_out_dir, user_gl_context
-    from rwarp.harness.server import LocalServer
+    from rwarp.harness.server import LocalServer, scene_source
 
     if not latencies_ms:
         raise ValueError("run_latency_sweep: no latencies given")
@@ -49,7 +49,8 @@ def run_latency_sweep(
         raise ValueError(f"run_latency_sweep: latencies repeat: {list(latencies_ms)}")
     make_out_dir(out)
     context = user_gl_context()
-    local = LocalServer().__enter__() if settings.server is None else None
+    scene_dir = scene_source(settings.scene).scene_dir
+    local = LocalServer(scene_dir).__enter__() if settings.server is None else None
     shared = settings if local is None else replace(settings, server=local.url)
     run_dirs = [out / name for name in names]
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -175,3 +176,25 @@ def test_bad_lists_exit_2_with_one_line(capsys: pytest.CaptureFixture[str], tmp_
     assert all(line.startswith("rwarp harness: error: --latency-ms") for line in lines)
     assert "--suite" in lines[2]
     assert not list(tmp_path.iterdir())
+
+
+def test_a_scene_file_of_ones_own_is_scored(tmp_path: Path) -> None:
+    scene = tmp_path / "ball.json"
+    scene.write_text(
+        '{"camera": {"eye": [0, 1.5, 5], "target": [0, 1, 0]}, "objects": ['
+        '{"type": "sphere", "center": [0, 1, 0], "radius": 1,'
+        ' "material": {"albedo": [0.8, 0.3, 0.2], "reflectivity": 0.5}},'
+        '{"type": "quad", "corner": [-5, 0, 5], "edge_u": [10, 0, 0], "edge_v": [0, 0, -10]}]}'
+    )
+    out = tmp_path / "run"
+    result = harness("--scene", str(scene), "--methods", "stale,full", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    report = summary(out)
+    assert report["settings"]["scene"] == str(scene)
+    assert math.isfinite(report["methods"]["full"]["psnr"])
+    # A file whose name a server could not offer is refused in one line.
+    bad = tmp_path / "my ball.json"
+    bad.write_text(scene.read_text())
+    result = harness("--scene", str(bad), "--out", str(tmp_path / "bad"))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1
+    assert "rename the file" in result.stderr
