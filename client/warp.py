@@ -39,6 +39,8 @@ from rwarp.client.warp_settings import STEP_RULES as STEP_RULES
 from rwarp.client.warp_settings import UNDEFINED as UNDEFINED
 from rwarp.client.warp_settings import WarpResult as WarpResult
 from rwarp.client.warp_settings import WarpSettings as WarpSettings
+from rwarp.client.warp_settings import WarpStatus as WarpStatus
+from rwarp.client.warp_settings import status_defines
 from rwarp.client.warp_uniforms import corner_uniforms, reference_defines, reference_uniforms
 from rwarp.client.warp_upload import UploadArrays, upload_arrays
 from rwarp.common.camera import Camera
@@ -151,7 +153,12 @@ class WarpPipeline:
     def _program(self, name: str, defines: dict[str, object]) -> moderngl.ComputeShader:
         key = (name, *sorted(defines.items()))
         if key not in self._programs:
-            all_defines = {"LOCAL_X": LOCAL_SIZE[0], "LOCAL_Y": LOCAL_SIZE[1], **defines}
+            all_defines = {
+                "LOCAL_X": LOCAL_SIZE[0],
+                "LOCAL_Y": LOCAL_SIZE[1],
+                **status_defines(),
+                **defines,
+            }
             self._programs[key] = compute_program(self.ctx, SHADER_DIR, name, all_defines)
         return self._programs[key]
 

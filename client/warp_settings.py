@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntFlag
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,7 +15,28 @@ METHODS = ("stale", "diffuse", "full")
 STEP_RULES = ("gauss_newton", "normalized", "thesis")
 HOLE_FILLS = ("farthest", "nearest", "off")
 NONE = 0xFFFFFFFF
-SPLATTED, FILLED, UNDEFINED, FAILED_BIT = 0, 1, 2, 4
+
+
+class WarpStatus(IntFlag):
+    """A warped pixel's status word (``WarpResult.status``): how it got its colour (the low
+    two bits) and whether its reflection search failed. The GLSL gets these as ``#define``s
+    (``status_defines``), so they are written only here."""
+
+    SPLATTED = 0  # a reference point landed here
+    FILLED = 1  # hole filled from a neighbour's source
+    UNDEFINED = 2  # nothing to show
+    FAILED = 4  # the reflection search did not converge
+
+
+COVERAGE_MASK = WarpStatus.FILLED | WarpStatus.UNDEFINED
+SPLATTED, FILLED, UNDEFINED = WarpStatus.SPLATTED, WarpStatus.FILLED, WarpStatus.UNDEFINED
+FAILED_BIT = WarpStatus.FAILED
+
+
+def status_defines() -> dict[str, str]:
+    """The status values as the warp's GLSL ``#define``s them (unsigned literals)."""
+    names = {"SPLATTED": SPLATTED, "FILLED": FILLED, "UNDEFINED": UNDEFINED}
+    return {**{n: f"{int(v)}u" for n, v in names.items()}, "FAILED_BIT": f"{int(FAILED_BIT)}u"}
 
 
 @dataclass(frozen=True)
@@ -93,14 +115,14 @@ class WarpResult:
 
     @property
     def undefined(self) -> NDArray[np.bool_]:
-        return np.asarray((self.status & 3) == UNDEFINED)
+        return np.asarray((self.status & COVERAGE_MASK) == UNDEFINED)
 
     def stats(self) -> dict[str, float]:
         pixels = self.status.size
         reflective = int(self.reflective.sum())
         return {
             "coverage": float(1.0 - self.undefined.sum() / pixels),
-            "filled": float(((self.status & 3) == FILLED).sum() / pixels),
+            "filled": float(((self.status & COVERAGE_MASK) == FILLED).sum() / pixels),
             "reflective_share": reflective / pixels,
             "failed_share": float(self.failed.sum() / reflective) if reflective else 0.0,
             "mean_steps": float(self.steps[self.reflective].mean()) if reflective else 0.0,

@@ -40,10 +40,7 @@ uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
 
 const uint NONE = 0xFFFFFFFFu;
-const uint SPLATTED = 0u;
-const uint FILLED = 1u;
-const uint UNDEFINED = 2u;
-const uint FAILED_BIT = 4u;
+// SPLATTED, FILLED, UNDEFINED and FAILED_BIT are #defined from client.warp_settings.WarpStatus.
 const float INVALID = 4.0;  // larger than any chord between unit vectors
 
 // The reference composite (1 - k) * diffuse + k * reflected at a texel.

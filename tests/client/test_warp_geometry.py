@@ -319,3 +319,15 @@ def test_warp_requires_layers_and_a_valid_resolution(bench: Bench) -> None:
         with pytest.raises(ValueError, match="resolution"):
             pipeline.warp(camera, width, height)
     pipeline.release()
+
+
+def test_the_status_values_reach_the_glsl_as_defines() -> None:
+    from rwarp.client.warp import SHADER_DIR
+    from rwarp.client.warp_settings import WarpStatus, status_defines
+    from rwarp.common.gl import shader_source
+
+    source = shader_source(SHADER_DIR, "warp_blend", status_defines())
+    for name, value in (("FILLED", 1), ("UNDEFINED", 2), ("FAILED_BIT", 4)):
+        assert f"#define {name} {value}u" in source
+        assert f"const uint {name}" not in source, "written twice"
+    assert WarpStatus.FILLED | WarpStatus.FAILED == 5
