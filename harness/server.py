@@ -5,12 +5,7 @@ one by one through the client's own ``Receiver`` and decodes them the client's w
 
 from __future__ import annotations
 
-import json
-import socket
-import threading
 import time
-import urllib.error
-import urllib.request
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -19,18 +14,8 @@ from rwarp.common.camera import Camera
 from rwarp.common.cli import UserError
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
 from rwarp.server.builtin_scenes import BUILTIN_SCENES
-from rwarp.server.daemon import Daemon
 from rwarp.server.scene_catalog import SCENE_NAME
-from rwarp.server.settings import ServerSettings
-
-READY_TIMEOUT_S = 120.0  # the render process compiles its shaders before /health answers
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
+from rwarp.server.threaded_server import ThreadedServer
 
 
 @dataclass(frozen=True)
@@ -60,40 +45,18 @@ def scene_source(scene: str) -> SceneSource:
     return SceneSource(path.stem, path.resolve().parent)
 
 
-class LocalServer:
+class LocalServer(ThreadedServer):
     """``rwarp serve`` in this process on 127.0.0.1 (``with LocalServer() as server: ...``),
     offering the scene files of ``scene_dir`` beside the built-ins."""
 
     def __init__(self, scene_dir: Path | None = None) -> None:
-        self.port = free_port()
-        self.settings = ServerSettings(
-            host="127.0.0.1", port=self.port, log_level="warning", scene_dir=scene_dir
-        )
-        self._daemon = Daemon(self.settings)
-        self._thread = threading.Thread(target=self._daemon.run, name="rwarp-serve", daemon=True)
+        super().__init__(scene_dir=scene_dir)
 
-    @property
-    def url(self) -> str:
-        return f"ws://127.0.0.1:{self.port}/ws"
-
-    def __enter__(self) -> LocalServer:
-        self._thread.start()
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < deadline:
-            if not self._thread.is_alive():
-                raise UserError("the harness's rwarp serve stopped while starting")
-            try:
-                address = f"http://127.0.0.1:{self.port}/health"
-                with urllib.request.urlopen(address, timeout=5) as response:
-                    json.loads(response.read())
-                return self
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                time.sleep(0.05)
-        raise UserError(f"the harness's rwarp serve was not ready in {READY_TIMEOUT_S:g} s")
-
-    def __exit__(self, *exc_info: object) -> None:
-        self._daemon.should_exit = True
-        self._thread.join(30.0)
+    def start(self) -> None:
+        try:
+            super().start()
+        except RuntimeError as error:
+            raise UserError(f"the harness's {error}") from None
 
 
 class ReferenceSource:

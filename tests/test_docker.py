@@ -18,7 +18,6 @@ import os
 import re
 import shlex
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +30,8 @@ from urllib.parse import urlsplit
 
 import pytest
 import yaml
+
+from rwarp.server.threaded_server import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKER = REPO / "docker"
@@ -233,12 +234,6 @@ def run_probe(command: list[str], port: int) -> int:
         [sys.executable, *command[1:]], env=env, capture_output=True, timeout=30
     )
     return result.returncode
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def check_probe_runs(command: list[str], stub: tuple[int, type[_Health]]) -> None:

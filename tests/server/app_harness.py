@@ -1,18 +1,17 @@
 """Test harness for the server daemon: a real uvicorn on a free loopback port, real clients.
 
-``running_server`` starts ``server.daemon.Daemon`` in a background thread on a socket bound
-to port 0 and returns once ``GET /health`` answers; leaving the block shuts it down the way
-SIGTERM does. ``Client`` is a blocking ``websockets`` client speaking ``common.protocol``.
+``running_server`` starts the product's ``ThreadedServer`` (a ``Daemon`` in a thread on a
+pre-bound loopback socket, ready once ``GET /health`` answers; leaving the block shuts it
+down the way SIGTERM does). ``Client`` is a blocking ``websockets`` client speaking
+``rwarp.common.protocol``.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -41,7 +40,7 @@ from rwarp.common.protocol import (
     serialize,
 )
 from rwarp.server.daemon import Daemon
-from rwarp.server.settings import ServerSettings
+from rwarp.server.threaded_server import ThreadedServer, free_port
 
 TOKEN = "test-token-7f3a"
 WIDTH, HEIGHT = 64, 36
@@ -111,28 +110,11 @@ def wait_ready(url: str, alive: Any) -> None:
 
 @contextmanager
 def running_server(**settings: Any) -> Iterator[RunningServer]:
-    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    listener.bind(("127.0.0.1", 0))
-    port = listener.getsockname()[1]
+    """The product's ``ThreadedServer`` (``settings`` as for ``serve``, no token by default)."""
     values: dict[str, Any] = {"token": None, "scene_dir": None, "log_level": "warning"}
-    daemon = Daemon(ServerSettings(**{**values, **settings, "port": port}))
-    thread = threading.Thread(target=daemon.run, kwargs={"sockets": [listener]}, daemon=True)
-    thread.start()
-    try:
-        wait_ready(f"http://127.0.0.1:{port}", thread.is_alive)
-        yield RunningServer(daemon, port)
-    finally:
-        daemon.should_exit = True
-        thread.join(TIMEOUT_S)
-        listener.close()
-        assert not thread.is_alive(), "the server did not shut down"
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
+    with ThreadedServer(**{**values, **settings}) as server:
+        assert server.daemon is not None
+        yield RunningServer(server.daemon, server.port)
 
 
 @contextmanager

@@ -1,0 +1,112 @@
+"""``rwarp serve`` in a thread of this process: what the harness, the tests and benches start.
+
+``ThreadedServer`` binds its loopback socket itself before uvicorn runs (so no other process
+can take the port between choosing and binding it), runs ``server.daemon.Daemon`` on it in a
+daemon thread, and counts as started once ``GET /health`` answers (never a fixed sleep).
+Stopping it is what SIGTERM does: sessions are closed with 1001, then the render process
+stops. It can be started again on the same port (a client's reconnect tests need that).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+from typing import Any, Self
+
+from rwarp.server.daemon import Daemon
+from rwarp.server.settings import ServerSettings
+
+READY_TIMEOUT_S = 120.0  # the render process compiles its shaders before /health answers
+STOP_TIMEOUT_S = 30.0
+POLL_S = 0.02
+
+
+def free_port() -> int:
+    """A loopback port nobody listens on now (for a server in another process)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+class ThreadedServer:
+    """``with ThreadedServer(**settings) as server:`` serves on ``server.url`` until left."""
+
+    def __init__(self, port: int = 0, **settings: Any) -> None:
+        listener = self._bind(port)
+        self._listener: socket.socket | None = listener
+        self.port: int = listener.getsockname()[1]
+        values: dict[str, Any] = {"host": "127.0.0.1", "log_level": "warning"}
+        self.settings = ServerSettings(**{**values, **settings, "port": self.port})
+        self.daemon: Daemon | None = None
+        self._thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    @property
+    def http_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def start(self) -> None:
+        """Run the server; returns once ``/health`` answers. ``RuntimeError`` if it does not."""
+        assert self.daemon is None, "already running"
+        if self._listener is None:
+            self._listener = self._bind(self.port)
+        self.daemon = Daemon(self.settings)
+        self._thread = threading.Thread(
+            target=self.daemon.run, kwargs={"sockets": [self._listener]}, daemon=True
+        )
+        self._thread.start()
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while True:
+            if not self._thread.is_alive():
+                raise RuntimeError("rwarp serve stopped while starting")
+            try:
+                self.health()
+                return
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                if time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f"rwarp serve was not ready in {READY_TIMEOUT_S:g} s"
+                    ) from None
+                time.sleep(POLL_S)
+
+    def health(self) -> dict[str, Any]:
+        with urllib.request.urlopen(self.http_url + "/health", timeout=5) as response:
+            body: dict[str, Any] = json.loads(response.read())
+            return body
+
+    def stop(self) -> None:
+        """Shut down as SIGTERM does; the port is free again afterwards."""
+        if self.daemon is None:
+            return
+        self.daemon.should_exit = True
+        assert self._thread is not None
+        self._thread.join(STOP_TIMEOUT_S)
+        stopped = not self._thread.is_alive()
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
+        self.daemon, self._thread = None, None
+        if not stopped:
+            raise RuntimeError("rwarp serve did not stop")
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    @staticmethod
+    def _bind(port: int) -> socket.socket:
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", port))
+        return listener
