@@ -29,3 +29,7 @@ def ctx(gl_context: moderngl.Context) -> Iterator[moderngl.Context]:
     assert gl_context.error == "GL_NO_ERROR"
     yield gl_context
     assert gl_context.error == "GL_NO_ERROR"
+
+
+# The container tests share this fixture (a stub answering /health).
+from tests.docker_files import health_stub  # noqa: E402, F401
