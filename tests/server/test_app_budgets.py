@@ -101,8 +101,13 @@ def test_a_ping_flood_without_reading_is_closed(server: RunningServer) -> None:
     try:
         raw.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", WIDTH, HEIGHT))
         server.wait_sessions(1)
+        # The session ends at once (1008); the connection is dropped a few seconds later,
+        # once the close frame has waited for a reply: the flood must end in a send error.
+        deadline = time.monotonic() + 60.0
+        number = 0
         with pytest.raises(OSError):
-            for number in range(100_000):
+            while time.monotonic() < deadline:
+                number += 1
                 raw.send(Ping(float(number)))
         server.wait_sessions(0)
     finally:
