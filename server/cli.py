@@ -8,13 +8,16 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
 from rwarp.common.layers import SMOOTHING_MODES
+
+if TYPE_CHECKING:
+    from rwarp.server.raytracer import RenderTimings
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT = 1280, 720
 
@@ -115,7 +118,7 @@ def run_render(args: argparse.Namespace) -> int:
 WALL_STAGES = ("start-up", "scene", "render", "layers.npz", "pictures")
 
 
-def gpu_timings(timings: Any, smooth_normals: str) -> dict[str, float]:
+def gpu_timings(timings: RenderTimings, smooth_normals: str) -> dict[str, float]:
     """The raytrace's stage times; without smoothing one fused pass traces both bounces, so
     there is no separate reflection time (and no smoothing) to report."""
     stages: dict[str, float] = {}

@@ -60,6 +60,7 @@ class RenderSupervisor:
         self._wake = threading.Event()  # the monitor's: a process exited, or stop()
         self._backoff_s = FIRST_BACKOFF_S
         self._started_at = 0.0
+        self._frames_before = 0  # frames rendered by the processes before the current one
         self._monitor = threading.Thread(target=self._watch, name="rwarp-render-watch", daemon=True)
 
     def start(self) -> None:
@@ -114,8 +115,6 @@ class RenderSupervisor:
         self.process.frame_sent(session_id)
 
     # Supervision.
-
-    _frames_before = 0  # frames rendered by the processes before the current one
 
     def _launch(self, process: RenderProcess) -> None:
         if self.metrics is not None:
