@@ -117,7 +117,7 @@ class Bench:
             decode_s.append(time.perf_counter() - start)
         assert encoded is not None and decoded is not None
         decoded = dataclasses.replace(
-            decoded, view=frame.view, proj=frame.proj, eye=frame.eye, smooth_normals=case.smooth
+            decoded, view=frame.view, proj=frame.proj, smooth_normals=case.smooth
         )
         warped = self.warp_psnr(decoded, case.truth)
         return {

@@ -43,14 +43,9 @@ TARGET_FULL_20_MS = 80.0
 
 def moved_camera(camera: Camera, shift: float = 0.05, turn_deg: float = 3.0) -> Camera:
     """Shift sideways by ``shift`` x the viewing distance and turn about the vertical axis."""
-    forward = camera.target - camera.eye
     right, _, _ = camera.basis()
-    angle = np.radians(turn_deg)
-    turn = np.array(
-        [[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]]
-    )
-    eye = camera.eye + shift * np.linalg.norm(forward) * right
-    return Camera(eye, eye + turn @ forward, camera.up, camera.fov_y_deg, camera.near, camera.far)
+    moved = camera.moved(shift * camera.focus * right)
+    return moved.turned((0.0, 1.0, 0.0), float(np.radians(turn_deg)))
 
 
 def score(

@@ -26,12 +26,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from rwarp.common.camera import Camera, FloatArray, normalize
+from rwarp.common.camera import WORLD_UP, Camera, FloatArray, axis_rotation, normalize
 
 PATH_FORMAT = "rwarp-camera-path"
 PATH_VERSION = 1
 BUILTIN_PATHS = ("orbit", "strafe", "turn")
-WORLD_UP = np.array([0.0, 1.0, 0.0])
 MAX_PITCH_DEG = 89.0
 
 
@@ -43,29 +42,16 @@ class CameraPath(Protocol):
     def at(self, time_s: float) -> Camera: ...
 
 
-def _rotate_about(vector: FloatArray, axis: FloatArray, angle_rad: float) -> FloatArray:
-    """Rodrigues' rotation of ``vector`` about the unit ``axis``."""
-    cos, sin = math.cos(angle_rad), math.sin(angle_rad)
-    rotated: FloatArray = (
-        vector * cos + np.cross(axis, vector) * sin + axis * (axis @ vector) * (1.0 - cos)
-    )
-    return rotated
-
-
-def _moved(start: Camera, eye: FloatArray, target: FloatArray) -> Camera:
-    return Camera(eye, target, start.up, start.fov_y_deg, start.near, start.far)
-
-
 @dataclass(frozen=True)
 class OrbitPath:
     start: Camera
     degrees_per_s: float = 20.0
 
     def at(self, time_s: float) -> Camera:
-        axis = normalize(self.start.up)
-        angle = math.radians(self.degrees_per_s * time_s)
-        offset = _rotate_about(self.start.eye - self.start.target, axis, angle)
-        return _moved(self.start, self.start.target + offset, self.start.target)
+        start = self.start
+        turn = axis_rotation(WORLD_UP, math.radians(self.degrees_per_s * time_s))
+        eye = start.target + turn @ (start.eye - start.target)
+        return Camera.look_at(eye, start.target, WORLD_UP, start.fov_y_deg, start.near, start.far)
 
 
 @dataclass(frozen=True)
@@ -77,7 +63,7 @@ class StrafePath:
     def at(self, time_s: float) -> Camera:
         right, _, _ = self.start.basis()
         shift = right * self.amplitude * math.sin(2.0 * math.pi * time_s / self.period_s)
-        return _moved(self.start, self.start.eye + shift, self.start.target + shift)
+        return self.start.moved(shift)
 
 
 @dataclass(frozen=True)
@@ -87,10 +73,8 @@ class TurnPath:
     period_s: float = 3.0
 
     def at(self, time_s: float) -> Camera:
-        axis = normalize(self.start.up)
         angle = math.radians(self.amplitude_deg) * math.sin(2.0 * math.pi * time_s / self.period_s)
-        forward = _rotate_about(self.start.target - self.start.eye, axis, angle)
-        return _moved(self.start, self.start.eye, self.start.eye + forward)
+        return self.start.turned(WORLD_UP, angle)
 
 
 @dataclass(frozen=True)
@@ -136,7 +120,7 @@ def _interpolate(a: Camera, b: Camera, weight: float) -> Camera:
     eye = lerp(a.eye, b.eye)
     forward = lerp(normalize(a.target - a.eye), normalize(b.target - b.eye))
     fov = (1.0 - weight) * a.fov_y_deg + weight * b.fov_y_deg
-    return Camera(eye, eye + forward, lerp(a.up, b.up), fov, a.near, a.far)
+    return Camera.look_at(eye, eye + forward, lerp(a.up, b.up), fov, a.near, a.far)
 
 
 def record(path: CameraPath, frames: int, fps: float) -> RecordedPath:
@@ -216,7 +200,7 @@ def _keyframe(entry: object) -> Keyframe:
     for name, value in numbers.items():
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise TypeError(f"{name} must be a number")
-    camera = Camera(
+    camera = Camera.look_at(
         eye=np.asarray(entry["eye"], np.float64),
         target=np.asarray(entry["target"], np.float64),
         up=np.asarray(entry.get("up", WORLD_UP), np.float64),
@@ -255,7 +239,7 @@ class FlyCamera:
         )
 
     def camera(self) -> Camera:
-        return Camera(
+        return Camera.look_at(
             self.eye, self.eye + self.forward(), WORLD_UP, self.fov_y_deg, self.near, self.far
         )
 

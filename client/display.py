@@ -19,6 +19,7 @@ from rwarp.client.stats import RateMeter, ReceiverStats, now_ms
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello
+from rwarp.common.session_params import SessionParams
 
 DEFAULT_SERVER = "ws://127.0.0.1:8765/ws"
 # Long enough for a server being started beside the client, short enough for a typo.
@@ -33,28 +34,12 @@ class ClientOptions:
     start: Camera
     server: str = DEFAULT_SERVER
     token: str | None = None
-    scene: str = "thesis"
-    width: int = 960
-    height: int = 540
-    guard_band: float = 0.2
-    smooth_normals: str = "off"
-    codec: str = "lossless"
-    quality: int = 90
+    session: SessionParams = field(default_factory=SessionParams.tool_defaults)
     warp: WarpSettings = DEFAULT_WARP
     connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S  # start-up only: see Receiver
 
     def hello(self) -> Hello:
-        return Hello(
-            version=PROTOCOL_VERSION,
-            token=self.token,
-            scene=self.scene,
-            width=self.width,
-            height=self.height,
-            smooth_normals=self.smooth_normals,
-            codec=self.codec,
-            quality=self.quality,
-            guard_band=self.guard_band,
-        )
+        return Hello(version=PROTOCOL_VERSION, token=self.token, **self.session.session_values())
 
     def receiver(self, notify: Callable[[str], None] | None = None) -> Receiver:
         """A receiver for this session; ``notify`` gets its start-up notices."""
@@ -65,13 +50,7 @@ class ClientOptions:
     def summary(self) -> dict[str, Any]:
         return {
             "server": self.server,
-            "scene": self.scene,
-            "width": self.width,
-            "height": self.height,
-            "guard_band": self.guard_band,
-            "smooth_normals": self.smooth_normals,
-            "codec": self.codec,
-            "quality": self.quality,
+            **self.session.session_values(),
             "connect_timeout_s": self.connect_timeout_s,
             "start": pose_json(self.start),
             "warp": asdict(self.warp),

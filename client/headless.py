@@ -55,7 +55,9 @@ def run_headless(
     # PNG compression runs beside the loop (Pillow lets go of the GIL while it deflates).
     writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="png")
     saved: list[concurrent.futures.Future[None]] = []
-    loop = DisplayLoop(pipeline, receiver, options.width, options.height, options.warp)
+    loop = DisplayLoop(
+        pipeline, receiver, options.session.width, options.session.height, options.warp
+    )
     try:
         first_seq = loop.send_camera(path.at(0.0))  # the server renders for a camera only
         wait_for_first_frame(receiver, first_frame_timeout_s)
@@ -89,8 +91,9 @@ def run_headless(
         "frames": [{**f.log_entry(), "path_time_s": i / fps} for i, f in enumerate(shown)],
     }
     (out / "log.json").write_text(json.dumps(log, indent=1) + "\n")
+    session = options.session
     print(
-        f"headless: {frames} frames at {options.width}x{options.height} in {wall_s:.2f} s "
+        f"headless: {frames} frames at {session.width}x{session.height} in {wall_s:.2f} s "
         f"({summary['display_fps']:.1f} fps), median frame age {summary['age_ms_median']} ms, "
         f"median RTT {summary['rtt_ms_median']} ms -> {out}",
         file=sys.stderr,

@@ -14,7 +14,7 @@ import numpy as np
 
 from rwarp.client.warp import METHODS, WarpSettings
 from rwarp.common.cli import UserError, parse_vec3, positive_int
-from rwarp.common.layers import SMOOTHING_MODES
+from rwarp.common.session_params import SessionParams, add_session_arguments, session_from_args
 
 DEFAULTS = WarpSettings()
 
@@ -24,7 +24,6 @@ def register(
 ) -> argparse.ArgumentParser:
     """Add ``view`` to ``subparsers``; returns its parser."""
     from rwarp.client.display import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_SERVER
-    from rwarp.common.codec_format import CODECS
 
     view = subparsers.add_parser(
         "view",
@@ -37,13 +36,7 @@ def register(
     view.add_argument(
         "--token", default=os.environ.get("RWARP_TOKEN"), help="default: $RWARP_TOKEN"
     )
-    view.add_argument("--scene", default="thesis", help="a scene name the server knows")
-    view.add_argument("--width", type=positive_int, default=960)
-    view.add_argument("--height", type=positive_int, default=540)
-    view.add_argument("--guard-band", type=float, default=0.2, metavar="MARGIN")
-    view.add_argument("--smooth-normals", choices=SMOOTHING_MODES, default="off")
-    view.add_argument("--codec", choices=CODECS, default="lossless")
-    view.add_argument("--quality", type=int, default=90, help="lossy codec quality, 1..100")
+    add_session_arguments(view, SessionParams.tool_defaults())
     view.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
     view.add_argument("--steps", type=int, default=DEFAULTS.steps, help="search step budget")
     view.add_argument("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
@@ -90,22 +83,16 @@ def run_view(args: argparse.Namespace) -> int:
     if not 0 < args.connect_timeout < math.inf:
         raise UserError(f"--connect-timeout must be positive seconds, got {args.connect_timeout}")
     try:
-        start = Camera(np.array(args.eye), np.array(args.target), fov_y_deg=args.fov)
+        start = Camera.look_at(np.array(args.eye), np.array(args.target), fov_y_deg=args.fov)
         options = ClientOptions(
             start=start,
             server=args.server,
             token=args.token,
-            scene=args.scene,
-            width=args.width,
-            height=args.height,
-            guard_band=args.guard_band,
-            smooth_normals=args.smooth_normals,
-            codec=args.codec,
-            quality=args.quality,
+            session=session_from_args(args, SessionParams.tool_defaults()),
             warp=WarpSettings(method=args.method, steps=args.steps),
             connect_timeout_s=args.connect_timeout,
         )
-        options.hello()  # checks the session settings the server would refuse
+        options.hello()  # checks the token as the server would
         check_server_url(args.server)
     except ValueError as error:
         raise UserError(str(error)) from None

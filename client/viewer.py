@@ -59,7 +59,7 @@ def overlay_lines(
     shown_smoothing = frame.shown.header.smooth_normals if frame.shown is not None else "-"
     waiting = "" if frame.shown is not None else "  (waiting for the first frame)"
     return [
-        f"{stats.state.upper()}  {options.server}  scene {options.scene}{waiting}",
+        f"{stats.state.upper()}  {options.server}  scene {options.session.scene}{waiting}",
         f"display {frame.display_fps:5.1f} fps   frame age {ms(frame.age_ms)} ms   "
         f"RTT {ms(stats.rtt_ms, 1)} ms",
         f"received {stats.frames_per_s:4.1f} fps   {stats.mbit_per_s:6.1f} Mbit/s   "
@@ -242,14 +242,16 @@ def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
 
     from rwarp.client.warp import WarpPipeline
 
-    window = open_window(options.width, options.height, run.vsync)
+    window = open_window(options.session.width, options.session.height, run.vsync)
     ctx = moderngl.create_context(require=430)
     pipeline = WarpPipeline(ctx)
     presenter = Presenter(ctx)
     receiver = options.receiver(notify=print_notice)
-    loop = DisplayLoop(pipeline, receiver, options.width, options.height, options.warp)
+    loop = DisplayLoop(
+        pipeline, receiver, options.session.width, options.session.height, options.warp
+    )
     controls = Controls(window, options.start)
-    smoothing = [options.smooth_normals]
+    smoothing = [options.session.smooth_normals]
 
     def ask_smoothing() -> None:
         index = SMOOTHING_MODES.index(smoothing[0])
@@ -284,7 +286,9 @@ def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
             ctx.viewport = (0, 0, *size)
             ctx.clear(*CLEAR_COLOR)
             if frame.shown is not None:
-                presenter.draw_warp(pipeline.color_buffer(), options.width, options.height)
+                presenter.draw_warp(
+                    pipeline.color_buffer(), options.session.width, options.session.height
+                )
                 counted += 1
                 if frame.age_ms is not None:
                     ages.append(frame.age_ms)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from rwarp.common.camera import pixel_to_ray as camera_pixel_to_ray
 from rwarp.common.packed_frame import PackedFrame
 
 
@@ -45,15 +46,7 @@ def reference_defines(frame: PackedFrame) -> dict[str, object]:
 def pixel_to_ray(layers: PackedFrame) -> NDArray[np.float64]:
     """3x3 matrix taking (column, row, 1) at a reference pixel corner to its world ray."""
     view, proj, _ = layers.camera()
-    to_camera = np.array(
-        [
-            [2.0 / (layers.width * proj[0, 0]), 0.0, -1.0 / proj[0, 0]],
-            [0.0, -2.0 / (layers.height * proj[1, 1]), 1.0 / proj[1, 1]],
-            [0.0, 0.0, -1.0],
-        ]
-    )
-    to_world: NDArray[np.float64] = view[:3, :3].T @ to_camera
-    return to_world
+    return camera_pixel_to_ray(view, proj, layers.width, layers.height)
 
 
 def corner_uniforms(layers: PackedFrame, view_proj: NDArray[np.float64]) -> dict[str, object]:

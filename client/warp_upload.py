@@ -112,7 +112,6 @@ def decode_received(decoder: FrameDecoder, frame: Frame) -> tuple[PackedFrame, U
         decoded,
         view=frame.view,
         proj=frame.proj,
-        eye=frame.eye,
         smooth_normals=frame.smooth_normals,
     )
     return decoded, finish(arrays, decoded)

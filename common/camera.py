@@ -17,7 +17,8 @@ All functions take and return float64 numpy arrays.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +27,8 @@ FloatArray = NDArray[np.float64]
 
 DEFAULT_NEAR = 0.05
 DEFAULT_FAR = 500.0
+WORLD_UP = np.array([0.0, 1.0, 0.0])  # +Y; read-only
+WORLD_UP.setflags(write=False)
 
 
 def _vec3(value: object, name: str) -> FloatArray:
@@ -43,51 +46,152 @@ def normalize(v: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True)
 class Camera:
-    """A pinhole camera placed with eye/target/up and a vertical field of view."""
+    """A pinhole camera: its pose, a rigid world-to-camera matrix (the one representation, from
+    the client's input to the server's render and back: ``eye`` and the axes are read off it),
+    and its vertical field of view and clip planes. ``look_at`` places one by eye and target."""
 
-    eye: FloatArray
-    target: FloatArray
-    up: FloatArray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    pose: FloatArray
     fov_y_deg: float = 60.0
     near: float = DEFAULT_NEAR
     far: float = DEFAULT_FAR
+    focus: float = 1.0  # distance to the point looked at (``target``): orbits turn about it
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "eye", _vec3(self.eye, "eye"))
-        object.__setattr__(self, "target", _vec3(self.target, "target"))
-        object.__setattr__(self, "up", _vec3(self.up, "up"))
+        pose = np.array(self.pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"pose must be a finite 4x4 matrix, got shape {pose.shape}")
+        if not is_rigid(pose):
+            raise ValueError("pose must be a rigid world-to-camera matrix")
+        pose.setflags(write=False)
+        object.__setattr__(self, "pose", pose)
         if not 0.0 < float(self.fov_y_deg) < 179.0:
             raise ValueError(f"fov_y_deg must be in (0, 179), got {self.fov_y_deg}")
         if not 0.0 < self.near < self.far:
             raise ValueError(f"need 0 < near < far, got near={self.near} far={self.far}")
-        forward = self.target - self.eye
-        if np.linalg.norm(forward) < 1e-12:
-            raise ValueError("eye and target must differ")
-        if np.linalg.norm(np.cross(forward, self.up)) < 1e-9 * np.linalg.norm(forward):
-            raise ValueError("up must not be parallel to the viewing direction")
+        if not 0.0 < self.focus < math.inf:
+            raise ValueError(f"focus must be a positive distance, got {self.focus}")
+
+    @classmethod
+    def look_at(
+        cls,
+        eye: object,
+        target: object,
+        up: object = (0.0, 1.0, 0.0),
+        fov_y_deg: float = 60.0,
+        near: float = DEFAULT_NEAR,
+        far: float = DEFAULT_FAR,
+    ) -> Camera:
+        """The camera at ``eye`` looking at ``target``, ``up`` giving the image's +Y side."""
+        focus = float(np.linalg.norm(_vec3(target, "target") - _vec3(eye, "eye")))
+        return cls(look_at_view(eye, target, up), fov_y_deg, near, far, focus or 1.0)
+
+    @classmethod
+    def from_view(
+        cls,
+        view: FloatArray,
+        fov_y_deg: float,
+        near: float = DEFAULT_NEAR,
+        far: float = DEFAULT_FAR,
+    ) -> Camera:
+        """The camera of a (nearly, see ``is_rigid``) rigid ``view``, its rotation made exactly
+        orthonormal and its eye kept."""
+        view = np.asarray(view, dtype=np.float64)
+        if view.shape != (4, 4) or not is_rigid(view):
+            raise ValueError("view must be a rigid world-to-camera matrix")
+        u, _, vt = np.linalg.svd(view[:3, :3])
+        pose = np.eye(4)
+        pose[:3, :3] = u @ vt
+        pose[:3, 3] = -pose[:3, :3] @ eye_from_view(view)
+        return cls(pose, fov_y_deg, near, far)
+
+    @property
+    def eye(self) -> FloatArray:
+        return eye_from_view(self.pose)
+
+    @property
+    def forward(self) -> FloatArray:
+        """The unit viewing direction (the camera's -Z axis) in world space."""
+        return -self.pose[2, :3]
+
+    @property
+    def target(self) -> FloatArray:
+        """The point looked at, ``focus`` ahead of the eye."""
+        return self.eye + self.focus * self.forward
+
+    @property
+    def up(self) -> FloatArray:
+        return self.pose[1, :3].copy()
 
     def basis(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """World-space (right, up, back) unit vectors: the camera's +X, +Y and +Z axes."""
-        back = normalize(self.eye - self.target)
-        right = normalize(np.cross(self.up, back))
-        true_up = np.cross(back, right)
-        return right, true_up, back
+        return self.pose[0, :3].copy(), self.pose[1, :3].copy(), self.pose[2, :3].copy()
 
     def view(self) -> FloatArray:
-        """World-to-camera matrix."""
-        right, up, back = self.basis()
-        rotation = np.stack([right, up, back])
-        view = np.eye(4)
-        view[:3, :3] = rotation
-        view[:3, 3] = -rotation @ self.eye
-        return view
+        """World-to-camera matrix (a copy of the pose)."""
+        return self.pose.copy()
 
     def proj(self, aspect: float) -> FloatArray:
         """OpenGL perspective matrix for width/height ratio ``aspect``."""
         return perspective(self.fov_y_deg, aspect, self.near, self.far)
 
     def with_fov(self, fov_y_deg: float) -> Camera:
-        return Camera(self.eye, self.target, self.up, fov_y_deg, self.near, self.far)
+        return replace(self, fov_y_deg=fov_y_deg)
+
+    def moved(self, offset: object) -> Camera:
+        """This camera with its eye moved by ``offset`` (world space), turned the same way."""
+        return self.placed(self.eye + _vec3(offset, "offset"))
+
+    def placed(self, eye: object) -> Camera:
+        """This camera with its eye at ``eye``, turned the same way."""
+        pose = self.pose.copy()
+        pose[:3, 3] = -pose[:3, :3] @ _vec3(eye, "eye")
+        return replace(self, pose=pose)
+
+    def turned(self, axis: object, angle_rad: float) -> Camera:
+        """This camera turned by ``angle_rad`` about the world ``axis`` through its eye."""
+        rotation = axis_rotation(_vec3(axis, "axis"), angle_rad)
+        pose = self.pose.copy()
+        pose[:3, :3] = self.pose[:3, :3] @ rotation.T
+        return replace(self, pose=pose).placed(self.eye)
+
+
+def look_at_view(eye: object, target: object, up: object = (0.0, 1.0, 0.0)) -> FloatArray:
+    """The rigid world-to-camera matrix of a camera at ``eye`` looking at ``target``."""
+    eye_, target_, up_ = _vec3(eye, "eye"), _vec3(target, "target"), _vec3(up, "up")
+    forward = target_ - eye_
+    if np.linalg.norm(forward) < 1e-12:
+        raise ValueError("eye and target must differ")
+    if np.linalg.norm(np.cross(forward, up_)) < 1e-9 * np.linalg.norm(forward):
+        raise ValueError("up must not be parallel to the viewing direction")
+    back = normalize(eye_ - target_)
+    right = normalize(np.cross(up_, back))
+    rotation = np.stack([right, np.cross(back, right), back])
+    view = np.eye(4)
+    view[:3, :3] = rotation
+    view[:3, 3] = -rotation @ eye_
+    return view
+
+
+def axis_rotation(axis: FloatArray, angle_rad: float) -> FloatArray:
+    """The 3x3 rotation by ``angle_rad`` about ``axis`` (right-handed; Rodrigues' formula)."""
+    k = normalize(np.asarray(axis, dtype=np.float64))
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    rotation: FloatArray = np.eye(3) + math.sin(angle_rad) * cross
+    rotation += (1.0 - math.cos(angle_rad)) * (cross @ cross)
+    return rotation
+
+
+def is_rigid(view: FloatArray, tolerance: float = 1e-4) -> bool:
+    """Whether ``view`` is a rotation plus translation (within ``tolerance``)."""
+    rotation = view[:3, :3]
+    return bool(
+        np.allclose(view[3], (0.0, 0.0, 0.0, 1.0), atol=1e-6)
+        # Entries of an orthonormal matrix are at most 1: checked first, so that huge (finite)
+        # ones cannot overflow the product below.
+        and np.abs(rotation).max() <= 1.0 + tolerance
+        and np.allclose(rotation @ rotation.T, np.eye(3), atol=tolerance)
+        and np.linalg.det(rotation) > 0.0
+    )
 
 
 def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> FloatArray:
@@ -100,6 +204,39 @@ def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> Flo
     proj[2, 3] = 2.0 * far * near / (near - far)
     proj[3, 2] = -1.0
     return proj
+
+
+def frustum(proj: FloatArray) -> tuple[float, float, float]:
+    """(fov_y_deg, near, far) of an OpenGL perspective matrix; the default planes when its
+    depth terms are not a finite near < far."""
+    fov = float(np.degrees(2.0 * np.arctan(1.0 / proj[1, 1])))
+    a, b = float(proj[2, 2]), float(proj[2, 3])
+    if a in (1.0, -1.0):
+        return fov, DEFAULT_NEAR, DEFAULT_FAR
+    near, far = b / (a - 1.0), b / (a + 1.0)
+    if not (0.0 < near < far < math.inf):
+        return fov, DEFAULT_NEAR, DEFAULT_FAR
+    return fov, near, far
+
+
+def ray_basis(view: FloatArray, proj: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """World vectors (per NDC x, per NDC y, forward) whose sum ``x dx + y dy + f`` is the ray
+    through NDC point (x, y): the raytracer's and the warp's camera rays."""
+    rotation_to_world = view[:3, :3].T
+    return (
+        rotation_to_world[:, 0] / proj[0, 0],
+        rotation_to_world[:, 1] / proj[1, 1],
+        -rotation_to_world[:, 2],
+    )
+
+
+def pixel_to_ray(view: FloatArray, proj: FloatArray, width: int, height: int) -> FloatArray:
+    """3x3 matrix taking (column, row, 1) at a pixel corner of a ``width`` x ``height`` image
+    to its world ray (not normalised): column 0 is per column, 1 per row, 2 the ray at (0, 0)."""
+    per_x, per_y, forward = ray_basis(view, proj)
+    columns = (2.0 / width * per_x, -2.0 / height * per_y, forward - per_x + per_y)
+    matrix: FloatArray = np.stack(columns, axis=-1)
+    return matrix
 
 
 def pixel_ndc(width: int, height: int) -> tuple[FloatArray, FloatArray]:

@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from rwarp.common.camera import eye_from_view
+
 ID_BITS = 24
 ID_MASK = (1 << ID_BITS) - 1
 REFLECTIVE_BIT = 1 << 30
@@ -83,7 +85,6 @@ class PackedFrame:
     # the warp needs them, the codec does not.
     view: NDArray[np.float64] | None = None
     proj: NDArray[np.float64] | None = None
-    eye: NDArray[np.float64] | None = None
     smooth_normals: str = "off"
 
     def __post_init__(self) -> None:
@@ -114,10 +115,11 @@ class PackedFrame:
         return sum(plane.nbytes for plane in self.planes.values())
 
     def camera(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """``(view, proj, eye)``; ``ValueError`` for a frame that does not carry them."""
-        if self.view is None or self.proj is None or self.eye is None:
+        """``(view, proj, eye)``, the eye read off ``view``; ``ValueError`` for a frame that
+        does not carry its camera."""
+        if self.view is None or self.proj is None:
             raise ValueError("the frame must carry the camera it was rendered at")
-        return self.view, self.proj, self.eye
+        return self.view, self.proj, eye_from_view(self.view)
 
 
 def object_ids(id_flags: NDArray[np.uint32]) -> NDArray[np.int32]:

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import MISSING, dataclass, field, fields
-from typing import Any, ClassVar
+from dataclasses import MISSING, dataclass, field, fields, make_dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import msgpack
 import numpy as np
@@ -35,10 +35,18 @@ from rwarp.common.protocol_checks import SCENE_NAME, FieldChecks, from_wire, sho
 from rwarp.common.protocol_checks import CloseCode as CloseCode
 from rwarp.common.protocol_checks import MessageType as MessageType
 from rwarp.common.protocol_checks import ProtocolError as ProtocolError
+from rwarp.common.session_params import MAX_SIDE as MAX_SIDE
+from rwarp.common.session_params import MIN_SIDE as MIN_SIDE
+from rwarp.common.session_params import (
+    SESSION_PARAM_NAMES,
+    SessionParams,
+    check_session_fields,
+    settings_fields,
+)
 
-PROTOCOL_VERSION = 2  # 2: frames carry packed planes (common.frame_codec)
+# 2: frames carry packed planes (common.frame_codec); 3: a frame's eye is read off its view
+PROTOCOL_VERSION = 3
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
-MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
 MAX_REFERENCE_SIDE = 8192  # reference resolution (display plus guard band) in a frame
 MAX_REFERENCE_PIXELS = 1 << 23
 MAX_TOKEN_CHARS = 256
@@ -54,63 +62,43 @@ MAX_CAMERA_DISTANCE = 1e5
 FRAME_DISTANCE_SLACK = 1e-6
 
 
-@dataclass(frozen=True)
-class Hello(FieldChecks):
-    """Client -> server, the first message of a session; answered by ``Welcome`` or a close."""
+@dataclass(frozen=True, kw_only=True)
+class Hello(SessionParams):
+    """Client -> server, the first message of a session; answered by ``Welcome`` or a close.
+
+    Its session fields (``SessionParams``): scene, width and height are required, the display
+    resolution; the server adds the guard band.
+    """
 
     TYPE: ClassVar[MessageType] = MessageType.HELLO
     version: int
     token: str | None = field(repr=False)  # a credential: never in a repr or an error
-    scene: str
-    width: int  # display resolution; the server adds the guard band
-    height: int
-    smooth_normals: str = "off"
-    codec: str = "lossless"
-    quality: int = 90
-    guard_band: float = 0.0  # fraction of the display's half-width added on every side
 
     def __post_init__(self) -> None:
         self._int("version", 0, MAX_COUNTER)
         self._secret("token", MAX_TOKEN_CHARS)
-        self._scene("scene")
-        self._int("width", MIN_SIDE, MAX_SIDE)
-        self._int("height", MIN_SIDE, MAX_SIDE)
-        self._choice("smooth_normals", SMOOTHING_MODES)
-        self._choice("codec", CODECS)
-        self._int("quality", 1, 100)
-        self._float("guard_band", 0.0, 1.0)
+        super().__post_init__()
 
 
-@dataclass(frozen=True)
-class Welcome(FieldChecks):
-    """Server -> client: the session as the server runs it, and the scenes it can render."""
+@dataclass(frozen=True, kw_only=True)
+class Welcome(SessionParams):
+    """Server -> client: the session as the server runs it (every ``SessionParams`` field is
+    sent), and the scenes it can render."""
 
     TYPE: ClassVar[MessageType] = MessageType.WELCOME
+    EVERY_FIELD_REQUIRED: ClassVar[bool] = True
     version: int
     session_id: str
-    scene: str
-    width: int
-    height: int
     reference_width: int  # the rendered size, guard band included
     reference_height: int
-    smooth_normals: str
-    codec: str
-    quality: int
-    guard_band: float
     scenes: tuple[str, ...]
 
     def __post_init__(self) -> None:
         self._int("version", 0, MAX_COUNTER)
         self._text("session_id", SCENE_NAME, 64)
-        self._scene("scene")
-        self._int("width", MIN_SIDE, MAX_SIDE)
-        self._int("height", MIN_SIDE, MAX_SIDE)
+        super().__post_init__()
         self._int("reference_width", 1, MAX_REFERENCE_SIDE)
         self._int("reference_height", 1, MAX_REFERENCE_SIDE)
-        self._choice("smooth_normals", SMOOTHING_MODES)
-        self._choice("codec", CODECS)
-        self._int("quality", 1, 100)
-        self._float("guard_band", 0.0, 1.0)
         scenes = self.scenes
         if not isinstance(scenes, list | tuple) or len(scenes) > MAX_SCENES:
             self._fail("scenes", f"must be a list of at most {MAX_SCENES} names", scenes)
@@ -143,36 +131,49 @@ class CameraUpdate(FieldChecks):
             self._fail("far", f"must exceed near ({self.near:g})", self.far)
 
 
-@dataclass(frozen=True)
-class SessionSettings(FieldChecks):
-    """Client -> server: change the session; ``None`` leaves a setting unchanged."""
-
+class _SettingsChecks(FieldChecks):
     TYPE: ClassVar[MessageType] = MessageType.SETTINGS
-    scene: str | None = None
-    width: int | None = None
-    height: int | None = None
-    smooth_normals: str | None = None
-    codec: str | None = None
-    quality: int | None = None
-    guard_band: float | None = None
 
     def __post_init__(self) -> None:
-        self._scene("scene", optional=True)
-        self._int("width", MIN_SIDE, MAX_SIDE, optional=True)
-        self._int("height", MIN_SIDE, MAX_SIDE, optional=True)
-        self._choice("smooth_normals", SMOOTHING_MODES, optional=True)
-        self._choice("codec", CODECS, optional=True)
-        self._int("quality", 1, 100, optional=True)
-        self._float("guard_band", 0.0, 1.0, optional=True)
+        check_session_fields(self, optional=True)
+
+    def changes(self) -> dict[str, Any]:
+        """The settings this message changes, by name."""
+        values = {name: getattr(self, name) for name in SESSION_PARAM_NAMES}
+        return {name: value for name, value in values.items() if value is not None}
+
+
+if TYPE_CHECKING:  # what the generated class below looks like to a type checker
+
+    class SessionSettings(_SettingsChecks):
+        __dataclass_fields__: ClassVar[dict[str, Any]]
+
+        def __init__(self, **changes: Any) -> None: ...
+        def __getattr__(self, name: str) -> Any: ...
+
+else:
+    SessionSettings = make_dataclass(
+        "SessionSettings",
+        settings_fields(),
+        bases=(_SettingsChecks,),
+        frozen=True,
+        kw_only=True,
+        namespace={
+            "__doc__": "Client -> server: change the session; ``None`` (or a missing field) "
+            "leaves a setting unchanged. Its fields are those of ``SessionParams``.",
+            "__module__": __name__,
+        },
+    )
 
 
 @dataclass(frozen=True, eq=False)
 class Frame(FieldChecks):
     """Server -> client: one rendered reference, the camera it was rendered at, and timings.
 
-    ``view``/``proj``/``eye`` are the reference camera (guard band included); ``seq`` and
-    ``client_time_ms`` echo the camera update it was rendered for; ``queue_ms`` (update
-    received to render start), ``render_ms`` and ``encode_ms`` are the server's stage times;
+    ``view``/``proj`` are the reference camera (guard band included; ``eye`` is read off
+    ``view``); ``seq`` and ``client_time_ms`` echo the camera update it was rendered for;
+    ``queue_ms`` (update received to render start), ``render_ms`` and ``encode_ms`` are the
+    server's stage times;
     ``server_time_ms`` is the server clock when the frame was sent.
     """
 
@@ -182,7 +183,6 @@ class Frame(FieldChecks):
     client_time_ms: float
     view: NDArray[np.float64]
     proj: NDArray[np.float64]
-    eye: NDArray[np.float64]
     smooth_normals: str
     queue_ms: float
     render_ms: float
@@ -194,18 +194,20 @@ class Frame(FieldChecks):
         self._int("frame_number", 0, MAX_COUNTER)
         self._int("seq", 0, MAX_COUNTER)
         self._float("client_time_ms", -math.inf, math.inf)
-        view = self._view("view", MAX_CAMERA_DISTANCE, slack=FRAME_DISTANCE_SLACK)
+        self._view("view", MAX_CAMERA_DISTANCE, slack=FRAME_DISTANCE_SLACK)
         proj = self._array("proj", (4, 4))
         if not (proj[0, 0] > 0.0 and proj[1, 1] > 0.0):
             self._fail("proj", "must have positive focal terms [0, 0] and [1, 1]", proj[0, 0])
-        eye = self._array("eye", (3,))
-        if not np.allclose(eye_from_view(view), eye, atol=1e-6 * (1.0 + np.abs(eye).max())):
-            self._fail("eye", "must be the camera position encoded in view", eye)
         self._choice("smooth_normals", SMOOTHING_MODES)
         for name in ("queue_ms", "render_ms", "encode_ms"):
             self._float(name, 0.0, math.inf)
         self._float("server_time_ms", -math.inf, math.inf)
         self._check_payload()
+
+    @property
+    def eye(self) -> NDArray[np.float64]:
+        """The reference camera's position, read off ``view``."""
+        return eye_from_view(self.view)
 
     def _check_payload(self) -> None:
         payload = self.payload
@@ -375,7 +377,10 @@ def _build(cls: type[Message], body: dict[Any, Any], size: int) -> Message:
         raise ProtocolError(
             f"{cls.__name__} has unknown field(s) {', '.join(unknown)}", CloseCode.PROTOCOL_ERROR
         )
-    missing = [f.name for f in fields(cls) if f.default is MISSING and f.name not in body]
+    every = getattr(cls, "EVERY_FIELD_REQUIRED", False)
+    missing = [
+        f.name for f in fields(cls) if (every or f.default is MISSING) and f.name not in body
+    ]
     if missing:
         raise ProtocolError(
             f"{cls.__name__} lacks field(s) {', '.join(missing)}", CloseCode.PROTOCOL_ERROR

@@ -18,12 +18,12 @@ from typing import Any, ClassVar, NoReturn
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.camera import eye_from_view
+from rwarp.common.camera import eye_from_view, is_rigid
 from rwarp.common.codec_format import EncodedLayers
 
 SCENE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 ARRAY_DTYPES: dict[str, type[np.floating[Any]]] = {"<f8": np.float64, "<f4": np.float32}
-ARRAY_SHAPES = {"view": (4, 4), "proj": (4, 4), "eye": (3,)}  # the array fields, by name
+ARRAY_SHAPES = {"view": (4, 4), "proj": (4, 4)}  # the array fields, by name
 PAYLOAD_KEYS = frozenset({"width", "height", "codec", "layers"})
 
 
@@ -115,7 +115,7 @@ def decode_array(field: str, value: object, shape: tuple[int, ...]) -> NDArray[n
 class FieldChecks:
     """Validation helpers for the message dataclasses (frozen: values are set through object)."""
 
-    TYPE: ClassVar[MessageType]
+    TYPE: ClassVar[MessageType | None] = None  # None: not a message (``SessionParams``)
 
     def _fail(self, name: str, problem: str, value: object) -> NoReturn:
         raise ProtocolError(
@@ -202,16 +202,7 @@ class FieldChecks:
         """A rigid view whose camera is within ``max_distance`` (times ``1 + slack``) of the
         world origin."""
         view = self._array(name, (4, 4))
-        rotation = view[:3, :3]
-        rigid = (
-            np.allclose(view[3], (0.0, 0.0, 0.0, 1.0), atol=1e-6)
-            # Entries of an orthonormal matrix are at most 1: checked first, so that huge
-            # (finite) ones cannot overflow the product below.
-            and np.abs(rotation).max() <= 1.0 + 1e-4
-            and np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4)
-            and np.linalg.det(rotation) > 0.0
-        )
-        if not rigid:
+        if not is_rigid(view):
             self._fail(name, "must be a rigid world-to-camera matrix", "another matrix")
         # The eye is bounded, not the translation: the server renders from it, and the two
         # lengths agree only within the rigidity tolerance. A translation far past the limit

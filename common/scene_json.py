@@ -115,7 +115,7 @@ def _parse_camera(value: object, path: str) -> Camera:
     if _norm(np.cross(forward, up)) <= 1e-9 * _norm(forward) * _norm(up):
         raise SceneError(f"{path}.up: must not be zero or parallel to target - eye")
     try:
-        return Camera(np.array(eye), np.array(target), np.array(up), fov)
+        return Camera.look_at(np.array(eye), np.array(target), np.array(up), fov)
     except ValueError as error:
         raise SceneError(f"{path}: {error}") from None
 

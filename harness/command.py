@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from rwarp.common.cli import USER_ERROR_EXIT, UserError, parse_vec3, positive_int
+from rwarp.common.cli import USER_ERROR_EXIT, UserError, parse_vec3
 from rwarp.common.extras import MissingExtraError, require
 
 DEFAULT_METHODS = "stale,diffuse,full"
@@ -18,7 +18,8 @@ MAX_FRAMES = 100_000  # display frames per run (about 28 minutes at 60 Hz)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from rwarp.common.codec_format import CODECS
+    from rwarp.common.session_params import add_session_arguments
+    from rwarp.harness.defaults import HARNESS_SESSION, HARNESS_SESSION_OPTIONS
 
     harness = subparsers.add_parser(
         "harness",
@@ -37,8 +38,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--scene", default="thesis", help="a built-in scene or a .json scene file (docs/scenes.md)")
     add("--path", default="orbit", help="orbit, strafe, turn, shake or a camera path FILE")
     add("--seconds", type=float, default=3.0, help="simulated time (default 3)")
-    add("--width", type=positive_int, default=320)
-    add("--height", type=positive_int, default=180)
     add("--display-hz", type=float, default=60.0, help="display rate (default 60)")
     add("--methods", default=DEFAULT_METHODS, help=f"comma-separated (default {DEFAULT_METHODS})")
     add("--steps", default="", help="add full@N for each N, e.g. 5,20,100")
@@ -60,8 +59,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--loss", type=float, default=0.0, help="share of frames lost, 0..1")
     add("--spike", help="START_S,DURATION_S,LATENCY_MS: a latency spike")
     add("--seed", type=int, default=0, help="seed of jitter and loss")
-    add("--guard-band", type=float, default=0.2, metavar="MARGIN")
-    add("--codec", choices=CODECS, default="lossless")
+    add_session_arguments(harness, HARNESS_SESSION, HARNESS_SESSION_OPTIONS)
     add("--keep-frames", default="", help="display frames to save as images, e.g. 0,30,60")
     add("--no-flip", dest="flip", action="store_false", help="skip FLIP (slow at large sizes)")
     add("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
@@ -134,6 +132,8 @@ def run_harness_command(args: argparse.Namespace) -> int:
             require("flip", "FLIP scores (or use --no-flip)")
     except MissingExtraError as error:
         raise UserError(str(error)) from None
+    from rwarp.common.session_params import session_from_args
+    from rwarp.harness.defaults import HARNESS_SESSION, HARNESS_SESSION_OPTIONS
     from rwarp.harness.netsim import NetworkProfile
     from rwarp.harness.run import HarnessSettings, run_harness
     from rwarp.harness.scoring import parse_methods
@@ -175,6 +175,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
     if args.render_ms is not None and not (math.isfinite(args.render_ms) and args.render_ms > 0):
         raise UserError(f"--render-ms must be positive, got {args.render_ms}")
     try:
+        session = session_from_args(args, HARNESS_SESSION, HARNESS_SESSION_OPTIONS)
         methods = tuple(parse_methods(args.methods, args.steps, args.early_exit))
         network = NetworkProfile(
             latency_ms=latencies[0],
@@ -194,12 +195,9 @@ def run_harness_command(args: argparse.Namespace) -> int:
         scene=args.scene,
         path=args.path,
         seconds=args.seconds,
-        width=args.width,
-        height=args.height,
+        session=session,
         display_hz=args.display_hz,
         render_ms=args.render_ms,
-        guard_band=args.guard_band,
-        codec=args.codec,
         keep_frames=keep_frames,
         flip=args.flip,
         eye=args.eye,

@@ -7,10 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, make_path
-from rwarp.common.camera import Camera, normalize
+from rwarp.common.camera import WORLD_UP, Camera
 
 HARNESS_PATHS = (*BUILTIN_PATHS, "shake")
 
@@ -22,19 +20,8 @@ class ShakePath:
     period_s: float = 0.4
 
     def at(self, time_s: float) -> Camera:
-        axis = normalize(self.start.up)
         angle = math.radians(self.amplitude_deg) * math.sin(2.0 * math.pi * time_s / self.period_s)
-        forward = self.start.target - self.start.eye
-        # Rodrigues' rotation of the view direction about the up axis.
-        turned = (
-            forward * math.cos(angle)
-            + np.cross(axis, forward) * math.sin(angle)
-            + axis * float(axis @ forward) * (1.0 - math.cos(angle))
-        )
-        start = self.start
-        return Camera(
-            start.eye, start.eye + turned, start.up, start.fov_y_deg, start.near, start.far
-        )
+        return self.start.turned(WORLD_UP, angle)
 
 
 def harness_path(spec: str, start: Camera) -> CameraPath:

@@ -14,7 +14,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,8 @@ from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.common.session_params import SessionParams
+from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.events import Reference, simulate
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
@@ -40,15 +42,14 @@ class HarnessSettings:
     """One harness run (the ``rwarp harness`` options)."""
 
     methods: tuple[Method, ...]
-    scene: str = "thesis"
+    scene: str = "thesis"  # a built-in name or a .json scene file
+    # What the harness asks the server for (width, height, guard band, codec); its scene is
+    # set to the name ``scene`` is served by, its smoothing per method.
+    session: SessionParams = HARNESS_SESSION
     path: str = "orbit"
     seconds: float = 3.0
-    width: int = 320
-    height: int = 180
     display_hz: float = 60.0
     render_ms: float | None = None  # None: the server's measured render + encode time
-    guard_band: float = 0.2
-    codec: str = "lossless"
     keep_frames: tuple[int, ...] = ()
     flip: bool = True
     eye: tuple[float, float, float] = (0.0, 5.0, 9.0)
@@ -59,15 +60,22 @@ class HarnessSettings:
         False  # through proxy.DelayProxy on the wall clock (client/harness/realtime.py)
     )
 
+    def __post_init__(self) -> None:
+        served = replace(self.session, scene=scene_source(self.scene).name)
+        object.__setattr__(self, "session", served)
+
     @property
     def frames(self) -> int:
         return max(1, round(self.seconds * self.display_hz))
 
     def start_camera(self) -> Camera:
-        return Camera(np.array(self.eye), np.array(self.target), fov_y_deg=self.fov_deg)
+        return Camera.look_at(np.array(self.eye), np.array(self.target), fov_y_deg=self.fov_deg)
 
     def json(self) -> dict[str, Any]:
         values = asdict(self)
+        session = values.pop("session")
+        del session["scene"]  # the served name; ``scene`` says where it came from
+        values.update(session)
         values["methods"] = [method.name for method in self.methods]
         values["early_exit"] = all(m.settings.early_exit for m in self.methods)
         values["frames"] = self.frames
@@ -109,9 +117,7 @@ def run_harness(
     started = time.perf_counter()
     try:
         with _server(settings.server, scene_dir) as url:
-            hello = hello_for(
-                settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
-            )
+            hello = hello_for(settings.session)
             if settings.realtime:
                 rows, log = _realtime_and_score(
                     settings, network, path, url, pipelines, tracer, out
@@ -223,9 +229,7 @@ def _realtime_and_score(
 ) -> tuple[list[dict[str, Any]], ServerLog]:
     from rwarp.harness.realtime import realtime_schedule
 
-    hello = hello_for(
-        settings.scene, settings.width, settings.height, settings.guard_band, settings.codec
-    )
+    hello = hello_for(settings.session)
     scorer = _Scorer(settings, path, pipelines, tracer, out)
     log, seen = ServerLog(), set[int]()
     schedule = realtime_schedule(url, hello, network, path, settings.frames, settings.display_hz)
@@ -276,14 +280,16 @@ class _Scorer:
         self.rows: list[dict[str, Any]] = []
         self.errors: dict[str, NDArray[np.float64]] = {}
         self.uploaded: dict[str, ReceivedFrame] = {}
-        self.host = tracer.allocate_host_frame(settings.width, settings.height)
-        self.apparent = ApparentAge(settings.display_hz, settings.width, settings.height)
+        self.host = tracer.allocate_host_frame(settings.session.width, settings.session.height)
+        self.apparent = ApparentAge(
+            settings.display_hz, settings.session.width, settings.session.height
+        )
 
     def frame(self, number: int, reference: Reference, layers: dict[str, ReceivedFrame]) -> None:
         settings = self.settings
         time_s = number / settings.display_hz
         camera = self.path.at(time_s)
-        width, height = settings.width, settings.height
+        width, height = settings.session.width, settings.session.height
         truth = self.tracer.render(camera, width, height, "off", self.host)
         self.apparent.add_truth(number, truth.final)
         for mode, pipeline in self.pipelines.items():

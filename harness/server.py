@@ -6,13 +6,14 @@ one by one through the client's own ``Receiver`` and decodes them the client's w
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.common.camera import Camera
 from rwarp.common.cli import UserError
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
+from rwarp.common.session_params import SessionParams
 from rwarp.server.builtin_scenes import BUILTIN_SCENES
 from rwarp.server.scene_catalog import SCENE_NAME
 from rwarp.server.threaded_server import ThreadedServer
@@ -109,8 +110,6 @@ class ReferenceSource:
                 return frame
 
 
-def hello_for(scene: str, width: int, height: int, guard_band: float, codec: str) -> Hello:
-    """The HELLO for ``--scene`` (a built-in name or a scene file, asked for by its name)."""
-    name = scene_source(scene).name
-    hello = Hello(PROTOCOL_VERSION, None, name, width, height, guard_band=guard_band)
-    return replace(hello, codec=codec)
+def hello_for(session: SessionParams) -> Hello:
+    """The harness's HELLO (no token: its own server, or one the user started without)."""
+    return Hello(version=PROTOCOL_VERSION, token=None, **session.session_values())

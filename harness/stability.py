@@ -14,7 +14,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from rwarp.client.camera_path import (
     save_path,
 )
 from rwarp.common.camera import Camera
+from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.run import HarnessSettings, run_harness
 from rwarp.harness.scoring import parse_methods
@@ -83,8 +84,7 @@ class Case:
             scene=self.scene,
             path=path,
             seconds=seconds,
-            width=width,
-            height=height,
+            session=replace(HARNESS_SESSION, width=width, height=height),
             display_hz=hz,
             render_ms=RENDER_MS,
             keep_frames=tuple(sorted({frames // 2, frames - 1})),  # the report's images

@@ -125,7 +125,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def run_warp(args: argparse.Namespace) -> int:
     from rwarp.client.warp import WarpPipeline
-    from rwarp.common.camera import Camera
+    from rwarp.common.camera import Camera, frustum
     from rwarp.common.gl import GLError
 
     try:
@@ -145,11 +145,10 @@ def run_warp(args: argparse.Namespace) -> int:
         raise UserError(f"settings: {error}") from None
     path = args.layers / "layers.npz" if args.layers.is_dir() else args.layers
     layers = _load_layers(path)
-    ref_fov = float(np.degrees(2.0 * np.arctan(1.0 / layers.proj[1, 1])))
+    ref_fov, near, far = frustum(layers.proj)
     width, height = _display_size(args.width, args.height, layers.width, layers.height)
-    near, far = _near_far(layers.proj)
     try:
-        camera = Camera(
+        camera = Camera.look_at(
             eye=np.array(args.eye),
             target=np.array(args.target),
             up=np.array(args.up),
@@ -236,19 +235,6 @@ def _display_size(
     if height is None:
         return width, max(1, round(width * ref_height / ref_width))
     return width, height
-
-
-def _near_far(proj: NDArray[np.float64]) -> tuple[float, float]:
-    """Near and far planes of an OpenGL perspective matrix (the camera defaults if odd)."""
-    from rwarp.common.camera import DEFAULT_FAR, DEFAULT_NEAR
-
-    a, b = float(proj[2, 2]), float(proj[2, 3])
-    if a == 1.0 or a == -1.0:
-        return DEFAULT_NEAR, DEFAULT_FAR
-    near, far = b / (a - 1.0), b / (a + 1.0)
-    if not (0.0 < near < far < float("inf")):
-        return DEFAULT_NEAR, DEFAULT_FAR
-    return near, far
 
 
 def _hint_guard_band(folder: Path) -> None:

@@ -53,7 +53,9 @@ BUMP_WAVES = (
 
 def default_camera() -> Camera:
     """Just outside the open side, above floor level, looking down into the room."""
-    return Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+    return Camera.look_at(
+        eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
+    )
 
 
 def room() -> tuple[Quad, ...]:

@@ -68,14 +68,17 @@ def run_render(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     base = scene.camera
     try:
-        camera = Camera(
-            eye=args.eye if args.eye is not None else base.eye,
-            target=args.target if args.target is not None else base.target,
-            up=base.up,
-            fov_y_deg=args.fov if args.fov is not None else base.fov_y_deg,
-            near=base.near,
-            far=base.far,
-        )
+        camera = base
+        if args.eye is not None or args.target is not None:  # placed anew, +Y up
+            camera = Camera.look_at(
+                eye=args.eye if args.eye is not None else base.eye,
+                target=args.target if args.target is not None else base.target,
+                fov_y_deg=base.fov_y_deg,
+                near=base.near,
+                far=base.far,
+            )
+        if args.fov is not None:
+            camera = camera.with_fov(args.fov)
         camera, width, height = guard_band(camera, args.width, args.height, args.guard_band)
     except ValueError as error:
         raise UserError(f"camera: {error}") from None

@@ -24,8 +24,8 @@ from rwarp.server.metrics import ServerMetrics
 from rwarp.server.render_supervisor import RenderSupervisor
 from rwarp.server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
 from rwarp.server.session import Session
-from rwarp.server.session_config import close_reason
 from rwarp.server.session_errors import SessionEndError
+from rwarp.server.session_state import close_reason
 from rwarp.server.settings import ServerSettings
 
 if TYPE_CHECKING:

@@ -93,6 +93,5 @@ def pack_layers(
         quantisation,
         view=layers.view,
         proj=layers.proj,
-        eye=layers.eye,
         smooth_normals=layers.smooth_normals,
     )

@@ -24,7 +24,7 @@ import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.camera import Camera, normalize
+from rwarp.common.camera import Camera, normalize, ray_basis
 from rwarp.common.gl import compute_program, create_context, gl_calls
 from rwarp.common.layers import SMOOTHING_MODES, LayerSet
 from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
@@ -235,7 +235,6 @@ class Raytracer:
             quantisation,
             view=camera.view(),
             proj=camera.proj(width / height),
-            eye=camera.eye.astype(np.float64),
             smooth_normals=smooth_normals,
         )
         self.timings = RenderTimings(*stages, readback_ms=1e3 * (time.perf_counter() - start))
@@ -334,13 +333,13 @@ class Raytracer:
         width: int,
         height: int,
     ) -> None:
-        right, up, back = camera.basis()
+        per_x, per_y, forward = ray_basis(camera.pose, proj)
         values = {
             "eye": tuple(camera.eye),
             "image_size": (width, height),
-            "pixel_right": tuple(right / proj[0, 0]),
-            "pixel_up": tuple(up / proj[1, 1]),
-            "forward": tuple(-back),
+            "pixel_right": tuple(per_x),
+            "pixel_up": tuple(per_y),
+            "forward": tuple(forward),
         }
         for name, value in values.items():
             member = program.get(name, None)  # a pass may not use every uniform

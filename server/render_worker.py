@@ -350,14 +350,13 @@ class RenderWorker:
         try:
             payload = encode_frame(layers, request.codec, request.quality)
             encode_ms = 1e3 * (time.perf_counter() - start)
-            view, proj, eye = layers.camera()
+            view, proj, _ = layers.camera()
             frame = Frame(
                 frame_number=slot.frames,
                 seq=request.seq,
                 client_time_ms=request.client_time_ms,
                 view=view,
                 proj=proj,
-                eye=eye,
                 smooth_normals=request.smooth_normals,
                 queue_ms=queue_ms,
                 render_ms=render_ms,

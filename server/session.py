@@ -25,7 +25,6 @@ goes on.
 from __future__ import annotations
 
 import asyncio
-import hmac
 import logging
 import time
 from collections.abc import Iterator
@@ -35,8 +34,6 @@ import msgpack
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from rwarp.common.protocol import (
-    MAX_SCENES,
-    PROTOCOL_VERSION,
     CameraUpdate,
     CloseCode,
     ErrorMessage,
@@ -44,20 +41,17 @@ from rwarp.common.protocol import (
     Message,
     MessageType,
     Ping,
-    Pong,
-    ProtocolError,
     SessionSettings,
-    Welcome,
-    parse_client_message,
     serialize,
 )
+from rwarp.common.session_params import SessionParams
 from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
 from rwarp.server.metrics import ServerMetrics
 from rwarp.server.render_supervisor import RenderSupervisor
-from rwarp.server.render_worker import RenderedFrame, RenderFailure
-from rwarp.server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
-from rwarp.server.session_config import SessionConfig, close_reason, frame_request
+from rwarp.server.render_worker import FrameRequest, RenderedFrame, RenderFailure
+from rwarp.server.scene_catalog import SceneCatalog
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
+from rwarp.server.session_state import SessionLimits, SessionState, close_reason, end_of
 from rwarp.server.settings import ServerSettings
 
 logger = logging.getLogger("rwarp.server")
@@ -101,10 +95,18 @@ class Session:
         self.websocket = websocket
         self.hub = hub
         self.id = session_id
-        self.config: SessionConfig | None = None
+        settings = hub.settings
+        self.state = SessionState(
+            session_id,
+            SessionLimits(
+                settings.token_bytes(),
+                settings.max_pixels,
+                settings.max_pings_per_s,
+                settings.scene_timeout_s,
+            ),
+        )
         self.admitted = False  # holds a session slot (its HELLO passed the token check)
         self.frames_sent = 0
-        self._last_camera: CameraUpdate | None = None
         self._newest_camera: tuple[bytes, float] | None = None  # not parsed yet
         self._camera_ready = asyncio.Event()
         self._stop = asyncio.Event()
@@ -130,7 +132,9 @@ class Session:
                 tasks.create_task(self._watch_stop())
                 tasks.create_task(self._converse(tasks))
         except ExceptionGroup as group:
-            end = self._end_of(group)
+            end, unexpected = end_of(_leaves(group))
+            if unexpected is not None:
+                logger.error("session %s failed", self.id, exc_info=unexpected)
         finally:
             self.hub.worker.close_session(self.id)
         logger.info(
@@ -144,48 +148,21 @@ class Session:
             self.hub.metrics.closed(end.code)
             await self._close(end)
 
-    def _end_of(self, group: ExceptionGroup) -> SessionEndError | None:
-        errors = list(_leaves(group))
-        for error in errors:
-            if isinstance(error, SessionEndError):
-                return error
-        unexpected = [error for error in errors if not isinstance(error, ClientGoneError)]
-        if not unexpected:
-            return None
-        logger.error("session %s failed", self.id, exc_info=unexpected[0])
-        return SessionEndError(CloseCode.INTERNAL_ERROR, "internal server error")
-
     async def _watch_stop(self) -> None:
         await self._stop.wait()
         raise SessionEndError(CloseCode.GOING_AWAY, "server shutting down")
 
     async def _converse(self, tasks: asyncio.TaskGroup) -> None:
         hello = await self._receive_hello()
-        self._check_token(hello)
         self.hub.admit(self)
         try:
-            config = await self._checked(SessionConfig.from_hello(hello))
+            params = await self._checked(hello.session_params())
         except SettingsError as error:
             raise SessionEndError(error.code, error.message) from None
-        self.config = config
         self.hub.worker.open_session(self.id, self._deliver_threadsafe)
-        width, height = config.reference_size
-        welcome = Welcome(
-            version=PROTOCOL_VERSION,
-            session_id=self.id,
-            scene=config.scene,
-            width=config.width,
-            height=config.height,
-            reference_width=width,
-            reference_height=height,
-            smooth_normals=config.smooth_normals,
-            codec=config.codec,
-            quality=config.quality,
-            guard_band=config.guard_band,
-            scenes=(await asyncio.to_thread(self.hub.catalog.names))[:MAX_SCENES],
-        )
-        await self._send(serialize(welcome))
-        logger.info("session %s (%s) started: %s", self.id, self._client, config)
+        scenes = await asyncio.to_thread(self.hub.catalog.names)
+        await self._send(serialize(self.state.start(params, scenes)))
+        logger.info("session %s (%s) started: %s", self.id, self._client, params)
         tasks.create_task(self._send_loop())
         tasks.create_task(self._camera_loop())
         while True:
@@ -202,29 +179,16 @@ class Session:
                 await self._handle(message)
 
     async def _receive_hello(self) -> Hello:
+        """The first message, a HELLO whose token passed; the session ends otherwise."""
         timeout = self.hub.settings.hello_timeout_s
         try:
             async with asyncio.timeout(timeout):
-                message = self._parse(await self._receive_bytes())
+                data = await self._receive_bytes()
         except TimeoutError:
             raise SessionEndError(
                 CloseCode.PROTOCOL_ERROR, f"no HELLO within {timeout:g} s of connecting"
             ) from None
-        if not isinstance(message, Hello):
-            name = "an invalid SESSION_SETTINGS" if message is None else message.TYPE.name
-            raise SessionEndError(
-                CloseCode.PROTOCOL_ERROR, f"the first message must be HELLO, got {name}"
-            )
-        return message
-
-    def _check_token(self, hello: Hello) -> None:
-        expected = self.hub.settings.token_bytes()
-        if expected is None:
-            return
-        given = (hello.token or "").encode()
-        if not hmac.compare_digest(given, expected):
-            reason = "missing token" if hello.token is None else "wrong token"
-            raise SessionEndError(CloseCode.POLICY_VIOLATION, reason)
+        return self.state.hello(data)
 
     async def _receive_bytes(self) -> bytes:
         event = await self.websocket.receive()
@@ -239,39 +203,27 @@ class Session:
 
     def _parse(self, data: bytes) -> Message | None:
         """The message in ``data``; None for a bad SessionSettings value (answered)."""
-        try:
-            return parse_client_message(data)
-        except ProtocolError as error:
-            settings = error.message_type == MessageType.SETTINGS
-            if settings and error.close_code == CloseCode.INVALID_DATA:
-                self._post(ErrorMessage(int(CloseCode.INVALID_DATA), str(error)))
-                return None
-            raise SessionEndError(error.close_code, str(error)) from None
+        message = self.state.parse(data)
+        if isinstance(message, ErrorMessage):
+            self._post(message)
+            return None
+        return message
 
     async def _handle(self, message: Message) -> None:
-        assert self.config is not None
         if isinstance(message, Ping):
-            if self._pings.take() > 0.0:
-                rate = self.hub.settings.max_pings_per_s
-                raise SessionEndError(
-                    CloseCode.POLICY_VIOLATION, f"more than {rate:g} PINGs a second"
-                )
-            self._post(Pong(message.client_time_ms, 1e3 * time.time()))
+            self._post(self.state.ping(message, self._pings.take(), 1e3 * time.time()))
             return
         if (delay := self._others.take()) > 0.0:
             await asyncio.sleep(delay)
-        if isinstance(message, SessionSettings):
-            try:
-                self.config = await self._checked(self.config.changed(message))
-            except SettingsError as error:
-                self._post(ErrorMessage(int(error.code), error.message))
-                return
-            if self._last_camera is not None:
-                self._camera(self._last_camera, time.perf_counter())
-        else:
-            raise SessionEndError(
-                CloseCode.PROTOCOL_ERROR, f"{message.TYPE.name} is only valid as the first message"
-            )
+        if not isinstance(message, SessionSettings):
+            self.state.other(message)
+            return
+        try:
+            params = await self._checked(self.state.settings(message))
+        except SettingsError as error:
+            self._post(ErrorMessage(int(error.code), error.message))
+            return
+        self._submit(self.state.apply(params, time.perf_counter()))
 
     async def _camera_loop(self) -> None:
         while True:
@@ -283,57 +235,30 @@ class Session:
             message = self._parse(data)
             assert isinstance(message, CameraUpdate)  # its type was CAMERA and it parsed
             self.hub.metrics.cameras.labels("used").inc()
-            self._camera(message, received_at)
+            self._submit(self.state.camera(message, received_at))
             await asyncio.sleep(1.0 / CAMERAS_PER_S)
 
-    def _camera(self, update: CameraUpdate, received_at: float) -> None:
-        """Make ``update`` the newest render request (or answer why it cannot be rendered)."""
-        assert self.config is not None
-        try:
-            request = frame_request(update, self.config, received_at)
-        except ValueError as error:
-            self._post(ErrorMessage(int(CloseCode.INVALID_DATA), f"CameraUpdate: {error}"))
-            return
-        self._last_camera = update
-        self.hub.worker.submit(self.id, request)
+    def _submit(self, answer: FrameRequest | ErrorMessage | None) -> None:
+        """Make a request the newest of this session at the render process (or answer why a
+        camera cannot be rendered)."""
+        if isinstance(answer, ErrorMessage):
+            self._post(answer)
+        elif answer is not None:
+            self.hub.worker.submit(self.id, answer)
 
-    async def _checked(self, config: SessionConfig) -> SessionConfig:
-        """``config`` if the server can run it (its scene loaded), else ``SettingsError``."""
-        width, height = config.reference_size
-        limit = self.hub.settings.max_pixels
-        if width * height > limit:
-            raise SettingsError(
-                CloseCode.INVALID_DATA,
-                f"resolution {config.width}x{config.height} with guard band {config.guard_band:g}"
-                f" renders {width}x{height} pixels, more than this server's limit of {limit}",
-            )
-        if self._last_camera is not None:
-            try:
-                frame_request(self._last_camera, config, 0.0)
-            except ValueError as error:
-                raise SettingsError(CloseCode.INVALID_DATA, str(error)) from None
-        await self._prepare_scene(config.scene)
-        return config
-
-    async def _prepare_scene(self, name: str) -> None:
+    async def _checked(self, params: SessionParams) -> SessionParams:
+        """``params`` if the server can run them (its scene loaded), else ``SettingsError``."""
+        self.state.check(params)
         try:
-            await self.hub.prepare_scene(name)
-        except UnknownSceneError:
-            raise SettingsError(
-                CloseCode.INVALID_DATA, f"unknown scene {name!r} (GET /scenes lists them)"
-            ) from None
-        except BrokenSceneError as error:
-            raise SettingsError(CloseCode.INVALID_DATA, str(error)) from None
-        except TimeoutError:
-            timeout = self.hub.settings.scene_timeout_s
-            raise SettingsError(
-                CloseCode.INTERNAL_ERROR, f"scene {name!r} was not ready within {timeout:g} s"
-            ) from None
-        except RuntimeError as error:  # the render process failed it (reason in the log)
-            logger.error("session %s: scene %s could not be prepared: %s", self.id, name, error)
-            raise SettingsError(
-                CloseCode.INTERNAL_ERROR, f"scene {name!r} could not be prepared: {error}"
-            ) from None
+            await self.hub.prepare_scene(params.scene)
+        except Exception as error:
+            refusal = self.state.scene_refusal(params.scene, error)
+            if refusal.code == CloseCode.INTERNAL_ERROR and not isinstance(error, TimeoutError):
+                logger.error(
+                    "session %s: scene %s could not be prepared: %s", self.id, params.scene, error
+                )
+            raise refusal from None
+        return params
 
     def _post(self, message: Message) -> None:
         try:

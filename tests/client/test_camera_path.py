@@ -27,7 +27,9 @@ from rwarp.client.camera_path import (
 )
 from rwarp.common.camera import Camera, normalize
 
-START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+START = Camera.look_at(
+    eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
+)
 STEP_S = 1.0 / 240.0
 
 
@@ -69,7 +71,7 @@ def test_orbit_keeps_its_distance_strafe_its_direction_turn_its_eye() -> None:
         strafe = make_path("strafe", START).at(t)
         np.testing.assert_allclose(direction(strafe), direction(START), atol=1e-12)
         turn = make_path("turn", START).at(t)
-        np.testing.assert_allclose(turn.eye, START.eye)
+        np.testing.assert_allclose(turn.eye, START.eye, atol=1e-12)
 
 
 def test_recorded_path_passes_through_keyframes_and_holds_its_ends() -> None:
@@ -100,9 +102,9 @@ def test_file_round_trip(tmp_path: Path) -> None:
     assert len(loaded.keyframes) == 20
     for original, copy in zip(recorded.keyframes, loaded.keyframes, strict=True):
         assert copy.time_s == original.time_s
-        np.testing.assert_array_equal(copy.camera.eye, original.camera.eye)
-        np.testing.assert_array_equal(copy.camera.target, original.camera.target)
-        np.testing.assert_array_equal(copy.camera.up, original.camera.up)
+        np.testing.assert_allclose(copy.camera.eye, original.camera.eye, atol=1e-12)
+        np.testing.assert_allclose(copy.camera.target, original.camera.target, atol=1e-12)
+        np.testing.assert_allclose(copy.camera.up, original.camera.up, atol=1e-12)
         assert (copy.camera.near, copy.camera.far) == (original.camera.near, original.camera.far)
     assert_same_view(make_path(str(file), START).at(0.0), recorded.keyframes[0].camera)
 
@@ -130,7 +132,8 @@ def test_round_trip_of_any_path(
     copy = parse_path(json.loads(json.dumps(path_json(path))))
     for a, b in zip(path.keyframes, copy.keyframes, strict=True):
         assert a.time_s == b.time_s
-        np.testing.assert_array_equal(a.camera.view(), b.camera.view())
+        # JSON keeps every float64; the pose is rebuilt from eye and target within rounding
+        np.testing.assert_allclose(a.camera.view(), b.camera.view(), atol=1e-12)
 
 
 def keyframe(t: float, **changes: object) -> dict[str, object]:

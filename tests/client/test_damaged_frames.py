@@ -21,10 +21,13 @@ from rwarp.client.warp import WarpPipeline
 from rwarp.common.camera import Camera
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.protocol import Frame, parse_server_message, serialize
+from rwarp.common.session_params import SessionParams
 from tests.client.live_server import LiveServer, free_port
 from tests.common.codec_cases import Corruption, flip, truncate
 
-START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+START = Camera.look_at(
+    eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
+)
 WAIT_S = 120.0
 
 Damage = Corruption
@@ -117,7 +120,8 @@ def test_damaged_frames_are_refused_by_name_and_the_last_good_one_stays(
     server: LiveServer, ctx: moderngl.Context
 ) -> None:
     pipeline = WarpPipeline(ctx)
-    options = ClientOptions(start=START, server="", width=64, height=36)
+    session = SessionParams.tool_defaults(width=64, height=36)
+    options = ClientOptions(start=START, server="", session=session)
     with DamagingRelay(server.url) as relay:
         receiver = replace(options, server=relay.url).receiver()
         loop = DisplayLoop(pipeline, receiver, 64, 36, options.warp)
@@ -129,7 +133,7 @@ def test_damaged_frames_are_refused_by_name_and_the_last_good_one_stays(
             assert good is not None
             shown = loop.step(START)  # uploads and warps the good frame
             assert shown.result is not None and not shown.result.undefined.all()
-            moved = replace(START, eye=START.eye + np.array([0.2, 0.0, 0.0]))
+            moved = START.moved((0.2, 0.0, 0.0))
             # Damaged frames can be skipped unread (the newest frame wins): damage every frame
             # until the client has refused one.
             for name, damage in DAMAGES:

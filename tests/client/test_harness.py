@@ -6,6 +6,7 @@ import csv
 import itertools
 import json
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ from rwarp.client.camera_path import OrbitPath
 from rwarp.common.camera import normalize
 from rwarp.common.cli import UserError
 from rwarp.harness.command import DEFAULT_METHODS
+from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.events import Reference, camera_arrivals, shown_reference, simulate
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.paths import harness_path
@@ -45,8 +47,7 @@ def settings(url: str, **changes: object) -> HarnessSettings:
     methods = str(changes.pop("methods", "stale,diffuse,full"))
     values: dict[str, object] = {
         "methods": tuple(parse_methods(methods)),
-        "width": 96,
-        "height": 54,
+        "session": replace(HARNESS_SESSION, width=96, height=54),
         "seconds": 0.4,
         "render_ms": 20.0,
         "server": url,

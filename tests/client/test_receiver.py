@@ -23,9 +23,12 @@ from rwarp.client.stats import ConnectionState, RateMeter
 from rwarp.client.warp import WarpPipeline
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import SessionSettings
+from rwarp.common.session_params import SessionParams
 from tests.client.live_server import LiveServer
 
-START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+START = Camera.look_at(
+    eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
+)
 WIDTH, HEIGHT = 96, 54
 WAIT_S = 120.0  # generous: llvmpipe on two cores, the first frame compiles shaders
 
@@ -36,8 +39,9 @@ def server() -> Iterator[LiveServer]:
         yield live
 
 
-def options(url: str, **changes: Any) -> ClientOptions:
-    return ClientOptions(start=START, server=url, width=WIDTH, height=HEIGHT, **changes)
+def options(url: str, token: str | None = None) -> ClientOptions:
+    session = SessionParams.tool_defaults(width=WIDTH, height=HEIGHT)
+    return ClientOptions(start=START, server=url, token=token, session=session)
 
 
 def views_match(a: Any, b: Any) -> bool:

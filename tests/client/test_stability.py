@@ -51,7 +51,7 @@ def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
     assert len(set(CASE_NAMES)) == len(CASES) == 9
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
-        assert settings.width * settings.height <= 160 * 90
+        assert settings.session.width * settings.session.height <= 160 * 90
         assert settings.frames <= 27 and case.expectation and case.hard
     with pytest.raises(KeyError, match="unknown stability case"):
         case_named("bogus")
@@ -120,7 +120,9 @@ def test_environment_case_sees_the_sky_in_its_mirrors(ctx: moderngl.Context) -> 
         shares = []
         for name in ("environment", "at_rest"):
             case = case_named(name)
-            layers = tracer.render(Camera(np.array(case.eye), np.array(case.target)), 160, 90)
+            layers = tracer.render(
+                Camera.look_at(np.array(case.eye), np.array(case.target)), 160, 90
+            )
             shares.append(float((layers.reflection_escaped & (layers.reflectivity > 0)).mean()))
     finally:
         tracer.release()
@@ -156,7 +158,7 @@ def test_thesis_smoothing_degrades_the_sphere_pixels(
     camera = harness_path("orbit", settings.start_camera()).at(last / settings.display_hz)
     tracer = Raytracer(builtin_scene("thesis"), ctx)
     try:
-        object_id = tracer.render(camera, settings.width, settings.height).object_id
+        object_id = tracer.render(camera, settings.session.width, settings.session.height).object_id
     finally:
         tracer.release()
     spheres = np.isin(object_id, (4, 5))  # after the room's floor and three walls

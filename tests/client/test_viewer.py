@@ -23,7 +23,9 @@ from rwarp.server.builtin_scenes import load_scene
 from rwarp.server.raytracer import Raytracer
 from tests.client.live_server import LiveServer
 
-START = Camera(eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0)
+START = Camera.look_at(
+    eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
+)
 WIDTH, HEIGHT = 480, 270
 # The overlay sits in the top-left corner, about 110 pixels tall; compare below it.
 BELOW_OVERLAY = 130
@@ -42,7 +44,7 @@ def test_color_buffer_holds_what_a_readback_returns(
     pipeline = WarpPipeline(ctx)
     try:
         pipeline.upload(tracer.render_packed(START, 64, 36))
-        moved = Camera(START.eye + np.array([0.3, 0.0, 0.0]), START.target)
+        moved = Camera.look_at(START.eye + np.array([0.3, 0.0, 0.0]), START.target)
         assert pipeline.warp(moved, 64, 36, read=False) is None
         buffer = np.frombuffer(pipeline.color_buffer().read(), np.float32).reshape(36, 64, 4)
         result = pipeline.warp(moved, 64, 36)

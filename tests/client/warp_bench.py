@@ -69,7 +69,7 @@ def _scene(name: str, camera: Camera, *objects: Quad | Sphere) -> Scene:
 
 def mirror_floor_scene() -> Scene:
     """A planar mirror (the floor y = 0, object 0) under three diffuse spheres and the sky."""
-    camera = Camera(eye=np.array([0.0, 2.5, 6.0]), target=np.array([0.0, 0.7, 0.0]))
+    camera = Camera.look_at(eye=np.array([0.0, 2.5, 6.0]), target=np.array([0.0, 0.7, 0.0]))
     return _scene(
         "mirror_floor",
         camera,
@@ -82,7 +82,7 @@ def mirror_floor_scene() -> Scene:
 
 def mirror_ball_scene() -> Scene:
     """A curved mirror: a reflective sphere on a diffuse floor, two diffuse spheres, a wall."""
-    camera = Camera(eye=np.array([0.0, 2.2, 5.5]), target=np.array([0.0, 1.0, 0.0]))
+    camera = Camera.look_at(eye=np.array([0.0, 2.2, 5.5]), target=np.array([0.0, 1.0, 0.0]))
     return _scene(
         "mirror_ball",
         camera,
@@ -96,7 +96,9 @@ def mirror_ball_scene() -> Scene:
 
 def wall_scene() -> Scene:
     """A diffuse wall z = 0 (3 x 2, facing +Z) before a green back wall z = -6 and the sky."""
-    camera = Camera(eye=np.array([0.6, 1.6, 5.0]), target=np.array([0.0, 1.0, 0.0]), fov_y_deg=50.0)
+    camera = Camera.look_at(
+        eye=np.array([0.6, 1.6, 5.0]), target=np.array([0.0, 1.0, 0.0]), fov_y_deg=50.0
+    )
     return _scene(
         "wall",
         camera,
@@ -122,18 +124,16 @@ def viewing_distance(camera: Camera) -> float:
 
 def moved(camera: Camera, right_fraction: float) -> Camera:
     offset = right_fraction * viewing_distance(camera) * camera.basis()[0]
-    return dataclasses.replace(camera, eye=camera.eye + offset, target=camera.target + offset)
+    return camera.moved(offset)
 
 
 def turned(camera: Camera, degrees: float) -> Camera:
-    angle = np.radians(degrees)
-    c, s = np.cos(angle), np.sin(angle)
-    rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    return dataclasses.replace(camera, target=camera.eye + rotation @ (camera.target - camera.eye))
+    return camera.turned((0.0, 1.0, 0.0), float(np.radians(degrees)))
 
 
 def approached(camera: Camera, fraction: float) -> Camera:
-    return dataclasses.replace(camera, eye=camera.eye + fraction * (camera.target - camera.eye))
+    closer = camera.placed(camera.eye + fraction * (camera.target - camera.eye))
+    return dataclasses.replace(closer, focus=(1.0 - fraction) * camera.focus)
 
 
 # --- metrics -----------------------------------------------------------------------------------
@@ -199,8 +199,8 @@ class Bench:
     ) -> LayerSet:
         """The scene at ``camera`` as a client receives it: packed, seen as float layers."""
         frame = self.tracer(scene).render_packed(camera, width, height, **kw)
-        assert frame.view is not None and frame.proj is not None and frame.eye is not None
-        layers = dequantise(frame, frame.view, frame.proj, frame.eye, frame.smooth_normals)
+        view, proj, eye = frame.camera()
+        layers = dequantise(frame, view, proj, eye, frame.smooth_normals)
         self.frames[id(layers)] = (layers, frame)
         return layers
 

@@ -45,7 +45,7 @@ def synthetic(
 ) -> LayerSet:
     """Layers that keep the conventions of common.layers (one reflectivity per object)."""
     rng = np.random.default_rng(seed)
-    camera = Camera(eye=np.array([0.5, 1.5, 4.0]), target=np.array([0.0, 0.5, 0.0]))
+    camera = Camera.look_at(eye=np.array([0.5, 1.5, 4.0]), target=np.array([0.0, 0.5, 0.0]))
     view, proj = camera.view(), camera.proj(width / height)
     d = primary_ray_directions(view, proj, width, height)
     background = rng.random((height, width)) < 0.2

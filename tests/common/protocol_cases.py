@@ -9,7 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from rwarp.common.camera import Camera, eye_from_view, guard_band
+from rwarp.common.camera import Camera, guard_band
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
@@ -25,17 +25,21 @@ from rwarp.common.protocol import (
     serialize,
 )
 
-CAMERA = Camera(eye=np.array([1.0, 2.0, 5.0]), target=np.array([0.0, 1.0, 0.0]))
+CAMERA = Camera.look_at(eye=np.array([1.0, 2.0, 5.0]), target=np.array([0.0, 1.0, 0.0]))
 
 
 WELCOME = Welcome(
-    PROTOCOL_VERSION, "s-1", "rough", 640, 360, 768, 432, "off", "lossy", 80, 0.2,
-    ("rough", "thesis"),
+    version=PROTOCOL_VERSION, session_id="s-1", scene="rough", width=640, height=360,
+    reference_width=768, reference_height=432, smooth_normals="off", codec="lossy", quality=80,
+    guard_band=0.2, scenes=("rough", "thesis"),
 )  # fmt: skip
 
 
 def hello(**changes: Any) -> Hello:
-    return replace(Hello(PROTOCOL_VERSION, "secret", "thesis", 1280, 720), **changes)
+    return replace(
+        Hello(version=PROTOCOL_VERSION, token="secret", scene="thesis", width=1280, height=720),
+        **changes,
+    )
 
 
 def camera_update(view: np.ndarray | None = None) -> CameraUpdate:
@@ -47,7 +51,7 @@ def frame(**payload_changes: Any) -> Frame:
     payload["layers"] = {"depth": b"\x00" * 9}
     payload.update(payload_changes)
     return Frame(
-        7, 3, 12.5, CAMERA.view(), CAMERA.proj(16 / 9), CAMERA.eye, "aware", 1.0, 20.0, 3.0,
+        7, 3, 12.5, CAMERA.view(), CAMERA.proj(16 / 9), "aware", 1.0, 20.0, 3.0,
         1e12, EncodedLayers(**payload),
     )  # fmt: skip
 
@@ -65,15 +69,14 @@ def error_of(body: object) -> ProtocolError:
 
 
 def frame_rendered_for(update: CameraUpdate, rounding: type[np.floating[Any]]) -> Frame:
-    """The Frame a server sends for ``update``: the camera rebuilt from the view and widened by
-    a guard band (server/session.py), its view, proj and eye passed through ``rounding``."""
-    eye = eye_from_view(update.view)
-    display = Camera(eye, eye - update.view[2, :3], update.view[1, :3], update.fov_y_deg)
+    """The Frame a server sends for ``update``: the camera of the view widened by a guard band
+    (server/session_state.py), its view and proj passed through ``rounding``."""
+    display = Camera.from_view(update.view, update.fov_y_deg)
     camera, width, height = guard_band(display, 64, 36, 0.2)
-    matrices = (camera.view(), camera.proj(width / height), camera.eye)
-    view, proj, eye = (matrix.astype(rounding).astype(np.float64) for matrix in matrices)
+    matrices = (camera.view(), camera.proj(width / height))
+    view, proj = (matrix.astype(rounding).astype(np.float64) for matrix in matrices)
     payload = EncodedLayers(width, height, "lossless", {})
-    return Frame(0, update.seq, 1.0, view, proj, eye, "off", 0.0, 0.0, 0.0, 0.0, payload)
+    return Frame(0, update.seq, 1.0, view, proj, "off", 0.0, 0.0, 0.0, 0.0, payload)
 
 
 VALID = [serialize(m) for m in (hello(), camera_update(), frame(), Ping(1.0), SessionSettings())]

@@ -6,17 +6,22 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import (
+    DEFAULT_FAR,
+    DEFAULT_NEAR,
     Camera,
+    axis_rotation,
     clip_to_pixel,
     eye_from_view,
+    frustum,
     perspective,
+    pixel_to_ray,
     primary_ray_directions,
     project,
 )
 
 
 def test_view_maps_eye_to_origin_and_target_down_minus_z() -> None:
-    camera = Camera(eye=np.array([1.0, 2.0, 3.0]), target=np.array([1.0, 2.0, -7.0]))
+    camera = Camera.look_at(eye=np.array([1.0, 2.0, 3.0]), target=np.array([1.0, 2.0, -7.0]))
     view = camera.view()
     np.testing.assert_allclose(view @ [1.0, 2.0, 3.0, 1.0], [0, 0, 0, 1], atol=1e-12)
     np.testing.assert_allclose(view @ [1.0, 2.0, -7.0, 1.0], [0, 0, -10, 1], atol=1e-12)
@@ -39,7 +44,7 @@ def test_projection_maps_near_and_far_planes_to_ndc_bounds() -> None:
 
 
 def test_rays_through_pixel_centres_project_back_to_those_centres() -> None:
-    camera = Camera(
+    camera = Camera.look_at(
         eye=np.array([0.3, -1.0, 2.0]), target=np.array([-0.5, 0.4, -1.0]), fov_y_deg=70
     )
     width, height = 8, 6
@@ -72,4 +77,49 @@ def test_rays_through_pixel_centres_project_back_to_those_centres() -> None:
 )
 def test_invalid_cameras_are_rejected(kwargs: dict[str, object], message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        Camera(**kwargs)  # type: ignore[arg-type]
+        Camera.look_at(**kwargs)  # type: ignore[arg-type]
+
+
+def test_the_pose_is_the_view_and_from_view_keeps_it() -> None:
+    camera = Camera.look_at((0.5, 1.5, 4.0), (0.0, 0.5, 0.0), fov_y_deg=50.0, near=0.1, far=80.0)
+    rebuilt = Camera.from_view(camera.view(), 50.0, 0.1, 80.0)
+    np.testing.assert_allclose(rebuilt.view(), camera.view(), atol=1e-15)
+    np.testing.assert_allclose(rebuilt.eye, [0.5, 1.5, 4.0], atol=1e-12)
+    assert camera.focus == pytest.approx(np.sqrt(0.25 + 1.0 + 16.0))
+    np.testing.assert_allclose(camera.target, [0.0, 0.5, 0.0], atol=1e-12)
+    # A nearly rigid view (a client's float32 rounding) becomes exactly orthonormal, eye kept.
+    rough = camera.view().astype(np.float32).astype(np.float64)
+    cleaned = Camera.from_view(rough, 50.0).view()
+    np.testing.assert_allclose(cleaned[:3, :3] @ cleaned[:3, :3].T, np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(eye_from_view(cleaned), eye_from_view(rough), atol=1e-12)
+    with pytest.raises(ValueError, match="rigid"):
+        Camera.from_view(np.diag([2.0, 1.0, 1.0, 1.0]), 50.0)
+
+
+def test_turned_moved_and_placed_keep_what_they_should() -> None:
+    camera = Camera.look_at((1.0, 2.0, 3.0), (1.0, 2.0, -7.0))  # looking down -Z
+    turned = camera.turned((0.0, 1.0, 0.0), np.radians(90.0))  # right-handed: to -X
+    np.testing.assert_allclose(turned.forward, [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(turned.eye, camera.eye, atol=1e-12)
+    np.testing.assert_allclose(turned.up, [0.0, 1.0, 0.0], atol=1e-12)
+    moved = camera.moved((0.5, 0.0, -1.0))
+    np.testing.assert_allclose(moved.eye, [1.5, 2.0, 2.0], atol=1e-12)
+    np.testing.assert_allclose(moved.view()[:3, :3], camera.view()[:3, :3])
+    np.testing.assert_allclose(axis_rotation(np.array([0.0, 0.0, 2.0]), np.pi / 2) @ [1, 0, 0],
+                               [0.0, 1.0, 0.0], atol=1e-12)  # fmt: skip
+
+
+def test_pixel_to_ray_and_frustum_agree_with_the_projection() -> None:
+    camera = Camera.look_at((0.3, -1.0, 2.0), (-0.5, 0.4, -1.0), fov_y_deg=70, near=0.2, far=90)
+    width, height = 8, 6
+    proj = camera.proj(width / height)
+    to_ray = pixel_to_ray(camera.view(), proj, width, height)
+    cols, rows = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    corners = np.stack([cols, rows, np.ones_like(cols)], axis=-1)
+    rays = corners @ to_ray.T
+    directions = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    expected = primary_ray_directions(camera.view(), proj, width, height)
+    np.testing.assert_allclose(directions, expected, atol=1e-12)
+    fov, near, far = frustum(proj)
+    assert (fov, near, far) == pytest.approx((70.0, 0.2, 90.0))
+    assert frustum(np.eye(4))[1:] == (DEFAULT_NEAR, DEFAULT_FAR)

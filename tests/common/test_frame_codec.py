@@ -34,8 +34,8 @@ NORMAL_BOUND = {16: 1e-4, 10: 6e-3}
 def round_trip(frame: PackedFrame, codec: str = "lossless", quality: int = 90) -> LayerSet:
     """What a client's warp sees of ``frame`` after the wire."""
     decoded = decode_frame(encode_frame(frame, codec, quality))
-    assert frame.view is not None and frame.proj is not None and frame.eye is not None
-    return ref.dequantise(decoded, frame.view, frame.proj, frame.eye, frame.smooth_normals)
+    view, proj, eye = frame.camera()
+    return ref.dequantise(decoded, view, proj, eye, frame.smooth_normals)
 
 
 def angle(a: NDArray[np.floating], b: NDArray[np.floating]) -> F64:
@@ -227,9 +227,7 @@ def test_all_escaped_and_all_background(gl_context: moderngl.Context) -> None:
 def test_frame_carries_the_payload(rendered) -> None:  # type: ignore[no-untyped-def]
     layers, frames = rendered["rough-aware"]
     payload = encode_frame(frames["lossy"], "lossy", 80)
-    frame = Frame(
-        1, 2, 3.0, layers.view, layers.proj, layers.eye, "aware", 0.0, 1.0, 2.0, 4.0, payload
-    )
+    frame = Frame(1, 2, 3.0, layers.view, layers.proj, "aware", 0.0, 1.0, 2.0, 4.0, payload)
     parsed = parse(serialize(frame))
     assert isinstance(parsed, Frame)
     decoded = FrameDecoder().decode(parsed.payload)

@@ -13,7 +13,7 @@ from rwarp.common.layers import LayerFormatError, LayerSet, load_npz, save_npz
 
 def small_layers(height: int = 4, width: int = 6) -> LayerSet:
     rng = np.random.default_rng(7)
-    camera = Camera(eye=np.array([0.0, 1.0, 3.0]), target=np.zeros(3))
+    camera = Camera.look_at(eye=np.array([0.0, 1.0, 3.0]), target=np.zeros(3))
 
     def vectors() -> np.ndarray:
         return rng.normal(size=(height, width, 3)).astype(np.float32)

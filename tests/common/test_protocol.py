@@ -95,7 +95,9 @@ def test_defaults_may_be_left_out() -> None:
     body = raw(hello())
     for name in ("smooth_normals", "codec", "quality", "guard_band"):
         del body[name]
-    assert parse(msgpack.packb(body)) == Hello(PROTOCOL_VERSION, "secret", "thesis", 1280, 720)
+    assert parse(msgpack.packb(body)) == Hello(
+        version=PROTOCOL_VERSION, token="secret", scene="thesis", width=1280, height=720
+    )
 
 
 def bad_view(change: str) -> np.ndarray:
@@ -154,7 +156,7 @@ def test_array_maps_are_checked(array: dict[str, Any], message: str) -> None:
     assert message in str(error)
 
 
-@pytest.mark.parametrize("name", ["view", "proj", "eye"])
+@pytest.mark.parametrize("name", ["view", "proj"])
 def test_shape_entries_must_be_integers(name: str) -> None:
     body = raw(frame())
     float_shape = [float(side) for side in body[name]["shape"]]
@@ -207,10 +209,14 @@ def test_frame_payload_structure(payload: dict[str, Any], problem: str) -> None:
     assert problem in str(error)
 
 
-def test_frame_eye_must_match_view() -> None:
+def test_a_frames_eye_is_read_off_its_view_and_not_sent() -> None:
     body = raw(frame())
-    error = error_of({**body, "eye": {**body["eye"], "data": np.zeros(3).tobytes()}})
-    assert "Frame.eye" in str(error)
+    assert "eye" not in body  # protocol 3: the pose travels once, as the view matrix
+    np.testing.assert_allclose(frame().eye, CAMERA.eye, atol=1e-12)
+    eye = {"dtype": "<f8", "shape": [3], "data": np.zeros(3).tobytes()}
+    error = error_of({**body, "eye": eye})
+    assert error.close_code == CloseCode.PROTOCOL_ERROR
+    assert "Frame has unknown field(s) 'eye'" in str(error)
 
 
 def test_frames_may_be_large_but_client_messages_may_not() -> None:
@@ -277,7 +283,7 @@ def test_constructing_a_bad_message_raises_protocol_error() -> None:
     with pytest.raises(ProtocolError, match=r"ErrorMessage\.code"):
         ErrorMessage(200, "nope")
     with pytest.raises(ProtocolError, match=r"Welcome\.scenes"):
-        Welcome(1, "s", "a", 16, 16, 16, 16, "off", "lossy", 1, 0.0, ("ok", "not/ok"))
+        replace(WELCOME, scenes=("ok", "not/ok"))
 
 
 def test_arrays_are_read_only_copies() -> None:
@@ -369,7 +375,7 @@ def test_a_far_camera_is_refused_naming_the_limit() -> None:
         "CameraUpdate.view must place the camera within 100000 of the world origin, "
         "got 1732050.8075688772"
     )
-    past = Camera(np.array([1.001 * MAX_CAMERA_DISTANCE, 0.0, 0.0]), np.zeros(3)).view()
+    past = Camera.look_at(np.array([1.001 * MAX_CAMERA_DISTANCE, 0.0, 0.0]), np.zeros(3)).view()
     with pytest.raises(ProtocolError, match=r"CameraUpdate\.view must place the camera"):
         camera_update(past)
     with pytest.raises(ProtocolError, match=r"Frame\.view must place the camera"):
@@ -380,7 +386,7 @@ def test_a_camera_at_the_limit_gives_a_frame_that_parses() -> None:
     rng = np.random.default_rng(5)
     for index in range(24):
         eye, forward = rng.normal(size=3), rng.normal(size=3)
-        view = Camera(eye, eye + forward).view()
+        view = Camera.look_at(eye, eye + forward).view()
         if index % 2:  # rigid only within the tolerance a client is allowed
             view[:3, :3] += rng.uniform(-5e-5, 5e-5, (3, 3))
         # as far as accepted: 1e-12 under the limit, float64 rounding of the view's product

@@ -51,7 +51,7 @@ scene_names = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
 
 def view_looking(eye: tuple[float, float, float], yaw: float, pitch: float) -> np.ndarray:
     direction = np.array([np.cos(pitch) * np.sin(yaw), np.sin(pitch), -np.cos(pitch) * np.cos(yaw)])
-    return Camera(np.array(eye), np.array(eye) + direction).view()
+    return Camera.look_at(np.array(eye), np.array(eye) + direction).view()
 
 
 views = st.builds(

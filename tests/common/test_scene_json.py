@@ -59,7 +59,11 @@ def full_scene() -> dict[str, Any]:
 
 def test_minimal_scene_gets_documented_defaults() -> None:
     spec = parse_scene_dict(minimal_scene(), BASE_DIR)
-    np.testing.assert_array_equal(spec.camera.up, [0.0, 1.0, 0.0])
+    # up defaults to +Y: no roll (the right axis is level), looking from (0, 2, 8) at (0, 1, 0)
+    right, up, back = spec.camera.basis()
+    np.testing.assert_allclose(right, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(back, np.array([0.0, 1.0, 8.0]) / np.sqrt(65.0), atol=1e-12)
+    np.testing.assert_allclose(up, np.cross(back, right), atol=1e-12)
     assert spec.camera.fov_y_deg == 60.0
     default_light = Light()
     np.testing.assert_array_equal(spec.light.direction, default_light.direction)

@@ -140,7 +140,7 @@ def served_process(log_path: Path, *args: str, token: str = TOKEN) -> Iterator[t
 
 
 def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> Camera:
-    return Camera(eye=np.array(eye), target=np.array(target), fov_y_deg=60.0)
+    return Camera.look_at(eye=np.array(eye), target=np.array(target), fov_y_deg=60.0)
 
 
 class Client:

@@ -177,7 +177,11 @@ def test_a_broken_scene_file_is_refused_with_its_error(server: RunningServer) ->
     with Client(server.ws_url) as client:
         client.hello(scene="ball")
         with Client(server.ws_url) as failing:
-            failing.send(Hello(PROTOCOL_VERSION, None, "broken", WIDTH, HEIGHT))
+            failing.send(
+                Hello(
+                    version=PROTOCOL_VERSION, token=None, scene="broken", width=WIDTH, height=HEIGHT
+                )
+            )
             code, reason, errors = failing.closed()
             assert code == CloseCode.INVALID_DATA
             assert reason.startswith("scene 'broken' does not load: broken.json: invalid JSON")

@@ -72,7 +72,9 @@ def test_a_client_that_stops_reading_is_dropped(server: RunningServer) -> None:
     server.wait_sessions(0)
     raw = RawClient(server.ws_url)
     try:
-        raw.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", 320, 180))
+        raw.send(
+            Hello(version=PROTOCOL_VERSION, token=TOKEN, scene="thesis", width=320, height=180)
+        )
         camera = look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0))
         deadline = time.monotonic() + 60.0
         seq = 0
@@ -99,7 +101,9 @@ def test_a_ping_flood_without_reading_is_closed(server: RunningServer) -> None:
     server.wait_sessions(0)
     raw = RawClient(server.ws_url)
     try:
-        raw.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", WIDTH, HEIGHT))
+        raw.send(
+            Hello(version=PROTOCOL_VERSION, token=TOKEN, scene="thesis", width=WIDTH, height=HEIGHT)
+        )
         server.wait_sessions(1)
         # The session ends at once (1008); the connection is dropped a few seconds later,
         # once the close frame has waited for a reply: the flood must end in a send error.

@@ -199,7 +199,9 @@ def test_missing_or_wrong_token_is_refused_before_rendering(
 ) -> None:
     rendered = server.get("/health")["frames_rendered"]
     with Client(server.ws_url) as client:
-        client.send(Hello(PROTOCOL_VERSION, token, "thesis", WIDTH, HEIGHT))
+        client.send(
+            Hello(version=PROTOCOL_VERSION, token=token, scene="thesis", width=WIDTH, height=HEIGHT)
+        )
         with contextlib.suppress(ConnectionClosed):  # the close may have come already
             client.send(CameraUpdate(1, 0.0, GOOD_VIEW, 60.0))
         code, reason, errors = client.closed()
@@ -222,7 +224,15 @@ def test_too_many_sessions_are_told_to_try_again_later(server: RunningServer) ->
         for client in clients:
             client.hello()
         with Client(server.ws_url) as refused:
-            refused.send(Hello(PROTOCOL_VERSION, TOKEN, "thesis", WIDTH, HEIGHT))
+            refused.send(
+                Hello(
+                    version=PROTOCOL_VERSION,
+                    token=TOKEN,
+                    scene="thesis",
+                    width=WIDTH,
+                    height=HEIGHT,
+                )
+            )
             code, reason, _ = refused.closed()
         assert code == CloseCode.TRY_AGAIN_LATER and "try again later" in reason
         clients.pop().close()

@@ -48,7 +48,9 @@ def render(ctx: moderngl.Context, scene: Scene, smooth: str = "off") -> tuple[Ra
 
 
 def test_sphere_hits_normals_and_shading(ctx: moderngl.Context) -> None:
-    camera = Camera(eye=np.array([0.5, 0.8, 4.0]), target=np.array([0.0, 0.0, 0.0]), fov_y_deg=50)
+    camera = Camera.look_at(
+        eye=np.array([0.5, 0.8, 4.0]), target=np.array([0.0, 0.0, 0.0]), fov_y_deg=50
+    )
     sphere = Sphere(np.array([0.1, -0.2, 0.3]), 1.1, Material((0.9, 0.5, 0.2), 0.0))
     _tracer, layers = render(ctx, make_scene((sphere,), camera))
     dirs = primary_ray_directions(layers.view, layers.proj, WIDTH, HEIGHT)
@@ -75,7 +77,9 @@ def test_sphere_hits_normals_and_shading(ctx: moderngl.Context) -> None:
 
 
 def test_misses_look_up_the_environment_along_the_ray(ctx: moderngl.Context) -> None:
-    camera = Camera(eye=np.array([0.0, 0.0, 0.0]), target=np.array([0.3, 0.6, -1.0]), fov_y_deg=100)
+    camera = Camera.look_at(
+        eye=np.array([0.0, 0.0, 0.0]), target=np.array([0.3, 0.6, -1.0]), fov_y_deg=100
+    )
     far_sphere = Sphere(np.array([0.0, -30.0, 0.0]), 1.0, Material())
     _, layers = render(ctx, make_scene((far_sphere,), camera))
     dirs = primary_ray_directions(layers.view, layers.proj, WIDTH, HEIGHT)
@@ -89,7 +93,9 @@ def test_misses_look_up_the_environment_along_the_ray(ctx: moderngl.Context) -> 
 
 def test_planar_mirror_reflects_to_the_mirror_image(ctx: moderngl.Context) -> None:
     """The reflected hit lies on the sphere, on the line from the eye's mirror image."""
-    camera = Camera(eye=np.array([0.0, 1.5, 5.0]), target=np.array([0.0, 0.3, 0.0]), fov_y_deg=60)
+    camera = Camera.look_at(
+        eye=np.array([0.0, 1.5, 5.0]), target=np.array([0.0, 0.3, 0.0]), fov_y_deg=60
+    )
     mirror = Quad(
         np.array([-6.0, 0.0, 6.0]),
         np.array([12.0, 0.0, 0.0]),
@@ -147,7 +153,9 @@ def test_planar_mirror_reflects_to_the_mirror_image(ctx: moderngl.Context) -> No
 
 
 def test_quad_hits_and_object_ids(ctx: moderngl.Context) -> None:
-    camera = Camera(eye=np.array([0.2, 0.1, 3.0]), target=np.array([0.0, 0.0, 0.0]), fov_y_deg=70)
+    camera = Camera.look_at(
+        eye=np.array([0.2, 0.1, 3.0]), target=np.array([0.0, 0.0, 0.0]), fov_y_deg=70
+    )
     back = Quad(
         np.array([-1.5, -1.0, -1.0]),
         np.array([3.0, 0.0, 0.0]),
@@ -189,7 +197,9 @@ def test_mesh_through_bvh_matches_brute_force(ctx: moderngl.Context) -> None:
     mesh = Mesh(
         vertices, np.asarray(sphere_mesh.faces), np.asarray(normals), Material((0.7, 0.7, 0.2), 0.3)
     )
-    camera = Camera(eye=np.array([1.5, 1.2, 3.0]), target=np.array([0.2, 0.0, -0.5]), fov_y_deg=45)
+    camera = Camera.look_at(
+        eye=np.array([1.5, 1.2, 3.0]), target=np.array([0.2, 0.0, -0.5]), fov_y_deg=45
+    )
     tracer, layers = render(ctx, make_scene((mesh,), camera))
     assert tracer.packed.counts["triangles"] == len(sphere_mesh.faces)
     dirs = primary_ray_directions(layers.view, layers.proj, WIDTH, HEIGHT).reshape(-1, 3)
@@ -210,7 +220,7 @@ def test_mesh_through_bvh_matches_brute_force(ctx: moderngl.Context) -> None:
 
 
 def test_rejects_bad_render_arguments(ctx: moderngl.Context) -> None:
-    camera = Camera(eye=np.array([0.0, 0.0, 3.0]), target=np.zeros(3))
+    camera = Camera.look_at(eye=np.array([0.0, 0.0, 3.0]), target=np.zeros(3))
     tracer = Raytracer(make_scene((Sphere(np.zeros(3), 1.0),), camera), ctx)
     with pytest.raises(ValueError, match="smooth_normals"):
         tracer.render(camera, 8, 8, "blur")

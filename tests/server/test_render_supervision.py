@@ -144,7 +144,15 @@ def test_a_scene_that_is_not_prepared_in_time_is_refused_with_the_reason() -> No
         os.kill(pid, signal.SIGSTOP)  # it cannot prepare anything now
         try:
             with Client(server.ws_url) as client:
-                client.send(Hello(PROTOCOL_VERSION, TOKEN, "rough", WIDTH, HEIGHT))
+                client.send(
+                    Hello(
+                        version=PROTOCOL_VERSION,
+                        token=TOKEN,
+                        scene="rough",
+                        width=WIDTH,
+                        height=HEIGHT,
+                    )
+                )
                 code, reason, _ = client.closed()
         finally:
             resume(pid)

@@ -1,0 +1,182 @@
+"""The session parameters, declared once: what a client asks the server to render.
+
+``SessionParams`` is the one declaration. Each field carries its wire check, its help text
+and the default the tools ask for (``rwarp view``, the harness), and everything else is built
+from it: the ``Hello`` and ``Welcome`` messages extend it, ``SessionSettings`` is generated from
+it with every field optional (``settings_fields``), the server's session runs one, the client's
+options and the harness settings hold one, and the command lines add its options with
+``add_session_arguments``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import MISSING, Field, dataclass, field, fields, replace
+from typing import Any
+
+from rwarp.common.camera import guard_band_size
+from rwarp.common.codec_format import CODECS
+from rwarp.common.layers import SMOOTHING_MODES
+from rwarp.common.protocol_checks import FieldChecks
+
+MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
+
+Check = Callable[[FieldChecks, str, bool], None]  # (message, field name, None allowed)
+
+
+def _ints(low: int, high: int) -> Check:
+    return lambda message, name, optional: message._int(name, low, high, optional)
+
+
+def _floats(low: float, high: float) -> Check:
+    return lambda message, name, optional: message._float(name, low, high, optional)
+
+
+def _choices(choices: tuple[str, ...]) -> Check:
+    return lambda message, name, optional: message._choice(name, choices, optional)
+
+
+def _scene_name(message: FieldChecks, name: str, optional: bool) -> None:
+    message._scene(name, optional)
+
+
+def _param(
+    check: Check,
+    help: str,
+    *,
+    wire_default: object = MISSING,
+    tool_default: object,
+    choices: tuple[str, ...] | None = None,
+    metavar: str | None = None,
+) -> Any:
+    """A ``SessionParams`` field: ``wire_default`` is what a message lacking it means (none:
+    the field is required), ``tool_default`` what ``rwarp view`` asks for when not told."""
+    metadata = {
+        "check": check,
+        "help": help,
+        "tool_default": tool_default,
+        "choices": choices,
+        "metavar": metavar,
+    }
+    if wire_default is MISSING:
+        return field(metadata=metadata)
+    return field(default=wire_default, metadata=metadata)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionParams(FieldChecks):
+    """What a session renders: the scene, the display size and how frames are made."""
+
+    scene: str = _param(_scene_name, "a scene name the server knows", tool_default="thesis")
+    width: int = _param(_ints(MIN_SIDE, MAX_SIDE), "display width, pixels", tool_default=960)
+    height: int = _param(_ints(MIN_SIDE, MAX_SIDE), "display height, pixels", tool_default=540)
+    smooth_normals: str = _param(
+        _choices(SMOOTHING_MODES),
+        "normal smoothing for the reflection search",
+        wire_default="off",
+        tool_default="off",
+        choices=SMOOTHING_MODES,
+    )
+    codec: str = _param(
+        _choices(CODECS),
+        "frame compression",
+        wire_default="lossless",
+        tool_default="lossless",
+        choices=CODECS,
+    )
+    quality: int = _param(
+        _ints(1, 100), "lossy codec quality, 1..100", wire_default=90, tool_default=90
+    )
+    # A fraction of the display's half-width added on every side of the rendered reference.
+    guard_band: float = _param(
+        _floats(0.0, 1.0),
+        "margin rendered beyond the display on every side, a fraction of its half-width",
+        wire_default=0.0,
+        tool_default=0.2,
+        metavar="MARGIN",
+    )
+
+    def __post_init__(self) -> None:
+        check_session_fields(self, optional=False)
+
+    @classmethod
+    def tool_defaults(cls, **overrides: Any) -> SessionParams:
+        """What the tools ask for when not told, with ``overrides``."""
+        values = {spec.name: spec.metadata["tool_default"] for spec in session_fields()}
+        return cls(**(values | overrides))
+
+    def session_params(self) -> SessionParams:
+        """The session parameters of this object (a message that extends them, or itself)."""
+        return SessionParams(**self.session_values())
+
+    def session_values(self) -> dict[str, Any]:
+        return {spec.name: getattr(self, spec.name) for spec in session_fields()}
+
+    def changed(self, changes: Mapping[str, Any]) -> SessionParams:
+        """These parameters with the non-None values of ``changes`` (e.g. a SessionSettings')."""
+        return replace(self.session_params(), **{k: v for k, v in changes.items() if v is not None})
+
+    @property
+    def reference_size(self) -> tuple[int, int]:
+        """The rendered size, guard band included."""
+        return guard_band_size(self.width, self.height, self.guard_band)
+
+
+def session_fields() -> tuple[Field[Any], ...]:
+    return fields(SessionParams)
+
+
+SESSION_PARAM_NAMES = tuple(spec.name for spec in session_fields())
+
+
+def check_session_fields(message: FieldChecks, optional: bool) -> None:
+    """Check (and normalise) the session fields of ``message``; None passes if ``optional``."""
+    for spec in session_fields():
+        spec.metadata["check"](message, spec.name, optional)
+
+
+def settings_fields() -> list[tuple[str, str, Any]]:
+    """The fields of the ``SessionSettings`` message: every parameter, optional."""
+    return [
+        (spec.name, f"{spec.type} | None", field(default=None, metadata=spec.metadata))
+        for spec in session_fields()
+    ]
+
+
+def add_session_arguments(
+    parser: argparse.ArgumentParser,
+    defaults: SessionParams,
+    names: Iterable[str] = SESSION_PARAM_NAMES,
+    helps: Mapping[str, str] | None = None,
+) -> None:
+    """Options ``--scene``, ``--width``, ... for ``names``, defaulting to ``defaults``; they are
+    checked when ``session_from_args`` builds the parameters."""
+    types = {"int": int, "float": float, "str": str}
+    for name in names:
+        spec = next(spec for spec in session_fields() if spec.name == name)
+        default = getattr(defaults, name)
+        help_text = (helps or {}).get(name, spec.metadata["help"])
+        parser.add_argument(
+            "--" + name.replace("_", "-"),
+            type=types[str(spec.type)],
+            default=default,
+            choices=spec.metadata["choices"],
+            metavar=spec.metadata["metavar"],
+            help=f"{help_text} (default {default})",
+        )
+
+
+def session_from_args(
+    args: argparse.Namespace, base: SessionParams, names: Iterable[str] = SESSION_PARAM_NAMES
+) -> SessionParams:
+    """``base`` changed by the session options ``names`` in ``args`` (added by
+    ``add_session_arguments``); ``ValueError`` naming the option."""
+    changes = {name: getattr(args, name) for name in names}
+    try:
+        return base.changed(changes)
+    except ValueError as error:
+        raise ValueError(
+            re.sub(r"SessionParams\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(error))
+        ) from None

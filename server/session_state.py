@@ -1,0 +1,215 @@
+"""A session's decisions, apart from its I/O: what each client message means, which settings
+the server can run, and with which close code a session ends.
+
+``SessionState`` never touches a socket, a clock or the render process: ``server.session``
+feeds it bytes and results and carries out what it answers (send this, render that, close
+with this code), as ``websockets`` keeps its protocol apart from its I/O. So every decision
+is testable without a connection (``tests/server/test_session_state.py``).
+"""
+
+from __future__ import annotations
+
+import hmac
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from rwarp.common.camera import Camera, guard_band
+from rwarp.common.protocol import (
+    MAX_SCENES,
+    PROTOCOL_VERSION,
+    CameraUpdate,
+    CloseCode,
+    ErrorMessage,
+    Hello,
+    Message,
+    MessageType,
+    Ping,
+    Pong,
+    ProtocolError,
+    SessionSettings,
+    Welcome,
+    parse_client_message,
+)
+from rwarp.common.session_params import SessionParams
+from rwarp.server.render_worker import FrameRequest
+from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
+from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
+
+MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
+
+
+@dataclass(frozen=True)
+class SessionLimits:
+    """What the server allows a session (from ``ServerSettings``)."""
+
+    token: bytes | None
+    max_pixels: int
+    max_pings_per_s: float
+    scene_timeout_s: float
+
+
+class SessionState:
+    """One session's state: its parameters, once running, and the last camera it rendered."""
+
+    def __init__(self, session_id: str, limits: SessionLimits) -> None:
+        self.id = session_id
+        self.limits = limits
+        self.params: SessionParams | None = None  # None until the HELLO's are running
+        self.last_camera: CameraUpdate | None = None
+
+    def parse(self, data: bytes) -> Message:
+        """The client's message, or the ``ErrorMessage`` answering a bad ``SessionSettings``
+        value (the session goes on); ``SessionEndError`` for anything else that fails."""
+        try:
+            return parse_client_message(data)
+        except ProtocolError as error:
+            settings = error.message_type == MessageType.SETTINGS
+            if settings and error.close_code == CloseCode.INVALID_DATA:
+                return ErrorMessage(int(CloseCode.INVALID_DATA), str(error))
+            raise SessionEndError(error.close_code, str(error)) from None
+
+    def hello(self, data: bytes) -> Hello:
+        """The first message, its token checked; ``SessionEndError`` if it is not a good HELLO."""
+        message = self.parse(data)
+        if not isinstance(message, Hello):
+            name = "an invalid SESSION_SETTINGS" if isinstance(message, ErrorMessage) else None
+            raise SessionEndError(
+                CloseCode.PROTOCOL_ERROR,
+                f"the first message must be HELLO, got {name or message.TYPE.name}",
+            )
+        expected = self.limits.token
+        if expected is not None:
+            given = (message.token or "").encode()
+            if not hmac.compare_digest(given, expected):
+                reason = "missing token" if message.token is None else "wrong token"
+                raise SessionEndError(CloseCode.POLICY_VIOLATION, reason)
+        return message
+
+    def check(self, params: SessionParams) -> SessionParams:
+        """``params`` if this server may render them, else ``SettingsError`` (the scene is
+        checked apart, by the render process: ``scene_refusal``)."""
+        width, height = params.reference_size
+        limit = self.limits.max_pixels
+        if width * height > limit:
+            raise SettingsError(
+                CloseCode.INVALID_DATA,
+                f"resolution {params.width}x{params.height} with guard band {params.guard_band:g}"
+                f" renders {width}x{height} pixels, more than this server's limit of {limit}",
+            )
+        if self.last_camera is not None:
+            try:
+                frame_request(self.last_camera, params, 0.0)
+            except ValueError as error:
+                raise SettingsError(CloseCode.INVALID_DATA, str(error)) from None
+        return params
+
+    def settings(self, message: SessionSettings) -> SessionParams:
+        """The parameters ``message`` asks for, checked (not yet running: see ``start``)."""
+        assert self.params is not None
+        return self.check(self.params.changed(message.changes()))
+
+    def start(self, params: SessionParams, scenes: Iterable[str]) -> Welcome:
+        """Run the HELLO's ``params`` (checked, scene prepared); the ``Welcome`` to send."""
+        self.params = params
+        width, height = params.reference_size
+        return Welcome(
+            version=PROTOCOL_VERSION,
+            session_id=self.id,
+            reference_width=width,
+            reference_height=height,
+            scenes=tuple(scenes)[:MAX_SCENES],
+            **params.session_values(),
+        )
+
+    def apply(self, params: SessionParams, received_at: float) -> FrameRequest | None:
+        """Run changed ``params``; the last camera rendered again with them, if there was one."""
+        self.params = params
+        if self.last_camera is None:
+            return None
+        answer = self.camera(self.last_camera, received_at)
+        assert isinstance(answer, FrameRequest)  # checked by ``check``
+        return answer
+
+    def camera(self, update: CameraUpdate, received_at: float) -> FrameRequest | ErrorMessage:
+        """The render request for ``update``, or the error that answers it."""
+        assert self.params is not None
+        try:
+            request = frame_request(update, self.params, received_at)
+        except ValueError as error:
+            return ErrorMessage(int(CloseCode.INVALID_DATA), f"CameraUpdate: {error}")
+        self.last_camera = update
+        return request
+
+    def ping(self, message: Ping, wait_s: float, server_time_ms: float) -> Pong:
+        """The answer to ``message``; ``wait_s`` > 0 (from the PING budget) ends the session."""
+        if wait_s > 0.0:
+            raise SessionEndError(
+                CloseCode.POLICY_VIOLATION,
+                f"more than {self.limits.max_pings_per_s:g} PINGs a second",
+            )
+        return Pong(message.client_time_ms, server_time_ms)
+
+    def other(self, message: Message) -> None:
+        """A running session got ``message``, which is neither a camera, a PING nor settings."""
+        raise SessionEndError(
+            CloseCode.PROTOCOL_ERROR, f"{message.TYPE.name} is only valid as the first message"
+        )
+
+    def scene_refusal(self, name: str, error: Exception) -> SettingsError:
+        """How a failure to prepare scene ``name`` is answered; re-raises what is no refusal."""
+        if isinstance(error, UnknownSceneError):
+            return SettingsError(
+                CloseCode.INVALID_DATA, f"unknown scene {name!r} (GET /scenes lists them)"
+            )
+        if isinstance(error, BrokenSceneError):
+            return SettingsError(CloseCode.INVALID_DATA, str(error))
+        if isinstance(error, TimeoutError):
+            timeout = self.limits.scene_timeout_s
+            return SettingsError(
+                CloseCode.INTERNAL_ERROR, f"scene {name!r} was not ready within {timeout:g} s"
+            )
+        if isinstance(error, RuntimeError):  # the render process failed it
+            return SettingsError(
+                CloseCode.INTERNAL_ERROR, f"scene {name!r} could not be prepared: {error}"
+            )
+        raise error
+
+
+def end_of(errors: Iterable[BaseException]) -> tuple[SessionEndError | None, BaseException | None]:
+    """How a session whose tasks raised ``errors`` ends: the close to send (None: the client
+    left, nothing to send) and the unexpected error to log, if any (it closes with 1011)."""
+    errors = list(errors)
+    for error in errors:
+        if isinstance(error, SessionEndError):
+            return error, None
+    unexpected = [error for error in errors if not isinstance(error, ClientGoneError)]
+    if not unexpected:
+        return None, None
+    return SessionEndError(CloseCode.INTERNAL_ERROR, "internal server error"), unexpected[0]
+
+
+def frame_request(update: CameraUpdate, params: SessionParams, received_at: float) -> FrameRequest:
+    """The render request for ``update``; ``ValueError`` when the guard band cannot widen it."""
+    camera, width, height = guard_band(
+        Camera.from_view(update.view, update.fov_y_deg, update.near, update.far),
+        params.width,
+        params.height,
+        params.guard_band,
+    )
+    return FrameRequest(
+        scene=params.scene,
+        camera=camera,
+        width=width,
+        height=height,
+        smooth_normals=params.smooth_normals,
+        codec=params.codec,
+        quality=params.quality,
+        seq=update.seq,
+        client_time_ms=update.client_time_ms,
+        received_at=received_at,
+    )
+
+
+def close_reason(text: str) -> str:
+    """``text`` cut to what fits a close frame, at a character boundary."""
+    return text.encode()[:MAX_CLOSE_REASON_BYTES].decode(errors="ignore")

@@ -1,0 +1,192 @@
+"""A session's decisions without a socket (server/session_state.py): the HELLO and its token,
+settings merged and refused, camera updates made render requests, and how sessions end."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rwarp.common.camera import Camera
+from rwarp.common.protocol import (
+    PROTOCOL_VERSION,
+    CameraUpdate,
+    CloseCode,
+    ErrorMessage,
+    Hello,
+    Ping,
+    SessionSettings,
+    Welcome,
+    serialize,
+)
+from rwarp.server.render_worker import FrameRequest
+from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
+from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
+from rwarp.server.session_state import SessionLimits, SessionState, end_of
+
+LIMITS = SessionLimits(b"secret", max_pixels=400_000, max_pings_per_s=20.0, scene_timeout_s=9.0)
+CAMERA = Camera.look_at((0.0, 5.0, 9.0), (0.0, 1.0, -1.0), fov_y_deg=60.0)
+
+
+def hello(**changes: object) -> Hello:
+    values: dict[str, object] = {"token": "secret", "scene": "thesis", "width": 320, "height": 180}
+    values |= {"guard_band": 0.2, **changes}
+    return Hello(version=PROTOCOL_VERSION, **values)  # type: ignore[arg-type]
+
+
+def update(seq: int = 1, fov: float = 60.0) -> CameraUpdate:
+    return CameraUpdate(seq, 5.0, CAMERA.view(), fov)
+
+
+def running(**changes: object) -> SessionState:
+    state = SessionState("s-1", LIMITS)
+    params = state.check(state.hello(serialize(hello(**changes))).session_params())
+    welcome = state.start(params, ["thesis", "rough"])
+    assert isinstance(welcome, Welcome)
+    return state
+
+
+def test_the_first_message_must_be_a_hello_with_the_token() -> None:
+    state = SessionState("s-1", LIMITS)
+    cases = [
+        (serialize(update()), CloseCode.PROTOCOL_ERROR, "must be HELLO, got CAMERA"),
+        (
+            b"\x82\xa4type\x04\xa5width\x05",  # {"type": SETTINGS, "width": 5}
+            CloseCode.PROTOCOL_ERROR,
+            "got an invalid SESSION_SETTINGS",
+        ),
+        (serialize(hello(token="guess")), CloseCode.POLICY_VIOLATION, "wrong token"),
+        (serialize(hello(token=None)), CloseCode.POLICY_VIOLATION, "missing token"),
+        (b"\xc1", CloseCode.PROTOCOL_ERROR, "not valid msgpack"),
+    ]
+    for data, code, reason in cases:
+        with pytest.raises(SessionEndError) as info:
+            state.hello(data)
+        assert (info.value.code, reason in info.value.reason) == (code, True), info.value.reason
+    assert state.hello(serialize(hello())).scene == "thesis"
+    assert (
+        SessionState("s-2", LIMITS.__class__(None, 1, 1.0, 1.0))
+        .hello(serialize(hello(token=None)))
+        .token
+        is None
+    )  # a server without a token takes any HELLO
+
+
+def test_the_welcome_reports_the_session_as_run() -> None:
+    state = SessionState("s-7", LIMITS)
+    welcome = state.start(hello(width=100, height=50, guard_band=0.2).session_params(), ["a"])
+    # The band is a whole number of pixels on each side: 100 * 0.2 / 2 = 10, 50 * 0.1 = 5.
+    assert (welcome.reference_width, welcome.reference_height) == (120, 60)
+    assert (welcome.session_id, welcome.scenes, welcome.guard_band) == ("s-7", ("a",), 0.2)
+
+
+def test_settings_change_only_what_they_name() -> None:
+    state = running()
+    changed = state.settings(SessionSettings(codec="lossy", quality=40))
+    assert (changed.codec, changed.quality) == ("lossy", 40)
+    assert (changed.scene, changed.width, changed.height, changed.guard_band) == (
+        "thesis",
+        320,
+        180,
+        0.2,
+    )
+    assert state.params is not None and state.params.codec == "lossless"  # not yet applied
+
+
+def test_a_bad_settings_value_is_answered_and_the_session_goes_on() -> None:
+    state = running()
+    answer = state.parse(b"\x82\xa4type\x04\xa7quality\xcc\xc8")  # quality 200
+    assert isinstance(answer, ErrorMessage) and answer.code == CloseCode.INVALID_DATA
+    assert "SessionSettings.quality must be in 1..100" in answer.message
+    with pytest.raises(SessionEndError) as info:
+        state.parse(b"\x81\xa4type\x63")  # type 99
+    assert info.value.code == CloseCode.PROTOCOL_ERROR
+
+
+def test_settings_over_the_pixel_limit_are_refused_with_the_numbers() -> None:
+    state = running()
+    with pytest.raises(SettingsError) as info:
+        state.settings(SessionSettings(width=800, height=450))  # 960 x 540 = 518,400 pixels
+    assert info.value.code == CloseCode.INVALID_DATA
+    assert "renders 960x540 pixels, more than this server's limit of 400000" in info.value.message
+
+
+def test_a_guard_band_too_wide_for_the_last_camera_is_refused() -> None:
+    state = running()
+    state.camera(update(fov=178.4), 0.0)
+    with pytest.raises(SettingsError, match="past 179 degrees"):
+        state.settings(SessionSettings(guard_band=1.0))
+
+
+def test_a_camera_becomes_a_request_at_the_widened_reference() -> None:
+    state = running()
+    request = state.camera(update(seq=4), 2.5)
+    assert isinstance(request, FrameRequest)
+    assert (request.width, request.height, request.seq, request.received_at) == (384, 216, 4, 2.5)
+    # Same pose as sent; the field of view widened so the band has the display's pixel density.
+    np.testing.assert_allclose(request.camera.view(), CAMERA.view(), atol=1e-12)
+    expected = 2.0 * math.degrees(math.atan(math.tan(math.radians(30.0)) * 216 / 180))
+    assert request.camera.fov_y_deg == pytest.approx(expected)
+    assert state.last_camera is not None and state.last_camera.seq == 4
+
+
+def test_applied_settings_render_the_last_camera_again() -> None:
+    state = running()
+    assert state.apply(state.settings(SessionSettings(smooth_normals="aware")), 1.0) is None
+    state.camera(update(seq=9), 0.0)
+    again = state.apply(state.settings(SessionSettings(width=160, height=90)), 3.0)
+    assert isinstance(again, FrameRequest)
+    assert (again.seq, again.width, again.height, again.smooth_normals) == (9, 192, 108, "aware")
+
+
+def test_an_unrenderable_camera_is_answered_not_fatal() -> None:
+    state = running(width=160, height=90, guard_band=1.0)
+    answer = state.camera(update(fov=178.4), 0.0)
+    assert isinstance(answer, ErrorMessage) and answer.code == CloseCode.INVALID_DATA
+    assert answer.message.startswith("CameraUpdate: guard band margin 1")
+    assert state.last_camera is None
+
+
+def test_pings_over_budget_and_a_second_hello_end_the_session() -> None:
+    state = running()
+    assert state.ping(Ping(7.0), 0.0, 99.0).client_time_ms == 7.0
+    with pytest.raises(SessionEndError) as info:
+        state.ping(Ping(7.0), 0.01, 99.0)
+    assert (info.value.code, info.value.reason) == (
+        CloseCode.POLICY_VIOLATION,
+        "more than 20 PINGs a second",
+    )
+    with pytest.raises(SessionEndError) as info:
+        state.other(hello())
+    assert info.value.code == CloseCode.PROTOCOL_ERROR
+    assert info.value.reason == "HELLO is only valid as the first message"
+
+
+def test_scene_failures_map_to_their_codes() -> None:
+    state = running()
+    cases = [
+        (UnknownSceneError("x"), CloseCode.INVALID_DATA, "unknown scene 'x' (GET /scenes"),
+        (BrokenSceneError("x.json: bad"), CloseCode.INVALID_DATA, "x.json: bad"),
+        (TimeoutError(), CloseCode.INTERNAL_ERROR, "was not ready within 9 s"),
+        (RuntimeError("gone"), CloseCode.INTERNAL_ERROR, "could not be prepared: gone"),
+    ]
+    for error, code, text in cases:
+        refusal = state.scene_refusal("x", error)
+        assert isinstance(refusal, SettingsError)
+        assert refusal.code == code and text in refusal.message, refusal.message
+    with pytest.raises(KeyError):
+        state.scene_refusal("x", KeyError("not a refusal"))
+
+
+def test_how_a_session_ends() -> None:
+    going = SessionEndError(CloseCode.GOING_AWAY, "server shutting down")
+    assert end_of([ClientGoneError(), going]) == (going, None)
+    assert end_of([ClientGoneError()]) == (None, None)
+    bug = ZeroDivisionError()
+    end, unexpected = end_of([ClientGoneError(), bug])
+    assert end is not None and (end.code, end.reason) == (
+        CloseCode.INTERNAL_ERROR,
+        "internal server error",
+    )
+    assert unexpected is bug
