@@ -47,6 +47,7 @@ from rwarp.client.session_rules import (
     raise_if_final_code,
 )
 from rwarp.client.stats import GAVE_UP_STATES, ConnectionState, RateMeter, ReceiverStats, now_ms
+from rwarp.common.latest import Latest
 from rwarp.common.protocol import (
     CameraUpdate,
     ErrorMessage,
@@ -100,8 +101,8 @@ class Receiver:
         self._asked: list[SessionSettings] = []  # settings asked for since that Hello
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
-        self._camera: CameraUpdate | None = None
-        self._camera_unsent = False
+        self._camera: CameraUpdate | None = None  # the newest, sent or not: a new session needs it
+        self._unsent_camera = Latest[CameraUpdate]()
         self._settings: list[SessionSettings] = []
         self._latest: ReceivedFrame | None = None
         self._rates = RateMeter(1e3 * rate_window_s)
@@ -150,9 +151,9 @@ class Receiver:
     def send_camera(self, update: CameraUpdate) -> None:
         """Queue ``update`` to send; an older camera not yet sent is dropped."""
         with self._lock:
-            if self._camera_unsent:
+            if self._unsent_camera.put(update):
                 self._counts["cameras_dropped"] += 1
-            self._camera, self._camera_unsent = update, True
+            self._camera = update
         self._wake_sender()
 
     def send_settings(self, settings: SessionSettings) -> None:
@@ -316,7 +317,8 @@ class Receiver:
         with self._lock:
             hello = self._hello = merged(self._hello, self._asked)
             self._asked, self._settings = [], []  # the Hello carries them
-            self._camera_unsent = self._camera is not None  # a new session needs one
+            if self._camera is not None and not self._unsent_camera:  # a new session needs one
+                self._unsent_camera.put(self._camera)
         await socket.send(serialize(hello))
         reply = parse_server_message(_as_bytes(await socket.recv()))
         if isinstance(reply, ErrorMessage):
@@ -339,8 +341,7 @@ class Receiver:
             self._wake.clear()
             with self._lock:
                 settings, self._settings = self._settings, []
-                camera = self._camera if self._camera_unsent else None
-                self._camera_unsent = False
+                camera = self._unsent_camera.take()
             for message in settings:
                 await socket.send(serialize(message))
             if camera is not None:

@@ -34,6 +34,7 @@ from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol import SessionSettings
 
 SHADER_DIR = Path(__file__).parent / "shaders"
+WARP_COLOR_BINDING = 0  # the warp's colour buffer, read by present.glsl
 LOOK_DEG_PER_PX = 0.15
 MOVE_UNITS_PER_S = 2.0
 FAST_FACTOR = 4.0
@@ -104,14 +105,16 @@ class Presenter:
             return self.ctx.program(
                 vertex_shader=shader_source(SHADER_DIR, "present", {"VERTEX_SHADER": 1}),
                 fragment_shader=shader_source(
-                    SHADER_DIR, "present", {"FRAGMENT_SHADER": 1, kind: 1}
+                    SHADER_DIR,
+                    "present",
+                    {"FRAGMENT_SHADER": 1, kind: 1, "WARP_COLOR_BINDING": WARP_COLOR_BINDING},
                 ),
             )
         except moderngl.Error as error:
             raise GLError(f"{SHADER_DIR / 'present.glsl'} ({kind}): {error}") from error
 
     def draw_warp(self, color: moderngl.Buffer, width: int, height: int) -> None:
-        color.bind_to_storage_buffer(0)
+        color.bind_to_storage_buffer(WARP_COLOR_BINDING)
         self._warp["image_size"] = (width, height)
         self._warp["rect"] = (-1.0, -1.0, 1.0, 1.0)
         self._warp_vao.render(moderngl.TRIANGLE_STRIP, vertices=4)

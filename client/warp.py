@@ -49,6 +49,7 @@ from rwarp.common.packed_frame import PackedFrame
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (16, 16)  # measured: 15-25 % faster warps than 8x8 on llvmpipe (fewer groups)
+# Storage-buffer bindings of the warp's outputs, compiled into the shaders as NAME_BINDING.
 OUT_BINDINGS = {
     "diffuse_depth": 8,
     "diffuse_index": 9,
@@ -157,6 +158,8 @@ class WarpPipeline:
                 "LOCAL_X": LOCAL_SIZE[0],
                 "LOCAL_Y": LOCAL_SIZE[1],
                 **status_defines(),
+                **{f"{name.upper()}_BINDING": binding for name, binding in OUT_BINDINGS.items()},
+                "HITS_IMAGE_UNIT": HITS_IMAGE_UNIT,
                 **defines,
             }
             self._programs[key] = compute_program(self.ctx, SHADER_DIR, name, all_defines)

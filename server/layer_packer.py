@@ -13,7 +13,14 @@ from numpy.typing import NDArray
 from rwarp.common.gl import compute_program, gl_calls
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
-from rwarp.server.raytracer import FRAME_BINDING, LOCAL_SIZE, SHADER_DIR, quantisation_uniforms
+from rwarp.server.raytracer import (
+    FRAME_BINDING,
+    LOCAL_SIZE,
+    PACK_PLANES_BINDING,
+    SHADER_DIR,
+    binding_defines,
+    quantisation_uniforms,
+)
 
 
 def reflectivity_table(layers: LayerSet) -> NDArray[np.float32]:
@@ -45,6 +52,7 @@ def pack_layers(
         {
             "LOCAL_X": LOCAL_SIZE[0],
             "LOCAL_Y": LOCAL_SIZE[1],
+            **binding_defines(),
             **({"SMOOTHED": 1} if smoothed else {}),
         },
     )
@@ -67,7 +75,7 @@ def pack_layers(
         buffers.append(buffer)
     pixels = layers.width * layers.height
     planes_buffer = ctx.buffer(reserve=4 * len(PLANE_NAMES) * pixels)
-    planes_buffer.bind_to_storage_buffer(FRAME_BINDING + len(sources))
+    planes_buffer.bind_to_storage_buffer(PACK_PLANES_BINDING)
     uniforms: dict[str, object] = {
         "image_size": (layers.width, layers.height),
         "eye": tuple(float(v) for v in layers.eye),

@@ -38,12 +38,17 @@ SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (8, 8)
 MAX_IMAGE_SIDE = 8192
 MAX_PIXELS = (1 << 27) // 16  # one vec4 per pixel must fit a 128 MiB storage buffer
-# Per-pixel vec4 output buffers (FRAME_BUFFERS) bind in order from FRAME_BINDING (raytrace.glsl).
-FRAME_BINDING = 3
+# Storage-buffer bindings, set here only and compiled into the shaders as NAME_BINDING
+# (``binding_defines``): the scene's buffers from 0, then the per-pixel vec4 output buffers
+# (FRAME_BUFFERS) in order from FRAME_BINDING.
+SCENE_BUFFERS = ("nodes", "triangle_positions", "triangle_normals")
+FRAME_BINDING = len(SCENE_BUFFERS)
 # Float buffers the packed split (smoothing) path still needs: what the smoother and the
 # reflection pass read.
 SCRATCH_BUFFERS = ("position_t", "normal_id", "reflection_normal")
-PLANES_BINDING = 3
+PLANES_BINDING = FRAME_BINDING  # raytrace.glsl's packed words, in color_k's place
+# pack_layers.glsl reads every float buffer but the final colour and writes the words there.
+PACK_PLANES_BINDING = FRAME_BINDING + FRAME_BUFFERS.index("final")
 # Touches every storage binding a render uses (in a branch never taken), so dispatching it
 # makes the driver drop the buffers bound there before.
 BINDINGS_IN_USE = 10
@@ -58,6 +63,16 @@ EMPTY_PROGRAM = (
     + "    }\n}\n"
 )
 assert FRAME_BINDING + len(FRAME_BUFFERS) <= BINDINGS_IN_USE
+
+
+def binding_defines() -> dict[str, int]:
+    """``NAME_BINDING`` of every storage buffer of raytrace.glsl and pack_layers.glsl."""
+    defines = {f"{name.upper()}_BINDING": index for index, name in enumerate(SCENE_BUFFERS)}
+    for index, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
+        defines[f"{name.upper()}_BINDING"] = index
+    defines["PLANES_BINDING"] = PLANES_BINDING
+    defines["PACK_PLANES_BINDING"] = PACK_PLANES_BINDING
+    return defines
 
 
 @dataclass
@@ -96,6 +111,7 @@ class Raytracer:
         self.timings = RenderTimings()
         defines = {
             **shader_constants(self.packed),
+            **binding_defines(),
             "STACK_SIZE": MAX_DEPTH + 1,
             "LOCAL_X": LOCAL_SIZE[0],
             "LOCAL_Y": LOCAL_SIZE[1],

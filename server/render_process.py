@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from rwarp.common.gl import GLError
+from rwarp.common.latest import Latest
 from rwarp.server.render_child import child_main
 from rwarp.server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure
 
@@ -58,7 +59,7 @@ class RenderProcess:
         # a long GL call reads no commands, and the event loop must never wait on the pipe.
         self._lock = threading.Condition()
         self._commands: deque[tuple[Any, ...]] = deque()
-        self._latest: dict[str, FrameRequest] = {}  # submitted, not yet written (coalesced)
+        self._latest: dict[str, Latest[FrameRequest]] = {}  # submitted, not yet written
         self._deliveries: dict[str, Delivery] = {}
         self._scene_futures: dict[str, Future[None]] = {}
         self._dead = False
@@ -149,10 +150,10 @@ class RenderProcess:
     def submit(self, session_id: str, request: FrameRequest) -> None:
         """Replace the session's request, here if the last one is not written yet."""
         with self._lock:
-            if session_id not in self._latest:
+            if not self._latest.setdefault(session_id, Latest()):
                 self._commands.append(("submit", session_id))
                 self._lock.notify()
-            self._latest[session_id] = request
+            self._latest[session_id].put(request)
 
     def frame_sent(self, session_id: str) -> None:
         self._send("sent", session_id)
@@ -172,7 +173,8 @@ class RenderProcess:
                     self._lock.wait()
                 command = self._commands.popleft()
                 if command[0] == "submit":
-                    request = self._latest.pop(command[1], None)
+                    slot = self._latest.get(command[1])
+                    request = None if slot is None else slot.take()
                     if request is None:  # the session closed meanwhile
                         continue
                     command = (*command, request)

@@ -23,7 +23,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import moderngl
 import numpy as np
@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from rwarp.common.camera import Camera
 from rwarp.common.frame_codec import encode_frame
 from rwarp.common.gl import create_context
+from rwarp.common.latest import Latest
 from rwarp.common.packed_frame import PackedFrame
 from rwarp.common.protocol import Frame, serialize
 from rwarp.common.scene import Scene
@@ -95,7 +96,7 @@ Delivery = Callable[[RenderedFrame | RenderFailure], None]
 class _Slot:
     deliver: Delivery
     scene: str | None = None  # of the last request: its raytracer is kept
-    pending: FrameRequest | None = None
+    pending: Latest[FrameRequest] = field(default_factory=Latest)
     in_flight: bool = False
     closed: bool = False
     frames: int = 0
@@ -198,7 +199,8 @@ class RenderWorker:
         with self._condition:
             slot = self._slots.get(session_id)
             if slot is not None:
-                slot.pending, slot.scene = request, request.scene
+                slot.pending.put(request)
+                slot.scene = request.scene
                 self._condition.notify_all()
 
     def frame_sent(self, session_id: str) -> None:
@@ -256,8 +258,9 @@ class RenderWorker:
         if self._preparing:
             return self._preparing.pop(0)
         for session_id, slot in self._slots.items():
-            if slot.pending is not None and not slot.in_flight:
-                request, slot.pending, slot.in_flight = slot.pending, None, True
+            request = None if slot.in_flight else slot.pending.take()
+            if request is not None:
+                slot.in_flight = True
                 self._slots.move_to_end(session_id)
                 return _Job(session_id, slot, request)
         if self._trim:

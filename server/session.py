@@ -33,6 +33,7 @@ from typing import Protocol
 import msgpack
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from rwarp.common.latest import Latest
 from rwarp.common.protocol import (
     CameraUpdate,
     CloseCode,
@@ -107,7 +108,7 @@ class Session:
         )
         self.admitted = False  # holds a session slot (its HELLO passed the token check)
         self.frames_sent = 0
-        self._newest_camera: tuple[bytes, float] | None = None  # not parsed yet
+        self._newest_camera = Latest[tuple[bytes, float]]()  # not parsed yet
         self._camera_ready = asyncio.Event()
         self._stop = asyncio.Event()
         self._wake = asyncio.Event()
@@ -115,7 +116,7 @@ class Session:
         ping_rate = hub.settings.max_pings_per_s
         self._pings = TokenBucket(ping_rate, 2.0 * ping_rate)
         self._others = TokenBucket(OTHER_MESSAGES_PER_S, 2.0 * OTHER_MESSAGES_PER_S)
-        self._result: RenderedFrame | RenderFailure | None = None
+        self._result = Latest[RenderedFrame | RenderFailure]()  # not sent yet
         self._loop = asyncio.get_running_loop()
         self._client = (
             f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
@@ -169,9 +170,8 @@ class Session:
             data = await self._receive_bytes()
             await asyncio.sleep(0)  # a flooding client must not starve the other sessions
             if message_type(data) == MessageType.CAMERA:
-                if self._newest_camera is not None:
+                if self._newest_camera.put((data, time.perf_counter())):
                     self.hub.metrics.cameras.labels("superseded").inc()
-                self._newest_camera = (data, time.perf_counter())
                 self._camera_ready.set()
                 continue
             message = self._parse(data)
@@ -229,9 +229,10 @@ class Session:
         while True:
             await self._camera_ready.wait()
             self._camera_ready.clear()
-            if self._newest_camera is None:
+            newest = self._newest_camera.take()
+            if newest is None:
                 continue
-            (data, received_at), self._newest_camera = self._newest_camera, None
+            data, received_at = newest
             message = self._parse(data)
             assert isinstance(message, CameraUpdate)  # its type was CAMERA and it parsed
             self.hub.metrics.cameras.labels("used").inc()
@@ -272,7 +273,7 @@ class Session:
         self._loop.call_soon_threadsafe(self._take_result, result)
 
     def _take_result(self, result: RenderedFrame | RenderFailure) -> None:
-        self._result = result
+        self._result.put(result)
         self._wake.set()
 
     async def _send_loop(self) -> None:
@@ -281,7 +282,7 @@ class Session:
             self._wake.clear()
             while self._outbox:
                 await self._send(self._outbox.popleft())
-            result, self._result = self._result, None
+            result = self._result.take()
             if isinstance(result, RenderFailure):
                 raise SessionEndError(CloseCode.INTERNAL_ERROR, result.message)
             if result is not None:

@@ -17,7 +17,7 @@ in vec2 uv;
 out vec4 frag_color;
 
 #if defined DRAW_WARP
-layout(std430, binding = 0) readonly buffer WarpColor { vec4 warp_color[]; };
+layout(std430, binding = WARP_COLOR_BINDING) readonly buffer WarpColor { vec4 warp_color[]; };
 uniform ivec2 image_size;
 void main() {
     // Nearest pixel; the same rule as the PNGs: clip to [0, 1], no gamma.

@@ -23,13 +23,13 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
 #include "reference.glsl"
 
-layout(std430, binding = 8) readonly buffer DiffuseDepth { uint diffuse_depth[]; };
-layout(std430, binding = 9) readonly buffer DiffuseIndex { uint diffuse_index[]; };
-layout(std430, binding = 11) readonly buffer ReflectionIndex { uint reflection_index[]; };
-layout(std430, binding = 13) writeonly buffer Status { uint status[]; };  // SPLATTED/FILLED/UNDEFINED | FAILED_BIT
-layout(std430, binding = 14) writeonly buffer Output { vec4 output_color[]; };
+layout(std430, binding = DIFFUSE_DEPTH_BINDING) readonly buffer DiffuseDepth { uint diffuse_depth[]; };
+layout(std430, binding = DIFFUSE_INDEX_BINDING) readonly buffer DiffuseIndex { uint diffuse_index[]; };
+layout(std430, binding = REFLECTION_INDEX_BINDING) readonly buffer ReflectionIndex { uint reflection_index[]; };
+layout(std430, binding = STATUS_BINDING) writeonly buffer Status { uint status[]; };  // SPLATTED/FILLED/UNDEFINED | FAILED_BIT
+layout(std430, binding = COLOR_BINDING) writeonly buffer Output { vec4 output_color[]; };
 // x: search steps taken, y: final angle (radians), z: 1 if the search failed, w: 1 if reflective
-layout(std430, binding = 15) writeonly buffer Diagnostics { vec4 diagnostics[]; };
+layout(std430, binding = DIAGNOSTICS_BINDING) writeonly buffer Diagnostics { vec4 diagnostics[]; };
 
 uniform ivec2 out_size;
 uniform vec3 eye;

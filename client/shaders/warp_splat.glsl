@@ -21,10 +21,10 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 #include "reference.glsl"
 
 // Display targets, one uint per display pixel.
-layout(std430, binding = 8) coherent buffer DiffuseDepth { uint diffuse_depth[]; };
-layout(std430, binding = 9) coherent buffer DiffuseIndex { uint diffuse_index[]; };
-layout(std430, binding = 10) coherent buffer ReflectionDepth { uint reflection_depth[]; };
-layout(std430, binding = 11) coherent buffer ReflectionIndex { uint reflection_index[]; };
+layout(std430, binding = DIFFUSE_DEPTH_BINDING) coherent buffer DiffuseDepth { uint diffuse_depth[]; };
+layout(std430, binding = DIFFUSE_INDEX_BINDING) coherent buffer DiffuseIndex { uint diffuse_index[]; };
+layout(std430, binding = REFLECTION_DEPTH_BINDING) coherent buffer ReflectionDepth { uint reflection_depth[]; };
+layout(std430, binding = REFLECTION_INDEX_BINDING) coherent buffer ReflectionIndex { uint reflection_index[]; };
 
 uniform ivec2 out_size;
 uniform mat4 view_proj;      // display camera

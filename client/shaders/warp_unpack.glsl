@@ -9,7 +9,7 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
 #include "reference.glsl"
 
-layout(rgba32f, binding = 0) writeonly uniform image2D hits;
+layout(rgba32f, binding = HITS_IMAGE_UNIT) writeonly uniform image2D hits;
 
 void main() {
     ivec2 texel = ivec2(gl_GlobalInvocationID.xy);

@@ -11,13 +11,13 @@ layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
 #include "packing.glsl"
 
-layout(std430, binding = 3) readonly buffer ColorK { vec4 color_k[]; };
-layout(std430, binding = 4) readonly buffer PositionT { vec4 position_t[]; };
-layout(std430, binding = 5) readonly buffer NormalId { vec4 normal_id[]; };
-layout(std430, binding = 6) readonly buffer ReflectionNormal { vec4 reflection_normal[]; };
-layout(std430, binding = 7) readonly buffer ReflectedColor { vec4 reflected_color[]; };
-layout(std430, binding = 8) readonly buffer ReflectedPosition { vec4 reflected_position[]; };
-layout(std430, binding = 9) writeonly buffer Planes { uint planes[]; };
+layout(std430, binding = COLOR_K_BINDING) readonly buffer ColorK { vec4 color_k[]; };
+layout(std430, binding = POSITION_T_BINDING) readonly buffer PositionT { vec4 position_t[]; };
+layout(std430, binding = NORMAL_ID_BINDING) readonly buffer NormalId { vec4 normal_id[]; };
+layout(std430, binding = REFLECTION_NORMAL_BINDING) readonly buffer ReflectionNormal { vec4 reflection_normal[]; };
+layout(std430, binding = REFLECTED_COLOR_BINDING) readonly buffer ReflectedColor { vec4 reflected_color[]; };
+layout(std430, binding = REFLECTED_POSITION_BINDING) readonly buffer ReflectedPosition { vec4 reflected_position[]; };
+layout(std430, binding = PACK_PLANES_BINDING) writeonly buffer Planes { uint planes[]; };
 
 uniform ivec2 image_size;
 uniform vec3 eye;

@@ -16,11 +16,11 @@ struct BvhNode {
     int b;  // inner: 0; leaf: triangle count
 };
 
-layout(std430, binding = 0) readonly buffer Nodes { BvhNode nodes[]; };
+layout(std430, binding = NODES_BINDING) readonly buffer Nodes { BvhNode nodes[]; };
 // Three vec4 per triangle: corner positions; w of the first holds the object id.
-layout(std430, binding = 1) readonly buffer TrianglePositions { vec4 triangle_positions[]; };
+layout(std430, binding = TRIANGLE_POSITIONS_BINDING) readonly buffer TrianglePositions { vec4 triangle_positions[]; };
 // Three vec4 per triangle: vertex normals.
-layout(std430, binding = 2) readonly buffer TriangleNormals { vec4 triangle_normals[]; };
+layout(std430, binding = TRIANGLE_NORMALS_BINDING) readonly buffer TriangleNormals { vec4 triangle_normals[]; };
 
 // Analytic objects and materials are compiled in as constants: on llvmpipe that is about
 // twice as fast as reading them from storage buffers. A trailing dummy keeps arrays non-empty.
@@ -225,9 +225,9 @@ vec3 primary_direction(ivec2 pixel) {
 #if defined PACKED_OUTPUT
 // PACKED_OUTPUT: the words of common/packed_frame.py, plane p of pixel i at p * pixels + i,
 // in the order of PLANE_NAMES. The split (smoothing) path keeps the floats the smoother and
-// the reflection pass read in the scratch buffers at bindings 4..6.
+// the reflection pass read in their scratch buffers (bindings from server/raytracer.py).
 #include "packing.glsl"
-layout(std430, binding = 3) buffer Planes { uint planes[]; };
+layout(std430, binding = PLANES_BINDING) buffer Planes { uint planes[]; };
 const int ID_FLAGS = 0;
 const int DEPTH = 1;
 const int NORMAL = 2;
@@ -241,14 +241,14 @@ void put(int plane, int index, uint word) {
 #else
 // Float layers (rwarp render, ground truth): whole vec4s (three scalar stores cost three
 // scatters).
-layout(std430, binding = 3) buffer ColorK { vec4 color_k[]; };                // diffuse rgb, reflectivity
-layout(std430, binding = 7) buffer ReflectedColor { vec4 reflected_color[]; };   // rgb, 1 if escaped
-layout(std430, binding = 8) buffer ReflectedPosition { vec4 reflected_position[]; };  // position or direction
-layout(std430, binding = 9) buffer FinalColor { vec4 final_color[]; };
+layout(std430, binding = COLOR_K_BINDING) buffer ColorK { vec4 color_k[]; };                // diffuse rgb, reflectivity
+layout(std430, binding = REFLECTED_COLOR_BINDING) buffer ReflectedColor { vec4 reflected_color[]; };   // rgb, 1 if escaped
+layout(std430, binding = REFLECTED_POSITION_BINDING) buffer ReflectedPosition { vec4 reflected_position[]; };  // position or direction
+layout(std430, binding = FINAL_BINDING) buffer FinalColor { vec4 final_color[]; };
 #endif
-layout(std430, binding = 4) buffer PositionT { vec4 position_t[]; };          // position or direction, t or -1
-layout(std430, binding = 5) buffer NormalId { vec4 normal_id[]; };            // normal, object id or -1
-layout(std430, binding = 6) buffer ReflectionNormal { vec4 reflection_normal[]; };
+layout(std430, binding = POSITION_T_BINDING) buffer PositionT { vec4 position_t[]; };          // position or direction, t or -1
+layout(std430, binding = NORMAL_ID_BINDING) buffer NormalId { vec4 normal_id[]; };            // normal, object id or -1
+layout(std430, binding = REFLECTION_NORMAL_BINDING) buffer ReflectionNormal { vec4 reflection_normal[]; };
 
 #if defined PRIMARY_PASS
 void write_background(int index, vec3 dir, vec3 sky) {
