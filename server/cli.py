@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
+from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.layers import SMOOTHING_MODES
 
 if TYPE_CHECKING:
@@ -49,6 +50,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="render this fraction wider on every side (and that many more pixels) so a "
         "client can warp turns without black edges, e.g. 0.2",
     )
+    render.add_argument(
+        "--exr",
+        action="store_true",
+        help="also write DIR/layers.exr, every layer in one OpenEXR file (tev, Blender, Nuke); "
+        "needs rwarp[exr]",
+    )
     render.add_argument("--out", type=Path, required=True, help="output directory")
     render.set_defaults(handler=run_render)
     register_serve(subparsers)
@@ -56,9 +63,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def run_render(args: argparse.Namespace) -> int:
     started = PROCESS_STARTED
+    if args.exr:  # before the work, not after it
+        try:
+            require("exr", "--exr")
+        except MissingExtraError as error:
+            raise UserError(str(error)) from None
     from rwarp.common.camera import Camera, guard_band
     from rwarp.common.gl import GLError
     from rwarp.common.layers import save_npz
+    from rwarp.common.layers_exr import save_exr
     from rwarp.common.visualize import layer_pictures
     from rwarp.server.builtin_scenes import load_scene
     from rwarp.server.raytracer import Raytracer
@@ -92,6 +105,9 @@ def run_render(args: argparse.Namespace) -> int:
     wall["render"], mark = time.perf_counter() - mark, time.perf_counter()
     save_npz(args.out / "layers.npz", layers)
     wall["layers.npz"], mark = time.perf_counter() - mark, time.perf_counter()
+    if args.exr:
+        save_exr(args.out / "layers.exr", layers)
+        wall["layers.exr"], mark = time.perf_counter() - mark, time.perf_counter()
     _write_pictures(args.out, layer_pictures(layers))
     wall["pictures"] = time.perf_counter() - mark
     wall["total"] = time.perf_counter() - started
@@ -108,7 +124,7 @@ def run_render(args: argparse.Namespace) -> int:
     }
     wall = report["wall_s"]  # the line says what the file says
     (args.out / "render.json").write_text(json.dumps(report, indent=2) + "\n")
-    stages = ", ".join(f"{stage} {wall[stage]:.1f} s" for stage in WALL_STAGES)
+    stages = ", ".join(f"{stage} {wall[stage]:.1f} s" for stage in WALL_STAGES if stage in wall)
     print(
         f"rendered {scene.name} at {width}x{height}: raytrace {tracer.timings.total_ms:.0f} ms "
         f"(first frame, shader JIT included); {wall['total']:.1f} s in all ({stages}) "
@@ -118,7 +134,7 @@ def run_render(args: argparse.Namespace) -> int:
     return 0
 
 
-WALL_STAGES = ("start-up", "scene", "render", "layers.npz", "pictures")
+WALL_STAGES = ("start-up", "scene", "render", "layers.npz", "layers.exr", "pictures")
 
 
 def gpu_timings(timings: RenderTimings, smooth_normals: str) -> dict[str, float]:

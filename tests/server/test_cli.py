@@ -70,6 +70,32 @@ def test_render_writes_layers_pictures_and_report(tmp_path: Path) -> None:
     assert f"{wall['total']:.1f} s in all" in result.stderr and "raytrace" in result.stderr
 
 
+def test_exr_holds_every_layer_and_the_camera(tmp_path: Path) -> None:
+    import OpenEXR
+
+    out = tmp_path / "frame"
+    result = run_cli("render", "--width", "40", "--height", "24", "--exr", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    layers = load_npz(out / "layers.npz")
+    with OpenEXR.File(str(out / "layers.exr"), separate_channels=True) as exr_file:
+        header = dict(exr_file.header())  # a copy: the file's own dict goes with it
+        channels = {name: c.pixels.copy() for name, c in exr_file.channels().items()}
+    assert header["compression"] == OpenEXR.ZIP_COMPRESSION
+    np.testing.assert_array_equal(header["rwarp_view"], layers.view)
+    np.testing.assert_array_equal(header["rwarp_proj"], layers.proj)
+    assert header["rwarp_smooth_normals"] == "off"
+    assert len(channels) == 3 + 7 * 3 + 4  # R, G, B; seven 3-vectors; four scalars
+    for index, axis in enumerate("RGB"):  # the final image is what a viewer opens first
+        np.testing.assert_array_equal(channels[axis], layers.final[..., index])
+    np.testing.assert_array_equal(
+        channels["reflected_position.Z"], layers.reflected_position[..., 2]
+    )
+    np.testing.assert_array_equal(channels["object_id"], layers.object_id.astype(np.float32))
+    np.testing.assert_array_equal(channels["background"], layers.background.astype(np.float32))
+    wall = json.loads((out / "render.json").read_text())["wall_s"]
+    assert wall["layers.exr"] > 0 and "layers.exr" in result.stderr
+
+
 def test_a_fused_render_reports_no_separate_reflection(tmp_path: Path) -> None:
     out = tmp_path / "frame"
     result = run_cli("render", "--width", "32", "--height", "18", "--out", str(out))
