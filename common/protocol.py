@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import MISSING, dataclass, field, fields, make_dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, ClassVar
 
 import msgpack
 import numpy as np
@@ -37,12 +37,8 @@ from rwarp.common.protocol_checks import MessageType as MessageType
 from rwarp.common.protocol_checks import ProtocolError as ProtocolError
 from rwarp.common.session_params import MAX_SIDE as MAX_SIDE
 from rwarp.common.session_params import MIN_SIDE as MIN_SIDE
-from rwarp.common.session_params import (
-    SESSION_PARAM_NAMES,
-    SessionParams,
-    check_session_fields,
-    settings_fields,
-)
+from rwarp.common.session_params import SessionParams
+from rwarp.common.session_params import SessionSettings as SessionSettings
 
 # 2: frames carry packed planes (common.frame_codec); 3: a frame's eye is read off its view
 PROTOCOL_VERSION = 3
@@ -129,41 +125,6 @@ class CameraUpdate(FieldChecks):
         self._float("far", 1e-6, 1e7)
         if self.far <= self.near:
             self._fail("far", f"must exceed near ({self.near:g})", self.far)
-
-
-class _SettingsChecks(FieldChecks):
-    TYPE: ClassVar[MessageType] = MessageType.SETTINGS
-
-    def __post_init__(self) -> None:
-        check_session_fields(self, optional=True)
-
-    def changes(self) -> dict[str, Any]:
-        """The settings this message changes, by name."""
-        values = {name: getattr(self, name) for name in SESSION_PARAM_NAMES}
-        return {name: value for name, value in values.items() if value is not None}
-
-
-if TYPE_CHECKING:  # what the generated class below looks like to a type checker
-
-    class SessionSettings(_SettingsChecks):
-        __dataclass_fields__: ClassVar[dict[str, Any]]
-
-        def __init__(self, **changes: Any) -> None: ...
-        def __getattr__(self, name: str) -> Any: ...
-
-else:
-    SessionSettings = make_dataclass(
-        "SessionSettings",
-        settings_fields(),
-        bases=(_SettingsChecks,),
-        frozen=True,
-        kw_only=True,
-        namespace={
-            "__doc__": "Client -> server: change the session; ``None`` (or a missing field) "
-            "leaves a setting unchanged. Its fields are those of ``SessionParams``.",
-            "__module__": __name__,
-        },
-    )
 
 
 @dataclass(frozen=True, eq=False)

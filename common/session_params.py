@@ -3,7 +3,7 @@
 ``SessionParams`` is the one declaration. Each field carries its wire check, its help text
 and the default the tools ask for (``rwarp view``, the harness), and everything else is built
 from it: the ``Hello`` and ``Welcome`` messages extend it, ``SessionSettings`` is generated from
-it with every field optional (``settings_fields``), the server's session runs one, the client's
+it here with every field optional, the server's session runs one, the client's
 options and the harness settings hold one, and the command lines add its options with
 ``add_session_arguments``.
 """
@@ -13,13 +13,13 @@ from __future__ import annotations
 import argparse
 import re
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import MISSING, Field, dataclass, field, fields, replace
-from typing import Any
+from dataclasses import MISSING, Field, dataclass, field, fields, make_dataclass, replace
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from rwarp.common.camera import guard_band_size
 from rwarp.common.codec_format import CODECS
 from rwarp.common.layers import SMOOTHING_MODES
-from rwarp.common.protocol_checks import FieldChecks
+from rwarp.common.protocol_checks import FieldChecks, MessageType
 
 MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
 
@@ -143,6 +143,41 @@ def settings_fields() -> list[tuple[str, str, Any]]:
         (spec.name, f"{spec.type} | None", field(default=None, metadata=spec.metadata))
         for spec in session_fields()
     ]
+
+
+class _SettingsChecks(FieldChecks):
+    TYPE: ClassVar[MessageType] = MessageType.SETTINGS
+
+    def __post_init__(self) -> None:
+        check_session_fields(self, optional=True)
+
+    def changes(self) -> dict[str, Any]:
+        """The settings this message changes, by name."""
+        values = {name: getattr(self, name) for name in SESSION_PARAM_NAMES}
+        return {name: value for name, value in values.items() if value is not None}
+
+
+if TYPE_CHECKING:  # what the generated class below looks like to a type checker
+
+    class SessionSettings(_SettingsChecks):
+        __dataclass_fields__: ClassVar[dict[str, Any]]
+
+        def __init__(self, **changes: Any) -> None: ...
+        def __getattr__(self, name: str) -> Any: ...
+
+else:
+    SessionSettings = make_dataclass(
+        "SessionSettings",
+        settings_fields(),
+        bases=(_SettingsChecks,),
+        frozen=True,
+        kw_only=True,
+        namespace={
+            "__doc__": "Client -> server: change the session; ``None`` (or a missing field) "
+            "leaves a setting unchanged. Its fields are those of ``SessionParams``.",
+            "__module__": __name__,
+        },
+    )
 
 
 def add_session_arguments(

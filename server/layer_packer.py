@@ -13,14 +13,8 @@ from numpy.typing import NDArray
 from rwarp.common.gl import compute_program, gl_calls
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
-from rwarp.server.raytracer import (
-    FRAME_BINDING,
-    LOCAL_SIZE,
-    PACK_PLANES_BINDING,
-    SHADER_DIR,
-    binding_defines,
-    quantisation_uniforms,
-)
+from rwarp.server.raytracer import LOCAL_SIZE, SHADER_DIR, quantisation_uniforms
+from rwarp.server.shader_bindings import FRAME_BINDING, PACK_PLANES_BINDING, binding_defines
 
 
 def reflectivity_table(layers: LayerSet) -> NDArray[np.float32]:

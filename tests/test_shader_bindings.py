@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 
 from rwarp.client.warp import OUT_BINDINGS
-from rwarp.server.raytracer import binding_defines
+from rwarp.server.shader_bindings import binding_defines
 
 ROOT = Path(__file__).resolve().parents[1]
 NUMBERED = re.compile(r"binding\s*=\s*\d")

@@ -228,6 +228,7 @@ def test_cli_writes_csv_summary_and_kept_images(
         (["--seconds", "nan"], "--seconds"),
         (["--seconds", "1e300"], "at most"),
         (["--render-ms", "inf"], "--render-ms"),
+        (["--width", "4"], "--width must be in 16..4096, got 4"),
         (["--seconds", "0.5", "--display-hz", "10", "--keep-frames", "2,5"], "0..4"),
     ],
 )
