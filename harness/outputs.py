@@ -15,7 +15,6 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from rwarp.harness.netsim import NetworkProfile
-    from rwarp.harness.run import HarnessSettings
 
 # The mean absolute error (linear RGB, 0..1) that the heat maps show as white; the report's
 # colour bar under each error map is drawn from heat() with it.
@@ -61,7 +60,7 @@ def _median(values: list[float] | list[int]) -> float | None:
 
 
 def write_outputs(
-    settings: HarnessSettings,
+    settings: dict[str, Any],
     network: NetworkProfile,
     rows: list[dict[str, Any]],
     log: ServerLog,
@@ -75,13 +74,12 @@ def write_outputs(
         writer.writerow(CSV_COLUMNS)
         for row in rows:
             writer.writerow([_cell(row[column]) for column in CSV_COLUMNS])
-    names = [method.name for method in settings.methods]
     summary = {
-        "settings": settings.json(),
+        "settings": settings,  # HarnessSettings.json()
         "network": network.as_dict(),
-        "scene": settings.scene,
-        "path": settings.path,
-        "methods": summarize_rows(rows, names),
+        "scene": settings["scene"],
+        "path": settings["path"],
+        "methods": summarize_rows(rows, settings["methods"]),
         "server": {
             "render_ms": _median(log.render_ms),
             "encode_ms": _median(log.encode_ms),

@@ -133,7 +133,7 @@ def run_harness(
         tracer.release()
         if own_ctx:
             context.release()
-    summary = write_outputs(settings, network, rows, log, out)
+    summary = write_outputs(settings.json(), network, rows, log, out)
     print(
         f"harness: {settings.frames} frames x {len(settings.methods)} methods in "
         f"{time.perf_counter() - started:.1f} s -> {out}",
