@@ -8,7 +8,9 @@ connection loss it keeps warping the last frame.
 
 from __future__ import annotations
 
+import statistics
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -18,13 +20,14 @@ from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.client.stats import RateMeter, ReceiverStats, now_ms
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
-from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello
+from rwarp.common.protocol import MAX_PREDICT_MS, PROTOCOL_VERSION, CameraUpdate, Hello
 from rwarp.common.session_params import SessionParams
 
 DEFAULT_SERVER = "ws://127.0.0.1:8765/ws"
 # Long enough for a server being started beside the client, short enough for a typo.
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
 DEFAULT_WARP = WarpSettings()
+PREDICTION_WINDOW = 30  # display frames
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,7 @@ class ClientOptions:
     token: str | None = None
     session: SessionParams = field(default_factory=SessionParams.tool_defaults)
     warp: WarpSettings = DEFAULT_WARP
+    predict: bool = False  # ask the server to render for the time of display
     connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S  # start-up only: see Receiver
 
     def hello(self) -> Hello:
@@ -54,6 +58,7 @@ class ClientOptions:
             "connect_timeout_s": self.connect_timeout_s,
             "start": pose_json(self.start),
             "warp": asdict(self.warp),
+            "predict": self.predict,
         }
 
 
@@ -135,7 +140,7 @@ def receiver_json(stats: ReceiverStats) -> dict[str, Any]:
     }
 
 
-def camera_update(seq: int, camera: Camera) -> CameraUpdate:
+def camera_update(seq: int, camera: Camera, predict_ms: float = 0.0) -> CameraUpdate:
     """The camera update for ``camera``, stamped with the client clock now."""
     return CameraUpdate(
         seq=seq,
@@ -144,6 +149,7 @@ def camera_update(seq: int, camera: Camera) -> CameraUpdate:
         fov_y_deg=float(camera.fov_y_deg),
         near=float(camera.near),
         far=float(camera.far),
+        predict_ms=min(max(predict_ms, 0.0), MAX_PREDICT_MS),
     )
 
 
@@ -157,11 +163,16 @@ class DisplayLoop:
         width: int,
         height: int,
         settings: WarpSettings = DEFAULT_WARP,
+        predict: bool = False,
     ) -> None:
         self.pipeline = pipeline
         self.receiver = receiver
         self.width, self.height = width, height
         self.settings = settings
+        self.predict = predict
+        # Ages of the last frames shown: their median is how far ahead the server is asked
+        # to predict (a frame is shown about that long after its camera was captured).
+        self._ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)
         self.shown: ReceivedFrame | None = None
         self._number = 0
         self._seq = 0
@@ -179,7 +190,8 @@ class DisplayLoop:
     def send_camera(self, camera: Camera) -> int:
         """Send ``camera`` as the next camera update; returns its sequence number."""
         self._seq += 1
-        self.receiver.send_camera(camera_update(self._seq, camera))
+        lead = statistics.median(self._ages) if self.predict and self._ages else 0.0
+        self.receiver.send_camera(camera_update(self._seq, camera, lead))
         return self._seq
 
     def step(self, camera: Camera, read: bool = True) -> DisplayFrame:
@@ -204,6 +216,8 @@ class DisplayLoop:
         end_ms = now_ms()
         self._fps.add(end_ms)
         age = None if self.shown is None else end_ms - self.shown.header.client_time_ms
+        if age is not None:
+            self._ages.append(age)
         return DisplayFrame(
             number=self._number,
             seq=self._seq,

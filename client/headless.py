@@ -56,7 +56,12 @@ def run_headless(
     writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="png")
     saved: list[concurrent.futures.Future[None]] = []
     loop = DisplayLoop(
-        pipeline, receiver, options.session.width, options.session.height, options.warp
+        pipeline,
+        receiver,
+        options.session.width,
+        options.session.height,
+        options.warp,
+        options.predict,
     )
     try:
         first_seq = loop.send_camera(path.at(0.0))  # the server renders for a camera only

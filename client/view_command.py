@@ -39,6 +39,12 @@ def register(
     add_session_arguments(view, SessionParams.tool_defaults())
     view.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
     view.add_argument("--steps", type=int, default=DEFAULTS.steps, help="search step budget")
+    view.add_argument(
+        "--predict",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="ask the server to render for the predicted pose at display time (default off)",
+    )
     view.add_argument("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
     view.add_argument("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
     view.add_argument("--fov", type=float, default=60.0, help="vertical field of view, deg")
@@ -90,6 +96,7 @@ def run_view(args: argparse.Namespace) -> int:
             token=args.token,
             session=session_from_args(args, SessionParams.tool_defaults()),
             warp=WarpSettings(method=args.method, steps=args.steps),
+            predict=args.predict,
             connect_timeout_s=args.connect_timeout,
         )
         options.hello()  # checks the token as the server would

@@ -251,7 +251,12 @@ def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
     presenter = Presenter(ctx)
     receiver = options.receiver(notify=print_notice)
     loop = DisplayLoop(
-        pipeline, receiver, options.session.width, options.session.height, options.warp
+        pipeline,
+        receiver,
+        options.session.width,
+        options.session.height,
+        options.warp,
+        options.predict,
     )
     controls = Controls(window, options.start)
     smoothing = [options.session.smooth_normals]

@@ -50,6 +50,7 @@ MAX_TEXT_CHARS = 1024
 MAX_SCENES = 1024
 MAX_FRAME_LAYERS = 64
 MAX_COUNTER = 2**63 - 1
+MAX_PREDICT_MS = 10_000.0
 LAYER_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 # Farthest a camera may be from the world origin. The GPU traces in float32: reconstructed
 # positions err by about 3e-7 |eye| (docs/protocol.md), 0.03 scene units here, 0.3 at 1e6.
@@ -115,6 +116,9 @@ class CameraUpdate(FieldChecks):
     fov_y_deg: float  # of the display camera; the server widens it by the guard band
     near: float = 0.05
     far: float = 500.0
+    # Render for the pose this much after client_time_ms, predicted from the session's last
+    # cameras (common.pose_prediction; the server caps it at 1 s); 0 renders ``view`` itself.
+    predict_ms: float = 0.0
 
     def __post_init__(self) -> None:
         self._int("seq", 0, MAX_COUNTER)
@@ -123,6 +127,7 @@ class CameraUpdate(FieldChecks):
         self._float("fov_y_deg", 1.0, 179.0)
         self._float("near", 1e-6, 1e6)
         self._float("far", 1e-6, 1e7)
+        self._float("predict_ms", 0.0, MAX_PREDICT_MS)
         if self.far <= self.near:
             self._fail("far", f"must exceed near ({self.near:g})", self.far)
 

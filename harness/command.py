@@ -36,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     harness.error = error  # type: ignore[method-assign,assignment]
     add = harness.add_argument
     add("--scene", default="thesis", help="a built-in scene or a .json scene file (docs/scenes.md)")
-    add("--path", default="orbit", help="orbit, strafe, turn, shake or a camera path FILE")
+    add("--path", default="orbit", help="orbit, strafe, turn, shake, stopgo or a path FILE")
     add("--seconds", type=float, default=3.0, help="simulated time (default 3)")
     add("--display-hz", type=float, default=60.0, help="display rate (default 60)")
     add("--methods", default=DEFAULT_METHODS, help=f"comma-separated (default {DEFAULT_METHODS})")
@@ -66,6 +66,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
     add("--fov", type=float, default=60.0, help="vertical field of view, deg")
     add("--realtime", action="store_true", help="through DelayProxy on the wall clock")
+    add(
+        "--predict",
+        action="store_true",
+        help="the server renders for the pose predicted at display time (rwarp view --predict)",
+    )
     add("--no-report", dest="report", action="store_false", help="skip charts and report.html")
     add("--server", help="use this rwarp serve (ws://...) instead of starting one")
     add("--out", type=Path, required=True, help="folder for the outputs")
@@ -205,6 +210,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
         fov_deg=args.fov,
         server=args.server,
         realtime=args.realtime,
+        predict=args.predict,
     )
     if len(latencies) > 1:
         from rwarp.harness.sweep import run_latency_sweep

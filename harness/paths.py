@@ -1,16 +1,20 @@
 """Camera paths of the harness: ``client.camera_path``'s (orbit, strafe, turn, files) and
-``shake``, a head shake: the eye stays and the view swings about the vertical axis by
-``amplitude · sin(2πt / period)``, ±8° at 2.5 Hz (peak 126°/s, four times ``turn``'s)."""
+
+* ``shake``, a head shake: the eye stays and the view swings about the vertical axis by
+  ``amplitude · sin(2πt / period)``, ±8° at 2.5 Hz (peak 126°/s, four times ``turn``'s);
+* ``stopgo``, stop and go: the orbit's circle at 40°/s for 0.5 s, then still for 0.5 s, and
+  again (what a pose prediction must not overshoot).
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, make_path
+from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, OrbitPath, make_path
 from rwarp.common.camera import WORLD_UP, Camera
 
-HARNESS_PATHS = (*BUILTIN_PATHS, "shake")
+HARNESS_PATHS = (*BUILTIN_PATHS, "shake", "stopgo")
 
 
 @dataclass(frozen=True)
@@ -24,6 +28,24 @@ class ShakePath:
         return self.start.turned(WORLD_UP, angle)
 
 
+@dataclass(frozen=True)
+class StopGoPath:
+    start: Camera
+    degrees_per_s: float = 40.0
+    moving_s: float = 0.5
+    still_s: float = 0.5
+
+    def at(self, time_s: float) -> Camera:
+        period = self.moving_s + self.still_s
+        laps, into = divmod(max(time_s, 0.0), period)
+        moved_s = laps * self.moving_s + min(into, self.moving_s)
+        return OrbitPath(self.start, self.degrees_per_s).at(moved_s)
+
+
 def harness_path(spec: str, start: Camera) -> CameraPath:
-    """``shake`` or whatever ``client.camera_path.make_path`` knows."""
-    return ShakePath(start) if spec == "shake" else make_path(spec, start)
+    """``shake``, ``stopgo`` or whatever ``client.camera_path.make_path`` knows."""
+    if spec == "shake":
+        return ShakePath(start)
+    if spec == "stopgo":
+        return StopGoPath(start)
+    return make_path(spec, start)

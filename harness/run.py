@@ -10,6 +10,7 @@ against a raytrace at that camera. Output: ``frames.csv``, ``summary.json``, ``i
 
 from __future__ import annotations
 
+import statistics
 import sys
 import time
 from collections import deque
@@ -23,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.client.camera_path import CameraPath
+from rwarp.client.display import PREDICTION_WINDOW
 from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
@@ -59,6 +61,9 @@ class HarnessSettings:
     realtime: bool = (
         False  # through proxy.DelayProxy on the wall clock (client/harness/realtime.py)
     )
+    # The server renders for the pose predicted at display time, the lead being the median
+    # age of the frames shown so far (as ``rwarp view --predict`` does).
+    predict: bool = False
 
     def __post_init__(self) -> None:
         served = replace(self.session, scene=scene_source(self.scene).name)
@@ -105,6 +110,8 @@ def run_harness(
         path = harness_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
         raise UserError(f"--path {settings.path}: {error}") from None
+    if settings.realtime and settings.predict:
+        raise UserError("--predict runs on the simulated clock, not with --realtime")
     if settings.realtime and any(method.smoothing != "off" for method in settings.methods):
         raise UserError(
             "--realtime: smoothed methods (full+thesis, full+aware) need the default mode"
@@ -183,10 +190,14 @@ def _simulate_and_score(
     for mode in modes:  # warm-up renders, left out of the measured times
         source.fetch(path.at(0.0), mode, 0.0)
 
+    ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)  # of the display frames scored
+
     def render(frame: int) -> tuple[float, int]:
         received: dict[str, ReceivedFrame] = {}
+        lead = statistics.median(ages) if settings.predict and ages else 0.0
         for mode in modes:
-            received[mode] = source.fetch(path.at(frame / hz), mode, camera_time_ms(frame))
+            camera = path.at(frame / hz)
+            received[mode] = source.fetch(camera, mode, camera_time_ms(frame), lead)
         first = received[modes[0]]
         log.render_ms.append(first.header.render_ms)
         log.encode_ms.append(first.header.encode_ms)
@@ -206,7 +217,9 @@ def _simulate_and_score(
             continue  # lost on the way down
         # Every later reference arrives after this one: the frames before it are decided.
         while next_frame < frames and next_frame / hz < reference.arrival_s:
-            scorer.frame(next_frame, *shown.at(next_frame / hz))
+            current = shown.at(next_frame / hz)
+            ages.append(1e3 * (next_frame - current[0].camera_frame) / hz)
+            scorer.frame(next_frame, *current)
             next(bar, None)
             next_frame += 1
         shown.add(reference, layers)

@@ -77,8 +77,11 @@ class ReferenceSource:
     def __exit__(self, *exc_info: object) -> None:
         self.receiver.stop()
 
-    def fetch(self, camera: Camera, smoothing: str, client_time_ms: float) -> ReceivedFrame:
-        """The server's reference for ``camera`` rendered with ``smoothing``."""
+    def fetch(
+        self, camera: Camera, smoothing: str, client_time_ms: float, predict_ms: float = 0.0
+    ) -> ReceivedFrame:
+        """The server's reference for ``camera`` rendered with ``smoothing`` (for the pose
+        predicted ``predict_ms`` on, when that is not 0)."""
         if smoothing != self._smoothing:
             self.receiver.send_settings(SessionSettings(smooth_normals=smoothing))
             self._smoothing = smoothing
@@ -90,6 +93,7 @@ class ReferenceSource:
             fov_y_deg=float(camera.fov_y_deg),
             near=float(camera.near),
             far=float(camera.far),
+            predict_ms=predict_ms,
         )
         self.receiver.send_camera(update)
         deadline = time.monotonic() + self.timeout_s

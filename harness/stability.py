@@ -39,6 +39,7 @@ from rwarp.harness.stability_checks import (
     check_borders,
     check_disocclusion,
     check_large_rotation,
+    check_predicted,
     check_reflective,
     check_rough,
     check_within_band,
@@ -68,6 +69,7 @@ class Case:
     quick_network: NetworkProfile | None = None  # None: ``network``
     quick_check: Check | None = None  # None: ``check``
     seconds: float = 2.0
+    predict: bool = False  # the server renders for the predicted pose (--predict)
     quick_seconds: float = 0.3
     display_hz: float = 60.0
     quick_display_hz: float | None = None  # None: ``display_hz``
@@ -92,6 +94,7 @@ class Case:
             eye=self.eye,
             target=self.target,
             server=server,
+            predict=self.predict,
         )
 
     def profile(self, quick: bool) -> NetworkProfile:
@@ -199,6 +202,18 @@ CASES: tuple[Case, ...] = (
         # Quick: a 150 ms spike on a 20 ms network at 30 Hz, 0.9 s (27 frames).
         quick_check=spike_check(0.15, 0.15, 300.0),
         quick_network=NetworkProfile(latency_ms=20.0, spike=(0.15, 0.15, 300.0)),
+        quick_seconds=0.9,
+        quick_display_hz=30.0,
+    ),
+    Case(
+        "predicted_orbit",
+        "the orbit with pose prediction: each reference is rendered for where the camera will "
+        "be when it is shown, so the warp has little left to do, once the motion has lasted "
+        "1.5 frame ages (before that nothing is predicted)",
+        "full's coverage from 0.5 s on: mean >= 0.995, min >= 0.99",
+        check_predicted,
+        "stale,full",
+        predict=True,
         quick_seconds=0.9,
         quick_display_hz=30.0,
     ),

@@ -49,6 +49,18 @@ def check_at_rest(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, ok
 
 
+def check_predicted(rows: Rows) -> tuple[dict[str, float], bool]:
+    settled = [row for row in rows["full"] if row["time_s"] >= 0.5]
+    numbers = {
+        "full_mean_coverage": _mean(settled, "coverage"),
+        "full_min_coverage": _extreme(settled, "coverage", min),
+        "full_mean_psnr": _mean(settled, "psnr"),
+        "stale_mean_psnr": _mean([row for row in rows["stale"] if row["time_s"] >= 0.5], "psnr"),
+    }
+    ok = numbers["full_mean_coverage"] >= 0.995 and numbers["full_min_coverage"] >= 0.99
+    return numbers, ok
+
+
 def check_large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:
     full = rows["full"]
     numbers = {

@@ -10,10 +10,15 @@ is testable without a connection (``tests/server/test_session_state.py``).
 from __future__ import annotations
 
 import hmac
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from rwarp.common.camera import Camera, guard_band
+from rwarp.common.pose_prediction import PoseSample, predict_view
 from rwarp.common.protocol import (
     MAX_SCENES,
     PROTOCOL_VERSION,
@@ -36,6 +41,7 @@ from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
 
 MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
+PREDICTION_SAMPLES = 24  # the cameras a prediction goes by (common.pose_prediction)
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,7 @@ class SessionState:
         self.limits = limits
         self.params: SessionParams | None = None  # None until the HELLO's are running
         self.last_camera: CameraUpdate | None = None
+        self._poses: deque[PoseSample] = deque(maxlen=PREDICTION_SAMPLES)
 
     def parse(self, data: bytes) -> Message:
         """The client's message, or the ``ErrorMessage`` answering a bad ``SessionSettings``
@@ -133,8 +140,13 @@ class SessionState:
     def camera(self, update: CameraUpdate, received_at: float) -> FrameRequest | ErrorMessage:
         """The render request for ``update``, or the error that answers it."""
         assert self.params is not None
+        if not self._poses or update.client_time_ms > self._poses[-1].time_ms:
+            self._poses.append(PoseSample(update.client_time_ms, update.view))
+        view = update.view
+        if update.predict_ms > 0.0 and self._poses[-1].time_ms == update.client_time_ms:
+            view = predict_view(self._poses, update.predict_ms)
         try:
-            request = frame_request(update, self.params, received_at)
+            request = frame_request(update, self.params, received_at, view)
         except ValueError as error:
             return ErrorMessage(int(CloseCode.INVALID_DATA), f"CameraUpdate: {error}")
         self.last_camera = update
@@ -188,10 +200,17 @@ def end_of(errors: Iterable[BaseException]) -> tuple[SessionEndError | None, Bas
     return SessionEndError(CloseCode.INTERNAL_ERROR, "internal server error"), unexpected[0]
 
 
-def frame_request(update: CameraUpdate, params: SessionParams, received_at: float) -> FrameRequest:
-    """The render request for ``update``; ``ValueError`` when the guard band cannot widen it."""
+def frame_request(
+    update: CameraUpdate,
+    params: SessionParams,
+    received_at: float,
+    view: NDArray[np.float64] | None = None,
+) -> FrameRequest:
+    """The render request for ``update`` (at ``view`` when given: its predicted pose);
+    ``ValueError`` when the guard band cannot widen it."""
+    pose = update.view if view is None else view
     camera, width, height = guard_band(
-        Camera.from_view(update.view, update.fov_y_deg, update.near, update.far),
+        Camera.from_view(pose, update.fov_y_deg, update.near, update.far),
         params.width,
         params.height,
         params.guard_band,

@@ -48,7 +48,7 @@ def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
 
 
 def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
-    assert len(set(CASE_NAMES)) == len(CASES) == 9
+    assert len(set(CASE_NAMES)) == len(CASES) == 10
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
         assert settings.session.width * settings.session.height <= 160 * 90
@@ -181,6 +181,15 @@ def test_network_spike_frame_age_jumps_and_recovers(suite: tuple[Path, dict[str,
     assert found["max_age_during_ms"] >= 300.0  # measured 366.7
     assert found["max_age_after_ms"] <= found["age_before_ms"] + 1.0  # 66.7 and 66.7
     assert found["recovered_s_after_spike"] <= 0.5  # measured 0.3
+
+
+def test_predicted_orbit_covers_the_display(suite: tuple[Path, dict[str, Any]]) -> None:
+    found = numbers(suite, "predicted_orbit")
+    assert found["full_mean_coverage"] >= 0.995 and found["full_min_coverage"] >= 0.99
+    # Rendered for the time of display, the reference needs little warp: stale, the
+    # reference shown as it is, gets far closer than the 23.7 dB it gets on the orbit
+    # without prediction (320x180, 100 ms round trip, BENCHMARKS.md "Pose prediction").
+    assert found["stale_mean_psnr"] > 26.0
 
 
 def test_quick_without_suite_is_a_one_line_error(

@@ -190,3 +190,24 @@ def test_how_a_session_ends() -> None:
         "internal server error",
     )
     assert unexpected is bug
+
+
+def test_cameras_asking_for_a_lead_are_rendered_at_the_predicted_pose() -> None:
+    state = running()
+
+    def slid(time_ms: float, predict_ms: float) -> CameraUpdate:
+        camera = CAMERA.moved((time_ms / 1e3, 0.0, 0.0))  # 1 unit/s to the right
+        return CameraUpdate(int(time_ms), time_ms, camera.view(), 60.0, predict_ms=predict_ms)
+
+    for time_ms in range(0, 320, 40):
+        state.camera(slid(time_ms, 0.0), 0.0)
+    plain = state.camera(slid(320.0, 0.0), 0.0)
+    assert isinstance(plain, FrameRequest)
+    np.testing.assert_allclose(plain.camera.eye - CAMERA.eye, [0.32, 0.0, 0.0], atol=1e-12)
+    ahead = state.camera(slid(360.0, 200.0), 0.0)  # steady for 360 ms >= 1.5 leads
+    assert isinstance(ahead, FrameRequest)
+    np.testing.assert_allclose(ahead.camera.eye - CAMERA.eye, [0.56, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(ahead.camera.view()[:3, :3], CAMERA.view()[:3, :3], atol=1e-12)
+    again = state.apply(state.settings(SessionSettings(codec="lossy")), 0.0)  # same pose
+    assert isinstance(again, FrameRequest)
+    np.testing.assert_allclose(again.camera.view(), ahead.camera.view(), atol=1e-12)

@@ -1,0 +1,97 @@
+"""Where the camera will be when a frame is shown: the newest pose moved on by the velocity of
+the last ones (``predict_view``), so that the server renders for the time of display instead
+of the time the camera was captured.
+
+Damping, because the cost of a wrong guess is an image that swings past where the user
+stopped: the speed used is the smaller of the last two measured (a camera that stops, or a
+velocity estimate that spikes, is believed only when two samples agree), the rotation is
+extrapolated by at most ``MAX_TURN_DEG``, and the lead by at most ``MAX_LEAD_MS``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rwarp.common.camera import FloatArray, axis_rotation, eye_from_view
+
+MAX_LEAD_MS = 1000.0
+MAX_TURN_DEG = 30.0
+# A motion is continued in full once it has kept its sense for this many leads.
+STEADY_SHARE = 1.5
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """A camera pose (rigid world -> camera) and the client time it was captured at."""
+
+    time_ms: float
+    view: FloatArray
+
+
+def _motion(a: PoseSample, b: PoseSample) -> tuple[FloatArray, FloatArray, float, float]:
+    """(unit rotation axis, velocity, angular speed rad/ms, speed units/ms) from a to b."""
+    dt = b.time_ms - a.time_ms
+    # Orientations camera -> world are the transposed rotations; b's is turn @ a's.
+    turn = b.view[:3, :3].T @ a.view[:3, :3]
+    angle = math.acos(float(np.clip((np.trace(turn) - 1.0) / 2.0, -1.0, 1.0)))
+    axis = np.array([turn[2, 1] - turn[1, 2], turn[0, 2] - turn[2, 0], turn[1, 0] - turn[0, 1]])
+    length = float(np.linalg.norm(axis))
+    axis = axis / length if length > 1e-12 else np.array([0.0, 1.0, 0.0])
+    velocity = (eye_from_view(b.view) - eye_from_view(a.view)) / dt
+    return axis, velocity, angle / dt, float(np.linalg.norm(velocity))
+
+
+def predict_view(samples: Sequence[PoseSample], lead_ms: float) -> FloatArray:
+    """The pose ``lead_ms`` after the newest of ``samples`` (oldest first, times increasing);
+    the newest itself when there is no motion to go by."""
+    samples = list(samples)  # a deque does not slice
+    newest = samples[-1]
+    lead = min(max(lead_ms, 0.0), MAX_LEAD_MS)
+    steps = [_motion(a, b) for a, b in itertools.pairwise(samples) if b.time_ms > a.time_ms]
+    if not steps or lead == 0.0 or samples[-2].time_ms >= newest.time_ms:
+        return newest.view.copy()
+    axis, velocity, angular, speed = steps[-1]
+    if len(steps) >= 2:
+        angular, speed = min(angular, steps[-2][2]), min(speed, steps[-2][3])
+    velocity = velocity * (speed / max(float(np.linalg.norm(velocity)), 1e-300))
+    turn_lead, move_lead = _steady_ms(samples, steps, lead)
+    if angular * turn_lead == 0.0 and speed * move_lead == 0.0:  # stopped, or not trusted
+        return newest.view.copy()
+    angle = min(angular * turn_lead, math.radians(MAX_TURN_DEG))
+    eye = eye_from_view(newest.view) + velocity * move_lead
+    rotation = newest.view[:3, :3] @ axis_rotation(axis, angle).T
+    view = np.eye(4)
+    view[:3, :3] = rotation
+    view[:3, 3] = -rotation @ eye
+    return view
+
+
+def _steady_ms(
+    samples: Sequence[PoseSample],
+    steps: list[tuple[FloatArray, FloatArray, float, float]],
+    lead_ms: float,
+) -> tuple[float, float]:
+    """How far ahead to continue the turn and the move, from how long each has kept its sense
+    (the newest step's direction)."""
+    axis, velocity, _, _ = steps[-1]
+    times = [sample.time_ms for sample in samples]
+    newest = times[-1]
+    turning = moving = times[-2]
+    for index, (other_axis, other_velocity, angular, _) in enumerate(reversed(steps[:-1])):
+        start = times[-3 - index]  # a step without motion ends the run as a reversal does
+        if turning == times[-2 - index] and angular > 0.0 and float(other_axis @ axis) > 0.0:
+            turning = start
+        if moving == times[-2 - index] and float(other_velocity @ velocity) > 0.0:
+            moving = start
+    return lead_ms * _trust(newest - turning, lead_ms), lead_ms * _trust(newest - moving, lead_ms)
+
+
+def _trust(steady_ms: float, lead_ms: float) -> float:
+    """0 for a motion that kept its sense for less than the lead (an oscillation that fast is
+    not continued), rising to 1 at ``STEADY_SHARE`` leads."""
+    return float(np.clip((steady_ms - lead_ms) / ((STEADY_SHARE - 1.0) * lead_ms), 0.0, 1.0))
