@@ -170,8 +170,8 @@ class DisplayLoop:
         self.width, self.height = width, height
         self.settings = settings
         self.predict = predict
-        # Ages of the last frames shown: their median is how far ahead the server is asked
-        # to predict (a frame is shown about that long after its camera was captured).
+        # Of the last frames shown, how much older their cameras were than the camera they
+        # were warped to: the median is how far ahead the server is asked to predict.
         self._ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)
         self.shown: ReceivedFrame | None = None
         self._number = 0
@@ -216,8 +216,10 @@ class DisplayLoop:
         end_ms = now_ms()
         self._fps.add(end_ms)
         age = None if self.shown is None else end_ms - self.shown.header.client_time_ms
-        if age is not None:
-            self._ages.append(age)
+        if self.shown is not None:
+            # How far the camera warped to is ahead of the one the frame was rendered for
+            # (both captured at a step's start): the pose lead a prediction has to cover.
+            self._ages.append(start_ms - self.shown.header.client_time_ms)
         return DisplayFrame(
             number=self._number,
             seq=self._seq,

@@ -221,3 +221,33 @@ def until(condition: Callable[[], bool], receiver: Receiver) -> None:
     while not condition():
         assert time.monotonic() < deadline, receiver.stats()
         time.sleep(0.01)
+
+
+def test_a_predicting_loop_gets_frames_rendered_ahead_of_its_cameras(
+    server: LiveServer, pipeline: WarpPipeline
+) -> None:
+    """With ``predict`` the camera updates ask for the median lead the loop has seen, and the
+    server renders ahead along the motion (here a slide to the right at 2 units/s)."""
+    receiver = options(server.url).receiver()
+    loop = DisplayLoop(pipeline, receiver, WIDTH, HEIGHT, predict=True)
+    started = time.monotonic()
+
+    def slid() -> Camera:
+        return START.moved((2.0 * (time.monotonic() - started), 0.0, 0.0))
+
+    sent: dict[int, Camera] = {}
+    ahead = []
+    with receiver:
+        deadline = started + WAIT_S
+        while len(ahead) < 8 and time.monotonic() < deadline:
+            camera = slid()
+            frame = loop.step(camera)
+            sent[frame.seq] = camera
+            shown = frame.shown
+            if shown is not None and shown.header.seq in sent and frame.number > 10:
+                rendered = shown.header.eye[0] - sent[shown.header.seq].eye[0]
+                ahead.append(rendered)
+            time.sleep(0.02)
+    assert len(ahead) == 8, receiver.stats()
+    # Rendered to the right of the camera it answers: the lead (tens of ms) times 2 units/s.
+    assert np.median(ahead) > 0.02 and max(ahead) < 2.0
