@@ -122,7 +122,7 @@ def bumpy_ball_rows(width: int, height: int) -> list[list[str]]:
     for mode, stride, restore in variants:
         if stride is not None:
             tracer.smoother = NormalSmoother(ctx, AwareSettings(stride=stride))
-        reference = tracer.render(display, width, height, smooth_normals=mode)
+        reference = tracer.render_packed(display, width, height, mode)
         pipeline.upload(reference)
         result = pipeline.warp(camera, width, height, WarpSettings(restore_detail=restore))
         reflective = ~result.undefined & result.reflective & (truth.reflectivity > 0)
