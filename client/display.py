@@ -51,6 +51,13 @@ class ClientOptions:
             self.server, self.hello(), connect_timeout_s=self.connect_timeout_s, notify=notify
         )
 
+    def display_loop(self, pipeline: WarpPipeline, receiver: Receiver) -> DisplayLoop:
+        """The display loop of this session's size, warp and prediction."""
+        session = self.session
+        return DisplayLoop(
+            pipeline, receiver, session.width, session.height, self.warp, self.predict
+        )
+
     def summary(self) -> dict[str, Any]:
         return {
             "server": self.server,

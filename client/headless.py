@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from rwarp.client.camera_path import CameraPath
-from rwarp.client.display import ClientOptions, DisplayFrame, DisplayLoop, receiver_json
+from rwarp.client.display import ClientOptions, DisplayFrame, receiver_json
 from rwarp.client.receiver import Receiver
 from rwarp.client.stats import ConnectionState, ReceiverStats
 from rwarp.common.cli import UserError, make_out_dir, user_gl_context
@@ -55,14 +55,7 @@ def run_headless(
     # PNG compression runs beside the loop (Pillow lets go of the GIL while it deflates).
     writer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="png")
     saved: list[concurrent.futures.Future[None]] = []
-    loop = DisplayLoop(
-        pipeline,
-        receiver,
-        options.session.width,
-        options.session.height,
-        options.warp,
-        options.predict,
-    )
+    loop = options.display_loop(pipeline, receiver)
     try:
         first_seq = loop.send_camera(path.at(0.0))  # the server renders for a camera only
         wait_for_first_frame(receiver, first_frame_timeout_s)

@@ -250,14 +250,7 @@ def run_viewer(options: ClientOptions, run: ViewerRun) -> int:
     pipeline = WarpPipeline(ctx)
     presenter = Presenter(ctx)
     receiver = options.receiver(notify=print_notice)
-    loop = DisplayLoop(
-        pipeline,
-        receiver,
-        options.session.width,
-        options.session.height,
-        options.warp,
-        options.predict,
-    )
+    loop = options.display_loop(pipeline, receiver)
     controls = Controls(window, options.start)
     smoothing = [options.session.smooth_normals]
 
