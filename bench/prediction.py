@@ -1,9 +1,11 @@
 """Pose prediction on and off (``rwarp harness --predict``), on the paths it must help
 (orbit, strafe), must not hurt (shake: an oscillation faster than the frame age) and may
 overshoot (stopgo: stops it cannot see coming). Appends a table to BENCHMARKS.md and a chart
-to bench/charts/prediction.png.
+to bench/charts/prediction.png (prediction_SCENE.png for another scene).
 
-Usage: python bench/prediction.py [--width 320 --height 180 --seconds 1.5 --keep DIR]
+Usage: python bench/prediction.py [--scene thesis|rough|FILE.json] [--paths orbit,stopgo]
+                                  [--eye X,Y,Z --target X,Y,Z]
+                                  [--width 320 --height 180 --seconds 1.5 --keep DIR]
 
 thesis, display 30 Hz, 50 ms each way, server time fixed at 60 ms per reference, FLIP off:
 the setting of issue 13's targets. Per path and method: means over display frames (frame 0,
@@ -35,6 +37,8 @@ CHARTS = Path(__file__).resolve().parent / "charts"
 def run(out: Path, path: str, predict: bool, args: argparse.Namespace) -> Path:
     folder = out / f"{path}{'-predict' if predict else ''}"
     command = [sys.executable, "-m", "rwarp", "harness", "--path", path, "--methods", METHODS]
+    command += ["--scene", args.scene] + (["--eye", args.eye] if args.eye else [])
+    command += ["--target", args.target] if args.target else []
     command += ["--width", str(args.width), "--height", str(args.height), "--no-flip"]
     command += ["--seconds", str(args.seconds), "--display-hz", "30", "--render-ms", "60"]
     command += ["--latency-ms", "50", "--out", str(folder)] + (["--predict"] if predict else [])
@@ -55,11 +59,15 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=180)
     parser.add_argument("--seconds", type=float, default=1.5)
     parser.add_argument("--keep", type=Path, help="keep the runs in DIR")
+    parser.add_argument("--scene", default="thesis", help="a built-in scene or a .json file")
+    parser.add_argument("--paths", default=",".join(PATHS), help="comma-separated")
+    parser.add_argument("--eye", help="start camera x,y,z (default: the harness's)")
+    parser.add_argument("--target", help="start target x,y,z")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as temporary:
         out = args.keep or Path(temporary)
         rows, chart = [], {}
-        for path in PATHS:
+        for path in args.paths.split(","):
             off, on = run(out, path, False, args), run(out, path, True, args)
             summaries = [json.loads((f / "summary.json").read_text())["methods"] for f in (off, on)]
             for method in METHODS.split(","):
@@ -89,9 +97,11 @@ def main() -> None:
     ctx = create_context()
     machine = machine_description(ctx)
     ctx.release()
-    draw(chart)
+    stem = Path(args.scene).stem
+    chart_name = "prediction.png" if args.scene == "thesis" else f"prediction_{stem}.png"
+    draw(chart, stem, chart_name)
     body = (
-        f"`rwarp harness` on thesis {args.width}x{args.height}, {args.seconds:g} s, display "
+        f"`rwarp harness` on {args.scene} {args.width}x{args.height}, {args.seconds:g} s, display "
         "30 Hz, 50 ms each way, `--render-ms 60`, FLIP off; each cell is without / with "
         "`--predict` (the server renders for the pose predicted at display time, the lead "
         "being the median age of the frames shown so far). Last column: the largest per-frame "
@@ -99,17 +109,22 @@ def main() -> None:
         + markdown_table(
             ["path", "method", "PSNR", "PSNR refl.", "coverage", "worst frame dB"], rows
         )
-        + "\n\n![prediction.png](bench/charts/prediction.png)\n"
+        + f"\n\n![{chart_name}](bench/charts/{chart_name})\n"
     )
     command = "python bench/prediction.py" + (
         ""
         if (args.width, args.height) == (320, 180)
         else f" --width {args.width} --height {args.height}"
     )
-    append_section("Pose prediction", command, machine, body)
+    command += "" if args.scene == "thesis" else f" --scene {args.scene}"
+    command += "" if args.paths == ",".join(PATHS) else f" --paths {args.paths}"
+    command += f" --eye {args.eye}" if args.eye else ""
+    command += f" --target {args.target}" if args.target else ""
+    title = "Pose prediction" + ("" if args.scene == "thesis" else f" ({stem})")
+    append_section(title, command, machine, body)
 
 
-def draw(chart: dict[str, tuple[float, float]]) -> None:
+def draw(chart: dict[str, tuple[float, float]], scene: str, name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -125,9 +140,9 @@ def draw(chart: dict[str, tuple[float, float]]) -> None:
     axes.set_ylim(math.floor(low) - 2, None)
     axes.set_xticks(range(len(names)), names)
     axes.set_ylabel("full: reflective PSNR (dB)")
-    axes.set_title("Pose prediction, thesis, 100 ms round trip")
+    axes.set_title(f"Pose prediction, {scene}, 100 ms round trip")
     axes.legend()
-    save_chart(figure, CHARTS / "prediction.png")
+    save_chart(figure, CHARTS / name)
 
 
 if __name__ == "__main__":
