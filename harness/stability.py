@@ -42,6 +42,7 @@ from rwarp.harness.stability_checks import (
     check_predicted,
     check_reflective,
     check_rough,
+    check_stop_and_go,
     check_within_band,
     read_rows,
     spike_check,
@@ -213,6 +214,20 @@ CASES: tuple[Case, ...] = (
         "full's coverage from 0.5 s on: mean >= 0.995, min >= 0.99",
         check_predicted,
         "stale,full",
+        predict=True,
+        quick_seconds=0.9,
+        quick_display_hz=30.0,
+    ),
+    Case(
+        "stop_and_go",
+        "prediction continues a motion the user has just stopped (the stopgo path: 40 deg/s "
+        "for 0.5 s, then still): the references already rendered ahead show the view swung "
+        "past the stop",
+        "with --predict, full reproduces the still view from 0.2 s after each stop on (min "
+        "PSNR > 50 dB): the overshoot lasts one frame age plus a reference, no longer",
+        check_stop_and_go,
+        "stale,full",
+        path="stopgo",
         predict=True,
         quick_seconds=0.9,
         quick_display_hz=30.0,

@@ -61,6 +61,20 @@ def check_predicted(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, ok
 
 
+def check_stop_and_go(rows: Rows) -> tuple[dict[str, float], bool]:
+    """The stopgo path stops at 0.5 s of every second: the overshoot of the references
+    rendered ahead must be gone 0.2 s later (one frame age plus a reference)."""
+    full = rows["full"]
+    still = [row for row in full if row["time_s"] % 1.0 >= 0.7]
+    after_stop = [row for row in full if 0.5 < row["time_s"] % 1.0 < 0.7]
+    numbers = {
+        "full_min_psnr_still": _extreme(still, "psnr", min),
+        "full_min_psnr_after_stop": _extreme(after_stop, "psnr", min),
+        "full_mean_psnr": _mean(full, "psnr"),
+    }
+    return numbers, numbers["full_min_psnr_still"] > 50.0
+
+
 def check_large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:
     full = rows["full"]
     numbers = {

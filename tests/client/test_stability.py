@@ -48,7 +48,7 @@ def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
 
 
 def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
-    assert len(set(CASE_NAMES)) == len(CASES) == 10
+    assert len(set(CASE_NAMES)) == len(CASES) == 11
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
         assert settings.session.width * settings.session.height <= 160 * 90
@@ -190,6 +190,16 @@ def test_predicted_orbit_covers_the_display(suite: tuple[Path, dict[str, Any]]) 
     # reference shown as it is, gets far closer than the 23.7 dB it gets on the orbit
     # without prediction (320x180, 100 ms round trip, BENCHMARKS.md "Pose prediction").
     assert found["stale_mean_psnr"] > 26.0
+
+
+def test_stop_and_go_overshoots_only_until_the_stop_is_seen(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    found = numbers(suite, "stop_and_go")
+    assert found["full_min_psnr_still"] > 50.0
+    # Right after the stop the references rendered ahead show the overshoot (measured: the
+    # worst of those frames 25.9 dB at 160x90).
+    assert found["full_min_psnr_after_stop"] < 35.0
 
 
 def test_quick_without_suite_is_a_one_line_error(
