@@ -7,6 +7,7 @@ line on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
@@ -41,6 +42,11 @@ def user_gl_context() -> moderngl.Context:
         return create_context()
     except GLError as error:
         raise UserError(str(error)) from None
+
+
+def option_error(error: Exception, owner: str) -> str:
+    """``error``'s text with ``Owner.field`` written as the option ``--field`` that set it."""
+    return re.sub(rf"{owner}\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(error))
 
 
 def parse_vec3(text: str) -> tuple[float, float, float]:

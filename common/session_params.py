@@ -11,12 +11,12 @@ options and the harness settings hold one, and the command lines add its options
 from __future__ import annotations
 
 import argparse
-import re
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import MISSING, Field, dataclass, field, fields, make_dataclass, replace
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from rwarp.common.camera import guard_band_size
+from rwarp.common.cli import option_error
 from rwarp.common.codec_format import CODECS
 from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol_checks import FieldChecks, MessageType
@@ -212,6 +212,4 @@ def session_from_args(
     try:
         return base.changed(changes)
     except ValueError as error:
-        raise ValueError(
-            re.sub(r"SessionParams\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(error))
-        ) from None
+        raise ValueError(option_error(error, "SessionParams")) from None

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from rwarp.common.cli import USER_ERROR_EXIT, UserError, parse_vec3
+from rwarp.common.cli import USER_ERROR_EXIT, UserError, option_error, parse_vec3
 from rwarp.common.extras import MissingExtraError, require
 
 DEFAULT_METHODS = "stale,diffuse,full"
@@ -191,10 +190,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
             spike=_spike(args.spike),
         )
     except ValueError as error:  # NetworkProfile.<field> -> the option that set it
-        message = re.sub(
-            r"NetworkProfile\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"), str(error)
-        )
-        raise UserError(message) from None
+        raise UserError(option_error(error, "NetworkProfile")) from None
     settings = HarnessSettings(
         methods=methods,
         scene=args.scene,

@@ -8,24 +8,12 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, OrbitPath, make_path
-from rwarp.common.camera import WORLD_UP, Camera
+from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, OrbitPath, TurnPath, make_path
+from rwarp.common.camera import Camera
 
 HARNESS_PATHS = (*BUILTIN_PATHS, "shake", "stopgo")
-
-
-@dataclass(frozen=True)
-class ShakePath:
-    start: Camera
-    amplitude_deg: float = 8.0
-    period_s: float = 0.4
-
-    def at(self, time_s: float) -> Camera:
-        angle = math.radians(self.amplitude_deg) * math.sin(2.0 * math.pi * time_s / self.period_s)
-        return self.start.turned(WORLD_UP, angle)
 
 
 @dataclass(frozen=True)
@@ -45,7 +33,7 @@ class StopGoPath:
 def harness_path(spec: str, start: Camera) -> CameraPath:
     """``shake``, ``stopgo`` or whatever ``client.camera_path.make_path`` knows."""
     if spec == "shake":
-        return ShakePath(start)
+        return TurnPath(start, amplitude_deg=8.0, period_s=0.4)  # a faster, smaller turn
     if spec == "stopgo":
         return StopGoPath(start)
     return make_path(spec, start)

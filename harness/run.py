@@ -195,8 +195,8 @@ def _simulate_and_score(
     def render(frame: int) -> tuple[float, int]:
         received: dict[str, ReceivedFrame] = {}
         lead = statistics.median(ages) if settings.predict and ages else 0.0
+        camera = path.at(frame / hz)
         for mode in modes:
-            camera = path.at(frame / hz)
             received[mode] = source.fetch(camera, mode, camera_time_ms(frame), lead)
         first = received[modes[0]]
         log.render_ms.append(first.header.render_ms)
