@@ -155,6 +155,8 @@ def test_damaged_frames_are_refused_by_name_and_the_last_good_one_stays(
             # The session lived on and the next intact frame came through.
             last = receiver.latest()
             assert last is not None
+            # Every request sent so far may have been rendered and damaged already: ask anew.
+            loop.send_camera(moved)
             assert receiver.wait_for("frame", WAIT_S, after=last.number), receiver.stats()
             assert receiver.stats().connections == 1
             final = loop.step(moved)
