@@ -11,6 +11,10 @@
 2. ``warp_blend``: pixels no point reached take a neighbour's source (hole filling), then
    the method's final colour; ``full`` searches the reflection per pixel (``uvDiff`` and
    ``uvRef`` seed the search).
+3. With ``WarpSettings.references == 2`` the previous reference is warped too (first, into
+   copies of the outputs) and ``warp_merge`` keeps, per pixel, the better of the two results
+   (``warp_merge.glsl``): the newest unless the previous covers a hole or the periphery it
+   misses, or found the reflection where the newest's search failed.
 
 Methods (``WarpSettings.method``): ``stale`` (the reference shown as is, i.e. plain video
 streaming), ``diffuse`` (depth reprojection of the composite, as VR runtimes do) and
@@ -23,7 +27,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any, Literal, overload
+from typing import Literal, overload
 
 import moderngl
 import numpy as np
@@ -41,6 +45,7 @@ from rwarp.client.warp_settings import WarpResult as WarpResult
 from rwarp.client.warp_settings import WarpSettings as WarpSettings
 from rwarp.client.warp_settings import WarpStatus as WarpStatus
 from rwarp.client.warp_settings import status_defines
+from rwarp.client.warp_textures import HITS_IMAGE_UNIT, TEXTURE_UNITS, ReferenceTextures
 from rwarp.client.warp_uniforms import corner_uniforms, reference_defines, reference_uniforms
 from rwarp.client.warp_upload import UploadArrays, upload_arrays
 from rwarp.common.camera import Camera
@@ -60,36 +65,41 @@ OUT_BINDINGS = {
     "diagnostics": 15,
 }
 OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
-# Texture units of the reference (reference.glsl) and their texture formats.
-TEXTURE_UNITS = {
-    "ref_geometry": 0,
-    "ref_colors": 1,
-    "ref_shading": 2,
-    "ref_reflectivity": 3,
-    "ref_hits": 4,
-}
-HITS_IMAGE_UNIT = 0
+# The previous reference's result, which warp_merge compares with the newest's.
+PREVIOUS_BINDINGS = {"previous_status": 5, "previous_color": 6, "previous_diagnostics": 7}
+ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
 DEFAULT_SETTINGS = WarpSettings()
 
 
 class WarpPipeline:
-    """Holds the newest reference layers on the GPU and warps them per display frame."""
+    """Holds the newest reference layers (and the one before) on the GPU and warps them per
+    display frame."""
 
     def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or create_context()
         self._programs: dict[tuple[object, ...], moderngl.ComputeShader] = {}
-        self._textures: dict[str, moderngl.Texture] = {}
+        # The newest reference first, then the one before it.
+        self._slots = (ReferenceTextures(self.ctx), ReferenceTextures(self.ctx))
         self._out: dict[str, moderngl.Buffer] = {}
         self._out_size = (0, 0)
-        self.reference: PackedFrame | None = None
         self._timer = PassTimer(self.ctx)
         self._empty_targets: NDArray[np.uint32] | None = None
-        self._hits_fbo: moderngl.Framebuffer | None = None
         self.upload_ms = 0.0  # the last upload, unpack included
         self.unpack_ms = 0.0
 
+    @property
+    def reference(self) -> PackedFrame | None:
+        """The newest uploaded frame."""
+        return self._slots[0].frame
+
+    @property
+    def previous(self) -> PackedFrame | None:
+        """The frame uploaded before it (what ``references == 2`` also warps)."""
+        return self._slots[1].frame
+
     def upload(self, frame: PackedFrame, arrays: UploadArrays | None = None) -> None:
-        """Make ``frame`` the reference that following ``warp`` calls re-project.
+        """Make ``frame`` the reference that following ``warp`` calls re-project; the one it
+        replaces stays as ``previous``.
 
         ``arrays`` are its words already interleaved (``client.warp_upload``), as the
         receiver's decoder leaves them; without them they are made here.
@@ -98,58 +108,14 @@ class WarpPipeline:
         start = time.perf_counter()
         if arrays is None:
             arrays = upload_arrays(frame)
-        size = (frame.width, frame.height)
-        self._write("ref_geometry", size, 4, "u4", arrays.geometry)
-        self._write("ref_colors", size, 2, "u4", arrays.colors)
-        if arrays.shading is not None:
-            self._write("ref_shading", size, 1, "u4", arrays.shading)
-        table = arrays.reflectivity
-        self._write("ref_reflectivity", (len(table), 1), 1, "f4", table)
-        self.reference = frame
-        self._unpack(frame)
-        self.upload_ms = 1e3 * (time.perf_counter() - start)
-
-    def _unpack(self, frame: PackedFrame) -> None:
-        """Decode the reflected points into ``ref_hits`` (warp_unpack.glsl)."""
-        hits = self._textures.get("ref_hits")
-        size = (frame.width, frame.height)
-        if hits is None or hits.size != size:
-            if hits is not None:
-                hits.release()
-            hits = self._textures["ref_hits"] = self.ctx.texture(size, 4, dtype="f4")
-            hits.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        for name, unit in TEXTURE_UNITS.items():
-            if name in self._textures and name != "ref_hits":
-                self._textures[name].use(unit)
-        # Non-reflective texels keep the clear value (a framebuffer clear is a fill, far
-        # cheaper than storing them one by one).
-        if self._hits_fbo is None or self._hits_fbo.size != size:
-            if self._hits_fbo is not None:
-                self._hits_fbo.release()
-            self._hits_fbo = self.ctx.framebuffer(color_attachments=[hits])
-        self._hits_fbo.clear(0.0, 0.0, 0.0, -1.0)
-        hits.bind_to_image(HITS_IMAGE_UNIT, read=False, write=True)
+        slot = self._slots[1]  # the oldest's textures are reused
+        slot.write(frame, arrays)
         self._timer.timings = {}
-        self._run("warp_unpack", {}, reference_uniforms(frame), _groups(*size), "unpack")
+        uniforms = reference_uniforms(frame)
+        self._run("warp_unpack", frame, {}, uniforms, _groups(frame.width, frame.height), "unpack")
         self.unpack_ms = self._timer.timings["unpack"]
-
-    def _write(
-        self,
-        name: str,
-        size: tuple[int, int],
-        components: int,
-        dtype: str,
-        data: NDArray[np.generic],
-    ) -> None:
-        """Write one reference texture, reusing it while its size stays the same."""
-        texture = self._textures.get(name)
-        if texture is None or texture.size != size:
-            if texture is not None:
-                texture.release()
-            texture = self.ctx.texture(size, components, dtype=dtype)
-            texture.filter = (moderngl.NEAREST, moderngl.NEAREST)  # integer textures need it
-            self._textures[name] = texture
-        texture.write(np.ascontiguousarray(data))
+        self._slots = (slot, self._slots[0])
+        self.upload_ms = 1e3 * (time.perf_counter() - start)
 
     def _program(self, name: str, defines: dict[str, object]) -> moderngl.ComputeShader:
         key = (name, *sorted(defines.items()))
@@ -158,7 +124,7 @@ class WarpPipeline:
                 "LOCAL_X": LOCAL_SIZE[0],
                 "LOCAL_Y": LOCAL_SIZE[1],
                 **status_defines(),
-                **{f"{name.upper()}_BINDING": binding for name, binding in OUT_BINDINGS.items()},
+                **{f"{name.upper()}_BINDING": binding for name, binding in ALL_BINDINGS.items()},
                 "HITS_IMAGE_UNIT": HITS_IMAGE_UNIT,
                 **defines,
             }
@@ -170,8 +136,8 @@ class WarpPipeline:
             for buffer in self._out.values():
                 buffer.release()
             self._out = {
-                name: self.ctx.buffer(reserve=OUT_BYTES_PER_PIXEL.get(name, 4) * width * height)
-                for name in OUT_BINDINGS
+                name: self.ctx.buffer(reserve=_bytes_per_pixel(name) * width * height)
+                for name in ALL_BINDINGS
             }
             self._out_size = (width, height)
         return self._out
@@ -213,26 +179,47 @@ class WarpPipeline:
             raise RuntimeError("upload() a frame before warping")
         if not (0 < width <= 8192 and 0 < height <= 8192):
             raise ValueError(f"resolution must be within 1..8192, got {width}x{height}")
-        layers = self.reference
         out = self._outputs(width, height)
-        for name, binding in OUT_BINDINGS.items():
+        for name, binding in ALL_BINDINGS.items():
             out[name].bind_to_storage_buffer(binding)
-        for name, unit in TEXTURE_UNITS.items():
-            if name in self._textures:
-                self._textures[name].use(unit)
-        view_proj = camera.proj(width / height) @ camera.view()
-        common: dict[str, object] = {**reference_uniforms(layers), "out_size": (width, height)}
         timings: dict[str, float] = {}
         self._timer.timings = timings
-        if settings.method != "stale":
-            self._splat(layers, view_proj, camera, settings, common)
-        self._blend(layers, camera, settings, common, width, height)
+        merge = settings.references == 2 and self.previous is not None
+        if merge:
+            self._warp_slot(self._slots[1], camera, width, height, settings, "previous_")
+            start = time.perf_counter()
+            for name in ("status", "color", "diagnostics"):
+                self.ctx.copy_buffer(out["previous_" + name], out[name])
+            timings["previous_COPY"] = 1e3 * (time.perf_counter() - start)
+        self._warp_slot(self._slots[0], camera, width, height, settings, "")
+        if merge:
+            uniforms: dict[str, object] = {"out_size": (width, height)}
+            self._run("warp_merge", None, {}, uniforms, _groups(width, height), "merge")
         if not read:
             return None
         start = time.perf_counter()
         result = self._read(width, height, timings)
         timings["readback"] = 1e3 * (time.perf_counter() - start)
         return result
+
+    def _warp_slot(
+        self,
+        slot: ReferenceTextures,
+        camera: Camera,
+        width: int,
+        height: int,
+        settings: WarpSettings,
+        label: str,
+    ) -> None:
+        """Warp one uploaded reference into the outputs (its timings named ``label`` + pass)."""
+        layers = slot.frame
+        assert layers is not None
+        slot.use()
+        view_proj = camera.proj(width / height) @ camera.view()
+        common: dict[str, object] = {**reference_uniforms(layers), "out_size": (width, height)}
+        if settings.method != "stale":
+            self._splat(layers, view_proj, camera, settings, common, label)
+        self._blend(layers, camera, settings, common, width, height, label)
 
     def color_buffer(self) -> moderngl.Buffer:
         """The last warp's colour: one vec4 (linear RGB, 1) per pixel, row 0 at the top."""
@@ -243,13 +230,15 @@ class WarpPipeline:
     def _run(
         self,
         name: str,
+        frame: PackedFrame | None,
         defines: dict[str, object],
         uniforms: dict[str, object],
         groups: tuple[int, int],
         label: str,
     ) -> None:
-        if self.reference is not None:
-            defines = {**defines, **reference_defines(self.reference)}
+        """Dispatch program ``name``; ``frame``: the reference it reads, if any."""
+        if frame is not None:
+            defines = {**defines, **reference_defines(frame)}
         program = self._program(name, defines)
         for key, value in {**uniforms, **TEXTURE_UNITS, "hits": HITS_IMAGE_UNIT}.items():
             member = program.get(key, None)
@@ -264,6 +253,7 @@ class WarpPipeline:
         camera: Camera,
         settings: WarpSettings,
         common: dict[str, object],
+        label: str,
     ) -> None:
         pixels = self._out_size[0] * self._out_size[1]
         if self._empty_targets is None or self._empty_targets.size != pixels:
@@ -272,7 +262,7 @@ class WarpPipeline:
         for name in ("diffuse_depth", "diffuse_index", "reflection_depth", "reflection_index"):
             # write() of a ready array: Buffer.clear(chunk=...) is ten times slower here
             self._out[name].write(self._empty_targets)
-        self._timer.timings["splat_CLEAR"] = 1e3 * (time.perf_counter() - start)
+        self._timer.timings[label + "splat_CLEAR"] = 1e3 * (time.perf_counter() - start)
         defines: dict[str, object] = {"MAX_FOOTPRINT": f"{settings.max_footprint_px:.3f}"}
         if settings.method == "full":
             defines["WITH_REFLECTION"] = 1
@@ -284,7 +274,8 @@ class WarpPipeline:
         }
         groups = _groups(layers.width, layers.height)
         for stage in ("DEPTH_PASS", "INDEX_PASS"):
-            self._run("warp_splat", {**defines, stage: 1}, uniforms, groups, "splat_" + stage)
+            label_stage = label + "splat_" + stage
+            self._run("warp_splat", layers, {**defines, stage: 1}, uniforms, groups, label_stage)
 
     def _blend(
         self,
@@ -294,6 +285,7 @@ class WarpPipeline:
         common: dict[str, object],
         width: int,
         height: int,
+        label: str,
     ) -> None:
         defines: dict[str, object] = {f"METHOD_{settings.method.upper()}": 1}
         if settings.method != "stale":
@@ -327,7 +319,8 @@ class WarpPipeline:
             "max_step": float(settings.max_step_px),
             "thesis_rate": float(settings.thesis_rate),
         }
-        self._run("warp_blend", defines, uniforms, _groups(width, height), "blend")
+        groups = _groups(width, height)
+        self._run("warp_blend", layers, defines, uniforms, groups, label + "blend")
 
     def _read(self, width: int, height: int, timings: dict[str, float]) -> WarpResult:
         color = np.empty((height, width, 4), np.float32)
@@ -346,14 +339,18 @@ class WarpPipeline:
         )
 
     def release(self) -> None:
-        resources: list[Any] = [*self._textures.values(), *self._out.values()]
-        if self._hits_fbo is not None:
-            resources.append(self._hits_fbo)
-            self._hits_fbo = None
-        for resource in [*resources, *self._programs.values()]:
-            resource.release()
-        self._textures, self._out, self._programs = {}, {}, {}
+        for slot in self._slots:
+            slot.release()
+        for buffer in self._out.values():
+            buffer.release()
+        for program in self._programs.values():
+            program.release()
+        self._out, self._programs = {}, {}
         self._out_size = (0, 0)
+
+
+def _bytes_per_pixel(name: str) -> int:
+    return OUT_BYTES_PER_PIXEL.get(name.removeprefix("previous_"), 4)
 
 
 def _groups(width: int, height: int) -> tuple[int, int]:

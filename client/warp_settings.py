@@ -26,17 +26,20 @@ class WarpStatus(IntFlag):
     FILLED = 1  # hole filled from a neighbour's source
     UNDEFINED = 2  # nothing to show
     FAILED = 4  # the reflection search did not converge
+    PREVIOUS = 8  # shown from the previous reference (``WarpSettings.references == 2``)
 
 
 COVERAGE_MASK = WarpStatus.FILLED | WarpStatus.UNDEFINED
 SPLATTED, FILLED, UNDEFINED = WarpStatus.SPLATTED, WarpStatus.FILLED, WarpStatus.UNDEFINED
 FAILED_BIT = WarpStatus.FAILED
+PREVIOUS_BIT = WarpStatus.PREVIOUS
 
 
 def status_defines() -> dict[str, str]:
     """The status values as the warp's GLSL ``#define``s them (unsigned literals)."""
     names = {"SPLATTED": SPLATTED, "FILLED": FILLED, "UNDEFINED": UNDEFINED}
-    return {**{n: f"{int(v)}u" for n, v in names.items()}, "FAILED_BIT": f"{int(FAILED_BIT)}u"}
+    bits = {"FAILED_BIT": FAILED_BIT, "PREVIOUS_BIT": PREVIOUS_BIT}
+    return {f"{n}": f"{int(v)}u" for n, v in {**names, **bits}.items()}
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,9 @@ class WarpSettings:
     hole_fill: str = "farthest"
     fill_radius: int = 4
     restore_detail: bool = True  # only acts on layers rendered with smoothed normals
+    # 2: also warp the reference before the newest and keep, per pixel, the better result
+    # (client/shaders/warp_merge.glsl); only for the warping methods.
+    references: int = 1
 
     def __post_init__(self) -> None:
         checks = [
@@ -82,6 +88,11 @@ class WarpSettings:
             (
                 self.exit_px is None or self.exit_px > 0,
                 f"exit_px must be positive or None, got {self.exit_px}",
+            ),
+            (self.references in (1, 2), f"references must be 1 or 2, got {self.references}"),
+            (
+                self.references == 1 or self.method != "stale",
+                "references 2 needs a warping method (diffuse or full), not stale",
             ),
         ]
         for ok, message in checks:
@@ -114,6 +125,10 @@ class WarpResult:
         return np.asarray((self.status & FAILED_BIT) != 0)
 
     @property
+    def from_previous(self) -> NDArray[np.bool_]:
+        return np.asarray((self.status & PREVIOUS_BIT) != 0)
+
+    @property
     def undefined(self) -> NDArray[np.bool_]:
         return np.asarray((self.status & COVERAGE_MASK) == UNDEFINED)
 
@@ -126,5 +141,6 @@ class WarpResult:
             "reflective_share": reflective / pixels,
             "failed_share": float(self.failed.sum() / reflective) if reflective else 0.0,
             "mean_steps": float(self.steps[self.reflective].mean()) if reflective else 0.0,
+            "previous_share": float(self.from_previous.sum() / pixels),
             **{f"{name}_ms": value for name, value in self.timings_ms.items()},
         }
