@@ -147,7 +147,9 @@ def receiver_json(stats: ReceiverStats) -> dict[str, Any]:
     }
 
 
-def camera_update(seq: int, camera: Camera, predict_ms: float = 0.0) -> CameraUpdate:
+def camera_update(
+    seq: int, camera: Camera, predict_ms: float = 0.0, lead_ms: float = 0.0
+) -> CameraUpdate:
     """The camera update for ``camera``, stamped with the client clock now."""
     return CameraUpdate(
         seq=seq,
@@ -157,6 +159,7 @@ def camera_update(seq: int, camera: Camera, predict_ms: float = 0.0) -> CameraUp
         near=float(camera.near),
         far=float(camera.far),
         predict_ms=min(max(predict_ms, 0.0), MAX_PREDICT_MS),
+        lead_ms=min(max(lead_ms, 0.0), MAX_PREDICT_MS),
     )
 
 
@@ -197,8 +200,9 @@ class DisplayLoop:
     def send_camera(self, camera: Camera) -> int:
         """Send ``camera`` as the next camera update; returns its sequence number."""
         self._seq += 1
-        lead = statistics.median(self._ages) if self.predict and self._ages else 0.0
-        self.receiver.send_camera(camera_update(self._seq, camera, lead))
+        lead = statistics.median(self._ages) if self._ages else 0.0
+        predict = lead if self.predict else 0.0
+        self.receiver.send_camera(camera_update(self._seq, camera, predict, lead))
         return self._seq
 
     def step(self, camera: Camera, read: bool = True) -> DisplayFrame:

@@ -278,7 +278,12 @@ def clip_to_pixel(clip: FloatArray, width: int, height: int) -> FloatArray:
     return np.stack([row, col], axis=-1)
 
 
-def guard_band(camera: Camera, width: int, height: int, margin: float) -> tuple[Camera, int, int]:
+Margin = float | tuple[float, float]  # one for both axes, or (sideways, up/down)
+
+
+def guard_band(
+    camera: Camera, width: int, height: int, margin: Margin, density: float = 1.0
+) -> tuple[Camera, int, int]:
     """The reference camera and size that render a guard band around a display view.
 
     ``margin`` widens the image plane by about that fraction on every side (0.2: the
@@ -289,19 +294,30 @@ def guard_band(camera: Camera, width: int, height: int, margin: float) -> tuple[
     ``atan((1 + margin) t) - atan(t)`` without black edges, with ``t`` the tangent of the
     display's half field of view along that axis (60 degrees vertical at 16:9 and margin
     0.2: about 4.7 degrees up/down and 5.2 degrees sideways).
+
+    ``margin`` may be two: sideways and up/down. ``density`` < 1 renders the same field at
+    that fraction of the pixels per side (the adaptive guard band, ``common.adaptive_guard``);
+    the pixel centres no longer line up.
     """
+    if not 0.05 <= density <= 1.0:
+        raise ValueError(f"guard band density must be in [0.05, 1], got {density}")
     ref_width, ref_height = guard_band_size(width, height, margin)
     tan_half = np.tan(np.radians(camera.fov_y_deg) / 2.0) * ref_height / height
     fov = float(np.degrees(2.0 * np.arctan(tan_half)))
     if fov >= 179.0:
         raise ValueError(f"guard band margin {margin} widens the field of view past 179 degrees")
+    if density < 1.0:
+        ref_width = max(1, int(ref_width * density))  # rounded down: within the budget
+        ref_height = max(1, int(ref_height * density))
     return camera.with_fov(fov), ref_width, ref_height
 
 
-def guard_band_size(width: int, height: int, margin: float) -> tuple[int, int]:
+def guard_band_size(width: int, height: int, margin: Margin) -> tuple[int, int]:
     """The reference size ``guard_band`` renders: a whole number of pixels on each side."""
-    if not 0.0 <= margin <= 2.0:
-        raise ValueError(f"guard band margin must be in [0, 2], got {margin}")
-    band_x = int(width * margin / 2.0 + 0.5)
-    band_y = int(height * margin / 2.0 + 0.5)
+    margin_x, margin_y = (margin, margin) if isinstance(margin, float | int) else margin
+    for value in (margin_x, margin_y):
+        if not 0.0 <= value <= 2.0:
+            raise ValueError(f"guard band margin must be in [0, 2], got {value}")
+    band_x = int(width * margin_x / 2.0 + 0.5)
+    band_y = int(height * margin_y / 2.0 + 0.5)
     return width + 2 * band_x, height + 2 * band_y

@@ -33,15 +33,21 @@ class PoseSample:
     view: FloatArray
 
 
-def _motion(a: PoseSample, b: PoseSample) -> tuple[FloatArray, FloatArray, float, float]:
-    """(unit rotation axis, velocity, angular speed rad/ms, speed units/ms) from a to b."""
-    dt = b.time_ms - a.time_ms
+def turn_between(a: FloatArray, b: FloatArray) -> tuple[FloatArray, float]:
+    """(unit world axis, angle in radians) of the turn from rigid view ``a``'s orientation to
+    ``b``'s (the axis is +y where there is no turn)."""
     # Orientations camera -> world are the transposed rotations; b's is turn @ a's.
-    turn = b.view[:3, :3].T @ a.view[:3, :3]
+    turn = b[:3, :3].T @ a[:3, :3]
     angle = math.acos(float(np.clip((np.trace(turn) - 1.0) / 2.0, -1.0, 1.0)))
     axis = np.array([turn[2, 1] - turn[1, 2], turn[0, 2] - turn[2, 0], turn[1, 0] - turn[0, 1]])
     length = float(np.linalg.norm(axis))
-    axis = axis / length if length > 1e-12 else np.array([0.0, 1.0, 0.0])
+    return (axis / length if length > 1e-12 else np.array([0.0, 1.0, 0.0])), angle
+
+
+def _motion(a: PoseSample, b: PoseSample) -> tuple[FloatArray, FloatArray, float, float]:
+    """(unit rotation axis, velocity, angular speed rad/ms, speed units/ms) from a to b."""
+    dt = b.time_ms - a.time_ms
+    axis, angle = turn_between(a.view, b.view)
     velocity = (eye_from_view(b.view) - eye_from_view(a.view)) / dt
     return axis, velocity, angle / dt, float(np.linalg.norm(velocity))
 

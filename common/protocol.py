@@ -119,6 +119,9 @@ class CameraUpdate(FieldChecks):
     # Render for the pose this much after client_time_ms, predicted from the session's last
     # cameras (common.pose_prediction; the server caps it at 1 s); 0 renders ``view`` itself.
     predict_ms: float = 0.0
+    # How long after client_time_ms the client shows the frames it gets (its median frame
+    # age); sizes the adaptive guard band (SessionParams.guard_budget). 0: not measured yet.
+    lead_ms: float = 0.0
 
     def __post_init__(self) -> None:
         self._int("seq", 0, MAX_COUNTER)
@@ -128,6 +131,7 @@ class CameraUpdate(FieldChecks):
         self._float("near", 1e-6, 1e6)
         self._float("far", 1e-6, 1e7)
         self._float("predict_ms", 0.0, MAX_PREDICT_MS)
+        self._float("lead_ms", 0.0, MAX_PREDICT_MS)
         if self.far <= self.near:
             self._fail("far", f"must exceed near ({self.near:g})", self.far)
 

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
+    from rwarp.client.receiver import ReceivedFrame
     from rwarp.harness.netsim import NetworkProfile
 
 # The mean absolute error (linear RGB, 0..1) that the heat maps show as white; the report's
@@ -28,6 +29,13 @@ class ServerLog:
     render_ms: list[float] = field(default_factory=list)
     encode_ms: list[float] = field(default_factory=list)
     nbytes: list[int] = field(default_factory=list)
+    pixels: list[int] = field(default_factory=list)  # rendered per reference
+
+    def add(self, frame: ReceivedFrame) -> None:
+        self.render_ms.append(frame.header.render_ms)
+        self.encode_ms.append(frame.header.encode_ms)
+        self.nbytes.append(frame.nbytes)
+        self.pixels.append(frame.frame.width * frame.frame.height)
 
 
 def color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
@@ -59,6 +67,10 @@ def _median(values: list[float] | list[int]) -> float | None:
     return float(statistics.median(values)) if values else None
 
 
+def _mean(values: list[int]) -> float | None:
+    return float(statistics.fmean(values)) if values else None
+
+
 def write_outputs(
     settings: dict[str, Any],
     network: NetworkProfile,
@@ -85,6 +97,7 @@ def write_outputs(
             "encode_ms": _median(log.encode_ms),
             "bytes_per_frame": _median(log.nbytes),
             "references": len(log.nbytes),
+            "pixels_per_reference": _mean(log.pixels),
         },
     }
     text = json.dumps(summary, indent=1, default=_json_default)

@@ -36,8 +36,9 @@ def method_order(methods: Sequence[str]) -> list[str]:
     """Known methods in their fixed order, then ``full@N`` by N, then the rest by name."""
 
     def key(method: str) -> tuple[int, int, str]:
-        if method in BASE_METHODS:
-            return (0, BASE_METHODS.index(method), method)
+        base = method.removesuffix("+2ref")  # two references: right after its one-reference form
+        if base in BASE_METHODS:
+            return (0, BASE_METHODS.index(base), method)
         steps = steps_of(method)
         return (1, steps, method) if steps is not None else (2, 0, method)
 

@@ -194,14 +194,13 @@ def _simulate_and_score(
 
     def render(frame: int) -> tuple[float, int]:
         received: dict[str, ReceivedFrame] = {}
-        lead = statistics.median(ages) if settings.predict and ages else 0.0
+        lead = statistics.median(ages) if ages else 0.0
+        predict = lead if settings.predict else 0.0
         camera = path.at(frame / hz)
         for mode in modes:
-            received[mode] = source.fetch(camera, mode, camera_time_ms(frame), lead)
+            received[mode] = source.fetch(camera, mode, camera_time_ms(frame), predict, lead)
         first = received[modes[0]]
-        log.render_ms.append(first.header.render_ms)
-        log.encode_ms.append(first.header.encode_ms)
-        log.nbytes.append(first.nbytes)
+        log.add(first)
         fetched[len(log.nbytes) - 1] = received
         measured = 1e-3 * (first.header.render_ms + first.header.encode_ms)
         server_s = measured if settings.render_ms is None else 1e-3 * settings.render_ms
@@ -250,9 +249,7 @@ def _realtime_and_score(
     for number, reference, frame in schedule:
         if frame.number not in seen:
             seen.add(frame.number)
-            log.render_ms.append(frame.header.render_ms)
-            log.encode_ms.append(frame.header.encode_ms)
-            log.nbytes.append(frame.nbytes)
+            log.add(frame)
         scorer.frame(number, reference, {"off": frame})
         next(bar, None)
     next(bar, None)

@@ -17,6 +17,7 @@ from rwarp.common.metrics import error_map, flip, psnr, ssim
 
 DEFAULT_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
 SMOOTHINGS = ("thesis", "aware")
+TWO_REFERENCES = "2ref"  # the suffix of a method that also warps the previous reference
 CSV_COLUMNS = (
     "frame",
     "time_s",
@@ -57,19 +58,25 @@ class Method:
 
 def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
-    ``full+aware+restore`` (and ``@N`` after any ``full`` form); ``ValueError`` otherwise."""
+    ``full+aware+restore`` (and ``@N`` after any ``full`` form), each warping form also with
+    ``+2ref`` last (two references, ``WarpSettings.references``); ``ValueError`` otherwise."""
     base, _, step_text = name.partition("@")
     if step_text:
         if not step_text.isdigit():
             raise ValueError(f"method {name!r}: the steps after @ must be a whole number")
         steps = int(step_text)
     parts = base.split("+")
+    references = 1
+    if len(parts) > 1 and parts[-1] == TWO_REFERENCES:
+        references, parts = 2, parts[:-1]
     if parts[0] in ("stale", "diffuse") and len(parts) == 1 and not step_text:
-        return Method(name, WarpSettings(parts[0]))
+        if parts[0] == "stale" and references == 2:
+            raise ValueError(f"method {name!r}: +{TWO_REFERENCES} needs diffuse or full")
+        return Method(name, WarpSettings(parts[0], references=references))
     if parts[0] != "full":
         raise ValueError(
             f"unknown method {name!r}: use stale, diffuse, full, full@N, full+thesis, "
-            "full+aware or full+aware+restore"
+            f"full+aware or full+aware+restore, +{TWO_REFERENCES} after a warping one"
         )
     smoothing, restore = "off", False
     rest = parts[1:]
@@ -78,9 +85,18 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     if rest == ["restore"] and smoothing != "off":
         restore, rest = True, []
     if rest:
-        raise ValueError(f"method {name!r}: after full+ comes thesis or aware, then restore")
+        raise ValueError(
+            f"method {name!r}: after full+ comes thesis or aware, then restore, "
+            f"then {TWO_REFERENCES}"
+        )
     try:
-        settings = WarpSettings("full", steps=steps, restore_detail=restore, early_exit=early_exit)
+        settings = WarpSettings(
+            "full",
+            steps=steps,
+            restore_detail=restore,
+            early_exit=early_exit,
+            references=references,
+        )
     except ValueError as error:
         raise ValueError(f"method {name!r}: {error}") from None
     return Method(name, settings, smoothing)

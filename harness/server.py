@@ -78,10 +78,16 @@ class ReferenceSource:
         self.receiver.stop()
 
     def fetch(
-        self, camera: Camera, smoothing: str, client_time_ms: float, predict_ms: float = 0.0
+        self,
+        camera: Camera,
+        smoothing: str,
+        client_time_ms: float,
+        predict_ms: float = 0.0,
+        lead_ms: float = 0.0,
     ) -> ReceivedFrame:
         """The server's reference for ``camera`` rendered with ``smoothing`` (for the pose
-        predicted ``predict_ms`` on, when that is not 0)."""
+        predicted ``predict_ms`` on, when that is not 0; ``lead_ms``: the frame age measured,
+        for an adaptive guard band)."""
         if smoothing != self._smoothing:
             self.receiver.send_settings(SessionSettings(smooth_normals=smoothing))
             self._smoothing = smoothing
@@ -94,6 +100,7 @@ class ReferenceSource:
             near=float(camera.near),
             far=float(camera.far),
             predict_ms=predict_ms,
+            lead_ms=lead_ms,
         )
         self.receiver.send_camera(update)
         deadline = time.monotonic() + self.timeout_s

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.camera import Camera, guard_band
+from rwarp.common.adaptive_guard import adaptive_band
+from rwarp.common.camera import Camera, Margin, guard_band
 from rwarp.common.pose_prediction import PoseSample, predict_view
 from rwarp.common.protocol import (
     MAX_SCENES,
@@ -97,11 +98,14 @@ class SessionState:
         checked apart, by the render process: ``scene_refusal``)."""
         width, height = params.reference_size
         limit = self.limits.max_pixels
-        if width * height > limit:
+        if params.max_reference_pixels > limit:
+            budget = f" and guard budget {params.guard_budget:g}" if params.guard_budget else ""
             raise SettingsError(
                 CloseCode.INVALID_DATA,
                 f"resolution {params.width}x{params.height} with guard band {params.guard_band:g}"
-                f" renders {width}x{height} pixels, more than this server's limit of {limit}",
+                f"{budget} renders {width}x{height} pixels"
+                f"{f' (up to {params.max_reference_pixels})' if budget else ''}"
+                f", more than this server's limit of {limit}",
             )
         if self.last_camera is not None:
             try:
@@ -143,10 +147,23 @@ class SessionState:
         if not self._poses or update.client_time_ms > self._poses[-1].time_ms:
             self._poses.append(PoseSample(update.client_time_ms, update.view))
         view = update.view
-        if update.predict_ms > 0.0 and self._poses[-1].time_ms == update.client_time_ms:
+        newest = self._poses[-1].time_ms == update.client_time_ms
+        if update.predict_ms > 0.0 and newest:
             view = predict_view(self._poses, update.predict_ms)
+        params = self.params
+        band: tuple[Margin, float] = params.guard_band, 1.0
+        if params.guard_budget > 0.0 and newest:
+            band = adaptive_band(
+                self._poses,
+                update.lead_ms,
+                update.fov_y_deg,
+                params.width,
+                params.height,
+                params.guard_band,
+                params.guard_budget,
+            )
         try:
-            request = frame_request(update, self.params, received_at, view)
+            request = frame_request(update, params, received_at, view, band)
         except ValueError as error:
             return ErrorMessage(int(CloseCode.INVALID_DATA), f"CameraUpdate: {error}")
         self.last_camera = update
@@ -205,15 +222,19 @@ def frame_request(
     params: SessionParams,
     received_at: float,
     view: NDArray[np.float64] | None = None,
+    band: tuple[Margin, float] | None = None,
 ) -> FrameRequest:
-    """The render request for ``update`` (at ``view`` when given: its predicted pose);
-    ``ValueError`` when the guard band cannot widen it."""
+    """The render request for ``update`` (at ``view`` when given: its predicted pose; with
+    ``band``'s (margin, density) when given: an adaptive guard band); ``ValueError`` when the
+    guard band cannot widen it."""
     pose = update.view if view is None else view
+    margin, density = (params.guard_band, 1.0) if band is None else band
     camera, width, height = guard_band(
         Camera.from_view(pose, update.fov_y_deg, update.near, update.far),
         params.width,
         params.height,
-        params.guard_band,
+        margin,
+        density,
     )
     return FrameRequest(
         scene=params.scene,

@@ -16,6 +16,7 @@ import pytest
 
 from rwarp.cli import main
 from rwarp.client.camera_path import OrbitPath
+from rwarp.client.warp import WarpSettings
 from rwarp.common.camera import normalize
 from rwarp.common.cli import UserError
 from rwarp.harness.command import DEFAULT_METHODS
@@ -74,7 +75,14 @@ def test_methods_parse_to_warp_settings_and_smoothing() -> None:
     assert methods["full+aware+restore"].settings.restore_detail
     assert not methods["full+thesis"].settings.restore_detail
     assert methods["full@5"].settings.steps == 5 and methods["full@100"].smoothing == "off"
-    for bad in ("bogus", "stale@3", "full+restore", "full@x", "full@5000"):
+    two = {m.name: m for m in parse_methods("diffuse+2ref,full+aware+restore+2ref,full+2ref@5")}
+    assert two["diffuse+2ref"].settings == WarpSettings("diffuse", references=2)
+    assert two["full+aware+restore+2ref"].smoothing == "aware"
+    assert two["full+aware+restore+2ref"].settings.references == 2
+    assert two["full+2ref@5"].settings.steps == 5
+    assert methods["full+thesis"].settings.references == 1
+    bad_names = ("bogus", "stale@3", "full+restore", "full@x", "full@5000", "stale+2ref")
+    for bad in (*bad_names, "full+2ref+aware", "2ref"):
         with pytest.raises(ValueError):
             parse_methods(bad)
     assert all(m.settings.early_exit for m in methods.values())

@@ -315,6 +315,13 @@ def test_smoothed_forms_and_unknown_names_are_kept_apart(tmp_path: Path) -> None
     assert load_run(run).methods == ["stale", "full+aware", "full+aware@5", "mystery"]
 
 
+def test_two_reference_forms_follow_their_one_reference_forms(tmp_path: Path) -> None:
+    methods = ("full+2ref", "mystery", "full", "stale", "diffuse+2ref", "diffuse", "full@5")
+    run = make_run(tmp_path / "run", methods=methods, keep=())
+    order = ["stale", "diffuse", "diffuse+2ref", "full", "full+2ref", "full@5", "mystery"]
+    assert load_run(run).methods == order
+
+
 def test_sweep_report_has_a_speed_accuracy_point_per_configuration(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

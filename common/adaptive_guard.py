@@ -1,0 +1,87 @@
+"""The adaptive guard band (``SessionParams.guard_budget``): the reference's margin sized per
+frame from how far the camera has lately turned within one lead (the time from a camera's
+capture to the display of the frame rendered for it, ``CameraUpdate.lead_ms``), at a sample
+density lowered so that the reference never takes more than a budget of pixels.
+
+A fixed band costs its pixels all the time and still leaves black edges after a turn faster
+than it; this one is as narrow as the plain band while the camera is still, and on a fast
+turn trades sample density (a coarser reference everywhere) for coverage.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+from rwarp.common.camera import Margin, guard_band_size
+from rwarp.common.pose_prediction import PoseSample, turn_between
+
+# The span searched for the largest turn, in leads: frame ages vary around their median.
+SPAN_SLACK = 1.25
+# The band covers this times the largest turn seen: the cameras are sampled only as often as
+# the client sends them, which misses the extremes of a swing.
+TURN_SLACK = 1.25
+MARGIN_STEP = 0.05  # margins round up to this, so the reference size changes seldom
+MAX_MARGIN = 2.0  # guard_band_size's limit
+MAX_HALF_FOV_DEG = 89.0  # the widened field of view stays below 178 degrees
+MIN_DENSITY = 0.05  # common.camera.guard_band's limit
+
+
+def largest_turns(samples: Sequence[PoseSample], span_ms: float) -> tuple[float, float]:
+    """The largest turns, in radians, sideways and up/down between two of ``samples`` (oldest
+    first) at most ``span_ms`` apart: how far the view has swung within one span lately.
+
+    A turn about the older camera's up axis swings the image sideways, one about its right
+    axis up/down; a roll (about its view axis) swings the edges both ways, so it counts in
+    both."""
+    sideways = updown = 0.0
+    for a, b in itertools.combinations(samples, 2):
+        if 0.0 < b.time_ms - a.time_ms <= span_ms:
+            axis, angle = turn_between(a.view, b.view)
+            right, up, back = a.view[:3, :3] @ axis  # the axis in a's camera coordinates
+            sideways = max(sideways, angle * math.hypot(up, back))
+            updown = max(updown, angle * math.hypot(right, back))
+    return sideways, updown
+
+
+def margin_for_turn(turn_rad: float, tangent: float) -> float:
+    """The smallest margin (``common.camera.guard_band``'s) whose band covers a turn of
+    ``turn_rad`` along an image axis with half-field tangent ``tangent``, rounded up to
+    ``MARGIN_STEP``: the band covers ``atan((1 + m) t) - atan(t)``, so
+    ``m = tan(atan(t) + turn) / t - 1``."""
+    edge = min(math.atan(tangent) + turn_rad, math.radians(MAX_HALF_FOV_DEG))
+    margin = math.tan(edge) / tangent - 1.0
+    steps = math.ceil(margin / MARGIN_STEP - 1e-9)
+    return min(steps * MARGIN_STEP, MAX_MARGIN)
+
+
+def budget_density(width: int, height: int, margin: Margin, budget_pixels: float) -> float:
+    """The sample density (1: the display's) at which a ``width`` x ``height`` display's
+    reference with ``margin`` takes at most ``budget_pixels``."""
+    band_width, band_height = guard_band_size(width, height, margin)
+    return min(1.0, math.sqrt(budget_pixels / (band_width * band_height)))
+
+
+def adaptive_band(
+    samples: Sequence[PoseSample],
+    lead_ms: float,
+    fov_y_deg: float,
+    width: int,
+    height: int,
+    min_margin: float,
+    budget: float,
+) -> tuple[tuple[float, float], float]:
+    """((sideways, up/down margin), density) of the next reference: a band that covers
+    ``TURN_SLACK`` times the largest turns within ``SPAN_SLACK`` leads, never narrower than
+    ``min_margin`` (the plain band), at the density that keeps it within ``budget`` times the
+    plain band's pixels."""
+    sideways, updown = largest_turns(samples, lead_ms * SPAN_SLACK) if lead_ms > 0 else (0, 0)
+    tan_y = math.tan(math.radians(fov_y_deg) / 2.0)
+    margin = (
+        max(min_margin, margin_for_turn(TURN_SLACK * sideways, tan_y * width / height)),
+        max(min_margin, margin_for_turn(TURN_SLACK * updown, tan_y)),
+    )
+    plain_width, plain_height = guard_band_size(width, height, min_margin)
+    density = budget_density(width, height, margin, budget * plain_width * plain_height)
+    return margin, max(density, MIN_DENSITY)
