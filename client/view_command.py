@@ -40,6 +40,13 @@ def register(
     view.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
     view.add_argument("--steps", type=int, default=DEFAULTS.steps, help="search step budget")
     view.add_argument(
+        "--references",
+        type=int,
+        choices=(1, 2),
+        default=DEFAULTS.references,
+        help="2: also warp the previous reference, filling what the newest misses (default 1)",
+    )
+    view.add_argument(
         "--predict",
         action=argparse.BooleanOptionalAction,
         default=False,
@@ -95,7 +102,7 @@ def run_view(args: argparse.Namespace) -> int:
             server=args.server,
             token=args.token,
             session=session_from_args(args, SessionParams.tool_defaults()),
-            warp=WarpSettings(method=args.method, steps=args.steps),
+            warp=WarpSettings(method=args.method, steps=args.steps, references=args.references),
             predict=args.predict,
             connect_timeout_s=args.connect_timeout,
         )

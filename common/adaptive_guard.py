@@ -74,9 +74,11 @@ def adaptive_band(
 ) -> tuple[tuple[float, float], float]:
     """((sideways, up/down margin), density) of the next reference: a band that covers
     ``TURN_SLACK`` times the largest turns within ``SPAN_SLACK`` leads, never narrower than
-    ``min_margin`` (the plain band), at the density that keeps it within ``budget`` times the
+    ``min_margin`` (the plain band; all the history's turns count while ``lead_ms`` is 0,
+    unmeasured), at the density that keeps it within ``budget`` times the
     plain band's pixels."""
-    sideways, updown = largest_turns(samples, lead_ms * SPAN_SLACK) if lead_ms > 0 else (0, 0)
+    # Before the client has measured a lead, every turn in the history counts.
+    sideways, updown = largest_turns(samples, lead_ms * SPAN_SLACK if lead_ms > 0 else math.inf)
     tan_y = math.tan(math.radians(fov_y_deg) / 2.0)
     margin = (
         max(min_margin, margin_for_turn(TURN_SLACK * sideways, tan_y * width / height)),

@@ -183,6 +183,9 @@ def test_float32_arrays_are_accepted() -> None:
         ({"far": 0.01}, "far"),
         ({"seq": -1}, "seq"),
         ({"client_time_ms": math.inf}, "client_time_ms"),
+        ({"predict_ms": -1.0}, "predict_ms"),
+        ({"lead_ms": -1.0}, "lead_ms"),
+        ({"lead_ms": 10_001.0}, "lead_ms"),
     ],
 )
 def test_camera_ranges(changes: dict[str, Any], field: str) -> None:

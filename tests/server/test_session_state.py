@@ -211,3 +211,43 @@ def test_cameras_asking_for_a_lead_are_rendered_at_the_predicted_pose() -> None:
     again = state.apply(state.settings(SessionSettings(codec="lossy")), 0.0)  # same pose
     assert isinstance(again, FrameRequest)
     np.testing.assert_allclose(again.camera.view(), ahead.camera.view(), atol=1e-12)
+
+
+def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> None:
+    def swung(time_ms: float, degrees: float, lead_ms: float = 200.0) -> CameraUpdate:
+        camera = CAMERA.turned((0.0, 1.0, 0.0), math.radians(degrees))
+        return CameraUpdate(int(time_ms), time_ms, camera.view(), 60.0, lead_ms=lead_ms)
+
+    def sizes(**changes: object) -> list[tuple[int, int, float]]:
+        state = running(**changes)
+        answers = [
+            state.camera(swung(t, 10.0 * math.sin(t / 100.0)), 0.0) for t in range(0, 1000, 40)
+        ]
+        assert all(isinstance(a, FrameRequest) for a in answers)
+        return [(a.width, a.height, a.camera.fov_y_deg) for a in answers]  # type: ignore[union-attr]
+
+    plain_size = (384, 216)  # 320x180 with the 0.2 band
+    assert {size[:2] for size in sizes()} == {plain_size}  # guard_budget 0: the plain band
+    adaptive = sizes(guard_budget=1.5)
+    assert adaptive[0][:2] == plain_size  # no turn seen yet
+    assert all(w * h <= 1.5 * 384 * 216 for w, h, _ in adaptive)
+    widest = max(adaptive, key=lambda size: size[0] / size[1])
+    # The swing is about the world's up axis: the band widens sideways far more than up/down.
+    assert widest[0] / widest[1] > 1.5 * 384 / 216
+    # And the field of view grows with it, at the reduced density: rows = 180 * (1 + margin)
+    # * density, so the vertical field stays at least the plain band's.
+    assert widest[2] >= 2 * math.degrees(math.atan(math.tan(math.radians(30)) * 1.2)) - 1e-9
+    # A client that measured no lead yet: every turn in the history counts.
+    state = running(guard_budget=1.5)
+    for t in range(0, 400, 40):
+        answer = state.camera(swung(t, 10.0 * math.sin(t / 100.0), lead_ms=0.0), 0.0)
+    assert isinstance(answer, FrameRequest) and answer.width > plain_size[0]
+
+
+def test_a_guard_budget_over_the_pixel_limit_is_refused_with_the_numbers() -> None:
+    state = running()
+    with pytest.raises(SettingsError) as info:
+        state.settings(SessionSettings(guard_budget=5.0))  # 5 x 82,944 > 400,000
+    assert "with guard band 0.2 and guard budget 5 renders 384x216 pixels (up to 414720)" in (
+        info.value.message
+    )
