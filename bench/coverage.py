@@ -5,7 +5,7 @@ within 1.5 x the plain band's pixels), each shown by ``full`` and by ``full+2ref
 previous reference fills what the newest misses). Appends a table to BENCHMARKS.md and a chart
 to bench/charts/coverage.png.
 
-Usage: python bench/coverage.py [--paths shake,turn,orbit] [--seconds 1.5] [--keep DIR]
+Usage: python bench/coverage.py [--paths shake,turn,stopgo,orbit] [--seconds 1.5] [--keep DIR]
 
 thesis 320x180, display 30 Hz, 50 ms each way, server time fixed at 60 ms per reference, FLIP
 off: the setting of issue 13's targets. Means over display frames (frame 0 left out).
@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from rwarp.common.gl import create_context
 
-PATHS = ("shake", "turn", "orbit")
+PATHS = ("shake", "turn", "stopgo", "orbit")
 METHODS = ("full", "full+2ref")
 # (label, harness options): equal server pixels for the last two.
 BANDS = (

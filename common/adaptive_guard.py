@@ -14,8 +14,10 @@ import itertools
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from rwarp.common.camera import Margin, guard_band_size
-from rwarp.common.pose_prediction import PoseSample, turn_between
+from rwarp.common.pose_prediction import PoseSample
 
 # The span searched for the largest turn, in leads: frame ages vary around their median.
 SPAN_SLACK = 1.25
@@ -28,21 +30,30 @@ MAX_HALF_FOV_DEG = 89.0  # the widened field of view stays below 178 degrees
 MIN_DENSITY = 0.05  # common.camera.guard_band's limit
 
 
-def largest_turns(samples: Sequence[PoseSample], span_ms: float) -> tuple[float, float]:
-    """The largest turns, in radians, sideways and up/down between two of ``samples`` (oldest
-    first) at most ``span_ms`` apart: how far the view has swung within one span lately.
-
-    A turn about the older camera's up axis swings the image sideways, one about its right
-    axis up/down; a roll (about its view axis) swings the edges both ways, so it counts in
-    both."""
+def largest_turns(
+    samples: Sequence[PoseSample], span_ms: float, tan_y: float, aspect: float
+) -> tuple[float, float]:
+    """How far, in radians, the view has swung past the display's edges sideways and up/down
+    between two of ``samples`` (oldest first) at most ``span_ms`` apart: for each such pair,
+    the display rays through one camera's image corners, seen from the other camera, reach
+    ``atan(tangent)`` along each axis; the swing is that less the display's own half field
+    (``atan(tan_y · aspect)``, ``atan(tan_y)``). Corners, not edges, because a turn about an
+    axis the camera is tilted against (a yaw while looking down) also swings them up/down."""
+    corners = np.array([[x * tan_y * aspect, y * tan_y, -1.0] for x in (-1, 1) for y in (-1, 1)])
+    half_x, half_y = math.atan(tan_y * aspect), math.atan(tan_y)
     sideways = updown = 0.0
     for a, b in itertools.combinations(samples, 2):
-        if 0.0 < b.time_ms - a.time_ms <= span_ms:
-            axis, angle = turn_between(a.view, b.view)
-            right, up, back = a.view[:3, :3] @ axis  # the axis in a's camera coordinates
-            sideways = max(sideways, angle * math.hypot(up, back))
-            updown = max(updown, angle * math.hypot(right, back))
-    return sideways, updown
+        if not 0.0 < b.time_ms - a.time_ms <= span_ms:
+            continue
+        for one, other in ((a.view, b.view), (b.view, a.view)):
+            # one's camera -> world -> other's camera (rotations only: directions)
+            rays = corners @ (other[:3, :3] @ one[:3, :3].T).T
+            ahead = -rays[:, 2]
+            if np.any(ahead <= 1e-9):  # a corner ray at or behind the other's image plane
+                return math.pi / 2, math.pi / 2
+            sideways = max(sideways, math.atan(float(np.max(np.abs(rays[:, 0]) / ahead))) - half_x)
+            updown = max(updown, math.atan(float(np.max(np.abs(rays[:, 1]) / ahead))) - half_y)
+    return max(sideways, 0.0), max(updown, 0.0)
 
 
 def margin_for_turn(turn_rad: float, tangent: float) -> float:
@@ -78,8 +89,9 @@ def adaptive_band(
     unmeasured), at the density that keeps it within ``budget`` times the
     plain band's pixels."""
     # Before the client has measured a lead, every turn in the history counts.
-    sideways, updown = largest_turns(samples, lead_ms * SPAN_SLACK if lead_ms > 0 else math.inf)
     tan_y = math.tan(math.radians(fov_y_deg) / 2.0)
+    span = lead_ms * SPAN_SLACK if lead_ms > 0 else math.inf
+    sideways, updown = largest_turns(samples, span, tan_y, width / height)
     margin = (
         max(min_margin, margin_for_turn(TURN_SLACK * sideways, tan_y * width / height)),
         max(min_margin, margin_for_turn(TURN_SLACK * updown, tan_y)),

@@ -31,21 +31,42 @@ def samples(turn: tuple[float, float, float], degrees: list[float], dt_ms: float
     ]
 
 
-def test_largest_turns_split_yaw_pitch_and_roll_by_image_axis() -> None:
-    yaw = largest_turns(samples((0, 1, 0), [0, 4, 10, 3]), 1000.0)
-    assert yaw == pytest.approx((math.radians(10), 0.0), abs=1e-9)
-    pitch = largest_turns(samples((1, 0, 0), [0, -6, 2]), 1000.0)
-    assert pitch == pytest.approx((0.0, math.radians(8)), abs=1e-9)
-    roll = largest_turns(samples((0, 0, 1), [0, 5]), 1000.0)  # swings the edges both ways
-    assert roll == pytest.approx((math.radians(5), math.radians(5)), abs=1e-9)
+TAN_Y = math.tan(math.radians(30.0))  # LEVEL's 60 degrees
+ASPECT = 16 / 9
+
+
+def corner_swing(turn: float, along: float, across: float) -> float:
+    """How far past the display's edge across a yaw (or pitch) of ``turn`` swings a corner of
+    a level camera whose half-field tangents are ``along`` (the turn's axis of the image) and
+    ``across``: the corner's ray leaves the image plane at azimuth atan(along) + turn, with
+    its forward component shrunk from sqrt(1 + along^2) by cos of that."""
+    forward = math.hypot(1.0, along) * math.cos(math.atan(along) + turn)
+    return math.atan(across / forward) - math.atan(across)
+
+
+def test_largest_turns_are_the_corners_swing_past_each_edge() -> None:
+    tan_x = TAN_Y * ASPECT
+    yaw = largest_turns(samples((0, 1, 0), [0, 4, 10, 3]), 1000.0, TAN_Y, ASPECT)
+    # Sideways the corners swing by the turn itself; up/down only because they swing closer.
+    assert yaw == pytest.approx((math.radians(10), corner_swing(math.radians(10), tan_x, TAN_Y)))
+    pitch = largest_turns(samples((1, 0, 0), [0, -6, 2]), 1000.0, TAN_Y, ASPECT)
+    assert pitch == pytest.approx((corner_swing(math.radians(8), TAN_Y, tan_x), math.radians(8)))
+    roll = largest_turns(samples((0, 0, 1), [0, 5]), 1000.0, TAN_Y, ASPECT)
+    assert roll[0] > 0 and roll[1] > 0  # swings the corners both ways
+    behind = largest_turns(samples((0, 1, 0), [0, 150]), 1000.0, TAN_Y, ASPECT)
+    assert behind == (math.pi / 2, math.pi / 2)
 
 
 def test_only_pairs_within_the_span_count() -> None:
     poses = samples((0, 1, 0), [0, 2, 4, 6, 8], dt_ms=100.0)
-    assert largest_turns(poses, 150.0)[0] == pytest.approx(math.radians(2))
-    assert largest_turns(poses, 250.0)[0] == pytest.approx(math.radians(4))
-    assert largest_turns(poses, math.inf)[0] == pytest.approx(math.radians(8))
-    assert largest_turns(poses[:1], math.inf) == (0.0, 0.0)
+
+    def sideways(span_ms: float) -> float:
+        return largest_turns(poses, span_ms, TAN_Y, ASPECT)[0]
+
+    assert sideways(150.0) == pytest.approx(math.radians(2))
+    assert sideways(250.0) == pytest.approx(math.radians(4))
+    assert sideways(math.inf) == pytest.approx(math.radians(8))
+    assert largest_turns(poses[:1], math.inf, TAN_Y, ASPECT) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize("tangent", [0.3, math.tan(math.radians(30)), 1.0264])
@@ -83,16 +104,18 @@ def test_the_density_keeps_the_reference_within_the_budget() -> None:
             assert (width, height) == (full_width, full_height)
 
 
-def test_a_still_camera_keeps_the_plain_band_and_a_swing_widens_only_its_axis() -> None:
+def test_a_still_camera_keeps_the_plain_band_and_a_swing_widens_it() -> None:
     still = samples((0, 1, 0), [0, 0, 0, 0])
     assert adaptive_band(still, 200.0, 60.0, 320, 180, 0.2, 1.5) == ((0.2, 0.2), 1.0)
     swing = samples((0, 1, 0), [0, 8, 0, -8, 0, 8], dt_ms=100.0)
     (sideways, updown), density = adaptive_band(swing, 160.0, 60.0, 320, 180, 0.2, 1.5)
     # 200 ms span (1.25 leads): the largest turn is 16 degrees, covered 1.25 times.
-    tan_x = math.tan(math.radians(30)) * 320 / 180
-    assert sideways == margin_for_turn(1.25 * math.radians(16), tan_x)
-    assert updown == 0.2
-    assert density == budget_density(320, 180, (sideways, updown), 1.5 * 384 * 216)
+    tan_x = TAN_Y * 320 / 180
+    turn = math.radians(16)
+    assert sideways == margin_for_turn(1.25 * turn, tan_x)
+    assert updown == margin_for_turn(1.25 * corner_swing(turn, tan_x, TAN_Y), TAN_Y)
+    assert sideways > updown > 0.2
+    assert density == budget_density(320, 180, (sideways, updown), 1.5 * 384 * 216) < 1.0
     # Before a lead is measured every turn in the history counts.
     unmeasured = adaptive_band(swing, 0.0, 60.0, 320, 180, 0.2, 1.5)
     assert unmeasured[0][0] == sideways

@@ -233,7 +233,7 @@ def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> N
     assert all(w * h <= 1.5 * 384 * 216 for w, h, _ in adaptive)
     widest = max(adaptive, key=lambda size: size[0] / size[1])
     # The swing is about the world's up axis: the band widens sideways far more than up/down.
-    assert widest[0] / widest[1] > 1.5 * 384 / 216
+    assert widest[0] / widest[1] > 1.1 * 384 / 216
     # And the field of view grows with it, at the reduced density: rows = 180 * (1 + margin)
     # * density, so the vertical field stays at least the plain band's.
     assert widest[2] >= 2 * math.degrees(math.atan(math.tan(math.radians(30)) * 1.2)) - 1e-9
