@@ -98,21 +98,31 @@ def main() -> None:
 
 
 def draw(chart: dict[str, list[tuple[str, float, float]]]) -> None:
+    """Coverage (top) and PSNR (bottom) of every configuration, one column per path."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, len(chart), figsize=(4.2 * len(chart), 3.6), squeeze=False)
-    for ax, (path, points) in zip(axes[0], chart.items(), strict=True):
-        for label, coverage, psnr in points:
-            ax.scatter(coverage, psnr)
-            ax.annotate(label, (coverage, psnr), fontsize=6, xytext=(3, 3),
-                        textcoords="offset points")  # fmt: skip
-        ax.set_xlabel("coverage")
-        ax.set_ylabel("PSNR (dB)")
-        ax.set_title(path)
-    figure.tight_layout()
+    figure, axes = plt.subplots(2, len(chart), figsize=(3.4 * len(chart), 6.0), squeeze=False)
+    labels = [
+        label.replace("\n", " ").replace("full", "").replace("plain ", "").strip()
+        for label, _, _ in next(iter(chart.values()))
+    ]
+    colors = [plt.get_cmap("tab10")(i) for i in range(len(labels))]
+    for column, (path, points) in enumerate(chart.items()):
+        for row, (index, name) in enumerate(((1, "coverage"), (2, "PSNR (dB)"))):
+            ax = axes[row][column]
+            values = [point[index] for point in points]
+            ax.bar(range(len(values)), values, color=colors)
+            low, high = min(values), max(values)
+            pad = max(high - low, 0.002 if index == 1 else 0.2)
+            ax.set_ylim(low - pad, high + 0.3 * pad)
+            ax.set_xticks(range(len(values)), labels if row == 1 else [""] * len(values))
+            ax.tick_params(axis="x", labelrotation=70, labelsize=7)
+            ax.set_ylabel(name)
+            if row == 0:
+                ax.set_title(path)
     save_chart(figure, CHARTS / "coverage.png")
 
 

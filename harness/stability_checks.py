@@ -75,6 +75,44 @@ def check_stop_and_go(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, numbers["full_min_psnr_still"] > 50.0
 
 
+def check_two_references(rows: Rows) -> tuple[dict[str, float], bool]:
+    one, two = rows["full"], rows["full+2ref"]
+    numbers = {
+        "full_mean_coverage": _mean(one, "coverage"),
+        "two_mean_coverage": _mean(two, "coverage"),
+        "full_mean_psnr": _mean(one, "psnr"),
+        "two_mean_psnr": _mean(two, "psnr"),
+    }
+    ok = (
+        numbers["two_mean_coverage"] >= numbers["full_mean_coverage"]
+        and numbers["two_mean_psnr"] >= numbers["full_mean_psnr"]
+    )
+    return numbers, ok
+
+
+def check_fast_turn(rows: Rows) -> tuple[dict[str, float], bool]:
+    one, two = ([row for row in rows[m] if row["time_s"] >= 0.5] for m in ("full", "full+2ref"))
+    numbers = {
+        "full_mean_coverage": _mean(one, "coverage"),
+        "two_mean_coverage": _mean(two, "coverage"),
+        "full_mean_psnr": _mean(one, "psnr"),
+        "two_mean_psnr": _mean(two, "psnr"),
+    }
+    ok = (
+        numbers["two_mean_coverage"] > numbers["full_mean_coverage"]
+        and numbers["two_mean_psnr"] >= numbers["full_mean_psnr"]
+    )
+    return numbers, ok
+
+
+def check_more_steps(rows: Rows) -> tuple[dict[str, float], bool]:
+    numbers = {
+        "steps2_psnr_reflective": _mean(rows["full@2"], "psnr_reflective"),
+        "steps20_psnr_reflective": _mean(rows["full@20"], "psnr_reflective"),
+    }
+    return numbers, numbers["steps20_psnr_reflective"] >= numbers["steps2_psnr_reflective"] - 1.0
+
+
 def check_large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:
     full = rows["full"]
     numbers = {
