@@ -2,7 +2,7 @@
 machine, as two processes, at three display sizes.
 
 Usage: python bench/viewer.py [--sizes 320x180,960x540,1280x720] [--frames 60] [--codec lossless]
-       [--no-record]
+       [--view-options "--references 2 --guard-budget 1.5"] [--no-record]
 
 Each size runs the viewer's defaults (scene ``thesis``, guard band 0.2, full warp, 30 Hz
 orbit paced to the wall clock) against a server started for the run, and reads the viewer's
@@ -60,12 +60,14 @@ def start_server(port: int) -> subprocess.Popen[bytes]:
     raise RuntimeError("rwarp serve did not become ready")
 
 
-def run_viewer(port: int, width: int, height: int, frames: int, codec: str) -> dict[str, Any]:
+def run_viewer(
+    port: int, width: int, height: int, frames: int, codec: str, extra: list[str]
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as out:
         command = [
             *rwarp(), "view", "--headless", "--server", f"ws://127.0.0.1:{port}/ws",
             "--width", str(width), "--height", str(height), "--frames", str(frames),
-            "--path", "orbit", "--codec", codec, "--out", out,
+            "--path", "orbit", "--codec", codec, "--out", out, *extra,
         ]  # fmt: skip
         subprocess.run(command, check=True, cwd=Path(__file__).resolve().parents[1])
         log: dict[str, Any] = json.loads((Path(out) / "log.json").read_text())
@@ -107,7 +109,13 @@ def verdict(width: int, n: dict[str, float]) -> str:
     return ""
 
 
-def chart(rows: list[tuple[str, dict[str, float]]]) -> None:
+def chart_path(view_options: str) -> Path:
+    """viewer.png, or viewer_<options>.png for a run with more view options."""
+    suffix = "".join(c if c.isalnum() else "_" for c in view_options.strip("- ")).strip("_")
+    return CHART if not suffix else CHART.with_name(f"viewer_{suffix}.png")
+
+
+def chart(rows: list[tuple[str, dict[str, float]]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,7 +135,7 @@ def chart(rows: list[tuple[str, dict[str, float]]]) -> None:
     age_axes.set_ylabel("frame age, ms")
     age_axes.legend()
     figure.suptitle("rwarp serve + rwarp view --headless on one machine (thesis, orbit)")
-    save_chart(figure, CHART)
+    save_chart(figure, path)
 
 
 def main() -> None:
@@ -135,8 +143,12 @@ def main() -> None:
     parser.add_argument("--sizes", default="320x180,960x540,1280x720")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--codec", default="lossless", choices=["lossless", "lossy"])
+    parser.add_argument(
+        "--view-options", default="", help="more rwarp view options, e.g. '--references 2'"
+    )
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args()
+    extra = args.view_options.split()
     sizes = [tuple(int(v) for v in size.split("x")) for size in args.sizes.split(",")]
     port = free_port()
     server = start_server(port)
@@ -144,7 +156,7 @@ def main() -> None:
     rows = []
     try:
         for width, height in sizes:
-            n = numbers(run_viewer(port, width, height, args.frames, args.codec))
+            n = numbers(run_viewer(port, width, height, args.frames, args.codec, extra))
             results.append((f"{width}x{height}", n))
             rows.append(
                 [
@@ -162,26 +174,31 @@ def main() -> None:
     finally:
         server.terminate()
         server.wait(30)
-    chart(results)
+    chart(results, chart_path(args.view_options))
     columns = ["display", "display fps", "received fps", "age median ms", "age p95 ms"]
     columns += ["decode ms", "upload ms", "render ms", "encode ms", "warp ms", "kB/frame"]
     columns += ["target"]
     body = (
         f"`rwarp serve` and `rwarp view --headless --frames {args.frames} --path orbit` "
         f"(thesis, guard band 0.2, full warp, 30 Hz paced, {args.codec} codec) as two "
-        f"processes on this machine, sharing its {os.cpu_count()} cores. Frame age = display "
+        f"processes on this machine, sharing its {os.cpu_count()} cores"
+        + (f", with `{args.view_options}`" if extra else "")
+        + ". Frame age = display "
         "time minus the client time of the camera the shown frame was rendered for; decode "
         "and upload on the client, render and encode on the server (medians over the frames "
         "received); warp = the client's warp call with readback (the headless viewer writes "
         "every frame as a PNG).\n\n"
         + markdown_table(columns, rows)
-        + "\n\n![viewer.png](bench/charts/viewer.png)\n"
+        + f"\n\n![{chart_path(args.view_options).name}]"
+        + f"(bench/charts/{chart_path(args.view_options).name})\n"
     )
     if not args.no_record:
         ctx = create_context()
-        append_section(
-            "Viewer end to end", "python bench/viewer.py", machine_description(ctx), body
+        title = "Viewer end to end" + (f" ({args.view_options})" if extra else "")
+        command = "python bench/viewer.py" + (
+            f' --view-options "{args.view_options}"' if extra else ""
         )
+        append_section(title, command, machine_description(ctx), body)
 
 
 if __name__ == "__main__":

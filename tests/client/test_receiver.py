@@ -4,10 +4,12 @@ only, the headless runner's frames and log, reconnection after a server restart,
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -251,3 +253,31 @@ def test_a_predicting_loop_gets_frames_rendered_ahead_of_its_cameras(
     assert len(ahead) == 8, receiver.stats()
     # Rendered to the right of the camera it answers: the lead (tens of ms) times 2 units/s.
     assert np.median(ahead) > 0.02 and max(ahead) < 2.0
+
+
+def test_a_fast_turn_gets_wider_references_from_an_adaptive_guard_band(
+    server: LiveServer, pipeline: WarpPipeline
+) -> None:
+    """Every camera update carries the lead the loop measured (``lead_ms``), predicting or
+    not; with ``guard_budget`` the server widens the band over a fast turn (here 360 deg/s:
+    on loopback the lead is tens of ms, and the plain band covers 5 deg)
+    within the budget's pixels, the frames keeping the display's pixel aspect."""
+    session = SessionParams.tool_defaults(width=WIDTH, height=HEIGHT, guard_budget=1.5)
+    receiver = replace(options(server.url), session=session).receiver()
+    loop = DisplayLoop(pipeline, receiver, WIDTH, HEIGHT)
+    plain_width, plain_height = session.reference_size
+    started = time.monotonic()
+    widths = []
+    with receiver:
+        deadline = started + WAIT_S
+        while len(widths) < 40 and time.monotonic() < deadline:
+            angle = math.radians(360.0) * (time.monotonic() - started)
+            frame = loop.step(START.turned((0.0, 1.0, 0.0), angle))
+            shown = frame.shown
+            if shown is not None and frame.number > 10:
+                width, height = shown.frame.width, shown.frame.height
+                assert width * height <= 1.5 * plain_width * plain_height
+                widths.append(width / plain_width)
+            time.sleep(0.02)
+    assert len(widths) == 40, receiver.stats()
+    assert max(widths) > 1.2  # the band widened sideways
