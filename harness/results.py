@@ -36,7 +36,8 @@ def method_order(methods: Sequence[str]) -> list[str]:
     """Known methods in their fixed order, then ``full@N`` by N, then the rest by name."""
 
     def key(method: str) -> tuple[int, int, str]:
-        base = method.removesuffix("+2ref")  # two references: right after its one-reference form
+        # +2ref, +predict: right after the form without them
+        base = method.removesuffix("+predict").removesuffix("+2ref")
         if base in BASE_METHODS:
             return (0, BASE_METHODS.index(base), method)
         steps = steps_of(method)
@@ -60,7 +61,7 @@ def shown_names(methods: Sequence[str]) -> dict[str, str]:
     for name in method_order(methods):
         try:
             method = parse_method(name)
-            key: object = (method.settings, method.smoothing)
+            key: object = (method.settings, method.smoothing, method.predict)
         except ValueError:
             key = name
         groups.setdefault(key, []).append(name)

@@ -38,6 +38,9 @@ from rwarp.harness.paths import harness_path
 from rwarp.harness.scoring import ApparentAge, Method, score_frame
 from rwarp.harness.server import LocalServer, ReferenceSource, hello_for, scene_source
 
+Mode = tuple[str, bool]  # the references a method warps: (smoothing, predicted)
+UNSMOOTHED: Mode = ("off", False)
+
 
 @dataclass(frozen=True)
 class HarnessSettings:
@@ -68,6 +71,10 @@ class HarnessSettings:
     def __post_init__(self) -> None:
         served = replace(self.session, scene=scene_source(self.scene).name)
         object.__setattr__(self, "session", served)
+
+    def mode_of(self, method: Method) -> Mode:
+        """The references ``method`` warps: their smoothing and whether they are predicted."""
+        return method.smoothing, method.predict or self.predict
 
     @property
     def frames(self) -> int:
@@ -110,7 +117,7 @@ def run_harness(
         path = harness_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
         raise UserError(f"--path {settings.path}: {error}") from None
-    if settings.realtime and settings.predict:
+    if settings.realtime and any(settings.mode_of(method)[1] for method in settings.methods):
         raise UserError("--predict runs on the simulated clock, not with --realtime")
     if settings.realtime and any(method.smoothing != "off" for method in settings.methods):
         raise UserError(
@@ -118,7 +125,7 @@ def run_harness(
         )
     own_ctx = ctx is None
     context = user_gl_context() if ctx is None else ctx
-    modes = sorted({method.smoothing for method in settings.methods}, key=_mode_order)
+    modes = sorted({settings.mode_of(method) for method in settings.methods}, key=_mode_order)
     pipelines = {mode: WarpPipeline(context) for mode in modes}
     tracer = Raytracer(scene, context)
     started = time.perf_counter()
@@ -166,8 +173,8 @@ class _server:  # noqa: N801 - used as a context manager
             self.local.__exit__(*exc_info)
 
 
-def _mode_order(mode: str) -> int:
-    return ("off", "thesis", "aware").index(mode)
+def _mode_order(mode: Mode) -> tuple[int, bool]:
+    return ("off", "thesis", "aware").index(mode[0]), mode[1]
 
 
 def _simulate_and_score(
@@ -175,30 +182,31 @@ def _simulate_and_score(
     network: NetworkProfile,
     path: CameraPath,
     source: ReferenceSource,
-    modes: list[str],
-    pipelines: dict[str, WarpPipeline],
+    modes: list[Mode],
+    pipelines: dict[Mode, WarpPipeline],
     tracer: Any,
     out: Path,
 ) -> tuple[list[dict[str, Any]], ServerLog]:
     hz = settings.display_hz
     log = ServerLog()
-    fetched: dict[int, dict[str, ReceivedFrame]] = {}
+    fetched: dict[int, dict[Mode, ReceivedFrame]] = {}
 
     def camera_time_ms(frame: int) -> float:
         return 1e3 * frame / hz
 
-    for mode in modes:  # warm-up renders, left out of the measured times
-        source.fetch(path.at(0.0), mode, 0.0)
+    for smoothing, _ in modes:  # warm-up renders, left out of the measured times
+        source.fetch(path.at(0.0), smoothing, 0.0)
 
     ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)  # of the display frames scored
 
     def render(frame: int) -> tuple[float, int]:
-        received: dict[str, ReceivedFrame] = {}
+        received: dict[Mode, ReceivedFrame] = {}
         lead = statistics.median(ages) if ages else 0.0
-        predict = lead if settings.predict else 0.0
         camera = path.at(frame / hz)
         for mode in modes:
-            received[mode] = source.fetch(camera, mode, camera_time_ms(frame), predict, lead)
+            smoothing, predicted = mode
+            ahead = lead if predicted else 0.0
+            received[mode] = source.fetch(camera, smoothing, camera_time_ms(frame), ahead, lead)
         first = received[modes[0]]
         log.add(first)
         fetched[len(log.nbytes) - 1] = received
@@ -235,7 +243,7 @@ def _realtime_and_score(
     network: NetworkProfile,
     path: CameraPath,
     url: str,
-    pipelines: dict[str, WarpPipeline],
+    pipelines: dict[Mode, WarpPipeline],
     tracer: Any,
     out: Path,
 ) -> tuple[list[dict[str, Any]], ServerLog]:
@@ -250,7 +258,7 @@ def _realtime_and_score(
         if frame.number not in seen:
             seen.add(frame.number)
             log.add(frame)
-        scorer.frame(number, reference, {"off": frame})
+        scorer.frame(number, reference, {UNSMOOTHED: frame})
         next(bar, None)
     next(bar, None)
     return scorer.rows, log
@@ -260,13 +268,13 @@ class _Shown:
     """The references that have arrived or are on the way, in arrival order."""
 
     def __init__(self) -> None:
-        self.queue: deque[tuple[Reference, dict[str, ReceivedFrame]]] = deque()
-        self.current: tuple[Reference, dict[str, ReceivedFrame]] | None = None
+        self.queue: deque[tuple[Reference, dict[Mode, ReceivedFrame]]] = deque()
+        self.current: tuple[Reference, dict[Mode, ReceivedFrame]] | None = None
 
-    def add(self, reference: Reference, layers: dict[str, ReceivedFrame]) -> None:
+    def add(self, reference: Reference, layers: dict[Mode, ReceivedFrame]) -> None:
         self.queue.append((reference, layers))
 
-    def at(self, time_s: float) -> tuple[Reference, dict[str, ReceivedFrame]]:
+    def at(self, time_s: float) -> tuple[Reference, dict[Mode, ReceivedFrame]]:
         """The newest reference arrived by ``time_s``."""
         while self.queue and (self.queue[0][0].arrival_s or 0.0) <= time_s:
             self.current = self.queue.popleft()
@@ -281,7 +289,7 @@ class _Scorer:
         self,
         settings: HarnessSettings,
         path: CameraPath,
-        pipelines: dict[str, WarpPipeline],
+        pipelines: dict[Mode, WarpPipeline],
         tracer: Any,
         out: Path,
     ) -> None:
@@ -289,13 +297,13 @@ class _Scorer:
         self.images = out / "images"
         self.rows: list[dict[str, Any]] = []
         self.errors: dict[str, NDArray[np.float64]] = {}
-        self.uploaded: dict[str, ReceivedFrame] = {}
+        self.uploaded: dict[Mode, ReceivedFrame] = {}
         self.host = tracer.allocate_host_frame(settings.session.width, settings.session.height)
         self.apparent = ApparentAge(
             settings.display_hz, settings.session.width, settings.session.height
         )
 
-    def frame(self, number: int, reference: Reference, layers: dict[str, ReceivedFrame]) -> None:
+    def frame(self, number: int, reference: Reference, layers: dict[Mode, ReceivedFrame]) -> None:
         settings = self.settings
         time_s = number / settings.display_hz
         camera = self.path.at(time_s)
@@ -306,7 +314,7 @@ class _Scorer:
             if self.uploaded.get(mode) is not layers[mode]:
                 pipeline.upload(layers[mode].frame, layers[mode].arrays)
                 self.uploaded[mode] = layers[mode]
-        base = self.pipelines["off" if "off" in self.pipelines else next(iter(self.pipelines))]
+        base = self.pipelines.get(UNSMOOTHED) or next(iter(self.pipelines.values()))
         source_reflects = base.warp(camera, width, height, WarpSettings("full", steps=0)).reflective
         keep = number in settings.keep_frames
         if keep:
@@ -318,7 +326,7 @@ class _Scorer:
         rows: dict[str, dict[str, Any]] = {}
         for method in (*settings.methods[shift:], *settings.methods[:shift]):
             start = time.perf_counter()
-            result: WarpResult = self.pipelines[method.smoothing].warp(
+            result: WarpResult = self.pipelines[settings.mode_of(method)].warp(
                 camera, width, height, method.settings
             )
             warp_ms = 1e3 * (time.perf_counter() - start)

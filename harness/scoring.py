@@ -18,6 +18,7 @@ from rwarp.common.metrics import error_map, flip, psnr, ssim
 DEFAULT_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
 SMOOTHINGS = ("thesis", "aware")
 TWO_REFERENCES = "2ref"  # the suffix of a method that also warps the previous reference
+PREDICT = "predict"  # the suffix of a method whose references are rendered predicted
 CSV_COLUMNS = (
     "frame",
     "time_s",
@@ -54,29 +55,35 @@ class Method:
     name: str
     settings: WarpSettings
     smoothing: str = "off"  # the server's smooth_normals for the references it warps
+    predict: bool = False  # its references rendered for the predicted pose (``+predict``)
 
 
 def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
-    ``full+aware+restore`` (and ``@N`` after any ``full`` form), each warping form also with
-    ``+2ref`` last (two references, ``WarpSettings.references``); ``ValueError`` otherwise."""
+    ``full+aware+restore`` (and ``@N`` after any ``full`` form), each form also with
+    ``+predict`` last (references rendered for the predicted pose) and each warping form with
+    ``+2ref`` (two references, ``WarpSettings.references``) before it; ``ValueError``
+    otherwise."""
     base, _, step_text = name.partition("@")
     if step_text:
         if not step_text.isdigit():
             raise ValueError(f"method {name!r}: the steps after @ must be a whole number")
         steps = int(step_text)
     parts = base.split("+")
+    predict = len(parts) > 1 and parts[-1] == PREDICT
+    parts = parts[:-1] if predict else parts
     references = 1
     if len(parts) > 1 and parts[-1] == TWO_REFERENCES:
         references, parts = 2, parts[:-1]
     if parts[0] in ("stale", "diffuse") and len(parts) == 1 and not step_text:
         if parts[0] == "stale" and references == 2:
             raise ValueError(f"method {name!r}: +{TWO_REFERENCES} needs diffuse or full")
-        return Method(name, WarpSettings(parts[0], references=references))
+        return Method(name, WarpSettings(parts[0], references=references), predict=predict)
     if parts[0] != "full":
         raise ValueError(
             f"unknown method {name!r}: use stale, diffuse, full, full@N, full+thesis, "
-            f"full+aware or full+aware+restore, +{TWO_REFERENCES} after a warping one"
+            f"full+aware or full+aware+restore, +{TWO_REFERENCES} after a warping one, "
+            f"+{PREDICT} last"
         )
     smoothing, restore = "off", False
     rest = parts[1:]
@@ -87,7 +94,7 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     if rest:
         raise ValueError(
             f"method {name!r}: after full+ comes thesis or aware, then restore, "
-            f"then {TWO_REFERENCES}"
+            f"then {TWO_REFERENCES}, then {PREDICT}"
         )
     try:
         settings = WarpSettings(
@@ -99,7 +106,7 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
         )
     except ValueError as error:
         raise ValueError(f"method {name!r}: {error}") from None
-    return Method(name, settings, smoothing)
+    return Method(name, settings, smoothing, predict)
 
 
 def parse_methods(text: str, steps: str = "", early_exit: bool = True) -> list[Method]:
@@ -113,9 +120,9 @@ def parse_methods(text: str, steps: str = "", early_exit: bool = True) -> list[M
     # One run per configuration: `full` and `full@20` (20 steps is the default) are the same
     # warp, so `--steps 5,20` must not warp and score it twice. The `full@N` name is kept (the
     # search-step charts want that point), otherwise the first; the place is the first one's.
-    chosen: dict[tuple[WarpSettings, str], Method] = {}
+    chosen: dict[tuple[WarpSettings, str, bool], Method] = {}
     for method in methods:
-        key = (method.settings, method.smoothing)
+        key = (method.settings, method.smoothing, method.predict)
         kept = chosen.get(key)
         if kept is None or ("@" in method.name and "@" not in kept.name):
             chosen[key] = method if kept is None else replace(kept, name=method.name)

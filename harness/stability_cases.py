@@ -22,6 +22,8 @@ from rwarp.harness.stability_checks import (
     check_large_rotation,
     check_more_steps,
     check_predicted,
+    check_prediction_gain,
+    check_prediction_idle,
     check_reflective,
     check_rough,
     check_stop_and_go,
@@ -214,6 +216,30 @@ CASES: tuple[Case, ...] = (
         "stale,full",
         path="stopgo",
         predict=True,
+        quick_seconds=0.9,
+        quick_display_hz=30.0,
+    ),
+    Case(
+        "predicted_strafe",
+        "the strafe with and without pose prediction in one run: the camera slides at up to "
+        "2.5 units/s and reverses every 1.5 s, so prediction wins on the straight stretches "
+        "and overshoots at each reversal",
+        "full+predict's mean PSNR from 0.5 s on above full's",
+        check_prediction_gain,
+        "full,full+predict",
+        path="strafe",
+        quick_seconds=0.9,
+        quick_display_hz=30.0,
+    ),
+    Case(
+        "predicted_shake",
+        "the head shake with and without pose prediction: a swing lasts 0.2 s, little more "
+        "than the 1.5 frame ages (0.18 s) after which the damped prediction continues a "
+        "motion in full, so it extrapolates only the swings' ends, and they reverse",
+        "full+predict's mean PSNR within 0.2 dB of full's, no frame more than 1 dB worse",
+        check_prediction_idle,
+        "full,full+predict",
+        path="shake",
         quick_seconds=0.9,
         quick_display_hz=30.0,
     ),

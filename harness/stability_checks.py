@@ -75,6 +75,33 @@ def check_stop_and_go(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, numbers["full_min_psnr_still"] > 50.0
 
 
+def check_prediction_gain(rows: Rows) -> tuple[dict[str, float], bool]:
+    plain, predicted = (
+        [row for row in rows[m] if row["time_s"] >= 0.5] for m in ("full", "full+predict")
+    )
+    numbers = {
+        "full_mean_psnr": _mean(plain, "psnr"),
+        "predict_mean_psnr": _mean(predicted, "psnr"),
+        "full_mean_coverage": _mean(plain, "coverage"),
+        "predict_mean_coverage": _mean(predicted, "coverage"),
+    }
+    return numbers, numbers["predict_mean_psnr"] > numbers["full_mean_psnr"]
+
+
+def check_prediction_idle(rows: Rows) -> tuple[dict[str, float], bool]:
+    pairs = list(zip(rows["full"], rows["full+predict"], strict=True))
+    numbers = {
+        "full_mean_psnr": _mean(rows["full"], "psnr"),
+        "predict_mean_psnr": _mean(rows["full+predict"], "psnr"),
+        "worst_frame_loss_db": max(a["psnr"] - b["psnr"] for a, b in pairs),
+    }
+    ok = (
+        numbers["predict_mean_psnr"] >= numbers["full_mean_psnr"] - 0.2
+        and numbers["worst_frame_loss_db"] <= 1.0
+    )
+    return numbers, ok
+
+
 def check_two_references(rows: Rows) -> tuple[dict[str, float], bool]:
     one, two = rows["full"], rows["full+2ref"]
     numbers = {

@@ -81,8 +81,12 @@ def test_methods_parse_to_warp_settings_and_smoothing() -> None:
     assert two["full+aware+restore+2ref"].settings.references == 2
     assert two["full+2ref@5"].settings.steps == 5
     assert methods["full+thesis"].settings.references == 1
+    predicted = {m.name: m for m in parse_methods("stale+predict,full+aware+2ref+predict,full")}
+    assert predicted["stale+predict"].predict and not predicted["full"].predict
+    assert predicted["full+aware+2ref+predict"].settings.references == 2
+    assert predicted["full+aware+2ref+predict"].smoothing == "aware"
     bad_names = ("bogus", "stale@3", "full+restore", "full@x", "full@5000", "stale+2ref")
-    for bad in (*bad_names, "full+2ref+aware", "2ref"):
+    for bad in (*bad_names, "full+2ref+aware", "2ref", "full+predict+2ref", "predict"):
         with pytest.raises(ValueError):
             parse_methods(bad)
     assert all(m.settings.early_exit for m in methods.values())

@@ -48,7 +48,7 @@ def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
 
 
 def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
-    assert len(set(CASE_NAMES)) == len(CASES) == 14
+    assert len(set(CASE_NAMES)) == len(CASES) == 16
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
         assert settings.session.width * settings.session.height <= 160 * 90
@@ -200,6 +200,18 @@ def test_stop_and_go_overshoots_only_until_the_stop_is_seen(
     # Right after the stop the references rendered ahead show the overshoot (measured: the
     # worst of those frames 25.9 dB at 160x90).
     assert found["full_min_psnr_after_stop"] < 35.0
+
+
+def test_prediction_wins_on_the_strafe_and_costs_little_on_the_shake(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    strafe = numbers(suite, "predicted_strafe")
+    # Measured at 160x90: 30.77 -> 34.16 dB from 0.5 s on.
+    assert strafe["predict_mean_psnr"] > strafe["full_mean_psnr"] + 1.0
+    shake = numbers(suite, "predicted_shake")
+    # Measured: 34.50 against 34.39 dB, the worst frame 0.68 dB below.
+    assert shake["predict_mean_psnr"] >= shake["full_mean_psnr"] - 0.2
+    assert 0.0 < shake["worst_frame_loss_db"] <= 1.0  # the swings' ends are extrapolated
 
 
 def test_two_references_lose_nothing_on_the_strafe(suite: tuple[Path, dict[str, Any]]) -> None:
