@@ -168,8 +168,11 @@ def score_frame(
         "failed_share": stats["failed_share"],
         "mean_steps": stats["mean_steps"],
         "flicker": flicker,
-        "splat_ms": sum((v for k, v in timings.items() if k.startswith("splat")), 0.0),
-        "blend_ms": timings.get("blend", math.nan),
+        # Both references' passes for +2ref (the previous one's are named previous_...).
+        "splat_ms": sum(
+            v for k, v in timings.items() if k.removeprefix("previous_").startswith("splat")
+        ),
+        "blend_ms": timings.get("blend", math.nan) + timings.get("previous_blend", 0.0),
     }
     return scores, error
 

@@ -102,14 +102,19 @@ def check_prediction_idle(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, ok
 
 
-def check_two_references(rows: Rows) -> tuple[dict[str, float], bool]:
-    one, two = rows["full"], rows["full+2ref"]
-    numbers = {
+def _two_references(rows: Rows, since_s: float) -> dict[str, float]:
+    """full against full+2ref from ``since_s`` on: mean coverage and PSNR."""
+    one, two = ([row for row in rows[m] if row["time_s"] >= since_s] for m in ("full", "full+2ref"))
+    return {
         "full_mean_coverage": _mean(one, "coverage"),
         "two_mean_coverage": _mean(two, "coverage"),
         "full_mean_psnr": _mean(one, "psnr"),
         "two_mean_psnr": _mean(two, "psnr"),
     }
+
+
+def check_two_references(rows: Rows) -> tuple[dict[str, float], bool]:
+    numbers = _two_references(rows, 0.0)
     ok = (
         numbers["two_mean_coverage"] >= numbers["full_mean_coverage"]
         and numbers["two_mean_psnr"] >= numbers["full_mean_psnr"]
@@ -118,13 +123,7 @@ def check_two_references(rows: Rows) -> tuple[dict[str, float], bool]:
 
 
 def check_fast_turn(rows: Rows) -> tuple[dict[str, float], bool]:
-    one, two = ([row for row in rows[m] if row["time_s"] >= 0.5] for m in ("full", "full+2ref"))
-    numbers = {
-        "full_mean_coverage": _mean(one, "coverage"),
-        "two_mean_coverage": _mean(two, "coverage"),
-        "full_mean_psnr": _mean(one, "psnr"),
-        "two_mean_psnr": _mean(two, "psnr"),
-    }
+    numbers = _two_references(rows, 0.5)
     ok = (
         numbers["two_mean_coverage"] > numbers["full_mean_coverage"]
         and numbers["two_mean_psnr"] >= numbers["full_mean_psnr"]

@@ -32,10 +32,11 @@ BAD_VALUES = {
     "codec": "png",
     "quality": 0,
     "guard_band": 1.5,
+    "guard_budget": 17.0,
 }
 
 
-def test_the_declaration_names_seven_parameters() -> None:
+def test_the_declaration_names_eight_parameters() -> None:
     assert SESSION_PARAM_NAMES == (
         "scene",
         "width",
@@ -44,6 +45,7 @@ def test_the_declaration_names_seven_parameters() -> None:
         "codec",
         "quality",
         "guard_band",
+        "guard_budget",
     )
     assert set(BAD_VALUES) == set(SESSION_PARAM_NAMES)
 
