@@ -301,6 +301,7 @@ class WarpPipeline:
                     "RESTORE_DETAIL": int(
                         settings.restore_detail and layers.smooth_normals != "off"
                     ),
+                    "EDGE_FALLBACK": int(settings.edge_fallback),
                 }
             )
             if layers.smoothed:
@@ -318,6 +319,7 @@ class WarpPipeline:
             "exit_chord": float(2.0 * np.sin(settings.exit_angle(camera, height) / 2.0)),
             "max_step": float(settings.max_step_px),
             "thesis_rate": float(settings.thesis_rate),
+            "max_travel": settings.travel_px(layers.width),
         }
         groups = _groups(width, height)
         self._run("warp_blend", layers, defines, uniforms, groups, label + "blend")

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntFlag
 
 import numpy as np
@@ -15,6 +15,8 @@ METHODS = ("stale", "diffuse", "full")
 STEP_RULES = ("gauss_newton", "normalized", "thesis")
 HOLE_FILLS = ("farthest", "nearest", "off")
 NONE = 0xFFFFFFFF
+MIN_TRAVEL_PX = 8.0
+GUARDED_MAX_TRAVEL = 0.0125  # measured best on the orbit at 640x360 (8 of 640 pixels)
 
 
 class WarpStatus(IntFlag):
@@ -61,6 +63,13 @@ class WarpSettings:
     hole_fill: str = "farthest"
     fill_radius: int = 4
     restore_detail: bool = True  # only acts on layers rendered with smoothed normals
+    # Guards against false matches past reflected edges (docs/warp.md "False matches"): the
+    # Gauss-Newton search stays within max_travel x the reference's width of its start (0: no
+    # bound), and a match in an edge cell gives way to the best one outside edges
+    # (edge_fallback). Off by default: they win on the orbit and lose where reflections move
+    # fast (BENCHMARKS.md "False matches past reflected edges"); ``guarded()`` turns them on.
+    max_travel: float = 0.0
+    edge_fallback: bool = False
     # 2: also warp the reference before the newest and keep, per pixel, the better result
     # (client/shaders/warp_merge.glsl); only for the warping methods.
     references: int = 1
@@ -90,6 +99,7 @@ class WarpSettings:
                 f"exit_px must be positive or None, got {self.exit_px}",
             ),
             (self.references in (1, 2), f"references must be 1 or 2, got {self.references}"),
+            (0.0 <= self.max_travel <= 1.0, f"max_travel must be in [0, 1], got {self.max_travel}"),
             (
                 self.references == 1 or self.method != "stale",
                 "references 2 needs a warping method (diffuse or full), not stale",
@@ -98,6 +108,18 @@ class WarpSettings:
         for ok, message in checks:
             if not ok:
                 raise ValueError(message)
+
+    def guarded(self) -> WarpSettings:
+        """These settings with both false-match guards on (the harness's ``+bounded``)."""
+        return replace(self, max_travel=GUARDED_MAX_TRAVEL, edge_fallback=True)
+
+    def travel_px(self, reference_width: int) -> float:
+        """The search's bound from its start in reference pixels: ``max_travel`` of the width,
+        at least ``MIN_TRAVEL_PX`` (a few pixels must stay reachable at any size, or the
+        threshold, several pixels wide on small references, could never be met); 0: none."""
+        if self.max_travel == 0.0:
+            return 1e30
+        return max(MIN_TRAVEL_PX, self.max_travel * reference_width)
 
     def exit_angle(self, camera: Camera, height: int) -> float:
         """The early-exit angle in radians for a display of ``height`` rows through

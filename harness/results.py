@@ -37,7 +37,7 @@ def method_order(methods: Sequence[str]) -> list[str]:
 
     def key(method: str) -> tuple[int, int, str]:
         # +2ref, +predict: right after the form without them
-        base = method.removesuffix("+predict").removesuffix("+2ref")
+        base = method.removesuffix("+predict").removesuffix("+2ref").removesuffix("+bounded")
         if base in BASE_METHODS:
             return (0, BASE_METHODS.index(base), method)
         steps = steps_of(method)

@@ -19,6 +19,7 @@ DEFAULT_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "ful
 SMOOTHINGS = ("thesis", "aware")
 TWO_REFERENCES = "2ref"  # the suffix of a method that also warps the previous reference
 PREDICT = "predict"  # the suffix of a method whose references are rendered predicted
+BOUNDED = "bounded"  # the suffix of a full method with the false-match guards on
 CSV_COLUMNS = (
     "frame",
     "time_s",
@@ -61,8 +62,9 @@ class Method:
 def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
     ``full+aware+restore`` (and ``@N`` after any ``full`` form), each form also with
-    ``+predict`` last (references rendered for the predicted pose) and each warping form with
-    ``+2ref`` (two references, ``WarpSettings.references``) before it; ``ValueError``
+    ``+predict`` last (references rendered for the predicted pose), each warping form with
+    ``+2ref`` (two references, ``WarpSettings.references``) before it and each ``full`` form
+    with ``+bounded`` (the false-match guards, ``WarpSettings.guarded``) before that; ``ValueError``
     otherwise."""
     base, _, step_text = name.partition("@")
     if step_text:
@@ -89,12 +91,14 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     rest = parts[1:]
     if rest and rest[0] in SMOOTHINGS:
         smoothing, rest = rest[0], rest[1:]
-    if rest == ["restore"] and smoothing != "off":
-        restore, rest = True, []
+    if rest[:1] == ["restore"] and smoothing != "off":
+        restore, rest = True, rest[1:]
+    bounded = rest == [BOUNDED]
+    rest = [] if bounded else rest
     if rest:
         raise ValueError(
             f"method {name!r}: after full+ comes thesis or aware, then restore, "
-            f"then {TWO_REFERENCES}, then {PREDICT}"
+            f"then {BOUNDED}, then {TWO_REFERENCES}, then {PREDICT}"
         )
     try:
         settings = WarpSettings(
@@ -106,7 +110,7 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
         )
     except ValueError as error:
         raise ValueError(f"method {name!r}: {error}") from None
-    return Method(name, settings, smoothing, predict)
+    return Method(name, settings.guarded() if bounded else settings, smoothing, predict)
 
 
 def parse_methods(text: str, steps: str = "", early_exit: bool = True) -> list[Method]:

@@ -270,9 +270,10 @@ CASES: tuple[Case, ...] = (
         "reflection_disocclusion",
         "past a reflected object's edge the bilinear look-up mixes object and background texels "
         "into a false match, which more search steps find more often (issue 13, item 4)",
-        "20 search steps lose at most 1 dB of reflective PSNR against 2",
+        "20 search steps lose at most 1 dB of reflective PSNR against 2; with the false-match "
+        "guards (+bounded) they lose nothing",
         check_more_steps,
-        "full@2,full@20",
+        "full@2,full@20,full+bounded@2,full+bounded@20",
     ),
 )
 CASE_NAMES = tuple(case.name for case in CASES)

@@ -135,8 +135,14 @@ def check_more_steps(rows: Rows) -> tuple[dict[str, float], bool]:
     numbers = {
         "steps2_psnr_reflective": _mean(rows["full@2"], "psnr_reflective"),
         "steps20_psnr_reflective": _mean(rows["full@20"], "psnr_reflective"),
+        "bounded2_psnr_reflective": _mean(rows["full+bounded@2"], "psnr_reflective"),
+        "bounded20_psnr_reflective": _mean(rows["full+bounded@20"], "psnr_reflective"),
     }
-    return numbers, numbers["steps20_psnr_reflective"] >= numbers["steps2_psnr_reflective"] - 1.0
+    ok = (
+        numbers["steps20_psnr_reflective"] >= numbers["steps2_psnr_reflective"] - 1.0
+        and numbers["bounded20_psnr_reflective"] >= numbers["bounded2_psnr_reflective"]
+    )
+    return numbers, ok
 
 
 def check_large_rotation(rows: Rows) -> tuple[dict[str, float], bool]:

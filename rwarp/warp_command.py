@@ -119,6 +119,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         action="store_false",
         help="skip detail restoration (only acts on layers rendered with smoothed normals)",
     )
+    warp.add_argument(
+        "--bounded",
+        action="store_true",
+        help="the false-match guards: bound the search, fall back from reflected edges",
+    )
     warp.add_argument("--out", type=Path, required=True, help="output directory")
     warp.set_defaults(handler=run_warp)
 
@@ -141,6 +146,7 @@ def run_warp(args: argparse.Namespace) -> int:
             max_footprint_px=args.footprint,
             restore_detail=args.restore_detail,
         )
+        settings = settings.guarded() if args.bounded else settings
     except ValueError as error:
         raise UserError(f"settings: {error}") from None
     path = args.layers / "layers.npz" if args.layers.is_dir() else args.layers

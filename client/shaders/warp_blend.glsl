@@ -12,12 +12,17 @@
 // other's error (uvDiff alone when they tie); then up to MAX_STEPS steps of the chosen rule
 // with one-pixel finite differences, stopping once the angle is below the exit angle and
 // keeping the best uv seen. Pixels that never reach the threshold are "failed" and use the
-// best uv found.
+// best uv found. Two guards against false matches, which lie past a reflected object's edge,
+// where the bilinear look-up mixes object and background texels, and far from the start:
+// a Gauss-Newton step never takes the search more than max_travel pixels from its start,
+// and with EDGE_FALLBACK a best match in an edge cell (its texels reflect sky and hits, or
+// hits more than 1.5 times apart) gives way to the best one seen in a cell that is none.
 // Pixels no warped point reached show the stale image there (and are counted as undefined);
 // so do, for the stale method, pixels the reference does not cover.
 // Defines: LOCAL_X, LOCAL_Y, METHOD_STALE, METHOD_DIFFUSE or METHOD_FULL; for the warping
 // methods FILL_RADIUS (0: no filling) and FILL_FARTHEST or FILL_NEAREST; for FULL: MAX_STEPS,
-// STEP_GAUSS_NEWTON | STEP_NORMALIZED | STEP_THESIS, EARLY_EXIT (0/1), RESTORE_DETAIL (0/1).
+// STEP_GAUSS_NEWTON | STEP_NORMALIZED | STEP_THESIS, EARLY_EXIT (0/1), RESTORE_DETAIL (0/1),
+// EDGE_FALLBACK (0/1).
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
@@ -38,6 +43,7 @@ uniform float threshold_chord;  // 2 sin(threshold / 2): chord length of the ang
 uniform float exit_chord;  // the same for the early-exit angle (<= the threshold)
 uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
+uniform float max_travel;       // farthest the Gauss-Newton search goes from its start, pixels
 
 const uint NONE = 0xFFFFFFFFu;
 // SPLATTED, FILLED, UNDEFINED and FAILED_BIT are #defined from client.warp_settings.WarpStatus.
@@ -132,7 +138,27 @@ struct Lookup {
     vec3 d_dv;
     ivec2 base;
     vec4 weights;    // of texels (base), (+1, 0), (0, +1), (+1, +1); zero for non-reflecting
+    bool edge;       // the cell's texels reflect different things (sky and hits, or far apart)
 };
+
+// Whether the reflected points of a cell's texels lie on different things: sky beside a hit,
+// or hits more than EDGE_RATIO apart in distance from the surface point.
+const float EDGE_RATIO = 1.5;
+bool edge_cell(vec4 h00, vec4 h10, vec4 h01, vec4 h11) {
+    vec4 w = vec4(h00.w, h10.w, h01.w, h11.w);
+    bvec4 hit = equal(w, vec4(1.0));
+    bvec4 sky = equal(w, vec4(0.0));
+    if (any(hit) && any(sky)) return true;
+    float low = 1e30, high = 0.0;
+    vec4 hs[4] = vec4[4](h00, h10, h01, h11);
+    for (int i = 0; i < 4; ++i) {
+        if (hs[i].w != 1.0) continue;
+        float d = length(hs[i].xyz - surface_point);
+        low = min(low, d);
+        high = max(high, d);
+    }
+    return high > EDGE_RATIO * low;
+}
 
 Lookup look_up(vec2 uv) {
     Lookup result;
@@ -144,6 +170,8 @@ Lookup look_up(vec2 uv) {
     vec3 d10 = texel_direction(ivec2(far_corner.x, result.base.y));
     vec3 d01 = texel_direction(ivec2(result.base.x, far_corner.y));
     vec3 d11 = texel_direction(far_corner);
+    result.edge = edge_cell(hit_at(result.base), hit_at(ivec2(far_corner.x, result.base.y)),
+                            hit_at(ivec2(result.base.x, far_corner.y)), hit_at(far_corner));
     vec4 valid = vec4(dot(d00, d00) > 0.0, dot(d10, d10) > 0.0, dot(d01, d01) > 0.0, dot(d11, d11) > 0.0);
     vec3 fill = d00 + d10 + d01 + d11;
     result.weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y) * valid;
@@ -226,6 +254,9 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
     Lookup best = current;
     best_uv = uv;
     best_error = error;
+    Lookup clean = current;  // the best seen in a cell that is no reflected edge
+    vec2 clean_uv = uv;
+    float clean_error = current.edge ? INVALID : error;
     float radius = max_step;
     steps = 0;
     for (int i = 0; i < MAX_STEPS; ++i) {
@@ -235,7 +266,7 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
         Lookup trial = look_up(uv + delta);
         float trial_error = lookup_error(trial, r);
 #if defined STEP_GAUSS_NEWTON
-        if (trial_error >= error) {
+        if (trial_error >= error || length(uv + delta - start) > max_travel) {
             radius = 0.5 * min(radius, length(delta));  // shrink the trust region, retry
             if (radius < 0.01) break;
             continue;
@@ -250,6 +281,16 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
             best_error = error;
             best_uv = uv;
         }
+        if (!current.edge && error < clean_error) {
+            clean = current;
+            clean_error = error;
+            clean_uv = uv;
+        }
+    }
+    if (EDGE_FALLBACK == 1 && best.edge && clean_error < INVALID) {  // may be a false match
+        best_uv = clean_uv;
+        best_error = clean_error;
+        return clean;
     }
     return best;
 }

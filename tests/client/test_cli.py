@@ -111,7 +111,7 @@ def test_options_reach_the_pipeline(
         *("--eye", MOVED_EYE, "--target", "0,1,-1", "--width", "40"),
         *("--steps", "7", "--threshold", "0.05", "--step-rule", "normalized"),
         *("--no-early-exit", "--hole-fill", "nearest", "--fill-radius", "2"),
-        *("--footprint", "2", "--no-restore-detail"),
+        *("--footprint", "2", "--no-restore-detail", "--bounded"),
     )
     assert picture(out / "warped.png").shape == (round(40 * 36 / 64), 40, 3)
     assert stats["settings"] == {
@@ -124,6 +124,8 @@ def test_options_reach_the_pipeline(
         "fill_radius": 2,
         "max_footprint_px": 2.0,
         "restore_detail": False,
+        "max_travel": 0.0125,
+        "edge_fallback": True,
     }
     # Without early exit the normalized rule spends the whole budget on every searched pixel,
     # except where a step lands on texels that do not reflect (no direction to follow).

@@ -85,8 +85,16 @@ def test_methods_parse_to_warp_settings_and_smoothing() -> None:
     assert predicted["stale+predict"].predict and not predicted["full"].predict
     assert predicted["full+aware+2ref+predict"].settings.references == 2
     assert predicted["full+aware+2ref+predict"].smoothing == "aware"
+    bounded = {m.name: m for m in parse_methods("full+bounded@2,full+aware+restore+bounded+2ref")}
+    assert (
+        bounded["full+bounded@2"].settings == WarpSettings(steps=2, restore_detail=False).guarded()
+    )
+    assert bounded["full+bounded@2"].settings.edge_fallback
+    assert bounded["full+aware+restore+bounded+2ref"].settings.max_travel > 0
+    assert not methods["full+thesis"].settings.edge_fallback
     bad_names = ("bogus", "stale@3", "full+restore", "full@x", "full@5000", "stale+2ref")
-    for bad in (*bad_names, "full+2ref+aware", "2ref", "full+predict+2ref", "predict"):
+    more_bad = ("full+2ref+aware", "2ref", "full+predict+2ref", "predict", "full+2ref+bounded")
+    for bad in (*bad_names, *more_bad, "diffuse+bounded", "full+bounded+aware"):
         with pytest.raises(ValueError):
             parse_methods(bad)
     assert all(m.settings.early_exit for m in methods.values())

@@ -237,8 +237,12 @@ def test_more_search_steps_lose_little_past_reflected_edges(
     suite: tuple[Path, dict[str, Any]],
 ) -> None:
     found = numbers(suite, "reflection_disocclusion")
-    # Measured at 160x90: 29.11 dB at 2 steps, 29.06 at 20 (issue 13's target: 20 >= 2).
+    # Measured at 160x90: 29.11 dB at 2 steps, 29.06 at 20 (issue 13's target: 20 >= 2);
+    # with the guards 29.20 and 29.22.
     assert found["steps20_psnr_reflective"] >= found["steps2_psnr_reflective"] - 1.0
+    assert found["steps20_psnr_reflective"] < found["steps2_psnr_reflective"]
+    assert found["bounded20_psnr_reflective"] >= found["bounded2_psnr_reflective"]
+    assert found["bounded20_psnr_reflective"] > found["steps20_psnr_reflective"]
 
 
 def test_quick_without_suite_is_a_one_line_error(
