@@ -170,8 +170,12 @@ Lookup look_up(vec2 uv) {
     vec3 d10 = texel_direction(ivec2(far_corner.x, result.base.y));
     vec3 d01 = texel_direction(ivec2(result.base.x, far_corner.y));
     vec3 d11 = texel_direction(far_corner);
+#if EDGE_FALLBACK == 1
     result.edge = edge_cell(hit_at(result.base), hit_at(ivec2(far_corner.x, result.base.y)),
                             hit_at(ivec2(result.base.x, far_corner.y)), hit_at(far_corner));
+#else
+    result.edge = false;  // not looked at: the look-up stays four fetches
+#endif
     vec4 valid = vec4(dot(d00, d00) > 0.0, dot(d10, d10) > 0.0, dot(d01, d01) > 0.0, dot(d11, d11) > 0.0);
     vec3 fill = d00 + d10 + d01 + d11;
     result.weights = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y) * valid;
