@@ -131,15 +131,21 @@ class WarpPipeline:
             self._programs[key] = compute_program(self.ctx, SHADER_DIR, name, all_defines)
         return self._programs[key]
 
-    def _outputs(self, width: int, height: int) -> dict[str, moderngl.Buffer]:
+    def _outputs(self, width: int, height: int, previous: bool) -> dict[str, moderngl.Buffer]:
+        """The output buffers, bound; ``previous``: with those of the previous reference's
+        result (made on first use: 36 bytes a pixel that one reference does not need)."""
         if self._out_size != (width, height):
             for buffer in self._out.values():
                 buffer.release()
-            self._out = {
-                name: self.ctx.buffer(reserve=_bytes_per_pixel(name) * width * height)
-                for name in ALL_BINDINGS
-            }
+            self._out = {}
             self._out_size = (width, height)
+        names = ALL_BINDINGS if previous else OUT_BINDINGS
+        for name in names:
+            if name not in self._out:
+                size = _bytes_per_pixel(name) * width * height
+                self._out[name] = self.ctx.buffer(reserve=size)
+        for name, binding in names.items():
+            self._out[name].bind_to_storage_buffer(binding)
         return self._out
 
     @overload
@@ -179,12 +185,10 @@ class WarpPipeline:
             raise RuntimeError("upload() a frame before warping")
         if not (0 < width <= 8192 and 0 < height <= 8192):
             raise ValueError(f"resolution must be within 1..8192, got {width}x{height}")
-        out = self._outputs(width, height)
-        for name, binding in ALL_BINDINGS.items():
-            out[name].bind_to_storage_buffer(binding)
+        merge = settings.references == 2 and self.previous is not None
+        out = self._outputs(width, height, merge)
         timings: dict[str, float] = {}
         self._timer.timings = timings
-        merge = settings.references == 2 and self.previous is not None
         if merge:
             self._warp_slot(self._slots[1], camera, width, height, settings, "previous_")
             start = time.perf_counter()
