@@ -10,7 +10,6 @@ turn trades sample density (a coarser reference everywhere) for coverage.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 
@@ -40,19 +39,21 @@ def largest_turns(
     (``atan(tan_y · aspect)``, ``atan(tan_y)``). Corners, not edges, because a turn about an
     axis the camera is tilted against (a yaw while looking down) also swings them up/down."""
     corners = np.array([[x * tan_y * aspect, y * tan_y, -1.0] for x in (-1, 1) for y in (-1, 1)])
-    half_x, half_y = math.atan(tan_y * aspect), math.atan(tan_y)
-    sideways = updown = 0.0
-    for a, b in itertools.combinations(samples, 2):
-        if not 0.0 < b.time_ms - a.time_ms <= span_ms:
-            continue
-        for one, other in ((a.view, b.view), (b.view, a.view)):
-            # one's camera -> world -> other's camera (rotations only: directions)
-            rays = corners @ (other[:3, :3] @ one[:3, :3].T).T
-            ahead = -rays[:, 2]
-            if np.any(ahead <= 1e-9):  # a corner ray at or behind the other's image plane
-                return math.pi / 2, math.pi / 2
-            sideways = max(sideways, math.atan(float(np.max(np.abs(rays[:, 0]) / ahead))) - half_x)
-            updown = max(updown, math.atan(float(np.max(np.abs(rays[:, 1]) / ahead))) - half_y)
+    times = np.array([sample.time_ms for sample in samples])
+    gaps = np.abs(times[None, :] - times[:, None])
+    pairs = (gaps > 0.0) & (gaps <= span_ms)  # [one, other], both ways round
+    if not pairs.any():
+        return 0.0, 0.0
+    # All pairs at once (24 cameras: 552 of them, on every camera update): one's corner rays
+    # into the other's camera, one's camera -> world -> other's (rotations only: directions).
+    rotations = np.stack([sample.view[:3, :3] for sample in samples])
+    one, other = np.nonzero(pairs)
+    rays = np.einsum("pab,pcb,kc->pka", rotations[other], rotations[one], corners)
+    ahead = -rays[..., 2]
+    if np.any(ahead <= 1e-9):  # a corner ray at or behind the other's image plane
+        return math.pi / 2, math.pi / 2
+    sideways = math.atan(float(np.max(np.abs(rays[..., 0]) / ahead))) - math.atan(tan_y * aspect)
+    updown = math.atan(float(np.max(np.abs(rays[..., 1]) / ahead))) - math.atan(tan_y)
     return max(sideways, 0.0), max(updown, 0.0)
 
 
