@@ -41,7 +41,13 @@ def run(out: Path, path: str, predict: bool, args: argparse.Namespace) -> Path:
     command += ["--target", args.target] if args.target else []
     command += ["--width", str(args.width), "--height", str(args.height), "--no-flip"]
     command += ["--seconds", str(args.seconds), "--display-hz", "30", "--render-ms", "60"]
-    command += ["--latency-ms", "50", "--out", str(folder)] + (["--predict"] if predict else [])
+    command += [
+        "--latency-ms",
+        "50",
+        "--out",
+        str(folder),
+        "--predict" if predict else "--no-predict",
+    ]
     print(" ".join(command[1:]), file=sys.stderr)
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
     return folder

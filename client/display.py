@@ -20,6 +20,7 @@ from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.client.stats import RateMeter, ReceiverStats, now_ms
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
+from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.protocol import MAX_PREDICT_MS, PROTOCOL_VERSION, CameraUpdate, Hello
 from rwarp.common.session_params import SessionParams
 
@@ -39,7 +40,7 @@ class ClientOptions:
     token: str | None = None
     session: SessionParams = field(default_factory=SessionParams.tool_defaults)
     warp: WarpSettings = DEFAULT_WARP
-    predict: bool = False  # ask the server to render for the time of display
+    predict: bool = PREDICT_BY_DEFAULT  # ask the server to render for the time of display
     connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S  # start-up only: see Receiver
 
     def hello(self) -> Hello:
@@ -163,6 +164,27 @@ def camera_update(
     )
 
 
+class FrameLead:
+    """How far ahead of the camera a frame was rendered for the client is when it shows it:
+    the median over the last ``PREDICTION_WINDOW`` display frames (0 until one is shown) is
+    the lead a prediction has to cover and the ``lead_ms`` every camera update carries."""
+
+    def __init__(self) -> None:
+        self._ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)
+
+    def add(self, age_ms: float) -> None:
+        self._ages.append(age_ms)
+
+    @property
+    def ms(self) -> float:
+        return statistics.median(self._ages) if self._ages else 0.0
+
+    def update(self, seq: int, camera: Camera, predict: bool) -> CameraUpdate:
+        """The camera update for ``camera``: lead sent, prediction asked for if ``predict``."""
+        lead = self.ms
+        return camera_update(seq, camera, lead if predict else 0.0, lead)
+
+
 class DisplayLoop:
     """Camera out, newest frame in, warp: one ``step`` per display frame."""
 
@@ -173,7 +195,7 @@ class DisplayLoop:
         width: int,
         height: int,
         settings: WarpSettings = DEFAULT_WARP,
-        predict: bool = False,
+        predict: bool = PREDICT_BY_DEFAULT,
     ) -> None:
         self.pipeline = pipeline
         self.receiver = receiver
@@ -182,7 +204,7 @@ class DisplayLoop:
         self.predict = predict
         # Of the last frames shown, how much older their cameras were than the camera they
         # were warped to: the median is how far ahead the server is asked to predict.
-        self._ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)
+        self.lead = FrameLead()
         self.shown: ReceivedFrame | None = None
         self._number = 0
         self._seq = 0
@@ -200,9 +222,7 @@ class DisplayLoop:
     def send_camera(self, camera: Camera) -> int:
         """Send ``camera`` as the next camera update; returns its sequence number."""
         self._seq += 1
-        lead = statistics.median(self._ages) if self._ages else 0.0
-        predict = lead if self.predict else 0.0
-        self.receiver.send_camera(camera_update(self._seq, camera, predict, lead))
+        self.receiver.send_camera(self.lead.update(self._seq, camera, self.predict))
         return self._seq
 
     def step(self, camera: Camera, read: bool = True) -> DisplayFrame:
@@ -230,7 +250,7 @@ class DisplayLoop:
         if self.shown is not None:
             # How far the camera warped to is ahead of the one the frame was rendered for
             # (both captured at a step's start): the pose lead a prediction has to cover.
-            self._ages.append(start_ms - self.shown.header.client_time_ms)
+            self.lead.add(start_ms - self.shown.header.client_time_ms)
         return DisplayFrame(
             number=self._number,
             seq=self._seq,

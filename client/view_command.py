@@ -14,6 +14,7 @@ import numpy as np
 
 from rwarp.client.warp import METHODS, WarpSettings
 from rwarp.common.cli import UserError, parse_vec3, positive_int
+from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.session_params import SessionParams, add_session_arguments, session_from_args
 
 DEFAULTS = WarpSettings()
@@ -49,8 +50,8 @@ def register(
     view.add_argument(
         "--predict",
         action=argparse.BooleanOptionalAction,
-        default=False,
-        help="ask the server to render for the predicted pose at display time (default off)",
+        default=PREDICT_BY_DEFAULT,
+        help="ask the server to render for the predicted pose at display time (default on)",
     )
     view.add_argument("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
     view.add_argument("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))

@@ -19,6 +19,9 @@ import numpy as np
 
 from rwarp.common.camera import FloatArray, axis_rotation, eye_from_view
 
+# What the viewer and the harness do unless told otherwise: prediction wins on every steady
+# motion measured and costs the frames of one reference after a stop (docs/protocol.md).
+PREDICT_BY_DEFAULT = True
 MAX_LEAD_MS = 1000.0
 MAX_TURN_DEG = 30.0
 # A motion is continued in full once it has kept its sense for this many leads.

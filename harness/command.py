@@ -10,6 +10,7 @@ from pathlib import Path
 
 from rwarp.common.cli import USER_ERROR_EXIT, UserError, option_error, parse_vec3
 from rwarp.common.extras import MissingExtraError, require
+from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 
 DEFAULT_METHODS = "stale,diffuse,full"
 
@@ -67,8 +68,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--realtime", action="store_true", help="through DelayProxy on the wall clock")
     add(
         "--predict",
-        action="store_true",
-        help="the server renders for the pose predicted at display time (rwarp view --predict)",
+        action=argparse.BooleanOptionalAction,
+        default=PREDICT_BY_DEFAULT,
+        help="the server renders for the pose predicted at display time, as rwarp view asks "
+        "(default on; --no-predict with +predict methods compares both in one run)",
     )
     add("--no-report", dest="report", action="store_false", help="skip charts and report.html")
     add("--server", help="use this rwarp serve (ws://...) instead of starting one")

@@ -13,7 +13,7 @@ import time
 from collections.abc import Iterator
 
 from rwarp.client.camera_path import CameraPath
-from rwarp.client.display import camera_update
+from rwarp.client.display import FrameLead, camera_update
 from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.client.stats import now_ms
 from rwarp.common.cli import UserError
@@ -27,12 +27,20 @@ START_SEQ = 1  # the camera of frame 0, sent before the loop; frame k sends seq 
 
 
 def realtime_schedule(
-    url: str, hello: Hello, network: NetworkProfile, path: CameraPath, frames: int, hz: float
+    url: str,
+    hello: Hello,
+    network: NetworkProfile,
+    path: CameraPath,
+    frames: int,
+    hz: float,
+    predict: bool = False,
 ) -> Iterator[tuple[int, Reference, ReceivedFrame]]:
-    """Run the live loop, then yield (display frame, its reference, the decoded frame)."""
+    """Run the live loop, then yield (display frame, its reference, the decoded frame);
+    ``predict``: every camera asks for the pose predicted at display time, as the viewer's."""
     proxy = DelayProxy(url, network)
     receiver = Receiver(proxy.start(), hello)
     shown: list[ReceivedFrame] = []
+    lead = FrameLead()
     try:
         receiver.start()
         receiver.send_camera(camera_update(START_SEQ, path.at(0.0)))
@@ -45,10 +53,12 @@ def realtime_schedule(
             delay = start + k / hz - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            receiver.send_camera(camera_update(k + 2, path.at(k / hz)))
+            captured_ms = now_ms()
+            receiver.send_camera(lead.update(k + 2, path.at(k / hz), predict))
             latest = receiver.latest()
             assert latest is not None
             shown.append(latest)
+            lead.add(captured_ms - latest.header.client_time_ms)
     finally:
         receiver.stop()
         proxy.stop()

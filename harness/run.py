@@ -10,7 +10,6 @@ against a raytrace at that camera. Output: ``frames.csv``, ``summary.json``, ``i
 
 from __future__ import annotations
 
-import statistics
 import sys
 import time
 from collections import deque
@@ -24,11 +23,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.client.camera_path import CameraPath
-from rwarp.client.display import PREDICTION_WINDOW
+from rwarp.client.display import FrameLead
 from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.session_params import SessionParams
 from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.events import Reference, simulate
@@ -65,8 +65,8 @@ class HarnessSettings:
         False  # through proxy.DelayProxy on the wall clock (client/harness/realtime.py)
     )
     # The server renders for the pose predicted at display time, the lead being the median
-    # age of the frames shown so far (as ``rwarp view --predict`` does).
-    predict: bool = False
+    # age of the frames shown so far (as ``rwarp view`` does unless --no-predict).
+    predict: bool = PREDICT_BY_DEFAULT
 
     def __post_init__(self) -> None:
         served = replace(self.session, scene=scene_source(self.scene).name)
@@ -117,12 +117,12 @@ def run_harness(
         path = harness_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
         raise UserError(f"--path {settings.path}: {error}") from None
-    if settings.realtime and any(settings.mode_of(method)[1] for method in settings.methods):
-        raise UserError("--predict runs on the simulated clock, not with --realtime")
     if settings.realtime and any(method.smoothing != "off" for method in settings.methods):
         raise UserError(
             "--realtime: smoothed methods (full+thesis, full+aware) need the default mode"
         )
+    if settings.realtime and len({settings.mode_of(method) for method in settings.methods}) > 1:
+        raise UserError("--realtime runs one stream: +predict methods need --predict there")
     own_ctx = ctx is None
     context = user_gl_context() if ctx is None else ctx
     modes = sorted({settings.mode_of(method) for method in settings.methods}, key=_mode_order)
@@ -197,11 +197,11 @@ def _simulate_and_score(
     for smoothing, _ in modes:  # warm-up renders, left out of the measured times
         source.fetch(path.at(0.0), smoothing, 0.0)
 
-    ages: deque[float] = deque(maxlen=PREDICTION_WINDOW)  # of the display frames scored
+    ages = FrameLead()  # of the display frames scored
 
     def render(frame: int) -> tuple[float, int]:
         received: dict[Mode, ReceivedFrame] = {}
-        lead = statistics.median(ages) if ages else 0.0
+        lead = ages.ms
         camera = path.at(frame / hz)
         for mode in modes:
             smoothing, predicted = mode
@@ -225,7 +225,7 @@ def _simulate_and_score(
         # Every later reference arrives after this one: the frames before it are decided.
         while next_frame < frames and next_frame / hz < reference.arrival_s:
             current = shown.at(next_frame / hz)
-            ages.append(1e3 * (next_frame - current[0].camera_frame) / hz)
+            ages.add(1e3 * (next_frame - current[0].camera_frame) / hz)
             scorer.frame(next_frame, *current)
             next(bar, None)
             next_frame += 1
@@ -252,13 +252,16 @@ def _realtime_and_score(
     hello = hello_for(settings.session)
     scorer = _Scorer(settings, path, pipelines, tracer, out)
     log, seen = ServerLog(), set[int]()
-    schedule = realtime_schedule(url, hello, network, path, settings.frames, settings.display_hz)
+    (mode,) = {settings.mode_of(method) for method in settings.methods}
+    schedule = realtime_schedule(
+        url, hello, network, path, settings.frames, settings.display_hz, predict=mode[1]
+    )
     bar = iter(_progress(range(settings.frames), settings.frames))
     for number, reference, frame in schedule:
         if frame.number not in seen:
             seen.add(frame.number)
             log.add(frame)
-        scorer.frame(number, reference, {UNSMOOTHED: frame})
+        scorer.frame(number, reference, {mode: frame})
         next(bar, None)
     next(bar, None)
     return scorer.rows, log

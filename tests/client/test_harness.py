@@ -14,8 +14,9 @@ import moderngl
 import numpy as np
 import pytest
 
-from rwarp.cli import main
+from rwarp.cli import build_parser, main
 from rwarp.client.camera_path import OrbitPath
+from rwarp.client.display import ClientOptions
 from rwarp.client.warp import WarpSettings
 from rwarp.common.camera import normalize
 from rwarp.common.cli import UserError
@@ -273,6 +274,32 @@ def test_realtime_runs_through_the_delay_proxy(
     assert summary["methods"]["full"]["frame_age_ms"] >= 120.0  # at least the round trip
     with pytest.raises(UserError, match="realtime"):
         run(ctx, server_url, tmp_path, network, realtime=True, methods="full+aware")
+    with pytest.raises(UserError, match="one stream"):  # predicted and not: two streams
+        run(
+            ctx,
+            server_url,
+            tmp_path,
+            network,
+            realtime=True,
+            predict=False,
+            methods="full,full+predict",
+        )
+
+
+def test_prediction_is_the_default_and_can_be_turned_off() -> None:
+    parser = build_parser()
+    assert parser.parse_args(["harness", "--out", "x"]).predict
+    assert not parser.parse_args(["harness", "--out", "x", "--no-predict"]).predict
+    assert (
+        parser.parse_args(["view"]).predict
+        and not parser.parse_args(["view", "--no-predict"]).predict
+    )
+    assert (
+        HarnessSettings(methods=()).predict
+        and ClientOptions(start=HarnessSettings(methods=()).start_camera()).predict
+    )
+    off = HarnessSettings(methods=tuple(parse_methods("full,full+predict")), predict=False)
+    assert [off.mode_of(m) for m in off.methods] == [("off", False), ("off", True)]
 
 
 def test_shake_path_swings_the_view_fast_about_a_fixed_eye() -> None:

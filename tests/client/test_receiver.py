@@ -78,22 +78,33 @@ def test_frames_answer_the_newest_camera_sent(server: LiveServer) -> None:
     assert stats.rtt_ms is None or stats.rtt_ms >= 0.0
 
 
-def test_headless_run_writes_frames_for_the_cameras_it_sent(
-    server: LiveServer, tmp_path: Path
-) -> None:
-    out = tmp_path / "run"
+def headless_orbit(server: LiveServer, out: Path, *options: str) -> dict[str, Any]:
+    """The log of a 24-frame headless orbit at 20 fps."""
     result = subprocess.run(
         [
             *(sys.executable, "-m", "rwarp", "view", "--headless", "--server", server.url),
             *("--width", str(WIDTH), "--height", str(HEIGHT), "--frames", "24", "--fps", "20"),
-            *("--path", "orbit", "--out", str(out)),
+            *("--path", "orbit", "--out", str(out), *options),
         ],
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    log = json.loads((out / "log.json").read_text())
+    log: dict[str, Any] = json.loads((out / "log.json").read_text())
+    return log
+
+
+def eye_of(view: list[list[float]]) -> np.ndarray:
+    matrix = np.array(view)
+    return -matrix[:3, :3].T @ matrix[:3, 3]
+
+
+def test_headless_run_writes_frames_for_the_cameras_it_sent(
+    server: LiveServer, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    log = headless_orbit(server, out, "--no-predict")
     frames = log["frames"]
     assert len(frames) == 24 and len(list(out.glob("frame_*.png"))) == 24
     sent = {entry["seq"]: entry["camera"]["view"] for entry in frames}
@@ -108,6 +119,24 @@ def test_headless_run_writes_frames_for_the_cameras_it_sent(
     with Image.open(out / "frame_00024.png") as image:
         pixels = np.asarray(image.convert("RGB"))
     assert pixels.shape == (HEIGHT, WIDTH, 3) and pixels.std() > 20.0
+
+
+def test_headless_run_predicts_by_default(server: LiveServer, tmp_path: Path) -> None:
+    """Without --no-predict the frames are rendered for where the orbit will be when they are
+    shown: nearer the camera they are warped to than the camera they were asked for."""
+    log = headless_orbit(server, tmp_path / "run")
+    assert log["options"]["predict"] is True
+    sent = {entry["seq"]: entry["camera"]["view"] for entry in log["frames"]}
+    nearer = farther = 0
+    for entry in log["frames"]:
+        shown = entry["shown"]
+        if shown["seq"] not in sent or views_match(shown["view"], sent[shown["seq"]]):
+            continue  # the start camera, or not predicted (yet: a motion must last)
+        shown_at = eye_of(entry["camera"]["view"])
+        predicted = np.linalg.norm(eye_of(shown["view"]) - shown_at)
+        asked = np.linalg.norm(eye_of(sent[shown["seq"]]) - shown_at)
+        nearer, farther = nearer + int(predicted < asked), farther + int(predicted >= asked)
+    assert nearer >= 3 and farther == 0, (nearer, farther)
 
 
 @pytest.fixture
