@@ -10,7 +10,7 @@ Usage: python bench/prediction.py [--scene thesis|rough|FILE.json] [--paths orbi
 thesis, display 30 Hz, 50 ms each way, server time fixed at 60 ms per reference, FLIP off:
 the setting of issue 13's targets. Per path and method: means over display frames (frame 0,
 the start-up frame, left out), and the worst per-frame PSNR loss of prediction against the
-same frame without it (the stop-and-go target: at most 1 dB).
+same frame without it (the stop-and-go target: at most 1 dB) and how many frames lose more.
 """
 
 from __future__ import annotations
@@ -78,14 +78,15 @@ def main() -> None:
             summaries = [json.loads((f / "summary.json").read_text())["methods"] for f in (off, on)]
             for method in METHODS.split(","):
                 before, after = (summary[method] for summary in summaries)
-                worst = min(
+                changes = [
                     b - a
                     for a, b in zip(
                         frame_psnr(off, method).values(),
                         frame_psnr(on, method).values(),
                         strict=True,
                     )
-                )
+                ]
+                worse = sum(change < -1.0 for change in changes)
                 rows.append(
                     [
                         path,
@@ -95,7 +96,8 @@ def main() -> None:
                             for key in ("psnr", "psnr_reflective")
                         ),
                         f"{before['coverage']:.4f} / {after['coverage']:.4f}",
-                        f"{worst:+.1f}",
+                        f"{min(changes):+.1f}",
+                        f"{worse} of {len(changes)}",
                     ]
                 )
                 if method == "full":
@@ -111,9 +113,11 @@ def main() -> None:
         "30 Hz, 50 ms each way, `--render-ms 60`, FLIP off; each cell is without / with "
         "`--predict` (the server renders for the pose predicted at display time, the lead "
         "being the median age of the frames shown so far). Last column: the largest per-frame "
-        "PSNR loss of prediction against the same display frame without it.\n\n"
+        "PSNR loss of prediction against the same display frame without it, and how many "
+        "frames lose more than 1 dB.\n\n"
         + markdown_table(
-            ["path", "method", "PSNR", "PSNR refl.", "coverage", "worst frame dB"], rows
+            ["path", "method", "PSNR", "PSNR refl.", "coverage", "worst frame dB", "> 1 dB worse"],
+            rows,
         )
         + f"\n\n![{chart_name}](bench/charts/{chart_name})\n"
     )
