@@ -85,9 +85,9 @@ def main() -> None:
     headers = ["path", "guard band", "method", "pixels/ref.", "coverage", "PSNR", "PSNR refl."]
     body = (
         f"`rwarp harness` on thesis 320x180, {args.seconds:g} s, display 30 Hz, 50 ms each way, "
-        "`--render-ms 60`, FLIP off. Pixels per reference: the mean the server rendered (the "
-        "plain 0.2 band renders 384x216 = 82,944). warp ms: the median wall time of the "
-        "display frame's warp (both references for +2ref).\n\n"
+        "`--render-ms 60`, FLIP off, pose prediction on (the default). Pixels per reference: "
+        "the mean the server rendered (the plain 0.2 band renders 384x216 = 82,944). warp ms: "
+        "the median wall time of the display frame's warp (both references for +2ref).\n\n"
         + markdown_table([*headers, "warp ms"], rows)
         + "\n\n![coverage.png](bench/charts/coverage.png)\n"
     )

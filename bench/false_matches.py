@@ -7,7 +7,8 @@ a chart to bench/charts/false_matches.png.
 Usage: python bench/false_matches.py [--seconds 1.5] [--keep DIR]
 
 Every run: display 30 Hz, 50 ms each way, ``--render-ms 60``, FLIP off, ``--no-early-exit``
-(every search spends its budget, as in issue 13's step comparison), methods ``full@2``,
+(every search spends its budget, as in issue 13's step comparison), pose prediction on (the
+harness's default), methods ``full@2``,
 ``full@20`` and their ``+bounded`` forms in one run.
 """
 
@@ -80,9 +81,9 @@ def main() -> None:
     headers = ["setting", *(f"{m} refl." for m in METHODS), "failed @20", "bounded failed @20"]
     body = (
         f"`rwarp harness`, {args.seconds:g} s, display 30 Hz, 50 ms each way, `--render-ms 60`, "
-        "FLIP off, `--no-early-exit`: reflective PSNR (dB) of the 2- and 20-step searches "
-        "without and with the false-match guards (`+bounded`), and the failed share at 20 "
-        "steps.\n\n"
+        "FLIP off, `--no-early-exit`, pose prediction on (the default): reflective PSNR (dB) "
+        "of the 2- and 20-step searches without and with the false-match guards (`+bounded`), "
+        "and the failed share at 20 steps.\n\n"
         + markdown_table(headers, rows)
         + "\n\n![false_matches.png](bench/charts/false_matches.png)\n"
     )
