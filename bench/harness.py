@@ -248,8 +248,8 @@ def main() -> None:
     )  # fmt: skip
     body = (
         f"`rwarp harness` (real server + client over loopback, deterministic event simulation, "
-        f"display {DISPLAY_HZ} Hz, {args.seconds:g} s orbit, {server_time}, FLIP off), 50 ms "
-        "each way unless said; frame "
+        f"display {DISPLAY_HZ} Hz, {args.seconds:g} s orbit, {server_time}, FLIP off, pose "
+        "prediction on: the harness's default), 50 ms each way unless said; frame "
         "age = age of the shown reference, apparent age = how old the shown image looks (the "
         "past display frame whose ground truth it matches best), both medians; flicker = mean "
         "frame-to-frame change of the per-pixel error; means over the frames after the "
