@@ -3,9 +3,10 @@ the last ones (``predict_view``), so that the server renders for the time of dis
 of the time the camera was captured.
 
 Damping, because the cost of a wrong guess is an image that swings past where the user
-stopped: the speed used is the smaller of the last two measured (a camera that stops, or a
-velocity estimate that spikes, is believed only when two samples agree), the rotation is
-extrapolated by at most ``MAX_TURN_DEG``, and the lead by at most ``MAX_LEAD_MS``.
+stopped: the speed used is never more than the smaller of the last two measured (a velocity
+estimate that spikes is believed only when two samples agree), a motion that slows down is
+taken to go on slowing until it stops (``_covered``), the rotation is extrapolated by at most
+``MAX_TURN_DEG``, and the lead by at most ``MAX_LEAD_MS``.
 """
 
 from __future__ import annotations
@@ -65,19 +66,41 @@ def predict_view(samples: Sequence[PoseSample], lead_ms: float) -> FloatArray:
     if not steps or lead == 0.0 or samples[-2].time_ms >= newest.time_ms:
         return newest.view.copy()
     axis, velocity, angular, speed = steps[-1]
-    if len(steps) >= 2:
-        angular, speed = min(angular, steps[-2][2]), min(speed, steps[-2][3])
-    velocity = velocity * (speed / max(float(np.linalg.norm(velocity)), 1e-300))
+    spans = [b.time_ms - a.time_ms for a, b in itertools.pairwise(samples)]
+    before = steps[-2] if len(steps) >= 2 else None
     turn_lead, move_lead = _steady_ms(samples, steps, lead)
-    if angular * turn_lead == 0.0 and speed * move_lead == 0.0:  # stopped, or not trusted
+    # Rotation and translation each go on as far as their own speeds say.
+    turned = _covered(angular, None if before is None else before[2], spans[-2:], turn_lead)
+    moved = _covered(speed, None if before is None else before[3], spans[-2:], move_lead)
+    if turned == 0.0 and moved == 0.0:  # stopped, or not trusted
         return newest.view.copy()
-    angle = min(angular * turn_lead, math.radians(MAX_TURN_DEG))
-    eye = eye_from_view(newest.view) + velocity * move_lead
+    angle = min(turned, math.radians(MAX_TURN_DEG))
+    direction = velocity / max(float(np.linalg.norm(velocity)), 1e-300)
+    eye = eye_from_view(newest.view) + direction * moved
     rotation = newest.view[:3, :3] @ axis_rotation(axis, angle).T
     view = np.eye(4)
     view[:3, :3] = rotation
     view[:3, 3] = -rotation @ eye
     return view
+
+
+def _covered(last: float, before: float | None, spans: list[float], horizon_ms: float) -> float:
+    """How far (an angle or a distance) a motion goes on in ``horizon_ms`` after the newest
+    sample, from the speeds of the last step (``last``) and the one before (``before``, None
+    if there is none; ``spans``: their durations, oldest first). Never faster than the
+    smaller of the two, so a speed-up, or a single jump, is believed only once two steps
+    agree. A motion that slowed down between the two steps' middles goes on slowing at that
+    rate from the newest sample on and stops, so a stop seen coming is not overshot."""
+    if horizon_ms <= 0.0 or last == 0.0:
+        return 0.0
+    if before is None or last >= before:
+        return min(last, last if before is None else before) * horizon_ms
+    slowing = (before - last) / (0.5 * (spans[0] + spans[1]))  # per ms, between the middles
+    now = last - slowing * 0.5 * spans[1]  # the speed at the newest sample
+    if now <= 0.0:
+        return 0.0
+    until = min(horizon_ms, now / slowing)
+    return now * until - 0.5 * slowing * until * until
 
 
 def _steady_ms(
