@@ -222,8 +222,8 @@ CASES: tuple[Case, ...] = (
     Case(
         "predicted_strafe",
         "the strafe with and without pose prediction in one run: the camera slides at up to "
-        "2.5 units/s and reverses every 1.5 s, so prediction wins on the straight stretches "
-        "and overshoots at each reversal",
+        "2.5 units/s and reverses every 1.5 s, slowing into each reversal: prediction must "
+        "follow the slowing down, not hold the speed past the turning point",
         "full+predict's mean PSNR from 0.5 s on above full's",
         check_prediction_gain,
         "full,full+predict",

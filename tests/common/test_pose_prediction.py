@@ -67,6 +67,28 @@ def test_a_stop_is_believed_at_once_and_a_start_once_it_lasts() -> None:
     np.testing.assert_allclose(predict_view(going, 100.0), turning(90.0, 275.0).view(), atol=1e-9)
 
 
+def test_a_turn_slowing_to_a_stop_is_predicted_to_stop_where_it_stops() -> None:
+    # 90 deg/s slowing at a constant rate to a stop at 600 ms; seen until 500 ms and
+    # predicted 200 ms on: it stops 100 ms in, where holding the last speed would turn on
+    # by 3.2 degrees more.
+    def angle(t: float) -> float:
+        t = min(t, 600.0)
+        return 90.0 * t / 1e3 - 0.5 * (90.0 / 600.0) * t * t / 1e3
+
+    def slowing(t: float) -> Camera:
+        return START.turned((0.0, 1.0, 0.0), math.radians(angle(t)))
+
+    known = samples(slowing, every(50.0, 500.0))
+    np.testing.assert_allclose(predict_view(known, 200.0), slowing(700.0).view(), atol=1e-9)
+
+
+def test_a_stop_inside_the_last_step_is_not_overshot() -> None:
+    # Steady at 60 deg/s, stopped a quarter into the last 66.7 ms step: that step's speed is a
+    # quarter of the one before, so the motion had ended by the newest sample.
+    known = samples(lambda t: turning(60.0, min(t, 483.3)), every(66.7, 533.6))
+    np.testing.assert_array_equal(predict_view(known, 200.0), known[-1].view)
+
+
 def test_an_oscillation_faster_than_the_lead_is_not_continued() -> None:
     # A 2.5 Hz head shake (reverses every 200 ms) seen 200 ms late: extrapolating it would
     # swing the wrong way, so the newest pose is kept.
