@@ -3,7 +3,7 @@
 overshoot (stopgo: stops it cannot see coming). Appends a table to BENCHMARKS.md and a chart
 to bench/charts/prediction.png (prediction_SCENE.png for another scene).
 
-Usage: python bench/prediction.py [--scene thesis|rough|FILE.json] [--paths orbit,stopgo]
+Usage: python bench/prediction.py [--scene thesis|rough|FILE.json] [--paths orbit,stopgo@0.517]
                                   [--eye X,Y,Z --target X,Y,Z]
                                   [--width 320 --height 180 --seconds 1.5 --keep DIR]
 
@@ -11,6 +11,7 @@ thesis, display 30 Hz, 50 ms each way, server time fixed at 60 ms per reference,
 the setting of issue 13's targets. Per path and method: means over display frames (frame 0,
 the start-up frame, left out), and the worst per-frame PSNR loss of prediction against the
 same frame without it (the stop-and-go target: at most 1 dB) and how many frames lose more.
+``stopgo@S`` paths move S s of every second instead of 0.5 s (stops between rendered cameras).
 """
 
 from __future__ import annotations
@@ -27,16 +28,37 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table, save_chart
+from rwarp.client.camera_path import Keyframe, RecordedPath, save_path
+from rwarp.common.cli import parse_vec3
 from rwarp.common.gl import create_context
+from rwarp.harness.paths import StopGoPath
+from rwarp.harness.run import HarnessSettings
 
 PATHS = ("orbit", "strafe", "shake", "stopgo")
 METHODS = "stale,diffuse,full"
 CHARTS = Path(__file__).resolve().parent / "charts"
 
 
+def path_option(out: Path, path: str, args: argparse.Namespace) -> str:
+    """The ``--path`` for ``path``. ``stopgo@S`` is the stopgo path moving S s of every
+    second, so that its stops fall between the cameras the server renders (stopgo's own stop
+    at 0.5 s is a rendered camera), written as a path file at 600 keyframes per second."""
+    if not path.startswith("stopgo@"):
+        return path
+    eye, target = (parse_vec3(v) for v in (args.eye or "0,5,9", args.target or "0,1,-1"))
+    start = HarnessSettings(methods=(), eye=eye, target=target).start_camera()
+    moving = float(path.removeprefix("stopgo@"))
+    stopgo = StopGoPath(start, moving_s=moving, still_s=1.0 - moving)
+    times = [k / 600 for k in range(math.ceil(600 * args.seconds) + 1)]
+    file = out / f"{path}.json"
+    save_path(file, RecordedPath(tuple(Keyframe(t, stopgo.at(t)) for t in times)))
+    return str(file)
+
+
 def run(out: Path, path: str, predict: bool, args: argparse.Namespace) -> Path:
     folder = out / f"{path}{'-predict' if predict else ''}"
-    command = [sys.executable, "-m", "rwarp", "harness", "--path", path, "--methods", METHODS]
+    command = [sys.executable, "-m", "rwarp", "harness", "--path", path_option(out, path, args)]
+    command += ["--methods", METHODS]
     command += ["--scene", args.scene] + (["--eye", args.eye] if args.eye else [])
     command += ["--target", args.target] if args.target else []
     command += ["--width", str(args.width), "--height", str(args.height), "--no-flip"]
@@ -106,7 +128,10 @@ def main() -> None:
     machine = machine_description(ctx)
     ctx.release()
     stem = Path(args.scene).stem
-    chart_name = "prediction.png" if args.scene == "thesis" else f"prediction_{stem}.png"
+    chart_name = "prediction" + ("" if args.scene == "thesis" else f"_{stem}")
+    if args.paths != ",".join(PATHS):  # a chart of its own, beside the default one
+        chart_name += "_" + "_".join(p.replace("@", "").replace(".", "") for p in chart)
+    chart_name += ".png"
     draw(chart, stem, chart_name)
     body = (
         f"`rwarp harness` on {args.scene} {args.width}x{args.height}, {args.seconds:g} s, display "
