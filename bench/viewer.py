@@ -180,7 +180,8 @@ def main() -> None:
     columns += ["target"]
     body = (
         f"`rwarp serve` and `rwarp view --headless --frames {args.frames} --path orbit` "
-        f"(thesis, guard band 0.2, full warp, 30 Hz paced, {args.codec} codec) as two "
+        f"(thesis, guard band 0.2, full warp, pose prediction on, 30 Hz paced, {args.codec} "
+        "codec) as two "
         f"processes on this machine, sharing its {os.cpu_count()} cores"
         + (f", with `{args.view_options}`" if extra else "")
         + ". Frame age = display "
@@ -195,9 +196,12 @@ def main() -> None:
     if not args.no_record:
         ctx = create_context()
         title = "Viewer end to end" + (f" ({args.view_options})" if extra else "")
-        command = "python bench/viewer.py" + (
-            f' --view-options "{args.view_options}"' if extra else ""
+        command = "python bench/viewer.py" + "".join(
+            f" --{name} {getattr(args, name)}"
+            for name in ("sizes", "frames", "codec")
+            if getattr(args, name) != parser.get_default(name)
         )
+        command += f' --view-options "{args.view_options}"' if extra else ""
         append_section(title, command, machine_description(ctx), body)
 
 
