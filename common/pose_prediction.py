@@ -94,7 +94,7 @@ def _covered(last: float, before: float | None, spans: list[float], horizon_ms: 
     if horizon_ms <= 0.0 or last == 0.0:
         return 0.0
     if before is None or last >= before:
-        return min(last, last if before is None else before) * horizon_ms
+        return (last if before is None else before) * horizon_ms
     slowing = (before - last) / (0.5 * (spans[0] + spans[1]))  # per ms, between the middles
     now = last - slowing * 0.5 * spans[1]  # the speed at the newest sample
     if now <= 0.0:

@@ -53,12 +53,12 @@ def realtime_schedule(
             delay = start + k / hz - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            captured_ms = now_ms()
-            receiver.send_camera(lead.update(k + 2, path.at(k / hz), predict))
+            update = lead.update(k + 2, path.at(k / hz), predict)
+            receiver.send_camera(update)
             latest = receiver.latest()
             assert latest is not None
             shown.append(latest)
-            lead.add(captured_ms - latest.header.client_time_ms)
+            lead.add(update.client_time_ms - latest.header.client_time_ms)
     finally:
         receiver.stop()
         proxy.stop()
