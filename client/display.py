@@ -135,12 +135,13 @@ def receiver_json(stats: ReceiverStats) -> dict[str, Any]:
     return {
         "state": str(stats.state),
         "rtt_ms": rounded(stats.rtt_ms),
+        "min_rtt_ms": rounded(stats.min_rtt_ms),
         "mbit_per_s": round(stats.mbit_per_s, 3),
         "frames_per_s": round(stats.frames_per_s, 2),
         "decode_ms": rounded(stats.decode_ms),
         "frames_received": stats.frames_received,
         "frames_decoded": stats.frames_decoded,
-        "frames_skipped": stats.frames_skipped,
+        "frames_undecoded": stats.frames_undecoded,
         "cameras_sent": stats.cameras_sent,
         "cameras_dropped": stats.cameras_dropped,
         "connections": stats.connections,
@@ -246,11 +247,15 @@ class DisplayLoop:
         warp_ms = 1e3 * (time.perf_counter() - warp_start)
         end_ms = now_ms()
         self._fps.add(end_ms)
-        age = None if self.shown is None else end_ms - self.shown.header.client_time_ms
+        age = None
         if self.shown is not None:
+            # The newest camera the frame is exact for: its own, or a later one the server
+            # answered as unchanged (a still camera).
+            camera_ms = self.receiver.camera_time_ms(self.shown)
+            age = end_ms - camera_ms
             # How far the camera warped to is ahead of the one the frame was rendered for
             # (both captured at a step's start): the pose lead a prediction has to cover.
-            self.lead.add(start_ms - self.shown.header.client_time_ms)
+            self.lead.add(start_ms - camera_ms)
         return DisplayFrame(
             number=self._number,
             seq=self._seq,

@@ -3,9 +3,13 @@
 ``Receiver`` runs an asyncio event loop in its own thread. It connects, sends ``Hello``,
 then the newest camera only (``send_camera`` overwrites an unsent one: a busy socket drops
 older cameras), ``SessionSettings`` in order, and a ``Ping`` every ``ping_interval_s``.
-Received frames are decoded in a worker thread, newest first (``client.decoding``), into the
+Received frames are decoded in a worker thread, in order (``client.decoding``), into the
 layout the warp's textures take, so the render thread only copies them to the GPU; the warp's
 own GL calls let go of the interpreter lock, like the decoder, so neither waits for the other.
+Each frame is acknowledged (``FrameAck``) once decoded, or once it turned out not to be: the
+server keeps no more than a window of unacknowledged frames in flight. An ``Unchanged``
+answer (the camera stood still and the newest frame already shows it) makes that frame
+current as of the camera it answers (``camera_time_ms``).
 The render loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and
 ``stats()``.
 
@@ -26,25 +30,27 @@ import collections
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Coroutine
-from typing import Any
+from collections.abc import Callable
 
 import websockets
 from websockets.asyncio.client import ClientConnection, connect
 
-from rwarp.client.decoding import DamagedFrameError, NewestFirstDecoder
+from rwarp.client.decoding import DamagedFrameError, InOrderDecoder, acknowledgement
 from rwarp.client.decoding import ReceivedFrame as ReceivedFrame
+from rwarp.client.newest_frame import NewestFrame
 from rwarp.client.session_rules import (
     SETTINGS_REFUSALS,
     FirstConnection,
     RefusedError,
     ServerError,
+    as_bytes,
     check_server_url,
     describe,
     hello_refusal,
     merged,
     raise_if_final,
     raise_if_final_code,
+    until_stopped,
 )
 from rwarp.client.stats import GAVE_UP_STATES, ConnectionState, RateMeter, ReceiverStats, now_ms
 from rwarp.common.latest import Latest
@@ -57,12 +63,14 @@ from rwarp.common.protocol import (
     Pong,
     ProtocolError,
     SessionSettings,
+    Unchanged,
     Welcome,
     parse_server_message,
     serialize,
 )
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
+RTT_SAMPLES = 16  # pings the smallest round trip is taken over (8 s at the default interval)
 # What a connection attempt may fail with and be tried again.
 RETRIED = (OSError, ServerError, ProtocolError, websockets.WebSocketException)
 
@@ -104,11 +112,12 @@ class Receiver:
         self._camera: CameraUpdate | None = None  # the newest, sent or not: a new session needs it
         self._unsent_camera = Latest[CameraUpdate]()
         self._settings: list[SessionSettings] = []
-        self._latest: ReceivedFrame | None = None
+        self._newest = NewestFrame()
         self._rates = RateMeter(1e3 * rate_window_s)
         self._counts = collections.Counter[str]()
         self._state = ConnectionState.STOPPED
         self._rtt_ms: float | None = None
+        self._rtts: collections.deque[float] = collections.deque(maxlen=RTT_SAMPLES)
         self._decode_ms: float | None = None
         self._welcome: Welcome | None = None
         self._error: str | None = None
@@ -116,7 +125,7 @@ class Receiver:
         self._wake: asyncio.Event | None = None  # something to send
         self._stopping: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
-        self._decoding = NewestFirstDecoder()
+        self._decoding = InOrderDecoder()
 
     # --- the render thread's side -------------------------------------------------------
 
@@ -169,7 +178,7 @@ class Receiver:
 
     def latest(self) -> ReceivedFrame | None:
         with self._lock:
-            return self._latest
+            return self._newest.frame
 
     def stats(self) -> ReceiverStats:
         with self._lock:
@@ -177,12 +186,13 @@ class Receiver:
             return ReceiverStats(
                 state=self._state,
                 rtt_ms=self._rtt_ms,
+                min_rtt_ms=min(self._rtts) if self._rtts else None,
                 mbit_per_s=8.0 * bytes_per_s / 1e6,
                 frames_per_s=frames_per_s,
                 decode_ms=self._decode_ms,
                 frames_received=self._counts["frames_received"],
                 frames_decoded=self._counts["frames_decoded"],
-                frames_skipped=self._counts["frames_skipped"],
+                frames_undecoded=self._counts["frames_undecoded"],
                 cameras_sent=self._counts["cameras_sent"],
                 cameras_dropped=self._counts["cameras_dropped"],
                 connections=self._counts["connections"],
@@ -190,17 +200,33 @@ class Receiver:
                 error=self._error,
             )
 
-    def wait_for(self, condition: str, timeout_s: float, after: int = 0) -> bool:
+    def camera_time_ms(self, frame: ReceivedFrame) -> float:
+        """The client time of the newest camera ``frame`` is exact for (``NewestFrame``)."""
+        with self._lock:
+            return self._newest.camera_time_ms(frame)
+
+    def unchanged(self) -> Unchanged | None:
+        """The newest ``Unchanged`` answer if it names the newest decoded frame."""
+        with self._lock:
+            return self._newest.unchanged()
+
+    def wait_for(
+        self, condition: str, timeout_s: float, after: int = 0, seq: int | None = None
+    ) -> bool:
         """Block until ``condition`` holds, ``timeout_s`` passes or the receiver gives up
         (refused, failed); returns whether it holds. For start-up and tests.
 
-        ``condition``: ``"frame"`` (a frame numbered above ``after`` was decoded) or a
-        ``ConnectionState`` value. The render loop itself never calls this.
+        ``condition``: ``"frame"`` (a frame numbered above ``after`` was decoded, or, given
+        ``seq``, camera ``seq`` was answered ``Unchanged``) or a ``ConnectionState`` value.
+        The render loop itself never calls this.
         """
 
         def holds() -> bool:
             if condition == "frame":
-                return self._latest is not None and self._latest.number > after
+                if seq is not None and self._newest.answers(seq):
+                    return True
+                frame = self._newest.frame
+                return frame is not None and frame.number > after
             return self._state == condition
 
         with self._changed:
@@ -244,7 +270,7 @@ class Receiver:
             if connections == 0:
                 open_timeout = first.open_timeout_s(open_timeout, time.monotonic())
             try:
-                await self._until_stopped(self._session(open_timeout))
+                await until_stopped(self._stopping, self._session(open_timeout))
             except RefusedError as error:
                 self._set_state(ConnectionState.REFUSED, str(error))
                 return
@@ -273,18 +299,6 @@ class Receiver:
             self.notify(notice)
         return False
 
-    async def _until_stopped(self, session: Coroutine[Any, Any, None]) -> None:
-        """Run ``session`` until it ends or ``stop()`` is called."""
-        assert self._stopping is not None
-        task = asyncio.ensure_future(session)
-        stopper = asyncio.ensure_future(self._stopping.wait())
-        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
-        stopper.cancel()
-        if not task.done():
-            task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-
     async def _session(self, open_timeout_s: float) -> None:
         async with connect(
             self.url,
@@ -299,7 +313,7 @@ class Receiver:
                     asyncio.ensure_future(job)
                     for job in (self._send(socket), self._ping(socket), self._receive(socket))
                 ]
-                tasks.append(asyncio.ensure_future(self._decode()))
+                tasks.append(asyncio.ensure_future(self._decode(socket)))
                 try:
                     done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
                 finally:
@@ -317,10 +331,11 @@ class Receiver:
         with self._lock:
             hello = self._hello = merged(self._hello, self._asked)
             self._asked, self._settings = [], []  # the Hello carries them
+            self._newest.new_session()
             if self._camera is not None and not self._unsent_camera:  # a new session needs one
                 self._unsent_camera.put(self._camera)
         await socket.send(serialize(hello))
-        reply = parse_server_message(_as_bytes(await socket.recv()))
+        reply = parse_server_message(as_bytes(await socket.recv()))
         if isinstance(reply, ErrorMessage):
             raise hello_refusal(reply)  # busy (1013), shutting down (1001), 1011: retried
         if not isinstance(reply, Welcome):
@@ -362,36 +377,45 @@ class Receiver:
     async def _receive(self, socket: ClientConnection) -> None:
         async for data in socket:
             received = self._last_heard_ms = now_ms()
-            message = parse_server_message(_as_bytes(data))
+            message = parse_server_message(as_bytes(data))
             with self._lock:
                 self._rates.add(received, len(data))
                 if isinstance(message, Frame):
                     self._counts["frames_received"] += 1
-                    if self._decoding.offer(message, len(data), received):
-                        self._counts["frames_skipped"] += 1
+                    self._decoding.offer(message, len(data), received)
+                elif isinstance(message, Unchanged):  # may name a frame still decoding
+                    self._newest.answered(message)
+                    self._changed.notify_all()
                 elif isinstance(message, Pong):
                     self._rtt_ms = received - message.client_time_ms
+                    self._rtts.append(self._rtt_ms)
                 elif isinstance(message, ErrorMessage):
                     self._error = f"server error {message.code}: {message.message}"
                     if message.code in SETTINGS_REFUSALS and self._asked:
                         self._asked.pop()  # not asked for again on a reconnect
 
-    async def _decode(self) -> None:
+    async def _decode(self, socket: ClientConnection) -> None:
         while True:
             try:
                 received = await self._decoding.next()
             except DamagedFrameError as error:  # skip it, keep the session
                 with self._lock:
                     self._error = str(error)
+                    self._counts["frames_undecoded"] += 1
+                await self._acknowledge(socket, error.frame_number, False, error.received_ms)
                 continue
             with self._changed:
                 self._counts["frames_decoded"] = received.number
-                self._latest = received
+                self._newest.decoded(received)
                 self._decode_ms = received.decode_ms
                 self._changed.notify_all()
+            await self._acknowledge(
+                socket, received.header.frame_number, True, received.received_ms
+            )
 
-
-def _as_bytes(data: str | bytes) -> bytes:
-    if isinstance(data, str):
-        raise ProtocolError("the server sent a text message; rwarp messages are binary")
-    return data
+    async def _acknowledge(
+        self, socket: ClientConnection, frame_number: int, decoded: bool, received_ms: float
+    ) -> None:
+        with self._lock:
+            rtt = min(self._rtts) if self._rtts else None
+        await socket.send(serialize(acknowledgement(frame_number, decoded, received_ms, rtt)))

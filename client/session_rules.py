@@ -9,10 +9,14 @@ connection is called, and how long start-up keeps trying (``client.receiver`` ru
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import dataclasses
 import errno
 import socket
+from collections.abc import Coroutine
 from dataclasses import dataclass
+from typing import Any
 
 import websockets
 from websockets.uri import parse_uri
@@ -180,3 +184,21 @@ class FirstConnection:
         if self.last.cause == REFUSED_CAUSE:  # the host is there, the server is not
             tried += '; is "rwarp serve" running?'
         return f"no server at {self.url}: {self.last.cause} ({tried})"
+
+
+async def until_stopped(stopping: asyncio.Event, session: Coroutine[Any, Any, None]) -> None:
+    """Run ``session`` until it ends or ``stopping`` is set (then it is cancelled)."""
+    task = asyncio.ensure_future(session)
+    stopper = asyncio.ensure_future(stopping.wait())
+    await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    stopper.cancel()
+    if not task.done():
+        task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+
+
+def as_bytes(data: str | bytes) -> bytes:
+    if isinstance(data, str):
+        raise ProtocolError("the server sent a text message; rwarp messages are binary")
+    return data

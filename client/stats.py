@@ -36,12 +36,13 @@ GAVE_UP_STATES = frozenset({ConnectionState.REFUSED, ConnectionState.FAILED})
 class ReceiverStats:
     state: ConnectionState
     rtt_ms: float | None  # the latest ping's round trip
+    min_rtt_ms: float | None  # the smallest of the recent ones (sent in every FrameAck)
     mbit_per_s: float  # received, over the last rate window
     frames_per_s: float  # frames received over the last rate window
     decode_ms: float | None  # the latest decode
     frames_received: int
     frames_decoded: int
-    frames_skipped: int  # received but replaced by a newer one before decoding
+    frames_undecoded: int  # received but not decoded (damaged, or coded against a missing base)
     cameras_sent: int
     cameras_dropped: int  # replaced by a newer camera before they were sent
     connections: int  # successful handshakes so far

@@ -107,7 +107,7 @@ def decode_received(decoder: FrameDecoder, frame: Frame) -> tuple[PackedFrame, U
     payload = frame.payload
     smoothed = "reflection_normal" in payload.layers
     arrays = UploadArrays.allocate(payload.width, payload.height, smoothed)
-    decoded = decoder.decode(payload, decode_targets(arrays))
+    decoded = decoder.decode(payload, decode_targets(arrays), frame.frame_number, frame.base_frame)
     decoded = dataclasses.replace(
         decoded,
         view=frame.view,

@@ -1,6 +1,7 @@
 """The blobs of an encoded frame, one per plane plus the reflectivity table: each starts with
 a ``BlobFormat`` byte and a little-endian header (docs/protocol.md, "Blobs"), then a plane
-body (``common.plane_coding``), a JPEG or the table. Decoders raise ``ProtocolError``
+body (``common.plane_coding``), a JPEG, an H.264 packet (``common.video_colors``) or the
+table. Decoders raise ``ProtocolError``
 (``INVALID_DATA``) naming the blob for anything they cannot read, and check the words of
 their plane: reserved id-flag bits, ids past the table, distances that decode to infinities
 or NaN, colour exponents or codes out of range -- a reduction or two per plane, so that a bad
@@ -37,6 +38,7 @@ from rwarp.common.plane_coding import (
     split_header,
 )
 from rwarp.common.protocol_checks import ProtocolError
+from rwarp.common.video_colors import VideoColorDecoder, VideoColorEncoder
 
 
 class BlobFormat(IntEnum):
@@ -49,9 +51,19 @@ class BlobFormat(IntEnum):
     COLOR = 5
     JPEG = 6
     TABLE = 7
+    VIDEO = 8
 
 
-def encode_blob(name: str, frame: PackedFrame, coding: PlaneCoding, quality: int) -> bytes:
+def encode_blob(
+    name: str,
+    frame: PackedFrame,
+    coding: PlaneCoding,
+    quality: int,
+    video: VideoColorEncoder | None = None,
+    key: bool = False,
+) -> bytes:
+    """One plane's blob; lossy colours go to ``video`` (their stream) when given, else to a
+    JPEG. ``key``: start the stream again with an intra frame."""
     plane, q = frame.planes[name], frame.quantisation
     if name in ("depth", "reflected_distance"):
         step = q.depth_step if name == "depth" else q.distance_step
@@ -64,6 +76,8 @@ def encode_blob(name: str, frame: PackedFrame, coding: PlaneCoding, quality: int
             plane, coding
         )
     if name.endswith("_color"):
+        if q.jpeg_colors and video is not None:
+            return _encode_video(plane, quality, video, key)
         if q.jpeg_colors:
             return _encode_jpeg(plane, quality)
         return struct.pack("<BB", BlobFormat.COLOR, q.color_bits) + encode_plane(plane, coding)
@@ -86,6 +100,23 @@ def _encode_jpeg(plane: NDArray[np.uint32], quality: int) -> bytes:
     return struct.pack("<BI", BlobFormat.JPEG, len(jpeg)) + jpeg + exponents
 
 
+def _encode_video(
+    plane: NDArray[np.uint32], quality: int, video: VideoColorEncoder, key: bool
+) -> bytes:
+    """Colour words as the next packet of the plane's H.264 stream and the exponent bytes."""
+    as_bytes = plane.view(np.uint8).reshape(*plane.shape, 4)
+    packet, intra = video.encode(as_bytes[..., :3], quality, key)
+    exponents = compress(np.ascontiguousarray(as_bytes[..., 3]).data)
+    return struct.pack("<BBI", BlobFormat.VIDEO, intra, len(packet)) + packet + exponents
+
+
+def video_intra(blob: bytes) -> bool | None:
+    """Whether an H.264 blob is an intra frame (``None``: ``blob`` is not H.264)."""
+    if len(blob) < 2 or blob[0] != BlobFormat.VIDEO:
+        return None
+    return blob[1] == 1
+
+
 def decode_table(blob: bytes) -> NDArray[np.float32]:
     (kind, count), rest = split_header(blob, "<BI", "reflectivity")
     if kind != BlobFormat.TABLE:
@@ -106,9 +137,11 @@ def decode_checked(
     out: NDArray[np.uint32] | None,
     scratch: PlaneScratch,
     objects: int,
+    video: VideoColorDecoder | None = None,
 ) -> tuple[NDArray[np.uint32], dict[str, Any]]:
-    """``_decode_blob`` followed by the checks of its plane (on the same pool thread)."""
-    plane, header = _decode_blob(name, blob, height, width, out, scratch)
+    """``_decode_blob`` followed by the checks of its plane (on the same pool thread);
+    ``video``: the plane's stream, for H.264 blobs."""
+    plane, header = _decode_blob(name, blob, height, width, out, scratch, video)
     _check_plane(name, plane, header, objects)
     return plane, header
 
@@ -120,6 +153,7 @@ def _decode_blob(
     width: int,
     out: NDArray[np.uint32] | None,
     scratch: PlaneScratch,
+    video: VideoColorDecoder | None,
 ) -> tuple[NDArray[np.uint32], dict[str, Any]]:
     """The plane of one blob and what its header says about the quantisation."""
 
@@ -146,8 +180,11 @@ def _decode_blob(
         if not low <= bits <= high:
             raise corrupt(name, f"has {bits} bits per code, expected {low}..{high}")
         return plane(rest), {"bits": bits}
-    if kind == BlobFormat.JPEG:
-        words = _decode_jpeg(rest, height, width, name)
+    if kind in (BlobFormat.JPEG, BlobFormat.VIDEO):
+        if kind == BlobFormat.JPEG:
+            words = _decode_jpeg(rest, height, width, name)
+        else:
+            words = _decode_video(rest, height, width, name, video)
         if out is None:
             return words, {"bits": 8, "jpeg": True}
         out[...] = words
@@ -161,8 +198,8 @@ _FORMATS = {
     "reflected_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
     "normal": {BlobFormat.OCTAHEDRAL},
     "reflection_normal": {BlobFormat.OCTAHEDRAL},
-    "diffuse_color": {BlobFormat.COLOR, BlobFormat.JPEG},
-    "reflected_color": {BlobFormat.COLOR, BlobFormat.JPEG},
+    "diffuse_color": {BlobFormat.COLOR, BlobFormat.JPEG, BlobFormat.VIDEO},
+    "reflected_color": {BlobFormat.COLOR, BlobFormat.JPEG, BlobFormat.VIDEO},
 }
 
 
@@ -179,7 +216,26 @@ def _decode_jpeg(rest: memoryview, height: int, width: int, name: str) -> NDArra
         raise
     except Exception as error:  # Pillow raises many types for corrupt images
         raise corrupt(name, f"is not a readable JPEG ({type(error).__name__})") from error
-    exponents = np.frombuffer(decompress(rest[length:], height * width, name), np.uint8)
+    return _with_exponents(codes, rest[length:], height, width, name)
+
+
+def _decode_video(
+    rest: memoryview, height: int, width: int, name: str, video: VideoColorDecoder | None
+) -> NDArray[np.uint32]:
+    (intra, length), rest = split_header(rest, "<BI", name)
+    if intra > 1 or length > len(rest):
+        raise corrupt(name, f"declares a {length}-byte H.264 packet in {len(rest)} bytes")
+    if video is None:
+        raise corrupt(name, "is an H.264 frame, but this decoder keeps no stream")
+    codes = video.decode(bytes(rest[:length]), bool(intra), height, width, name)
+    return _with_exponents(codes, rest[length:], height, width, name)
+
+
+def _with_exponents(
+    codes: NDArray[np.uint8], coded: memoryview, height: int, width: int, name: str
+) -> NDArray[np.uint32]:
+    """Colour words from (H, W, 3) codes and the zstd frame of their exponent bytes."""
+    exponents = np.frombuffer(decompress(coded, height * width, name), np.uint8)
     words = np.empty((height, width, 4), np.uint8)
     words[..., :3] = codes
     words[..., 3] = exponents.reshape(height, width)

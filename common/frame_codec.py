@@ -9,8 +9,11 @@ Two codecs:
 * ``lossless``: depth and reflected distance as float32 with 20 and 16 mantissa bits,
   normals as 16-bit octahedral codes, colours as 8-bit codes with a power-of-two scale per
   pixel (lossless up to this stated quantisation, with the bounds of docs/protocol.md);
-* ``lossy``: depth and distance as codes of their logarithm, 10-bit normals, colours as
-  JPEG at the session's quality (the scale exponents beside it, losslessly).
+* ``lossy``: depth and distance as codes of their logarithm, 10-bit normals, colours at the
+  session's quality as the next frame of an H.264 stream per colour plane when a
+  ``FrameEncoder`` keeps the session's streams (``common.video_colors``; a ``Frame`` names
+  the frame it is coded against in ``base_frame``), else as JPEG; the scale exponents beside
+  them, losslessly.
 
 The decoder checks what it reads (sizes, zstd frames, ids against the reflectivity table,
 positive finite distances where they are used) and raises ``ProtocolError`` with
@@ -36,6 +39,7 @@ from rwarp.common.frame_blobs import (
     encode_blob,
     encode_table,
     quantisation_of,
+    video_intra,
 )
 from rwarp.common.packed_frame import (
     CORE_PLANES,
@@ -46,8 +50,10 @@ from rwarp.common.packed_frame import (
     PackedFrame,
 )
 from rwarp.common.plane_coding import PlaneCoding, PlaneScratch, Predictor, corrupt
+from rwarp.common.video_colors import VideoColorDecoder, VideoColorEncoder
 
 BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
+COLOR_PLANES = ("diffuse_color", "reflected_color")
 ZSTD_LEVEL = 1  # level 3 is 2 % smaller and 20 % slower at 720p (bench/codec.py)
 
 
@@ -82,9 +88,12 @@ def encode_frame(
     codec: str = "lossless",
     quality: int = 90,
     coding: dict[str, PlaneCoding] | None = None,
+    video: Mapping[str, VideoColorEncoder] | None = None,
+    key: bool = False,
 ) -> EncodedLayers:
     """Entropy-code ``frame`` (its words already quantised for ``codec``); ``coding``
-    overrides the per-plane choices (benchmarks)."""
+    overrides the per-plane choices (benchmarks). ``video``: the colour planes' streams (lossy
+    colours become their next frames; ``key``: intra frames), else lossy colours are JPEG."""
     if codec not in CODECS:
         raise ValueError(f"codec must be one of {CODECS}, got {codec!r}")
     if not 1 <= quality <= 100:
@@ -98,8 +107,10 @@ def encode_frame(
         names.append("reflection_normal")
     if frame.reflects:
         names += [name for name in REFLECTION_PLANES if name in frame.planes]
+    streams = video or {}
     jobs: dict[str, Future[bytes]] = {
-        name: _POOL.submit(encode_blob, name, frame, codings[name], quality) for name in names
+        name: _POOL.submit(encode_blob, name, frame, codings[name], quality, streams.get(name), key)
+        for name in names
     }
     blobs = {"reflectivity": encode_table(frame.reflectivity)}
     blobs.update({name: job.result() for name, job in jobs.items()})
@@ -127,24 +138,76 @@ def fill_down(words: NDArray[np.uint32], keep: NDArray[np.bool_]) -> NDArray[np.
     return out
 
 
+class FrameEncoder:
+    """One session's encoder: lossy colours as H.264 streams, each frame coded against the
+    one before it (``encode`` says which), an intra frame when asked for (the client lost
+    the stream) or when the size, quality or layers change."""
+
+    def __init__(self) -> None:
+        self._video = {name: VideoColorEncoder() for name in COLOR_PLANES}
+        self._last: int | None = None  # the frame the streams hold
+        self._stream: tuple[int, int, int, bool] | None = None
+
+    def encode(
+        self,
+        frame: PackedFrame,
+        codec: str,
+        quality: int,
+        frame_number: int,
+        key: bool = False,
+    ) -> tuple[EncodedLayers, int | None]:
+        """The payload of frame ``frame_number`` and the frame it is coded against (``None``:
+        it decodes alone)."""
+        last, self._last = self._last, None  # until this frame is coded in full
+        if not frame.quantisation.jpeg_colors:
+            return encode_frame(frame, codec, quality), None
+        stream = (frame.width, frame.height, quality, frame.reflects)
+        restart = key or last is None or stream != self._stream
+        payload = encode_frame(frame, codec, quality, video=self._video, key=restart)
+        self._last, self._stream = frame_number, stream
+        return payload, None if restart else last
+
+
 class FrameDecoder:
-    """Decodes one frame after another, reusing its working memory (one decode at a time)."""
+    """Decodes one frame after another, reusing its working memory (one decode at a time)
+    and keeping the H.264 streams of lossy colours (``FrameEncoder``)."""
 
     def __init__(self) -> None:
         self._scratch = {name: PlaneScratch() for name in PLANE_NAMES}
+        self._video = {name: VideoColorDecoder() for name in COLOR_PLANES}
+        self._last: int | None = None  # the frame the streams hold
         self._lock = threading.Lock()
 
     def decode(
-        self, encoded: EncodedLayers, out: Mapping[str, NDArray[np.uint32]] | None = None
+        self,
+        encoded: EncodedLayers,
+        out: Mapping[str, NDArray[np.uint32]] | None = None,
+        frame_number: int = 0,
+        base_frame: int | None = None,
     ) -> PackedFrame:
         """The planes of a ``Frame`` payload, written into ``out[name]`` where given ((H, W)
-        uint32 arrays, strided views allowed), else into fresh arrays.
+        uint32 arrays, strided views allowed), else into fresh arrays. ``frame_number`` and
+        ``base_frame`` come from the frame's header.
 
         Raises ``ProtocolError`` (``INVALID_DATA``) naming the blob for missing, unknown,
-        truncated, oversized or corrupt blobs and for words the warp could not use.
+        truncated, oversized or corrupt blobs, for words the warp could not use and for a
+        frame coded against one this decoder does not hold (then only an intra frame
+        decodes again).
         """
         with self._lock:
-            return self._decode(encoded, out or {})
+            last, self._last = self._last, None
+            intra = {video_intra(blob) for blob in encoded.layers.values()} - {None}
+            if intra and intra != {base_frame is None}:
+                raise corrupt("diffuse_color", "is intra-coded otherwise than the frame says")
+            if base_frame is not None and base_frame != last:
+                held = "none" if last is None else f"frame {last}"
+                raise corrupt(
+                    "diffuse_color",
+                    f"is coded against frame {base_frame}, but this client holds {held}",
+                )
+            decoded = self._decode(encoded, out or {})
+            self._last = frame_number if intra else None
+            return decoded
 
     def _decode(self, encoded: EncodedLayers, out: Mapping[str, NDArray[np.uint32]]) -> PackedFrame:
         width, height, blobs = encoded.width, encoded.height, encoded.layers
@@ -171,6 +234,7 @@ class FrameDecoder:
                 out.get(name),
                 self._scratch[name],
                 len(table),
+                self._video.get(name),
             )
             for name in PLANE_NAMES
             if name in blobs

@@ -30,6 +30,13 @@ from numpy.typing import NDArray
 from rwarp.common.camera import eye_from_view
 from rwarp.common.codec_format import CODECS
 from rwarp.common.codec_format import EncodedLayers as EncodedLayers
+from rwarp.common.control_messages import MAX_COUNTER as MAX_COUNTER
+from rwarp.common.control_messages import MAX_TEXT_CHARS as MAX_TEXT_CHARS
+from rwarp.common.control_messages import ErrorMessage as ErrorMessage
+from rwarp.common.control_messages import FrameAck as FrameAck
+from rwarp.common.control_messages import Ping as Ping
+from rwarp.common.control_messages import Pong as Pong
+from rwarp.common.control_messages import Unchanged as Unchanged
 from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol_checks import SCENE_NAME, FieldChecks, from_wire, show_value
 from rwarp.common.protocol_checks import CloseCode as CloseCode
@@ -40,16 +47,15 @@ from rwarp.common.session_params import MIN_SIDE as MIN_SIDE
 from rwarp.common.session_params import SessionParams
 from rwarp.common.session_params import SessionSettings as SessionSettings
 
-# 2: frames carry packed planes (common.frame_codec); 3: a frame's eye is read off its view
-PROTOCOL_VERSION = 3
+# 2: frames carry packed planes (common.frame_codec); 3: a frame's eye is read off its view;
+# 4: flow control (FrameAck, Unchanged), temporal frames (Frame.base_frame)
+PROTOCOL_VERSION = 4
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MAX_REFERENCE_SIDE = 8192  # reference resolution (display plus guard band) in a frame
 MAX_REFERENCE_PIXELS = 1 << 23
 MAX_TOKEN_CHARS = 256
-MAX_TEXT_CHARS = 1024
 MAX_SCENES = 1024
 MAX_FRAME_LAYERS = 64
-MAX_COUNTER = 2**63 - 1
 MAX_PREDICT_MS = 10_000.0
 LAYER_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 # Farthest a camera may be from the world origin. The GPU traces in float32: reconstructed
@@ -144,7 +150,11 @@ class Frame(FieldChecks):
     ``view``); ``seq`` and ``client_time_ms`` echo the camera update it was rendered for;
     ``queue_ms`` (update received to render start), ``render_ms`` and ``encode_ms`` are the
     server's stage times;
-    ``server_time_ms`` is the server clock when the frame was sent.
+    ``server_time_ms`` is the server clock when the frame was sent. ``base_frame`` is the
+    earlier frame of the session that a temporal payload is coded against (None: the frame
+    decodes alone); ``quality`` the lossy quality it was coded at (100 for lossless);
+    ``link_mbps`` the server's estimate of the link's throughput when it chose that quality
+    (None before the first acknowledgement).
     """
 
     TYPE: ClassVar[MessageType] = MessageType.FRAME
@@ -159,9 +169,17 @@ class Frame(FieldChecks):
     encode_ms: float
     server_time_ms: float
     payload: EncodedLayers
+    base_frame: int | None = None
+    quality: int = 100
+    link_mbps: float | None = None
 
     def __post_init__(self) -> None:
         self._int("frame_number", 0, MAX_COUNTER)
+        self._int("base_frame", 0, MAX_COUNTER, optional=True)
+        if self.base_frame is not None and self.base_frame >= self.frame_number:
+            self._fail("base_frame", "must be an earlier frame", self.base_frame)
+        self._int("quality", 1, 100)
+        self._float("link_mbps", 0.0, math.inf, optional=True)
         self._int("seq", 0, MAX_COUNTER)
         self._float("client_time_ms", -math.inf, math.inf)
         self._view("view", MAX_CAMERA_DISTANCE, slack=FRAME_DISTANCE_SLACK)
@@ -205,49 +223,41 @@ class Frame(FieldChecks):
                 self._fail("payload", f"layer {name} must be bytes", type(blob).__name__)
 
 
-@dataclass(frozen=True)
-class ErrorMessage(FieldChecks):
-    """Server -> client: sent before a close (``code`` is the close code), or for a recoverable
-    error such as a bad ``SessionSettings`` value, after which the session goes on."""
-
-    TYPE: ClassVar[MessageType] = MessageType.ERROR
-    code: int
-    message: str
-
-    def __post_init__(self) -> None:
-        self._int("code", 1000, 4999)
-        self._text("message", None, MAX_TEXT_CHARS)
-
-
-@dataclass(frozen=True)
-class Ping(FieldChecks):
-    """Client -> server; answered by ``Pong`` echoing ``client_time_ms``."""
-
-    TYPE: ClassVar[MessageType] = MessageType.PING
-    client_time_ms: float
-
-    def __post_init__(self) -> None:
-        self._float("client_time_ms", -math.inf, math.inf)
-
-
-@dataclass(frozen=True)
-class Pong(FieldChecks):
-    TYPE: ClassVar[MessageType] = MessageType.PONG
-    client_time_ms: float
-    server_time_ms: float
-
-    def __post_init__(self) -> None:
-        self._float("client_time_ms", -math.inf, math.inf)
-        self._float("server_time_ms", -math.inf, math.inf)
-
-
-Message = Hello | Welcome | CameraUpdate | SessionSettings | Frame | ErrorMessage | Ping | Pong
+Message = (
+    Hello
+    | Welcome
+    | CameraUpdate
+    | SessionSettings
+    | Frame
+    | ErrorMessage
+    | Ping
+    | Pong
+    | FrameAck
+    | Unchanged
+)
 MESSAGE_CLASSES: dict[MessageType, type[Message]] = {
     cls.TYPE: cls
-    for cls in (Hello, Welcome, CameraUpdate, SessionSettings, Frame, ErrorMessage, Ping, Pong)
+    for cls in (
+        Hello,
+        Welcome,
+        CameraUpdate,
+        SessionSettings,
+        Frame,
+        ErrorMessage,
+        Ping,
+        Pong,
+        FrameAck,
+        Unchanged,
+    )
 }
 CLIENT_MESSAGE_TYPES = frozenset(
-    {MessageType.HELLO, MessageType.CAMERA, MessageType.SETTINGS, MessageType.PING}
+    {
+        MessageType.HELLO,
+        MessageType.CAMERA,
+        MessageType.SETTINGS,
+        MessageType.PING,
+        MessageType.FRAME_ACK,
+    }
 )
 SERVER_MESSAGE_TYPES = frozenset(MessageType) - CLIENT_MESSAGE_TYPES
 

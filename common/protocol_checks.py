@@ -36,6 +36,8 @@ class MessageType(IntEnum):
     ERROR = 6
     PING = 7
     PONG = 8
+    FRAME_ACK = 9
+    UNCHANGED = 10
 
 
 class CloseCode(IntEnum):
@@ -146,6 +148,11 @@ class FieldChecks:
         if not (math.isfinite(number) and low <= number <= high):
             self._fail(name, f"must be a finite number in [{low:g}, {high:g}]", value)
         object.__setattr__(self, name, number)
+
+    def _bool(self, name: str) -> None:
+        value = getattr(self, name)
+        if not isinstance(value, bool):
+            self._fail(name, "must be a boolean", value)
 
     def _choice(self, name: str, choices: tuple[str, ...], optional: bool = False) -> None:
         value = getattr(self, name)

@@ -22,6 +22,10 @@ from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol_checks import FieldChecks, MessageType
 
 MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
+# "auto": the server picks a frame codec, its quality and the reference density that fit the
+# link (server.stream_control); the others fix the frame codec.
+AUTO_CODEC = "auto"
+SESSION_CODECS = (AUTO_CODEC, *CODECS)
 
 Check = Callable[[FieldChecks, str, bool], None]  # (message, field name, None allowed)
 
@@ -80,14 +84,17 @@ class SessionParams(FieldChecks):
         choices=SMOOTHING_MODES,
     )
     codec: str = _param(
-        _choices(CODECS),
-        "frame compression",
+        _choices(SESSION_CODECS),
+        "frame compression; auto: the best that fits the link at the target reference rate",
         wire_default="lossless",
-        tool_default="lossless",
-        choices=CODECS,
+        tool_default=AUTO_CODEC,
+        choices=SESSION_CODECS,
     )
     quality: int = _param(
-        _ints(1, 100), "lossy codec quality, 1..100", wire_default=90, tool_default=90
+        _ints(1, 100),
+        "lossy codec quality, 1..100 (with auto: the highest it uses)",
+        wire_default=90,
+        tool_default=90,
     )
     # A fraction of the display's half-width added on every side of the rendered reference.
     guard_band: float = _param(
@@ -105,6 +112,26 @@ class SessionParams(FieldChecks):
         wire_default=0.0,
         tool_default=0.0,
         metavar="TIMES",
+    )
+    density: float = _param(
+        _floats(0.25, 1.0),
+        "reference pixels per side, a fraction of the display's (with auto: the most it uses)",
+        wire_default=1.0,
+        tool_default=1.0,
+    )
+    target_fps: float = _param(
+        _floats(1.0, 240.0),
+        "reference rate the auto codec chooses its quality for, frames a second",
+        wire_default=30.0,
+        tool_default=30.0,
+        metavar="FPS",
+    )
+    max_mbps: float = _param(
+        _floats(0.0, 100_000.0),
+        "most the stream may take, Mbit/s (the auto codec stays below it); 0: no bound",
+        wire_default=0.0,
+        tool_default=0.0,
+        metavar="MBPS",
     )
 
     def __post_init__(self) -> None:

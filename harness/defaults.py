@@ -7,5 +7,15 @@ from rwarp.common.session_params import SessionParams
 
 HARNESS_SESSION = SessionParams.tool_defaults(width=320, height=180)
 # The session options ``rwarp harness`` takes (its --scene also takes a file; smoothing is
-# per method, quality only matters to the lossy codec's default).
-HARNESS_SESSION_OPTIONS = ("width", "height", "guard_band", "guard_budget", "codec")
+# per method).
+HARNESS_SESSION_OPTIONS = (
+    "width",
+    "height",
+    "guard_band",
+    "guard_budget",
+    "codec",
+    "quality",
+    "density",
+    "target_fps",
+    "max_mbps",
+)

@@ -43,7 +43,7 @@ class NetworkProfile:
     latency_ms: float = 50.0  # one-way
     jitter_ms: float = 0.0  # standard deviation, truncated at +-3 sigma; never reorders
     bandwidth_mbps: float | None = None  # cap per direction; None: unlimited
-    loss: float = 0.0  # probability that a server -> client FRAME is dropped
+    loss: float = 0.0  # probability that a server -> client FRAME is lost (arrives undecodable)
     seed: int = 0
     spike: tuple[float, float, float] | None = None  # (start_s, duration_s, latency_ms)
 
@@ -146,7 +146,7 @@ def delivery_time(
 
 
 def frame_lost(profile: NetworkProfile, rng: random.Random) -> bool:
-    """Whether the next server -> client FRAME is dropped (draws from ``rng`` when loss > 0)."""
+    """Whether the next server -> client FRAME is lost (draws from ``rng`` when loss > 0)."""
     return profile.loss > 0.0 and rng.random() < profile.loss
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import math
@@ -12,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from rwarp.harness.events import Reference
 
 if TYPE_CHECKING:
     from rwarp.client.receiver import ReceivedFrame
@@ -30,12 +33,19 @@ class ServerLog:
     encode_ms: list[float] = field(default_factory=list)
     nbytes: list[int] = field(default_factory=list)
     pixels: list[int] = field(default_factory=list)  # rendered per reference
+    steps: list[str] = field(default_factory=list)  # how each was coded: "lossy q90 384x216"
+    link_mbps: list[float] = field(default_factory=list)  # the estimates the choices went by
+    schedule: list[Reference] = field(default_factory=list)  # the simulation's references
 
     def add(self, frame: ReceivedFrame) -> None:
-        self.render_ms.append(frame.header.render_ms)
-        self.encode_ms.append(frame.header.encode_ms)
+        header = frame.header
+        self.render_ms.append(header.render_ms)
+        self.encode_ms.append(header.encode_ms)
         self.nbytes.append(frame.nbytes)
         self.pixels.append(frame.frame.width * frame.frame.height)
+        quality = "" if header.payload.codec == "lossless" else f" q{header.quality}"
+        size = f"{frame.frame.width}x{frame.frame.height}"
+        self.steps.append(f"{header.payload.codec}{quality} {size}")
 
 
 def color8(color: NDArray[np.floating]) -> NDArray[np.uint8]:
@@ -86,6 +96,8 @@ def write_outputs(
         writer.writerow(CSV_COLUMNS)
         for row in rows:
             writer.writerow([_cell(row[column]) for column in CSV_COLUMNS])
+    if log.schedule:
+        _write_references(log, out / "references.csv")
     summary = {
         "settings": settings,  # HarnessSettings.json()
         "network": network.as_dict(),
@@ -98,11 +110,56 @@ def write_outputs(
             "bytes_per_frame": _median(log.nbytes),
             "references": len(log.nbytes),
             "pixels_per_reference": _mean(log.pixels),
+            "bits_per_pixel": _median(
+                [8.0 * b / p for b, p in zip(log.nbytes, log.pixels, strict=True)]
+            ),
+            "steps": dict(collections.Counter(log.steps).most_common()),
+            "link_mbps": _median(log.link_mbps),
         },
     }
     text = json.dumps(summary, indent=1, default=_json_default)
     (out / "summary.json").write_text(text.replace("NaN", "null") + "\n")
     return summary
+
+
+REFERENCE_COLUMNS = (
+    "index",
+    "camera_frame",
+    "start_s",
+    "sent_s",
+    "arrival_s",
+    "bytes",
+    "codec",
+    "quality",
+    "density",
+    "step",
+    "link_mbps",
+)
+
+
+def _write_references(log: ServerLog, file: Path) -> None:
+    """One row per reference of the simulation: when it was rendered, sent and arrived
+    (empty: lost), its bytes and how it was made."""
+    with file.open("w", newline="") as out:
+        writer = csv.writer(out)
+        writer.writerow(REFERENCE_COLUMNS)
+        for reference, step in zip(log.schedule, log.steps, strict=False):
+            choice = reference.choice
+            writer.writerow(
+                [
+                    reference.index,
+                    reference.camera_frame,
+                    _cell(reference.start_s),
+                    _cell(reference.sent_s),
+                    "" if reference.arrival_s is None else _cell(reference.arrival_s),
+                    reference.nbytes,
+                    "" if choice is None else choice.codec,
+                    "" if choice is None else choice.quality,
+                    "" if choice is None else choice.density,
+                    step,
+                    "" if reference.link_mbps is None else _cell(reference.link_mbps),
+                ]
+            )
 
 
 def _json_default(value: object) -> object:

@@ -11,7 +11,7 @@ import random
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -22,7 +22,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.typing import Data
 
-from rwarp.common.protocol import CloseCode, MessageType
+from rwarp.common.protocol import CloseCode, Frame, MessageType, parse_server_message, serialize
 from rwarp.harness.netsim import Link, NetworkProfile, frame_lost
 
 BAD_GATEWAY = 1014  # close code of a proxy whose upstream does not answer
@@ -61,7 +61,7 @@ class LinkStats:
     received_bytes: int = 0
     delivered: int = 0  # messages written to the receiver
     delivered_bytes: int = 0
-    dropped: int = 0  # FRAME messages lost (down only)
+    dropped: int = 0  # FRAME messages lost (delivered damaged; down only)
     dropped_bytes: int = 0
     frames_received: int = 0  # FRAME messages among ``received``
     delay_ms_total: float = 0.0  # sum over delivered messages of (arrival - received)
@@ -102,13 +102,25 @@ def _close_of(closed: ConnectionClosed) -> _Close:
     return _Close(closed.rcvd.code, closed.rcvd.reason)
 
 
+def damaged(message: Data) -> Data:
+    """``message`` (a FRAME) with every blob of its payload cut to one byte: still a valid
+    message, but one the client cannot decode."""
+    frame = parse_server_message(message if isinstance(message, bytes) else message.encode())
+    assert isinstance(frame, Frame)
+    layers = {name: blob[:1] for name, blob in frame.payload.layers.items()}
+    return serialize(replace(frame, payload=replace(frame.payload, layers=layers)))
+
+
 class DelayProxy:
     """A websocket relay on 127.0.0.1 (free port) that applies ``profile`` to every message.
 
     Each connection to ``url`` opens one to ``upstream_url``; messages both ways are held
     until their ``delivery_time`` (per-direction FIFO queue, link and rng; the clock starts
-    at 0 when the connection opens), server -> client FRAMEs are dropped with probability
-    ``profile.loss``, and a close (code and reason) is passed on after the same delay.
+    at 0 when the connection opens), server -> client FRAMEs are *lost* with probability
+    ``profile.loss``: delivered with their payload damaged, so that the client acknowledges
+    them undecoded (over TCP a frame cannot vanish, and a server that waits for every
+    frame's acknowledgement must hear of it; the simulation counts loss the same way), and a
+    close (code and reason) is passed on after the same delay.
     ``async with DelayProxy(url, profile) as proxy:`` or, from another thread,
     ``start()`` (returns ``url``) and ``stop()``; ``stats`` counts messages, bytes and drops.
     """
@@ -255,8 +267,7 @@ class DelayProxy:
                     stats.frames_received += frame
                     stats.dropped += lost
                     stats.dropped_bytes += size if lost else 0
-                if not lost:
-                    queue.put_nowait((now, arrival, message))
+                queue.put_nowait((now, arrival, damaged(message) if lost else message))
 
         async def write() -> None:
             while True:

@@ -10,6 +10,7 @@ against a raytrace at that camera. Output: ``frames.csv``, ``summary.json``, ``i
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections import deque
@@ -37,6 +38,8 @@ from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
 from rwarp.harness.paths import harness_path
 from rwarp.harness.scoring import ApparentAge, Method, score_frame
 from rwarp.harness.server import LocalServer, ReferenceSource, hello_for, scene_source
+from rwarp.server.session_state import PREDICTION_SAMPLES
+from rwarp.server.stream_control import Choice
 
 Mode = tuple[str, bool]  # the references a method warps: (smoothing, predicted)
 UNSMOOTHED: Mode = ("off", False)
@@ -137,9 +140,15 @@ def run_harness(
                     settings, network, path, url, pipelines, tracer, out
                 )
             else:
-                with ReferenceSource(url, hello) as source:
+                with contextlib.ExitStack() as stack:
+                    sources = {
+                        mode: stack.enter_context(
+                            ReferenceSource(url, replace(hello, smooth_normals=mode[0]))
+                        )
+                        for mode in modes
+                    }
                     rows, log = _simulate_and_score(
-                        settings, network, path, source, modes, pipelines, tracer, out
+                        settings, network, path, sources, pipelines, tracer, out
                     )
     finally:
         for pipeline in pipelines.values():
@@ -181,8 +190,7 @@ def _simulate_and_score(
     settings: HarnessSettings,
     network: NetworkProfile,
     path: CameraPath,
-    source: ReferenceSource,
-    modes: list[Mode],
+    sources: dict[Mode, ReferenceSource],
     pipelines: dict[Mode, WarpPipeline],
     tracer: Any,
     out: Path,
@@ -190,36 +198,50 @@ def _simulate_and_score(
     hz = settings.display_hz
     log = ServerLog()
     fetched: dict[int, dict[Mode, ReceivedFrame]] = {}
+    modes = list(sources)
 
     def camera_time_ms(frame: int) -> float:
         return 1e3 * frame / hz
 
-    for smoothing, _ in modes:  # warm-up renders, left out of the measured times
-        source.fetch(path.at(0.0), smoothing, 0.0)
+    for source in sources.values():  # warm-up renders, left out of the measured times
+        source.fetch(path.at(0.0), 0.0)
 
     ages = FrameLead()  # of the display frames scored
 
-    def render(frame: int) -> tuple[float, int]:
+    def render(frame: int, choice: Choice) -> tuple[float, int, int]:
         received: dict[Mode, ReceivedFrame] = {}
         lead = ages.ms
         camera = path.at(frame / hz)
-        for mode in modes:
-            smoothing, predicted = mode
-            ahead = lead if predicted else 0.0
-            received[mode] = source.fetch(camera, smoothing, camera_time_ms(frame), ahead, lead)
+        for mode, source in sources.items():
+            ahead = lead if mode[1] else 0.0
+            received[mode] = source.fetch(camera, camera_time_ms(frame), ahead, lead, choice)
         first = received[modes[0]]
         log.add(first)
         fetched[len(log.nbytes) - 1] = received
         measured = 1e-3 * (first.header.render_ms + first.header.encode_ms)
         server_s = measured if settings.render_ms is None else 1e-3 * settings.render_ms
-        return server_s, first.nbytes
+        return server_s, first.nbytes, first.frame.width * first.frame.height
+
+    # A predicted pose depends on the cameras before it: two frames render the same view
+    # only when the camera stood still over both predictions' samples.
+    history = PREDICTION_SAMPLES if any(predicted for _, predicted in modes) else 0
+
+    def same_view(a: int, b: int) -> bool:
+        first = path.at(max(0, min(a, b) - history) / hz).view()
+        return all(
+            np.array_equal(first, path.at(k / hz).view())
+            for k in range(max(0, min(a, b) - history), max(a, b) + 1)
+        )
 
     scorer = _Scorer(settings, path, pipelines, tracer, out)
     shown = _Shown()
     frames, next_frame = settings.frames, 0
     bar = iter(_progress(range(frames), frames))
-    for reference in simulate(network, frames, hz, render):
+    for reference in simulate(network, frames, hz, render, settings.session, same_view):
         layers = fetched.pop(reference.index)
+        log.schedule.append(reference)
+        if reference.link_mbps is not None:
+            log.link_mbps.append(reference.link_mbps)
         if reference.arrival_s is None:
             continue  # lost on the way down
         # Every later reference arrives after this one: the frames before it are decided.

@@ -16,6 +16,7 @@ from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, Session
 from rwarp.common.session_params import SessionParams
 from rwarp.server.builtin_scenes import BUILTIN_SCENES
 from rwarp.server.scene_catalog import SCENE_NAME
+from rwarp.server.stream_control import Choice
 from rwarp.server.threaded_server import ThreadedServer
 
 
@@ -61,12 +62,14 @@ class LocalServer(ThreadedServer):
 
 
 class ReferenceSource:
-    """Requests references for given cameras and smoothing modes, in order, one at a time."""
+    """Requests references for given cameras, in order, one at a time, on one session (one
+    smoothing mode), each made as a ``Choice`` of the simulated session's flow control."""
 
     def __init__(self, url: str, hello: Hello, timeout_s: float = 60.0) -> None:
         self.receiver = Receiver(url, hello)
         self.timeout_s = timeout_s
-        self._smoothing = hello.smooth_normals
+        self.smoothing = hello.smooth_normals
+        self._choice = Choice(hello.codec, hello.quality, hello.density)
         self._seq = 0
         self._number = 0
 
@@ -80,17 +83,21 @@ class ReferenceSource:
     def fetch(
         self,
         camera: Camera,
-        smoothing: str,
         client_time_ms: float,
         predict_ms: float = 0.0,
         lead_ms: float = 0.0,
+        choice: Choice | None = None,
     ) -> ReceivedFrame:
-        """The server's reference for ``camera`` rendered with ``smoothing`` (for the pose
-        predicted ``predict_ms`` on, when that is not 0; ``lead_ms``: the frame age measured,
-        for an adaptive guard band)."""
-        if smoothing != self._smoothing:
-            self.receiver.send_settings(SessionSettings(smooth_normals=smoothing))
-            self._smoothing = smoothing
+        """The server's reference for ``camera`` (for the pose predicted ``predict_ms`` on,
+        when that is not 0; ``lead_ms``: the frame age measured, for an adaptive guard band),
+        made as ``choice`` says (None: as the session is)."""
+        if choice is not None and choice != self._choice:
+            codec, quality, density = choice.codec, choice.quality, choice.density
+            self.receiver.send_settings(
+                SessionSettings(codec=codec, quality=quality, density=density)
+            )
+            self._choice = choice
+        smoothing = self.smoothing
         self._seq += 1
         update = CameraUpdate(
             seq=self._seq,
@@ -106,7 +113,8 @@ class ReferenceSource:
         deadline = time.monotonic() + self.timeout_s
         while True:
             left = deadline - time.monotonic()
-            if left <= 0 or not self.receiver.wait_for("frame", left, after=self._number):
+            answered = self.receiver.wait_for("frame", left, after=self._number, seq=self._seq)
+            if left <= 0 or not answered:
                 stats = self.receiver.stats()
                 reason = f": {stats.error}" if stats.error else ""
                 raise UserError(
@@ -115,6 +123,9 @@ class ReferenceSource:
                 )
             frame = self.receiver.latest()
             assert frame is not None
+            unchanged = self.receiver.unchanged()
+            if unchanged is not None and unchanged.seq == self._seq:
+                return frame  # the camera did not move: the frame it has is exact for it
             self._number = frame.number
             header = frame.header
             if header.seq == self._seq and header.smooth_normals == smoothing:

@@ -61,6 +61,9 @@ class Case:
     size: tuple[int, int] = (320, 180)
     quick_size: tuple[int, int] = (160, 90)
     guard_band: float = HARNESS_SESSION.guard_band
+    # The suite measures the warp, not the link: its references are lossless, so that what a
+    # case finds is the method's (the adaptive codec's choices are measured in bench/).
+    codec: str = "lossless"
 
     def settings(self, quick: bool, server: str | None, flip: bool, path: str) -> HarnessSettings:
         width, height = self.quick_size if quick else self.size
@@ -73,7 +76,11 @@ class Case:
             path=path,
             seconds=seconds,
             session=replace(
-                HARNESS_SESSION, width=width, height=height, guard_band=self.guard_band
+                HARNESS_SESSION,
+                width=width,
+                height=height,
+                guard_band=self.guard_band,
+                codec=self.codec,
             ),
             display_hz=hz,
             render_ms=RENDER_MS,

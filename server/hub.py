@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from rwarp.common.protocol import CloseCode, ErrorMessage, serialize
-from rwarp.server.metrics import ServerMetrics
+from rwarp.server.metrics import ServerMetrics, SessionLink
 from rwarp.server.render_supervisor import RenderSupervisor
 from rwarp.server.scene_catalog import BrokenSceneError, SceneCatalog, UnknownSceneError
 from rwarp.server.session import Session
@@ -53,6 +53,7 @@ class SessionHub:
         self.metrics.sessions.set_function(lambda: len(self.sessions))
         self.metrics.pending.set_function(lambda: self.pending)
         self.metrics.watch(lambda: self.worker.alive)
+        self.metrics.watch_sessions(self._links)
 
     def start(self) -> None:
         """Check the scene files and start the render process (once); raises ``GLError``
@@ -103,6 +104,10 @@ class SessionHub:
         self.pending -= 1
         self.sessions[session.id] = session
         session.admitted = True
+
+    def _links(self) -> list[SessionLink]:
+        """The open sessions' flow control, for ``/metrics`` (read at a scrape)."""
+        return [link for session in list(self.sessions.values()) if (link := session.link())]
 
     async def close_all(self) -> None:
         """Refuse new sessions and close the open ones with ``GOING_AWAY`` (1001)."""

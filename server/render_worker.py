@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.camera import Camera
-from rwarp.common.frame_codec import encode_frame
+from rwarp.common.frame_codec import FrameEncoder
 from rwarp.common.gl import create_context
 from rwarp.common.latest import Latest
 from rwarp.common.packed_frame import PackedFrame
@@ -68,6 +68,8 @@ class FrameRequest:
     # time.perf_counter() in the server process when the camera update (or settings) arrived;
     # the render process compares it with its own: on Linux both read CLOCK_MONOTONIC.
     received_at: float
+    link_mbps: float | None = None  # the session's throughput estimate, sent in the frame
+    key: bool = False  # start the session's colour streams again (the client lost them)
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,7 @@ class RenderedFrame:
     queue_ms: float
     render_ms: float
     encode_ms: float
+    pixels: int = 0  # of the reference
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,7 @@ class _Slot:
     closed: bool = False
     frames: int = 0
     host_frame: NDArray[np.uint32] | None = None  # the planes of its frames, reused
+    encoder: FrameEncoder = field(default_factory=FrameEncoder)  # its colour streams
 
 
 @dataclass(frozen=True)
@@ -351,7 +355,9 @@ class RenderWorker:
     ) -> None:
         start = time.perf_counter()
         try:
-            payload = encode_frame(layers, request.codec, request.quality)
+            payload, base = slot.encoder.encode(
+                layers, request.codec, request.quality, slot.frames, request.key
+            )
             encode_ms = 1e3 * (time.perf_counter() - start)
             view, proj, _ = layers.camera()
             frame = Frame(
@@ -366,13 +372,24 @@ class RenderWorker:
                 encode_ms=encode_ms,
                 server_time_ms=1e3 * time.time(),
                 payload=payload,
+                base_frame=base,
+                quality=request.quality,
+                link_mbps=request.link_mbps,
             )
             data = serialize(frame)
         except Exception as error:
             logger.exception("session %s: encoding failed", session_id)
             self._deliver(slot, RenderFailure(f"encoding failed: {error}"))
             return
-        rendered = RenderedFrame(data, slot.frames, request.seq, queue_ms, render_ms, encode_ms)
+        rendered = RenderedFrame(
+            data,
+            slot.frames,
+            request.seq,
+            queue_ms,
+            render_ms,
+            encode_ms,
+            layers.width * layers.height,
+        )
         slot.frames += 1
         self._deliver(slot, rendered)
 

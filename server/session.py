@@ -38,16 +38,18 @@ from rwarp.common.protocol import (
     CameraUpdate,
     CloseCode,
     ErrorMessage,
+    FrameAck,
     Hello,
     Message,
     MessageType,
     Ping,
     SessionSettings,
+    Unchanged,
     serialize,
 )
 from rwarp.common.session_params import SessionParams
 from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
-from rwarp.server.metrics import ServerMetrics
+from rwarp.server.metrics import ServerMetrics, SessionLink
 from rwarp.server.render_supervisor import RenderSupervisor
 from rwarp.server.render_worker import FrameRequest, RenderedFrame, RenderFailure
 from rwarp.server.scene_catalog import SceneCatalog
@@ -117,10 +119,21 @@ class Session:
         self._pings = TokenBucket(ping_rate, 2.0 * ping_rate)
         self._others = TokenBucket(OTHER_MESSAGES_PER_S, 2.0 * OTHER_MESSAGES_PER_S)
         self._result = Latest[RenderedFrame | RenderFailure]()  # not sent yet
+        self._unchanged = Latest[Unchanged]()  # the newest still camera's answer, not sent yet
+        self._pump_timer: asyncio.TimerHandle | None = None
         self._loop = asyncio.get_running_loop()
         self._client = (
             f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
         )
+
+    def link(self) -> SessionLink | None:
+        """Its flow control as ``/metrics`` shows it (None before the session runs)."""
+        stream = self.state.stream
+        if stream is None:
+            return None
+        estimate, choice = stream.estimate(), self.state.last_choice
+        quality = None if choice is None else choice.quality
+        return (self.id, estimate.mbps, estimate.rtt_ms, estimate.window, quality)
 
     def request_stop(self) -> None:
         """Close the session with ``GOING_AWAY`` (server shutdown)."""
@@ -213,6 +226,11 @@ class Session:
         if isinstance(message, Ping):
             self._post(self.state.ping(message, self._pings.take(), 1e3 * time.time()))
             return
+        if isinstance(message, FrameAck):  # at most one per frame sent: no budget of its own
+            self.hub.metrics.frame_acks.labels("true" if message.decoded else "false").inc()
+            self.state.acked(message, time.perf_counter())
+            self._pump()
+            return
         if (delay := self._others.take()) > 0.0:
             await asyncio.sleep(delay)
         if not isinstance(message, SessionSettings):
@@ -223,7 +241,8 @@ class Session:
         except SettingsError as error:
             self._post(ErrorMessage(int(error.code), error.message))
             return
-        self._submit(self.state.apply(params, time.perf_counter()))
+        self.state.apply(params, time.perf_counter())
+        self._pump()
 
     async def _camera_loop(self) -> None:
         while True:
@@ -239,13 +258,36 @@ class Session:
             self._submit(self.state.camera(message, received_at))
             await asyncio.sleep(1.0 / CAMERAS_PER_S)
 
-    def _submit(self, answer: FrameRequest | ErrorMessage | None) -> None:
-        """Make a request the newest of this session at the render process (or answer why a
-        camera cannot be rendered)."""
-        if isinstance(answer, ErrorMessage):
+    def _submit(self, answer: ErrorMessage | None) -> None:
+        """Answer a camera that cannot be rendered, or go on with it."""
+        if answer is not None:
             self._post(answer)
-        elif answer is not None:
+        self._pump()
+
+    def _pump(self) -> None:
+        """Start the waiting camera's render if no render runs and its frame fits the window
+        (or answer that nothing changed); when only ``max_mbps``' pacing holds it back, try
+        again once that has passed."""
+        now = time.perf_counter()
+        answer: FrameRequest | Unchanged | None = self.state.next_request(now)
+        if isinstance(answer, Unchanged):
+            self._unchanged.put(answer)
+            self._wake.set()
+            return
+        if answer is not None:
             self.hub.worker.submit(self.id, answer)
+            return
+        stream = self.state.stream
+        if self.state.wanted is None or stream is None or self._pump_timer is not None:
+            return
+        wait_s = stream.paced_until_s - now
+        if wait_s > 0.0 and self.state.rendering is None:
+
+            def again() -> None:
+                self._pump_timer = None
+                self._pump()
+
+            self._pump_timer = self._loop.call_later(wait_s, again)
 
     async def _checked(self, params: SessionParams) -> SessionParams:
         """``params`` if the server can run them (its scene loaded), else ``SettingsError``."""
@@ -282,15 +324,20 @@ class Session:
             self._wake.clear()
             while self._outbox:
                 await self._send(self._outbox.popleft())
+            unchanged = self._unchanged.take()
+            if unchanged is not None:
+                await self._send(serialize(unchanged))
             result = self._result.take()
             if isinstance(result, RenderFailure):
                 raise SessionEndError(CloseCode.INTERNAL_ERROR, result.message)
             if result is not None:
                 start = time.perf_counter()
+                self.state.sending(result, start)
                 await self._send(result.data)
                 self.hub.metrics.observe_send(len(result.data), time.perf_counter() - start)
                 self.frames_sent += 1
                 self.hub.worker.frame_sent(self.id)
+                self._pump()
 
     async def _send(self, data: bytes) -> None:
         try:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import hmac
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +26,7 @@ from rwarp.common.protocol import (
     CameraUpdate,
     CloseCode,
     ErrorMessage,
+    FrameAck,
     Hello,
     Message,
     MessageType,
@@ -33,13 +34,15 @@ from rwarp.common.protocol import (
     Pong,
     ProtocolError,
     SessionSettings,
+    Unchanged,
     Welcome,
     parse_client_message,
 )
 from rwarp.common.session_params import SessionParams
-from rwarp.server.render_worker import FrameRequest
+from rwarp.server.render_worker import FrameRequest, RenderedFrame
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
+from rwarp.server.stream_control import Choice, FeedbackError, StreamControl
 
 MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
 PREDICTION_SAMPLES = 24  # the cameras a prediction goes by (common.pose_prediction)
@@ -55,14 +58,48 @@ class SessionLimits:
     scene_timeout_s: float
 
 
+ViewKey = tuple[object, ...]  # what a reference shows: the pose rendered and the parameters
+
+
+@dataclass(frozen=True)
+class Wanted:
+    """A camera to render, its quality not chosen yet (latest wins until a render starts)."""
+
+    update: CameraUpdate
+    view: NDArray[np.float64]  # the pose to render (predicted or the update's own)
+    band: tuple[Margin, float]
+    received_at: float
+    key: ViewKey
+
+
+@dataclass(frozen=True)
+class Shown:
+    """The newest frame sent: what it shows and whether it was the best the session allows."""
+
+    wanted: Wanted
+    frame_number: int
+    best: bool
+
+
 class SessionState:
-    """One session's state: its parameters, once running, and the last camera it rendered."""
+    """One session's state: its parameters, once running, the last camera it rendered, the
+    camera waiting for a render and its flow control (``stream``)."""
 
     def __init__(self, session_id: str, limits: SessionLimits) -> None:
         self.id = session_id
         self.limits = limits
         self.params: SessionParams | None = None  # None until the HELLO's are running
         self.last_camera: CameraUpdate | None = None
+        self.stream: StreamControl | None = None
+        self.wanted: Wanted | None = None
+        self.rendering: tuple[Wanted, Choice, bool] | None = None  # submitted, not sent yet
+        self.shown: Shown | None = None
+        # A frame the client could not decode breaks its colour streams (a temporal frame
+        # needs the one before): the next render starts them again with an intra frame. The
+        # frames sent after it but before the intra frame fail too, and need no second one.
+        self.last_choice: Choice | None = None  # of the newest frame sent
+        self.key_wanted = False
+        self._intra_from = -1  # the newest frame sent as an intra frame on request
         self._poses: deque[PoseSample] = deque(maxlen=PREDICTION_SAMPLES)
 
     def parse(self, data: bytes) -> Message:
@@ -122,6 +159,7 @@ class SessionState:
     def start(self, params: SessionParams, scenes: Iterable[str]) -> Welcome:
         """Run the HELLO's ``params`` (checked, scene prepared); the ``Welcome`` to send."""
         self.params = params
+        self.stream = StreamControl(params)
         width, height = params.reference_size
         return Welcome(
             version=PROTOCOL_VERSION,
@@ -132,17 +170,17 @@ class SessionState:
             **params.session_values(),
         )
 
-    def apply(self, params: SessionParams, received_at: float) -> FrameRequest | None:
-        """Run changed ``params``; the last camera rendered again with them, if there was one."""
+    def apply(self, params: SessionParams, received_at: float) -> None:
+        """Run changed ``params``; the last camera is wanted again with them, if there was one."""
         self.params = params
-        if self.last_camera is None:
-            return None
-        answer = self.camera(self.last_camera, received_at)
-        assert isinstance(answer, FrameRequest)  # checked by ``check``
-        return answer
+        assert self.stream is not None
+        self.stream.retune(params)
+        if self.last_camera is not None:
+            answer = self.camera(self.last_camera, received_at)
+            assert answer is None  # checked by ``check``; new parameters: a new view
 
-    def camera(self, update: CameraUpdate, received_at: float) -> FrameRequest | ErrorMessage:
-        """The render request for ``update``, or the error that answers it."""
+    def camera(self, update: CameraUpdate, received_at: float) -> ErrorMessage | None:
+        """Make ``update`` the camera to render next (None), or the error that answers it."""
         assert self.params is not None
         if not self._poses or update.client_time_ms > self._poses[-1].time_ms:
             self._poses.append(PoseSample(update.client_time_ms, update.view))
@@ -163,11 +201,76 @@ class SessionState:
                 params.guard_budget,
             )
         try:
-            request = frame_request(update, params, received_at, view, band)
+            frame_request(update, params, received_at, view, band)
         except ValueError as error:
             return ErrorMessage(int(CloseCode.INVALID_DATA), f"CameraUpdate: {error}")
         self.last_camera = update
+        self.wanted = Wanted(update, view, band, received_at, view_key(update, view, params))
+        return None
+
+    def next_request(self, now_s: float) -> FrameRequest | Unchanged | None:
+        """What the waiting camera comes to now (one render at a time): ``Unchanged`` when the
+        newest frame sent shows its view as well as the session allows; else its render, the
+        quality chosen (refined for a view that stood still), if the window has room."""
+        stream = self.stream
+        wanted = self.wanted
+        if wanted is None or self.rendering is not None or stream is None:
+            return None
+        shown = self.shown
+        still = shown is not None and shown.wanted.key == wanted.key
+        if still and shown is not None and shown.best:
+            self.wanted = None
+            update = wanted.update
+            return Unchanged(shown.frame_number, update.seq, update.client_time_ms)
+        if not stream.may_render(now_s):
+            return None
+        assert self.params is not None
+        choice = stream.choose(refine=still)
+        margin, density = wanted.band
+        params = replace(self.params, codec=choice.codec, quality=choice.quality)
+        request = frame_request(
+            wanted.update,
+            params,
+            wanted.received_at,
+            wanted.view,
+            (margin, density * choice.density),
+            stream.estimate().mbps,
+        )
+        request = replace(request, key=self.key_wanted)
+        self.wanted, self.rendering = None, (wanted, choice, self.key_wanted)
+        self.key_wanted = False
         return request
+
+    def sending(self, frame: RenderedFrame, now_s: float) -> None:
+        """The frame of the render in progress goes to the socket now."""
+        assert self.rendering is not None and self.stream is not None
+        wanted, choice, key = self.rendering
+        self.rendering = None
+        self.last_choice = choice
+        if key:
+            self._intra_from = frame.frame_number
+        self.stream.rendered(1e-3 * (frame.render_ms + frame.encode_ms))
+        self.stream.sent(frame.frame_number, len(frame.data), frame.pixels, choice.codec, now_s)
+        best = choice == self.stream.ladder()[0]
+        self.shown = Shown(wanted, frame.frame_number, best)
+
+    def acked(self, ack: FrameAck, now_s: float) -> None:
+        """Take a frame's acknowledgement; ``SessionEndError`` (1007) if it cannot be true."""
+        assert self.stream is not None
+        try:
+            self.stream.acked(ack, now_s)
+        except FeedbackError as error:
+            raise SessionEndError(CloseCode.INVALID_DATA, str(error)) from None
+        key_coming = self.key_wanted or (self.rendering is not None and self.rendering[2])
+        if not ack.decoded and ack.frame_number >= self._intra_from and not key_coming:
+            self.key_wanted = True
+        shown = self.shown
+        if not ack.decoded and shown is not None and shown.frame_number == ack.frame_number:
+            # The client does not have the newest view (a damaged frame): it is not shown,
+            # and unless a newer camera waits it is rendered again.
+            self.shown = None
+            if self.wanted is None and self.rendering is None:
+                self.wanted = shown.wanted
 
     def ping(self, message: Ping, wait_s: float, server_time_ms: float) -> Pong:
         """The answer to ``message``; ``wait_s`` > 0 (from the PING budget) ends the session."""
@@ -217,12 +320,18 @@ def end_of(errors: Iterable[BaseException]) -> tuple[SessionEndError | None, Bas
     return SessionEndError(CloseCode.INTERNAL_ERROR, "internal server error"), unexpected[0]
 
 
+def view_key(update: CameraUpdate, view: NDArray[np.float64], params: SessionParams) -> ViewKey:
+    """What a reference for ``update`` rendered at ``view`` shows: equal keys, equal frames."""
+    return (view.tobytes(), update.fov_y_deg, update.near, update.far, params)
+
+
 def frame_request(
     update: CameraUpdate,
     params: SessionParams,
     received_at: float,
     view: NDArray[np.float64] | None = None,
     band: tuple[Margin, float] | None = None,
+    link_mbps: float | None = None,
 ) -> FrameRequest:
     """The render request for ``update`` (at ``view`` when given: its predicted pose; with
     ``band``'s (margin, density) when given: an adaptive guard band); ``ValueError`` when the
@@ -247,6 +356,7 @@ def frame_request(
         seq=update.seq,
         client_time_ms=update.client_time_ms,
         received_at=received_at,
+        link_mbps=link_mbps,
     )
 
 

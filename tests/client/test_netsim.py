@@ -15,7 +15,6 @@ import random
 import statistics
 import time
 from collections.abc import Iterator
-from functools import partial
 
 import pytest
 from hypothesis import given, settings
@@ -23,20 +22,24 @@ from hypothesis import strategies as st
 from websockets.asyncio.client import connect
 from websockets.asyncio.server import ServerConnection, serve
 
+from rwarp.common.camera import Camera
+from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     ErrorMessage,
     Frame,
+    FrameAck,
     Hello,
     MessageType,
     Ping,
     Pong,
+    ProtocolError,
     SessionSettings,
     parse_server_message,
     serialize,
 )
 from rwarp.harness.netsim import Link, NetworkProfile, delivery_time, frame_lost
-from rwarp.harness.proxy import DelayProxy, ProxyStats, message_type
+from rwarp.harness.proxy import DelayProxy, message_type
 from tests.client.live_server import free_port
 from tests.server.app_harness import TOKEN, Client, RunningServer, look_at, running_server
 
@@ -175,14 +178,20 @@ def ping_rtt(client: Client) -> float:
     return time.monotonic() - start
 
 
+def camera_at(seq: int) -> Camera:
+    """A camera of its own for each ``seq`` (a camera that stands still gets no new frame)."""
+    return look_at((0.5 + 0.01 * seq, 4.0, 8.0), (0.0, 1.0, -1.0))
+
+
 def frame_one_way(client: Client, seq: int) -> tuple[float, int]:
     """Server send (its Unix clock) to client receipt of a frame, and the frame's size."""
-    client.camera(seq, CAMERA)
+    client.camera(seq, camera_at(seq))
     data = client.ws.recv(20.0)
     received = time.time()
     assert isinstance(data, bytes)
     frame = parse_server_message(data)
     assert isinstance(frame, Frame) and frame.seq == seq
+    client.acknowledge(data)
     return received - frame.server_time_ms / 1000.0, len(data)
 
 
@@ -210,32 +219,38 @@ def test_proxy_caps_the_bandwidth(server: RunningServer) -> None:
     with DelayProxy(server.ws_url, profile) as proxy, Client(proxy.url) as client:
         client.hello()
         measured = [frame_one_way(client, seq) for seq in range(1, 4)]
-    one_way = min(delay for delay, _ in measured)
-    assert all(proxied_size == size for _, proxied_size in measured)
-    assert 0.1 - SLACK_S <= one_way <= 0.1 + LOADED_S
+    # each frame's own transmit time (their cameras differ a little, and so do their sizes)
+    beyond = min(delay - proxied * 8 / (mbps * 1e6) for delay, proxied in measured)
+    assert all(abs(proxied - size) < 0.05 * size for _, proxied in measured)
+    assert -SLACK_S <= beyond <= LOADED_S
 
 
-def frames_sent(stats: ProxyStats, count: int) -> bool:
-    return stats.down.frames_received == count
-
-
-def test_proxy_drops_frames_never_control_messages(server: RunningServer) -> None:
+def test_proxy_damages_lost_frames_never_control_messages(server: RunningServer) -> None:
+    """A lost frame arrives undecodable (every blob cut); the client says so in its
+    acknowledgement and the server renders that camera again."""
     profile = NetworkProfile(latency_ms=0.0, loss=0.5, seed=3)
-    rng, count = profile.rng("loss"), 40
-    expected = [frame_lost(profile, rng) for _ in range(count)]
+    damaged, count = 0, 30
     with DelayProxy(server.ws_url, profile) as proxy, Client(proxy.url) as client:
-        client.hello()  # the WELCOME is never dropped
+        client.hello()  # the WELCOME is never lost
         for seq in range(count):
-            client.camera(seq, CAMERA)
-            assert proxy.wait_for(partial(frames_sent, count=seq + 1), 20.0)
-            if not expected[seq]:
-                assert client.frame().seq == seq
+            client.camera(seq, camera_at(seq))
+            while True:
+                frame = client.frame(ack=False)
+                assert frame.seq == seq
+                intact = all(len(blob) > 1 for blob in frame.payload.layers.values())
+                client.send(FrameAck(frame.frame_number, decoded=intact))
+                if intact:
+                    break
+                damaged += 1
+                with pytest.raises(ProtocolError, match="payload"):
+                    decode_frame(frame.payload)
             assert client.ping() == []  # a PONG every time, and no frame left behind
         client.send(SessionSettings(scene="no-such-scene"))
         assert isinstance(client.receive(), ErrorMessage)
-    assert proxy.stats.down.dropped == sum(expected)
-    assert 0.3 < sum(expected) / count < 0.7
-    assert proxy.stats.down.delivered == proxy.stats.down.received - sum(expected)
+    stats = proxy.stats.down
+    assert stats.dropped == damaged and stats.frames_received == count + damaged
+    assert 0.3 < damaged / stats.frames_received < 0.7
+    assert stats.delivered == stats.received  # damaged, not dropped
 
 
 def test_proxy_passes_the_close_code_on(server: RunningServer) -> None:

@@ -33,10 +33,13 @@ BAD_VALUES = {
     "quality": 0,
     "guard_band": 1.5,
     "guard_budget": 17.0,
+    "density": 0.1,
+    "target_fps": 0.5,
+    "max_mbps": -1.0,
 }
 
 
-def test_the_declaration_names_eight_parameters() -> None:
+def test_the_declaration_names_eleven_parameters() -> None:
     assert SESSION_PARAM_NAMES == (
         "scene",
         "width",
@@ -46,6 +49,9 @@ def test_the_declaration_names_eight_parameters() -> None:
         "quality",
         "guard_band",
         "guard_budget",
+        "density",
+        "target_fps",
+        "max_mbps",
     )
     assert set(BAD_VALUES) == set(SESSION_PARAM_NAMES)
 
@@ -92,7 +98,7 @@ def test_changed_keeps_what_is_not_named() -> None:
     base = SessionParams.tool_defaults()
     assert (base.scene, base.width, base.height, base.guard_band) == ("thesis", 960, 540, 0.2)
     changed = base.changed({"width": 320, "codec": None})
-    assert (changed.width, changed.height, changed.codec) == (320, 540, "lossless")
+    assert (changed.width, changed.height, changed.codec) == (320, 540, "auto")
     assert changed.reference_size == (384, 648)  # 32 and 54 pixels of band on each side
 
 

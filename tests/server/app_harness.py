@@ -31,6 +31,7 @@ from rwarp.common.protocol import (
     CameraUpdate,
     ErrorMessage,
     Frame,
+    FrameAck,
     Hello,
     Message,
     Ping,
@@ -188,10 +189,19 @@ class Client:
             )
         )
 
-    def frame(self, timeout: float = TIMEOUT_S) -> Frame:
+    def frame(self, timeout: float = TIMEOUT_S, ack: bool = True) -> Frame:
+        """The next message, a frame; acknowledged (as decoded) unless ``ack`` is False."""
         message = self.receive(timeout)
         assert isinstance(message, Frame), message
+        if ack:
+            self.send(FrameAck(message.frame_number, decoded=True))
         return message
+
+    def acknowledge(self, data: bytes) -> None:
+        """Acknowledge the frame in ``data`` (a message read off ``ws`` directly)."""
+        frame = parse_server_message(data)
+        assert isinstance(frame, Frame), frame
+        self.send(FrameAck(frame.frame_number, decoded=True))
 
     def frame_with_seq(self, seq: int) -> tuple[Frame, int]:
         """Frames up to the one rendered for ``seq``: that frame and how many came in all."""

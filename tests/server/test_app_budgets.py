@@ -201,6 +201,7 @@ def test_metrics_count_what_a_session_received(server: RunningServer) -> None:
             data = client.ws.recv(20.0)
             assert isinstance(data, bytes)
             received.append(len(data))
+            client.acknowledge(data)
     after = [metric(server, name) for name in names]
     assert after[0] - before[0] == len(received)
     assert after[1] - before[1] == sum(received)

@@ -14,13 +14,15 @@ from rwarp.common.protocol import (
     CameraUpdate,
     CloseCode,
     ErrorMessage,
+    FrameAck,
     Hello,
     Ping,
     SessionSettings,
+    Unchanged,
     Welcome,
     serialize,
 )
-from rwarp.server.render_worker import FrameRequest
+from rwarp.server.render_worker import FrameRequest, RenderedFrame
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
 from rwarp.server.session_state import SessionLimits, SessionState, end_of
@@ -45,6 +47,25 @@ def running(**changes: object) -> SessionState:
     welcome = state.start(params, ["thesis", "rough"])
     assert isinstance(welcome, Welcome)
     return state
+
+
+def request_for(state: SessionState, camera: CameraUpdate, received_at: float) -> object:
+    """What ``camera`` comes to: its render request, or the state's answer to it."""
+    answer = state.camera(camera, received_at)
+    return answer if answer is not None else rendered(state, received_at)
+
+
+def rendered(state: SessionState, received_at: float = 0.0) -> FrameRequest | Unchanged | None:
+    """The render the state starts now (None: none waits; or its ``Unchanged``); a frame is
+    then sent and acknowledged at once, so that the next camera may be rendered too."""
+    request = state.next_request(received_at)
+    if not isinstance(request, FrameRequest):
+        return request
+    number = state.shown.frame_number + 1 if state.shown is not None else 0
+    frame = RenderedFrame(b"x" * 1000, number, request.seq, 0.0, 5.0, 1.0, 1000)
+    state.sending(frame, received_at)
+    state.acked(FrameAck(number, decoded=True), received_at + 0.01)
+    return request
 
 
 def test_the_first_message_must_be_a_hello_with_the_token() -> None:
@@ -121,7 +142,7 @@ def test_a_guard_band_too_wide_for_the_last_camera_is_refused() -> None:
 
 def test_a_camera_becomes_a_request_at_the_widened_reference() -> None:
     state = running()
-    request = state.camera(update(seq=4), 2.5)
+    request = request_for(state, update(seq=4), 2.5)
     assert isinstance(request, FrameRequest)
     assert (request.width, request.height, request.seq, request.received_at) == (384, 216, 4, 2.5)
     # Same pose as sent; the field of view widened so the band has the display's pixel density.
@@ -133,9 +154,11 @@ def test_a_camera_becomes_a_request_at_the_widened_reference() -> None:
 
 def test_applied_settings_render_the_last_camera_again() -> None:
     state = running()
-    assert state.apply(state.settings(SessionSettings(smooth_normals="aware")), 1.0) is None
-    state.camera(update(seq=9), 0.0)
-    again = state.apply(state.settings(SessionSettings(width=160, height=90)), 3.0)
+    state.apply(state.settings(SessionSettings(smooth_normals="aware")), 1.0)
+    assert rendered(state) is None  # no camera yet: nothing to render
+    request_for(state, update(seq=9), 0.0)
+    state.apply(state.settings(SessionSettings(width=160, height=90)), 3.0)
+    again = rendered(state, 3.0)
     assert isinstance(again, FrameRequest)
     assert (again.seq, again.width, again.height, again.smooth_normals) == (9, 192, 108, "aware")
 
@@ -200,16 +223,17 @@ def test_cameras_asking_for_a_lead_are_rendered_at_the_predicted_pose() -> None:
         return CameraUpdate(int(time_ms), time_ms, camera.view(), 60.0, predict_ms=predict_ms)
 
     for time_ms in range(0, 320, 40):
-        state.camera(slid(time_ms, 0.0), 0.0)
-    plain = state.camera(slid(320.0, 0.0), 0.0)
+        request_for(state, slid(time_ms, 0.0), 0.0)
+    plain = request_for(state, slid(320.0, 0.0), 0.0)
     assert isinstance(plain, FrameRequest)
     np.testing.assert_allclose(plain.camera.eye - CAMERA.eye, [0.32, 0.0, 0.0], atol=1e-12)
-    ahead = state.camera(slid(360.0, 200.0), 0.0)  # steady for 360 ms >= 1.5 leads
+    ahead = request_for(state, slid(360.0, 200.0), 0.0)  # steady for 360 ms >= 1.5 leads
     assert isinstance(ahead, FrameRequest)
     np.testing.assert_allclose(ahead.camera.eye - CAMERA.eye, [0.56, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(ahead.camera.view()[:3, :3], CAMERA.view()[:3, :3], atol=1e-12)
-    again = state.apply(state.settings(SessionSettings(codec="lossy")), 0.0)  # same pose
-    assert isinstance(again, FrameRequest)
+    state.apply(state.settings(SessionSettings(codec="lossy")), 0.0)  # same pose
+    again = rendered(state)
+    assert isinstance(again, FrameRequest) and again.codec == "lossy"
     np.testing.assert_allclose(again.camera.view(), ahead.camera.view(), atol=1e-12)
 
 
@@ -221,7 +245,8 @@ def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> N
     def sizes(**changes: object) -> list[tuple[int, int, float]]:
         state = running(**changes)
         answers = [
-            state.camera(swung(t, 10.0 * math.sin(t / 100.0)), 0.0) for t in range(0, 1000, 40)
+            request_for(state, swung(t, 10.0 * math.sin(t / 100.0)), 0.0)
+            for t in range(0, 1000, 40)
         ]
         assert all(isinstance(a, FrameRequest) for a in answers)
         return [(a.width, a.height, a.camera.fov_y_deg) for a in answers]  # type: ignore[union-attr]
@@ -240,7 +265,7 @@ def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> N
     # A client that measured no lead yet: every turn in the history counts.
     state = running(guard_budget=1.5)
     for t in range(0, 400, 40):
-        answer = state.camera(swung(t, 10.0 * math.sin(t / 100.0), lead_ms=0.0), 0.0)
+        answer = request_for(state, swung(t, 10.0 * math.sin(t / 100.0), lead_ms=0.0), 0.0)
     assert isinstance(answer, FrameRequest) and answer.width > plain_size[0]
 
 
@@ -251,3 +276,98 @@ def test_a_guard_budget_over_the_pixel_limit_is_refused_with_the_numbers() -> No
     assert "with guard band 0.2 and guard budget 5 renders 384x216 pixels (up to 414720)" in (
         info.value.message
     )
+
+
+def test_a_still_camera_gets_one_best_frame_and_then_unchanged() -> None:
+    state = running(codec="auto")
+    first = request_for(state, update(seq=1), 0.0)
+    assert isinstance(first, FrameRequest) and first.codec == "lossy"  # nothing measured yet
+    refined = request_for(state, update(seq=2), 0.1)  # the same view again: the best frame
+    assert isinstance(refined, FrameRequest) and (refined.codec, refined.seq) == ("lossless", 2)
+    assert (refined.width, refined.height) == (384, 216)  # at the full density
+    for seq in (3, 4):
+        answer = request_for(state, update(seq=seq), 0.2)
+        assert isinstance(answer, Unchanged)
+        assert (answer.frame_number, answer.seq, answer.client_time_ms) == (1, seq, 5.0)
+        assert rendered(state) is None
+    moved = CameraUpdate(5, 6.0, CAMERA.moved((0.1, 0.0, 0.0)).view(), 60.0)
+    assert isinstance(request_for(state, moved, 0.3), FrameRequest)
+
+
+def test_a_render_waits_for_room_in_the_window() -> None:
+    state = running()
+    state.camera(update(seq=1), 0.0)
+    request = state.next_request(0.0)
+    assert request is not None and request.seq == 1
+    state.sending(RenderedFrame(b"x" * 500, 0, 1, 0.0, 5.0, 1.0, 500), 0.01)
+    moved = CameraUpdate(2, 6.0, CAMERA.moved((0.1, 0.0, 0.0)).view(), 60.0)
+    assert state.camera(moved, 0.02) is None
+    assert state.next_request(0.02) is None  # frame 0 is in flight: the window of 1 is full
+    state.acked(FrameAck(0, decoded=True, hold_ms=1.0, rtt_ms=1.0), 0.03)
+    after = state.next_request(0.03)
+    assert after is not None and after.seq == 2
+
+
+def test_a_forged_acknowledgement_ends_the_session_with_invalid_data() -> None:
+    state = running()
+    with pytest.raises(SessionEndError) as info:
+        state.acked(FrameAck(3, decoded=True), 0.0)
+    assert info.value.code == CloseCode.INVALID_DATA
+    assert (
+        info.value.reason
+        == "FrameAck.frame_number 3 was never sent (the newest frame sent: none yet)"
+    )
+
+
+def test_a_camera_of_the_view_being_rendered_is_answered_once_its_frame_is_sent() -> None:
+    state = running()
+    state.camera(update(seq=1), 0.0)
+    assert isinstance(state.next_request(0.0), FrameRequest)
+    state.camera(update(seq=2), 0.01)  # the same view, while it renders
+    assert state.next_request(0.01) is None
+    state.sending(RenderedFrame(b"x" * 500, 0, 1, 0.0, 5.0, 1.0, 500), 0.02)
+    answer = state.next_request(0.02)  # the window is full, but nothing needs rendering
+    assert isinstance(answer, Unchanged) and (answer.frame_number, answer.seq) == (0, 2)
+
+
+def test_a_damaged_newest_frame_is_rendered_again() -> None:
+    state = running()
+    first = request_for(state, update(seq=1), 0.0)  # sent and acknowledged as decoded
+    assert isinstance(first, FrameRequest)
+    assert isinstance(request_for(state, update(seq=2), 0.1), Unchanged)
+    state.camera(CameraUpdate(3, 6.0, CAMERA.moved((0.1, 0.0, 0.0)).view(), 60.0), 0.2)
+    assert isinstance(state.next_request(0.2), FrameRequest)
+    state.sending(RenderedFrame(b"x" * 500, 1, 3, 0.0, 5.0, 1.0, 500), 0.21)
+    state.acked(FrameAck(1, decoded=False), 0.25)  # the client could not decode it
+    again = state.next_request(0.25)
+    assert isinstance(again, FrameRequest) and again.seq == 3
+    assert again.key and not first.key  # its colour streams start again
+
+
+def test_one_intra_frame_answers_every_frame_lost_before_it() -> None:
+    """Frames 1 and 2 are in flight when 1 turns out damaged: 2 was coded against it and
+    fails too, but the intra frame asked for after 1 already restarts the streams."""
+    state = running()
+    first = request_for(state, update(seq=1), 0.0)
+    assert isinstance(first, FrameRequest) and not first.key
+    for number, seq in ((1, 2), (2, 3)):
+        moved = CAMERA.moved((0.1 * seq, 0.0, 0.0))
+        state.camera(CameraUpdate(seq, 2.0 * seq, moved.view(), 60.0), 0.1 * seq)
+        request = state.next_request(0.1 * seq)
+        assert isinstance(request, FrameRequest) and not request.key
+        state.sending(RenderedFrame(b"x" * 500, number, seq, 0.0, 5.0, 1.0, 500), 0.1 * seq)
+    state.acked(FrameAck(1, decoded=False), 0.4)
+    state.camera(CameraUpdate(4, 8.0, CAMERA.moved((0.5, 0.0, 0.0)).view(), 60.0), 0.4)
+    key = state.next_request(0.4)
+    assert isinstance(key, FrameRequest) and key.key
+    state.acked(FrameAck(2, decoded=False), 0.41)  # while the intra frame renders
+    state.sending(RenderedFrame(b"x" * 500, 3, 4, 0.0, 5.0, 1.0, 500), 0.42)
+    state.acked(FrameAck(3, decoded=True), 0.5)
+    state.camera(CameraUpdate(5, 10.0, CAMERA.moved((0.6, 0.0, 0.0)).view(), 60.0), 0.5)
+    after = state.next_request(0.5)
+    assert isinstance(after, FrameRequest) and not after.key
+    state.sending(RenderedFrame(b"x" * 500, 4, 5, 0.0, 5.0, 1.0, 500), 0.51)
+    state.acked(FrameAck(4, decoded=False), 0.6)  # a new loss after the intra frame
+    state.camera(CameraUpdate(6, 12.0, CAMERA.moved((0.7, 0.0, 0.0)).view(), 60.0), 0.6)
+    again = state.next_request(0.6)
+    assert isinstance(again, FrameRequest) and again.key
