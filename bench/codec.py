@@ -1,6 +1,7 @@
 """The frame codecs at 1280x720: bytes per blob, encode/decode time, and fidelity after the warp.
 
-Usage: python bench/codec.py [--width 1280 --height 720 --runs 5 --no-sweep --no-record]
+Usage: python bench/codec.py [--width 1280 --height 720 --runs 5 --frames 10 --no-sweep
+    --no-motion --no-record]
 
 For each scene the raytracer packs the reference at the scene camera (as the server does);
 each codec encodes it and a persistent ``FrameDecoder`` decodes it (medians of ``--runs``).
@@ -16,6 +17,9 @@ layouts -- what the defaults were chosen from -- and puts the lossy codec's JPEG
 beside colours quantised on the GPU to fewer bits and entropy-coded like the other planes
 (the GPU-side alternative to JPEG). A chart of bytes against codec time goes to
 bench/charts/codec_tradeoff.png.
+
+Then the codecs on a moving camera, as one session's stream (``bench/codec_motion.py``): a
+still reference says little about a codec that codes each frame against the one before.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.codec_motion import MOTION_COLUMNS, motion_rows, motion_text
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.raytrace import mesh70k_scene
 from bench.warp import moved_camera
@@ -50,7 +55,7 @@ from rwarp.server.raytracer import Raytracer
 CHART = Path(__file__).resolve().parent / "charts" / "codec_tradeoff.png"
 FINEST = Quantisation(depth_mantissa=23, distance_mantissa=23)
 TARGET_BYTES = {"lossless": 951_606, "lossy": 316_000}  # BENCHMARKS.md 2026-12-12, thesis
-TARGET_LOSS_DB = 0.1
+TARGET_LOSS_DB = {"lossless": 0.1, "lossy": 0.5}  # the thin codec: within 0.5 dB (issue 19)
 WARP = WarpSettings("full", steps=20)
 QUALITY = 90
 
@@ -159,9 +164,9 @@ def sweep_variants() -> list[tuple[str, str, Quantisation, dict[str, PlaneCoding
         q = dataclasses.replace(lossless, depth_mantissa=depth, distance_mantissa=distance)
         variants.append((f"mantissa bits {depth}/{distance}", "lossless", q, None, QUALITY))
     changes: list[tuple[str, dict[str, float]]] = [
-        *((f"lossy, normals {bits} bits", {"normal_bits": bits}) for bits in (8, 12)),
-        *((f"lossy, depth step {step:g}", {"depth_step": step}) for step in (2e-4, 1e-3)),
-        *((f"lossy, distance step {step:g}", {"distance_step": step}) for step in (1e-3, 1e-2)),
+        *((f"lossy, normals {bits} bits", {"normal_bits": bits}) for bits in (7, 10)),
+        *((f"lossy, depth step {step:g}", {"depth_step": step}) for step in (1e-3, 1.6e-2)),
+        *((f"lossy, distance step {step:g}", {"distance_step": step}) for step in (8e-3, 0.128)),
     ]
     for label, change in changes:
         variants.append((label, "lossy", dataclasses.replace(lossy, **change), None, QUALITY))
@@ -196,7 +201,9 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=1280)
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=10, help="of each moving-camera stream")
     parser.add_argument("--no-sweep", action="store_true")
+    parser.add_argument("--no-motion", action="store_true", help="skip the moving cameras")
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args()
     ctx = create_context()
@@ -215,7 +222,7 @@ def main() -> None:
         for codec in ("lossless", "lossy"):
             r = bench.code(case, codec, QUANTISATION[codec])
             target = TARGET_BYTES[codec] if name == "thesis" else None
-            met = r["loss"] <= TARGET_LOSS_DB and (target is None or r["bytes"] <= target)
+            met = r["loss"] <= TARGET_LOSS_DB[codec] and (target is None or r["bytes"] <= target)
             totals.append([
                 name, smooth, codec, f"{r['bytes'] / 1e6:.3f}", f"{8 * r['bytes'] * 30 / 1e6:.0f}",
                 f"{r['encode_ms']:.1f}", f"{r['decode_ms']:.1f}", f"{r['psnr']:.2f}",
@@ -254,7 +261,8 @@ def main() -> None:
         "16-bit normals) minus that of the codec; colour codes = what the 8-bit colour codes "
         "can cost at most (their error in the composite added to the warp's). Targets: thesis "
         f"bytes ≤ today's (lossless {TARGET_BYTES['lossless'] / 1e6:.3f} MB, lossy "
-        f"{TARGET_BYTES['lossy'] / 1e6:.3f} MB), loss ≤ {TARGET_LOSS_DB} dB.\n\n"
+        f"{TARGET_BYTES['lossy'] / 1e6:.3f} MB), loss ≤ {TARGET_LOSS_DB['lossless']} dB lossless, ≤ "
+        f"{TARGET_LOSS_DB['lossy']} dB lossy.\n\n"
         + markdown_table(columns, totals)
         + "\n\nkB per blob (one frame):\n\n"
         + markdown_table(["scene", "smoothing", "codec", *BLOB_NAMES], per_blob)
@@ -262,13 +270,22 @@ def main() -> None:
     if sweep_rows:
         body += (
             "\n\nSweep on rough/aware (the defaults: lossless = zstd level 1, mantissa bits 20/16, "
-            "normals as one word; lossy = normals 10 bits, steps 5e-4/4e-3, JPEG 90):\n\n"
+            "normals as one word; lossy = normals 8 bits, steps 4e-3/3.2e-2, JPEG 90):\n\n"
             + markdown_table(
                 ["variant", "MB/frame", "encode ms", "decode ms", "warp PSNR", "loss dB"],
                 sweep_rows,
             )
             + "\n\n![codec_tradeoff.png](bench/charts/codec_tradeoff.png)\n"
         )
+    if not args.no_motion:
+        cases = [
+            ("thesis", builtin_scene("thesis"), "off"),
+            ("rough", builtin_scene("rough"), "aware"),
+            ("mesh70k", mesh70k_scene(), "off"),
+        ]
+        rows = motion_rows(ctx, cases, args.width, args.height, args.frames)
+        body += "\n\n" + motion_text(args.width, args.height, args.frames)
+        body += markdown_table(MOTION_COLUMNS, rows)
     if not args.no_record:
         append_section("Frame codecs", "python bench/codec.py", machine_description(ctx), body)
 

@@ -9,7 +9,7 @@ Two codecs:
 * ``lossless``: depth and reflected distance as float32 with 20 and 16 mantissa bits,
   normals as 16-bit octahedral codes, colours as 8-bit codes with a power-of-two scale per
   pixel (lossless up to this stated quantisation, with the bounds of docs/protocol.md);
-* ``lossy``: depth and distance as codes of their logarithm, 10-bit normals, colours at the
+* ``lossy``: depth and distance as codes of their logarithm, 8-bit normals, colours at the
   session's quality as the next frame of an H.264 stream per colour plane when a
   ``FrameEncoder`` keeps the session's streams (``common.video_colors``; a ``Frame`` names
   the frame it is coded against in ``base_frame``), else as JPEG; the scale exponents beside

@@ -67,8 +67,9 @@ class Quantisation:
 
 QUANTISATION = {
     "lossless": Quantisation(),
-    # steps and bits from the sweep of bench/codec.py (docs/protocol.md)
-    "lossy": Quantisation(10, 5e-4, 4e-3, 8, True, depth_mantissa=23, distance_mantissa=23),
+    # Steps and bits from the sweeps of bench/codec.py and the harness (BENCHMARKS.md, "Thin
+    # links"): coarser than this, the warp to a moved camera loses more than 0.15 dB.
+    "lossy": Quantisation(8, 4e-3, 3.2e-2, 8, True, depth_mantissa=23, distance_mantissa=23),
 }
 
 

@@ -27,8 +27,8 @@ from tests.common.codec_cases import CASES, synthetic
 F64 = NDArray[np.float64]
 NUDGE = 3e-5  # the raytracer's offset of reflection rays, times max(1, |x|), with margin
 # Normal angle bounds (radians) per octahedral bit depth; measured maxima 6.4e-5 (16 bits),
-# 4.1e-3 (10).
-NORMAL_BOUND = {16: 1e-4, 10: 6e-3}
+# 4.1e-3 (10), 1.6e-2 (8).
+NORMAL_BOUND = {16: 1e-4, 10: 6e-3, 8: 2.4e-2}
 
 
 def round_trip(frame: PackedFrame, codec: str = "lossless", quality: int = 90) -> LayerSet:
