@@ -261,8 +261,8 @@ def main() -> None:
         "16-bit normals) minus that of the codec; colour codes = what the 8-bit colour codes "
         "can cost at most (their error in the composite added to the warp's). Targets: thesis "
         f"bytes ≤ today's (lossless {TARGET_BYTES['lossless'] / 1e6:.3f} MB, lossy "
-        f"{TARGET_BYTES['lossy'] / 1e6:.3f} MB), loss ≤ {TARGET_LOSS_DB['lossless']} dB lossless, ≤ "
-        f"{TARGET_LOSS_DB['lossy']} dB lossy.\n\n"
+        f"{TARGET_BYTES['lossy'] / 1e6:.3f} MB), loss ≤ {TARGET_LOSS_DB['lossless']} dB "
+        f"lossless, ≤ {TARGET_LOSS_DB['lossy']} dB lossy.\n\n"
         + markdown_table(columns, totals)
         + "\n\nkB per blob (one frame):\n\n"
         + markdown_table(["scene", "smoothing", "codec", *BLOB_NAMES], per_blob)
