@@ -113,6 +113,11 @@ class RecordedPath:
 
 
 def _interpolate(a: Camera, b: Camera, weight: float) -> Camera:
+    if np.array_equal(a.view(), b.view()) and a.fov_y_deg == b.fov_y_deg:
+        # A pause: the keyframe itself, bit for bit, so that the camera stands still (the
+        # server answers a repeated view with Unchanged) and does not jump at its end.
+        return a
+
     def lerp(x: FloatArray, y: FloatArray) -> FloatArray:
         mixed: FloatArray = (1.0 - weight) * x + weight * y
         return mixed

@@ -193,6 +193,7 @@ class Receiver:
                 frames_received=self._counts["frames_received"],
                 frames_decoded=self._counts["frames_decoded"],
                 frames_undecoded=self._counts["frames_undecoded"],
+                bytes_received=self._counts["bytes_received"],
                 cameras_sent=self._counts["cameras_sent"],
                 cameras_dropped=self._counts["cameras_dropped"],
                 connections=self._counts["connections"],
@@ -380,6 +381,7 @@ class Receiver:
             message = parse_server_message(as_bytes(data))
             with self._lock:
                 self._rates.add(received, len(data))
+                self._counts["bytes_received"] += len(data)
                 if isinstance(message, Frame):
                     self._counts["frames_received"] += 1
                     self._decoding.offer(message, len(data), received)

@@ -43,6 +43,7 @@ class ReceiverStats:
     frames_received: int
     frames_decoded: int
     frames_undecoded: int  # received but not decoded (damaged, or coded against a missing base)
+    bytes_received: int  # of every message from the server, all sessions
     cameras_sent: int
     cameras_dropped: int  # replaced by a newer camera before they were sent
     connections: int  # successful handshakes so far

@@ -58,6 +58,11 @@ def overlay_lines(
     stats = frame.receiver
     failed = frame.warp_stats.get("failed_share")
     shown_smoothing = frame.shown.header.smooth_normals if frame.shown is not None else "-"
+    chosen = "-"  # what the server chose for the link, and its estimate of it
+    if frame.shown is not None:
+        header = frame.shown.header
+        chosen = f"{header.payload.codec} q{header.quality} {header.payload.width}x{header.payload.height}"
+        chosen += "" if header.link_mbps is None else f"  link ~{header.link_mbps:.1f} Mbit/s"
     waiting = "" if frame.shown is not None else "  (waiting for the first frame)"
     return [
         f"{stats.state.upper()}  {options.server}  scene {options.session.scene}{waiting}",
@@ -65,6 +70,7 @@ def overlay_lines(
         f"RTT {ms(stats.rtt_ms, 1)} ms",
         f"received {stats.frames_per_s:4.1f} fps   {stats.mbit_per_s:6.1f} Mbit/s   "
         f"decode {ms(stats.decode_ms)} ms",
+        f"frames {chosen}",
         f"warp {settings.method}  steps {settings.steps}  failed "
         + ("-" if failed is None else f"{100.0 * failed:.1f} %")
         + f"  smoothing {shown_smoothing} (asked {asked_smoothing})",

@@ -70,12 +70,18 @@ PLANE_CODING = {
     "reflected_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_distance": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
 }
-# The lossy codec is for thin links: it spends more time for fewer bytes (bench/codec.py:
-# level 5 and the normal codes predicted apart save 20 % of its bytes).
+# The lossy codec is for thin links: it spends more time for fewer bytes. Its coarse codes
+# change little from pixel to pixel, so the left difference beats the gradient (which adds up
+# the rounding of three neighbours), and the 8-bit normal codes are predicted byte by byte;
+# zstd level 9 (measured on the 384x216 orbit: 17 % fewer geometry bytes than level 5 with
+# the gradient, at the same encode time; level 15 saves 4 % more at twice the time).
+LOSSY_LEVEL = 9
 LOSSY_CODING = {
-    **{name: replace(coding, level=5) for name, coding in PLANE_CODING.items()},
-    "normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=5),
-    "reflection_normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=5),
+    **{name: replace(coding, level=LOSSY_LEVEL) for name, coding in PLANE_CODING.items()},
+    "depth": PlaneCoding(1, Predictor.LEFT, shuffle=True, level=LOSSY_LEVEL),
+    "normal": PlaneCoding(4, Predictor.LEFT, shuffle=True, level=LOSSY_LEVEL),
+    "reflection_normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=LOSSY_LEVEL),
+    "reflected_distance": PlaneCoding(1, Predictor.LEFT, shuffle=True, level=LOSSY_LEVEL),
 }
 # Lossy planes whose pixels outside the ones read are filled from above before coding (the
 # warp never reads them; a hard edge to 0 costs bytes): masks by plane, from the id flags.

@@ -157,7 +157,7 @@ class _Simulation:
     def _render_done(self, time_s: float, data: tuple[Any, ...]) -> Reference:
         frame, start_s, choice, estimate, nbytes = data
         index, self.count = self.count, self.count + 1
-        self.control.sent(index, nbytes, self._pixels, choice.codec, time_s)
+        self.control.sent(index, nbytes, self._pixels, choice.codec, time_s, choice.density)
         arrival = self.down.send(time_s, nbytes)
         lost = frame_lost(self.profile, self.loss)
         self.push(arrival, "frame_arrival", (index, lost))
@@ -201,7 +201,7 @@ def simulate(
     rtt_s = pong_down.send(ping_up.send(0.0, PING_BYTES), PONG_BYTES)
     simulation.rtts.append(rtt_s)
     control.rendered(server_s)
-    control.sent(0, nbytes, pixels, first_choice.codec, -took_s)
+    control.sent(0, nbytes, pixels, first_choice.codec, -took_s, first_choice.density)
     control.acked(FrameAck(0, True, 0.0, 1e3 * rtt_s), 0.0)
     first = Reference(0, 0, -took_s - server_s, -took_s, 0.0, nbytes, first_choice)
     yield from simulation.run(first)

@@ -250,7 +250,9 @@ class SessionState:
         if key:
             self._intra_from = frame.frame_number
         self.stream.rendered(1e-3 * (frame.render_ms + frame.encode_ms))
-        self.stream.sent(frame.frame_number, len(frame.data), frame.pixels, choice.codec, now_s)
+        self.stream.sent(
+            frame.frame_number, len(frame.data), frame.pixels, choice.codec, now_s, choice.density
+        )
         best = choice == self.stream.ladder()[0]
         self.shown = Shown(wanted, frame.frame_number, best)
 

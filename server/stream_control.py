@@ -20,11 +20,15 @@ transfer, round trip, the client's hold): ``ceil(rate * cycle)`` frames, where `
 lower of the render rate and the link's frames a second, between 1 and ``MAX_WINDOW``. Before
 the first acknowledgement it is 1.
 
-With the ``auto`` codec, ``choose`` picks the best step of ``AUTO_LADDER`` (codec, quality cap,
-reference density) whose bytes, at the target reference rate, fit ``HEADROOM`` of the
-estimated throughput (and ``max_mbps``); bytes per step are predicted from the bits per pixel
-of the frames sent with each codec. Before the first acknowledgement it takes the first lossy
-step (thinner than lossless, and not blurred by a lower density). A fixed codec has one step.
+With the ``auto`` codec, ``choose`` picks a step of ``AUTO_LADDER`` (codec, quality cap,
+reference density) whose bytes fit ``HEADROOM`` of the estimated throughput (and
+``max_mbps``): the best full-density step that fits at the target reference rate; else the
+thinnest full-density step if it fits at ``FLOOR_SHARE`` of that rate (fewer references,
+each as sharp: measured, a lower density costs more than a lower rate, and a lower rate more
+than a thinner codec); else the best lower density at that floor; else the thinnest step.
+Bytes per step are predicted from the bits per pixel of the frames sent with each codec and
+density (before the first: ``PRIOR_BPP / density``). Before the first acknowledgement it takes
+the first lossy step (thinner than lossless, and not blurred by a lower density). A fixed codec has one step.
 ``refine`` (the camera stood still) asks for the best step whatever the link: one frame,
 exact for the view, after which the session sends nothing until the camera moves.
 """
@@ -45,6 +49,10 @@ HOLD_SAMPLES = 8
 MIN_TRANSFER_S = 5e-4  # a shorter transfer is below what the clocks resolve
 HEADROOM = 0.8  # of the estimated throughput a choice may fill
 UPGRADE_HEADROOM = 0.65  # a better step than the current one must fit this much
+# Of the target rate, the lowest a full-density step may run at before a lower density is
+# taken (bench/link_sweep.py: on the 320x180 orbit, full density at 6 references a second
+# beats half density at 18; at 4.7 a second it loses to it).
+FLOOR_SHARE = 1.0 / 6.0
 RENDER_SMOOTHING = 0.3  # weight of a new render time in its running mean
 BPP_SMOOTHING = 0.3
 
@@ -66,8 +74,8 @@ AUTO_LADDER = (
     ("lossy", 100, 0.75),
     ("lossy", 100, 0.5),
 )
-# Bits per reference pixel before a codec's first frame (the thesis scene at 320x180).
-PRIOR_BPP = {"lossless": 11.0, "lossy": 4.7}
+# Bits per reference pixel before a codec's first frame (the thesis orbit at 384x216).
+PRIOR_BPP = {"lossless": 11.0, "lossy": 3.0}
 
 
 @dataclass(frozen=True)
@@ -102,7 +110,7 @@ class StreamControl:
         self._rtt_s: float | None = None
         self._last_ready_s = -math.inf
         self._render_s: float | None = None
-        self._bpp = dict(PRIOR_BPP)
+        self._bpp: dict[tuple[str, float], float] = {}  # by (codec, density)
         self._paced_until_s = -math.inf
         self._step = 0
         self.params = params
@@ -152,12 +160,24 @@ class StreamControl:
         else:
             self._render_s += RENDER_SMOOTHING * (render_s - self._render_s)
 
-    def sent(self, frame_number: int, nbytes: int, pixels: int, codec: str, now_s: float) -> None:
+    def sent(
+        self,
+        frame_number: int,
+        nbytes: int,
+        pixels: int,
+        codec: str,
+        now_s: float,
+        density: float = 1.0,
+    ) -> None:
         """Frame ``frame_number`` (the next one) goes to the socket now."""
         self._in_flight[frame_number] = _Sent(now_s, nbytes, codec)
         self._next_frame = max(self._next_frame, frame_number + 1)
         bpp = 8.0 * nbytes / max(pixels, 1)
-        self._bpp[codec] += BPP_SMOOTHING * (bpp - self._bpp[codec])
+        key = (codec, density)
+        if key in self._bpp:
+            self._bpp[key] += BPP_SMOOTHING * (bpp - self._bpp[key])
+        else:
+            self._bpp[key] = bpp
         cap = self.params.max_mbps
         if cap > 0.0:
             self._paced_until_s = now_s + 8.0 * nbytes / (cap * 1e6)
@@ -225,23 +245,50 @@ class StreamControl:
             rate = min(rate, 1e6 * self.params.max_mbps)
         render_s = self._render_s or 0.0
         frames_per_s = min(self.params.target_fps, 1.0 / max(render_s, 1e-3))
-        budget_bits = rate / frames_per_s
-
-        def fits(choice: Choice, headroom: float) -> bool:
-            return 8.0 * self._bytes(choice) <= headroom * budget_bits
-
-        step = next(
-            (i for i, choice in enumerate(ladder) if fits(choice, HEADROOM)), len(ladder) - 1
-        )
-        if step < self._step and not fits(ladder[step], UPGRADE_HEADROOM):
-            step = min(step + 1, self._step)  # better, but not by a clear margin: wait
+        step = self._pick(ladder, rate, frames_per_s, HEADROOM)
+        if step < self._step:  # better, but only by a clear margin (no flapping)
+            step = min(
+                self._step, max(step, self._pick(ladder, rate, frames_per_s, UPGRADE_HEADROOM))
+            )
         self._step = step
         return ladder[step]
+
+    def _pick(self, ladder: list[Choice], rate: float, frames_per_s: float, headroom: float) -> int:
+        """The index of the step ``choose`` takes (module docstring) at ``headroom``."""
+        full = ladder[0].density
+
+        def fitting(fps: float, dense: bool) -> int | None:
+            budget_bits = headroom * rate / fps
+            return next(
+                (
+                    i
+                    for i, choice in enumerate(ladder)
+                    if (choice.density == full) == dense
+                    and 8.0 * self._bytes(choice) <= budget_bits
+                ),
+                None,
+            )
+
+        floor = frames_per_s * FLOOR_SHARE
+        best = fitting(frames_per_s, True)
+        if best is not None:
+            return best
+        thinnest = max(i for i, choice in enumerate(ladder) if choice.density == full)
+        if (
+            fitting(floor, True) is not None
+            and 8.0 * self._bytes(ladder[thinnest]) <= headroom * rate / floor
+        ):
+            return thinnest
+        lower = fitting(floor, False)
+        return len(ladder) - 1 if lower is None else lower
 
     def _bytes(self, choice: Choice) -> float:
         width, height = self.params.reference_size
         pixels = width * height * choice.density**2
-        return self._bpp[choice.codec] * pixels / 8.0
+        bpp = self._bpp.get(
+            (choice.codec, choice.density), PRIOR_BPP[choice.codec] / choice.density
+        )
+        return bpp * pixels / 8.0
 
     def estimate(self) -> LinkEstimate:
         rate = self.throughput_bps()

@@ -94,6 +94,16 @@ def test_recorded_path_is_continuous_between_keyframes() -> None:
     assert np.linalg.norm(np.diff(directions, axis=0), axis=1).max() < 0.01
 
 
+def test_a_pause_between_equal_keyframes_is_a_camera_that_stands_still() -> None:
+    """Bit for bit: the server answers a camera that repeats the last view with Unchanged,
+    and only a view equal to the last one's counts."""
+    moved = START.moved((0.3, 0.0, 0.0))
+    path = RecordedPath((Keyframe(0.0, START), Keyframe(1.0, moved), Keyframe(2.5, moved)))
+    views = [path.at(1.0 + k / 30.0).view() for k in range(46)]
+    assert all(np.array_equal(view, views[0]) for view in views)
+    assert not np.array_equal(path.at(0.5).view(), views[0])
+
+
 def test_file_round_trip(tmp_path: Path) -> None:
     recorded = record(make_path("strafe", START), frames=20, fps=30.0)
     file = tmp_path / "strafe.json"

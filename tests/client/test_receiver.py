@@ -115,6 +115,15 @@ def test_headless_run_writes_frames_for_the_cameras_it_sent(
         assert views_match(entry["view"], sent[entry["seq"]]), entry["seq"]
         assert entry["age_ms"] > 0.0
     assert len({entry["seq"] for entry in shown}) >= 2, "no frame arrived during the run"
+    # what the server chose for the link (auto: lossless or lossy) and its estimate of it
+    for entry in shown:
+        assert entry["codec"] in ("lossless", "lossy")
+        assert entry["quality"] == (100 if entry["codec"] == "lossless" else 90)
+        assert entry["size"] == [WIDTH + 2 * round(WIDTH * 0.1), HEIGHT + 2 * round(HEIGHT * 0.1)]
+    estimated = [entry["link_mbps"] for entry in shown if entry["link_mbps"] is not None]
+    assert estimated and min(estimated) > 1.0  # loopback: far above a megabit
+    distinct = {entry["frame_number"]: entry["bytes"] for entry in shown}
+    assert log["receiver"]["bytes_received"] > sum(distinct.values())
     assert log["summary"]["display_fps"] > 0 and log["summary"]["rtt_ms_median"] is not None
     with Image.open(out / "frame_00024.png") as image:
         pixels = np.asarray(image.convert("RGB"))

@@ -15,8 +15,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rwarp.client.viewer import render_text
-from rwarp.client.warp import WarpPipeline
+from rwarp.client.decoding import ReceivedFrame
+from rwarp.client.display import ClientOptions, DisplayFrame
+from rwarp.client.stats import ConnectionState, ReceiverStats
+from rwarp.client.viewer import overlay_lines, render_text
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.client.warp_upload import decode_received
+from rwarp.common.frame_codec import FrameDecoder, FrameEncoder
+from rwarp.common.protocol import Frame
 from rwarp.common.camera import Camera
 from rwarp.common.visualize import color_to_8bit
 from rwarp.server.builtin_scenes import load_scene
@@ -59,6 +65,26 @@ def test_overlay_text_is_white_on_a_translucent_box() -> None:
     assert (rgba[..., 3] == 150).mean() > 0.5  # mostly the box
     assert np.all(rgba[rgba[..., 0] > 250][:, 3] > 240)  # white text is (nearly) opaque
     assert (rgba[..., 0] > 250).sum() > 50
+
+
+def test_overlay_names_the_codec_quality_and_link_the_server_chose(tracer: Raytracer) -> None:
+    camera = tracer.scene.camera
+    packed = tracer.render_packed(camera, 64, 36, "off", "lossy")
+    payload, base = FrameEncoder().encode(packed, "lossy", 70, 0)
+    view, proj, _ = packed.camera()
+    header = Frame(0, 1, 0.0, view, proj, "off", 0.0, 1.0, 1.0, 0.0, payload, base, 70, 4.26)
+    decoded, arrays = decode_received(FrameDecoder(), header)
+    shown = ReceivedFrame(header, decoded, arrays, 1, 0.0, 1.0, 5000)
+    stats = ReceiverStats(
+        ConnectionState.CONNECTED, 2.0, 2.0, 3.1, 10.0, 1.0, 1, 1, 0, 5000, 1, 0, 1, None, None
+    )
+    frame = DisplayFrame(1, 1, 0.0, camera, shown, 50.0, 0.0, 1.0, None, stats, 30.0)
+    options = ClientOptions(start=camera)
+    lines = overlay_lines(frame, options, WarpSettings("full"), "off")
+    assert "frames lossy q70 64x36  link ~4.3 Mbit/s" in lines
+    entry = frame.log_entry()["shown"]
+    assert (entry["codec"], entry["quality"], entry["size"]) == ("lossy", 70, [64, 36])
+    assert entry["link_mbps"] == 4.26 and entry["base_frame"] is None
 
 
 def start_xvfb() -> tuple[subprocess.Popen[bytes], str]:

@@ -254,9 +254,11 @@ LAYOUT = {
     "reflected_distance": (1, 2, True, 1),
 }
 LOSSY_LAYOUT = {
-    **{name: (*layout[:3], 5) for name, layout in LAYOUT.items()},
-    "normal": (2, 2, True, 5),
-    "reflection_normal": (2, 2, True, 5),
+    **{name: (*layout[:3], 9) for name, layout in LAYOUT.items()},
+    "depth": (1, 1, True, 9),
+    "normal": (4, 1, True, 9),
+    "reflection_normal": (2, 2, True, 9),
+    "reflected_distance": (1, 1, True, 9),
 }
 
 

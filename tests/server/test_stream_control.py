@@ -127,18 +127,40 @@ def test_forged_acknowledgements_are_refused() -> None:
         control.acked(FrameAck(0, True), 1.2)
 
 
-def test_auto_starts_thin_and_picks_the_best_step_that_fits_the_target_rate() -> None:
+@pytest.mark.parametrize(
+    ("mbps", "expected"),
+    [
+        # 80 % of the link over 30 frames a second: 100 kB lossless frames fit from 30 Mbit/s
+        (40.0, Choice("lossless", 100, 1.0)),
+        # lossy 384x216 at its prior 3.0 bit/px is 31.1 kB: at 30 frames a second it fits
+        # from 9.3 Mbit/s; below that it runs at the floor of 5 frames a second rather than
+        # lose density, down to 1.56 Mbit/s
+        (10.0, Choice("lossy", 90, 1.0)),
+        (2.0, Choice("lossy", 90, 1.0)),
+        # below, the densest lower density that fits at the floor: 0.75 takes 3.0 / 0.75
+        # bit/px on 0.5625 of the pixels, 23.3 kB (1.17 Mbit/s); 0.5 takes 15.6 kB
+        (1.3, Choice("lossy", 90, 0.75)),
+        (1.0, Choice("lossy", 90, 0.5)),
+        (0.5, Choice("lossy", 90, 0.5)),  # nothing fits: the thinnest
+    ],
+)
+def test_auto_picks_the_best_step_the_link_carries(mbps: float, expected: Choice) -> None:
+    control = StreamControl(PARAMS)
+    stream(control, Link(mbps, 0.001), 100_000, 0.01, 12, 2.0)  # 100 kB lossless frames
+    assert control.choose() == expected
+    assert control.choose(refine=True) == Choice("lossless", 100, 1.0)  # a still view
+
+
+def test_auto_starts_thin_and_waits_for_a_clear_margin_to_step_up() -> None:
     control = StreamControl(PARAMS)
     assert control.choose() == Choice("lossy", 90, 1.0)  # nothing measured yet
-    fast = StreamControl(PARAMS)
-    stream(fast, Link(500.0, 0.001), 100_000, 0.01, 20, 2.0)
-    assert fast.choose() == Choice("lossless", 100, 1.0)
-    # 5 Mbit/s at 30 frames a second: 16.7 kB a frame; lossy 384x216 at 4.7 bit per pixel is
-    # 48.7 kB, at density 0.5 12.2 kB (x 0.8 headroom fits 16.7 kB, 0.75 does not).
-    thin = StreamControl(PARAMS)
-    stream(thin, Link(5.0, 0.001), 20_000, 0.01, 20, 2.0)
-    assert thin.choose() == Choice("lossy", 90, 0.5)
-    assert thin.choose(refine=True) == Choice("lossless", 100, 1.0)  # a still view: the best
+    stream(control, Link(1.0, 0.001), 100_000, 0.01, 12, 2.0)
+    assert control.choose() == Choice("lossy", 90, 0.5)
+    # 1.3 Mbit/s: 0.75 (23.3 kB) fits 80 % of it at 5 frames a second, not 65 %: it waits
+    stream(control, Link(1.3, 0.001), 100_000, 0.01, 12, 2.0)
+    assert control.choose() == Choice("lossy", 90, 0.5)
+    stream(control, Link(1.5, 0.001), 100_000, 0.01, 12, 2.0)  # 65 % of 1.5 Mbit/s: 24.4 kB
+    assert control.choose() == Choice("lossy", 90, 0.75)
 
 
 def test_a_fixed_codec_is_kept_and_max_mbps_bounds_auto() -> None:
