@@ -111,14 +111,14 @@ def main() -> None:
             cells += [f"{n['psnr']:.2f}", f"{n['age']:.0f}", f"{n['references']}"]
         steps = auto["steps"]
         assert isinstance(steps, dict)
-        chosen = ", ".join(f"{step} ×{count}" for step, count in steps.items())
+        chosen = ", ".join(f"{step} x{count}" for step, count in steps.items())
         rows.append([*cells, f"{margin:+.2f}", chosen, "met" if met else "MISSED"])
         print(" | ".join(rows[-1]), flush=True)
     chart(rates, psnrs, float(unlimited["psnr"]))  # type: ignore[arg-type]
     headers = ["Mbit/s"]
     for codec in CODECS:
         headers += [f"{codec} PSNR", f"{codec} age ms", f"{codec} refs"]
-    headers += ["auto − best fixed", "auto chose", "target"]
+    headers += ["auto - best fixed", "auto chose", "target"]
     body = (
         f"`rwarp harness` {' '.join(RUN)} --seconds {args.seconds:g}, the link capped at each "
         f"rate (`--bandwidth-mbps`); unlimited link, auto: full {unlimited['psnr']:.2f} dB, "

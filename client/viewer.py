@@ -61,7 +61,8 @@ def overlay_lines(
     chosen = "-"  # what the server chose for the link, and its estimate of it
     if frame.shown is not None:
         header = frame.shown.header
-        chosen = f"{header.payload.codec} q{header.quality} {header.payload.width}x{header.payload.height}"
+        size = f"{header.payload.width}x{header.payload.height}"
+        chosen = f"{header.payload.codec} q{header.quality} {size}"
         chosen += "" if header.link_mbps is None else f"  link ~{header.link_mbps:.1f} Mbit/s"
     waiting = "" if frame.shown is not None else "  (waiting for the first frame)"
     return [

@@ -28,9 +28,10 @@ each as sharp: measured, a lower density costs more than a lower rate, and a low
 than a thinner codec); else the best lower density at that floor; else the thinnest step.
 Bytes per step are predicted from the bits per pixel of the frames sent with each codec and
 density (before the first: ``PRIOR_BPP / density``). Before the first acknowledgement it takes
-the first lossy step (thinner than lossless, and not blurred by a lower density). A fixed codec has one step.
-``refine`` (the camera stood still) asks for the best step whatever the link: one frame,
-exact for the view, after which the session sends nothing until the camera moves.
+the first lossy step (thinner than lossless, and not blurred by a lower density). A fixed
+codec has one step. ``refine`` (the camera stood still) asks for the best step whatever the
+link: one frame, exact for the view, after which the session sends nothing until the camera
+moves.
 """
 
 from __future__ import annotations

@@ -21,9 +21,9 @@ from rwarp.client.stats import ConnectionState, ReceiverStats
 from rwarp.client.viewer import overlay_lines, render_text
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.client.warp_upload import decode_received
+from rwarp.common.camera import Camera
 from rwarp.common.frame_codec import FrameDecoder, FrameEncoder
 from rwarp.common.protocol import Frame
-from rwarp.common.camera import Camera
 from rwarp.common.visualize import color_to_8bit
 from rwarp.server.builtin_scenes import load_scene
 from rwarp.server.raytracer import Raytracer
