@@ -4,8 +4,9 @@ namespace whose loopback the kernel shapes with a token bucket (real TCP end to 
 Usage: python bench/link.py [--rates 2,5,10,25,100 --sizes 320x180,960x540 --seconds 15
                              --long-seconds 60 --view-options "--codec lossy" --no-record]
 
-For each rate and display size: a fresh namespace (``ip netns``), its loopback shaped by
-``tc qdisc add dev lo root tbf rate R burst 64kbit latency 200ms``, a server and a headless
+For each rate and display size: a fresh namespace (``ip netns``), its loopback given a real
+link's MTU (1500 bytes) and shaped by ``tc qdisc add dev lo root tbf rate R burst 64kbit
+latency 200ms``, a server and a headless
 viewer inside it (defaults: thesis, orbit at 30 fps, paced; the viewer's default codec is
 ``auto``). From the viewer's log.json: median and 95th-percentile frame age by thirds of the
 run (a stream that queues grows from third to third), display and received frames a second,
@@ -67,7 +68,9 @@ class ShapedNamespace:
 
     def __enter__(self) -> ShapedNamespace:
         subprocess.run(["ip", "netns", "add", self.name], check=True)
-        self.run(["ip", "link", "set", "lo", "up"])
+        # A real link's MTU: loopback's 64 KiB segments are larger than the bucket's 8 KiB
+        # burst, and tbf drops a packet that can never fit (the stream would stall).
+        self.run(["ip", "link", "set", "lo", "mtu", "1500", "up"])
         rate = f"{self.mbps:g}mbit"
         self.run(["tc", "qdisc", "add", "dev", "lo", "root", "tbf", "rate", rate, "burst",
                   "64kbit", "latency", "200ms"])  # fmt: skip
@@ -135,6 +138,8 @@ def run_once(
             print("+", f"{mbps:g} Mbit/s", " ".join(command[6:]), file=sys.stderr, flush=True)
             subprocess.run(command, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
             log: dict[str, Any] = json.loads((Path(out) / "log.json").read_text())
+            if os.environ.get("RWARP_LINK_KEEP") and path == "orbit":
+                shutil.copy(Path(out) / "log.json", os.environ["RWARP_LINK_KEEP"])
         finally:
             server.terminate()
             server.wait(30)
@@ -270,8 +275,8 @@ def main() -> None:
     body = (
         "`rwarp serve` and `rwarp view --headless --path orbit --fps 30`"
         + options_text
-        + " inside a network namespace whose loopback is shaped by `tc qdisc add dev lo root "
-        "tbf rate R burst 64kbit latency 200ms` (real TCP through a real bottleneck; server "
+        + " inside a network namespace whose loopback (MTU 1500) is shaped by `tc qdisc add dev "
+        "lo root tbf rate R burst 64kbit latency 200ms` (real TCP through a real bottleneck; server "
         "and viewer share the machine's cores). Frame age: display time minus the client "
         "time of the camera the shown frame answers. Targets: 5 Mbit/s, 320x180: median ≤ "
         f"{THIN_AGE_MS:g} ms, last third ≤ first third + {THIN_GROWTH_MS:g} ms.\n\n"

@@ -11,9 +11,12 @@ acknowledgement it estimates the link:
   held it ``h`` was ready at the client, in server time plus the up link, at ``r = a - h``.
   Its transfer took ``r - max(s + rtt, r_prev)``: from when its first byte could have
   arrived, or from when the frame before it had finished arriving (it was queued behind
-  it). The throughput sample is ``8 b`` over that time; the estimate is the median of the
-  last ``RATE_SAMPLES``. While frames queue behind each other the sample does not depend on
-  the round trip at all, so a round trip inflated by the queue cannot feed on itself.
+  it). The throughput sample is the bytes of the last ``TRANSFER_GROUP`` frames over the sum
+  of their transfers (an acknowledgement held up behind the next frame on a shared queue
+  makes one transfer long and the next one short; their sum is right); the estimate is the
+  median of the last ``RATE_SAMPLES``. While frames queue behind each other the sample does
+  not depend on the round trip at all, so a round trip inflated by the queue cannot feed on
+  itself.
 
 The window is the number of frames the link and the renderer keep busy over one cycle (render,
 transfer, round trip, the client's hold): ``ceil(rate * cycle)`` frames, where ``rate`` is the
@@ -46,6 +49,7 @@ from rwarp.common.session_params import AUTO_CODEC, SessionParams
 
 MAX_WINDOW = 8
 RATE_SAMPLES = 8
+TRANSFER_GROUP = 4
 HOLD_SAMPLES = 8
 MIN_TRANSFER_S = 5e-4  # a shorter transfer is below what the clocks resolve
 HEADROOM = 0.8  # of the estimated throughput a choice may fill
@@ -107,6 +111,7 @@ class StreamControl:
         self._in_flight: dict[int, _Sent] = {}
         self._next_frame = 0  # frame numbers below it have been sent
         self._rates: deque[float] = deque(maxlen=RATE_SAMPLES)  # bit/s
+        self._transfers: deque[tuple[int, float]] = deque(maxlen=TRANSFER_GROUP)  # (bytes, s)
         self._holds: deque[float] = deque(maxlen=HOLD_SAMPLES)  # s
         self._rtt_s: float | None = None
         self._last_ready_s = -math.inf
@@ -207,8 +212,10 @@ class StreamControl:
         self._holds.append(hold_s)
         ready_s = now_s - hold_s
         start_s = max(sent.sent_s + (self._rtt_s or 0.0), self._last_ready_s)
-        transfer_s = max(ready_s - start_s, MIN_TRANSFER_S)
-        self._rates.append(8.0 * sent.nbytes / transfer_s)
+        self._transfers.append((sent.nbytes, max(ready_s - start_s, 0.0)))
+        group_bytes = sum(nbytes for nbytes, _ in self._transfers)
+        group_s = max(sum(seconds for _, seconds in self._transfers), MIN_TRANSFER_S)
+        self._rates.append(8.0 * group_bytes / group_s)
         self._last_ready_s = ready_s
 
     def throughput_bps(self) -> float | None:

@@ -172,3 +172,21 @@ def test_a_fixed_codec_is_kept_and_max_mbps_bounds_auto() -> None:
     # Pacing: a 100 kB frame at 5 Mbit/s holds the next render back by 160 ms.
     bounded.sent(20, 100_000, PIXELS, "lossy", 10.0)
     assert bounded.paced_until_s == pytest.approx(10.16)
+
+
+def test_acknowledgements_held_up_in_pairs_do_not_inflate_the_estimate() -> None:
+    """On a queue both directions share (a shaped loopback, an ADSL uplink behind the
+    frames), the acknowledgement of every other frame waits behind the next frame and
+    arrives just before the next one's: alone, one transfer looks twice as long and the next
+    almost free. Frames of 30 kB back to back at 5 Mbit/s, each 48 ms on the link."""
+    control = StreamControl(PARAMS)
+    transfer_s = 30_000 * 8 / 5e6
+    for number in range(24):
+        control.sent(number, 30_000, PIXELS, "lossy", number * transfer_s - 0.010)
+    for number in range(24):
+        ready = (number + 1) * transfer_s
+        if number % 2 == 0:  # held up until just before the next frame's acknowledgement
+            ready += transfer_s - 0.001
+        control.acked(FrameAck(number, True, 0.0, 2.0), ready)
+    estimate = control.throughput_bps()
+    assert estimate is not None and estimate == pytest.approx(5e6, rel=0.05)
