@@ -276,8 +276,8 @@ def main() -> None:
         "`rwarp serve` and `rwarp view --headless --path orbit --fps 30`"
         + options_text
         + " inside a network namespace whose loopback (MTU 1500) is shaped by `tc qdisc add dev "
-        "lo root tbf rate R burst 64kbit latency 200ms` (real TCP through a real bottleneck; server "
-        "and viewer share the machine's cores). Frame age: display time minus the client "
+        "lo root tbf rate R burst 64kbit latency 200ms` (real TCP through a real bottleneck; "
+        "server and viewer share the machine's cores). Frame age: display time minus the client "
         "time of the camera the shown frame answers. Targets: 5 Mbit/s, 320x180: median ≤ "
         f"{THIN_AGE_MS:g} ms, last third ≤ first third + {THIN_GROWTH_MS:g} ms.\n\n"
         + markdown_table(HEADERS, rows)

@@ -82,6 +82,11 @@ class InOrderDecoder:
         self._decoded += 1
         return ReceivedFrame(frame, decoded, arrays, self._decoded, received_ms, decode_ms, nbytes)
 
+    def new_session(self) -> None:
+        """Frames of the session before are gone: none waits, none is a base any more."""
+        self._pending.clear()
+        self._decoder.forget()
+
     def shutdown(self) -> None:
         self._worker.shutdown(wait=True, cancel_futures=True)
 

@@ -333,6 +333,7 @@ class Receiver:
             hello = self._hello = merged(self._hello, self._asked)
             self._asked, self._settings = [], []  # the Hello carries them
             self._newest.new_session()
+            self._decoding.new_session()
             if self._camera is not None and not self._unsent_camera:  # a new session needs one
                 self._unsent_camera.put(self._camera)
         await socket.send(serialize(hello))

@@ -184,6 +184,12 @@ class FrameDecoder:
         self._last: int | None = None  # the frame the streams hold
         self._lock = threading.Lock()
 
+    def forget(self) -> None:
+        """A new session: its frame numbers start again, and it holds none of the old ones
+        (its first lossy frame is an intra frame; a predicted one is refused until then)."""
+        with self._lock:
+            self._last = None
+
     def decode(
         self,
         encoded: EncodedLayers,

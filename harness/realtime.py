@@ -58,7 +58,8 @@ def realtime_schedule(
             latest = receiver.latest()
             assert latest is not None
             shown.append(latest)
-            lead.add(update.client_time_ms - latest.header.client_time_ms)
+            # the camera the frame is exact for: its own, or a later still one (Unchanged)
+            lead.add(update.client_time_ms - receiver.camera_time_ms(latest))
     finally:
         receiver.stop()
         proxy.stop()

@@ -109,6 +109,19 @@ def test_a_frame_coded_against_one_the_client_lacks_is_refused(
     assert code_psnr(decoder.decode(intra, None, 3, None), orbit[3], "diffuse_color") > 40.0
 
 
+def test_a_new_session_holds_no_base_of_the_old_one(orbit: list[PackedFrame]) -> None:
+    """After a reconnect frame numbers start again: the old session's frame 0 is no base for
+    the new session's frame 1."""
+    old, new, decoder = FrameEncoder(), FrameEncoder(), FrameDecoder()
+    decoder.decode(old.encode(orbit[0], "lossy", 90, 0)[0], None, 0, None)
+    new.encode(orbit[1], "lossy", 90, 0)  # the new session's frame 0 never arrives
+    predicted, base = new.encode(orbit[2], "lossy", 90, 1)
+    assert base == 0
+    decoder.forget()
+    with pytest.raises(ProtocolError, match="holds none"):
+        decoder.decode(predicted, None, 1, base)
+
+
 def test_a_header_that_contradicts_the_blobs_is_refused(orbit: list[PackedFrame]) -> None:
     encoder, decoder = FrameEncoder(), FrameDecoder()
     intra, _ = encoder.encode(orbit[0], "lossy", 90, 0)
