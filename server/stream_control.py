@@ -19,9 +19,11 @@ acknowledgement it estimates the link:
   itself.
 
 The window is the number of frames the link and the renderer keep busy over one cycle (render,
-transfer, round trip, the client's hold): ``ceil(rate * cycle)`` frames, where ``rate`` is the
-lower of the render rate and the link's frames a second, between 1 and ``MAX_WINDOW``. Before
-the first acknowledgement it is 1.
+transfer, round trip, the client's hold): ``rate * cycle`` frames rounded to the nearest,
+where ``rate`` is the lower of the render rate and the link's frames a second, between 1 and
+``MAX_WINDOW``. Rounding up would keep the link busier but hold a frame in the bottleneck's
+queue, older for it (measured on the harness's 5 Mbit/s orbit: 0.6 dB less). Before the
+first acknowledgement it is 1.
 
 With the ``auto`` codec, ``choose`` picks a step of ``AUTO_LADDER`` (codec, quality cap,
 reference density) whose bytes fit ``HEADROOM`` of the estimated throughput (and
@@ -231,7 +233,7 @@ class StreamControl:
         transfer_s = frame_bits / rate
         cycle_s = render_s + transfer_s + (self._rtt_s or 0.0) + self._hold_s()
         frames_per_s = 1.0 / max(render_s, transfer_s, 1e-3)
-        return max(1, min(MAX_WINDOW, math.ceil(frames_per_s * cycle_s - 1e-9)))
+        return max(1, min(MAX_WINDOW, math.floor(frames_per_s * cycle_s + 0.5)))
 
     def _hold_s(self) -> float:
         return statistics.median(self._holds) if self._holds else 0.0

@@ -145,7 +145,7 @@ def test_the_simulated_server_keeps_no_more_than_its_window_in_flight() -> None:
     window has room, so each waits for at most about one frame ahead of it."""
     profile = NetworkProfile(latency_ms=25.0, bandwidth_mbps=5.0)
     references = list(
-        simulate(profile, 180, HZ, lambda frame, choice: (0.02, 60_000, 1000), LOSSLESS)
+        simulate(profile, 180, HZ, lambda frame, choice: (0.02, 60_000, 384 * 216), LOSSLESS)
     )[1:]
     transfer_s = 60_000 * 8 / 5e6
     for reference in references:

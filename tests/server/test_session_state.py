@@ -348,8 +348,11 @@ def test_one_intra_frame_answers_every_frame_lost_before_it() -> None:
     """Frames 1 and 2 are in flight when 1 turns out damaged: 2 was coded against it and
     fails too, but the intra frame asked for after 1 already restarts the streams."""
     state = running()
-    first = request_for(state, update(seq=1), 0.0)
+    assert state.camera(update(seq=1), 0.0) is None
+    first = state.next_request(0.0)
     assert isinstance(first, FrameRequest) and not first.key
+    state.sending(RenderedFrame(b"x" * 500, 0, 1, 0.0, 5.0, 1.0, 500), 0.0)
+    state.acked(FrameAck(0, True, 0.0, 100.0), 0.1)  # a 100 ms round trip: a window of more
     for number, seq in ((1, 2), (2, 3)):
         moved = CAMERA.moved((0.1 * seq, 0.0, 0.0))
         state.camera(CameraUpdate(seq, 2.0 * seq, moved.view(), 60.0), 0.1 * seq)
