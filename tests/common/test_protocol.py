@@ -22,6 +22,7 @@ from rwarp.common.protocol import (
     CloseCode,
     ErrorMessage,
     Frame,
+    FrameAck,
     Hello,
     Message,
     MessageType,
@@ -29,6 +30,7 @@ from rwarp.common.protocol import (
     Pong,
     ProtocolError,
     SessionSettings,
+    Unchanged,
     Welcome,
     parse,
     parse_client_message,
@@ -238,7 +240,9 @@ def test_frames_may_be_large_but_client_messages_may_not() -> None:
 WRONG_WAY = [
     *[(m, parse_client_message, "clients") for m in (WELCOME, frame(), Pong(1.0, 2.0))],
     (ErrorMessage(1007, "bad"), parse_client_message, "clients"),
+    (Unchanged(3, 7, 1.5), parse_client_message, "clients"),
     *[(m, parse_server_message, "servers") for m in (hello(), camera_update(), Ping(1.0))],
+    (FrameAck(3, True, 2.0, 1.0), parse_server_message, "servers"),
     (SessionSettings(width=640), parse_server_message, "servers"),
 ]
 
@@ -278,6 +282,73 @@ def test_message_type_numbers_are_fixed() -> None:
     classes = (Hello, Welcome, CameraUpdate, SessionSettings, Frame, ErrorMessage, Ping, Pong)
     assert [m.TYPE for m in classes] == [1, 2, 3, 4, 5, 6, 7, 8]
     assert raw(Ping(2.0)) == {"type": 7, "client_time_ms": 2.0}
+    assert (FrameAck.TYPE, Unchanged.TYPE) == (9, 10)
+    assert raw(FrameAck(4, False, 12.5, None)) == {
+        "type": 9,
+        "frame_number": 4,
+        "decoded": False,
+        "hold_ms": 12.5,
+        "rtt_ms": None,
+    }
+    assert raw(Unchanged(4, 9, 3.0)) == {
+        "type": 10,
+        "frame_number": 4,
+        "seq": 9,
+        "client_time_ms": 3.0,
+    }
+
+
+def test_feedback_round_trips_and_may_leave_its_defaults_out() -> None:
+    ack = FrameAck(7, True, 3.25, 1.5)
+    assert parse_client_message(serialize(ack)) == ack
+    assert parse(msgpack.packb({"type": 9, "frame_number": 7, "decoded": True})) == FrameAck(
+        7, True, 0.0, None
+    )
+    assert parse_server_message(serialize(Unchanged(7, 12, 99.0))) == Unchanged(7, 12, 99.0)
+    temporal = parse_server_message(
+        serialize(replace(frame(), base_frame=6, quality=70, link_mbps=4.5))
+    )
+    assert isinstance(temporal, Frame)
+    assert (temporal.base_frame, temporal.quality, temporal.link_mbps) == (6, 70, 4.5)
+    plain = parse_server_message(serialize(frame()))
+    assert isinstance(plain, Frame)
+    assert (plain.base_frame, plain.quality, plain.link_mbps) == (None, 100, None)  # defaults
+
+
+@pytest.mark.parametrize(
+    ("fields", "named"),
+    [
+        ({"frame_number": -1}, "FrameAck.frame_number"),
+        ({"frame_number": 1.0}, "FrameAck.frame_number"),
+        ({"decoded": 1}, "FrameAck.decoded"),
+        ({"hold_ms": -0.5}, "FrameAck.hold_ms"),
+        ({"hold_ms": 60_001.0}, "FrameAck.hold_ms"),
+        ({"hold_ms": math.nan}, "FrameAck.hold_ms"),
+        ({"rtt_ms": -1.0}, "FrameAck.rtt_ms"),
+        ({"rtt_ms": math.inf}, "FrameAck.rtt_ms"),
+    ],
+)
+def test_out_of_range_feedback_is_invalid_data_naming_the_field(
+    fields: dict[str, Any], named: str
+) -> None:
+    body = {"type": 9, "frame_number": 3, "decoded": True, **fields}
+    error = error_of(body)
+    assert named in str(error) and error.close_code == CloseCode.INVALID_DATA
+
+
+@pytest.mark.parametrize(
+    ("changes", "named"),
+    [
+        ({"base_frame": 7}, "Frame.base_frame must be an earlier frame"),  # frame_number is 7
+        ({"base_frame": 8}, "Frame.base_frame must be an earlier frame"),
+        ({"base_frame": -1}, "Frame.base_frame"),
+        ({"quality": 0}, "Frame.quality"),
+        ({"link_mbps": -1.0}, "Frame.link_mbps"),
+    ],
+)
+def test_a_frames_temporal_and_link_fields_are_checked(changes: dict[str, Any], named: str) -> None:
+    error = error_of({**raw(frame()), **changes})
+    assert named in str(error) and error.close_code == CloseCode.INVALID_DATA
 
 
 def test_constructing_a_bad_message_raises_protocol_error() -> None:
