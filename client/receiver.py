@@ -1,17 +1,13 @@
 """The client's network side: a websocket session in a background thread, off the render loop.
 
 ``Receiver`` runs an asyncio event loop in its own thread. It connects, sends ``Hello``,
-then the newest camera only (``send_camera`` overwrites an unsent one: a busy socket drops
-older cameras), ``SessionSettings`` in order, and a ``Ping`` every ``ping_interval_s``.
-Received frames are decoded in a worker thread, in order (``client.decoding``), into the
-layout the warp's textures take, so the render thread only copies them to the GPU; the warp's
-own GL calls let go of the interpreter lock, like the decoder, so neither waits for the other.
-Each frame is acknowledged (``FrameAck``) once decoded, or once it turned out not to be: the
-server keeps no more than a window of unacknowledged frames in flight. An ``Unchanged``
-answer (the camera stood still and the newest frame already shows it) makes that frame
-current as of the camera it answers (``camera_time_ms``).
-The render loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and
-``stats()``.
+then the newest camera only (``send_camera`` overwrites an unsent one), ``SessionSettings``
+in order, and a ``Ping`` every ``ping_interval_s``. Received frames are decoded in a worker
+thread, in order (``client.decoding``), into the layout of the warp's textures, and each is
+acknowledged (``FrameAck``) once decoded or found undecodable: the server keeps no more than
+a window of unacknowledged frames in flight. ``Unchanged`` (the camera stood still) makes
+the newest frame current as of the camera it answers (``client.newest_frame``). The render
+loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and ``stats()``.
 
 When the connection is lost the last frame stays in the slot, the state turns
 ``disconnected`` and the receiver reconnects with exponential backoff (``backoff_max_s``),
@@ -52,7 +48,14 @@ from rwarp.client.session_rules import (
     raise_if_final_code,
     until_stopped,
 )
-from rwarp.client.stats import GAVE_UP_STATES, ConnectionState, RateMeter, ReceiverStats, now_ms
+from rwarp.client.stats import (
+    GAVE_UP_STATES,
+    ConnectionState,
+    RateMeter,
+    ReceiverStats,
+    RoundTrips,
+    now_ms,
+)
 from rwarp.common.latest import Latest
 from rwarp.common.protocol import (
     CameraUpdate,
@@ -70,7 +73,6 @@ from rwarp.common.protocol import (
 )
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
-RTT_SAMPLES = 16  # pings the smallest round trip is taken over (8 s at the default interval)
 # What a connection attempt may fail with and be tried again.
 RETRIED = (OSError, ServerError, ProtocolError, websockets.WebSocketException)
 
@@ -116,8 +118,7 @@ class Receiver:
         self._rates = RateMeter(1e3 * rate_window_s)
         self._counts = collections.Counter[str]()
         self._state = ConnectionState.STOPPED
-        self._rtt_ms: float | None = None
-        self._rtts: collections.deque[float] = collections.deque(maxlen=RTT_SAMPLES)
+        self._round_trips = RoundTrips()
         self._decode_ms: float | None = None
         self._welcome: Welcome | None = None
         self._error: str | None = None
@@ -185,8 +186,8 @@ class Receiver:
             frames_per_s, bytes_per_s = self._rates.rates(now_ms())
             return ReceiverStats(
                 state=self._state,
-                rtt_ms=self._rtt_ms,
-                min_rtt_ms=min(self._rtts) if self._rtts else None,
+                rtt_ms=self._round_trips.latest_ms,
+                min_rtt_ms=self._round_trips.smallest_ms(),
                 mbit_per_s=8.0 * bytes_per_s / 1e6,
                 frames_per_s=frames_per_s,
                 decode_ms=self._decode_ms,
@@ -390,8 +391,7 @@ class Receiver:
                     self._newest.answered(message)
                     self._changed.notify_all()
                 elif isinstance(message, Pong):
-                    self._rtt_ms = received - message.client_time_ms
-                    self._rtts.append(self._rtt_ms)
+                    self._round_trips.add(received - message.client_time_ms)
                 elif isinstance(message, ErrorMessage):
                     self._error = f"server error {message.code}: {message.message}"
                     if message.code in SETTINGS_REFUSALS and self._asked:
@@ -420,5 +420,5 @@ class Receiver:
         self, socket: ClientConnection, frame_number: int, decoded: bool, received_ms: float
     ) -> None:
         with self._lock:
-            rtt = min(self._rtts) if self._rtts else None
-        await socket.send(serialize(acknowledgement(frame_number, decoded, received_ms, rtt)))
+            rtt_ms = self._round_trips.smallest_ms()
+        await socket.send(serialize(acknowledgement(frame_number, decoded, received_ms, rtt_ms)))

@@ -67,3 +67,19 @@ class RateMeter:
             self._events.popleft()
         seconds = self.window_ms / 1e3
         return len(self._events) / seconds, sum(n for _, n in self._events) / seconds
+
+
+class RoundTrips:
+    """PING round trips: the latest, and the smallest of the last ``samples`` (8 s at the
+    default interval: what a frame acknowledgement reports, queueing left out)."""
+
+    def __init__(self, samples: int = 16) -> None:
+        self.latest_ms: float | None = None
+        self._recent: collections.deque[float] = collections.deque(maxlen=samples)
+
+    def add(self, rtt_ms: float) -> None:
+        self.latest_ms = rtt_ms
+        self._recent.append(rtt_ms)
+
+    def smallest_ms(self) -> float | None:
+        return min(self._recent) if self._recent else None

@@ -20,7 +20,8 @@ from typing import Any
 
 from rwarp.common.scene import Scene
 from rwarp.common.scene_json import SceneError
-from rwarp.server.render_worker import Delivery, RenderedFrame, RenderFailure, RenderWorker
+from rwarp.server.render_jobs import Delivery, RenderedFrame, RenderFailure
+from rwarp.server.render_worker import RenderWorker
 from rwarp.server.scene_catalog import SceneCatalog, SceneVersion
 
 logger = logging.getLogger("rwarp.server")

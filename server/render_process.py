@@ -34,7 +34,7 @@ from typing import Any
 from rwarp.common.gl import GLError
 from rwarp.common.latest import Latest
 from rwarp.server.render_child import child_main
-from rwarp.server.render_worker import Delivery, FrameRequest, RenderedFrame, RenderFailure
+from rwarp.server.render_jobs import Delivery, FrameRequest, RenderedFrame, RenderFailure
 
 logger = logging.getLogger("rwarp.server")
 

@@ -26,8 +26,8 @@ from concurrent.futures import Future
 from pathlib import Path
 
 from rwarp.server.metrics import ServerMetrics
+from rwarp.server.render_jobs import Delivery, FrameRequest
 from rwarp.server.render_process import RenderProcess
-from rwarp.server.render_worker import Delivery, FrameRequest
 
 logger = logging.getLogger("rwarp.server")
 

@@ -8,9 +8,10 @@ there is never a backlog) and whether its previous frame is still on its way (``
 a session gets its next render only once the server has written the previous frame to its
 socket, so a slow receiver never piles up frames). The thread renders the waiting sessions
 round-robin: it traces each frame straight into the packed words of the session's codec
-(``Raytracer.render_packed``), entropy-codes them (``common.frame_codec.encode_frame``, whose
-planes are coded in parallel on the codec's thread pool), serialises the frame and hands the
-bytes to the session's ``deliver`` callback (called on the render thread).
+(``Raytracer.render_packed``), entropy-codes them (the session's ``common.frame_codec.
+FrameEncoder``, whose planes are coded in parallel on the codec's thread pool), serialises the
+frame and hands the bytes to the session's ``deliver`` callback (called on the render thread).
+What a session asks for and gets back: ``server.render_jobs``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 
@@ -29,7 +29,6 @@ import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.camera import Camera
 from rwarp.common.frame_codec import FrameEncoder
 from rwarp.common.gl import create_context
 from rwarp.common.latest import Latest
@@ -37,6 +36,7 @@ from rwarp.common.packed_frame import PackedFrame
 from rwarp.common.protocol import Frame, serialize
 from rwarp.common.scene import Scene
 from rwarp.server.raytracer import Raytracer
+from rwarp.server.render_jobs import Delivery, FrameRequest, RenderedFrame, RenderFailure
 
 logger = logging.getLogger("rwarp.server")
 
@@ -50,49 +50,6 @@ MAX_IDLE_SCENES = 4
 START_TIMEOUT_S = 60.0
 NOT_BUILT = object()  # the scene version of a scene without a raytracer
 TRIM = object()  # work item: give memory back after a session closed
-
-
-@dataclass(frozen=True)
-class FrameRequest:
-    """What to render for a session: the reference camera and size, guard band included."""
-
-    scene: str
-    camera: Camera
-    width: int
-    height: int
-    smooth_normals: str
-    codec: str
-    quality: int
-    seq: int
-    client_time_ms: float
-    # time.perf_counter() in the server process when the camera update (or settings) arrived;
-    # the render process compares it with its own: on Linux both read CLOCK_MONOTONIC.
-    received_at: float
-    link_mbps: float | None = None  # the session's throughput estimate, sent in the frame
-    key: bool = False  # start the session's colour streams again (the client lost them)
-
-
-@dataclass(frozen=True)
-class RenderedFrame:
-    """A serialised ``Frame`` message ready for the socket, and its numbers for logging."""
-
-    data: bytes
-    frame_number: int
-    seq: int
-    queue_ms: float
-    render_ms: float
-    encode_ms: float
-    pixels: int = 0  # of the reference
-
-
-@dataclass(frozen=True)
-class RenderFailure:
-    """Rendering or encoding a session's frame raised; the message is for the server log."""
-
-    message: str
-
-
-Delivery = Callable[[RenderedFrame | RenderFailure], None]
 
 
 @dataclass

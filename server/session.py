@@ -50,8 +50,8 @@ from rwarp.common.protocol import (
 from rwarp.common.session_params import SessionParams
 from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
 from rwarp.server.metrics import ServerMetrics, SessionLink
+from rwarp.server.render_jobs import FrameRequest, RenderedFrame, RenderFailure
 from rwarp.server.render_supervisor import RenderSupervisor
-from rwarp.server.render_worker import FrameRequest, RenderedFrame, RenderFailure
 from rwarp.server.scene_catalog import SceneCatalog
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
 from rwarp.server.session_state import SessionLimits, SessionState, close_reason, end_of

@@ -39,7 +39,7 @@ from rwarp.common.protocol import (
     parse_client_message,
 )
 from rwarp.common.session_params import SessionParams
-from rwarp.server.render_worker import FrameRequest, RenderedFrame
+from rwarp.server.render_jobs import FrameRequest, RenderedFrame
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
 from rwarp.server.stream_control import Choice, FeedbackError, StreamControl

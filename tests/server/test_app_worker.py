@@ -13,7 +13,8 @@ import pytest
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import Frame, parse
 from rwarp.server.builtin_scenes import builtin_scene
-from rwarp.server.render_worker import FrameRequest, RenderedFrame, RenderFailure, RenderWorker
+from rwarp.server.render_jobs import FrameRequest, RenderedFrame, RenderFailure
+from rwarp.server.render_worker import RenderWorker
 from tests.server.app_harness import look_at
 
 Delivered = queue.Queue[RenderedFrame | RenderFailure]

@@ -22,7 +22,7 @@ from rwarp.common.protocol import (
     Welcome,
     serialize,
 )
-from rwarp.server.render_worker import FrameRequest, RenderedFrame
+from rwarp.server.render_jobs import FrameRequest, RenderedFrame
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
 from rwarp.server.session_state import SessionLimits, SessionState, end_of
