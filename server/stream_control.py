@@ -284,10 +284,7 @@ class StreamControl:
         if best is not None:
             return best
         thinnest = max(i for i, choice in enumerate(ladder) if choice.density == full)
-        if (
-            fitting(floor, True) is not None
-            and 8.0 * self._bytes(ladder[thinnest]) <= headroom * rate / floor
-        ):
+        if 8.0 * self._bytes(ladder[thinnest]) <= headroom * rate / floor:
             return thinnest
         lower = fitting(floor, False)
         return len(ladder) - 1 if lower is None else lower
