@@ -18,17 +18,10 @@ demo: setup
 test: setup test-deps
 	$(BIN)/python -m pytest -q
 
-# mypy cannot follow the editable install's import hook (rwarp.common is common/, ...), so it
-# checks a tree of links laid out the way the package is installed.
-TYPECHECK_TREE := $(VENV)/typecheck
-
 lint: setup
 	$(BIN)/ruff check rwarp common server client harness tests bench
 	$(BIN)/ruff format --check rwarp common server client harness tests bench
-	rm -rf $(TYPECHECK_TREE) && mkdir -p $(TYPECHECK_TREE)/rwarp
-	ln -s $(CURDIR)/rwarp/*.py $(TYPECHECK_TREE)/rwarp/
-	for part in common server client harness; do ln -s $(CURDIR)/$$part $(TYPECHECK_TREE)/rwarp/$$part; done
-	cd $(TYPECHECK_TREE) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml
+	$(BIN)/mypy
 
 bench: setup
 	$(BIN)/python bench/raytrace.py

@@ -12,7 +12,7 @@ waits before it can be shown). Variants:
 * alone: the decoder's own time, no warp running;
 * thread, GL holding the lock: a decoding thread, warps through moderngl (which holds the
   interpreter lock for every GL call: the client before this change);
-* thread: a decoding thread, warps through ``common.gl.gl_calls`` (the client now);
+* thread: a decoding thread, warps through ``rwarp.common.gl.gl_calls`` (the client now);
 * process: a child process decodes into shared memory (the encoded blobs go down a pipe),
   warps through ``gl_calls``.
 """

@@ -1,6 +1,6 @@
 """The wire messages of ``bench/soak.py``'s clients, built from ``docs/protocol.md`` with msgpack.
 
-They are not imported from ``common.protocol``: the server side may be changing while this
+They are not imported from ``rwarp.common.protocol``: the server side may be changing while this
 runs, and half the cases send what that module would refuse to build. The protocol version
 is the one ``GET /health`` reports.
 """

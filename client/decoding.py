@@ -1,10 +1,10 @@
-"""Received frames decoded in a worker thread, in the order they came (``client.receiver``
+"""Received frames decoded in a worker thread, in the order they came (``rwarp.client.receiver``
 feeds it and acknowledges each frame once it is decoded).
 
 Every frame is decoded: the server sends no more than its window of unacknowledged frames, so
 the queue stays short, and a temporal frame needs the one before it. Decoding
-(``common.frame_codec``: zstd and numpy, which let go of the interpreter lock) writes the
-planes straight into the layout of the warp's textures (``client.warp_upload``), so the event
+(``rwarp.common.frame_codec``: zstd and numpy, which let go of the interpreter lock) writes the
+planes straight into the layout of the warp's textures (``rwarp.client.warp_upload``), so the event
 loop and the render thread are not held up by it.
 """
 

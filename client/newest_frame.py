@@ -3,7 +3,7 @@
 The server answers a camera that stood still with ``Unchanged`` (naming the frame that already
 shows it) instead of a new frame; that answer can arrive while its frame is still being
 decoded, so it is kept until a newer frame replaces the one it names. Not thread-safe on its
-own: ``client.receiver`` calls it under its lock.
+own: ``rwarp.client.receiver`` calls it under its lock.
 """
 
 from __future__ import annotations

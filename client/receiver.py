@@ -3,10 +3,10 @@
 ``Receiver`` runs an asyncio event loop in its own thread. It connects, sends ``Hello``,
 then the newest camera only (``send_camera`` overwrites an unsent one), ``SessionSettings``
 in order, and a ``Ping`` every ``ping_interval_s``. Received frames are decoded in a worker
-thread, in order (``client.decoding``), into the layout of the warp's textures, and each is
+thread, in order (``rwarp.client.decoding``), into the layout of the warp's textures, and each is
 acknowledged (``FrameAck``) once decoded or found undecodable: the server keeps no more than
 a window of unacknowledged frames in flight. ``Unchanged`` (the camera stood still) makes
-the newest frame current as of the camera it answers (``client.newest_frame``). The render
+the newest frame current as of the camera it answers (``rwarp.client.newest_frame``). The render
 loop reads ``latest()`` (a lock-protected slot; it never waits on the network) and ``stats()``.
 
 When the connection is lost the last frame stays in the slot, the state turns
@@ -14,9 +14,9 @@ When the connection is lost the last frame stays in the slot, the state turns
 re-sending ``Hello`` (with every setting asked for so far) and the newest camera. A close that
 retrying cannot fix (bad token, protocol error) ends in the ``refused`` state instead. Before
 the first session, retries stop after ``connect_timeout_s`` (state ``failed``), and each new
-cause of failure is reported once through ``notify`` (``client.session_rules``).
+cause of failure is reported once through ``notify`` (``rwarp.client.session_rules``).
 
-All times are on the client's clock, ``client.stats.now_ms()``.
+All times are on the client's clock, ``rwarp.client.stats.now_ms()``.
 """
 
 from __future__ import annotations

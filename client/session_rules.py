@@ -1,5 +1,5 @@
 """The client's session rules, without I/O: what a close or error means, what a failed
-connection is called, and how long start-up keeps trying (``client.receiver`` runs them).
+connection is called, and how long start-up keeps trying (``rwarp.client.receiver`` runs them).
 
 * A close that the same ``Hello`` would meet again (``FINAL_CLOSE_CODES``) ends the session
   for good: ``RefusedError``. Anything else is retried.

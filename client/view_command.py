@@ -1,6 +1,6 @@
 """``rwarp view``: its options (registered by ``rwarp.cli``) and its handler, which
-checks them and runs the window (``client.viewer``) or the headless client
-(``client.headless``). What it prints and how it exits: ``docs/view.md``.
+checks them and runs the window (``rwarp.client.viewer``) or the headless client
+(``rwarp.client.headless``). What it prints and how it exits: ``docs/view.md``.
 """
 
 from __future__ import annotations

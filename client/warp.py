@@ -1,7 +1,7 @@
 """The client's warp pipeline: re-project the newest reference frame to the current camera.
 
 ``WarpPipeline.upload(frame)`` copies one received ``PackedFrame`` (the server's words, see
-``common.packed_frame``) into integer textures, once per received frame;
+``rwarp.common.packed_frame``) into integer textures, once per received frame;
 ``WarpPipeline.warp(camera, width, height)`` runs the compute passes for one display frame
 (``client/shaders``), which decode the words where they read them (``reference.glsl``):
 
@@ -18,7 +18,7 @@
 
 Methods (``WarpSettings.method``): ``stale`` (the reference shown as is, i.e. plain video
 streaming), ``diffuse`` (depth reprojection of the composite, as VR runtimes do) and
-``full`` (reflective warping). Dispatches go through ``common.gl.gl_calls``, so a warp
+``full`` (reflective warping). Dispatches go through ``rwarp.common.gl.gl_calls``, so a warp
 never holds the interpreter lock while llvmpipe computes (the receiver and the decoder run
 beside it).
 """
@@ -101,7 +101,7 @@ class WarpPipeline:
         """Make ``frame`` the reference that following ``warp`` calls re-project; the one it
         replaces stays as ``previous``.
 
-        ``arrays`` are its words already interleaved (``client.warp_upload``), as the
+        ``arrays`` are its words already interleaved (``rwarp.client.warp_upload``), as the
         receiver's decoder leaves them; without them they are made here.
         """
         frame.camera()  # raises for a frame without its camera

@@ -58,7 +58,7 @@ def largest_turns(
 
 
 def margin_for_turn(turn_rad: float, tangent: float) -> float:
-    """The smallest margin (``common.camera.guard_band``'s) whose band covers a turn of
+    """The smallest margin (``rwarp.common.camera.guard_band``'s) whose band covers a turn of
     ``turn_rad`` along an image axis with half-field tangent ``tangent``, rounded up to
     ``MARGIN_STEP``: the band covers ``atan((1 + m) t) - atan(t)``, so
     ``m = tan(atan(t) + turn) / t - 1``."""

@@ -296,7 +296,7 @@ def guard_band(
     0.2: about 4.7 degrees up/down and 5.2 degrees sideways).
 
     ``margin`` may be two: sideways and up/down. ``density`` < 1 renders the same field at
-    that fraction of the pixels per side (the adaptive guard band, ``common.adaptive_guard``);
+    that fraction of the pixels per side (the adaptive guard band, ``rwarp.common.adaptive_guard``);
     the pixel centres no longer line up.
     """
     if not 0.05 <= density <= 1.0:

@@ -35,7 +35,7 @@ def make_out_dir(folder: Path, shown: Path | None = None) -> None:
 
 
 def user_gl_context() -> moderngl.Context:
-    """``common.gl.create_context()``, with its ``GLError`` as a ``UserError``."""
+    """``rwarp.common.gl.create_context()``, with its ``GLError`` as a ``UserError``."""
     from rwarp.common.gl import GLError, create_context
 
     try:

@@ -1,11 +1,11 @@
 """The small messages of a session: errors, PING/PONG, and those of flow control (protocol
 version 4): the client's acknowledgement of each frame, and the server's answer to a camera
-that needs no new frame (``common.protocol`` frames and parses them all).
+that needs no new frame (``rwarp.common.protocol`` frames and parses them all).
 
 ``FrameAck`` tells the server that a frame has left the link and the client's decoder, and
 what the client measured: how long it held the frame before acknowledging it and its smallest
 recent round trip. The server keeps at most a window of unacknowledged frames in flight, and
-estimates the link's throughput from the acknowledgements (``server.stream_control``).
+estimates the link's throughput from the acknowledgements (``rwarp.server.stream_control``).
 ``Unchanged`` says that the frame the client holds is already exact for a camera update (the
 camera stood still), so nothing is rendered or sent again.
 """

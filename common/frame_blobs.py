@@ -1,6 +1,6 @@
 """The blobs of an encoded frame, one per plane plus the reflectivity table: each starts with
 a ``BlobFormat`` byte and a little-endian header (docs/protocol.md, "Blobs"), then a plane
-body (``common.plane_coding``), a JPEG, an H.264 packet (``common.video_colors``) or the
+body (``rwarp.common.plane_coding``), a JPEG, an H.264 packet (``rwarp.common.video_colors``) or the
 table. Decoders raise ``ProtocolError``
 (``INVALID_DATA``) naming the blob for anything they cannot read, and check the words of
 their plane: reserved id-flag bits, ids past the table, distances that decode to infinities

@@ -1,9 +1,9 @@
 """The frame codec: a ``PackedFrame`` <-> the blobs of a ``Frame`` payload (``EncodedLayers``).
 
-The server's GPU has already quantised everything into words (``common.packed_frame``);
-what is left for the CPU is entropy coding, one blob per plane (``common.plane_coding``),
+The server's GPU has already quantised everything into words (``rwarp.common.packed_frame``);
+what is left for the CPU is entropy coding, one blob per plane (``rwarp.common.plane_coding``),
 run on a small thread pool (numpy's loops, zstd and Pillow let go of the interpreter lock).
-``docs/protocol.md`` documents every blob byte by byte (the formats: ``common.frame_blobs``).
+``docs/protocol.md`` documents every blob byte by byte (the formats: ``rwarp.common.frame_blobs``).
 Two codecs:
 
 * ``lossless``: depth and reflected distance as float32 with 20 and 16 mantissa bits,
@@ -11,7 +11,7 @@ Two codecs:
   pixel (lossless up to this stated quantisation, with the bounds of docs/protocol.md);
 * ``lossy``: depth and distance as codes of their logarithm, 8-bit normals, colours at the
   session's quality as the next frame of an H.264 stream per colour plane when a
-  ``FrameEncoder`` keeps the session's streams (``common.video_colors``; a ``Frame`` names
+  ``FrameEncoder`` keeps the session's streams (``rwarp.common.video_colors``; a ``Frame`` names
   the frame it is coded against in ``base_frame``), else as JPEG; the scale exponents beside
   them, losslessly.
 

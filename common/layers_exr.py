@@ -5,7 +5,7 @@ Channels (float32, ZIP-compressed, which every OpenEXR reader decodes): ``R``, `
 are ``final``; ``<layer>.R/G/B`` the colour layers, ``<layer>.X/Y/Z`` the vector layers;
 ``reflectivity``, ``object_id`` (-1 on background, exact in float32 below 2^24) and the masks
 ``background`` and ``reflection_escaped`` (0 or 1) one channel each. Header attributes:
-``rwarp_view`` and ``rwarp_proj`` (4x4 doubles, the matrices of ``common.camera``; the eye is
+``rwarp_view`` and ``rwarp_proj`` (4x4 doubles, the matrices of ``rwarp.common.camera``; the eye is
 read off the view) and ``rwarp_smooth_normals``. ``docs/layers.md`` describes the layers.
 """
 

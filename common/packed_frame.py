@@ -1,7 +1,7 @@
 """One reference frame as the server's GPU packs it: planes of 32-bit words, one per pixel.
 
 The raytracer writes these words directly (``server/shaders/packing.glsl``), the codec
-entropy-codes them (``common.frame_codec``), and the client's warp reads them back from
+entropy-codes them (``rwarp.common.frame_codec``), and the client's warp reads them back from
 textures (``client/shaders/packed.glsl``) -- no pass in between re-reads float layers. The
 word formats are documented byte for byte in docs/protocol.md ("Words"):
 

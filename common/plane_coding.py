@@ -1,7 +1,7 @@
 """Entropy coding of one plane of 32-bit words: prediction, zigzag, byte shuffle, zstd.
 
 A *plane* is an (H, W) array of uint32 words, row-major, one word per pixel (the server's
-GPU writes them, ``common.packed_frame``). A word holds 1, 2 or 4 *fields* of 32, 16 or 8
+GPU writes them, ``rwarp.common.packed_frame``). A word holds 1, 2 or 4 *fields* of 32, 16 or 8
 bits (little-endian: field 0 in the low bits). Coding one plane (docs/protocol.md, "Planes"):
 
 1. prediction per field, modulo the field's width: ``NONE`` keeps the values, ``LEFT``

@@ -11,7 +11,7 @@ so ``parse()``, which builds the message from the wire, is also the one place th
 a peer sent: whatever bytes it gets, it returns a valid message or raises ``ProtocolError``
 (whose ``message_type`` says which message it was, once that is known).
 
-Conventions: ``view`` is world -> camera (rigid, as in ``common.camera``); ``proj`` is
+Conventions: ``view`` is world -> camera (rigid, as in ``rwarp.common.camera``); ``proj`` is
 OpenGL's perspective matrix of the reference image (guard band included); times are
 milliseconds; ``client_time_ms`` is the client's own clock, echoed back unchanged.
 """

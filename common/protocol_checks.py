@@ -1,4 +1,4 @@
-"""Field validation shared by the wire messages of ``common.protocol`` (which re-exports
+"""Field validation shared by the wire messages of ``rwarp.common.protocol`` (which re-exports
 ``CloseCode``, ``MessageType`` and ``ProtocolError``; import them from there), and the
 decoding of the fields that are not plain msgpack values (arrays, the frame payload).
 

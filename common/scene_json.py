@@ -1,8 +1,8 @@
 """The JSON scene file format: parsing and validation, no file access.
 
 ``parse_scene_dict`` turns decoded JSON into a ``SceneSpec``: the scene model of
-``common.scene`` except that meshes and environment images are still *paths* (resolved
-against the scene file's folder), to be loaded by ``server.scene_loader``. The format, its
+``rwarp.common.scene`` except that meshes and environment images are still *paths* (resolved
+against the scene file's folder), to be loaded by ``rwarp.server.scene_loader``. The format, its
 defaults and constraints are documented in ``docs/scenes.md``.
 
 Every problem raises ``SceneError`` with a one-line message that starts with the path of the
@@ -51,7 +51,7 @@ class MeshSpec:
 
 @dataclass(frozen=True)
 class SkySpec:
-    """The procedural sky of ``common.environment.procedural_sky``."""
+    """The procedural sky of ``rwarp.common.environment.procedural_sky``."""
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ EnvironmentSpec = SkySpec | ImageEnvironmentSpec
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """A validated scene file: ``common.scene`` objects, with meshes and images still paths."""
+    """A validated scene file: ``rwarp.common.scene`` objects, with meshes and images still paths."""
 
     camera: Camera
     light: Light

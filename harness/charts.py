@@ -5,7 +5,7 @@ backend switch, no figure registry to leak into). Each chart function takes plai
 (``Stats``: method -> statistic -> value, NaN where undefined) and the method order, and
 returns the PNG it wrote, or ``None`` where the run has nothing to draw (no ``full@N``
 methods, say). matplotlib is imported on the first chart, so reading a run
-(``client.harness.results``) stays cheap.
+(``rwarp.harness.results``) stays cheap.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ with which quality, and when each arrives at the client, on a simulated clock
 (``docs/harness.md``).
 
 The server side runs the product's own flow control and quality choice
-(``server.stream_control.StreamControl``) on simulated feedback, so a run behaves as
+(``rwarp.server.stream_control.StreamControl``) on simulated feedback, so a run behaves as
 ``rwarp serve`` does on that link:
 
 * display frame ``k`` is at ``t_k = k / display_hz``; the client sends its camera

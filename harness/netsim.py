@@ -3,7 +3,7 @@
 ``NetworkProfile`` is one run's network: one-way latency, jitter, a bandwidth cap per
 direction, loss of server -> client frames, an optional latency spike and a seed.
 ``delivery_time`` is the model, a pure function used both by the deterministic harness
-(simulated clock) and by ``client.harness.proxy.DelayProxy`` (wall clock), a websocket relay
+(simulated clock) and by ``rwarp.harness.proxy.DelayProxy`` (wall clock), a websocket relay
 in front of a real ``rwarp serve``: each direction is one FIFO link whose state is the time it
 is free again.
 """

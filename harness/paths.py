@@ -1,4 +1,4 @@
-"""Camera paths of the harness: ``client.camera_path``'s (orbit, strafe, turn, files) and
+"""Camera paths of the harness: ``rwarp.client.camera_path``'s (orbit, strafe, turn, files) and
 
 * ``shake``, a head shake: the eye stays and the view swings about the vertical axis by
   ``amplitude · sin(2πt / period)``, ±8° at 2.5 Hz (peak 126°/s, four times ``turn``'s);
@@ -31,7 +31,7 @@ class StopGoPath:
 
 
 def harness_path(spec: str, start: Camera) -> CameraPath:
-    """``shake``, ``stopgo`` or whatever ``client.camera_path.make_path`` knows."""
+    """``shake``, ``stopgo`` or whatever ``rwarp.client.camera_path.make_path`` knows."""
     if spec == "shake":
         return TurnPath(start, amplitude_deg=8.0, period_s=0.4)  # a faster, smaller turn
     if spec == "stopgo":

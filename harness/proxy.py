@@ -1,5 +1,5 @@
 """``DelayProxy``: a websocket relay that holds each message for the network model of
-``client.harness.netsim`` on the wall clock (``docs/network-simulation.md``), in front of a
+``rwarp.harness.netsim`` on the wall clock (``docs/network-simulation.md``), in front of a
 real ``rwarp serve``; the harness's ``--realtime`` mode and the tests run through it.
 """
 
@@ -31,7 +31,7 @@ BAD_GATEWAY = 1014  # close code of a proxy whose upstream does not answer
 def message_type(data: bytes | str) -> int | None:
     """The ``"type"`` of a protocol message without decoding the rest (``None``: not one).
 
-    The server writes ``"type"`` as the first key (``common.protocol.serialize``); any other
+    The server writes ``"type"`` as the first key (``rwarp.common.protocol.serialize``); any other
     layout falls back to decoding the whole map.
     """
     if not isinstance(data, bytes) or not data:

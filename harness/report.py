@@ -277,10 +277,10 @@ def _steps125() -> Iterator[int]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m client.harness.report RUN_DIR`` or ``... --sweep OUT_DIR RUN_DIR...``."""
+    """``python -m rwarp.harness.report RUN_DIR`` or ``... --sweep OUT_DIR RUN_DIR...``."""
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m client.harness.report")
+    parser = argparse.ArgumentParser(prog="python -m rwarp.harness.report")
     parser.add_argument("run_dirs", nargs="+", type=Path)
     parser.add_argument("--sweep", type=Path, help="write a sweep report of the runs here")
     args = parser.parse_args(argv)

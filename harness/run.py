@@ -1,6 +1,6 @@
 """``rwarp harness``, deterministic mode: the real server and client on a simulated clock.
 
-The event simulation (``client.harness.events``) decides which references the server renders
+The event simulation (``rwarp.harness.events``) decides which references the server renders
 and when each reaches the client; a real ``rwarp serve`` on loopback renders exactly those,
 in order, over the websocket, and the client's receiver decodes them. Every display frame then
 shows the newest arrived reference, warped with each method to the display camera, scored
@@ -65,7 +65,7 @@ class HarnessSettings:
     fov_deg: float = 60.0
     server: str | None = None  # an rwarp serve to use instead of starting one
     realtime: bool = (
-        False  # through proxy.DelayProxy on the wall clock (client/harness/realtime.py)
+        False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
     )
     # The server renders for the pose predicted at display time, the lead being the median
     # age of the frames shown so far (as ``rwarp view`` does unless --no-predict).

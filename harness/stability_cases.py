@@ -1,6 +1,6 @@
-"""The stability suite's cases (``harness.stability`` runs them): each a scene, a camera path,
+"""The stability suite's cases (``rwarp.harness.stability`` runs them): each a scene, a camera path,
 a network, methods and a size where warping is known to fail or degrade, with its expectation
-and the check of it (``harness.stability_checks``, ``docs/stability.md``)."""
+and the check of it (``rwarp.harness.stability_checks``, ``docs/stability.md``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The numbers and verdicts of the stability cases (``client.harness.stability``): each check
+"""The numbers and verdicts of the stability cases (``rwarp.harness.stability``): each check
 takes a run's ``frames.csv`` rows per method and returns the case's key numbers and whether its
 expectation held (``docs/stability.md``).
 """

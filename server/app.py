@@ -2,8 +2,8 @@
 
 Endpoints: ``GET /health`` (readiness and load; HTTP 503 while the render process is
 being restarted), ``GET /scenes`` (the scene names a HELLO may ask for, and the scene files
-that do not load), ``GET /metrics`` (Prometheus text format, ``server.metrics``) and the
-websocket ``/ws`` (one rendering session per connection, see ``server.session`` and
+that do not load), ``GET /metrics`` (Prometheus text format, ``rwarp.server.metrics``) and the
+websocket ``/ws`` (one rendering session per connection, see ``rwarp.server.session`` and
 ``docs/serve.md``). The render process is started by the lifespan
 (or before, by ``rwarp serve``, to report a missing GL driver in one line) and stopped after
 the last session closed.

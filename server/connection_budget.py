@@ -1,7 +1,7 @@
 """What one connection may cost the server: a message rate and a bounded outbox.
 
 A session's receive loop takes every message off the socket as fast as it comes (camera
-updates are only peeked at, see ``server.session``), so these bounds are what keeps one
+updates are only peeked at, see ``rwarp.server.session``), so these bounds are what keeps one
 client's flood from growing memory or starving the other sessions of the event loop.
 """
 

@@ -6,7 +6,7 @@ the remaining connections, which it would otherwise answer with 1012. Client mes
 ``MAX_CLIENT_MESSAGE_BYTES`` are refused by the websocket layer itself (close 1009) before
 they are buffered whole, and per-message deflate is off: frames are compressed already.
 Connections are bounded by websocket keepalive pings and by the header and send timeouts of
-``server.connection_timeouts`` (sessions and pending connections by the hub's caps); query
+``rwarp.server.connection_timeouts`` (sessions and pending connections by the hub's caps); query
 strings (where a client may put its token) are cut from uvicorn's log lines.
 """
 

@@ -5,7 +5,7 @@ The hub admits websocket connections in two steps. A new connection is *pending*
 ``TRY_AGAIN_LATER``), each with ``hello_timeout_s`` to speak, and none holds a session
 slot, so idle or token-less sockets cannot lock out a client that has the token. Then it
 takes one of the ``max_sessions`` slots (``TRY_AGAIN_LATER`` when none is free). The hub
-has the supervised render process (``server.render_supervisor``) load the scenes the
+has the supervised render process (``rwarp.server.render_supervisor``) load the scenes the
 sessions ask for, and closes them all on shutdown (``GOING_AWAY``).
 """
 

@@ -1,10 +1,10 @@
 """The layered G-buffer raytracer: GLSL compute programs run through a moderngl context.
 
 One ``Raytracer`` holds one scene on the GPU (or llvmpipe): spheres and quads are
-intersected analytically, all mesh triangles go through one BVH (``server.scene_packing``).
+intersected analytically, all mesh triangles go through one BVH (``rwarp.server.scene_packing``).
 Without normal smoothing a frame is one fused dispatch (camera ray and mirror bounce per
 pixel). With smoothing it is three: the primary pass writes diffuse colour, positions and
-normals; ``server.smoothing`` rewrites the normals the reflection rays use; the reflection
+normals; ``rwarp.server.smoothing`` rewrites the normals the reflection rays use; the reflection
 pass traces one bounce per reflective pixel and writes the composite.
 
 Two outputs: ``render`` reads float layers back into a ``LayerSet`` (``rwarp render``,

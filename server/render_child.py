@@ -1,6 +1,6 @@
 """The render process's own side: a ``RenderWorker`` driven by commands from its pipe.
 
-The parent side, and why rendering runs in a process of its own, is ``server.render_process``.
+The parent side, and why rendering runs in a process of its own, is ``rwarp.server.render_process``.
 The child loads scenes by catalog name in a loader thread and keeps them by file version
 (``SceneStore``): a scene is read once per version of its file, a version that failed is not
 read again, and when a changed file no longer loads the last version that did stays in

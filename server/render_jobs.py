@@ -1,5 +1,5 @@
-"""What a session asks of the render thread and what it gets back (``server.render_worker``
-runs them; ``server.render_process`` carries them across the process boundary)."""
+"""What a session asks of the render thread and what it gets back (``rwarp.server.render_worker``
+runs them; ``rwarp.server.render_process`` carries them across the process boundary)."""
 
 from __future__ import annotations
 

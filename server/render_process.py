@@ -5,8 +5,8 @@ every session's I/O, for the interpreter lock (measured on 2 cores while one ses
 streamed, when moderngl still held the lock through every dispatch: another session's pings
 took 19-22 ms at the 99th percentile, against 6-8 ms with this process), and a crash in the
 GL driver would take the server down. So the ``RenderWorker`` (the render
-thread, see ``server.render_worker``) runs in a child process started with ``spawn``
-(``server.render_child``), and ``RenderProcess`` offers the parent the same methods,
+thread, see ``rwarp.server.render_worker``) runs in a child process started with ``spawn``
+(``rwarp.server.render_child``), and ``RenderProcess`` offers the parent the same methods,
 forwarding them over a pipe. The child also loads the scenes (by catalog name) and sends
 each finished frame back as serialised bytes; a reader thread in the parent hands them to
 the sessions' ``deliver`` callbacks. Commands go out through a writer thread, so the event
@@ -14,7 +14,7 @@ loop never waits on the pipe while the child is inside a long GL call (and reads
 render requests not yet written are replaced by newer ones (latest wins already here). A
 crash in the GL driver ends the child, not the server: the reader reaps it and tells every
 session its render process ended, with how (close 1011). ``heartbeat`` and ``kill`` are
-for ``server.render_supervisor``, which notices a hang and starts a new process.
+for ``rwarp.server.render_supervisor``, which notices a hang and starts a new process.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class RenderProcess:
         self.renderer = ""
         self.frames_rendered = 0
         # Heartbeat: when the child last answered one, and how long its render thread had
-        # then been inside one piece of work (see ``server.render_supervisor``).
+        # then been inside one piece of work (see ``rwarp.server.render_supervisor``).
         self.last_alive = time.monotonic()
         self.busy_s = 0.0
         self._kill_reason: str | None = None

@@ -1,17 +1,17 @@
 """The render thread: owns the GL context and every ``Raytracer``, serves all sessions.
 
 GL contexts are bound to the thread that made them current, so one thread creates the EGL
-context and does all rendering. It runs in the render process (``server.render_process``),
+context and does all rendering. It runs in the render process (``rwarp.server.render_process``),
 never beside the event loop. Each session has one
 slot here holding its newest ``FrameRequest`` (a new request replaces the one waiting, so
 there is never a backlog) and whether its previous frame is still on its way (``in_flight``:
 a session gets its next render only once the server has written the previous frame to its
 socket, so a slow receiver never piles up frames). The thread renders the waiting sessions
 round-robin: it traces each frame straight into the packed words of the session's codec
-(``Raytracer.render_packed``), entropy-codes them (the session's ``common.frame_codec.
+(``Raytracer.render_packed``), entropy-codes them (the session's ``rwarp.common.frame_codec.
 FrameEncoder``, whose planes are coded in parallel on the codec's thread pool), serialises the
 frame and hands the bytes to the session's ``deliver`` callback (called on the render thread).
-What a session asks for and gets back: ``server.render_jobs``.
+What a session asks for and gets back: ``rwarp.server.render_jobs``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Scene data flattened for the raytracing shader.
 
 Spheres, quads and materials become GLSL constant lists (compiled into the program);
-mesh triangles are reordered by a BVH built in numpy (``server.bvh``) and go into storage
+mesh triangles are reordered by a BVH built in numpy (``rwarp.server.bvh``) and go into storage
 buffers: nodes, three corner positions and three vertex normals per triangle.
 """
 

@@ -14,7 +14,7 @@ validation, ~0.3 ms a camera, piles up). The camera loop validates the newest ca
 most ``CAMERAS_PER_S`` a second) and makes it the session's render request at the render
 process. The send loop writes ``Pong``
 and recoverable ``ErrorMessage``s first, then the newest frame. PINGs over
-``max_pings_per_s`` and an outbox over its bounds (``server.connection_budget``) end the
+``max_pings_per_s`` and an outbox over its bounds (``rwarp.server.connection_budget``) end the
 session with 1008; other messages over ``OTHER_MESSAGES_PER_S`` are read more slowly, which
 pushes back on the client through TCP. A message that does not parse ends the session with
 the ``ProtocolError``'s close code, except a bad ``SessionSettings`` value, which (like a
@@ -66,12 +66,12 @@ OTHER_MESSAGES_PER_S = 50.0
 # the ones in between are superseded by the newest unparsed.
 CAMERAS_PER_S = 240.0
 # The closing ErrorMessage and close frame get this long; a client that does not read them
-# is dropped by the websocket layer (``server.connection_timeouts``).
+# is dropped by the websocket layer (``rwarp.server.connection_timeouts``).
 CLOSE_TIMEOUT_S = 2.0
 
 
 class SessionHost(Protocol):
-    """What a session needs of the hub that runs it (``server.hub.SessionHub``)."""
+    """What a session needs of the hub that runs it (``rwarp.server.hub.SessionHub``)."""
 
     settings: ServerSettings
     metrics: ServerMetrics

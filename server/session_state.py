@@ -1,7 +1,7 @@
 """A session's decisions, apart from its I/O: what each client message means, which settings
 the server can run, and with which close code a session ends.
 
-``SessionState`` never touches a socket, a clock or the render process: ``server.session``
+``SessionState`` never touches a socket, a clock or the render process: ``rwarp.server.session``
 feeds it bytes and results and carries out what it answers (send this, render that, close
 with this code), as ``websockets`` keeps its protocol apart from its I/O. So every decision
 is testable without a connection (``tests/server/test_session_state.py``).

@@ -1,8 +1,8 @@
 """The storage-buffer bindings of the raytracer's programs (raytrace.glsl, pack_layers.glsl),
 set here only and compiled into the shaders as ``NAME_BINDING`` defines (``binding_defines``):
 the scene's buffers from 0, then the per-pixel vec4 output buffers (``FRAME_BUFFERS``) in
-order from ``FRAME_BINDING``. The smoother's come from ``server.smoothing``, the warp's from
-``client.warp``.
+order from ``FRAME_BINDING``. The smoother's come from ``rwarp.server.smoothing``, the warp's from
+``rwarp.client.warp``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``rwarp serve`` in a thread of this process: what the harness, the tests and benches start.
 
 ``ThreadedServer`` binds its loopback socket itself before uvicorn runs (so no other process
-can take the port between choosing and binding it), runs ``server.daemon.Daemon`` on it in a
+can take the port between choosing and binding it), runs ``rwarp.server.daemon.Daemon`` on it in a
 daemon thread, and counts as started once ``GET /health`` answers (never a fixed sleep).
 Stopping it is what SIGTERM does: sessions are closed with 1001, then the render process
 stops. It can be started again on the same port (a client's reconnect tests need that).
@@ -34,7 +34,7 @@ def free_port() -> int:
 
 
 class ThreadedServer:
-    """``with ThreadedServer(**settings) as server:`` serves on ``server.url`` until left."""
+    """``with ThreadedServer(**settings) as server:`` serves on ``rwarp.server.url`` until left."""
 
     def __init__(self, port: int = 0, **settings: Any) -> None:
         listener = self._bind(port)

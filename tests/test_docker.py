@@ -188,14 +188,16 @@ def test_build_context_holds_what_pip_install_needs_and_nothing_private() -> Non
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
     patterns = dockerignore_patterns()
     needed = ["pyproject.toml", pyproject["project"]["readme"]]
-    folders = pyproject["tool"]["setuptools"]["package-dir"]
     for package in pyproject["tool"]["setuptools"]["packages"]:
-        folder = REPO / folders[package]
+        folder = REPO / package.replace(".", "/")
         assert (folder / "__init__.py").is_file(), package
-        needed += [str(p.relative_to(REPO)) for p in folder.glob("*.py")]
+        if folder.is_symlink():  # rwarp/common -> ../common: the link and what it names
+            needed.append(str(folder.relative_to(REPO)))
+        needed += [str(p.resolve().relative_to(REPO)) for p in folder.glob("*.py")]
     for package, globs in pyproject["tool"]["setuptools"].get("package-data", {}).items():
+        folder = REPO / package.replace(".", "/")
         for pattern in globs:
-            needed += [str(p.relative_to(REPO)) for p in (REPO / folders[package]).glob(pattern)]
+            needed += [str(p.resolve().relative_to(REPO)) for p in folder.glob(pattern)]
     missing = [path for path in needed if dockerignored(path, patterns)]
     assert not missing, f".dockerignore leaves out files the package needs: {missing[:5]}"
     for private in (".venv/bin/python", ".git/config", "out/demo/x.png", ".env", "tests/x.py"):

@@ -2,13 +2,15 @@
 
 The wheel is built from this checkout and installed (without dependencies) into a fresh
 virtual environment that borrows the test environment's third-party packages through a
-path entry, so nothing of the editable install (which maps ``rwarp.common`` onto
-``common/``) is in play, and the commands run outside the repository.
+path entry, so nothing of the editable install is in play, and the commands run outside
+the repository. ``rwarp/common`` and the other floors are committed links to the folders at
+the top of the repository; the wheel holds their files, not links.
 """
 
 from __future__ import annotations
 
 import shutil
+import stat
 import subprocess
 import sys
 import sysconfig
@@ -36,7 +38,10 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
         text=True,
     ).stdout.split("\n")
     for name in filter(None, listed):
-        if (REPO / name).is_file():
+        if (REPO / name).is_symlink():  # the floors' links in rwarp/, as git checks them out
+            (source / name).parent.mkdir(parents=True, exist_ok=True)
+            (source / name).symlink_to((REPO / name).readlink())
+        elif (REPO / name).is_file():
             (source / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(REPO / name, source / name)
     wheels = root / "wheels"
@@ -92,9 +97,15 @@ def test_rwarp_imports_and_the_old_top_level_names_do_not(installed: Path, tmp_p
     with zipfile.ZipFile(wheel) as archive:
         tops = {name.split("/")[0] for name in archive.namelist()}
         names = archive.namelist()
+        infos = archive.infolist()
     assert tops == {"rwarp", f"rwarp-{importlib_version()}.dist-info"}
     assert "rwarp/server/shaders/raytrace.glsl" in names
     assert "rwarp/client/shaders/reference.glsl" in names
+    # Every module of every floor, as a file: the links of rwarp/ are followed, not packed.
+    for floor in ("common", "server", "client", "harness"):
+        for module in (REPO / floor).glob("*.py"):
+            assert f"rwarp/{floor}/{module.name}" in names
+    assert not [info.filename for info in infos if stat.S_ISLNK(info.external_attr >> 16)]
 
 
 def test_the_command_prints_its_version(installed: Path, tmp_path: Path) -> None:

@@ -2,7 +2,7 @@
 
 Points are homogeneous: ``w = 1`` for a position, ``w = 0`` for a direction (a point at
 infinity, as background pixels and escaped reflections are stored). Display pixels follow
-``common.camera``: a point lands in the pixel ``floor`` of its continuous (row, col)
+``rwarp.common.camera``: a point lands in the pixel ``floor`` of its continuous (row, col)
 coordinates, whose centres sit at +0.5. Everything is float64.
 """
 

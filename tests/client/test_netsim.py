@@ -1,4 +1,4 @@
-"""The network model (``client.harness.netsim``): ``delivery_time`` properties, and
+"""The network model (``rwarp.harness.netsim``): ``delivery_time`` properties, and
 ``DelayProxy`` between a real server and a real websocket client on loopback.
 
 Delays through the proxy are measured against the same exchange made directly; the only

@@ -1,14 +1,14 @@
 """Numpy reference of the frame codec: float layers <-> words <-> blobs (docs/protocol.md).
 
 Independent of the product's code path: the server's GPU quantises inside the raytrace
-(``server/shaders/packing.glsl``) and ``common.frame_codec`` entropy-codes with its own
+(``server/shaders/packing.glsl``) and ``rwarp.common.frame_codec`` entropy-codes with its own
 optimised passes; this module does each step the plain way, from the documentation, so that
 tests can ask for equality bit for bit (lossless) or within the documented bounds (lossy).
 
 * ``quantise(layers, q)``: a ``LayerSet`` -> ``PackedFrame`` (the words the GPU writes);
 * ``dequantise(frame, ...)``: words -> a ``LayerSet`` (what a client's warp sees);
 * ``encode_blobs(frame, codec, quality)``: words -> ``EncodedLayers``, byte for byte what
-  ``common.frame_codec.encode_frame`` sends.
+  ``rwarp.common.frame_codec.encode_frame`` sends.
 """
 
 from __future__ import annotations

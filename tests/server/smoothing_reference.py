@@ -1,4 +1,4 @@
-"""Numpy reference of the normal smoothing shaders (``server.smoothing``).
+"""Numpy reference of the normal smoothing shaders (``rwarp.server.smoothing``).
 
 The same float32 operations in the same order as ``shaders/smooth_*.glsl``, so the GPU
 output matches to float rounding. Slow (a 1280x720 ``aware`` frame takes seconds): for
