@@ -1,7 +1,7 @@
 """The encoded form of one frame, as it travels inside a ``Frame`` message.
 
-It lives apart from ``rwarp.common.frame_codec`` so that ``rwarp.common.protocol`` can carry it without
-importing the codec, which in turn raises ``rwarp.common.protocol.ProtocolError``.
+It lives apart from ``rwarp.common.frame_codec`` so that ``rwarp.common.protocol`` can carry
+it without importing the codec, which in turn raises ``rwarp.common.protocol.ProtocolError``.
 """
 
 from __future__ import annotations

@@ -68,7 +68,7 @@ EnvironmentSpec = SkySpec | ImageEnvironmentSpec
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """A validated scene file: ``rwarp.common.scene`` objects, with meshes and images still paths."""
+    """A validated scene file: ``rwarp.common.scene`` objects, meshes and images still paths."""
 
     camera: Camera
     light: Light
