@@ -64,9 +64,7 @@ class HarnessSettings:
     target: tuple[float, float, float] = (0.0, 1.0, -1.0)
     fov_deg: float = 60.0
     server: str | None = None  # an rwarp serve to use instead of starting one
-    realtime: bool = (
-        False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
-    )
+    realtime: bool = False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
     # The server renders for the pose predicted at display time, the lead being the median
     # age of the frames shown so far (as ``rwarp view`` does unless --no-predict).
     predict: bool = PREDICT_BY_DEFAULT
