@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import errno
 import socket
 from collections.abc import Coroutine
@@ -77,8 +76,7 @@ def raise_if_final(closed: websockets.ConnectionClosed) -> None:
 def merged(hello: Hello, asked: list[SessionSettings]) -> Hello:
     """``hello`` with the settings asked for since applied in order (the next ``Hello``)."""
     for settings in asked:
-        changes = {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
-        hello = dataclasses.replace(hello, **changes)
+        hello = settings.applied_to(hello)
     return hello
 
 

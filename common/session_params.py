@@ -2,18 +2,19 @@
 
 ``SessionParams`` is the one declaration. Each field carries its wire check, its help text
 and the default the tools ask for (``rwarp view``, the harness), and everything else is built
-from it: the ``Hello`` and ``Welcome`` messages extend it, ``SessionSettings`` is generated from
-it here with every field optional, the server's session runs one, the client's
-options and the harness settings hold one, and the command lines add its options with
-``add_session_arguments``.
+from it: the ``Hello`` and ``Welcome`` messages extend it, ``SessionSettings`` holds its
+fields again, each optional (the two lists are compared at import) and is the one way
+settings are applied (``SessionSettings.applied_to``), the server's session runs one, the
+client's options and the harness settings hold one, and the command lines add its options
+with ``add_session_arguments``.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import MISSING, Field, dataclass, field, fields, make_dataclass, replace
-from typing import TYPE_CHECKING, Any, ClassVar
+from dataclasses import MISSING, Field, dataclass, field, fields, replace
+from typing import Any, ClassVar, TypeVar
 
 from rwarp.common.camera import guard_band_size
 from rwarp.common.cli import option_error
@@ -150,10 +151,6 @@ class SessionParams(FieldChecks):
     def session_values(self) -> dict[str, Any]:
         return {spec.name: getattr(self, spec.name) for spec in session_fields()}
 
-    def changed(self, changes: Mapping[str, Any]) -> SessionParams:
-        """These parameters with the non-None values of ``changes`` (e.g. a SessionSettings')."""
-        return replace(self.session_params(), **{k: v for k, v in changes.items() if v is not None})
-
     @property
     def reference_size(self) -> tuple[int, int]:
         """The rendered size, guard band included (the plain band's, with an adaptive one)."""
@@ -179,16 +176,23 @@ def check_session_fields(message: FieldChecks, optional: bool) -> None:
         spec.metadata["check"](message, spec.name, optional)
 
 
-def settings_fields() -> list[tuple[str, str, Any]]:
-    """The fields of the ``SessionSettings`` message: every parameter, optional."""
-    return [
-        (spec.name, f"{spec.type} | None", field(default=None, metadata=spec.metadata))
-        for spec in session_fields()
-    ]
+@dataclass(frozen=True, kw_only=True)
+class SessionSettings(FieldChecks):
+    """Client -> server: change the session; ``None`` (or a missing field) leaves a setting
+    unchanged. Its fields are those of ``SessionParams``, each optional (checked at import)."""
 
-
-class _SettingsChecks(FieldChecks):
     TYPE: ClassVar[MessageType] = MessageType.SETTINGS
+    scene: str | None = None
+    width: int | None = None
+    height: int | None = None
+    smooth_normals: str | None = None
+    codec: str | None = None
+    quality: int | None = None
+    guard_band: float | None = None
+    guard_budget: float | None = None
+    density: float | None = None
+    target_fps: float | None = None
+    max_mbps: float | None = None
 
     def __post_init__(self) -> None:
         check_session_fields(self, optional=True)
@@ -198,28 +202,17 @@ class _SettingsChecks(FieldChecks):
         values = {name: getattr(self, name) for name in SESSION_PARAM_NAMES}
         return {name: value for name, value in values.items() if value is not None}
 
+    def applied_to(self, params: Params) -> Params:
+        """``params`` (``SessionParams`` or a message extending them) with these changes: the
+        one way settings are applied (the server's session, the client's next ``Hello``, the
+        command lines)."""
+        return replace(params, **self.changes())
 
-if TYPE_CHECKING:  # what the generated class below looks like to a type checker
 
-    class SessionSettings(_SettingsChecks):
-        __dataclass_fields__: ClassVar[dict[str, Any]]
-
-        def __init__(self, **changes: Any) -> None: ...
-        def __getattr__(self, name: str) -> Any: ...
-
-else:
-    SessionSettings = make_dataclass(
-        "SessionSettings",
-        settings_fields(),
-        bases=(_SettingsChecks,),
-        frozen=True,
-        kw_only=True,
-        namespace={
-            "__doc__": "Client -> server: change the session; ``None`` (or a missing field) "
-            "leaves a setting unchanged. Its fields are those of ``SessionParams``.",
-            "__module__": __name__,
-        },
-    )
+Params = TypeVar("Params", bound=SessionParams)
+_SETTINGS_TYPES = [(spec.name, spec.type) for spec in fields(SessionSettings)]
+if [(spec.name, f"{spec.type} | None") for spec in session_fields()] != _SETTINGS_TYPES:
+    raise TypeError(f"SessionSettings' fields {_SETTINGS_TYPES} are not SessionParams' optional")
 
 
 def add_session_arguments(
@@ -252,6 +245,6 @@ def session_from_args(
     ``add_session_arguments``); ``ValueError`` naming the option."""
     changes = {name: getattr(args, name) for name in names}
     try:
-        return base.changed(changes)
+        return SessionSettings(**changes).applied_to(base)
     except ValueError as error:
-        raise ValueError(option_error(error, "SessionParams")) from None
+        raise ValueError(option_error(error, "SessionSettings")) from None

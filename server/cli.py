@@ -200,7 +200,9 @@ def run_serve(args: argparse.Namespace) -> int:
         first = error.errors()[0]
         name = str(first["loc"][0]) if first["loc"] else "settings"
         option = f"--{name.replace('_', '-')} / RWARP_{name.upper()}"
-        raise UserError(f"{option}: {first['msg']}") from None
+        # A validator's own ValueError, without pydantic's "Value error, " in front of it.
+        cause = first.get("ctx", {}).get("error") if first["type"] == "value_error" else None
+        raise UserError(f"{option}: {cause or first['msg']}") from None
     daemon = Daemon(settings)
     try:
         daemon.hub.start()

@@ -154,7 +154,7 @@ class SessionState:
     def settings(self, message: SessionSettings) -> SessionParams:
         """The parameters ``message`` asks for, checked (not yet running: see ``start``)."""
         assert self.params is not None
-        return self.check(self.params.changed(message.changes()))
+        return self.check(message.applied_to(self.params))
 
     def start(self, params: SessionParams, scenes: Iterable[str]) -> Welcome:
         """Run the HELLO's ``params`` (checked, scene prepared); the ``Welcome`` to send."""

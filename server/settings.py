@@ -14,6 +14,8 @@ from pathlib import Path
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from rwarp.common.protocol import MAX_REFERENCE_PIXELS, MAX_TOKEN_CHARS
+
 DEFAULT_PORT = 8765
 # 2560x1440: a 1080p display with a 0.2 guard band (2304x1296) fits, 4K does not. The
 # render thread keeps one host frame per session of 7 vec4 layers (112 bytes a pixel).
@@ -54,6 +56,7 @@ class ServerSettings(BaseSettings):
     max_pixels: int = Field(
         default=DEFAULT_MAX_PIXELS,
         ge=16 * 16,
+        le=MAX_REFERENCE_PIXELS,  # a larger reference than a frame may carry
         description="largest reference image (guard band included) a session may ask for, "
         "in pixels",
         json_schema_extra={"metavar": "N"},
@@ -116,6 +119,9 @@ class ServerSettings(BaseSettings):
         if value is not None and not value.get_secret_value().isprintable():
             # HELLO refuses tokens with control characters (a newline from a file, say).
             raise ValueError("must be printable characters only (no newline or control code)")
+        if value is not None and len(value.get_secret_value()) > MAX_TOKEN_CHARS:
+            # ... and longer ones: no client could join a server that asks for one.
+            raise ValueError(f"must be at most {MAX_TOKEN_CHARS} characters (HELLO's bound)")
         return value
 
     @field_validator("log_level")

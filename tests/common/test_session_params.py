@@ -94,10 +94,10 @@ def test_wire_defaults_apply_to_a_hello_but_every_welcome_field_is_required() ->
         parse(msgpack.packb(body))
 
 
-def test_changed_keeps_what_is_not_named() -> None:
+def test_settings_applied_keep_what_they_do_not_name() -> None:
     base = SessionParams.tool_defaults()
     assert (base.scene, base.width, base.height, base.guard_band) == ("thesis", 960, 540, 0.2)
-    changed = base.changed({"width": 320, "codec": None})
+    changed = SessionSettings(width=320, codec=None).applied_to(base)
     assert (changed.width, changed.height, changed.codec) == (320, 540, "auto")
     assert changed.reference_size == (384, 648)  # 32 and 54 pixels of band on each side
 
