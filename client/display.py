@@ -18,7 +18,7 @@ from typing import Any
 from rwarp.client.camera_path import camera_json as pose_json
 from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.client.stats import RateMeter, ReceiverStats, now_ms
-from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
+from rwarp.client.warp import DEFAULT_SETTINGS, WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.protocol import MAX_PREDICT_MS, PROTOCOL_VERSION, CameraUpdate, Hello
@@ -27,7 +27,6 @@ from rwarp.common.session_params import SessionParams
 DEFAULT_SERVER = "ws://127.0.0.1:8765/ws"
 # Long enough for a server being started beside the client, short enough for a typo.
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
-DEFAULT_WARP = WarpSettings()
 PREDICTION_WINDOW = 30  # display frames
 
 
@@ -39,7 +38,7 @@ class ClientOptions:
     server: str = DEFAULT_SERVER
     token: str | None = None
     session: SessionParams = field(default_factory=SessionParams.tool_defaults)
-    warp: WarpSettings = DEFAULT_WARP
+    warp: WarpSettings = DEFAULT_SETTINGS
     predict: bool = PREDICT_BY_DEFAULT  # ask the server to render for the time of display
     connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S  # start-up only: see Receiver
 
@@ -201,7 +200,7 @@ class DisplayLoop:
         receiver: Receiver,
         width: int,
         height: int,
-        settings: WarpSettings = DEFAULT_WARP,
+        settings: WarpSettings = DEFAULT_SETTINGS,
         predict: bool = PREDICT_BY_DEFAULT,
     ) -> None:
         self.pipeline = pipeline

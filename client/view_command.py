@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rwarp.client.warp import METHODS, WarpSettings
+from rwarp.client.warp_settings import add_warp_arguments, warp_from_args
 from rwarp.common.cli import UserError, parse_vec3, positive_int
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.session_params import SessionParams, add_session_arguments, session_from_args
 
-DEFAULTS = WarpSettings()
+VIEW_WARP_OPTIONS = ("method", "steps", "references")
 
 
 def register(
@@ -38,15 +38,7 @@ def register(
         "--token", default=os.environ.get("RWARP_TOKEN"), help="default: $RWARP_TOKEN"
     )
     add_session_arguments(view, SessionParams.tool_defaults())
-    view.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
-    view.add_argument("--steps", type=int, default=DEFAULTS.steps, help="search step budget")
-    view.add_argument(
-        "--references",
-        type=int,
-        choices=(1, 2),
-        default=DEFAULTS.references,
-        help="2: also warp the previous reference, filling what the newest misses (default 1)",
-    )
+    add_warp_arguments(view, VIEW_WARP_OPTIONS)
     view.add_argument(
         "--predict",
         action=argparse.BooleanOptionalAction,
@@ -103,7 +95,7 @@ def run_view(args: argparse.Namespace) -> int:
             server=args.server,
             token=args.token,
             session=session_from_args(args, SessionParams.tool_defaults()),
-            warp=WarpSettings(method=args.method, steps=args.steps, references=args.references),
+            warp=warp_from_args(args, VIEW_WARP_OPTIONS),
             predict=args.predict,
             connect_timeout_s=args.connect_timeout,
         )

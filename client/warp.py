@@ -33,6 +33,7 @@ import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
+from rwarp.client.warp_settings import DEFAULT_SETTINGS as DEFAULT_SETTINGS
 from rwarp.client.warp_settings import FAILED_BIT as FAILED_BIT
 from rwarp.client.warp_settings import FILLED as FILLED
 from rwarp.client.warp_settings import HOLE_FILLS as HOLE_FILLS
@@ -68,7 +69,6 @@ OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
 # The previous reference's result, which warp_merge compares with the newest's.
 PREVIOUS_BINDINGS = {"previous_status": 5, "previous_color": 6, "previous_diagnostics": 7}
 ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
-DEFAULT_SETTINGS = WarpSettings()
 
 
 class WarpPipeline:

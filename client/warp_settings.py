@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import argparse
+from collections.abc import Iterable
+from dataclasses import dataclass, field, fields, replace
 from enum import IntFlag
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,25 +47,47 @@ def status_defines() -> dict[str, str]:
     return {f"{n}": f"{int(v)}u" for n, v in {**names, **bits}.items()}
 
 
+def _tuned(default: Any, help: str = "", **option: Any) -> Any:
+    """A ``WarpSettings`` field; with ``help``, also a command-line option (``add_warp_arguments``):
+    ``flag`` names it (default ``--<field>``), ``choices``/``metavar`` as argparse's; a
+    ``True`` boolean is turned off by ``--no-<flag>``."""
+    return field(default=default, metadata={"help": help, **option} if help else {})
+
+
 @dataclass(frozen=True)
 class WarpSettings:
-    """Everything a display frame's warp can be tuned by; all are compared by the harness."""
+    """Everything a display frame's warp can be tuned by; all are compared by the harness.
+    The fields with help text are the warp's command-line options (``add_warp_arguments``)."""
 
-    method: str = "full"
-    steps: int = 20
-    threshold_rad: float = 0.03
-    step_rule: str = "gauss_newton"
-    early_exit: bool = True
+    method: str = _tuned("full", "how the reference reaches the display", choices=METHODS)
+    steps: int = _tuned(20, "search step budget, 0..1000")
+    threshold_rad: float = _tuned(
+        0.03,
+        "angle (radians) below which a search has succeeded",
+        flag="--threshold",
+        metavar="RAD",
+    )
+    step_rule: str = _tuned("gauss_newton", "the search's step", choices=STEP_RULES)
+    early_exit: bool = _tuned(True, "always spend the whole step budget")
     # Early exit once the match is within threshold_rad (None), or within the angle of
     # exit_px display pixels if smaller. Measured (docs/warp.md): exit_px 1 gains 0.6-0.9 dB
     # on thesis/rough at 1280x720 and loses 1.5 dB on a planar mirror, so it is not the default.
-    exit_px: float | None = None
+    exit_px: float | None = _tuned(
+        None, "exit early at the angle of PX display pixels instead of --threshold", metavar="PX"
+    )
     max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
     thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
-    max_footprint_px: float = 4.0  # largest splat half-extent
-    hole_fill: str = "farthest"
-    fill_radius: int = 4
-    restore_detail: bool = True  # only acts on layers rendered with smoothed normals
+    max_footprint_px: float = _tuned(
+        4.0,
+        "largest splat half-extent in display pixels, 0.5..16",
+        flag="--footprint",
+        metavar="PX",
+    )
+    hole_fill: str = _tuned("farthest", "how holes are filled", choices=HOLE_FILLS)
+    fill_radius: int = _tuned(4, "hole search radius, pixels", metavar="PX")
+    restore_detail: bool = _tuned(  # only acts on layers rendered with smoothed normals
+        True, "skip detail restoration (only acts on layers rendered with smoothed normals)"
+    )
     # Guards against false matches past reflected edges (docs/warp.md "False matches"): the
     # Gauss-Newton search stays within max_travel x the reference's width of its start (0: no
     # bound), and a match in an edge cell gives way to the best one outside edges
@@ -72,7 +97,9 @@ class WarpSettings:
     edge_fallback: bool = False
     # 2: also warp the reference before the newest and keep, per pixel, the better result
     # (client/shaders/warp_merge.glsl); only for the warping methods.
-    references: int = 1
+    references: int = _tuned(
+        1, "2: also warp the previous reference, filling what the newest misses", choices=(1, 2)
+    )
 
     def __post_init__(self) -> None:
         checks = [
@@ -90,7 +117,10 @@ class WarpSettings:
                 0.0 < self.threshold_rad < np.pi,
                 f"threshold_rad must be in (0, pi), got {self.threshold_rad}",
             ),
-            (0.5 <= self.max_footprint_px <= 16, "max_footprint_px must be in [0.5, 16]"),
+            (
+                0.5 <= self.max_footprint_px <= 16,
+                f"max_footprint_px must be in [0.5, 16], got {self.max_footprint_px}",
+            ),
             (0 <= self.fill_radius <= 32, f"fill_radius must be in 0..32, got {self.fill_radius}"),
             (self.max_step_px > 0, f"max_step_px must be positive, got {self.max_step_px}"),
             (self.thesis_rate > 0, f"thesis_rate must be positive, got {self.thesis_rate}"),
@@ -129,6 +159,61 @@ class WarpSettings:
             return self.threshold_rad
         pixel = np.radians(camera.fov_y_deg) / height
         return float(min(self.exit_px * pixel, self.threshold_rad))
+
+
+DEFAULT_SETTINGS = WarpSettings()  # the warp when not told otherwise (all field defaults)
+BOUNDED_OPTION = "bounded"  # not a field: ``guarded()`` on the command line
+WARP_OPTION_NAMES = tuple(spec.name for spec in fields(WarpSettings) if spec.metadata)
+
+
+def _option_flag(name: str) -> str:
+    spec = next(spec for spec in fields(WarpSettings) if spec.name == name)
+    return str(spec.metadata.get("flag", "--" + name.replace("_", "-")))
+
+
+def add_warp_arguments(parser: argparse.ArgumentParser, names: Iterable[str]) -> None:
+    """The options of the ``WarpSettings`` fields ``names`` (and ``BOUNDED_OPTION``), with
+    the fields' defaults; ``warp_from_args`` reads them back."""
+    types = {"int": int, "float": float, "str": str, "float | None": float}
+    specs = {spec.name: spec for spec in fields(WarpSettings)}
+    for name in names:
+        if name == BOUNDED_OPTION:
+            parser.add_argument(
+                "--bounded",
+                action="store_true",
+                help="the false-match guards: bound the search, fall back from reflected edges",
+            )
+            continue
+        spec, flag = specs[name], _option_flag(name)
+        if spec.type == "bool":  # every boolean option turns a default-on part off
+            parser.add_argument(
+                "--no-" + flag[2:], dest=name, action="store_false", help=spec.metadata["help"]
+            )
+            continue
+        shown = "" if spec.default is None else f" (default {spec.default})"
+        parser.add_argument(
+            flag,
+            dest=name,
+            type=types[str(spec.type)],
+            default=spec.default,
+            choices=spec.metadata.get("choices"),
+            metavar=spec.metadata.get("metavar"),
+            help=spec.metadata["help"] + shown,
+        )
+
+
+def warp_from_args(args: argparse.Namespace, names: Iterable[str]) -> WarpSettings:
+    """The settings that the options ``names`` in ``args`` ask for; ``ValueError`` naming the
+    option that is out of range."""
+    names = tuple(names)
+    values = {name: getattr(args, name) for name in names if name != BOUNDED_OPTION}
+    try:
+        settings = WarpSettings(**values)
+    except ValueError as error:  # its text starts with the field's name: say the option's
+        name, _, rest = str(error).partition(" ")
+        flag = _option_flag(name) if name in WARP_OPTION_NAMES else name
+        raise ValueError(f"{flag} {rest}") from None
+    return settings.guarded() if BOUNDED_OPTION in names and args.bounded else settings
 
 
 @dataclass

@@ -78,9 +78,11 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     if len(parts) > 1 and parts[-1] == TWO_REFERENCES:
         references, parts = 2, parts[:-1]
     if parts[0] in ("stale", "diffuse") and len(parts) == 1 and not step_text:
-        if parts[0] == "stale" and references == 2:
-            raise ValueError(f"method {name!r}: +{TWO_REFERENCES} needs diffuse or full")
-        return Method(name, WarpSettings(parts[0], references=references), predict=predict)
+        try:
+            settings = WarpSettings(parts[0], references=references)
+        except ValueError as error:  # stale with two references
+            raise ValueError(f"method {name!r}: {error}") from None
+        return Method(name, settings, predict=predict)
     if parts[0] != "full":
         raise ValueError(
             f"unknown method {name!r}: use stale, diffuse, full, full@N, full+thesis, "

@@ -21,20 +21,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.client.warp import (
-    FILLED,
-    HOLE_FILLS,
-    METHODS,
-    SPLATTED,
-    STEP_RULES,
-    UNDEFINED,
-    WarpResult,
-    WarpSettings,
-)
+from rwarp.client.warp import FILLED, SPLATTED, UNDEFINED, WarpResult, WarpSettings
+from rwarp.client.warp_settings import BOUNDED_OPTION, add_warp_arguments, warp_from_args
 from rwarp.common.cli import UserError, make_out_dir, one_line_errors, parse_vec3, positive_int
 from rwarp.common.layers import LayerSet
 
-DEFAULTS = WarpSettings()
+# The warp's options here: all but the two-reference blend, which needs a stream.
+WARP_COMMAND_OPTIONS = (
+    "method", "steps", "threshold_rad", "step_rule", "early_exit", "exit_px", "hole_fill",
+    "fill_radius", "max_footprint_px", "restore_detail", BOUNDED_OPTION,
+)  # fmt: skip
 # coverage.png: one colour per pixel status (docs/warp.md).
 COVERAGE_COLORS: dict[int, tuple[int, int, int]] = {
     SPLATTED: (96, 96, 96),  # grey: a warped point landed here
@@ -77,53 +73,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     warp.add_argument("--width", type=positive_int, help="display width (default: reference)")
     warp.add_argument("--height", type=positive_int, help="display height (default: reference)")
-    warp.add_argument("--method", choices=METHODS, default=DEFAULTS.method)
-    warp.add_argument(
-        "--steps", type=int, default=DEFAULTS.steps, help="search step budget, 0..1000"
-    )
-    warp.add_argument(
-        "--threshold",
-        type=float,
-        default=DEFAULTS.threshold_rad,
-        metavar="RAD",
-        help="angle (radians) below which a search has succeeded",
-    )
-    warp.add_argument("--step-rule", choices=STEP_RULES, default=DEFAULTS.step_rule)
-    warp.add_argument(
-        "--no-early-exit",
-        dest="early_exit",
-        action="store_false",
-        help="always spend the whole step budget",
-    )
-    warp.add_argument(
-        "--exit-px",
-        type=float,
-        default=DEFAULTS.exit_px,
-        metavar="PX",
-        help="exit early at the angle of PX display pixels instead of --threshold",
-    )
-    warp.add_argument("--hole-fill", choices=HOLE_FILLS, default=DEFAULTS.hole_fill)
-    warp.add_argument(
-        "--fill-radius", type=int, default=DEFAULTS.fill_radius, help="hole search radius, px"
-    )
-    warp.add_argument(
-        "--footprint",
-        type=float,
-        default=DEFAULTS.max_footprint_px,
-        metavar="PX",
-        help="largest splat half-extent in display pixels, 0.5..16",
-    )
-    warp.add_argument(
-        "--no-restore-detail",
-        dest="restore_detail",
-        action="store_false",
-        help="skip detail restoration (only acts on layers rendered with smoothed normals)",
-    )
-    warp.add_argument(
-        "--bounded",
-        action="store_true",
-        help="the false-match guards: bound the search, fall back from reflected edges",
-    )
+    add_warp_arguments(warp, WARP_COMMAND_OPTIONS)
     warp.add_argument("--out", type=Path, required=True, help="output directory")
     warp.set_defaults(handler=run_warp)
 
@@ -134,19 +84,7 @@ def run_warp(args: argparse.Namespace) -> int:
     from rwarp.common.gl import GLError
 
     try:
-        settings = WarpSettings(
-            method=args.method,
-            steps=args.steps,
-            threshold_rad=args.threshold,
-            step_rule=args.step_rule,
-            early_exit=args.early_exit,
-            exit_px=args.exit_px,
-            hole_fill=args.hole_fill,
-            fill_radius=args.fill_radius,
-            max_footprint_px=args.footprint,
-            restore_detail=args.restore_detail,
-        )
-        settings = settings.guarded() if args.bounded else settings
+        settings = warp_from_args(args, WARP_COMMAND_OPTIONS)
     except ValueError as error:
         raise UserError(f"settings: {error}") from None
     path = args.layers / "layers.npz" if args.layers.is_dir() else args.layers

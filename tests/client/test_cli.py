@@ -186,8 +186,8 @@ def damaged_files(reference: Path, tmp_path_factory: pytest.TempPathFactory) -> 
         (["--layers", "{dir}/text.npz"], "text.npz: not a readable layers.npz"),
         (["--eye", "1,2"], "argument --eye: expected 3 finite numbers"),
         (["--target", "0,5,9"], "camera: eye and target must differ"),
-        (["--threshold", "0"], "settings: threshold_rad must be in (0, pi)"),
-        (["--steps", "2000"], "settings: steps must be in 0..1000"),
+        (["--threshold", "0"], "settings: --threshold must be in (0, pi)"),
+        (["--steps", "2000"], "settings: --steps must be in 0..1000"),
         (["--method", "sideways"], "argument --method: invalid choice: 'sideways'"),
         (["--fov", "200"], "camera: fov_y_deg must be in (0, 179)"),
     ],
@@ -205,3 +205,17 @@ def test_bad_input_gives_one_line_errors(
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert message in result.stderr
     assert not out.exists()  # checked before anything is written
+
+
+def test_the_warp_options_are_the_tunable_settings_fields() -> None:
+    # Every WarpSettings field that has help text is an option of `rwarp warp` (apart from
+    # the two-reference blend, an option of the stream's `rwarp view`), with its default.
+    from rwarp.cli import build_parser
+    from rwarp.client.warp_settings import WARP_OPTION_NAMES, WarpSettings
+
+    needed = ["warp", "--layers", "l.npz", "--eye", "0,0,1", "--target", "0,0,0", "--out", "o"]
+    args = vars(build_parser().parse_args(needed))
+    assert set(WARP_OPTION_NAMES) - set(args) == {"references"}
+    for name in set(WARP_OPTION_NAMES) & set(args):
+        assert args[name] == getattr(WarpSettings(), name), name
+    assert args["bounded"] is False

@@ -173,6 +173,8 @@ def test_viewer_without_a_display_says_so_in_one_line() -> None:
         (["--guard-band", "1.5"], "--guard-band must be a finite number in [0, 1], got 1.5"),
         (["--server", "localhost:8765"], "--server"),
         (["--headless", "--frames", "3", "--out", "o", "--path", "missing.json"], "missing"),
+        (["--steps", "-1"], "--steps must be in 0..1000, got -1"),
+        (["--method", "stale", "--references", "2"], "--references 2 needs a warping method"),
     ],
 )
 def test_view_argument_errors_are_one_line(args: list[str], message: str, tmp_path: Path) -> None:
