@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from rwarp.client.warp_settings import add_warp_arguments, warp_from_args
+from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET
 from rwarp.common.cli import UserError, parse_vec3, positive_int
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.session_params import SessionParams, add_session_arguments, session_from_args
@@ -45,9 +46,11 @@ def register(
         default=PREDICT_BY_DEFAULT,
         help="ask the server to render for the predicted pose at display time (default on)",
     )
-    view.add_argument("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
-    view.add_argument("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
-    view.add_argument("--fov", type=float, default=60.0, help="vertical field of view, deg")
+    view.add_argument("--eye", type=parse_vec3, default=START_EYE, help="start x,y,z")
+    view.add_argument("--target", type=parse_vec3, default=START_TARGET)
+    view.add_argument(
+        "--fov", type=float, default=START_FOV_DEG, help="vertical field of view, deg"
+    )
     view.add_argument(
         "--frames", type=positive_int, help="stop after N frames (from the first received)"
     )

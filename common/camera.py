@@ -155,6 +155,18 @@ class Camera:
         return replace(self, pose=pose).placed(self.eye)
 
 
+# Where the tools start when not told (rwarp view, the harness, the built-in scenes): just
+# outside the built-in room's open side, above its floor, looking down into it.
+START_EYE = (0.0, 5.0, 9.0)
+START_TARGET = (0.0, 1.0, -1.0)
+START_FOV_DEG = 60.0
+
+
+def start_camera() -> Camera:
+    """The camera at ``START_EYE`` looking at ``START_TARGET`` through ``START_FOV_DEG``."""
+    return Camera.look_at(np.array(START_EYE), np.array(START_TARGET), fov_y_deg=START_FOV_DEG)
+
+
 def look_at_view(eye: object, target: object, up: object = (0.0, 1.0, 0.0)) -> FloatArray:
     """The rigid world-to-camera matrix of a camera at ``eye`` looking at ``target``."""
     eye_, target_, up_ = _vec3(eye, "eye"), _vec3(target, "target"), _vec3(up, "up")

@@ -22,6 +22,7 @@ from rwarp.common.codec_format import CODECS
 from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol_checks import FieldChecks, MessageType
 
+DEFAULT_SCENE = "thesis"  # the scene the tools ask for when not told (a built-in one)
 MIN_SIDE, MAX_SIDE = 16, 4096  # display resolution a client may ask for
 # "auto": the server picks a frame codec, its quality and the reference density that fit the
 # link (server.stream_control); the others fix the frame codec.
@@ -74,7 +75,7 @@ def _param(
 class SessionParams(FieldChecks):
     """What a session renders: the scene, the display size and how frames are made."""
 
-    scene: str = _param(_scene_name, "a scene name the server knows", tool_default="thesis")
+    scene: str = _param(_scene_name, "a scene name the server knows", tool_default=DEFAULT_SCENE)
     width: int = _param(_ints(MIN_SIDE, MAX_SIDE), "display width, pixels", tool_default=960)
     height: int = _param(_ints(MIN_SIDE, MAX_SIDE), "display height, pixels", tool_default=540)
     smooth_normals: str = _param(

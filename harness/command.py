@@ -8,9 +8,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET
 from rwarp.common.cli import USER_ERROR_EXIT, UserError, option_error, parse_vec3
 from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
+from rwarp.common.session_params import DEFAULT_SCENE
 
 DEFAULT_METHODS = "stale,diffuse,full"
 
@@ -35,7 +37,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
     harness.error = error  # type: ignore[method-assign,assignment]
     add = harness.add_argument
-    add("--scene", default="thesis", help="a built-in scene or a .json scene file (docs/scenes.md)")
+    add(
+        "--scene",
+        default=DEFAULT_SCENE,
+        help="a built-in scene or a .json scene file (docs/scenes.md)",
+    )
     add("--path", default="orbit", help="orbit, strafe, turn, shake, stopgo or a path FILE")
     add("--seconds", type=float, default=3.0, help="simulated time (default 3)")
     add("--display-hz", type=float, default=60.0, help="display rate (default 60)")
@@ -62,9 +68,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add_session_arguments(harness, HARNESS_SESSION, HARNESS_SESSION_OPTIONS)
     add("--keep-frames", default="", help="display frames to save as images, e.g. 0,30,60")
     add("--no-flip", dest="flip", action="store_false", help="skip FLIP (slow at large sizes)")
-    add("--eye", type=parse_vec3, default=(0.0, 5.0, 9.0), help="start x,y,z")
-    add("--target", type=parse_vec3, default=(0.0, 1.0, -1.0))
-    add("--fov", type=float, default=60.0, help="vertical field of view, deg")
+    add("--eye", type=parse_vec3, default=START_EYE, help="start x,y,z")
+    add("--target", type=parse_vec3, default=START_TARGET)
+    add("--fov", type=float, default=START_FOV_DEG, help="vertical field of view, deg")
     add("--realtime", action="store_true", help="through DelayProxy on the wall clock")
     add(
         "--predict",

@@ -27,10 +27,10 @@ from rwarp.client.camera_path import CameraPath
 from rwarp.client.display import FrameLead
 from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
-from rwarp.common.camera import Camera
+from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET, Camera
 from rwarp.common.cli import UserError, make_out_dir, user_gl_context
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
-from rwarp.common.session_params import SessionParams
+from rwarp.common.session_params import DEFAULT_SCENE, SessionParams
 from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.events import Reference, simulate
 from rwarp.harness.netsim import NetworkProfile
@@ -50,7 +50,7 @@ class HarnessSettings:
     """One harness run (the ``rwarp harness`` options)."""
 
     methods: tuple[Method, ...]
-    scene: str = "thesis"  # a built-in name or a .json scene file
+    scene: str = DEFAULT_SCENE  # a built-in name or a .json scene file
     # What the harness asks the server for (width, height, guard band, codec); its scene is
     # set to the name ``scene`` is served by, its smoothing per method.
     session: SessionParams = HARNESS_SESSION
@@ -60,9 +60,9 @@ class HarnessSettings:
     render_ms: float | None = None  # None: the server's measured render + encode time
     keep_frames: tuple[int, ...] = ()
     flip: bool = True
-    eye: tuple[float, float, float] = (0.0, 5.0, 9.0)
-    target: tuple[float, float, float] = (0.0, 1.0, -1.0)
-    fov_deg: float = 60.0
+    eye: tuple[float, float, float] = START_EYE
+    target: tuple[float, float, float] = START_TARGET
+    fov_deg: float = START_FOV_DEG
     server: str | None = None  # an rwarp serve to use instead of starting one
     realtime: bool = False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
     # The server renders for the pose predicted at display time, the lead being the median

@@ -8,7 +8,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from rwarp.client.camera_path import CameraPath, Keyframe, RecordedPath, StrafePath
-from rwarp.common.camera import Camera
+from rwarp.common.camera import START_EYE, START_TARGET, Camera
+from rwarp.common.session_params import DEFAULT_SCENE
 from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.run import HarnessSettings
@@ -46,10 +47,10 @@ class Case:
     expectation: str
     check: Check
     methods: str
-    scene: str = "thesis"
+    scene: str = DEFAULT_SCENE
     path: str | PathMaker = "orbit"
-    eye: tuple[float, float, float] = (0.0, 5.0, 9.0)
-    target: tuple[float, float, float] = (0.0, 1.0, -1.0)
+    eye: tuple[float, float, float] = START_EYE
+    target: tuple[float, float, float] = START_TARGET
     network: NetworkProfile = NETWORK
     quick_network: NetworkProfile | None = None  # None: ``network``
     quick_check: Check | None = None  # None: ``check``

@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from rwarp.common.camera import Camera
+from rwarp.common.camera import start_camera
 from rwarp.common.environment import procedural_sky
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, SceneObject, Sphere
 from rwarp.common.scene_json import SceneError
@@ -49,13 +49,6 @@ BUMP_WAVES = (
     (0.03, 17.0, (0.36, 0.48, -0.8)),
     (0.025, 23.0, (-0.6, 0.64, 0.48)),
 )
-
-
-def default_camera() -> Camera:
-    """Just outside the open side, above floor level, looking down into the room."""
-    return Camera.look_at(
-        eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
-    )
 
 
 def room() -> tuple[Quad, ...]:
@@ -150,7 +143,7 @@ def load_scene(name_or_path: str) -> Scene:
 
 def _room_scene(name: str, contents: tuple[SceneObject, ...]) -> Scene:
     return Scene(
-        camera=default_camera(),
+        camera=start_camera(),  # the tools' start: outside the open side
         light=Light(ambient=0.3),
         environment=Environment(image=procedural_sky(), source="sky"),
         objects=(*room(), *contents),

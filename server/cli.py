@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
 from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.layers import SMOOTHING_MODES
+from rwarp.common.session_params import DEFAULT_SCENE
 
 if TYPE_CHECKING:
     from rwarp.server.raytracer import RenderTimings
@@ -30,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description="Raytrace the layers of one reference view and write them to --out.",
     )
     render.add_argument(
-        "--scene", default="thesis", help="built-in name (thesis, rough) or a .json file"
+        "--scene", default=DEFAULT_SCENE, help="built-in name (thesis, rough) or a .json file"
     )
     render.add_argument("--width", type=positive_int, default=DEFAULT_WIDTH)
     render.add_argument("--height", type=positive_int, default=DEFAULT_HEIGHT)

@@ -154,3 +154,19 @@ def test_load_scene_rejects_other_strings(tmp_path: Path) -> None:
         load_scene("no-such-scene")
     with pytest.raises(SceneError, match="scene file not found"):
         load_scene(str(tmp_path / "missing.json"))
+
+
+def test_the_tools_start_in_a_built_in_scene_at_its_camera() -> None:
+    # rwarp view and the harness start with DEFAULT_SCENE at start_camera() when not told:
+    # a scene every server has, seen as its file says.
+    from rwarp.common.camera import START_EYE, START_TARGET, start_camera
+    from rwarp.common.session_params import DEFAULT_SCENE, SessionParams
+
+    assert DEFAULT_SCENE in BUILTIN_SCENES
+    assert SessionParams.tool_defaults().scene == DEFAULT_SCENE
+    camera = builtin_scene(DEFAULT_SCENE).camera
+    np.testing.assert_allclose(camera.eye, START_EYE, atol=1e-12)
+    np.testing.assert_allclose(camera.target - camera.eye, start_camera().target - camera.eye)
+    np.testing.assert_allclose(start_camera().eye, START_EYE, atol=1e-12)
+    forward = normalize(np.array(START_TARGET) - np.array(START_EYE))
+    np.testing.assert_allclose(normalize(camera.target - camera.eye), forward, atol=1e-12)
