@@ -51,7 +51,7 @@ from rwarp.client.warp_uniforms import corner_uniforms, reference_defines, refer
 from rwarp.client.warp_upload import UploadArrays, upload_arrays
 from rwarp.common.camera import Camera
 from rwarp.common.gl import PassTimer, compute_program, create_context
-from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.packed_frame import PackedFrame, word_defines
 
 SHADER_DIR = Path(__file__).parent / "shaders"
 LOCAL_SIZE = (16, 16)  # measured: 15-25 % faster warps than 8x8 on llvmpipe (fewer groups)
@@ -124,6 +124,7 @@ class WarpPipeline:
                 "LOCAL_X": LOCAL_SIZE[0],
                 "LOCAL_Y": LOCAL_SIZE[1],
                 **status_defines(),
+                **word_defines(),
                 **{f"{name.upper()}_BINDING": binding for name, binding in ALL_BINDINGS.items()},
                 "HITS_IMAGE_UNIT": HITS_IMAGE_UNIT,
                 **defines,

@@ -48,6 +48,17 @@ REFLECTION_PLANES = ("reflected_color", "reflected_distance")
 PLANE_NAMES = (*CORE_PLANES, "reflection_normal", *REFLECTION_PLANES)
 
 
+def word_defines() -> dict[str, str]:
+    """The word constants above as the GLSL that writes and reads the words ``#define``s
+    them (``server/shaders/packing.glsl``, ``client/shaders/reference.glsl``), so that they
+    are written only here."""
+    words = {"ID_MASK": ID_MASK, "REFLECTIVE_BIT": REFLECTIVE_BIT, "ESCAPED_BIT": ESCAPED_BIT}
+    return {
+        **{name: f"{value:#010x}u" for name, value in words.items()},
+        "MAX_EXPONENT": str(MAX_EXPONENT),
+    }
+
+
 @dataclass(frozen=True)
 class Quantisation:
     """How a codec turns values into words (the same numbers the blob headers carry)."""

@@ -12,7 +12,13 @@ from numpy.typing import NDArray
 
 from rwarp.common.gl import compute_program, gl_calls
 from rwarp.common.layers import LayerSet
-from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
+from rwarp.common.packed_frame import (
+    PLANE_NAMES,
+    QUANTISATION,
+    PackedFrame,
+    Quantisation,
+    word_defines,
+)
 from rwarp.server.raytracer import LOCAL_SIZE, SHADER_DIR, quantisation_uniforms
 from rwarp.server.shader_bindings import FRAME_BINDING, PACK_PLANES_BINDING, binding_defines
 
@@ -47,6 +53,7 @@ def pack_layers(
             "LOCAL_X": LOCAL_SIZE[0],
             "LOCAL_Y": LOCAL_SIZE[1],
             **binding_defines(),
+            **word_defines(),
             **({"SMOOTHED": 1} if smoothed else {}),
         },
     )

@@ -27,7 +27,13 @@ from numpy.typing import NDArray
 from rwarp.common.camera import Camera, normalize, ray_basis
 from rwarp.common.gl import compute_program, create_context, gl_calls
 from rwarp.common.layers import SMOOTHING_MODES, LayerSet
-from rwarp.common.packed_frame import PLANE_NAMES, QUANTISATION, PackedFrame, Quantisation
+from rwarp.common.packed_frame import (
+    PLANE_NAMES,
+    QUANTISATION,
+    PackedFrame,
+    Quantisation,
+    word_defines,
+)
 from rwarp.common.scene import Scene
 from rwarp.server.bvh import MAX_DEPTH
 from rwarp.server.float_layers import FRAME_BUFFERS, read_layers
@@ -85,6 +91,7 @@ class Raytracer:
         defines = {
             **shader_constants(self.packed),
             **binding_defines(),
+            **word_defines(),
             "STACK_SIZE": MAX_DEPTH + 1,
             "LOCAL_X": LOCAL_SIZE[0],
             "LOCAL_Y": LOCAL_SIZE[1],

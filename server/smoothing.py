@@ -106,6 +106,28 @@ THESIS_PERPENDICULAR_WEIGHT = 0.25
 # Flags the aware passes store as 4 * flags on top of a roughness (< 2) in the w channel.
 LINK_LEFT, LINK_RIGHT, LINK_UP, LINK_DOWN, VALID = 1, 2, 4, 8, 16
 ROW_UP, ROW_DOWN, ROW_VALID = 1, 2, 4
+# The two walks of the aware mode are one program, compiled once per direction.
+WALK_SOURCES = {
+    "smooth_aware_rows": ("smooth_aware_walk", {"ROWS_PASS": 1}),
+    "smooth_aware_columns": ("smooth_aware_walk", {"COLUMNS_PASS": 1}),
+}
+
+
+def flag_defines() -> dict[str, object]:
+    """The flags and the thesis mode's constants above as the smoothing GLSL ``#define``s
+    them, so that they are written only here (the numpy reference reads them too)."""
+    flags = {"LINK_LEFT": LINK_LEFT, "LINK_RIGHT": LINK_RIGHT, "LINK_UP": LINK_UP}
+    flags |= {"LINK_DOWN": LINK_DOWN, "VALID": VALID, "ROW_UP": ROW_UP, "ROW_DOWN": ROW_DOWN}
+    thesis = {
+        "WALK_STEPS": THESIS_STEPS,
+        "EQUAL_NEIGHBOUR": THESIS_EQUAL,
+        "BACKGROUND_LENGTH": THESIS_BACKGROUND,
+        "REPEATED_SAMPLE": THESIS_REPEATED,
+        "PERPENDICULAR_DOT": THESIS_PERPENDICULAR_DOT,
+        "PERPENDICULAR_WEIGHT": THESIS_PERPENDICULAR_WEIGHT,
+    }
+    return {**flags, "ROW_VALID": ROW_VALID, **thesis}
+
 
 Float32Array = NDArray[np.float32]
 BoolArray = NDArray[np.bool_]
@@ -282,7 +304,8 @@ class NormalSmoother:
     def _program(self, name: str) -> moderngl.ComputeShader:
         if name not in self._programs:
             settings, shape = self.aware, PASS_SHAPES[name]
-            defines = {
+            source, direction = WALK_SOURCES.get(name, (name, {}))
+            defines: dict[str, object] = {
                 "LOCAL_X": shape.local[0],
                 "LOCAL_Y": shape.local[1],
                 "PIXELS_X": shape.pixels[0],
@@ -293,8 +316,10 @@ class NormalSmoother:
                 "TAPS_BINDING": TAPS_BINDING,
                 "ROWS_BINDING": ROWS_BINDING,
                 "SMOOTHED_BINDING": SMOOTHED_BINDING,
+                **direction,
+                **flag_defines(),
             }
-            program = compute_program(self.ctx, SHADER_DIR, name, defines)
+            program = compute_program(self.ctx, SHADER_DIR, source, defines)
             uniforms = {
                 "u_roughness_start": np.float32(settings.roughness_start),
                 "u_roughness_full": np.float32(settings.roughness_full),

@@ -35,9 +35,8 @@ uniform float distance_step;
 uniform int depth_shift;
 uniform int distance_shift;
 
-const uint ID_MASK = 0x00FFFFFFu;
-const uint REFLECTIVE_BIT = 0x40000000u;
-const uint ESCAPED_BIT = 0x80000000u;
+// ID_MASK, REFLECTIVE_BIT and ESCAPED_BIT come as defines from Python (common/packed_frame.py,
+// word_defines), where the word formats are declared.
 
 uvec4 geometry_at(ivec2 texel) { return texelFetch(ref_geometry, texel, 0); }
 uvec2 colors_at(ivec2 texel) { return texelFetch(ref_colors, texel, 0).rg; }

@@ -13,9 +13,8 @@ uniform float distance_step;
 uniform int depth_mantissa;
 uniform int distance_mantissa;
 
-const uint REFLECTIVE_BIT = 0x40000000u;
-const uint ESCAPED_BIT = 0x80000000u;
-const int MAX_EXPONENT = 64;
+// REFLECTIVE_BIT, ESCAPED_BIT and MAX_EXPONENT come as defines from Python
+// (common/packed_frame.py, word_defines), where the word formats are declared.
 
 // Octahedral codes of a (not necessarily unit) vector: u | v << 16; the zero vector -> +Z.
 uint pack_octahedral(vec3 n) {

@@ -39,11 +39,8 @@ uniform int u_pad;
 #endif
 const int SPAN_X = PIXELS_X + 2;  // the block and its border of one (strided) pixel
 const int SPAN_Y = PIXELS_Y + 2;
-const int LINK_LEFT = 1;
-const int LINK_RIGHT = 2;
-const int LINK_UP = 4;
-const int LINK_DOWN = 8;
-const int VALID = 16;
+// LINK_LEFT, LINK_RIGHT, LINK_UP, LINK_DOWN and VALID come as defines from
+// server/smoothing.py (flag_defines).
 
 vec4 normals[SPAN_X * SPAN_Y];  // xyz = normal, w = object id
 float depths[SPAN_X * SPAN_Y];  // -1 on background and outside the image

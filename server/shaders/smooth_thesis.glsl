@@ -26,12 +26,8 @@ layout(std430, binding = SMOOTHED_BINDING) writeonly buffer Smoothed {
 
 uniform ivec2 u_size;
 
-const int WALK_STEPS = 15;
-const float EQUAL_NEIGHBOUR = 1e-4;
-const float BACKGROUND_LENGTH = 1e-3;
-const float REPEATED_SAMPLE = 1e-6;
-const float PERPENDICULAR_DOT = 0.1;
-const float PERPENDICULAR_WEIGHT = 0.25;
+// WALK_STEPS, EQUAL_NEIGHBOUR, BACKGROUND_LENGTH, REPEATED_SAMPLE, PERPENDICULAR_DOT and
+// PERPENDICULAR_WEIGHT come as defines from server/smoothing.py (flag_defines).
 const int PIXELS = PIXELS_X * PIXELS_Y;
 
 ivec2 origin;
