@@ -78,9 +78,9 @@ def measure(
         finish(arrays, decoded)
         decode_ms = 1e3 * (time.perf_counter() - start)
         pipeline.upload(frame, arrays)
-        pipeline.warp(moved, width, height, WARP, read=False)
+        pipeline.warp_on_gpu(moved, width, height, WARP)
         start = time.perf_counter()
-        pipeline.warp(moved, width, height, WARP, read=False)
+        pipeline.warp_on_gpu(moved, width, height, WARP)
         warp_ms = 1e3 * (time.perf_counter() - start)
         if run < WARM_UP:
             continue

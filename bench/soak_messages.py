@@ -1,13 +1,13 @@
 """The wire messages of ``bench/soak.py``'s clients, built from ``docs/protocol.md`` with msgpack.
 
-They are not imported from ``rwarp.common.protocol``: the server side may be changing while this
-runs, and half the cases send what that module would refuse to build. The protocol version
-is the one ``GET /health`` reports.
+They are not built by ``rwarp.common.protocol``: the server side may be changing while this
+runs, and half the cases send what that module would refuse to build. Only the message type
+numbers are the product's (``MessageType``); the protocol version is the one ``GET /health``
+reports.
 """
 
 from __future__ import annotations
 
-from enum import IntEnum
 from typing import Any
 
 import msgpack
@@ -15,17 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bench.soak_server import TOKEN
-
-
-class Msg(IntEnum):
-    HELLO = 1
-    WELCOME = 2
-    CAMERA = 3
-    SETTINGS = 4
-    FRAME = 5
-    ERROR = 6
-    PING = 7
-    PONG = 8
+from rwarp.common.protocol_checks import MessageType as Msg
 
 
 def pack(body: dict[Any, Any]) -> bytes:

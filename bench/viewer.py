@@ -23,8 +23,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from rwarp.common.gl import create_context
-from rwarp.server.threaded_server import free_port
+from rwarp.server.threaded_server import wait_healthy
+from tests.servers import free_port
 
 CHART = Path(__file__).resolve().parent / "charts" / "viewer.png"
 READY_TIMEOUT_S = 120.0
@@ -46,18 +45,12 @@ def rwarp() -> list[str]:
 def start_server(port: int) -> subprocess.Popen[bytes]:
     command = [*rwarp(), "serve", "--port", str(port), "--log-level", "warning"]
     server = subprocess.Popen(command, cwd=Path(__file__).resolve().parents[1])
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if server.poll() is not None:
-            raise RuntimeError(f"rwarp serve exited with {server.returncode}")
-        try:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2) as reply:
-                if json.loads(reply.read()).get("status") == "ok":
-                    return server
-        except OSError:
-            time.sleep(0.2)
-    server.kill()
-    raise RuntimeError("rwarp serve did not become ready")
+    try:
+        wait_healthy(f"http://127.0.0.1:{port}", lambda: server.poll() is None, READY_TIMEOUT_S)
+    except RuntimeError:
+        server.kill()
+        raise
+    return server
 
 
 def run_viewer(

@@ -248,7 +248,7 @@ class DisplayLoop:
             if read:
                 result = self.pipeline.warp(camera, self.width, self.height, self.settings)
             else:
-                self.pipeline.warp(camera, self.width, self.height, self.settings, read=False)
+                self.pipeline.warp_on_gpu(camera, self.width, self.height, self.settings)
         warp_ms = 1e3 * (time.perf_counter() - warp_start)
         end_ms = now_ms()
         self._fps.add(end_ms)

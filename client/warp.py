@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Literal, overload
 
 import moderngl
 import numpy as np
@@ -149,39 +148,30 @@ class WarpPipeline:
             self._out[name].bind_to_storage_buffer(binding)
         return self._out
 
-    @overload
-    def warp(
-        self,
-        camera: Camera,
-        width: int,
-        height: int,
-        settings: WarpSettings = ...,
-        read: Literal[True] = ...,
-    ) -> WarpResult: ...
-
-    @overload
-    def warp(
-        self,
-        camera: Camera,
-        width: int,
-        height: int,
-        settings: WarpSettings = ...,
-        *,
-        read: Literal[False],
-    ) -> None: ...
-
     def warp(
         self,
         camera: Camera,
         width: int,
         height: int,
         settings: WarpSettings = DEFAULT_SETTINGS,
-        read: bool = True,
-    ) -> WarpResult | None:
-        """Warp the uploaded reference to ``camera`` at ``width`` x ``height``.
+    ) -> WarpResult:
+        """Warp the uploaded reference to ``camera`` at ``width`` x ``height`` and read the
+        result back."""
+        timings = self.warp_on_gpu(camera, width, height, settings)
+        start = time.perf_counter()
+        result = self._read(width, height, timings)
+        timings["readback"] = 1e3 * (time.perf_counter() - start)
+        return result
 
-        With ``read=False`` nothing is read back: a window draws ``color_buffer()`` instead.
-        """
+    def warp_on_gpu(
+        self,
+        camera: Camera,
+        width: int,
+        height: int,
+        settings: WarpSettings = DEFAULT_SETTINGS,
+    ) -> dict[str, float]:
+        """As ``warp``, but nothing is read back (a window draws ``color_buffer()``); the
+        passes' timings, in ms."""
         if self.reference is None:
             raise RuntimeError("upload() a frame before warping")
         if not (0 < width <= 8192 and 0 < height <= 8192):
@@ -200,12 +190,7 @@ class WarpPipeline:
         if merge:
             uniforms: dict[str, object] = {"out_size": (width, height)}
             self._run("warp_merge", None, {}, uniforms, _groups(width, height), "merge")
-        if not read:
-            return None
-        start = time.perf_counter()
-        result = self._read(width, height, timings)
-        timings["readback"] = 1e3 * (time.perf_counter() - start)
-        return result
+        return timings
 
     def _warp_slot(
         self,

@@ -15,6 +15,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from typing import Any, Self
 
 from rwarp.server.daemon import Daemon
@@ -25,12 +26,31 @@ STOP_TIMEOUT_S = 30.0
 POLL_S = 0.02
 
 
-def free_port() -> int:
-    """A loopback port nobody listens on now (for a server in another process)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
+def health(http_url: str) -> dict[str, Any]:
+    """The body of ``GET http_url/health`` (``urllib.error.HTTPError`` when degraded)."""
+    with urllib.request.urlopen(http_url + "/health", timeout=5) as response:
+        body: dict[str, Any] = json.loads(response.read())
+        return body
+
+
+def wait_healthy(
+    http_url: str, alive: Callable[[], bool], timeout_s: float = READY_TIMEOUT_S
+) -> None:
+    """Return once ``GET http_url/health`` answers ``ok``; ``RuntimeError`` when ``alive()``
+    turns false (the server stopped) or after ``timeout_s``. The one wait for a server to
+    come up: the harness's, the tests' and the benches' servers, in threads or processes."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if not alive():
+            raise RuntimeError("rwarp serve stopped while starting")
+        try:
+            if health(http_url).get("status") == "ok":
+                return
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            pass
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"rwarp serve was not ready in {timeout_s:g} s")
+        time.sleep(POLL_S)
 
 
 class ThreadedServer:
@@ -63,24 +83,10 @@ class ThreadedServer:
             target=self.daemon.run, kwargs={"sockets": [self._listener]}, daemon=True
         )
         self._thread.start()
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while True:
-            if not self._thread.is_alive():
-                raise RuntimeError("rwarp serve stopped while starting")
-            try:
-                self.health()
-                return
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                if time.monotonic() > deadline:
-                    raise RuntimeError(
-                        f"rwarp serve was not ready in {READY_TIMEOUT_S:g} s"
-                    ) from None
-                time.sleep(POLL_S)
+        wait_healthy(self.http_url, self._thread.is_alive)
 
     def health(self) -> dict[str, Any]:
-        with urllib.request.urlopen(self.http_url + "/health", timeout=5) as response:
-            body: dict[str, Any] = json.loads(response.read())
-            return body
+        return health(self.http_url)
 
     def stop(self) -> None:
         """Shut down as SIGTERM does; the port is free again afterwards."""

@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from rwarp.server.threaded_server import free_port
+from tests.servers import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKER = REPO / "docker"

@@ -18,8 +18,7 @@ from websockets.asyncio.server import ServerConnection, serve
 
 from rwarp.client.session_rules import FirstConnection, failure_of
 from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
-from tests.client.live_server import LiveServer, free_port
-from tests.client.test_viewer import start_xvfb
+from tests.servers import ServerUnderTest, free_port
 
 # Far above the connect timeouts passed below: a run that ends before it gave up on time,
 # without asserting how fast the machine is.
@@ -56,14 +55,6 @@ def test_no_server_gives_up_after_the_connect_timeout(
     assert took_s < ENDED_WITHIN_S
 
 
-@pytest.fixture
-def display() -> Iterator[str]:
-    process, name = start_xvfb()
-    yield name
-    process.terminate()
-    process.wait(timeout=10)
-
-
 def test_the_window_gives_up_too(display: str) -> None:
     url = f"ws://127.0.0.1:{free_port()}/ws"
     env = {**os.environ, "DISPLAY": display}
@@ -74,15 +65,15 @@ def test_the_window_gives_up_too(display: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerUnderTest]:
     scenes = tmp_path_factory.mktemp("scenes")
     (scenes / "broken.json").write_text('{"format": "rwarp-scene", "objects": [\n')
-    with LiveServer(scene_dir=scenes) as live:
+    with ServerUnderTest(scene_dir=scenes) as live:
         yield live
 
 
 def test_an_unknown_scene_is_refused_at_once(
-    gl_context: moderngl.Context, server: LiveServer, tmp_path: Path
+    gl_context: moderngl.Context, server: ServerUnderTest, tmp_path: Path
 ) -> None:
     stderr, status, took_s = run_view(
         server.url, "--scene", "no-such-scene", "--connect-timeout", "120", *headless(tmp_path)
@@ -97,7 +88,7 @@ def test_an_unknown_scene_is_refused_at_once(
 
 
 def test_a_broken_scene_file_is_refused_with_the_servers_reason(
-    gl_context: moderngl.Context, server: LiveServer, tmp_path: Path
+    gl_context: moderngl.Context, server: ServerUnderTest, tmp_path: Path
 ) -> None:
     stderr, status, took_s = run_view(
         server.url, "--scene", "broken", "--connect-timeout", "120", *headless(tmp_path)

@@ -22,8 +22,8 @@ from rwarp.common.camera import Camera
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.protocol import Frame, parse_server_message, serialize
 from rwarp.common.session_params import SessionParams
-from tests.client.live_server import LiveServer, free_port
 from tests.common.codec_cases import Corruption, flip, truncate
+from tests.servers import ServerUnderTest, free_port
 
 START = Camera.look_at(
     eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
@@ -111,13 +111,13 @@ class DamagingRelay:
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[LiveServer]:
-    with LiveServer() as live:
+def server() -> Iterator[ServerUnderTest]:
+    with ServerUnderTest() as live:
         yield live
 
 
 def test_damaged_frames_are_refused_by_name_and_the_last_good_one_stays(
-    server: LiveServer, ctx: moderngl.Context
+    server: ServerUnderTest, ctx: moderngl.Context
 ) -> None:
     pipeline = WarpPipeline(ctx)
     session = SessionParams.tool_defaults(width=64, height=36)

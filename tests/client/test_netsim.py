@@ -40,8 +40,8 @@ from rwarp.common.protocol import (
 )
 from rwarp.harness.netsim import Link, NetworkProfile, delivery_time, frame_lost
 from rwarp.harness.proxy import DelayProxy, message_type
-from tests.client.live_server import free_port
-from tests.server.app_harness import TOKEN, Client, RunningServer, look_at, running_server
+from tests.server.app_harness import Client, look_at
+from tests.servers import TOKEN, ServerUnderTest, free_port
 
 CAMERA = look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0))
 SLACK_S = 0.002  # the event loop may wake this much early
@@ -167,8 +167,8 @@ def test_message_type_reads_the_type_key_only() -> None:
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[RunningServer]:
-    with running_server(token=TOKEN) as running:
+def server() -> Iterator[ServerUnderTest]:
+    with ServerUnderTest(token=TOKEN) as running:
         yield running
 
 
@@ -195,7 +195,7 @@ def frame_one_way(client: Client, seq: int) -> tuple[float, int]:
     return received - frame.server_time_ms / 1000.0, len(data)
 
 
-def test_proxy_adds_the_one_way_delay_both_ways(server: RunningServer) -> None:
+def test_proxy_adds_the_one_way_delay_both_ways(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         client.hello()
         direct = statistics.median(ping_rtt(client) for _ in range(5))
@@ -210,7 +210,7 @@ def test_proxy_adds_the_one_way_delay_both_ways(server: RunningServer) -> None:
     assert proxy.stats.up.delivered >= 6 and proxy.stats.down.delivered >= 9
 
 
-def test_proxy_caps_the_bandwidth(server: RunningServer) -> None:
+def test_proxy_caps_the_bandwidth(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         client.hello()
         _, size = frame_one_way(client, 0)
@@ -225,7 +225,7 @@ def test_proxy_caps_the_bandwidth(server: RunningServer) -> None:
     assert -SLACK_S <= beyond <= LOADED_S
 
 
-def test_proxy_damages_lost_frames_never_control_messages(server: RunningServer) -> None:
+def test_proxy_damages_lost_frames_never_control_messages(server: ServerUnderTest) -> None:
     """A lost frame arrives undecodable (every blob cut); the client says so in its
     acknowledgement and the server renders that camera again."""
     profile = NetworkProfile(latency_ms=0.0, loss=0.5, seed=3)
@@ -253,7 +253,7 @@ def test_proxy_damages_lost_frames_never_control_messages(server: RunningServer)
     assert stats.delivered == stats.received  # damaged, not dropped
 
 
-def test_proxy_passes_the_close_code_on(server: RunningServer) -> None:
+def test_proxy_passes_the_close_code_on(server: ServerUnderTest) -> None:
     profile = NetworkProfile(latency_ms=20.0)
     with DelayProxy(server.ws_url, profile) as proxy, Client(proxy.url) as client:
         client.send(
@@ -264,7 +264,7 @@ def test_proxy_passes_the_close_code_on(server: RunningServer) -> None:
     assert [error.code for error in errors] == [1008]
 
 
-def test_async_proxy_and_client_close(server: RunningServer) -> None:
+def test_async_proxy_and_client_close(server: ServerUnderTest) -> None:
     """``async with``; a client's close (code and reason) reaches the server's side."""
 
     async def session() -> tuple[float, int | None]:

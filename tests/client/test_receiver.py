@@ -26,7 +26,7 @@ from rwarp.client.warp import WarpPipeline
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import SessionSettings
 from rwarp.common.session_params import SessionParams
-from tests.client.live_server import LiveServer
+from tests.servers import ServerUnderTest
 
 START = Camera.look_at(
     eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
@@ -36,8 +36,8 @@ WAIT_S = 120.0  # generous: llvmpipe on two cores, the first frame compiles shad
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[LiveServer]:
-    with LiveServer() as live:
+def server() -> Iterator[ServerUnderTest]:
+    with ServerUnderTest() as live:
         yield live
 
 
@@ -58,7 +58,7 @@ def test_rate_meter_counts_a_sliding_window() -> None:
     assert meter.rates(1450.0) == (5.0, 5000.0)  # events before 450 ms have left
 
 
-def test_frames_answer_the_newest_camera_sent(server: LiveServer) -> None:
+def test_frames_answer_the_newest_camera_sent(server: ServerUnderTest) -> None:
     """Cameras queued before the connection collapse into the newest; its frame echoes it."""
     with options(server.url).receiver() as receiver:
         cameras = [make_path("turn", START).at(0.1 * i) for i in range(20)]
@@ -78,7 +78,7 @@ def test_frames_answer_the_newest_camera_sent(server: LiveServer) -> None:
     assert stats.rtt_ms is None or stats.rtt_ms >= 0.0
 
 
-def headless_orbit(server: LiveServer, out: Path, *options: str) -> dict[str, Any]:
+def headless_orbit(server: ServerUnderTest, out: Path, *options: str) -> dict[str, Any]:
     """The log of a 24-frame headless orbit at 20 fps."""
     result = subprocess.run(
         [
@@ -101,7 +101,7 @@ def eye_of(view: list[list[float]]) -> np.ndarray:
 
 
 def test_headless_run_writes_frames_for_the_cameras_it_sent(
-    server: LiveServer, tmp_path: Path
+    server: ServerUnderTest, tmp_path: Path
 ) -> None:
     out = tmp_path / "run"
     log = headless_orbit(server, out, "--no-predict")
@@ -130,7 +130,7 @@ def test_headless_run_writes_frames_for_the_cameras_it_sent(
     assert pixels.shape == (HEIGHT, WIDTH, 3) and pixels.std() > 20.0
 
 
-def test_headless_run_predicts_by_default(server: LiveServer, tmp_path: Path) -> None:
+def test_headless_run_predicts_by_default(server: ServerUnderTest, tmp_path: Path) -> None:
     """Without --no-predict the frames are rendered for where the orbit will be when they are
     shown: nearer the camera they are warped to than the camera they were asked for."""
     log = headless_orbit(server, tmp_path / "run")
@@ -167,7 +167,7 @@ def step_until(loop: DisplayLoop, condition: Any, camera: Camera = START) -> Any
 
 
 def test_reconnects_after_a_server_restart(pipeline: WarpPipeline) -> None:
-    server = LiveServer()
+    server = ServerUnderTest()
     server.start()
     receiver = options(server.url).receiver()
     receiver.backoff_max_s = 0.5
@@ -200,7 +200,7 @@ def test_reconnects_after_a_server_restart(pipeline: WarpPipeline) -> None:
 
 def test_a_wrong_token_is_refused_for_good() -> None:
     with (
-        LiveServer(token="secret") as server,
+        ServerUnderTest(token="secret") as server,
         Receiver(server.url, options(server.url, token="wrong").hello()) as receiver,
     ):
         assert receiver.wait_for(ConnectionState.REFUSED, 30.0), receiver.stats()
@@ -210,7 +210,7 @@ def test_a_wrong_token_is_refused_for_good() -> None:
 
 
 def test_a_full_server_is_retried_until_a_session_frees() -> None:
-    with LiveServer(max_sessions=1) as server:
+    with ServerUnderTest(max_sessions=1) as server:
         first = Receiver(server.url, options(server.url).hello())
         second = Receiver(server.url, options(server.url).hello())
         second.backoff_max_s = 0.2
@@ -227,7 +227,7 @@ def test_a_full_server_is_retried_until_a_session_frees() -> None:
 
 
 def test_settings_hold_across_a_reconnect_unless_refused() -> None:
-    server = LiveServer()
+    server = ServerUnderTest()
     server.start()
     receiver = options(server.url).receiver()
     try:
@@ -264,7 +264,7 @@ def until(condition: Callable[[], bool], receiver: Receiver) -> None:
 
 
 def test_a_predicting_loop_gets_frames_rendered_ahead_of_its_cameras(
-    server: LiveServer, pipeline: WarpPipeline
+    server: ServerUnderTest, pipeline: WarpPipeline
 ) -> None:
     """With ``predict`` the camera updates ask for the median lead the loop has seen, and the
     server renders ahead along the motion (here a slide to the right at 2 units/s)."""
@@ -294,7 +294,7 @@ def test_a_predicting_loop_gets_frames_rendered_ahead_of_its_cameras(
 
 
 def test_a_fast_turn_gets_wider_references_from_an_adaptive_guard_band(
-    server: LiveServer, pipeline: WarpPipeline
+    server: ServerUnderTest, pipeline: WarpPipeline
 ) -> None:
     """Every camera update carries the lead the loop measured (``lead_ms``), predicting or
     not; with ``guard_budget`` the server widens the band over a fast turn (here 360 deg/s:

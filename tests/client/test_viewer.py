@@ -4,7 +4,6 @@ raytrace does; the pieces it draws with (colour buffer, overlay text); its one-l
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -27,7 +26,7 @@ from rwarp.common.protocol import Frame
 from rwarp.common.visualize import color_to_8bit
 from rwarp.server.builtin_scenes import load_scene
 from rwarp.server.raytracer import Raytracer
-from tests.client.live_server import LiveServer
+from tests.servers import ServerUnderTest
 
 START = Camera.look_at(
     eye=np.array([0.0, 5.0, 9.0]), target=np.array([0.0, 1.0, -1.0]), fov_y_deg=60.0
@@ -51,7 +50,7 @@ def test_color_buffer_holds_what_a_readback_returns(
     try:
         pipeline.upload(tracer.render_packed(START, 64, 36))
         moved = Camera.look_at(START.eye + np.array([0.3, 0.0, 0.0]), START.target)
-        assert pipeline.warp(moved, 64, 36, read=False) is None
+        pipeline.warp_on_gpu(moved, 64, 36)
         buffer = np.frombuffer(pipeline.color_buffer().read(), np.float32).reshape(36, 64, 4)
         result = pipeline.warp(moved, 64, 36)
     finally:
@@ -87,36 +86,6 @@ def test_overlay_names_the_codec_quality_and_link_the_server_chose(tracer: Raytr
     assert entry["link_mbps"] == 4.26 and entry["base_frame"] is None
 
 
-def start_xvfb() -> tuple[subprocess.Popen[bytes], str]:
-    """Xvfb on a display number it picks itself (``-displayfd``: written once it is ready)."""
-    xvfb = shutil.which("Xvfb")
-    if xvfb is None:
-        pytest.skip("Xvfb is not installed (Debian: apt-get install xvfb; make test does as root)")
-    read_end, write_end = os.pipe()
-    process = subprocess.Popen(
-        [xvfb, "-displayfd", str(write_end), "-screen", "0", "800x600x24", "-nolisten", "tcp"],
-        pass_fds=(write_end,),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    os.close(write_end)
-    with os.fdopen(read_end) as pipe:
-        number = pipe.readline().strip()  # blocks until the server accepts clients
-    if not number:
-        process.kill()
-        process.wait()
-        pytest.fail("Xvfb did not start")
-    return process, f":{number}"
-
-
-@pytest.fixture
-def display() -> Iterator[str]:
-    process, name = start_xvfb()
-    yield name
-    process.terminate()
-    process.wait(timeout=10)
-
-
 def view_command(url: str, *extra: str) -> list[str]:
     return [
         *(sys.executable, "-m", "rwarp", "view", "--server", url),
@@ -126,7 +95,7 @@ def view_command(url: str, *extra: str) -> list[str]:
 
 def test_viewer_window_shows_the_scene(display: str, tracer: Raytracer, tmp_path: Path) -> None:
     shot = tmp_path / "shot.png"
-    with LiveServer() as server:
+    with ServerUnderTest() as server:
         result = subprocess.run(
             view_command(server.url, "--frames", "30", "--screenshot", str(shot)),
             env={**os.environ, "DISPLAY": display},

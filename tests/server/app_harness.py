@@ -1,24 +1,12 @@
 """Test harness for the server daemon: a real uvicorn on a free loopback port, real clients.
 
-``running_server`` starts the product's ``ThreadedServer`` (a ``Daemon`` in a thread on a
-pre-bound loopback socket, ready once ``GET /health`` answers; leaving the block shuts it
-down the way SIGTERM does). ``Client`` is a blocking ``websockets`` client speaking
-``rwarp.common.protocol``.
+The servers come from ``tests.servers``; ``Client`` is a blocking ``websockets`` client
+speaking ``rwarp.common.protocol``.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-import time
-import urllib.error
-import urllib.request
-from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
-from pathlib import Path
+from contextlib import ExitStack
 from typing import Any
 
 import numpy as np
@@ -40,104 +28,9 @@ from rwarp.common.protocol import (
     parse_server_message,
     serialize,
 )
-from rwarp.server.daemon import Daemon
-from rwarp.server.threaded_server import ThreadedServer, free_port
+from tests.servers import TIMEOUT_S, TOKEN, ServerUnderTest
 
-TOKEN = "test-token-7f3a"
 WIDTH, HEIGHT = 64, 36
-TIMEOUT_S = 20.0
-POLL_S = 0.02
-
-
-@dataclass
-class RunningServer:
-    daemon: Daemon
-    port: int
-
-    @property
-    def http_url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    @property
-    def ws_url(self) -> str:
-        return f"ws://127.0.0.1:{self.port}/ws"
-
-    def get(self, path: str) -> Any:
-        return get_json(self.http_url + path)
-
-    def health(self) -> tuple[int, Any]:
-        """``GET /health``: its HTTP status and body, 503 (degraded) included."""
-        try:
-            with urllib.request.urlopen(self.http_url + "/health", timeout=TIMEOUT_S) as response:
-                return response.status, json.loads(response.read())
-        except urllib.error.HTTPError as error:
-            return error.code, json.loads(error.read())
-
-    def wait_health(self, status: str, timeout_s: float = 30.0) -> Any:
-        """Poll /health until its status is ``status``; its body then."""
-        deadline = time.monotonic() + timeout_s
-        while (health := self.health()[1])["status"] != status:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"/health did not become {status!r}: {health}")
-            time.sleep(POLL_S)
-        return health
-
-    def wait_sessions(self, count: int) -> None:
-        """Poll /health until the server counts ``count`` open sessions."""
-        deadline = time.monotonic() + TIMEOUT_S
-        while self.get("/health")["sessions"] != count:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"the server did not reach {count} session(s)")
-            time.sleep(POLL_S)
-
-
-def get_json(url: str) -> Any:
-    with urllib.request.urlopen(url, timeout=TIMEOUT_S) as response:
-        return json.loads(response.read())
-
-
-def wait_ready(url: str, alive: Any) -> None:
-    """Poll ``url/health`` until it answers; ``alive()`` false means the server died."""
-    deadline = time.monotonic() + 60.0
-    while True:
-        try:
-            get_json(url + "/health")
-            return
-        except (urllib.error.URLError, ConnectionError):
-            if not alive() or time.monotonic() > deadline:
-                raise RuntimeError("the server did not become ready") from None
-            time.sleep(POLL_S)
-
-
-@contextmanager
-def running_server(**settings: Any) -> Iterator[RunningServer]:
-    """The product's ``ThreadedServer`` (``settings`` as for ``serve``, no token by default)."""
-    values: dict[str, Any] = {"token": None, "scene_dir": None, "log_level": "warning"}
-    with ThreadedServer(**{**values, **settings}) as server:
-        assert server.daemon is not None
-        yield RunningServer(server.daemon, server.port)
-
-
-@contextmanager
-def served_process(log_path: Path, *args: str, token: str = TOKEN) -> Iterator[tuple[int, Any]]:
-    """``rwarp serve ARGS`` in a process of its own, its output in ``log_path``: yields the
-    port and the ``subprocess.Popen``; killed on leaving if it still runs."""
-    port = free_port()
-    env = {**os.environ, "RWARP_PORT": str(port), "RWARP_TOKEN": token}
-    with log_path.open("w") as log:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "rwarp", "serve", *args],
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            wait_ready(f"http://127.0.0.1:{port}", lambda: process.poll() is None)
-            yield port, process
-        finally:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
 
 
 def look_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> Camera:
@@ -235,7 +128,7 @@ class Client:
             return closed.rcvd.code, closed.rcvd.reason, errors
 
 
-def check_serves(server: RunningServer) -> Frame:
+def check_serves(server: ServerUnderTest) -> Frame:
     """A good client still gets a frame for its camera."""
     with Client(server.ws_url) as client:
         client.hello()

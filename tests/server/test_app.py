@@ -32,11 +32,10 @@ from tests.server.app_harness import (
     HEIGHT,
     WIDTH,
     Client,
-    RunningServer,
     check_serves,
     look_at,
-    running_server,
 )
+from tests.servers import ServerUnderTest
 
 SCENE_JSON = """{
   "camera": {"eye": [0, 2, 6], "target": [0, 1, 0], "fov_y_deg": 60},
@@ -57,12 +56,12 @@ def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def server(scene_dir: Path) -> Iterator[RunningServer]:
-    with running_server(scene_dir=scene_dir, max_pixels=200 * 120) as running:
+def server(scene_dir: Path) -> Iterator[ServerUnderTest]:
+    with ServerUnderTest(scene_dir=scene_dir, max_pixels=200 * 120) as running:
         yield running
 
 
-def test_health_and_scenes(server: RunningServer) -> None:
+def test_health_and_scenes(server: ServerUnderTest) -> None:
     health = server.get("/health")
     assert health["status"] == "ok" and health["protocol_version"] == PROTOCOL_VERSION
     assert health["sessions"] == 0 and health["renderer"]
@@ -73,7 +72,7 @@ def test_health_and_scenes(server: RunningServer) -> None:
 
 
 def test_frames_carry_their_camera_and_match_a_direct_render(
-    server: RunningServer, ctx: moderngl.Context
+    server: ServerUnderTest, ctx: moderngl.Context
 ) -> None:
     margin = 0.25
     with Client(server.ws_url) as client:
@@ -113,7 +112,7 @@ def check_decodes_to(frame: Frame, final: np.ndarray, background: np.ndarray) ->
     assert float(error.max()) <= 2.5 / 255
 
 
-def test_settings_change_re_renders_the_last_camera(server: RunningServer) -> None:
+def test_settings_change_re_renders_the_last_camera(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         client.hello()
         client.camera(3, look_at((0.0, 5.0, 9.0), (0.0, 1.0, -1.0)))
@@ -141,7 +140,7 @@ def test_settings_change_re_renders_the_last_camera(server: RunningServer) -> No
         assert (frame.seq, frame.payload.width, frame.payload.codec) == (4, 96, "lossy")
 
 
-def test_two_concurrent_clients_get_their_own_frames(server: RunningServer) -> None:
+def test_two_concurrent_clients_get_their_own_frames(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as first, Client(server.ws_url) as second:
         first.hello(scene="thesis", width=64, height=36)
         second.hello(scene="rough", width=48, height=32, codec="lossy")
@@ -161,7 +160,7 @@ def test_two_concurrent_clients_get_their_own_frames(server: RunningServer) -> N
                 assert frame.payload.width == width
 
 
-def test_latest_camera_wins_under_a_burst(server: RunningServer) -> None:
+def test_latest_camera_wins_under_a_burst(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         client.hello(scene="rough", width=160, height=90, smooth_normals="aware")
         cameras = [look_at((0.05 * i, 4.0, 8.0), (0.0, 1.0, -1.0)) for i in range(100)]
@@ -173,7 +172,7 @@ def test_latest_camera_wins_under_a_burst(server: RunningServer) -> None:
         assert client.ping() == [], "no frame may follow the one for the last camera"
 
 
-def test_a_broken_scene_file_is_refused_with_its_error(server: RunningServer) -> None:
+def test_a_broken_scene_file_is_refused_with_its_error(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         client.hello(scene="ball")
         with Client(server.ws_url) as failing:

@@ -16,18 +16,10 @@ from websockets.exceptions import ConnectionClosed
 
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, CloseCode, Hello, Ping, serialize
-from tests.server.app_harness import (
-    HEIGHT,
-    TOKEN,
-    WIDTH,
-    Client,
-    RunningServer,
-    check_serves,
-    look_at,
-    running_server,
-)
+from tests.server.app_harness import HEIGHT, WIDTH, Client, check_serves, look_at
 from tests.server.raw_client import RawClient
 from tests.server.test_render_supervision import metric
+from tests.servers import TOKEN, ServerUnderTest
 
 SQUATTERS = 10
 MAX_SESSIONS = 2
@@ -36,8 +28,8 @@ MAX_PINGS_PER_S = 20.0
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[RunningServer]:
-    with running_server(
+def server() -> Iterator[ServerUnderTest]:
+    with ServerUnderTest(
         token=TOKEN,
         max_sessions=MAX_SESSIONS,
         max_pending=MAX_PENDING,
@@ -49,7 +41,7 @@ def server() -> Iterator[RunningServer]:
         yield running
 
 
-def test_connections_without_hello_never_lock_out_a_token_holder(server: RunningServer) -> None:
+def test_connections_without_hello_never_lock_out_a_token_holder(server: ServerUnderTest) -> None:
     squatters = [Client(server.ws_url) for _ in range(SQUATTERS)]
     try:
         for _ in range(3):
@@ -68,7 +60,7 @@ def test_connections_without_hello_never_lock_out_a_token_holder(server: Running
     check_serves(server)
 
 
-def test_a_client_that_stops_reading_is_dropped(server: RunningServer) -> None:
+def test_a_client_that_stops_reading_is_dropped(server: ServerUnderTest) -> None:
     server.wait_sessions(0)
     raw = RawClient(server.ws_url)
     try:
@@ -97,7 +89,7 @@ def camera_message(seq: int, camera: Camera) -> bytes:
     return serialize(CameraUpdate(seq, float(seq), camera.view(), 60.0))
 
 
-def test_a_ping_flood_without_reading_is_closed(server: RunningServer) -> None:
+def test_a_ping_flood_without_reading_is_closed(server: ServerUnderTest) -> None:
     server.wait_sessions(0)
     raw = RawClient(server.ws_url)
     try:
@@ -119,7 +111,7 @@ def test_a_ping_flood_without_reading_is_closed(server: RunningServer) -> None:
     check_serves(server)
 
 
-def test_too_many_pings_close_the_session_with_policy_violation(server: RunningServer) -> None:
+def test_too_many_pings_close_the_session_with_policy_violation(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         client.hello()
         with contextlib.suppress(ConnectionClosed):
@@ -134,7 +126,7 @@ def test_too_many_pings_close_the_session_with_policy_violation(server: RunningS
             time.sleep(1.0 / MAX_PINGS_PER_S)
 
 
-def test_a_camera_burst_is_coalesced_before_parsing(server: RunningServer) -> None:
+def test_a_camera_burst_is_coalesced_before_parsing(server: ServerUnderTest) -> None:
     superseded = metric(server, "rwarp_camera_updates_total", outcome="superseded")
     used = metric(server, "rwarp_camera_updates_total", outcome="used")
     burst = 2000
@@ -151,7 +143,7 @@ def test_a_camera_burst_is_coalesced_before_parsing(server: RunningServer) -> No
     assert dropped > burst // 2, f"only {dropped} of {burst} cameras were coalesced"
 
 
-def test_half_sent_request_headers_are_dropped(server: RunningServer) -> None:
+def test_half_sent_request_headers_are_dropped(server: ServerUnderTest) -> None:
     sockets = []
     for _ in range(5 * (MAX_SESSIONS + MAX_PENDING)):
         sock = socket.create_connection(("127.0.0.1", server.port), timeout=10.0)
@@ -159,7 +151,7 @@ def test_half_sent_request_headers_are_dropped(server: RunningServer) -> None:
         sockets.append(sock)
     try:
         # They must not make the server look down meanwhile (a health check would restart it).
-        assert server.health()[0] == 200
+        assert server.health_status()[0] == 200
         for sock in sockets:
             assert dropped(sock), "a half-sent request header must not hold its connection"
     finally:
@@ -171,7 +163,7 @@ def test_half_sent_request_headers_are_dropped(server: RunningServer) -> None:
 def test_an_endless_request_header_is_cut_off() -> None:
     # A header timeout far beyond the socket's: only the size limit can drop it in time.
     with (
-        running_server(header_timeout_s=120.0) as server,
+        ServerUnderTest(header_timeout_s=120.0) as server,
         socket.create_connection(("127.0.0.1", server.port), timeout=10.0) as sock,
     ):
         sock.sendall(b"GET /health HTTP/1.1\r\n")
@@ -190,7 +182,7 @@ def dropped(sock: socket.socket) -> bool:
         return True  # aborted
 
 
-def test_metrics_count_what_a_session_received(server: RunningServer) -> None:
+def test_metrics_count_what_a_session_received(server: ServerUnderTest) -> None:
     names = ("rwarp_frames_sent_total", "rwarp_frame_bytes_sent_total")
     before = [metric(server, name) for name in names]
     received = []

@@ -13,19 +13,20 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 
 from rwarp.common.protocol import CloseCode, Frame, FrameAck, Unchanged
-from tests.server.app_harness import Client, RunningServer, check_serves, look_at, running_server
+from tests.server.app_harness import Client, check_serves, look_at
 from tests.server.test_render_supervision import metric
+from tests.servers import TOKEN, ServerUnderTest
 
 STILL = look_at((0.5, 4.0, 8.0), (0.0, 1.0, -1.0))
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[RunningServer]:
-    with running_server(token="test-token-7f3a") as running:
+def server() -> Iterator[ServerUnderTest]:
+    with ServerUnderTest(token=TOKEN) as running:
         yield running
 
 
-def test_a_still_camera_gets_at_most_one_more_frame(server: RunningServer) -> None:
+def test_a_still_camera_gets_at_most_one_more_frame(server: ServerUnderTest) -> None:
     """30 cameras a second for 3 s at the view of the first frame: at most one more frame
     (the exact one, when the first was thinner), the rest are answered ``Unchanged``."""
     with Client(server.ws_url) as client:
@@ -55,7 +56,7 @@ def test_a_still_camera_gets_at_most_one_more_frame(server: RunningServer) -> No
         assert {u.frame_number for u in unchanged} == {frames[-1].frame_number}
 
 
-def test_a_client_that_never_acknowledges_gets_only_its_window(server: RunningServer) -> None:
+def test_a_client_that_never_acknowledges_gets_only_its_window(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as silent:
         silent.hello()
         got = 0
@@ -81,7 +82,7 @@ def test_a_client_that_never_acknowledges_gets_only_its_window(server: RunningSe
     ],
 )
 def test_forged_acknowledgements_close_with_invalid_data(
-    server: RunningServer, ack: FrameAck, reason: str, caplog: pytest.LogCaptureFixture
+    server: ServerUnderTest, ack: FrameAck, reason: str, caplog: pytest.LogCaptureFixture
 ) -> None:
     caplog.set_level(logging.INFO, logger="rwarp.server")
     with Client(server.ws_url) as client:
@@ -96,7 +97,9 @@ def test_forged_acknowledgements_close_with_invalid_data(
     assert len(ended) == 1 and reason in ended[0]
 
 
-def test_a_flood_of_acknowledgements_is_closed_at_the_first_surplus(server: RunningServer) -> None:
+def test_a_flood_of_acknowledgements_is_closed_at_the_first_surplus(
+    server: ServerUnderTest,
+) -> None:
     with Client(server.ws_url) as client:
         client.hello()
         client.camera(1, STILL)
@@ -111,7 +114,7 @@ def test_a_flood_of_acknowledgements_is_closed_at_the_first_surplus(server: Runn
     )
 
 
-def test_metrics_show_each_sessions_link_and_quality(server: RunningServer) -> None:
+def test_metrics_show_each_sessions_link_and_quality(server: ServerUnderTest) -> None:
     """``/metrics`` has the session's window, throughput estimate and quality while it runs,
     and counts its acknowledgements; its series go when it closes."""
     decoded_before = metric(server, "rwarp_frame_acks_total", decoded="true")

@@ -29,25 +29,16 @@ from rwarp.common.protocol import (
     Ping,
     serialize,
 )
-from tests.server.app_harness import (
-    HEIGHT,
-    TOKEN,
-    WIDTH,
-    Client,
-    RunningServer,
-    check_serves,
-    look_at,
-    running_server,
-    served_process,
-)
+from tests.server.app_harness import HEIGHT, WIDTH, Client, check_serves, look_at
+from tests.servers import TOKEN, ServerUnderTest, served_process
 
 MAX_SESSIONS = 4
 GOOD_VIEW = look_at((0.0, 5.0, 9.0), (0.0, 1.0, -1.0)).view()
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[RunningServer]:
-    with running_server(
+def server() -> Iterator[ServerUnderTest]:
+    with ServerUnderTest(
         token=TOKEN, max_sessions=MAX_SESSIONS, max_pixels=320 * 180, hello_timeout_s=1.0
     ) as running:
         yield running
@@ -146,7 +137,7 @@ def send_raw(client: Client, items: list[bytes | str]) -> None:
 
 
 @pytest.mark.parametrize("case", BAD_SESSIONS)
-def test_bad_messages_close_only_that_session(server: RunningServer, case: str) -> None:
+def test_bad_messages_close_only_that_session(server: ServerUnderTest, case: str) -> None:
     messages, code = BAD_SESSIONS[case]
     with Client(server.ws_url) as bystander:
         bystander.hello()
@@ -174,7 +165,7 @@ def fuzzed_messages(rng: random.Random) -> Iterator[bytes]:
         yield bytes(data[: rng.randrange(1, len(data) + 1)])
 
 
-def test_fuzzed_messages_never_take_the_server_down(server: RunningServer) -> None:
+def test_fuzzed_messages_never_take_the_server_down(server: ServerUnderTest) -> None:
     rng = random.Random(1234)
     allowed = {1002, 1003, 1007, 1009}
     with Client(server.ws_url) as bystander:
@@ -195,7 +186,7 @@ def test_fuzzed_messages_never_take_the_server_down(server: RunningServer) -> No
 
 @pytest.mark.parametrize("token", [None, "", "wrong-token", TOKEN + "x"])
 def test_missing_or_wrong_token_is_refused_before_rendering(
-    server: RunningServer, token: str | None
+    server: ServerUnderTest, token: str | None
 ) -> None:
     rendered = server.get("/health")["frames_rendered"]
     with Client(server.ws_url) as client:
@@ -211,13 +202,13 @@ def test_missing_or_wrong_token_is_refused_before_rendering(
     check_serves(server)
 
 
-def test_a_silent_connection_is_closed_after_the_hello_timeout(server: RunningServer) -> None:
+def test_a_silent_connection_is_closed_after_the_hello_timeout(server: ServerUnderTest) -> None:
     with Client(server.ws_url) as client:
         code, reason, _ = client.closed()
     assert code == CloseCode.PROTOCOL_ERROR and "HELLO" in reason
 
 
-def test_too_many_sessions_are_told_to_try_again_later(server: RunningServer) -> None:
+def test_too_many_sessions_are_told_to_try_again_later(server: ServerUnderTest) -> None:
     server.wait_sessions(0)
     clients = [Client(server.ws_url) for _ in range(MAX_SESSIONS)]
     try:

@@ -16,16 +16,8 @@ from pathlib import Path
 from prometheus_client.parser import text_string_to_metric_families
 
 from rwarp.common.protocol import PROTOCOL_VERSION, CloseCode, Hello
-from tests.server.app_harness import (
-    HEIGHT,
-    TOKEN,
-    WIDTH,
-    Client,
-    RunningServer,
-    check_serves,
-    look_at,
-    running_server,
-)
+from tests.server.app_harness import HEIGHT, WIDTH, Client, check_serves, look_at
+from tests.servers import TOKEN, ServerUnderTest
 
 
 def process_state(pid: int) -> str | None:
@@ -43,7 +35,7 @@ def resume(pid: int) -> None:
         os.kill(pid, signal.SIGCONT)
 
 
-def metric(server: RunningServer, name: str, **labels: str) -> float:
+def metric(server: ServerUnderTest, name: str, **labels: str) -> float:
     with urllib.request.urlopen(server.http_url + "/metrics") as response:
         text = response.read().decode()
     for family in text_string_to_metric_families(text):
@@ -54,7 +46,7 @@ def metric(server: RunningServer, name: str, **labels: str) -> float:
 
 
 def test_a_killed_render_process_is_restarted_and_serves_again() -> None:
-    with running_server(token=TOKEN) as server:
+    with ServerUnderTest(token=TOKEN) as server:
         with Client(server.ws_url) as client:
             client.hello()
             old = server.daemon.hub.worker.pid
@@ -73,7 +65,7 @@ def test_a_killed_render_process_is_restarted_and_serves_again() -> None:
 
 
 def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
-    with running_server(token=TOKEN) as server:
+    with ServerUnderTest(token=TOKEN) as server:
         with Client(server.ws_url) as client:
             client.hello()
             old = server.daemon.hub.worker.pid
@@ -84,7 +76,7 @@ def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
             finally:
                 resume(old)
         assert code == CloseCode.INTERNAL_ERROR and "stopped answering" in reason, reason
-        status, health = server.health()
+        status, health = server.health_status()
         if health["status"] == "degraded":  # unless the new process is up already
             assert status == 503 and "stopped answering" in health["problem"]
         assert server.wait_health("ok")["render_process_restarts"] == 1
@@ -93,7 +85,7 @@ def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
 
 
 def test_health_is_degraded_while_the_render_process_is_down() -> None:
-    with running_server(token=TOKEN) as server:
+    with ServerUnderTest(token=TOKEN) as server:
         pid = server.daemon.hub.worker.pid
         assert pid is not None
         os.kill(pid, signal.SIGSTOP)
@@ -101,7 +93,7 @@ def test_health_is_degraded_while_the_render_process_is_down() -> None:
             health = server.wait_health("degraded")
         finally:
             resume(pid)
-        status, _ = server.health()
+        status, _ = server.health_status()
         assert status in (503, 200)  # 200 once the new process is up
         assert health["render_process"] == "restarting"
         server.wait_health("ok")
@@ -115,7 +107,7 @@ def rss_mb(pid: int) -> float:
 
 
 def test_a_closed_session_gives_its_memory_back() -> None:
-    with running_server(token=TOKEN) as server:
+    with ServerUnderTest(token=TOKEN) as server:
         pid = server.daemon.hub.worker.pid
         assert pid is not None
         settings = {"scene": "rough", "smooth_normals": "aware", "codec": "lossy"}
@@ -138,7 +130,7 @@ def test_a_closed_session_gives_its_memory_back() -> None:
 
 
 def test_a_scene_that_is_not_prepared_in_time_is_refused_with_the_reason() -> None:
-    with running_server(token=TOKEN, scene_timeout_s=1.0) as server:
+    with ServerUnderTest(token=TOKEN, scene_timeout_s=1.0) as server:
         pid = server.daemon.hub.worker.pid
         assert pid is not None
         os.kill(pid, signal.SIGSTOP)  # it cannot prepare anything now

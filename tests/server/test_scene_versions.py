@@ -11,8 +11,9 @@ import numpy as np
 
 from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import Frame
-from tests.server.app_harness import Client, RunningServer, look_at, running_server
+from tests.server.app_harness import Client, look_at
 from tests.server.test_scene_loader import TETRAHEDRON_FACES, TETRAHEDRON_VERTICES, write_obj
+from tests.servers import ServerUnderTest
 
 CAMERA = look_at((0.5, 1.0, 5.0), (0.2, 0.5, 0.5))
 
@@ -26,7 +27,7 @@ def write_tetra_scene(folder: Path, albedo: list[float]) -> None:
     os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000_000))
 
 
-def frame_for(server: RunningServer, scene: str) -> Frame:
+def frame_for(server: ServerUnderTest, scene: str) -> Frame:
     with Client(server.ws_url) as client:
         client.hello(scene=scene)
         client.camera(1, CAMERA)
@@ -41,7 +42,7 @@ def colour(frame: Frame) -> np.ndarray:
 def test_scene_files_are_read_once_per_version(tmp_path: Path) -> None:
     write_obj(tmp_path / "tetra.obj", TETRAHEDRON_VERTICES, TETRAHEDRON_FACES)
     write_tetra_scene(tmp_path, [0.8, 0.2, 0.2])
-    with running_server(scene_dir=tmp_path) as server:
+    with ServerUnderTest(scene_dir=tmp_path) as server:
         first = colour(frame_for(server, "tetra"))
         # The mesh is not read again for the same version of the scene file.
         (tmp_path / "tetra.obj").write_text("this is not a mesh")

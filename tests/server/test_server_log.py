@@ -14,8 +14,9 @@ import msgpack
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from rwarp.common.protocol import PROTOCOL_VERSION, MessageType
-from tests.server.app_harness import TOKEN, Client, served_process
+from tests.server.app_harness import Client
 from tests.server.test_app_security import camera_body, far_view, hello_body, pack
+from tests.servers import TOKEN, served_process
 
 SECRET = "s3cr3t-t0ken-" + "9f2c" * 4
 
