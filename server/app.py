@@ -68,22 +68,22 @@ def create_app(settings: ServerSettings, hub: SessionHub | None = None) -> FastA
 
     @app.get("/health")
     async def health(response: Response) -> Health:
-        worker = sessions.worker
-        ok = worker.alive
+        supervisor = sessions.renderer
+        ok = supervisor.alive
         if not ok:
             response.status_code = 503
         return Health(
             status="ok" if ok else "degraded",
-            render_process=worker.state,
-            problem=worker.problem,
-            render_process_restarts=worker.restarts,
+            render_process=supervisor.state,
+            problem=supervisor.problem,
+            render_process_restarts=supervisor.restarts,
             version=package_version(),
             protocol_version=PROTOCOL_VERSION,
             sessions=len(sessions.sessions),
             max_sessions=settings.max_sessions,
             pending=sessions.pending,
-            frames_rendered=worker.frames_rendered,
-            renderer=worker.renderer,
+            frames_rendered=supervisor.frames_rendered,
+            renderer=supervisor.renderer,
         )
 
     @app.get("/scenes")

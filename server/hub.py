@@ -41,8 +41,12 @@ class SessionHub:
         self.settings = settings
         self.metrics = ServerMetrics()
         self.catalog = SceneCatalog(settings.scene_dir)
-        self.worker = RenderSupervisor(
-            settings.scene_dir, settings.log_level, settings.scene_timeout_s, self.metrics
+        self.renderer: RenderSupervisor = RenderSupervisor(
+            settings.scene_dir,
+            settings.log_level,
+            settings.hang_timeout_s,
+            settings.scene_timeout_s,
+            self.metrics,
         )
         self.sessions: dict[str, Session] = {}
         self.pending = 0  # connections whose HELLO has not passed the token check yet
@@ -52,7 +56,7 @@ class SessionHub:
         self._all_closed: asyncio.Event | None = None
         self.metrics.sessions.set_function(lambda: len(self.sessions))
         self.metrics.pending.set_function(lambda: self.pending)
-        self.metrics.watch(lambda: self.worker.alive)
+        self.metrics.watch(lambda: self.renderer.alive)
         self.metrics.watch_sessions(self._links)
 
     def start(self) -> None:
@@ -61,12 +65,12 @@ class SessionHub:
         with self._start_lock:
             if not self._started:
                 self.catalog.check()  # logs each broken file once, at start-up
-                self.worker.start()
+                self.renderer.start()
                 self._started = True
 
     def stop(self) -> None:
         """Stop the render process (blocks until it has released GL and exited)."""
-        self.worker.stop()
+        self.renderer.stop()
 
     async def serve(self, websocket: WebSocket) -> None:
         """Run one websocket connection from accept to close."""
@@ -140,15 +144,15 @@ class SessionHub:
         timeout = self.settings.scene_timeout_s
         async with asyncio.timeout(timeout):
             for attempt in range(2):
-                if not await asyncio.to_thread(self.worker.wait_running, timeout):
+                if not await asyncio.to_thread(self.renderer.wait_running, timeout):
                     raise TimeoutError
                 try:
                     # Shielded: a timeout must not cancel the shared future other sessions
                     # (and the render process's reader) still hold.
-                    await asyncio.shield(asyncio.wrap_future(self.worker.add_scene(name)))
+                    await asyncio.shield(asyncio.wrap_future(self.renderer.add_scene(name)))
                     return
                 except RuntimeError:
-                    if attempt or self.worker.alive:
+                    if attempt or self.renderer.alive:
                         raise
                     # The process died meanwhile (a client reconnecting after a crash gets
                     # here first): prepare the scene again on the one that replaces it.

@@ -1,4 +1,4 @@
-"""The render process's own side: a ``RenderWorker`` driven by commands from its pipe.
+"""The render process's own side: a ``LocalRenderer`` driven by commands from its pipe.
 
 The parent side, and why rendering runs in a process of its own, is ``rwarp.server.render_process``.
 The child loads scenes by catalog name in a loader thread and keeps them by file version
@@ -10,17 +10,34 @@ service.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import signal
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
 
 from rwarp.common.scene import Scene
 from rwarp.common.scene_json import SceneError
-from rwarp.server.render_jobs import Delivery, RenderedFrame, RenderFailure
+from rwarp.server.render_jobs import Delivery, FrameRequest, RenderedFrame, RenderFailure
+from rwarp.server.render_pipe import (
+    Alive,
+    Answer,
+    CloseSession,
+    Command,
+    FrameSent,
+    Heartbeat,
+    LoadScene,
+    OpenSession,
+    Result,
+    SceneReady,
+    Started,
+    StartFailed,
+    Stop,
+    Stopped,
+    Submit,
+)
 from rwarp.server.render_worker import RenderWorker
 from rwarp.server.scene_catalog import SceneCatalog, SceneVersion
 
@@ -55,15 +72,68 @@ class SceneStore:
             return self._failed[name][1]
         good_version, scene = self._good[name]
         try:
-            self.worker.add_scene(name, scene, good_version).result()
+            self.worker.build_scene(name, scene, good_version).result()
         except Exception as error:
             logger.exception("scene %s: building its raytracer failed", name)
             return f"building its raytracer failed: {error!r}"
         return None
 
 
+class LocalRenderer:
+    """The ``Renderer`` in this process: a ``RenderWorker`` and its ``SceneStore``, scenes
+    loaded by catalog name in a loader thread (what the render process runs; tests use it
+    in-process)."""
+
+    def __init__(self, scene_dir: Path | None) -> None:
+        self.worker = RenderWorker()
+        self._store = SceneStore(SceneCatalog(scene_dir), self.worker)
+        self._loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rwarp-scene")
+
+    def start(self) -> None:
+        """Start the render thread; raises ``GLError`` where it gets no GL context."""
+        self.worker.start()
+
+    def stop(self) -> None:
+        self._loader.shutdown(wait=True, cancel_futures=True)
+        self.worker.stop()
+
+    @property
+    def renderer(self) -> str:
+        return self.worker.renderer
+
+    @property
+    def frames_rendered(self) -> int:
+        return self.worker.frames_rendered
+
+    def add_scene(self, name: str) -> Future[None]:
+        future: Future[None] = Future()
+
+        def load() -> None:
+            error = self._store.prepare(name)
+            if error is None:
+                future.set_result(None)
+            else:
+                future.set_exception(RuntimeError(error))
+
+        self._loader.submit(load)
+        return future
+
+    def open_session(self, session_id: str, deliver: Delivery) -> None:
+        self.worker.open_session(session_id, deliver)
+
+    def close_session(self, session_id: str) -> None:
+        self.worker.close_session(session_id)
+
+    def submit(self, session_id: str, request: FrameRequest) -> None:
+        self.worker.submit(session_id, request)
+
+    def frame_sent(self, session_id: str) -> None:
+        self.worker.frame_sent(session_id)
+
+
 def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None:
-    """The render process: a ``RenderWorker`` driven by the commands from the pipe.
+    """The render process: a ``LocalRenderer`` driven by the commands from the pipe
+    (``rwarp.server.render_pipe``).
 
     It ignores SIGINT and SIGTERM (a terminal's Ctrl+C or systemd reach the whole process
     group): it lives exactly as long as its pipe to the server, which stops it after the
@@ -75,53 +145,52 @@ def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None
     logging.basicConfig(level=level, format="%(levelname)s:     [render] %(message)s")
     send_lock = threading.Lock()
 
-    def send(*message: Any) -> None:
+    def send(message: Answer) -> None:
         with send_lock:
             conn.send(message)
 
-    worker = RenderWorker()
+    renderer = LocalRenderer(scene_dir)
     try:
-        worker.start()
+        renderer.start()
     except Exception as error:
-        send("failed", str(error))
+        send(StartFailed(str(error)))
         return
-    send("started", worker.renderer)
-    store = SceneStore(SceneCatalog(scene_dir), worker)
-    loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rwarp-scene")
+    send(Started(renderer.renderer))
 
-    def load(name: str) -> None:
-        send("scene", name, store.prepare(name))
+    def scene_ready(name: str, future: Future[None]) -> None:
+        error = future.exception()
+        send(SceneReady(name, None if error is None else str(error)))
 
     def delivery(session_id: str) -> Delivery:
         def deliver(result: RenderedFrame | RenderFailure) -> None:
-            send("result", session_id, result, worker.frames_rendered)
+            send(Result(session_id, result, renderer.frames_rendered))
 
         return deliver
 
     try:
         while True:
             try:
-                command = conn.recv()
+                command: Command = conn.recv()
             except (EOFError, OSError):  # the server is gone
                 break
-            kind = command[0]
-            if kind == "stop":
-                break
-            if kind == "scene":
-                loader.submit(load, command[1])
-            elif kind == "open":
-                worker.open_session(command[1], delivery(command[1]))
-            elif kind == "close":
-                worker.close_session(command[1])
-            elif kind == "submit":
-                worker.submit(command[1], command[2])
-            elif kind == "sent":
-                worker.frame_sent(command[1])
-            elif kind == "heartbeat":
-                send("alive", command[1], worker.busy_s())
+            match command:
+                case Stop():
+                    break
+                case LoadScene(name):
+                    future = renderer.add_scene(name)
+                    future.add_done_callback(functools.partial(scene_ready, name))
+                case OpenSession(session_id):
+                    renderer.open_session(session_id, delivery(session_id))
+                case CloseSession(session_id):
+                    renderer.close_session(session_id)
+                case Submit(session_id, request) if request is not None:
+                    renderer.submit(session_id, request)
+                case FrameSent(session_id):
+                    renderer.frame_sent(session_id)
+                case Heartbeat(number):
+                    send(Alive(number, *renderer.worker.busy()))
     finally:
-        loader.shutdown(wait=True, cancel_futures=True)
-        worker.stop()
+        renderer.stop()
         with contextlib.suppress(OSError, ValueError):
-            send("stopped")
+            send(Stopped())
         conn.close()

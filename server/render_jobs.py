@@ -1,10 +1,18 @@
-"""What a session asks of the render thread and what it gets back (``rwarp.server.render_worker``
-runs them; ``rwarp.server.render_process`` carries them across the process boundary)."""
+"""The render contract: what a session asks of a ``Renderer`` and what it gets back.
+
+Three classes implement ``Renderer``: ``rwarp.server.render_child.LocalRenderer`` (the render
+thread and its scenes, in this process), ``rwarp.server.render_process.RenderProcess`` (the
+same in a child process, over ``rwarp.server.render_pipe``) and
+``rwarp.server.render_supervisor.RenderSupervisor`` (a render process kept running), which
+is what the server's sessions talk to (``SessionHub.renderer``).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 from rwarp.common.camera import Camera
 
@@ -50,3 +58,26 @@ class RenderFailure:
 
 
 Delivery = Callable[[RenderedFrame | RenderFailure], None]
+
+
+@runtime_checkable
+class Renderer(Protocol):
+    """What the sessions call; every call returns at once (the work happens elsewhere)."""
+
+    def add_scene(self, name: str) -> Future[None]:
+        """Make the catalog's scene ``name`` renderable; the future fails with why it is not."""
+        ...
+
+    def open_session(self, session_id: str, deliver: Delivery) -> None:
+        """From now on, ``deliver`` gets the session's frames (or failures), in order."""
+        ...
+
+    def close_session(self, session_id: str) -> None: ...
+
+    def submit(self, session_id: str, request: FrameRequest) -> None:
+        """Make ``request`` the session's next render, replacing one not yet started."""
+        ...
+
+    def frame_sent(self, session_id: str) -> None:
+        """The session's last frame is on its socket: it may have the next render."""
+        ...

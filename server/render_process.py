@@ -29,12 +29,28 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any
 
 from rwarp.common.gl import GLError
 from rwarp.common.latest import Latest
 from rwarp.server.render_child import child_main
 from rwarp.server.render_jobs import Delivery, FrameRequest, RenderedFrame, RenderFailure
+from rwarp.server.render_pipe import (
+    Alive,
+    Answer,
+    CloseSession,
+    Command,
+    FrameSent,
+    Heartbeat,
+    LoadScene,
+    OpenSession,
+    Result,
+    SceneReady,
+    Started,
+    StartFailed,
+    Stop,
+    Stopped,
+    Submit,
+)
 
 logger = logging.getLogger("rwarp.server")
 
@@ -43,7 +59,8 @@ STOP_TIMEOUT_S = 10.0
 
 
 class RenderProcess:
-    """Parent side: the ``RenderWorker`` methods the sessions use, run in the child."""
+    """Parent side: a ``Renderer`` whose work is done in the child (``LocalRenderer`` there),
+    over the pipe messages of ``rwarp.server.render_pipe``."""
 
     def __init__(self, scene_dir: Path | None, log_level: str = "info") -> None:
         context = multiprocessing.get_context("spawn")
@@ -58,7 +75,7 @@ class RenderProcess:
         # Guards the tables below. Commands go out through a writer thread: a child busy in
         # a long GL call reads no commands, and the event loop must never wait on the pipe.
         self._lock = threading.Condition()
-        self._commands: deque[tuple[Any, ...]] = deque()
+        self._commands: deque[Command] = deque()
         self._latest: dict[str, Latest[FrameRequest]] = {}  # submitted, not yet written
         self._deliveries: dict[str, Delivery] = {}
         self._scene_futures: dict[str, Future[None]] = {}
@@ -68,9 +85,10 @@ class RenderProcess:
         self.renderer = ""
         self.frames_rendered = 0
         # Heartbeat: when the child last answered one, and how long its render thread had
-        # then been inside one piece of work (see ``rwarp.server.render_supervisor``).
+        # then been inside one frame or scene (see ``rwarp.server.render_supervisor``).
         self.last_alive = time.monotonic()
-        self.busy_s = 0.0
+        self.frame_s = 0.0
+        self.scene_s = 0.0
         self._kill_reason: str | None = None
         self.exit_reason: str | None = None
         self.on_exit: Callable[[str], None] | None = None  # called once, with exit_reason
@@ -83,17 +101,17 @@ class RenderProcess:
         if not self._conn.poll(START_TIMEOUT_S):
             self._process.kill()
             raise RuntimeError(f"the render process did not start within {START_TIMEOUT_S} s")
-        kind, detail = self._conn.recv()
-        if kind != "started":
+        answer: Answer = self._conn.recv()
+        if not isinstance(answer, Started):
             self._process.join(STOP_TIMEOUT_S)
-            raise GLError(detail)
-        self.renderer = detail
+            raise GLError(answer.error if isinstance(answer, StartFailed) else repr(answer))
+        self.renderer = answer.renderer
         self.last_alive = time.monotonic()
         self._reader.start()
         self._writer.start()
 
     def stop(self) -> None:
-        self._send("stop")  # also wakes the writer when the child is gone already
+        self._send(Stop())  # also wakes the writer when the child is gone already
         if self._process.is_alive():
             self._process.join(STOP_TIMEOUT_S)
         if self._process.is_alive():
@@ -112,7 +130,7 @@ class RenderProcess:
             self._process.kill()
 
     def heartbeat(self, number: int) -> None:
-        self._send("heartbeat", number)
+        self._send(Heartbeat(number))
 
     @property
     def alive(self) -> bool:
@@ -133,36 +151,36 @@ class RenderProcess:
                     future.set_exception(RuntimeError("the render process exited"))
                     return future
                 self._scene_futures[name] = future
-                self._send_locked("scene", name)
+                self._send_locked(LoadScene(name))
             return future
 
     def open_session(self, session_id: str, deliver: Delivery) -> None:
         with self._lock:
             self._deliveries[session_id] = deliver
-            self._send_locked("open", session_id)
+            self._send_locked(OpenSession(session_id))
 
     def close_session(self, session_id: str) -> None:
         with self._lock:
             self._latest.pop(session_id, None)
             if self._deliveries.pop(session_id, None) is not None:
-                self._send_locked("close", session_id)
+                self._send_locked(CloseSession(session_id))
 
     def submit(self, session_id: str, request: FrameRequest) -> None:
         """Replace the session's request, here if the last one is not written yet."""
         with self._lock:
             if not self._latest.setdefault(session_id, Latest()):
-                self._commands.append(("submit", session_id))
+                self._commands.append(Submit(session_id))
                 self._lock.notify()
             self._latest[session_id].put(request)
 
     def frame_sent(self, session_id: str) -> None:
-        self._send("sent", session_id)
+        self._send(FrameSent(session_id))
 
-    def _send(self, *command: Any) -> None:
+    def _send(self, command: Command) -> None:
         with self._lock:
-            self._send_locked(*command)
+            self._send_locked(command)
 
-    def _send_locked(self, *command: Any) -> None:
+    def _send_locked(self, command: Command) -> None:
         self._commands.append(command)
         self._lock.notify()
 
@@ -172,17 +190,17 @@ class RenderProcess:
                 while not self._commands:
                     self._lock.wait()
                 command = self._commands.popleft()
-                if command[0] == "submit":
-                    slot = self._latest.get(command[1])
+                if isinstance(command, Submit):
+                    slot = self._latest.get(command.session_id)
                     request = None if slot is None else slot.take()
                     if request is None:  # the session closed meanwhile
                         continue
-                    command = (*command, request)
+                    command = Submit(command.session_id, request)
             try:
                 self._conn.send(command)
             except (OSError, ValueError):  # the child is gone; the reader says so
                 return
-            if command[0] == "stop":
+            if isinstance(command, Stop):
                 return
 
     def _read(self) -> None:
@@ -191,7 +209,7 @@ class RenderProcess:
                 message = self._conn.recv()
             except (EOFError, OSError):
                 break
-            if message[0] == "stopped":
+            if isinstance(message, Stopped):
                 return
             try:
                 self._handle(message)
@@ -199,21 +217,20 @@ class RenderProcess:
                 logger.exception("handling a message of the render process failed")
         self._child_died()
 
-    def _handle(self, message: tuple[Any, ...]) -> None:
-        kind = message[0]
-        if kind == "result":
-            _, session_id, result, rendered = message
-            self.frames_rendered = rendered
-            with self._lock:
-                deliver = self._deliveries.get(session_id)
-            if isinstance(result, RenderedFrame) and self.on_frame is not None:
-                self.on_frame(result)
-            if deliver is not None:
-                _call(deliver, result)
-        elif kind == "alive":
-            self.last_alive, self.busy_s = time.monotonic(), message[2]
-        elif kind == "scene":
-            self._scene_ready(message[1], message[2])
+    def _handle(self, message: Answer) -> None:
+        match message:
+            case Result(session_id, result, rendered):
+                self.frames_rendered = rendered
+                with self._lock:
+                    deliver = self._deliveries.get(session_id)
+                if isinstance(result, RenderedFrame) and self.on_frame is not None:
+                    self.on_frame(result)
+                if deliver is not None:
+                    _call(deliver, result)
+            case Alive(_, frame_s, scene_s):
+                self.last_alive, self.frame_s, self.scene_s = time.monotonic(), frame_s, scene_s
+            case SceneReady(name, error):
+                self._scene_ready(name, error)
 
     def _scene_ready(self, name: str, error: str | None) -> None:
         with self._lock:

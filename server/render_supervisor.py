@@ -6,8 +6,9 @@ its command thread (which is not the render thread) with how long its render thr
 inside the current frame or scene preparation. The process counts as
 
 * **hung** when no answer came for ``HEARTBEAT_TIMEOUT_S`` (stopped, deadlocked, or stuck in
-  a call that holds the interpreter lock), or when one piece of work has lasted longer than
-  ``busy_limit_s`` (a GPU that never finishes a dispatch): it is killed;
+  a call that holds the interpreter lock), or when one frame has taken longer than
+  ``hang_timeout_s`` or one scene preparation longer than ``scene_timeout_s`` (a GPU that
+  never finishes a dispatch): it is killed;
 * **dead** when its pipe closed (a driver crash, the OOM killer, ``kill -9``).
 
 Either way the sessions it served are closed with 1011 and the reason, ``/health`` reports
@@ -23,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
+from enum import StrEnum
 from pathlib import Path
 
 from rwarp.server.metrics import ServerMetrics
@@ -37,22 +39,33 @@ FIRST_BACKOFF_S = 0.25
 MAX_BACKOFF_S = 30.0
 STABLE_S = 60.0
 
-RUNNING, RESTARTING, STOPPED = "running", "restarting", "stopped"
+
+class SupervisorState(StrEnum):
+    RUNNING = "running"
+    RESTARTING = "restarting"
+    STOPPED = "stopped"
+
+
+RUNNING, RESTARTING, STOPPED = SupervisorState
 
 
 class RenderSupervisor:
+    """A ``Renderer`` that keeps a render process running (see the module docstring)."""
+
     def __init__(
         self,
         scene_dir: Path | None,
         log_level: str,
-        busy_limit_s: float,
+        hang_timeout_s: float,
+        scene_timeout_s: float,
         metrics: ServerMetrics | None = None,
     ) -> None:
         self._new_process: Callable[[], RenderProcess] = lambda: RenderProcess(scene_dir, log_level)
         self.process = self._new_process()
-        self.busy_limit_s = busy_limit_s
+        self.hang_timeout_s = hang_timeout_s
+        self.scene_timeout_s = scene_timeout_s
         self.metrics = metrics
-        self.state = STOPPED
+        self.state: SupervisorState = STOPPED
         self.problem: str | None = None  # why the last process ended, while restarting
         self.restarts = 0
         self._running = threading.Event()
@@ -165,8 +178,10 @@ class RenderSupervisor:
         silent_s = time.monotonic() - process.last_alive
         if silent_s > HEARTBEAT_TIMEOUT_S:
             return f"the render process stopped answering ({silent_s:.1f} s without a heartbeat)"
-        if process.busy_s > self.busy_limit_s:
-            return f"the render process spent over {self.busy_limit_s:g} s on one frame or scene"
+        if process.frame_s > self.hang_timeout_s:
+            return f"the render process spent over {self.hang_timeout_s:g} s on one frame"
+        if process.scene_s > self.scene_timeout_s:
+            return f"the render process spent over {self.scene_timeout_s:g} s on one scene"
         process.heartbeat(beat)
         return None
 

@@ -88,7 +88,8 @@ class RenderWorker:
         self._preparing: list[_Preparation] = []
         self._tracers: OrderedDict[str, Raytracer] = OrderedDict()  # least recently used first
         self._versions: dict[str, object] = {}  # of each raytracer's scene (file version)
-        self._busy_since: float | None = None  # time.monotonic() when the current work began
+        # time.monotonic() when the current work began, and whether it prepares a scene
+        self._busy: tuple[float, bool] | None = None
         self._stopping = False
         self._trim = False  # a session closed: free what only it needed (see _give_back)
         self._thread = threading.Thread(target=self._run, name="rwarp-render", daemon=True)
@@ -119,17 +120,21 @@ class RenderWorker:
     def alive(self) -> bool:
         return self._thread.is_alive()
 
-    def busy_s(self) -> float:
-        """Seconds the render thread has been inside its current render or preparation."""
-        since = self._busy_since
-        return 0.0 if since is None else time.monotonic() - since
+    def busy(self) -> tuple[float, float]:
+        """Seconds the render thread has been inside its current frame and inside its current
+        scene preparation (0 for what it is not doing)."""
+        busy = self._busy
+        if busy is None:
+            return 0.0, 0.0
+        elapsed = time.monotonic() - busy[0]
+        return (0.0, elapsed) if busy[1] else (elapsed, 0.0)
 
     def scene_version(self, name: str) -> object:
         """The version of scene ``name`` whose raytracer is built, or ``NOT_BUILT``."""
         with self._condition:
             return self._versions[name] if name in self._tracers else NOT_BUILT
 
-    def add_scene(self, name: str, scene: Scene, version: object = None) -> Future[None]:
+    def build_scene(self, name: str, scene: Scene, version: object = None) -> Future[None]:
         """Build the scene's raytracer on the render thread (replacing one of another
         version); the future is done when it is built."""
         future: Future[None] = Future()
@@ -194,14 +199,14 @@ class RenderWorker:
 
     def _serve(self, ctx: moderngl.Context) -> None:
         while (work := self._wait_for_work()) is not None:
-            self._busy_since = time.monotonic()
+            self._busy = (time.monotonic(), isinstance(work, _Preparation))
             if isinstance(work, _Preparation):
                 self._prepare(ctx, work)
             elif isinstance(work, _Job):
                 self._render(work.session_id, work.slot, work.request)
             else:
                 self._give_back()
-            self._busy_since = None
+            self._busy = None
 
     def _wait_for_work(self) -> _Preparation | _Job | object | None:
         """The next piece of work, or None once the worker is stopping."""

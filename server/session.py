@@ -50,8 +50,7 @@ from rwarp.common.protocol import (
 from rwarp.common.session_params import SessionParams
 from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
 from rwarp.server.metrics import ServerMetrics, SessionLink
-from rwarp.server.render_jobs import FrameRequest, RenderedFrame, RenderFailure
-from rwarp.server.render_supervisor import RenderSupervisor
+from rwarp.server.render_jobs import FrameRequest, RenderedFrame, Renderer, RenderFailure
 from rwarp.server.scene_catalog import SceneCatalog
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
 from rwarp.server.session_state import SessionLimits, SessionState, close_reason, end_of
@@ -75,8 +74,10 @@ class SessionHost(Protocol):
 
     settings: ServerSettings
     metrics: ServerMetrics
-    worker: RenderSupervisor
     catalog: SceneCatalog
+
+    @property
+    def renderer(self) -> Renderer: ...
 
     def admit(self, session: Session) -> None: ...
 
@@ -150,7 +151,7 @@ class Session:
             if unexpected is not None:
                 logger.error("session %s failed", self.id, exc_info=unexpected)
         finally:
-            self.hub.worker.close_session(self.id)
+            self.hub.renderer.close_session(self.id)
         logger.info(
             "session %s (%s) ended: %s after %d frame(s)",
             self.id,
@@ -173,7 +174,7 @@ class Session:
             params = await self._checked(hello.session_params())
         except SettingsError as error:
             raise SessionEndError(error.code, error.message) from None
-        self.hub.worker.open_session(self.id, self._deliver_threadsafe)
+        self.hub.renderer.open_session(self.id, self._deliver_threadsafe)
         scenes = await asyncio.to_thread(self.hub.catalog.names)
         await self._send(serialize(self.state.start(params, scenes)))
         logger.info("session %s (%s) started: %s", self.id, self._client, params)
@@ -275,7 +276,7 @@ class Session:
             self._wake.set()
             return
         if answer is not None:
-            self.hub.worker.submit(self.id, answer)
+            self.hub.renderer.submit(self.id, answer)
             return
         stream = self.state.stream
         if self.state.wanted is None or stream is None or self._pump_timer is not None:
@@ -336,7 +337,7 @@ class Session:
                 await self._send(result.data)
                 self.hub.metrics.observe_send(len(result.data), time.perf_counter() - start)
                 self.frames_sent += 1
-                self.hub.worker.frame_sent(self.id)
+                self.hub.renderer.frame_sent(self.id)
                 self._pump()
 
     async def _send(self, data: bytes) -> None:

@@ -95,6 +95,13 @@ class ServerSettings(BaseSettings):
         "raytracer before the HELLO is refused with 1011",
         json_schema_extra={"metavar": "SECONDS"},
     )
+    hang_timeout_s: float = Field(
+        default=120.0,
+        gt=0.0,
+        description="seconds the render process may spend on one frame before it is taken as "
+        "hung, killed and started again (its sessions are closed with 1011)",
+        json_schema_extra={"metavar": "SECONDS"},
+    )
     max_pings_per_s: float = Field(
         default=20.0,
         gt=0.0,

@@ -30,15 +30,11 @@ layout(std430, binding = TAPS_BINDING) readonly buffer Taps {
 layout(std430, binding = ROWS_BINDING) writeonly buffer Rows {
     vec4 rows[];
 };
+uniform ivec2 u_size;
 #elif defined(COLUMNS_PASS)
-layout(std430, binding = NORMAL_BINDING) readonly buffer Normals {
-    vec4 normal_ids[];  // xyz = normal, w = object id
-};
+#include "smooth_buffers.glsl"
 layout(std430, binding = ROWS_BINDING) readonly buffer Rows {
     vec4 rows[];
-};
-layout(std430, binding = SMOOTHED_BINDING) writeonly buffer Smoothed {
-    vec4 smoothed[];
 };
 uniform float u_roughness_start;
 uniform float u_roughness_full;
@@ -46,7 +42,6 @@ uniform float u_roughness_full;
 #error "define ROWS_PASS or COLUMNS_PASS"
 #endif
 
-uniform ivec2 u_size;
 uniform int u_stride;
 uniform int u_pad;
 uniform float u_weights[RADIUS + 1];
@@ -169,7 +164,7 @@ void main() {
 #define STORE(c, at) rows[(across + u_pad) * u_size.x + at] = result(c, vec3(0.0));
 #else
 #define STORE(c, at) smoothed[(at) * u_size.x + across] = \
-        result(c, normal_ids[(at) * u_size.x + across].xyz);
+        result(c, normals[(at) * u_size.x + across].xyz);
 #endif
 #define CENTRE(c) \
     if (c < CENTRES && start + c * u_stride < extent.x) { \

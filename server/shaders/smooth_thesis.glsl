@@ -16,15 +16,7 @@
 // lane, so loads dominate.
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
-// Buffers hold one vec4 per pixel at row * u_size.x + col, row 0 at the top.
-layout(std430, binding = NORMAL_BINDING) readonly buffer Normals {
-    vec4 normals[];  // xyz = normal, w = object id
-};
-layout(std430, binding = SMOOTHED_BINDING) writeonly buffer Smoothed {
-    vec4 smoothed[];
-};
-
-uniform ivec2 u_size;
+#include "smooth_buffers.glsl"
 
 // WALK_STEPS, EQUAL_NEIGHBOUR, BACKGROUND_LENGTH, REPEATED_SAMPLE, PERPENDICULAR_DOT and
 // PERPENDICULAR_WEIGHT come as defines from server/smoothing.py (flag_defines).

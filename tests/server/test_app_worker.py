@@ -25,7 +25,7 @@ def worker() -> Iterator[RenderWorker]:
     worker = RenderWorker()
     worker.start()
     try:
-        worker.add_scene("thesis", builtin_scene("thesis")).result(timeout=60)
+        worker.build_scene("thesis", builtin_scene("thesis")).result(timeout=60)
         yield worker
     finally:
         worker.stop()
@@ -92,3 +92,27 @@ def test_a_failed_render_is_reported_to_its_session_only(worker: RenderWorker) -
     finally:
         worker.close_session("broken")
         worker.close_session("fine")
+
+
+def test_the_three_renderers_keep_one_contract() -> None:
+    # The in-process renderer, the render process and the supervisor are interchangeable
+    # behind Renderer: the same methods with the same parameters (mypy checks the types).
+    import inspect
+
+    from rwarp.server.render_child import LocalRenderer
+    from rwarp.server.render_jobs import Renderer
+    from rwarp.server.render_process import RenderProcess
+    from rwarp.server.render_supervisor import RenderSupervisor
+
+    calls = [name for name in vars(Renderer) if not name.startswith("_")]
+    assert calls == ["add_scene", "open_session", "close_session", "submit", "frame_sent"]
+    for implementation in (LocalRenderer, RenderProcess, RenderSupervisor):
+        for name in calls:
+            wanted = inspect.signature(getattr(Renderer, name))
+            assert inspect.signature(getattr(implementation, name)) == wanted, (
+                implementation,
+                name,
+            )
+    renderer: Renderer = LocalRenderer(None)
+    assert isinstance(renderer, Renderer)
+    renderer.stop()

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from rwarp.common.protocol import PROTOCOL_VERSION, CloseCode, Hello
+from rwarp.common.protocol import PROTOCOL_VERSION, CloseCode, ErrorMessage, Frame, FrameAck, Hello
 from tests.server.app_harness import HEIGHT, WIDTH, Client, check_serves, look_at
 from tests.servers import TOKEN, ServerUnderTest
 
@@ -49,7 +49,7 @@ def test_a_killed_render_process_is_restarted_and_serves_again() -> None:
     with ServerUnderTest(token=TOKEN) as server:
         with Client(server.ws_url) as client:
             client.hello()
-            old = server.daemon.hub.worker.pid
+            old = server.daemon.hub.renderer.pid
             assert old is not None
             os.kill(old, signal.SIGKILL)
             code, reason, errors = client.closed()
@@ -57,7 +57,7 @@ def test_a_killed_render_process_is_restarted_and_serves_again() -> None:
         assert [error.message for error in errors] == [reason]
         health = server.wait_health("ok")
         assert health["render_process_restarts"] == 1
-        assert server.daemon.hub.worker.pid != old
+        assert server.daemon.hub.renderer.pid != old
         assert process_state(old) is None, "the killed child must be reaped, not left a zombie"
         check_serves(server)
         assert metric(server, "rwarp_render_process_restarts_total") == 1.0
@@ -68,7 +68,7 @@ def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
     with ServerUnderTest(token=TOKEN) as server:
         with Client(server.ws_url) as client:
             client.hello()
-            old = server.daemon.hub.worker.pid
+            old = server.daemon.hub.renderer.pid
             assert old is not None
             os.kill(old, signal.SIGSTOP)
             try:
@@ -86,7 +86,7 @@ def test_a_hung_render_process_is_reported_killed_and_replaced() -> None:
 
 def test_health_is_degraded_while_the_render_process_is_down() -> None:
     with ServerUnderTest(token=TOKEN) as server:
-        pid = server.daemon.hub.worker.pid
+        pid = server.daemon.hub.renderer.pid
         assert pid is not None
         os.kill(pid, signal.SIGSTOP)
         try:
@@ -108,7 +108,7 @@ def rss_mb(pid: int) -> float:
 
 def test_a_closed_session_gives_its_memory_back() -> None:
     with ServerUnderTest(token=TOKEN) as server:
-        pid = server.daemon.hub.worker.pid
+        pid = server.daemon.hub.renderer.pid
         assert pid is not None
         settings = {"scene": "rough", "smooth_normals": "aware", "codec": "lossy"}
         with Client(server.ws_url) as client:  # compiles the programs at a small size
@@ -131,7 +131,7 @@ def test_a_closed_session_gives_its_memory_back() -> None:
 
 def test_a_scene_that_is_not_prepared_in_time_is_refused_with_the_reason() -> None:
     with ServerUnderTest(token=TOKEN, scene_timeout_s=1.0) as server:
-        pid = server.daemon.hub.worker.pid
+        pid = server.daemon.hub.renderer.pid
         assert pid is not None
         os.kill(pid, signal.SIGSTOP)  # it cannot prepare anything now
         try:
@@ -152,3 +152,23 @@ def test_a_scene_that_is_not_prepared_in_time_is_refused_with_the_reason() -> No
         assert reason == "scene 'rough' was not ready within 1 s"
         server.wait_health("ok")
         check_serves(server)
+
+
+def test_a_frame_over_the_hang_limit_has_the_render_process_replaced() -> None:
+    # A limit far below what a 640x360 frame takes on any renderer; the scene's preparation
+    # (longer still) is bounded by scene_timeout_s, not by this limit, so the session starts.
+    reason = "the render process spent over 0.001 s on one frame"
+    with ServerUnderTest(token=TOKEN, hang_timeout_s=0.001) as server:
+        old = server.daemon.hub.renderer.pid
+        with Client(server.ws_url) as client:
+            client.hello(width=640, height=360)
+            for seq in range(10_000):  # until a heartbeat finds a frame under way
+                client.camera(seq, look_at((0.01 * seq, 4.0, 8.0), (0.0, 1.0, -1.0)))
+                message = client.receive()
+                if not isinstance(message, Frame):
+                    break
+                client.send(FrameAck(message.frame_number, decoded=True))
+            assert message == ErrorMessage(CloseCode.INTERNAL_ERROR, reason)
+            assert client.closed()[:2] == (CloseCode.INTERNAL_ERROR, reason)
+        assert server.wait_health("ok")["render_process_restarts"] == 1
+        assert server.daemon.hub.renderer.pid != old
