@@ -56,21 +56,18 @@ from rwarp.client.stats import (
     RoundTrips,
     now_ms,
 )
+from rwarp.common.control_messages import ErrorMessage, Ping, Pong, Unchanged
 from rwarp.common.latest import Latest
 from rwarp.common.protocol import (
     CameraUpdate,
-    ErrorMessage,
     Frame,
     Hello,
-    Ping,
-    Pong,
-    ProtocolError,
-    SessionSettings,
-    Unchanged,
     Welcome,
     parse_server_message,
     serialize,
 )
+from rwarp.common.protocol_checks import ProtocolError
+from rwarp.common.session_params import SessionSettings
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
 # What a connection attempt may fail with and be tried again.

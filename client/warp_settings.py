@@ -62,10 +62,7 @@ class WarpSettings:
     method: str = _tuned("full", "how the reference reaches the display", choices=METHODS)
     steps: int = _tuned(20, "search step budget, 0..1000")
     threshold_rad: float = _tuned(
-        0.03,
-        "angle (radians) below which a search has succeeded",
-        flag="--threshold",
-        metavar="RAD",
+        0.03, "angle (radians) a match must come within", flag="--threshold", metavar="RAD"
     )
     step_rule: str = _tuned("gauss_newton", "the search's step", choices=STEP_RULES)
     early_exit: bool = _tuned(True, "always spend the whole step budget")
@@ -78,10 +75,7 @@ class WarpSettings:
     max_step_px: float = 16.0  # Gauss-Newton trust-region radius, in reference pixels
     thesis_rate: float = 1e-5  # the thesis's step: uv (in [0, 1]) -= rate * gradient
     max_footprint_px: float = _tuned(
-        4.0,
-        "largest splat half-extent in display pixels, 0.5..16",
-        flag="--footprint",
-        metavar="PX",
+        4.0, "largest splat half-extent, display pixels, 0.5..16", flag="--footprint", metavar="PX"
     )
     hole_fill: str = _tuned("farthest", "how holes are filled", choices=HOLE_FILLS)
     fill_radius: int = _tuned(4, "hole search radius, pixels", metavar="PX")

@@ -52,13 +52,17 @@ def _param(
     check: Check,
     help: str,
     *,
+    default: object = MISSING,
     wire_default: object = MISSING,
-    tool_default: object,
+    tool_default: object = MISSING,
     choices: tuple[str, ...] | None = None,
     metavar: str | None = None,
 ) -> Any:
     """A ``SessionParams`` field: ``wire_default`` is what a message lacking it means (none:
-    the field is required), ``tool_default`` what ``rwarp view`` asks for when not told."""
+    the field is required), ``tool_default`` what ``rwarp view`` asks for when not told;
+    ``default`` sets both."""
+    if default is not MISSING:
+        wire_default = tool_default = default
     metadata = {
         "check": check,
         "help": help,
@@ -81,8 +85,7 @@ class SessionParams(FieldChecks):
     smooth_normals: str = _param(
         _choices(SMOOTHING_MODES),
         "normal smoothing for the reflection search",
-        wire_default="off",
-        tool_default="off",
+        default="off",
         choices=SMOOTHING_MODES,
     )
     codec: str = _param(
@@ -95,8 +98,7 @@ class SessionParams(FieldChecks):
     quality: int = _param(
         _ints(1, 100),
         "lossy codec quality, 1..100 (with auto: the highest it uses)",
-        wire_default=90,
-        tool_default=90,
+        default=90,
     )
     # A fraction of the display's half-width added on every side of the rendered reference.
     guard_band: float = _param(
@@ -111,28 +113,24 @@ class SessionParams(FieldChecks):
         _floats(0.0, 16.0),
         "adaptive guard band: the band widens to cover the recent turns, its density lowered so "
         "a reference takes at most this many times the plain band's pixels; 0: a fixed band",
-        wire_default=0.0,
-        tool_default=0.0,
+        default=0.0,
         metavar="TIMES",
     )
     density: float = _param(
         _floats(0.25, 1.0),
         "reference pixels per side, a fraction of the display's (with auto: the most it uses)",
-        wire_default=1.0,
-        tool_default=1.0,
+        default=1.0,
     )
     target_fps: float = _param(
         _floats(1.0, 240.0),
         "reference rate the auto codec chooses its quality for, frames a second",
-        wire_default=30.0,
-        tool_default=30.0,
+        default=30.0,
         metavar="FPS",
     )
     max_mbps: float = _param(
         _floats(0.0, 100_000.0),
         "most the stream may take, Mbit/s (the auto codec stays below it); 0: no bound",
-        wire_default=0.0,
-        tool_default=0.0,
+        default=0.0,
         metavar="MBPS",
     )
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TypedDict
 
 from rwarp.client.camera_path import CameraPath, Keyframe, RecordedPath, StrafePath
 from rwarp.common.camera import START_EYE, START_TARGET, Camera
@@ -108,6 +109,16 @@ def _fast_strafe(start: Camera) -> CameraPath:
     return StrafePath(start, amplitude=0.8, period_s=1.2)
 
 
+class _Viewpoint(TypedDict):
+    path: PathMaker
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+
+
+# Strafing past the big sphere, close by: the floor and wall behind it come into view.
+PAST_THE_SPHERE = _Viewpoint(path=_fast_strafe, eye=(1.5, 2.2, 3.0), target=(-1.4, 1.6, -0.8))
+
+
 CASES: tuple[Case, ...] = (
     Case(
         "at_rest",
@@ -144,9 +155,7 @@ CASES: tuple[Case, ...] = (
         "min coverage < 1, full's worst PSNR 10 dB below frame 0, full still beats stale",
         check_disocclusion,
         "stale,full",
-        path=_fast_strafe,
-        eye=(1.5, 2.2, 3.0),
-        target=(-1.4, 1.6, -0.8),
+        **PAST_THE_SPHERE,
     ),
     Case(
         "grazing_mirror",
@@ -258,9 +267,7 @@ CASES: tuple[Case, ...] = (
         "full+2ref: mean coverage and PSNR not below full's",
         check_two_references,
         "full,full+2ref",
-        path=_fast_strafe,
-        eye=(1.5, 2.2, 3.0),
-        target=(-1.4, 1.6, -0.8),
+        **PAST_THE_SPHERE,
     ),
     Case(
         "fast_turn",

@@ -20,24 +20,8 @@ from pathlib import Path
 
 from rwarp.common.scene import Scene
 from rwarp.common.scene_json import SceneError
+from rwarp.server import render_pipe as pipe
 from rwarp.server.render_jobs import Delivery, FrameRequest, RenderedFrame, RenderFailure
-from rwarp.server.render_pipe import (
-    Alive,
-    Answer,
-    CloseSession,
-    Command,
-    FrameSent,
-    Heartbeat,
-    LoadScene,
-    OpenSession,
-    Result,
-    SceneReady,
-    Started,
-    StartFailed,
-    Stop,
-    Stopped,
-    Submit,
-)
 from rwarp.server.render_worker import RenderWorker
 from rwarp.server.scene_catalog import SceneCatalog, SceneVersion
 
@@ -145,7 +129,7 @@ def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None
     logging.basicConfig(level=level, format="%(levelname)s:     [render] %(message)s")
     send_lock = threading.Lock()
 
-    def send(message: Answer) -> None:
+    def send(message: pipe.Answer) -> None:
         with send_lock:
             conn.send(message)
 
@@ -153,44 +137,44 @@ def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None
     try:
         renderer.start()
     except Exception as error:
-        send(StartFailed(str(error)))
+        send(pipe.StartFailed(str(error)))
         return
-    send(Started(renderer.renderer))
+    send(pipe.Started(renderer.renderer))
 
     def scene_ready(name: str, future: Future[None]) -> None:
         error = future.exception()
-        send(SceneReady(name, None if error is None else str(error)))
+        send(pipe.SceneReady(name, None if error is None else str(error)))
 
     def delivery(session_id: str) -> Delivery:
         def deliver(result: RenderedFrame | RenderFailure) -> None:
-            send(Result(session_id, result, renderer.frames_rendered))
+            send(pipe.Result(session_id, result, renderer.frames_rendered))
 
         return deliver
 
     try:
         while True:
             try:
-                command: Command = conn.recv()
+                command: pipe.Command = conn.recv()
             except (EOFError, OSError):  # the server is gone
                 break
             match command:
-                case Stop():
+                case pipe.Stop():
                     break
-                case LoadScene(name):
+                case pipe.LoadScene(name):
                     future = renderer.add_scene(name)
                     future.add_done_callback(functools.partial(scene_ready, name))
-                case OpenSession(session_id):
+                case pipe.OpenSession(session_id):
                     renderer.open_session(session_id, delivery(session_id))
-                case CloseSession(session_id):
+                case pipe.CloseSession(session_id):
                     renderer.close_session(session_id)
-                case Submit(session_id, request) if request is not None:
+                case pipe.Submit(session_id, request) if request is not None:
                     renderer.submit(session_id, request)
-                case FrameSent(session_id):
+                case pipe.FrameSent(session_id):
                     renderer.frame_sent(session_id)
-                case Heartbeat(number):
-                    send(Alive(number, *renderer.worker.busy()))
+                case pipe.Heartbeat(number):
+                    send(pipe.Alive(number, *renderer.worker.busy()))
     finally:
         renderer.stop()
         with contextlib.suppress(OSError, ValueError):
-            send(Stopped())
+            send(pipe.Stopped())
         conn.close()

@@ -32,25 +32,9 @@ from pathlib import Path
 
 from rwarp.common.gl import GLError
 from rwarp.common.latest import Latest
+from rwarp.server import render_pipe as pipe
 from rwarp.server.render_child import child_main
 from rwarp.server.render_jobs import Delivery, FrameRequest, RenderedFrame, RenderFailure
-from rwarp.server.render_pipe import (
-    Alive,
-    Answer,
-    CloseSession,
-    Command,
-    FrameSent,
-    Heartbeat,
-    LoadScene,
-    OpenSession,
-    Result,
-    SceneReady,
-    Started,
-    StartFailed,
-    Stop,
-    Stopped,
-    Submit,
-)
 
 logger = logging.getLogger("rwarp.server")
 
@@ -75,7 +59,7 @@ class RenderProcess:
         # Guards the tables below. Commands go out through a writer thread: a child busy in
         # a long GL call reads no commands, and the event loop must never wait on the pipe.
         self._lock = threading.Condition()
-        self._commands: deque[Command] = deque()
+        self._commands: deque[pipe.Command] = deque()
         self._latest: dict[str, Latest[FrameRequest]] = {}  # submitted, not yet written
         self._deliveries: dict[str, Delivery] = {}
         self._scene_futures: dict[str, Future[None]] = {}
@@ -101,17 +85,17 @@ class RenderProcess:
         if not self._conn.poll(START_TIMEOUT_S):
             self._process.kill()
             raise RuntimeError(f"the render process did not start within {START_TIMEOUT_S} s")
-        answer: Answer = self._conn.recv()
-        if not isinstance(answer, Started):
+        answer: pipe.Answer = self._conn.recv()
+        if not isinstance(answer, pipe.Started):
             self._process.join(STOP_TIMEOUT_S)
-            raise GLError(answer.error if isinstance(answer, StartFailed) else repr(answer))
+            raise GLError(answer.error if isinstance(answer, pipe.StartFailed) else repr(answer))
         self.renderer = answer.renderer
         self.last_alive = time.monotonic()
         self._reader.start()
         self._writer.start()
 
     def stop(self) -> None:
-        self._send(Stop())  # also wakes the writer when the child is gone already
+        self._send(pipe.Stop())  # also wakes the writer when the child is gone already
         if self._process.is_alive():
             self._process.join(STOP_TIMEOUT_S)
         if self._process.is_alive():
@@ -130,7 +114,7 @@ class RenderProcess:
             self._process.kill()
 
     def heartbeat(self, number: int) -> None:
-        self._send(Heartbeat(number))
+        self._send(pipe.Heartbeat(number))
 
     @property
     def alive(self) -> bool:
@@ -151,36 +135,36 @@ class RenderProcess:
                     future.set_exception(RuntimeError("the render process exited"))
                     return future
                 self._scene_futures[name] = future
-                self._send_locked(LoadScene(name))
+                self._send_locked(pipe.LoadScene(name))
             return future
 
     def open_session(self, session_id: str, deliver: Delivery) -> None:
         with self._lock:
             self._deliveries[session_id] = deliver
-            self._send_locked(OpenSession(session_id))
+            self._send_locked(pipe.OpenSession(session_id))
 
     def close_session(self, session_id: str) -> None:
         with self._lock:
             self._latest.pop(session_id, None)
             if self._deliveries.pop(session_id, None) is not None:
-                self._send_locked(CloseSession(session_id))
+                self._send_locked(pipe.CloseSession(session_id))
 
     def submit(self, session_id: str, request: FrameRequest) -> None:
         """Replace the session's request, here if the last one is not written yet."""
         with self._lock:
             if not self._latest.setdefault(session_id, Latest()):
-                self._commands.append(Submit(session_id))
+                self._commands.append(pipe.Submit(session_id))
                 self._lock.notify()
             self._latest[session_id].put(request)
 
     def frame_sent(self, session_id: str) -> None:
-        self._send(FrameSent(session_id))
+        self._send(pipe.FrameSent(session_id))
 
-    def _send(self, command: Command) -> None:
+    def _send(self, command: pipe.Command) -> None:
         with self._lock:
             self._send_locked(command)
 
-    def _send_locked(self, command: Command) -> None:
+    def _send_locked(self, command: pipe.Command) -> None:
         self._commands.append(command)
         self._lock.notify()
 
@@ -190,17 +174,17 @@ class RenderProcess:
                 while not self._commands:
                     self._lock.wait()
                 command = self._commands.popleft()
-                if isinstance(command, Submit):
+                if isinstance(command, pipe.Submit):
                     slot = self._latest.get(command.session_id)
                     request = None if slot is None else slot.take()
                     if request is None:  # the session closed meanwhile
                         continue
-                    command = Submit(command.session_id, request)
+                    command = pipe.Submit(command.session_id, request)
             try:
                 self._conn.send(command)
             except (OSError, ValueError):  # the child is gone; the reader says so
                 return
-            if isinstance(command, Stop):
+            if isinstance(command, pipe.Stop):
                 return
 
     def _read(self) -> None:
@@ -209,7 +193,7 @@ class RenderProcess:
                 message = self._conn.recv()
             except (EOFError, OSError):
                 break
-            if isinstance(message, Stopped):
+            if isinstance(message, pipe.Stopped):
                 return
             try:
                 self._handle(message)
@@ -217,9 +201,9 @@ class RenderProcess:
                 logger.exception("handling a message of the render process failed")
         self._child_died()
 
-    def _handle(self, message: Answer) -> None:
+    def _handle(self, message: pipe.Answer) -> None:
         match message:
-            case Result(session_id, result, rendered):
+            case pipe.Result(session_id, result, rendered):
                 self.frames_rendered = rendered
                 with self._lock:
                     deliver = self._deliveries.get(session_id)
@@ -227,9 +211,9 @@ class RenderProcess:
                     self.on_frame(result)
                 if deliver is not None:
                     _call(deliver, result)
-            case Alive(_, frame_s, scene_s):
+            case pipe.Alive(_, frame_s, scene_s):
                 self.last_alive, self.frame_s, self.scene_s = time.monotonic(), frame_s, scene_s
-            case SceneReady(name, error):
+            case pipe.SceneReady(name, error):
                 self._scene_ready(name, error)
 
     def _scene_ready(self, name: str, error: str | None) -> None:

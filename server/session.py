@@ -33,21 +33,11 @@ from typing import Protocol
 import msgpack
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from rwarp.common.control_messages import ErrorMessage, FrameAck, Ping, Unchanged
 from rwarp.common.latest import Latest
-from rwarp.common.protocol import (
-    CameraUpdate,
-    CloseCode,
-    ErrorMessage,
-    FrameAck,
-    Hello,
-    Message,
-    MessageType,
-    Ping,
-    SessionSettings,
-    Unchanged,
-    serialize,
-)
-from rwarp.common.session_params import SessionParams
+from rwarp.common.protocol import CameraUpdate, Hello, Message, serialize
+from rwarp.common.protocol_checks import CloseCode, MessageType
+from rwarp.common.session_params import SessionParams, SessionSettings
 from rwarp.server.connection_budget import Outbox, OutboxFullError, TokenBucket
 from rwarp.server.metrics import ServerMetrics, SessionLink
 from rwarp.server.render_jobs import FrameRequest, RenderedFrame, Renderer, RenderFailure

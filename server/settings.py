@@ -10,6 +10,7 @@ defaults.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -20,6 +21,17 @@ DEFAULT_PORT = 8765
 # 2560x1440: a 1080p display with a 0.2 guard band (2304x1296) fits, 4K does not. The
 # render thread keeps one host frame per session of 7 vec4 layers (112 bytes a pixel).
 DEFAULT_MAX_PIXELS = 2560 * 1440
+
+
+def _seconds(default: float, description: str) -> Any:
+    """A positive number of seconds."""
+    return Field(default, gt=0.0, description=description, json_schema_extra={"metavar": "SECONDS"})
+
+
+def _count(default: int, low: int, high: int, description: str) -> Any:
+    return Field(
+        default, ge=low, le=high, description=description, json_schema_extra={"metavar": "N"}
+    )
 
 
 class ServerSettings(BaseSettings):
@@ -46,12 +58,8 @@ class ServerSettings(BaseSettings):
         "over the command line, where other users can read it)",
         json_schema_extra={"metavar": "T"},
     )
-    max_sessions: int = Field(
-        default=8,
-        ge=1,
-        le=1024,
-        description="concurrent sessions; the next connection is closed with 1013",
-        json_schema_extra={"metavar": "N"},
+    max_sessions: int = _count(
+        8, 1, 1024, "concurrent sessions; the next connection is closed with 1013"
     )
     max_pixels: int = Field(
         default=DEFAULT_MAX_PIXELS,
@@ -61,46 +69,35 @@ class ServerSettings(BaseSettings):
         "in pixels",
         json_schema_extra={"metavar": "N"},
     )
-    max_pending: int = Field(
-        default=32,
-        ge=1,
-        le=4096,
-        description="connections that have not sent a valid HELLO yet; they never take a "
-        "session slot, and the next one is closed with 1013",
-        json_schema_extra={"metavar": "N"},
+    max_pending: int = _count(
+        32,
+        1,
+        4096,
+        "connections that have not sent a valid HELLO yet; they never take a session slot, "
+        "and the next one is closed with 1013",
     )
-    hello_timeout_s: float = Field(
-        default=5.0,
-        gt=0.0,
-        description="seconds a new connection has to send its HELLO",
-        json_schema_extra={"metavar": "SECONDS"},
+    hello_timeout_s: float = _seconds(
+        5.0,
+        "seconds a new connection has to send its HELLO",
     )
-    header_timeout_s: float = Field(
-        default=5.0,
-        gt=0.0,
-        description="seconds an HTTP connection has to send a complete request header",
-        json_schema_extra={"metavar": "SECONDS"},
+    header_timeout_s: float = _seconds(
+        5.0,
+        "seconds an HTTP connection has to send a complete request header",
     )
-    send_timeout_s: float = Field(
-        default=15.0,
-        gt=0.0,
-        description="seconds a session's socket may stay unwritable (a client that does not "
+    send_timeout_s: float = _seconds(
+        15.0,
+        "seconds a session's socket may stay unwritable (a client that does not "
         "read) before the connection is dropped",
-        json_schema_extra={"metavar": "SECONDS"},
     )
-    scene_timeout_s: float = Field(
-        default=120.0,
-        gt=0.0,
-        description="seconds the render process may take to load a scene and build its "
+    scene_timeout_s: float = _seconds(
+        120.0,
+        "seconds the render process may take to load a scene and build its "
         "raytracer before the HELLO is refused with 1011",
-        json_schema_extra={"metavar": "SECONDS"},
     )
-    hang_timeout_s: float = Field(
-        default=120.0,
-        gt=0.0,
-        description="seconds the render process may spend on one frame before it is taken as "
+    hang_timeout_s: float = _seconds(
+        120.0,
+        "seconds the render process may spend on one frame before it is taken as "
         "hung, killed and started again (its sessions are closed with 1011)",
-        json_schema_extra={"metavar": "SECONDS"},
     )
     max_pings_per_s: float = Field(
         default=20.0,

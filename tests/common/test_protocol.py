@@ -13,30 +13,24 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import Camera, eye_from_view
+from rwarp.common.control_messages import ErrorMessage, FrameAck, Ping, Pong, Unchanged
 from rwarp.common.protocol import (
     MAX_CAMERA_DISTANCE,
     MAX_CLIENT_MESSAGE_BYTES,
     MAX_TOKEN_CHARS,
     PROTOCOL_VERSION,
     CameraUpdate,
-    CloseCode,
-    ErrorMessage,
     Frame,
-    FrameAck,
     Hello,
     Message,
-    MessageType,
-    Ping,
-    Pong,
-    ProtocolError,
-    SessionSettings,
-    Unchanged,
     Welcome,
     parse,
     parse_client_message,
     parse_server_message,
     serialize,
 )
+from rwarp.common.protocol_checks import CloseCode, MessageType, ProtocolError
+from rwarp.common.session_params import SessionSettings
 from tests.common.protocol_cases import (
     CAMERA,
     WELCOME,

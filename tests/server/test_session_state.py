@@ -9,19 +9,10 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import Camera
-from rwarp.common.protocol import (
-    PROTOCOL_VERSION,
-    CameraUpdate,
-    CloseCode,
-    ErrorMessage,
-    FrameAck,
-    Hello,
-    Ping,
-    SessionSettings,
-    Unchanged,
-    Welcome,
-    serialize,
-)
+from rwarp.common.control_messages import ErrorMessage, FrameAck, Ping, Unchanged
+from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, Welcome, serialize
+from rwarp.common.protocol_checks import CloseCode
+from rwarp.common.session_params import SessionSettings
 from rwarp.server.render_jobs import FrameRequest, RenderedFrame
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError
