@@ -45,10 +45,10 @@ from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.frame_codec import BLOB_NAMES, PLANE_CODING, FrameDecoder, encode_frame
 from rwarp.common.gl import create_context
 from rwarp.common.layers import LayerSet
-from rwarp.common.metrics import psnr
 from rwarp.common.packed_frame import QUANTISATION, PackedFrame, Quantisation
 from rwarp.common.plane_coding import PlaneCoding
 from rwarp.common.scene import Scene
+from rwarp.harness.metrics import psnr
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
 

@@ -20,8 +20,8 @@ import numpy as np
 from rwarp.client.camera_path import OrbitPath
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.frame_codec import FrameDecoder, FrameEncoder
-from rwarp.common.metrics import psnr
 from rwarp.common.scene import Scene
+from rwarp.harness.metrics import psnr
 from rwarp.server.raytracer import Raytracer
 
 FPS = 30.0

@@ -39,7 +39,7 @@ from bench.common import append_section, machine_description, markdown_table
 from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.gl import create_context
-from rwarp.common.metrics import psnr
+from rwarp.harness.metrics import psnr
 
 DISPLAY_HZ = 60
 CHARTS = Path(__file__).resolve().parent / "charts"

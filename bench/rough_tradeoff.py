@@ -22,7 +22,7 @@ from bench.common import append_section, machine_description, markdown_table, sa
 from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.gl import create_context
-from rwarp.common.metrics import psnr
+from rwarp.harness.metrics import psnr
 
 CHARTS = Path(__file__).resolve().parent / "charts"
 RADII_DEG = (0.67, 1.33, 2.0, 2.67, 4.0)  # window half-width: radius 8 steps of radius/8 deg

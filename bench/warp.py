@@ -33,7 +33,7 @@ from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
 from rwarp.common.layers import LayerSet
-from rwarp.common.metrics import psnr
+from rwarp.harness.metrics import psnr
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
 
@@ -200,6 +200,12 @@ def compare_with_baseline(revision: str, width: int, height: int, rounds: int) -
             ["git", "worktree", "add", "--detach", str(tree), revision],
             cwd=root, check=True, capture_output=True,
         )  # fmt: skip
+        for floor in ("common", "server", "client", "harness"):
+            # Revisions before the floors' links in rwarp/ mapped them with an import hook,
+            # which would find this checkout's files: give the old tree the links.
+            link = tree / "rwarp" / floor
+            if not link.exists() and (tree / floor).is_dir():
+                link.symlink_to(Path("..") / floor)
         try:
             for _ in range(rounds):
                 for label, cwd in (("baseline", tree), ("this", root)):

@@ -16,7 +16,8 @@ from rwarp.client.warp_settings import add_warp_arguments, warp_from_args
 from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET
 from rwarp.common.cli import UserError, parse_vec3, positive_int
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
-from rwarp.common.session_params import SessionParams, add_session_arguments, session_from_args
+from rwarp.common.session_options import add_session_arguments, session_from_args
+from rwarp.common.session_params import SessionParams
 
 VIEW_WARP_OPTIONS = ("method", "steps", "references")
 

@@ -273,23 +273,6 @@ def eye_from_view(view: FloatArray) -> FloatArray:
     return -view[:3, :3].T @ view[:3, 3]
 
 
-def project(
-    points: FloatArray, w: FloatArray | float, view: FloatArray, proj: FloatArray
-) -> FloatArray:
-    """Clip-space coordinates (..., 4) of homogeneous world points ``(points, w)``."""
-    w_array = np.broadcast_to(np.asarray(w, dtype=np.float64), points.shape[:-1])
-    homogeneous = np.concatenate([points, w_array[..., None]], axis=-1)
-    return homogeneous @ (proj @ view).T
-
-
-def clip_to_pixel(clip: FloatArray, width: int, height: int) -> FloatArray:
-    """Continuous (row, col) image coordinates of clip-space points; pixel centres are at +0.5."""
-    ndc = clip[..., :2] / clip[..., 3:4]
-    col = (ndc[..., 0] + 1.0) * 0.5 * width
-    row = (1.0 - ndc[..., 1]) * 0.5 * height
-    return np.stack([row, col], axis=-1)
-
-
 Margin = float | tuple[float, float]  # one for both axes, or (sideways, up/down)
 
 
@@ -308,7 +291,7 @@ def guard_band(
     0.2: about 4.7 degrees up/down and 5.2 degrees sideways).
 
     ``margin`` may be two: sideways and up/down. ``density`` < 1 renders the same field at
-    that fraction of the pixels per side (the adaptive guard band, ``rwarp.common.adaptive_guard``);
+    that fraction of the pixels per side (the adaptive guard band, ``rwarp.server.adaptive_guard``);
     the pixel centres no longer line up.
     """
     if not 0.05 <= density <= 1.0:

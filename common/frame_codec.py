@@ -254,8 +254,3 @@ class FrameDecoder:
         decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
         planes = {name: plane for name, (plane, _) in decoded.items()}
         return PackedFrame(width, height, planes, table, quantisation_of(decoded))
-
-
-def decode_frame(encoded: EncodedLayers) -> PackedFrame:
-    """``FrameDecoder().decode(encoded)``: one frame into fresh arrays."""
-    return FrameDecoder().decode(encoded)

@@ -35,7 +35,6 @@ VECTOR_LAYERS = ("diffuse_position", "normal", "reflection_normal", "reflected_p
 SCALAR_LAYERS = ("reflectivity",)
 MASK_LAYERS = ("background", "reflection_escaped")
 ID_LAYERS = ("object_id",)
-IMAGE_LAYERS = COLOR_LAYERS + VECTOR_LAYERS + SCALAR_LAYERS + MASK_LAYERS + ID_LAYERS
 SMOOTHING_MODES = ("off", "thesis", "aware")
 
 

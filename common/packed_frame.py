@@ -132,9 +132,3 @@ class PackedFrame:
         if self.view is None or self.proj is None:
             raise ValueError("the frame must carry the camera it was rendered at")
         return self.view, self.proj, eye_from_view(self.view)
-
-
-def object_ids(id_flags: NDArray[np.uint32]) -> NDArray[np.int32]:
-    """The object id per pixel, -1 on background."""
-    ids: NDArray[np.int32] = (id_flags & np.uint32(ID_MASK)).astype(np.int32) - 1
-    return ids

@@ -51,7 +51,7 @@ class MeshSpec:
 
 @dataclass(frozen=True)
 class SkySpec:
-    """The procedural sky of ``rwarp.common.environment.procedural_sky``."""
+    """The procedural sky of ``rwarp.server.environment.procedural_sky``."""
 
 
 @dataclass(frozen=True)

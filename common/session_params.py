@@ -6,18 +6,16 @@ from it: the ``Hello`` and ``Welcome`` messages extend it, ``SessionSettings`` h
 fields again, each optional (the two lists are compared at import) and is the one way
 settings are applied (``SessionSettings.applied_to``), the server's session runs one, the
 client's options and the harness settings hold one, and the command lines add its options
-with ``add_session_arguments``.
+with ``rwarp.common.session_options``.
 """
 
 from __future__ import annotations
 
-import argparse
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable
 from dataclasses import MISSING, Field, dataclass, field, fields, replace
 from typing import Any, ClassVar, TypeVar
 
 from rwarp.common.camera import guard_band_size
-from rwarp.common.cli import option_error
 from rwarp.common.codec_format import CODECS
 from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.protocol_checks import FieldChecks, MessageType
@@ -212,38 +210,3 @@ Params = TypeVar("Params", bound=SessionParams)
 _SETTINGS_TYPES = [(spec.name, spec.type) for spec in fields(SessionSettings)]
 if [(spec.name, f"{spec.type} | None") for spec in session_fields()] != _SETTINGS_TYPES:
     raise TypeError(f"SessionSettings' fields {_SETTINGS_TYPES} are not SessionParams' optional")
-
-
-def add_session_arguments(
-    parser: argparse.ArgumentParser,
-    defaults: SessionParams,
-    names: Iterable[str] = SESSION_PARAM_NAMES,
-    helps: Mapping[str, str] | None = None,
-) -> None:
-    """Options ``--scene``, ``--width``, ... for ``names``, defaulting to ``defaults``; they are
-    checked when ``session_from_args`` builds the parameters."""
-    types = {"int": int, "float": float, "str": str}
-    for name in names:
-        spec = next(spec for spec in session_fields() if spec.name == name)
-        default = getattr(defaults, name)
-        help_text = (helps or {}).get(name, spec.metadata["help"])
-        parser.add_argument(
-            "--" + name.replace("_", "-"),
-            type=types[str(spec.type)],
-            default=default,
-            choices=spec.metadata["choices"],
-            metavar=spec.metadata["metavar"],
-            help=f"{help_text} (default {default})",
-        )
-
-
-def session_from_args(
-    args: argparse.Namespace, base: SessionParams, names: Iterable[str] = SESSION_PARAM_NAMES
-) -> SessionParams:
-    """``base`` changed by the session options ``names`` in ``args`` (added by
-    ``add_session_arguments``); ``ValueError`` naming the option."""
-    changes = {name: getattr(args, name) for name in names}
-    try:
-        return SessionSettings(**changes).applied_to(base)
-    except ValueError as error:
-        raise ValueError(option_error(error, "SessionSettings")) from None

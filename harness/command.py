@@ -20,7 +20,7 @@ MAX_FRAMES = 100_000  # display frames per run (about 28 minutes at 60 Hz)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from rwarp.common.session_params import add_session_arguments
+    from rwarp.common.session_options import add_session_arguments
     from rwarp.harness.defaults import HARNESS_SESSION, HARNESS_SESSION_OPTIONS
 
     harness = subparsers.add_parser(
@@ -145,7 +145,7 @@ def run_harness_command(args: argparse.Namespace) -> int:
             require("flip", "FLIP scores (or use --no-flip)")
     except MissingExtraError as error:
         raise UserError(str(error)) from None
-    from rwarp.common.session_params import session_from_args
+    from rwarp.common.session_options import session_from_args
     from rwarp.harness.defaults import HARNESS_SESSION, HARNESS_SESSION_OPTIONS
     from rwarp.harness.netsim import NetworkProfile
     from rwarp.harness.run import HarnessSettings, run_harness

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rwarp.client.camera_path import BUILTIN_PATHS, CameraPath, OrbitPath, TurnPath, make_path
+from rwarp.client.camera_path import CameraPath, OrbitPath, TurnPath, make_path
 from rwarp.common.camera import Camera
-
-HARNESS_PATHS = (*BUILTIN_PATHS, "shake", "stopgo")
 
 
 @dataclass(frozen=True)

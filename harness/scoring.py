@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from rwarp.client.warp import WarpResult, WarpSettings
 from rwarp.common.layers import LayerSet
-from rwarp.common.metrics import error_map, flip, psnr, ssim
+from rwarp.harness.metrics import error_map, flip, psnr, ssim, temporal_flicker
 
 DEFAULT_METHODS = ("stale", "diffuse", "full", "full+thesis", "full+aware", "full+aware+restore")
 SMOOTHINGS = ("thesis", "aware")
@@ -161,9 +161,7 @@ def score_frame(
     error = error_map(result.color, truth.final)
     stats = result.stats()
     timings = result.timings_ms
-    flicker = math.nan
-    if previous_error is not None:
-        flicker = float(np.abs(error - previous_error).mean())
+    flicker = math.nan if previous_error is None else temporal_flicker(previous_error, error)
     scores = {
         "psnr": psnr(result.color, truth.final, defined),
         "psnr_reflective": psnr(result.color, truth.final, reflective),

@@ -16,9 +16,9 @@ import trimesh
 from numpy.typing import NDArray
 
 from rwarp.common.camera import start_camera
-from rwarp.common.environment import procedural_sky
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, SceneObject, Sphere
 from rwarp.common.scene_json import SceneError
+from rwarp.server.environment import procedural_sky
 from rwarp.server.scene_loader import load_scene_file
 
 BUILTIN_SCENES = ("thesis", "rough")

@@ -292,13 +292,3 @@ def _choose_splits(
     by_sah = sah_prefers_split & ~median_only  # else halve: median of the bin-sorted triangles
     n_left = np.where(split, np.where(by_sah, best_left, total // 2), 0)
     return n_left, left_box[:, -1]
-
-
-def sah_cost(bvh: Bvh) -> float:
-    """Expected cost of a random ray through the tree (SAH), relative to the root box."""
-    nodes = bvh.nodes
-    area = _half_area(np.concatenate([nodes["bmax"], -nodes["bmin"]], axis=1).T.astype(np.float64))
-    count = nodes["b"].astype(np.float64)
-    total = TRAVERSAL_COST * area[count == 0].sum() + INTERSECT_COST * (area * count).sum()
-    root = float(area[0])
-    return float(total / root) if root > 0 else INTERSECT_COST * float(count.max())

@@ -72,9 +72,9 @@ def run_render(args: argparse.Namespace) -> int:
     from rwarp.common.camera import Camera, guard_band
     from rwarp.common.gl import GLError
     from rwarp.common.layers import save_npz
-    from rwarp.common.layers_exr import save_exr
     from rwarp.common.visualize import layer_pictures
     from rwarp.server.builtin_scenes import load_scene
+    from rwarp.server.layers_exr import save_exr
     from rwarp.server.raytracer import Raytracer
 
     wall = {"start-up": time.perf_counter() - started}  # interpreter, imports, arguments

@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
 
 from rwarp.common.camera import normalize
-from rwarp.common.environment import procedural_sky
 from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.scene import Environment, Material, Mesh, Scene, SceneObject
 from rwarp.common.scene_json import (
@@ -32,6 +31,7 @@ from rwarp.common.scene_json import (
     Vec3,
     parse_scene_text,
 )
+from rwarp.server.environment import procedural_sky
 
 FloatArray = NDArray[np.float64]
 ImageArray = NDArray[np.float32]

@@ -17,7 +17,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.adaptive_guard import adaptive_band
 from rwarp.common.camera import Camera, Margin, guard_band
 from rwarp.common.control_messages import ErrorMessage, FrameAck, Ping, Pong, Unchanged
 from rwarp.common.pose_prediction import PoseSample, predict_view
@@ -32,6 +31,7 @@ from rwarp.common.protocol import (
 )
 from rwarp.common.protocol_checks import CloseCode, MessageType, ProtocolError
 from rwarp.common.session_params import SessionParams, SessionSettings
+from rwarp.server.adaptive_guard import adaptive_band
 from rwarp.server.render_jobs import FrameRequest, RenderedFrame
 from rwarp.server.scene_catalog import BrokenSceneError, UnknownSceneError
 from rwarp.server.session_errors import ClientGoneError, SessionEndError, SettingsError

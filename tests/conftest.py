@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import moderngl
 import pytest
-
-SHARED_ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
 
 
 @pytest.fixture(scope="session")

@@ -90,3 +90,13 @@ def test_each_floor_imports_only_the_floors_below() -> None:
         if floor(target) not in allowed[floor(module)]
     ]
     assert wrong == []
+
+
+def test_the_protocol_does_not_import_argparse() -> None:
+    # The wire protocol is for every client, command line or not.
+    import subprocess
+    import sys
+
+    code = "import sys, rwarp.common.protocol; print('argparse' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.stdout.strip() == "False", result.stderr

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.camera import Camera, clip_to_pixel, normalize, project
+from rwarp.common.camera import Camera, FloatArray, normalize
 from rwarp.common.layers import LayerSet
 
 Array = NDArray[np.float64]
@@ -44,6 +44,23 @@ class Projection:
         row = np.floor(np.where(self.visible, self.row, 0.0)).astype(np.int64)
         col = np.floor(np.where(self.visible, self.col, 0.0)).astype(np.int64)
         return np.where(self.visible, row * width + col, NO_INDEX)
+
+
+def project(
+    points: FloatArray, w: FloatArray | float, view: FloatArray, proj: FloatArray
+) -> FloatArray:
+    """Clip-space coordinates (..., 4) of homogeneous world points ``(points, w)``."""
+    w_array = np.broadcast_to(np.asarray(w, dtype=np.float64), points.shape[:-1])
+    homogeneous = np.concatenate([points, w_array[..., None]], axis=-1)
+    return homogeneous @ (proj @ view).T
+
+
+def clip_to_pixel(clip: FloatArray, width: int, height: int) -> FloatArray:
+    """Continuous (row, col) image coordinates of clip-space points; pixel centres are at +0.5."""
+    ndc = clip[..., :2] / clip[..., 3:4]
+    col = (ndc[..., 0] + 1.0) * 0.5 * width
+    row = (1.0 - ndc[..., 1]) * 0.5 * height
+    return np.stack([row, col], axis=-1)
 
 
 def reflect(incident: Array, normal: Array) -> Array:

@@ -1,4 +1,4 @@
-"""A reference from the adaptive guard band (common/adaptive_guard.py): wider than the display
+"""A reference from the adaptive guard band (server/adaptive_guard.py): wider than the display
 sideways and rendered at a lower sample density. The warp must take it as it is (its own size
 and field of view) and cover a turn the plain band cannot, close to a raytrace at the display
 camera."""
@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from rwarp.common.adaptive_guard import adaptive_band
 from rwarp.common.camera import guard_band
 from rwarp.common.pose_prediction import PoseSample
+from rwarp.server.adaptive_guard import adaptive_band
 from tests.client.warp_bench import HEIGHT, WIDTH, Bench, psnr, turned
 
 

@@ -25,11 +25,11 @@ from scipy import ndimage
 
 from rwarp.client.warp import NONE, WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import Camera, normalize
-from rwarp.common.environment import procedural_sky
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import PackedFrame
 from rwarp.common.scene import Environment, Light, Material, Quad, Scene, Sphere
 from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.environment import procedural_sky
 from rwarp.server.raytracer import Raytracer
 from tests.client import reference
 from tests.common.reference_codec import dequantise

@@ -8,7 +8,10 @@ from collections.abc import Callable
 import numpy as np
 
 from rwarp.common.camera import Camera, primary_ray_directions
+from rwarp.common.codec_format import EncodedLayers
+from rwarp.common.frame_codec import FrameDecoder
 from rwarp.common.layers import LayerSet
+from rwarp.common.packed_frame import PackedFrame
 
 CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
 Corruption = Callable[[dict[str, bytes]], None]  # damage done to a payload's blobs
@@ -81,3 +84,8 @@ def synthetic(
         proj=proj,
         eye=camera.eye,
     )
+
+
+def decode_frame(encoded: EncodedLayers) -> PackedFrame:
+    """One frame into fresh arrays, by a decoder of its own (it holds no stream)."""
+    return FrameDecoder().decode(encoded)

@@ -10,14 +10,13 @@ from rwarp.common.camera import (
     DEFAULT_NEAR,
     Camera,
     axis_rotation,
-    clip_to_pixel,
     eye_from_view,
     frustum,
     perspective,
     pixel_to_ray,
     primary_ray_directions,
-    project,
 )
+from tests.client.reference import clip_to_pixel, project
 
 
 def test_view_maps_eye_to_origin_and_target_down_minus_z() -> None:

@@ -14,15 +14,15 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from rwarp.common.camera import primary_ray_directions
-from rwarp.common.frame_codec import FrameDecoder, decode_frame, encode_frame
+from rwarp.common.frame_codec import FrameDecoder, encode_frame
 from rwarp.common.layers import LayerSet
-from rwarp.common.metrics import psnr
 from rwarp.common.packed_frame import QUANTISATION, PackedFrame, Quantisation
 from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
 from rwarp.common.protocol import Frame, parse, serialize
+from rwarp.harness.metrics import psnr
 from rwarp.server.layer_packer import pack_layers
 from tests.common import reference_codec as ref
-from tests.common.codec_cases import CASES, synthetic
+from tests.common.codec_cases import CASES, decode_frame, synthetic
 
 F64 = NDArray[np.float64]
 NUDGE = 3e-5  # the raytracer's offset of reflection rays, times max(1, |x|), with margin

@@ -11,11 +11,11 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from rwarp.common.codec_format import EncodedLayers
-from rwarp.common.frame_codec import decode_frame, encode_frame
+from rwarp.common.frame_codec import encode_frame
 from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
 from rwarp.common.protocol import CloseCode, ProtocolError
 from tests.common import reference_codec as ref
-from tests.common.codec_cases import Corruption, flip, synthetic, truncate
+from tests.common.codec_cases import Corruption, decode_frame, flip, synthetic, truncate
 
 # --- corrupt payloads ------------------------------------------------------------------------
 

@@ -16,12 +16,8 @@ from rwarp.common.protocol import (
     parse,
     serialize,
 )
-from rwarp.common.session_params import (
-    SESSION_PARAM_NAMES,
-    SessionParams,
-    add_session_arguments,
-    session_from_args,
-)
+from rwarp.common.session_options import add_session_arguments, session_from_args
+from rwarp.common.session_params import SESSION_PARAM_NAMES, SessionParams
 from tests.common.protocol_cases import WELCOME
 
 BAD_VALUES = {

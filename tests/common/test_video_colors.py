@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import Camera
-from rwarp.common.frame_codec import FrameDecoder, FrameEncoder, decode_frame, encode_frame
+from rwarp.common.frame_codec import FrameDecoder, FrameEncoder, encode_frame
 from rwarp.common.packed_frame import REFLECTIVE_BIT, PackedFrame
 from rwarp.common.protocol import ProtocolError
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
+from tests.common.codec_cases import decode_frame
 
 WIDTH, HEIGHT = 97, 55  # odd on purpose: the reference sizes a guard band makes
 

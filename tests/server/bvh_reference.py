@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rwarp.server.bvh import Bvh, as_points
+from rwarp.server.bvh import INTERSECT_COST, TRAVERSAL_COST, Bvh, _half_area, as_points
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -117,3 +117,13 @@ def moller_trumbore(origin: F64, direction: F64, p0: F64, p1: F64, p2: F64) -> F
         t = np.einsum("ij,ij->i", edge2, q_vec) * inv_det
         hit = valid & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t > 0.0)
     return np.where(hit, t, np.inf)
+
+
+def sah_cost(bvh: Bvh) -> float:
+    """Expected cost of a random ray through the tree (SAH), relative to the root box."""
+    nodes = bvh.nodes
+    area = _half_area(np.concatenate([nodes["bmax"], -nodes["bmin"]], axis=1).T.astype(np.float64))
+    count = nodes["b"].astype(np.float64)
+    total = TRAVERSAL_COST * area[count == 0].sum() + INTERSECT_COST * (area * count).sum()
+    root = float(area[0])
+    return float(total / root) if root > 0 else INTERSECT_COST * float(count.max())

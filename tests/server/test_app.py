@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import guard_band
-from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     CloseCode,
@@ -28,6 +27,7 @@ from rwarp.common.protocol import (
 )
 from rwarp.server.builtin_scenes import BUILTIN_SCENES, builtin_scene
 from rwarp.server.raytracer import Raytracer
+from tests.common.codec_cases import decode_frame
 from tests.server.app_harness import (
     HEIGHT,
     WIDTH,

@@ -9,15 +9,8 @@ import pytest
 import trimesh
 from numpy.typing import NDArray
 
-from rwarp.server.bvh import (
-    MAX_DEPTH,
-    MAX_FORCED_LEAF,
-    NODE_DTYPE,
-    Bvh,
-    build_bvh,
-    sah_cost,
-)
-from tests.server.bvh_reference import intersect_numpy
+from rwarp.server.bvh import MAX_DEPTH, MAX_FORCED_LEAF, NODE_DTYPE, Bvh, build_bvh
+from tests.server.bvh_reference import intersect_numpy, sah_cost
 
 F64 = NDArray[np.float64]
 Floats = NDArray[np.floating[Any]]

@@ -9,8 +9,8 @@ import trimesh
 from scipy import ndimage
 
 from rwarp.common.camera import Camera, normalize, primary_ray_directions
-from rwarp.common.environment import sample_equirect
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, Sphere
+from rwarp.server.environment import sample_equirect
 from rwarp.server.raytracer import Raytracer
 from tests.server.reference import ray_quad, ray_sphere, ray_triangles
 from tests.server.smoothing_reference import smooth_normals_numpy

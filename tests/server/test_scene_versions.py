@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import Frame
+from tests.common.codec_cases import decode_frame
 from tests.server.app_harness import Client, look_at
 from tests.server.test_scene_loader import TETRAHEDRON_FACES, TETRAHEDRON_VERTICES, write_obj
 from tests.servers import ServerUnderTest

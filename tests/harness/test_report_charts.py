@@ -16,7 +16,7 @@ from rwarp.harness.charts import speed_accuracy_figure
 from rwarp.harness.error_maps import MIN_WIDTH_PX, SCALE_LABEL
 from rwarp.harness.outputs import ERROR_FULL_SCALE, heat
 from rwarp.harness.report import write_report
-from tests.client.report_runs import embedded_by_alt, make_run, parse
+from tests.harness.report_runs import embedded_by_alt, make_run, parse
 
 # docs/harness.md, the example run (--steps 5,100): PSNR, PSNR refl., warp ms per method;
 # full and full@100 land on the same spot.

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from skimage.metrics import structural_similarity
 
-from rwarp.common.metrics import error_map, flip, psnr, ssim, temporal_flicker
+from rwarp.harness.metrics import error_map, flip, psnr, ssim, temporal_flicker
 
 
 def random_image(seed: int, shape: tuple[int, int] = (48, 64)) -> np.ndarray:

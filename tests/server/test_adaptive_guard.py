@@ -1,4 +1,4 @@
-"""The adaptive guard band (common/adaptive_guard.py) against geometry worked out by hand:
+"""The adaptive guard band (server/adaptive_guard.py) against geometry worked out by hand:
 turns of known axis and angle, the band each margin covers by its tangents, and pixel counts
 of the reference sizes ``guard_band`` gives."""
 
@@ -9,7 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from rwarp.common.adaptive_guard import (
+from rwarp.common.camera import Camera, guard_band, guard_band_size
+from rwarp.common.pose_prediction import PoseSample
+from rwarp.server.adaptive_guard import (
     MARGIN_STEP,
     MAX_MARGIN,
     adaptive_band,
@@ -17,8 +19,6 @@ from rwarp.common.adaptive_guard import (
     largest_turns,
     margin_for_turn,
 )
-from rwarp.common.camera import Camera, guard_band, guard_band_size
-from rwarp.common.pose_prediction import PoseSample
 
 LEVEL = Camera.look_at((0.0, 1.0, 5.0), (0.0, 1.0, 0.0), fov_y_deg=60.0)  # looks along -z
 

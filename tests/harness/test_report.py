@@ -12,7 +12,7 @@ import pytest
 from rwarp.harness import charts as drawing
 from rwarp.harness.report import main, progress, write_report, write_sweep_report
 from rwarp.harness.results import TABLE, load_run
-from tests.client.report_runs import (
+from tests.harness.report_runs import (
     COLUMNS,
     SHOWN,
     assert_valid_png,

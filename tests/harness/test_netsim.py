@@ -23,7 +23,6 @@ from websockets.asyncio.client import connect
 from websockets.asyncio.server import ServerConnection, serve
 
 from rwarp.common.camera import Camera
-from rwarp.common.frame_codec import decode_frame
 from rwarp.common.protocol import (
     PROTOCOL_VERSION,
     ErrorMessage,
@@ -40,6 +39,7 @@ from rwarp.common.protocol import (
 )
 from rwarp.harness.netsim import Link, NetworkProfile, delivery_time, frame_lost
 from rwarp.harness.proxy import DelayProxy, message_type
+from tests.common.codec_cases import decode_frame
 from tests.server.app_harness import Client, look_at
 from tests.servers import TOKEN, ServerUnderTest, free_port
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rwarp.common.environment import (
+from rwarp.server.environment import (
     SUN_DIRECTION,
     direction_to_uv,
     procedural_sky,

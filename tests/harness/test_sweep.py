@@ -19,7 +19,7 @@ from rwarp.cli import main
 from rwarp.common.cli import UserError
 from rwarp.harness.command import parse_latencies
 from rwarp.harness.sweep import latency_dir_name
-from tests.client.report_runs import embedded_by_alt, embedded_pngs, parse
+from tests.harness.report_runs import embedded_by_alt, embedded_pngs, parse
 
 HZ = 60.0
 NEAR_MS, FAR_MS = 10.0, 80.0
