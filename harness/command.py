@@ -139,6 +139,15 @@ def _case_names(text: str, known: Sequence[str]) -> tuple[str, ...]:
 
 
 def run_harness_command(args: argparse.Namespace) -> int:
+    from rwarp.harness.errors import HarnessError
+
+    try:
+        return _run_harness_command(args)
+    except HarnessError as error:  # the library names a setting: say the option
+        raise UserError(error.option_text()) from None
+
+
+def _run_harness_command(args: argparse.Namespace) -> int:
     try:
         require("harness", "rwarp harness")
         if args.flip:

@@ -16,8 +16,8 @@ from rwarp.client.camera_path import CameraPath
 from rwarp.client.display import FrameLead, camera_update
 from rwarp.client.receiver import ReceivedFrame, Receiver
 from rwarp.client.stats import now_ms
-from rwarp.common.cli import UserError
 from rwarp.common.protocol import Hello
+from rwarp.harness.errors import HarnessError
 from rwarp.harness.events import Reference
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.proxy import DelayProxy
@@ -46,7 +46,7 @@ def realtime_schedule(
         receiver.send_camera(camera_update(START_SEQ, path.at(0.0)))
         if not receiver.wait_for("frame", FIRST_FRAME_TIMEOUT_S):
             stats = receiver.stats()
-            raise UserError(f"--realtime: no first frame through the proxy ({stats.state})")
+            raise HarnessError("realtime", f": no first frame through the proxy ({stats.state})")
         start = time.perf_counter()
         start_ms = now_ms()
         for k in range(frames):

@@ -28,10 +28,11 @@ from rwarp.client.display import FrameLead
 from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
 from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET, Camera
-from rwarp.common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.common.cli import make_out_dir, user_gl_context
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.session_params import DEFAULT_SCENE, SessionParams
 from rwarp.harness.defaults import HARNESS_SESSION
+from rwarp.harness.errors import HarnessError
 from rwarp.harness.events import Reference, simulate
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
@@ -113,17 +114,17 @@ def run_harness(
     try:
         scene = load_scene(settings.scene)  # the harness's own copy, for the ground truth
     except SceneError as error:
-        raise UserError(f"--scene: {error}") from None
+        raise HarnessError("scene", f": {error}") from None
     try:
         path = harness_path(settings.path, settings.start_camera())
     except (OSError, ValueError) as error:
-        raise UserError(f"--path {settings.path}: {error}") from None
+        raise HarnessError("path", f" {settings.path}: {error}") from None
     if settings.realtime and any(method.smoothing != "off" for method in settings.methods):
-        raise UserError(
-            "--realtime: smoothed methods (full+thesis, full+aware) need the default mode"
+        raise HarnessError(
+            "realtime", ": smoothed methods (full+thesis, full+aware) need the default mode"
         )
     if settings.realtime and len({settings.mode_of(method) for method in settings.methods}) > 1:
-        raise UserError("--realtime runs one stream: +predict methods need --predict there")
+        raise HarnessError("realtime", " runs one stream: +predict methods need --predict there")
     own_ctx = ctx is None
     context = user_gl_context() if ctx is None else ctx
     modes = sorted({settings.mode_of(method) for method in settings.methods}, key=_mode_order)

@@ -9,11 +9,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from rwarp.client.display import DEFAULT_CONNECT_TIMEOUT_S
 from rwarp.client.receiver import ReceivedFrame, Receiver
+from rwarp.client.stats import ConnectionState
 from rwarp.common.camera import Camera
-from rwarp.common.cli import UserError
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
 from rwarp.common.session_params import SessionParams
+from rwarp.harness.errors import HarnessError
 from rwarp.server.builtin_scenes import BUILTIN_SCENES
 from rwarp.server.scene_catalog import SCENE_NAME
 from rwarp.server.stream_control import Choice
@@ -35,14 +37,16 @@ def scene_source(scene: str) -> SceneSource:
         return SceneSource(scene, None)
     path = Path(scene)
     if path.suffix.lower() != ".json":
-        raise UserError(
-            f"--scene {scene}: expected a built-in scene ({', '.join(BUILTIN_SCENES)}) "
-            "or a .json scene file"
+        raise HarnessError(
+            "scene",
+            f" {scene}: expected a built-in scene ({', '.join(BUILTIN_SCENES)}) "
+            "or a .json scene file",
         )
     if not SCENE_NAME.fullmatch(path.stem) or path.stem in BUILTIN_SCENES:
-        raise UserError(
-            f"--scene {scene}: a server offers a file by its name, which must match "
-            "[A-Za-z0-9_-]{1,64} and not be a built-in scene's: rename the file"
+        raise HarnessError(
+            "scene",
+            f" {scene}: a server offers a file by its name, which must match "
+            "[A-Za-z0-9_-]{1,64} and not be a built-in scene's: rename the file",
         )
     return SceneSource(path.stem, path.resolve().parent)
 
@@ -58,7 +62,7 @@ class LocalServer(ThreadedServer):
         try:
             super().start()
         except RuntimeError as error:
-            raise UserError(f"the harness's {error}") from None
+            raise HarnessError(None, f"the harness's {error}") from None
 
 
 class ReferenceSource:
@@ -66,7 +70,8 @@ class ReferenceSource:
     smoothing mode), each made as a ``Choice`` of the simulated session's flow control."""
 
     def __init__(self, url: str, hello: Hello, timeout_s: float = 60.0) -> None:
-        self.receiver = Receiver(url, hello)
+        # Connecting gives up as rwarp view does: a server that is not there is said at once.
+        self.receiver = Receiver(url, hello, connect_timeout_s=DEFAULT_CONNECT_TIMEOUT_S)
         self.timeout_s = timeout_s
         self.smoothing = hello.smooth_normals
         self._choice = Choice(hello.codec, hello.quality, hello.density)
@@ -117,9 +122,12 @@ class ReferenceSource:
             if left <= 0 or not answered:
                 stats = self.receiver.stats()
                 reason = f": {stats.error}" if stats.error else ""
-                raise UserError(
+                if stats.state == ConnectionState.FAILED and stats.error:
+                    raise HarnessError("server", f": {stats.error}")
+                raise HarnessError(
+                    None,
                     f"no reference from {self.receiver.url} within {self.timeout_s:g} s "
-                    f"({stats.state}{reason})"
+                    f"({stats.state}{reason})",
                 )
             frame = self.receiver.latest()
             assert frame is not None

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -19,9 +21,9 @@ from rwarp.client.camera_path import OrbitPath
 from rwarp.client.display import ClientOptions
 from rwarp.client.warp import WarpSettings
 from rwarp.common.camera import normalize
-from rwarp.common.cli import UserError
 from rwarp.harness.command import DEFAULT_METHODS
 from rwarp.harness.defaults import HARNESS_SESSION
+from rwarp.harness.errors import HarnessError
 from rwarp.harness.events import Reference, camera_arrivals, shown_reference, simulate
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.paths import harness_path
@@ -35,6 +37,7 @@ from rwarp.harness.scoring import (
 )
 from rwarp.harness.server import LocalServer
 from rwarp.server.stream_control import MAX_WINDOW, Choice
+from tests.servers import free_port
 
 LOSSLESS = replace(HARNESS_SESSION, codec="lossless")
 
@@ -327,6 +330,23 @@ def test_cli_errors_are_one_line(
     assert not (tmp_path / "out").exists()
 
 
+def test_a_server_that_is_not_there_is_said_in_one_line_within_the_connect_timeout(
+    tmp_path: Path,
+) -> None:
+    url = f"ws://127.0.0.1:{free_port()}/ws"
+    command = [sys.executable, "-m", "rwarp", "harness", "--server", url, "--no-flip"]
+    result = subprocess.run(
+        [*command, "--seconds", "0.2", "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.startswith(f"rwarp harness: error: --server: no server at {url}: ")
+    assert result.stderr.count("\n") == 1 and "connection refused" in result.stderr
+    # ... which the receiver's connect timeout says (not the 60 s reference timeout's text).
+
+
 def test_realtime_runs_through_the_delay_proxy(
     ctx: moderngl.Context, server_url: str, tmp_path: Path
 ) -> None:
@@ -337,9 +357,11 @@ def test_realtime_runs_through_the_delay_proxy(
     shown = [int(row["reference_seq"]) for row in table if row["method"] == "full"]
     assert shown == sorted(shown) and shown[-1] > 0  # newer references arrived on the way
     assert summary["methods"]["full"]["frame_age_ms"] >= 120.0  # at least the round trip
-    with pytest.raises(UserError, match="realtime"):
+    with pytest.raises(HarnessError, match=r"^realtime: smoothed methods") as error:
         run(ctx, server_url, tmp_path, network, realtime=True, methods="full+aware")
-    with pytest.raises(UserError, match="one stream"):  # predicted and not: two streams
+    assert error.value.option_text().startswith("--realtime: smoothed methods")
+    # Predicted and not: two streams.
+    with pytest.raises(HarnessError, match=r"^realtime runs one stream"):
         run(
             ctx,
             server_url,
