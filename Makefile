@@ -9,11 +9,18 @@ TEST_PACKAGES := xvfb libxrandr2 libxinerama1 libxcursor1 libxi6
 
 .PHONY: demo test setup system-deps test-deps lint bench clean
 
+# The methods with pose prediction (the product's default) and, beside them, stale without
+# it: what plain video streaming shows. The last step draws the README's figure from the
+# 100 ms run (harness/demo_figure.py; DEMO_FIGURE_TO=docs/images refreshes the README's copy).
+DEMO_FIGURE_TO ?=
 demo: setup
 	$(BIN)/rwarp harness --scene thesis --path orbit --seconds 2 --display-hz 30 \
-		--width 256 --height 144 --methods stale,diffuse,full --steps 5,20 \
+		--width 256 --height 144 --no-predict \
+		--methods stale,stale+predict,diffuse+predict,full+predict \
 		--latency-ms 25,50,100 --jitter-ms 10 --keep-frames 15,30,59 --out out/demo
-	@echo "demo: open out/demo/report.html (a real server and client over loopback; one run per one-way latency, 25/50/100 ms, each with its own report)"
+	$(BIN)/python -m rwarp.harness.demo_figure out/demo/latency_100ms \
+		$(if $(DEMO_FIGURE_TO),--copy-to $(DEMO_FIGURE_TO))
+	@echo "demo: open out/demo/report.html (a real server and client over loopback; one run per one-way latency, 25/50/100 ms, each with its own report); the figure: out/demo/latency_100ms/figure.png"
 
 test: setup test-deps
 	$(BIN)/python -m pytest -q

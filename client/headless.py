@@ -13,7 +13,6 @@ server that refuses the session, or none within the connect timeout, ends the ru
 from __future__ import annotations
 
 import concurrent.futures
-import json
 import statistics
 import sys
 import time
@@ -26,6 +25,7 @@ from rwarp.client.display import ClientOptions, DisplayFrame, receiver_json
 from rwarp.client.receiver import Receiver
 from rwarp.client.stats import ConnectionState, ReceiverStats
 from rwarp.common.cli import UserError, make_out_dir, user_gl_context
+from rwarp.common.json_files import write_json
 
 LOG_FORMAT = "rwarp-headless-log"
 LOG_VERSION = 1
@@ -88,7 +88,7 @@ def run_headless(
         "receiver": receiver_json(receiver.stats()),
         "frames": [{**f.log_entry(), "path_time_s": i / fps} for i, f in enumerate(shown)],
     }
-    (out / "log.json").write_text(json.dumps(log, indent=1) + "\n")
+    write_json(out / "log.json", log)
     session = options.session
     print(
         f"headless: {frames} frames at {session.width}x{session.height} in {wall_s:.2f} s "

@@ -36,6 +36,7 @@ SCALAR_LAYERS = ("reflectivity",)
 MASK_LAYERS = ("background", "reflection_escaped")
 ID_LAYERS = ("object_id",)
 SMOOTHING_MODES = ("off", "thesis", "aware")
+NPZ_MAGIC = b"PK\x03\x04"  # an .npz is a zip archive
 
 
 class LayerFormatError(ValueError):
@@ -130,8 +131,17 @@ def load_npz(path: str | Path) -> LayerSet:
     """Read a ``layers.npz``; raises ``LayerFormatError`` naming what is missing or malformed."""
     try:
         # Opened here so the file is closed even when numpy rejects it half-way.
-        with open(path, "rb") as handle, np.load(handle, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
+        with open(path, "rb") as handle:
+            if handle.read(4) != NPZ_MAGIC:  # numpy would suggest allow_pickle: unsafe advice
+                raise LayerFormatError(
+                    f"{path}: not a layers.npz (that is a zip archive of numpy arrays, as "
+                    "rwarp render writes; this file is not a zip archive)"
+                )
+            handle.seek(0)
+            with np.load(handle, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+    except LayerFormatError:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise LayerFormatError(f"{path}: not a readable layers.npz ({error})") from error
     names = [f.name for f in fields(LayerSet)]

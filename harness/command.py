@@ -66,7 +66,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--spike", help="START_S,DURATION_S,LATENCY_MS: a latency spike")
     add("--seed", type=int, default=0, help="seed of jitter and loss")
     add_session_arguments(harness, HARNESS_SESSION, HARNESS_SESSION_OPTIONS)
-    add("--keep-frames", default="", help="display frames to save as images, e.g. 0,30,60")
+    add(
+        "--keep-frames",
+        help="display frames to save as images, e.g. 0,30,60 (default: the first, the middle "
+        "and the last; '' for none)",
+    )
     add("--no-flip", dest="flip", action="store_false", help="skip FLIP (slow at large sizes)")
     add("--eye", type=parse_vec3, default=START_EYE, help="start x,y,z")
     add("--target", type=parse_vec3, default=START_TARGET)
@@ -190,7 +194,10 @@ def _run_harness_command(args: argparse.Namespace) -> int:
             f"--seconds {args.seconds:g} at --display-hz {args.display_hz:g} is {frames} "
             f"display frames; at most {MAX_FRAMES} per run"
         )
-    keep_frames = _ints("--keep-frames", args.keep_frames)
+    if args.keep_frames is None:  # what the report's images are for: start, middle, end
+        keep_frames = tuple(sorted({0, frames // 2, frames - 1}))
+    else:
+        keep_frames = _ints("--keep-frames", args.keep_frames)
     beyond = [frame for frame in keep_frames if frame >= frames]
     if beyond:
         raise UserError(f"--keep-frames {beyond[0]}: the run has display frames 0..{frames - 1}")

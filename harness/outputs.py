@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rwarp.common.json_files import tidy
 from rwarp.harness.events import Reference
 
 if TYPE_CHECKING:
@@ -117,7 +118,7 @@ def write_outputs(
             "link_mbps": _median(log.link_mbps),
         },
     }
-    text = json.dumps(summary, indent=1, default=_json_default)
+    text = json.dumps(tidy(summary), indent=1, default=_json_default)
     (out / "summary.json").write_text(text.replace("NaN", "null") + "\n")
     return summary
 

@@ -15,6 +15,7 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from rwarp.common.json_files import tidy
 from rwarp.harness.error_maps import PNG_SIGNATURE, SCALE_LABEL, with_scale
 from rwarp.harness.outputs import ERROR_FULL_SCALE
 from rwarp.harness.results import TABLE, Run, method_order
@@ -64,7 +65,7 @@ def shown_value(key: str, value: object) -> str:
     means (``NULL_MEANS``, else "n/a"), a string as it is, anything else as JSON."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return NULL_MEANS.get(key, "n/a")
-    return value if isinstance(value, str) else json.dumps(value)
+    return value if isinstance(value, str) else json.dumps(tidy(value))
 
 
 def kv_table(title: str, items: Mapping[str, object]) -> str:

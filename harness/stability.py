@@ -10,7 +10,6 @@ runs the cases on one server and one GL context and writes one run dir per case 
 from __future__ import annotations
 
 import html
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -20,6 +19,7 @@ from typing import Any
 import moderngl
 
 from rwarp.client.camera_path import record, save_path
+from rwarp.common.json_files import write_json
 from rwarp.harness.run import run_harness
 from rwarp.harness.stability_cases import CASE_NAMES, CASES, Case, case_named
 from rwarp.harness.stability_checks import read_rows
@@ -91,7 +91,7 @@ def run_suite(
         if ctx is None:
             context.release()
     document = {"suite": "stability", "quick": quick, "cases": entries}
-    (out / "stability.json").write_text(json.dumps(document, indent=1) + "\n")
+    write_json(out / "stability.json", document)
     write_index(document, out, report)
     for entry in entries:
         verdict = "pass" if entry["passed"] else "FAIL"

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from rwarp.client.warp import FILLED, SPLATTED, UNDEFINED, WarpResult, WarpSettings
 from rwarp.client.warp_settings import BOUNDED_OPTION, add_warp_arguments, warp_from_args
 from rwarp.common.cli import UserError, make_out_dir, one_line_errors, parse_vec3, positive_int
+from rwarp.common.json_files import write_json
 from rwarp.common.layers import LayerSet
 
 # The warp's options here: all but the two-reference blend, which needs a stream.
@@ -147,7 +148,7 @@ def run_warp(args: argparse.Namespace) -> int:
         },
         **warp_report(result, settings, upload_ms),
     }
-    (args.out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+    write_json(args.out / "stats.json", stats, indent=2)
     print(
         f"warped {layers.width}x{layers.height} -> {width}x{height} ({settings.method}): "
         f"coverage {stats['coverage']:.1%}, failed {stats['failed_share']:.1%} of reflective, "

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Mapping
@@ -15,6 +14,7 @@ from numpy.typing import NDArray
 
 from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
 from rwarp.common.extras import MissingExtraError, require
+from rwarp.common.json_files import write_json
 from rwarp.common.layers import SMOOTHING_MODES
 from rwarp.common.session_params import DEFAULT_SCENE
 
@@ -124,7 +124,7 @@ def run_render(args: argparse.Namespace) -> int:
         "wall_s": {stage: round(seconds, 3) for stage, seconds in wall.items()},
     }
     wall = report["wall_s"]  # the line says what the file says
-    (args.out / "render.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_json(args.out / "render.json", report, indent=2)
     stages = ", ".join(f"{stage} {wall[stage]:.1f} s" for stage in WALL_STAGES if stage in wall)
     print(
         f"rendered {scene.name} at {width}x{height}: raytrace {tracer.timings.total_ms:.0f} ms "

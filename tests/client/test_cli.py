@@ -174,6 +174,7 @@ def damaged_files(reference: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     data = (reference / "layers.npz").read_bytes()
     (folder / "truncated.npz").write_bytes(data[: len(data) // 3])
     (folder / "text.npz").write_text("not an archive\n")
+    (folder / "layers.json").write_text('{"diffuse_color": [0.5, 0.5, 0.5]}\n')
     shutil.copy(reference / "layers.npz", folder / "layers.npz")
     return folder
 
@@ -183,7 +184,8 @@ def damaged_files(reference: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     [
         (["--layers", "{dir}/nowhere.npz"], "nowhere.npz: not a readable layers.npz"),
         (["--layers", "{dir}/truncated.npz"], "truncated.npz: not a readable layers.npz"),
-        (["--layers", "{dir}/text.npz"], "text.npz: not a readable layers.npz"),
+        (["--layers", "{dir}/text.npz"], "text.npz: not a layers.npz (that is a zip archive"),
+        (["--layers", "{dir}/layers.json"], "layers.json: not a layers.npz (that is a zip"),
         (["--eye", "1,2"], "argument --eye: expected 3 finite numbers"),
         (["--target", "0,5,9"], "camera: eye and target must differ"),
         (["--threshold", "0"], "settings: --threshold must be in (0, pi)"),
@@ -204,6 +206,7 @@ def test_bad_input_gives_one_line_errors(
     assert "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert message in result.stderr
+    assert "allow_pickle" not in result.stderr  # numpy's hint is unsafe advice
     assert not out.exists()  # checked before anything is written
 
 
