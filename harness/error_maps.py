@@ -19,7 +19,11 @@ from rwarp.harness.outputs import ERROR_FULL_SCALE, heat
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SCALE_LABEL = "mean absolute error per pixel (linear RGB, 0 to 1)"
+BAR_LABEL = "mean abs. error per pixel, linear RGB"  # the bar's own, short enough to fit
 MIN_WIDTH_PX = 320  # smaller maps are enlarged (whole pixels) so the bar's text stays legible
+# The bar's text, in points of a 3.2-inch-wide figure: about 12 px tall where the report shows
+# the map 320 px wide (its figure width, docs/report.md), larger on wider maps.
+LABEL_PT = 9
 
 
 @functools.lru_cache(maxsize=8)
@@ -36,19 +40,19 @@ def error_scale(width_px: int, full_scale: float = ERROR_FULL_SCALE) -> NDArray[
     from matplotlib.figure import Figure
 
     width_in = 3.2
-    fig = Figure(figsize=(width_in, 0.62), dpi=width_px / width_in)
+    fig = Figure(figsize=(width_in, 0.72), dpi=width_px / width_in)
     canvas = FigureCanvasAgg(fig)
     colours = heat(np.linspace(0.0, full_scale, 256), full_scale) / 255.0
     cmap = ListedColormap(colours).with_extremes(over=colours[-1])
     bar = fig.colorbar(
         ScalarMappable(Normalize(0.0, full_scale), cmap),
-        cax=fig.add_axes((0.04, 0.68, 0.9, 0.22)),
+        cax=fig.add_axes((0.07, 0.7, 0.84, 0.2)),
         orientation="horizontal",
         extend="max",
         extendfrac=0.03,
     )
-    bar.ax.tick_params(labelsize=6, length=2, pad=1)
-    bar.set_label(SCALE_LABEL, fontsize=6, labelpad=1)
+    bar.ax.tick_params(labelsize=LABEL_PT, length=2, pad=1)
+    bar.set_label(BAR_LABEL, fontsize=LABEL_PT, labelpad=1)
     canvas.draw()  # type: ignore[no-untyped-call]
     strip = np.asarray(canvas.buffer_rgba())[..., :3]  # type: ignore[no-untyped-call]
     if strip.shape[1] < width_px:  # the canvas may round its size down: pad with white

@@ -30,8 +30,9 @@ body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0
 table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px}
 td.num{text-align:right;font-variant-numeric:tabular-nums}th{background:#f3f3f3}
 img.chart{max-width:100%;border:1px solid #ddd}p.explain{max-width:60em;color:#444}
-table.frames img{width:100%;min-width:240px;image-rendering:pixelated}
-table.frames td{vertical-align:top}.scroll{overflow-x:auto}
+.frames{display:flex;flex-wrap:wrap;gap:10px;margin:.5em 0 1.5em}
+.frames figure{margin:0;width:320px;max-width:100%}.frames figcaption{font-weight:bold}
+.frames img{display:block;width:100%;image-rendering:pixelated;margin-top:4px}
 .note{color:#a40}td.best{font-weight:bold}.row{display:flex;gap:2em;flex-wrap:wrap}
 """
 
@@ -145,22 +146,19 @@ def images_section(run: Run) -> str:
     ]
     for frame, named in sorted(run.images.items()):
         shown = [m for m in method_order(list(named)) if m != "truth" and m in run.methods]
-        columns = ["truth", *shown]
-        head = "".join(f"<th>{esc(c)}</th>" for c in columns)
-
-        def cell(uri: str | None, alt: str) -> str:
-            return f"<td><img alt='{esc(alt)}' src='{uri}'></td>" if uri else "<td></td>"
-
-        def error_uri(method: str, named: dict[str, Path] = named) -> str | None:
-            path = named.get(f"error_{method}")
-            return png_uri(with_scale(path)) if path is not None else None
-
-        pictures = "".join(cell(data_uri(named[c]) if c in named else None, c) for c in columns)
-        errors = "".join(cell(error_uri(c), f"error {c}") for c in columns)
-        parts.append(
-            f"<h3>Frame {frame}</h3><div class='scroll'><table class='frames'><tr>{head}</tr>"
-            f"<tr>{pictures}</tr><tr>{errors}</tr></table></div>"
-        )
+        figures = []
+        for column in ["truth", *shown]:
+            picture = data_uri(named[column]) if column in named else None
+            error = named.get(f"error_{column}")
+            error_picture = png_uri(with_scale(error)) if error is not None else None
+            images = "".join(
+                f"<img alt='{esc(alt)}' src='{uri}'>"
+                for alt, uri in ((column, picture), (f"error {column}", error_picture))
+                if uri
+            )
+            figures.append(f"<figure><figcaption>{esc(column)}</figcaption>{images}</figure>")
+        # Figures that wrap onto new rows: as many methods as there are, none cut off.
+        parts.append(f"<h3>Frame {frame}</h3><div class='frames'>{''.join(figures)}</div>")
     return "".join(parts)
 
 

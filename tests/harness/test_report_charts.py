@@ -147,3 +147,28 @@ def test_every_error_map_of_a_real_size_gets_the_bar(tmp_path: Path) -> None:
     picture = _rgb(embedded_by_alt(parse(write_report(run)))["error full"])
     assert picture.shape[1] == 640 and picture.shape[0] > 360  # not enlarged
     assert np.array_equal(picture[:360], big)
+
+
+def test_the_colour_bar_text_reads_at_the_width_the_report_shows_it() -> None:
+    # The report shows a map 320 px wide: the label's line under the bar must be at least 10 px
+    # tall there (it was 5 px), and no text may run off either edge.
+    from rwarp.harness.error_maps import error_scale
+
+    strip = error_scale(MIN_WIDTH_PX).astype(np.int32)
+    dark = strip.sum(axis=-1) < 3 * 120  # text and tick marks; the bar's colours are not grey
+    grey = np.ptp(strip, axis=-1) < 40
+    text = dark & grey
+    rows = np.flatnonzero(text.any(axis=1))
+    lines = np.split(rows, np.flatnonzero(np.diff(rows) > 1) + 1)
+    assert len(lines) >= 2  # the tick numbers, then the label
+    assert max(len(line) for line in lines) >= 10
+    assert not text[:, 0].any() and not text[:, -1].any()
+
+
+def test_the_kept_frames_wrap_instead_of_running_off_the_page(tmp_path: Path) -> None:
+    methods = ("stale", "diffuse", "full", "full@5", "full@100")
+    run = make_run(tmp_path / "run", methods=methods, keep=(1,), frames=4)
+    html = write_report(run).read_text()
+    assert "class='frames'" in html and "flex-wrap:wrap" in html
+    assert "overflow-x" not in html  # nothing to scroll sideways to
+    assert html.count("<figure>") == 1 + len(methods)  # the truth and each method
