@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import logging
+import socket
 import sys
 import time
 from collections.abc import Mapping
@@ -204,10 +206,34 @@ def run_serve(args: argparse.Namespace) -> int:
         # A validator's own ValueError, without pydantic's "Value error, " in front of it.
         cause = first.get("ctx", {}).get("error") if first["type"] == "value_error" else None
         raise UserError(f"{option}: {cause or first['msg']}") from None
+    # Bound here, before anything starts: a port in use is one line, not uvicorn's six.
+    listener = _listen_socket(settings.host, settings.port)
     daemon = Daemon(settings)
     try:
         daemon.hub.start()
     except GLError as error:
+        listener.close()
         raise UserError(str(error)) from None
-    daemon.run()
+    host, port = listener.getsockname()[:2]
+    shown = f"[{host}]" if ":" in host else host
+    # uvicorn announces only the sockets it binds itself: say where this one serves.
+    logging.getLogger("uvicorn.error").info(
+        "rwarp serve on http://%s:%d (websocket /ws; press CTRL+C to quit)", shown, port
+    )
+    daemon.run(sockets=[listener])
     return 0
+
+
+def _listen_socket(host: str, port: int) -> socket.socket:
+    """A socket bound to ``host``:``port`` for uvicorn to listen on; ``UserError`` when the
+    address cannot be had (in use, not this machine's, not allowed)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    listener = socket.socket(family, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        listener.bind((host, port))
+    except OSError as error:
+        listener.close()
+        reason = error.strerror or str(error)
+        raise UserError(f"--host {host} --port {port}: cannot listen there ({reason})") from None
+    return listener
