@@ -68,6 +68,7 @@ OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
 # The previous reference's result, which warp_merge compares with the newest's.
 PREVIOUS_BINDINGS = {"previous_status": 5, "previous_color": 6, "previous_diagnostics": 7}
 ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
+MAX_DISPLAY_SIDE = 8192
 
 
 class WarpPipeline:
@@ -174,8 +175,10 @@ class WarpPipeline:
         passes' timings, in ms."""
         if self.reference is None:
             raise RuntimeError("upload() a frame before warping")
-        if not (0 < width <= 8192 and 0 < height <= 8192):
-            raise ValueError(f"resolution must be within 1..8192, got {width}x{height}")
+        if not (0 < width <= MAX_DISPLAY_SIDE and 0 < height <= MAX_DISPLAY_SIDE):
+            raise ValueError(
+                f"resolution must be within 1..{MAX_DISPLAY_SIDE}, got {width}x{height}"
+            )
         merge = settings.references == 2 and self.previous is not None
         out = self._outputs(width, height, merge)
         timings: dict[str, float] = {}

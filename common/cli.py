@@ -61,6 +61,15 @@ def parse_vec3(text: str) -> tuple[float, float, float]:
     return values[0], values[1], values[2]
 
 
+def check_sides(sides: dict[str, int | None], low: int, high: int) -> None:
+    """``UserError`` for the first option of ``sides`` (``{"--width": 64, ...}``; None: not
+    given) outside ``low..high``, in the words every command uses for an image side (the
+    session's, ``rwarp view`` and ``rwarp harness``, say it so too)."""
+    for option, value in sides.items():
+        if value is not None and not low <= value <= high:
+            raise UserError(f"{option} must be in {low}..{high}, got {value}")
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)

@@ -21,9 +21,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.client.warp import FILLED, SPLATTED, UNDEFINED, WarpResult, WarpSettings
+from rwarp.client.warp import (
+    FILLED,
+    MAX_DISPLAY_SIDE,
+    SPLATTED,
+    UNDEFINED,
+    WarpResult,
+    WarpSettings,
+)
 from rwarp.client.warp_settings import BOUNDED_OPTION, add_warp_arguments, warp_from_args
-from rwarp.common.cli import UserError, make_out_dir, one_line_errors, parse_vec3, positive_int
+from rwarp.common.cli import UserError, check_sides, make_out_dir, one_line_errors, parse_vec3
 from rwarp.common.json_files import write_json
 from rwarp.common.layers import LayerSet
 
@@ -72,8 +79,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="display vertical field of view in degrees (default: the "
         "reference's; give the display's when the reference has a guard band)",
     )
-    warp.add_argument("--width", type=positive_int, help="display width (default: reference)")
-    warp.add_argument("--height", type=positive_int, help="display height (default: reference)")
+    warp.add_argument("--width", type=int, help="display width (default: reference)")
+    warp.add_argument("--height", type=int, help="display height (default: reference)")
     add_warp_arguments(warp, WARP_COMMAND_OPTIONS)
     warp.add_argument("--out", type=Path, required=True, help="output directory")
     warp.set_defaults(handler=run_warp)
@@ -84,6 +91,7 @@ def run_warp(args: argparse.Namespace) -> int:
     from rwarp.common.camera import Camera, frustum
     from rwarp.common.gl import GLError
 
+    check_sides({"--width": args.width, "--height": args.height}, 1, MAX_DISPLAY_SIDE)
     try:
         settings = warp_from_args(args, WARP_COMMAND_OPTIONS)
     except ValueError as error:

@@ -14,7 +14,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.cli import PROCESS_STARTED, UserError, make_out_dir, parse_vec3, positive_int
+from rwarp.common.cli import (
+    PROCESS_STARTED,
+    UserError,
+    check_sides,
+    make_out_dir,
+    one_line_errors,
+    parse_vec3,
+)
 from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.json_files import write_json
 from rwarp.common.layers import SMOOTHING_MODES
@@ -35,8 +42,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     render.add_argument(
         "--scene", default=DEFAULT_SCENE, help="built-in name (thesis, rough) or a .json file"
     )
-    render.add_argument("--width", type=positive_int, default=DEFAULT_WIDTH)
-    render.add_argument("--height", type=positive_int, default=DEFAULT_HEIGHT)
+    render.add_argument("--width", type=int, default=DEFAULT_WIDTH)
+    render.add_argument("--height", type=int, default=DEFAULT_HEIGHT)
     render.add_argument(
         "--eye", type=parse_vec3, help="camera position x,y,z (default: the scene's)"
     )
@@ -60,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "needs rwarp[exr]",
     )
     render.add_argument("--out", type=Path, required=True, help="output directory")
+    one_line_errors(render)
     render.set_defaults(handler=run_render)
     register_serve(subparsers)
 
@@ -77,8 +85,9 @@ def run_render(args: argparse.Namespace) -> int:
     from rwarp.common.visualize import layer_pictures
     from rwarp.server.builtin_scenes import load_scene
     from rwarp.server.layers_exr import save_exr
-    from rwarp.server.raytracer import Raytracer
+    from rwarp.server.raytracer import MAX_IMAGE_SIDE, Raytracer
 
+    check_sides({"--width": args.width, "--height": args.height}, 1, MAX_IMAGE_SIDE)
     wall = {"start-up": time.perf_counter() - started}  # interpreter, imports, arguments
     mark = time.perf_counter()
     scene = load_scene(args.scene)

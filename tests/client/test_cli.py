@@ -190,6 +190,7 @@ def damaged_files(reference: Path, tmp_path_factory: pytest.TempPathFactory) -> 
         (["--target", "0,5,9"], "camera: eye and target must differ"),
         (["--threshold", "0"], "settings: --threshold must be in (0, pi)"),
         (["--steps", "2000"], "settings: --steps must be in 0..1000"),
+        (["--width", "-5"], "rwarp warp: error: --width must be in 1..8192, got -5"),
         (["--method", "sideways"], "argument --method: invalid choice: 'sideways'"),
         (["--fov", "200"], "camera: fov_y_deg must be in (0, 179)"),
     ],

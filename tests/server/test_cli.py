@@ -141,18 +141,18 @@ def test_guard_band_widens_view_and_size(tmp_path: Path) -> None:
     ("args", "message"),
     [
         (["--scene", "nowhere"], "unknown scene 'nowhere'"),
-        (["--width", "-3"], "argument --width: expected a positive number"),
+        (["--width", "-3"], "rwarp render: error: --width must be in 1..8192, got -3"),
         (["--eye", "1,2"], "argument --eye: expected 3 finite numbers"),
         (["--eye", "0,1,0", "--target", "0,1,0"], "camera: eye and target must differ"),
         (["--smooth-normals", "blur"], "invalid choice: 'blur'"),
-        (["--width", "9000"], "resolution must be within"),
+        (["--height", "9000"], "rwarp render: error: --height must be in 1..8192, got 9000"),
     ],
 )
 def test_bad_arguments_give_one_line_errors(tmp_path: Path, args: list[str], message: str) -> None:
     result = run_cli("render", "--out", str(tmp_path / "x"), *args)
     assert result.returncode == 2
     assert message in result.stderr
-    assert "Traceback" not in result.stderr
+    assert result.stderr.count("\n") == 1  # one line, no usage block
 
 
 def test_bad_scene_file_names_the_field(tmp_path: Path) -> None:
