@@ -26,6 +26,7 @@ from rwarp.client.receiver import Receiver
 from rwarp.client.stats import ConnectionState, ReceiverStats
 from rwarp.common.cli import UserError, make_out_dir, user_gl_context
 from rwarp.common.json_files import write_json
+from rwarp.common.progress import progress
 
 LOG_FORMAT = "rwarp-headless-log"
 LOG_VERSION = 1
@@ -60,7 +61,7 @@ def run_headless(
         first_seq = loop.send_camera(path.at(0.0))  # the server renders for a camera only
         wait_for_first_frame(receiver, first_frame_timeout_s)
         start = time.perf_counter()
-        for index in range(frames):
+        for index in progress(range(frames), label="view"):
             if paced:
                 _sleep_until(start + index / fps)
             frame = loop.step(path.at(index / fps))

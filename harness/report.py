@@ -10,11 +10,9 @@ schema and every chart are described in ``docs/report.md``.
 
 from __future__ import annotations
 
-import math
 import os
 import sys
-import time
-from collections.abc import Iterable, Iterator, Sequence, Sized
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TypeVar
 
@@ -228,52 +226,6 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
 
 
 # --- progress --------------------------------------------------------------------------------
-
-
-def progress(
-    iterable: Iterable[T], total: int | None = None, label: str = "", *, force: bool = False
-) -> Iterator[T]:
-    """Yield from ``iterable``, reporting progress on stderr (never stdout).
-
-    A tqdm bar when tqdm is installed and stderr is a terminal (or ``force``), else a plain
-    line about every 10 % (with no known total: at 1, 2, 5, 10, 20, 50, ... items) and at the end.
-    """
-    if total is None and isinstance(iterable, Sized):
-        total = len(iterable)
-    stream = sys.stderr
-    if force or getattr(stream, "isatty", lambda: False)():
-        try:
-            from tqdm import tqdm
-        except ImportError:
-            pass
-        else:
-            bar = tqdm(iterable, total=total, desc=label or None, file=stream)
-            try:
-                yield from bar
-            finally:
-                bar.close()
-            return
-    name = f"{label}: " if label else ""
-    start, count = time.monotonic(), 0
-    next_at = math.ceil(total / 10) if total else 1
-    for item in iterable:
-        yield item
-        count += 1
-        if count >= next_at and (total is None or count < total):
-            shown = f"{count}/{total} ({100 * count // total}%)" if total else f"{count}"
-            print(f"{name}{shown} {time.monotonic() - start:.1f} s", file=stream, flush=True)
-            if total:
-                next_at = math.ceil(((count * 10 // total) + 1) * total / 10)
-            else:
-                next_at = next(n for n in _steps125() if n > count)
-    print(f"{name}done, {count} in {time.monotonic() - start:.1f} s", file=stream, flush=True)
-
-
-def _steps125() -> Iterator[int]:
-    scale = 1
-    while True:
-        yield from (scale, 2 * scale, 5 * scale)
-        scale *= 10
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -380,7 +380,7 @@ class _Scorer:
 
 def _progress(items: Iterable[int], total: int) -> Iterator[int]:
     try:
-        from rwarp.harness.report import progress
+        from rwarp.common.progress import progress
     except ImportError:
         return _counter(items, total)
     return iter(progress(items, total, "harness"))

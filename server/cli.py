@@ -82,6 +82,7 @@ def run_render(args: argparse.Namespace) -> int:
     from rwarp.common.camera import Camera, guard_band
     from rwarp.common.gl import GLError
     from rwarp.common.layers import save_npz
+    from rwarp.common.progress import stage
     from rwarp.common.visualize import layer_pictures
     from rwarp.server.builtin_scenes import load_scene
     from rwarp.server.layers_exr import save_exr
@@ -113,8 +114,10 @@ def run_render(args: argparse.Namespace) -> int:
     except GLError as error:
         raise UserError(str(error)) from None
     wall["scene"], mark = time.perf_counter() - mark, time.perf_counter()
+    stage("render", f"scene {scene.name} ready in {wall['scene']:.1f} s; tracing {width}x{height}")
     layers = tracer.render(camera, width, height, args.smooth_normals)
     wall["render"], mark = time.perf_counter() - mark, time.perf_counter()
+    stage("render", f"traced in {wall['render']:.1f} s; writing layers.npz and pictures")
     save_npz(args.out / "layers.npz", layers)
     wall["layers.npz"], mark = time.perf_counter() - mark, time.perf_counter()
     if args.exr:

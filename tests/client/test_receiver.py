@@ -91,6 +91,9 @@ def headless_orbit(server: ServerUnderTest, out: Path, *options: str) -> dict[st
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
+    # Progress on the way, about every tenth of the frames, then the summary line.
+    progress = [line for line in result.stderr.splitlines() if line.startswith("view: ")]
+    assert progress[0].startswith("view: 3/24 (12%)") and progress[-1].startswith("view: done, 24")
     log: dict[str, Any] = json.loads((out / "log.json").read_text())
     return log
 

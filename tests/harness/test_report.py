@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from rwarp.common.progress import progress
 from rwarp.harness import charts as drawing
-from rwarp.harness.report import main, progress, write_report, write_sweep_report
+from rwarp.harness.report import main, write_report, write_sweep_report
 from rwarp.harness.results import TABLE, load_run
 from tests.harness.report_runs import (
     COLUMNS,

@@ -69,6 +69,13 @@ def test_render_writes_layers_pictures_and_report(tmp_path: Path) -> None:
     assert wall["total"] >= stages - 0.01  # each rounded to 1 ms
     # The line says the whole command's time beside the raytrace's.
     assert f"{wall['total']:.1f} s in all" in result.stderr and "raytrace" in result.stderr
+    # Progress as it goes: a line when each stage starts, before the final one.
+    lines = result.stderr.splitlines()
+    assert len(lines) == 3 and lines[0].startswith("render: scene thesis ready in ")
+    assert lines[0].endswith(" s; tracing 64x36")
+    assert lines[1].startswith("render: traced in ")
+    assert lines[1].endswith(" s; writing layers.npz and pictures")
+    assert lines[2].startswith("rendered thesis at 64x36:")
 
 
 def test_exr_holds_every_layer_and_the_camera(tmp_path: Path) -> None:
