@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import struct
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
 
@@ -139,26 +140,33 @@ def decode_checked(
     objects: int,
     video: VideoColorDecoder | None = None,
 ) -> tuple[NDArray[np.uint32], dict[str, Any]]:
-    """``_decode_blob`` followed by the checks of its plane (on the same pool thread);
-    ``video``: the plane's stream, for H.264 blobs."""
-    plane, header = _decode_blob(name, blob, height, width, out, scratch, video)
+    """The plane of one blob (into ``out`` when given) and what its header says about the
+    quantisation, checked (on the same pool thread); ``video``: the plane's stream, for
+    H.264 blobs."""
+    target = _Target(height, width, out, scratch, video)
+    plane, header = _decode_blob(name, blob, target)
     _check_plane(name, plane, header, objects)
     return plane, header
 
 
+@dataclass(frozen=True)
+class _Target:
+    """Where a blob's plane goes, and what decodes it."""
+
+    height: int
+    width: int
+    out: NDArray[np.uint32] | None
+    scratch: PlaneScratch
+    video: VideoColorDecoder | None
+
+
 def _decode_blob(
-    name: str,
-    blob: bytes,
-    height: int,
-    width: int,
-    out: NDArray[np.uint32] | None,
-    scratch: PlaneScratch,
-    video: VideoColorDecoder | None,
+    name: str, blob: bytes, target: _Target
 ) -> tuple[NDArray[np.uint32], dict[str, Any]]:
-    """The plane of one blob and what its header says about the quantisation."""
+    height, width, out, video = target.height, target.width, target.out, target.video
 
     def plane(body: memoryview) -> NDArray[np.uint32]:
-        return decode_plane(body, height, width, name, out, scratch)
+        return decode_plane(body, height, width, name, out, target.scratch)
 
     (kind,), rest = split_header(blob, "<B", name)
     expected = _FORMATS[name]

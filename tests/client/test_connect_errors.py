@@ -72,35 +72,32 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerUnderTest
         yield live
 
 
-def test_an_unknown_scene_is_refused_at_once(
-    gl_context: moderngl.Context, server: ServerUnderTest, tmp_path: Path
+@pytest.mark.parametrize(
+    ("scene", "reason", "named"),
+    [
+        ("no-such-scene", "", "'no-such-scene'"),
+        ("broken", "scene 'broken' does not load: ", "broken.json"),  # the server's own words
+    ],
+)
+def test_a_scene_the_server_cannot_render_is_refused_at_once(
+    gl_context: moderngl.Context,
+    server: ServerUnderTest,
+    tmp_path: Path,
+    scene: str,
+    reason: str,
+    named: str,
 ) -> None:
     stderr, status, took_s = run_view(
-        server.url, "--scene", "no-such-scene", "--connect-timeout", "120", *headless(tmp_path)
+        server.url, "--scene", scene, "--connect-timeout", "120", *headless(tmp_path)
     )
     assert status == 2 and "Traceback" not in stderr
     [line] = stderr.splitlines()  # no retry notice: 1007 is final
     assert line.startswith(
-        f"rwarp view: error: the server at {server.url} refused the session: server error 1007: "
-    )
-    assert "'no-such-scene'" in line
-    assert took_s < ENDED_WITHIN_S  # long before the connect timeout
-
-
-def test_a_broken_scene_file_is_refused_with_the_servers_reason(
-    gl_context: moderngl.Context, server: ServerUnderTest, tmp_path: Path
-) -> None:
-    stderr, status, took_s = run_view(
-        server.url, "--scene", "broken", "--connect-timeout", "120", *headless(tmp_path)
-    )
-    assert status == 2 and "Traceback" not in stderr
-    [line] = stderr.splitlines()
-    assert line.startswith(
         f"rwarp view: error: the server at {server.url} refused the session: "
-        "server error 1007: scene 'broken' does not load: "
+        f"server error 1007: {reason}"
     )
-    assert "broken.json" in line  # the server's own words about the file
-    assert took_s < ENDED_WITHIN_S
+    assert named in line
+    assert took_s < ENDED_WITHIN_S  # long before the connect timeout
 
 
 class FailingServer:
