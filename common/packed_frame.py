@@ -2,7 +2,7 @@
 
 The raytracer writes these words directly (``server/shaders/packing.glsl``), the codec
 entropy-codes them (``rwarp.common.frame_codec``), and the client's warp reads them back from
-textures (``client/shaders/packed.glsl``) -- no pass in between re-reads float layers. The
+textures (``client/shaders/reference.glsl``) -- no pass in between re-reads float layers. The
 word formats are documented byte for byte in docs/protocol.md ("Words"):
 
 * ``id_flags``: ``object_id + 1`` in bits 0..23 (0: background), bit 30 set where the

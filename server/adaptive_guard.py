@@ -26,7 +26,7 @@ TURN_SLACK = 1.25
 MARGIN_STEP = 0.05  # margins round up to this, so the reference size changes seldom
 MAX_MARGIN = 2.0  # guard_band_size's limit
 MAX_HALF_FOV_DEG = 89.0  # the widened field of view stays below 178 degrees
-MIN_DENSITY = 0.05  # common.camera.guard_band's limit
+MIN_DENSITY = 0.05  # rwarp.common.camera.guard_band's limit
 
 
 def largest_turns(

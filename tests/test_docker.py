@@ -190,7 +190,9 @@ def test_build_context_holds_what_pip_install_needs_and_nothing_private() -> Non
     needed = ["pyproject.toml", pyproject["project"]["readme"]]
     for package in pyproject["tool"]["setuptools"]["packages"]:
         folder = REPO / package.replace(".", "/")
-        assert (folder / "__init__.py").is_file(), package
+        assert folder.is_dir(), package
+        if folder.name != "shaders":  # the GLSL folders are data, packed by package-data
+            assert (folder / "__init__.py").is_file(), package
         if folder.is_symlink():  # rwarp/common -> ../common: the link and what it names
             needed.append(str(folder.relative_to(REPO)))
         needed += [str(p.resolve().relative_to(REPO)) for p in folder.glob("*.py")]
