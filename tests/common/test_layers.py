@@ -70,7 +70,7 @@ def test_wrong_dtype_and_shape_are_named(tmp_path: Path) -> None:
 def test_not_an_npz_file(tmp_path: Path) -> None:
     path = tmp_path / "layers.npz"
     path.write_text("hello")
-    with pytest.raises(LayerFormatError, match=r"not a readable layers\.npz"):
+    with pytest.raises(LayerFormatError, match=r"not a layers\.npz \(that is a zip archive"):
         load_npz(path)
 
 
