@@ -256,7 +256,7 @@ def main() -> None:
         body = compare_with_baseline(args.baseline, args.width, args.height, args.rounds)
         print(body)
         if not args.no_record:
-            command = f"python bench/warp.py --baseline {args.baseline}"
+            command = f"python bench/warp.py --baseline {args.baseline} --rounds {args.rounds}"
             append_section(
                 "Client warp against a baseline", command, machine_description(ctx), body
             )

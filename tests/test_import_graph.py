@@ -100,3 +100,24 @@ def test_the_protocol_does_not_import_argparse() -> None:
     code = "import sys, rwarp.common.protocol; print('argparse' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.stdout.strip() == "False", result.stderr
+
+
+def test_every_rwarp_import_is_a_path_on_disk() -> None:
+    # `from rwarp.server.session import ...` names rwarp/server/session.py, in a checkout as
+    # installed: the floors are committed links in rwarp/, not an import hook's mapping.
+    for floor in ("common", "server", "client", "harness"):
+        link = ROOT / "rwarp" / floor
+        assert link.is_symlink() and link.readlink() == Path("..") / floor, floor
+    named: set[str] = set()
+    for folder in ("rwarp", "common", "server", "client", "harness", "tests", "bench"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                    named.add(node.module)
+                elif isinstance(node, ast.Import):
+                    named.update(alias.name for alias in node.names)
+    modules = {name for name in named if name == "rwarp" or name.startswith("rwarp.")}
+    assert "rwarp.server.session" in modules
+    for name in modules:
+        path = ROOT.joinpath(*name.split("."))
+        assert path.with_suffix(".py").is_file() or (path / "__init__.py").is_file(), name
