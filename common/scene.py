@@ -21,8 +21,19 @@ from rwarp.common.camera import Camera
 
 @dataclass(frozen=True)
 class Material:
+    """How a surface shades (``docs/scenes.md``, "Materials").
+
+    ``reflectivity`` k mixes the diffuse colour with the mirror reflection; ``transmission`` t
+    makes that share of the surface a dielectric interface of refractive index ``ior``
+    (glass: a solid for spheres and closed meshes, a thin sheet for quads), whose own split
+    between reflection and refraction is Fresnel's F for the view angle:
+    ``final = (1 - t) ((1 - k) diffuse + k reflection) + t (F reflection + (1 - F) refraction)``.
+    """
+
     albedo: tuple[float, float, float] = (0.8, 0.8, 0.8)
     reflectivity: float = 0.0
+    transmission: float = 0.0
+    ior: float = 1.5
 
 
 @dataclass(frozen=True)

@@ -212,7 +212,7 @@ _OBJECT_PARSERS: dict[str, Callable[[object, str, Path], ObjectSpec]] = {
 
 def _parse_material(value: object, path: str) -> Material:
     defaults = Material()
-    fields = _fields(value, path, ("albedo", "reflectivity"))
+    fields = _fields(value, path, ("albedo", "reflectivity", "transmission", "ior"))
     albedo = _vec3(fields.get("albedo", list(defaults.albedo)), f"{path}.albedo")
     _require_all(albedo, f"{path}.albedo", lambda c: 0.0 <= c <= 1.0, "must be numbers in [0, 1]")
     reflectivity = _number(
@@ -222,7 +222,17 @@ def _parse_material(value: object, path: str) -> Material:
         raise SceneError(
             f"{path}.reflectivity: must be a number in [0, 1], got {_show(reflectivity)}"
         )
-    return Material(albedo=albedo, reflectivity=reflectivity)
+    transmission = _number(
+        fields.get("transmission", defaults.transmission), f"{path}.transmission"
+    )
+    if not 0.0 <= transmission <= 1.0:
+        raise SceneError(
+            f"{path}.transmission: must be a number in [0, 1], got {_show(transmission)}"
+        )
+    ior = _number(fields.get("ior", defaults.ior), f"{path}.ior")
+    if not 1.0 <= ior <= 3.0:
+        raise SceneError(f"{path}.ior: must be a number in [1, 3], got {_show(ior)}")
+    return Material(albedo, reflectivity, transmission, ior)
 
 
 # --- field helpers --------------------------------------------------------------------------

@@ -68,6 +68,12 @@ def build_scene(spec: SceneSpec, name: str) -> Scene:
                 objects.append(load_mesh(item))
         else:
             objects.append(item)
+        if item.material.transmission > 0.0:
+            # The scene format has glass; the raytracer and the warp do not yet.
+            raise SceneError(
+                f"objects[{index}].material.transmission: transmissive materials are not "
+                "rendered by this version yet (use 0)"
+            )
     with _context("environment"):
         environment = load_environment(spec.environment)
     return Scene(spec.camera, spec.light, environment, tuple(objects), name=name)
@@ -300,11 +306,37 @@ def load_mesh(spec: MeshSpec) -> Mesh:
     vertices = (np.asarray(loaded.vertices, dtype=np.float64) * scale) @ rotation.T
     vertices = vertices + np.asarray(spec.translate, dtype=np.float64)
     faces = np.asarray(loaded.faces, dtype=np.int64)
+    if spec.material.transmission > 0.0:
+        open_edges = open_edge_count(vertices, faces)
+        if open_edges:
+            raise SceneError(
+                f"{spec.path.name}: transmission needs a closed mesh (a solid), and {open_edges} "
+                "edges of this one border one face only or more than two"
+            )
     if spec.smooth:
         normals = normalize((np.asarray(loaded.vertex_normals, np.float64) / scale) @ rotation.T)
         normals = _replace_zero_normals(vertices, faces, normals)
         return Mesh(vertices, faces, normals, spec.material, smooth=True, name=spec.path.stem)
     return flat_shaded_mesh(vertices, faces, spec.material, spec.path.stem)
+
+
+def open_edge_count(vertices: FloatArray, faces: NDArray[np.int64]) -> int:
+    """How many edges of the mesh do not join exactly two faces, its vertices merged by
+    position first: 0 for a closed surface, whatever seams of texture coordinates or normals
+    split its vertices in the file."""
+    _, merged = np.unique(vertices, axis=0, return_inverse=True)
+    corners = merged.reshape(-1)[faces]
+    kept = (
+        (corners[:, 0] != corners[:, 1])
+        & (corners[:, 1] != corners[:, 2])
+        & (corners[:, 2] != corners[:, 0])
+    )
+    corners = corners[kept]  # faces that merging collapsed have no edges
+    edges = np.sort(
+        np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]]), axis=1
+    )
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int(np.count_nonzero(counts != 2))
 
 
 def _replace_zero_normals(

@@ -148,6 +148,13 @@ def _delete(data: dict[str, Any], path: str) -> None:
 BAD_VALUES = [
     ("objects.0.material.reflectivity", 1.5,
      "objects[0].material.reflectivity: must be a number in [0, 1], got 1.5"),
+    ("objects.0.material.transmission", -0.5,
+     "objects[0].material.transmission: must be a number in [0, 1], got -0.5"),
+    ("objects.0.material.transmission", float("nan"),
+     "objects[0].material.transmission: must be a finite number, got NaN"),
+    ("objects.0.material.ior", 0.9, "objects[0].material.ior: must be a number in [1, 3], got 0.9"),
+    ("objects.0.material.ior", 3.5, "objects[0].material.ior: must be a number in [1, 3], got 3.5"),
+    ("objects.0.material.ior", "glass", 'objects[0].material.ior: expected a number, got "glass"'),
     ("camera.eye", [1, 2], "camera.eye: expected 3 numbers, got [1, 2]"),
     ("objects.0.type", "cube",
      "objects[0].type: unknown object type 'cube' (expected sphere, quad, mesh)"),
@@ -297,3 +304,11 @@ def test_documented_example_is_valid() -> None:
     example = docs.read_text().split("```json\n", 1)[1].split("```", 1)[0]
     spec = parse_scene_text(example, BASE_DIR)
     assert [type(item) for item in spec.objects] == [Quad, Sphere, MeshSpec]
+
+
+def test_glass_fields_parse_with_their_defaults() -> None:
+    data = minimal_scene()
+    data["objects"][0]["material"] = {"transmission": 0.9, "ior": 1.33}
+    material = parse_scene_dict(data, BASE_DIR).objects[0].material
+    assert (material.transmission, material.ior, material.reflectivity) == (0.9, 1.33, 0.0)
+    assert (Material().transmission, Material().ior) == (0.0, 1.5)  # opaque unless told

@@ -19,6 +19,7 @@ from rwarp.server.scene_loader import (
     load_environment_image,
     load_mesh,
     load_scene_file,
+    open_edge_count,
     rotation_matrix,
 )
 
@@ -238,3 +239,60 @@ def test_scene_with_shared_assets(tmp_path: Path) -> None:
     assert spot.smooth is False
     assert spot.vertices.shape[0] == 3 * spot.faces.shape[0]
     assert scene.environment.image.shape == (512, 1024, 3)
+
+
+# --- glass: closed meshes only ----------------------------------------------------------------
+
+
+def test_a_closed_surface_has_no_open_edges_whatever_its_seams() -> None:
+    assert open_edge_count(TETRAHEDRON_VERTICES, TETRAHEDRON_FACES) == 0
+    # Without one face, the three edges around the hole border one face each.
+    assert open_edge_count(TETRAHEDRON_VERTICES, TETRAHEDRON_FACES[:3]) == 3
+    # A seam (the file repeats a vertex, as texture coordinates make OBJ exporters do) does
+    # not open it: vertices are merged by position.
+    seamed = np.vstack([TETRAHEDRON_VERTICES, TETRAHEDRON_VERTICES[:1]])
+    faces = TETRAHEDRON_FACES.copy()
+    faces[0, 0] = 4
+    assert open_edge_count(seamed, faces) == 0
+    # A fin: a fifth face on an existing edge makes that edge join three faces.
+    finned = np.vstack([TETRAHEDRON_VERTICES, [[5.0, 5.0, 5.0]]])
+    assert open_edge_count(finned, np.vstack([TETRAHEDRON_FACES, [[0, 1, 4]]])) == 3
+
+
+@pytest.mark.parametrize(
+    ("relative", "closed"),
+    [
+        ("spot/spot_triangulated.obj", True),
+        ("bunny/bunny_odedstein_3k.obj", True),
+        ("armadillo/armadillo.obj", True),
+        ("bunny/bun_zipper_res4.ply", False),  # the scan has holes in its base
+    ],
+)
+def test_the_shared_meshes_are_closed_or_not_as_their_scans_are(
+    relative: str, closed: bool
+) -> None:
+    loaded = trimesh.load(asset(relative), force="mesh")
+    faces = np.asarray(loaded.faces)
+    assert (open_edge_count(np.asarray(loaded.vertices), faces) == 0) == closed
+
+
+def test_glass_on_an_open_mesh_is_refused_in_one_line_naming_the_object(tmp_path: Path) -> None:
+    write_obj(tmp_path / "open.obj", TETRAHEDRON_VERTICES, TETRAHEDRON_FACES[:3])
+    glass = {"transmission": 1.0, "ior": 1.5}
+    mesh = {"type": "mesh", "path": "open.obj", "material": glass}
+    scene = write_scene(tmp_path, [{"type": "sphere", "center": [0, 0, 0], "radius": 1}, mesh])
+    with pytest.raises(SceneError) as error:
+        load_scene_file(scene)
+    assert str(error.value) == (
+        f"{scene}: objects[1]: open.obj: transmission needs a closed mesh (a solid), and 3 "
+        "edges of this one border one face only or more than two"
+    )
+
+
+def test_glass_that_is_valid_is_refused_until_it_is_rendered(tmp_path: Path) -> None:
+    write_obj(tmp_path / "tetra.obj", TETRAHEDRON_VERTICES, TETRAHEDRON_FACES)
+    mesh = {"type": "mesh", "path": "tetra.obj", "material": {"transmission": 0.5}}
+    with pytest.raises(SceneError, match=r"objects\[0\]\.material\.transmission: .* not rendered"):
+        load_scene_file(write_scene(tmp_path, [mesh]))
+    opaque = {"type": "mesh", "path": "tetra.obj", "material": {"transmission": 0}}
+    assert load_scene_file(write_scene(tmp_path, [opaque])).objects[0].material.ior == 1.5
