@@ -32,6 +32,9 @@ class PackedScene:
     nodes: NDArray[np.void]
     bvh_build_s: float = 0.0
     counts: dict[str, int] = field(default_factory=dict)
+    # One row per object, only when some object is glass: transmission, ior, 1 for a thin
+    # sheet (a quad), 0 (a scene without glass compiles the program it always did).
+    glass: NDArray[np.float32] | None = None
 
 
 def pack_scene(scene: Scene) -> PackedScene:
@@ -55,6 +58,13 @@ def pack_scene(scene: Scene) -> PackedScene:
         else:
             meshes.append((object_id, obj))
     positions, normals, nodes, build_s = _pack_triangles(meshes)
+    glass = None
+    if any(obj.material.transmission > 0.0 for obj in scene.objects):
+        rows = [
+            [obj.material.transmission, obj.material.ior, float(isinstance(obj, Quad)), 0.0]
+            for obj in scene.objects
+        ]
+        glass = np.array(rows, np.float32)
     return PackedScene(
         spheres=np.array(spheres or [[0.0] * 4], np.float32),
         quads=np.array(quads or [[0.0] * 4], np.float32),
@@ -69,6 +79,7 @@ def pack_scene(scene: Scene) -> PackedScene:
             "triangles": len(positions) // 3 if len(meshes) else 0,
             "objects": len(scene.objects),
         },
+        glass=glass,
     )
 
 
@@ -128,4 +139,9 @@ def shader_constants(packed: PackedScene) -> dict[str, object]:
         "SPHERE_DATA": glsl_vec4_list(packed.spheres, 2 * packed.counts["spheres"]),
         "QUAD_DATA": glsl_vec4_list(packed.quads, 4 * packed.counts["quads"]),
         "MATERIAL_DATA": glsl_vec4_list(packed.materials, packed.counts["objects"]),
+        **(
+            {}
+            if packed.glass is None
+            else {"HAS_GLASS": 1, "GLASS_DATA": glsl_vec4_list(packed.glass, len(packed.glass))}
+        ),
     }

@@ -208,6 +208,77 @@ vec3 shade_diffuse(int object_id, vec3 normal) {
     return color;
 }
 
+#if defined HAS_GLASS
+// Glass (docs/scenes.md "Glass"): only scenes that have it compile this. The packed frame
+// has no refraction layer yet, so sessions never get glass (the scene loader refuses it for
+// them); the float layers' composite (rwarp render's final image, the harness's ground
+// truth) is computed here.
+#if defined PACKED_OUTPUT
+#error "glass is not in the packed frame yet"
+#endif
+// One vec4 per object: transmission, ior, 1 for a thin sheet (a quad) else 0, unused.
+const vec4 glass[] = vec4[](GLASS_DATA vec4(0.0));
+// Internal segments a path through a solid may take (each ends where it meets the surface
+// from inside); what is still inside after the last one is dropped: it adds black.
+const int MAX_GLASS_SEGMENTS = 4;
+
+// Fresnel's reflected share of unpolarised light going from index n1 into n2, at the cosine
+// `cos_i` of the angle of incidence (1 past the critical angle: total internal reflection).
+float fresnel(float cos_i, float n1, float n2) {
+    float eta = n1 / n2;
+    float sin2_t = eta * eta * max(0.0, 1.0 - cos_i * cos_i);
+    if (sin2_t >= 1.0) return 1.0;
+    float cos_t = sqrt(1.0 - sin2_t);
+    float rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
+    float rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
+    return 0.5 * (rs * rs + rp * rp);
+}
+
+// A point just off `surface` on the side `side` points to (the offset of the mirror rays).
+vec3 nudged(vec3 surface, vec3 side) {
+    return surface + side * SURFACE_OFFSET * max(1.0, length(surface));
+}
+
+// What a ray leaving the glass sees: the diffuse colour where it hits, the environment where
+// it escapes (another glass or mirror surface shows its diffuse colour: no further bounce).
+vec3 seen_along(vec3 origin, vec3 dir) {
+    Hit hit = trace(origin, dir);
+    return hit.object_id < 0 ? sample_environment(dir) : shade_diffuse(hit.object_id, hit.normal);
+}
+
+// The light that comes through the glass of `object_id`, hit at `surface` along `incoming`
+// (`normal` faces the ray). A thin sheet lets the ray through unbent. A solid bends it in by
+// Snell's law; where the path meets the surface from inside, the share 1 - F leaves (bent out,
+// and seen along) and F is reflected inside, for up to MAX_GLASS_SEGMENTS segments.
+vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal) {
+    vec4 material = glass[object_id];
+    if (material.z > 0.5) {
+        return seen_along(nudged(surface, -normal), incoming);
+    }
+    float ior = material.y;
+    vec3 dir = refract(incoming, normal, 1.0 / ior);
+    vec3 origin = nudged(surface, -normal);
+    vec3 light = vec3(0.0);
+    float carried = 1.0;
+    for (int segment = 0; segment < MAX_GLASS_SEGMENTS; ++segment) {
+        Hit inside = trace(origin, dir);
+        if (inside.object_id < 0) {  // the path left without meeting the surface again
+            return light + carried * sample_environment(dir);
+        }
+        vec3 point = origin + inside.t * dir;
+        float f = fresnel(-dot(dir, inside.normal), ior, 1.0);  // inside.normal faces the ray
+        if (f < 1.0) {
+            vec3 out_dir = refract(dir, inside.normal, ior);
+            light += carried * (1.0 - f) * seen_along(nudged(point, -inside.normal), out_dir);
+        }
+        carried *= f;
+        dir = reflect(dir, inside.normal);
+        origin = nudged(point, inside.normal);
+    }
+    return light;
+}
+#endif
+
 uniform vec3 pixel_right;    // camera right * tan(fov_x / 2)
 uniform vec3 pixel_up;       // camera up * tan(fov_y / 2)
 uniform vec3 forward;        // unit viewing direction
@@ -301,7 +372,12 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
     put(REFLECTION_NORMAL, index,
         octahedral_delta(pack_octahedral(stored_normal), pack_octahedral(raw_normal)));
   #endif
+  #if defined HAS_GLASS
+    float transmission = glass[object_id].x;
+    if (diffuse.a <= 0.0 && transmission <= 0.0) {
+  #else
     if (diffuse.a <= 0.0) {
+  #endif
   #if defined PACKED_OUTPUT
         put(ID_FLAGS, index, pack_ids(object_id, false, false));
         put(REFLECTED_COLOR, index, 0u);
@@ -328,7 +404,16 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
   #else
     reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
     reflected_position[index] = vec4(escaped ? dir : hit_point, escaped ? -1.0 : hit.t);
-    final_color[index] = vec4(mix(diffuse.rgb, reflected, diffuse.a), 1.0);
+    vec3 opaque = mix(diffuse.rgb, reflected, diffuse.a);
+    #if defined HAS_GLASS
+    if (transmission > 0.0) {
+        // The glass share: Fresnel's split of the view at its surface (docs/scenes.md).
+        float f = fresnel(-dot(incoming, raw_normal), 1.0, glass[object_id].y);
+        vec3 through = refracted_light(object_id, surface, incoming, raw_normal);
+        opaque = mix(opaque, mix(through, reflected, f), transmission);
+    }
+    #endif
+    final_color[index] = vec4(opaque, 1.0);
   #endif
 }
 #endif

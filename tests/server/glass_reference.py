@@ -1,0 +1,147 @@
+"""A numpy reference of the raytracer's glass (docs/scenes.md "Glass"), written from the
+documented model, not from the GLSL: float64, one ray at a time per array element, spheres and
+quads only (the solids and sheets with closed forms the tests check it against).
+
+``final_colors`` gives the composite of every camera ray:
+``(1 - t) ((1 - k) diffuse + k reflected) + t (F reflected + (1 - F) refracted)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rwarp.common.scene import Quad, Scene, Sphere
+from rwarp.server.environment import sample_equirect
+from tests.server.reference import ray_quad, ray_sphere
+
+Array = NDArray[np.float64]
+MAX_SEGMENTS = 4  # internal segments, as documented
+OFFSET = 2e-5  # the raytracer's surface offset, relative to the distance from the origin
+
+
+def fresnel(cos_i: Array, n1: float | Array, n2: float | Array) -> Array:
+    """Unpolarised Fresnel reflectance from index n1 into n2 (1 past the critical angle)."""
+    cos_i = np.asarray(cos_i, np.float64)
+    eta = np.asarray(n1, np.float64) / n2
+    sin2_t = eta**2 * np.maximum(0.0, 1.0 - cos_i**2)
+    cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin2_t))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t)
+        rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i)
+    return np.where(sin2_t >= 1.0, 1.0, 0.5 * (rs**2 + rp**2))
+
+
+def refract(incoming: Array, normal: Array, eta: float | Array) -> Array:
+    """Snell's law for unit ``incoming`` and a unit ``normal`` facing it (zero past the
+    critical angle), as GLSL's ``refract`` defines it."""
+    eta = np.asarray(eta, np.float64)[..., None] if np.ndim(eta) else np.float64(eta)
+    cos_i = -np.sum(incoming * normal, axis=-1, keepdims=True)
+    k = 1.0 - eta**2 * (1.0 - cos_i**2)
+    out = eta * incoming + (eta * cos_i - np.sqrt(np.maximum(k, 0.0))) * normal
+    return np.where(k < 0.0, 0.0, out)
+
+
+def reflect(incoming: Array, normal: Array) -> Array:
+    return incoming - 2.0 * np.sum(incoming * normal, axis=-1, keepdims=True) * normal
+
+
+def trace(scene: Scene, origins: Array, dirs: Array) -> tuple[Array, NDArray[np.int64], Array]:
+    """The nearest hit of each ray: distance (inf: none), object id (-1) and the unit normal
+    turned to face the ray."""
+    best = np.full(origins.shape[:-1], np.inf)
+    ids = np.full(origins.shape[:-1], -1, np.int64)
+    normals = np.zeros_like(origins)
+    for object_id, item in enumerate(scene.objects):
+        if isinstance(item, Sphere):
+            t = ray_sphere(origins, dirs, item.center, item.radius)
+            normal = (origins + t[..., None] * dirs - item.center) / item.radius
+        elif isinstance(item, Quad):
+            t = ray_quad(origins, dirs, item.corner, item.edge_u, item.edge_v)
+            plane = np.cross(item.edge_u, item.edge_v)
+            normal = np.broadcast_to(plane / np.linalg.norm(plane), origins.shape)
+        else:
+            raise TypeError("the glass reference knows spheres and quads only")
+        closer = t < best
+        best = np.where(closer, t, best)
+        ids = np.where(closer, object_id, ids)
+        normals = np.where(closer[..., None], np.nan_to_num(normal), normals)
+    facing = np.sum(normals * dirs, axis=-1, keepdims=True) > 0.0
+    return best, ids, np.where(facing, -normals, normals)
+
+
+def shade(scene: Scene, ids: NDArray[np.int64], normals: Array) -> Array:
+    """The documented diffuse colour at hits (rows with id -1 are left zero)."""
+    albedo = np.array(
+        [scene.objects[i].material.albedo if i >= 0 else (0, 0, 0) for i in ids.ravel()]
+    )
+    light_to = -scene.light.direction / np.linalg.norm(scene.light.direction)
+    lit = scene.light.ambient + np.maximum(0.0, normals.reshape(-1, 3) @ light_to)
+    colors = albedo * lit[:, None] * np.asarray(scene.light.color)
+    return colors.reshape(normals.shape)
+
+
+def seen(scene: Scene, origins: Array, dirs: Array) -> Array:
+    """A ray's colour with no further bounce: diffuse where it hits, environment elsewhere."""
+    _, ids, normals = trace(scene, origins, dirs)
+    environment = sample_equirect(scene.environment.image, dirs).astype(np.float64)
+    return np.where((ids >= 0)[..., None], shade(scene, ids, normals), environment)
+
+
+def nudged(points: Array, side: Array) -> Array:
+    scale = np.maximum(1.0, np.linalg.norm(points, axis=-1, keepdims=True))
+    return points + side * OFFSET * scale
+
+
+def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals: Array) -> Array:
+    """The light through the glass of ``object_id`` at ``points`` (``normals`` face ``dirs``)."""
+    item = scene.objects[object_id]
+    if isinstance(item, Quad):  # a thin sheet: straight through
+        return seen(scene, nudged(points, -normals), dirs)
+    ior = item.material.ior
+    direction = refract(dirs, normals, 1.0 / ior)
+    origin = nudged(points, -normals)
+    light = np.zeros_like(points)
+    carried = np.ones(points.shape[:-1])
+    alive = np.ones(points.shape[:-1], bool)
+    for _ in range(MAX_SEGMENTS):
+        t, ids, inside_normal = trace(scene, origin, direction)
+        left = alive & (ids < 0)
+        environment = sample_equirect(scene.environment.image, direction).astype(np.float64)
+        light += np.where(left[..., None], carried[..., None] * environment, 0.0)
+        alive &= ids >= 0
+        point = origin + np.where(np.isfinite(t), t, 0.0)[..., None] * direction
+        f = fresnel(-np.sum(direction * inside_normal, axis=-1), ior, 1.0)
+        out = refract(direction, inside_normal, ior)
+        outside = seen(scene, nudged(point, -inside_normal), out)
+        leaving = alive & (f < 1.0)
+        light += np.where(leaving[..., None], (carried * (1.0 - f))[..., None] * outside, 0.0)
+        carried = np.where(alive, carried * f, 0.0)
+        direction = reflect(direction, inside_normal)
+        origin = nudged(point, inside_normal)
+    return light
+
+
+def final_colors(scene: Scene, eye: Array, dirs: Array) -> Array:
+    """The composite of the camera rays ``dirs`` from ``eye`` (any leading shape)."""
+    origins = np.broadcast_to(eye, dirs.shape).astype(np.float64)
+    t, ids, normals = trace(scene, origins, dirs)
+    hit = ids >= 0
+    points = origins + np.where(hit, t, 0.0)[..., None] * dirs
+    out = sample_equirect(scene.environment.image, dirs).astype(np.float64)
+    diffuse = shade(scene, ids, normals)
+    mirrored = reflect(dirs, normals)
+    reflected = seen(scene, nudged(points, normals), mirrored)
+    for object_id, item in enumerate(scene.objects):
+        mine = ids == object_id
+        if not mine.any():
+            continue
+        k, glass = item.material.reflectivity, item.material.transmission
+        opaque = (1.0 - k) * diffuse[mine] + k * reflected[mine]
+        if glass > 0.0:
+            f = fresnel(-np.sum(dirs[mine] * normals[mine], axis=-1), 1.0, item.material.ior)
+            through = refracted(scene, object_id, points[mine], dirs[mine], normals[mine])
+            mixed = f[:, None] * reflected[mine] + (1.0 - f)[:, None] * through
+            opaque = (1.0 - glass) * opaque + glass * mixed
+        out[mine] = opaque
+    return out
