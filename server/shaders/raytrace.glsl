@@ -221,6 +221,10 @@ const vec4 glass[] = vec4[](GLASS_DATA vec4(0.0));
 // Internal segments a path through a solid may take (each ends where it meets the surface
 // from inside); what is still inside after the last one is dropped: it adds black.
 const int MAX_GLASS_SEGMENTS = 4;
+// An inside reflection weaker than this is not followed: all the light leaves there (the
+// path ends after one segment unless the surface reflects strongly, near or past the
+// critical angle; it saves the traces that would carry a few per cent).
+const float MIN_INSIDE_REFLECTION = 0.1;
 
 // Fresnel's reflected share of unpolarised light going from index n1 into n2, at the cosine
 // `cos_i` of the angle of incidence (1 past the critical angle: total internal reflection).
@@ -267,11 +271,13 @@ vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal) {
         }
         vec3 point = origin + inside.t * dir;
         float f = fresnel(-dot(dir, inside.normal), ior, 1.0);  // inside.normal faces the ray
+        f = f < MIN_INSIDE_REFLECTION ? 0.0 : f;
         if (f < 1.0) {
             vec3 out_dir = refract(dir, inside.normal, ior);
             light += carried * (1.0 - f) * seen_along(nudged(point, -inside.normal), out_dir);
         }
         carried *= f;
+        if (carried <= 0.0) break;
         dir = reflect(dir, inside.normal);
         origin = nudged(point, inside.normal);
     }

@@ -17,6 +17,7 @@ from tests.server.reference import ray_quad, ray_sphere
 
 Array = NDArray[np.float64]
 MAX_SEGMENTS = 4  # internal segments, as documented
+MIN_INSIDE_REFLECTION = 0.1  # weaker inside reflections are not followed: all light leaves
 OFFSET = 2e-5  # the raytracer's surface offset, relative to the distance from the origin
 
 
@@ -112,6 +113,7 @@ def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals:
         alive &= ids >= 0
         point = origin + np.where(np.isfinite(t), t, 0.0)[..., None] * direction
         f = fresnel(-np.sum(direction * inside_normal, axis=-1), ior, 1.0)
+        f = np.where(f < MIN_INSIDE_REFLECTION, 0.0, f)
         out = refract(direction, inside_normal, ior)
         outside = seen(scene, nudged(point, -inside_normal), out)
         leaving = alive & (f < 1.0)
