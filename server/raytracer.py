@@ -42,6 +42,7 @@ from rwarp.server.shader_bindings import (
     BINDINGS_IN_USE,
     EMPTY_PROGRAM,
     FRAME_BINDING,
+    GLASS_PIXELS_BINDING,
     PLANES_BINDING,
     SCRATCH_BUFFERS,
     binding_defines,
@@ -124,6 +125,7 @@ class Raytracer:
                 "fused": {"PRIMARY_PASS": 1, "REFLECTION_PASS": 1},
                 "primary": {"PRIMARY_PASS": 1},
                 "reflection": {"REFLECTION_PASS": 1},
+                "glass": {"GLASS_PASS": 1},
             }[base]
             defines = {**self._defines, **passes, **({"PACKED_OUTPUT": 1} if packed else {})}
             program = compute_program(self.ctx, SHADER_DIR, "raytrace", defines)
@@ -153,6 +155,8 @@ class Raytracer:
             self._frame = {
                 name: self.ctx.buffer(reserve=16 * width * height) for name in FRAME_BUFFERS
             }
+            if self.packed.glass is not None:  # the glass pass's list: a count, then pixels
+                self._frame["glass_pixels"] = self.ctx.buffer(reserve=4 * (width * height + 1))
             self._frame_size = (width, height)
         return self._frame
 
@@ -181,7 +185,11 @@ class Raytracer:
         frame = self._frame_buffers(width, height)
         proj = camera.proj(width / height)
         start = time.perf_counter()
+        if "glass_pixels" in frame:
+            frame["glass_pixels"].write(bytes(4))  # no glass pixel listed yet
         stages = self._trace(camera, width, height, smooth_normals, frame, "")
+        if "glass_pixels" in frame:
+            stages = (*stages[:2], stages[2] + self._glass_pass(camera, proj, width, height))
         if out is None:
             out = self.allocate_host_frame(width, height)
         layers = read_layers(frame, out, smooth_normals != "off", camera.view(), proj, camera.eye)
@@ -297,6 +305,19 @@ class Raytracer:
             1e3 * (after_reflection - after_smoothing),
         )
 
+    def _glass_pass(
+        self, camera: Camera, proj: NDArray[np.float64], width: int, height: int
+    ) -> float:
+        """The glass share of the composite, over the pixels the main pass listed; its ms."""
+        start = time.perf_counter()
+        (count,) = np.frombuffer(self._frame["glass_pixels"].read(4), np.uint32)
+        if count:
+            program = self._program("glass")
+            self._set_camera(program, camera, proj, width, height)
+            self.calls.dispatch(program, (-(-int(count) // (LOCAL_SIZE[0] * LOCAL_SIZE[1])), 1))
+            self.calls.finish()
+        return 1e3 * (time.perf_counter() - start)
+
     def _packed_buffers(
         self, width: int, height: int, smoothed: bool
     ) -> dict[str, moderngl.Buffer]:
@@ -353,6 +374,8 @@ class Raytracer:
         else:
             for binding, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
                 buffers[name].bind_to_storage_buffer(binding)
+            if "glass_pixels" in buffers:
+                buffers["glass_pixels"].bind_to_storage_buffer(GLASS_PIXELS_BINDING)
         self.environment.use(0)
 
     def _dispatch(self, program: str, width: int, height: int) -> None:

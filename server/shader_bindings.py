@@ -17,6 +17,8 @@ SCRATCH_BUFFERS = ("position_t", "normal_id", "reflection_normal")
 PLANES_BINDING = FRAME_BINDING  # raytrace.glsl's packed words, in color_k's place
 # pack_layers.glsl reads every float buffer but the final colour and writes the words there.
 PACK_PLANES_BINDING = FRAME_BINDING + FRAME_BUFFERS.index("final")
+# Scenes with glass: the list of glass pixels the glass pass works through (count first).
+GLASS_PIXELS_BINDING = FRAME_BINDING + len(FRAME_BUFFERS)
 # Touches every storage binding a render uses (in a branch never taken), so dispatching it
 # makes the driver drop the buffers bound there before.
 BINDINGS_IN_USE = 10
@@ -40,4 +42,5 @@ def binding_defines() -> dict[str, int]:
         defines[f"{name.upper()}_BINDING"] = index
     defines["PLANES_BINDING"] = PLANES_BINDING
     defines["PACK_PLANES_BINDING"] = PACK_PLANES_BINDING
+    defines["GLASS_PIXELS_BINDING"] = GLASS_PIXELS_BINDING
     return defines

@@ -30,7 +30,7 @@ def test_the_bindings_of_one_program_are_distinct() -> None:
     server = binding_defines()
     # raytrace.glsl: the scene's buffers and the float outputs (packed: the words instead)
     floats = [value for name, value in server.items() if "PLANES" not in name]
-    assert len(set(floats)) == len(floats) == 10
+    assert len(set(floats)) == len(floats) == 11  # with the glass pass's pixel list
     # pack_layers.glsl: every float buffer but the final colour, and the words
     inputs = [server[name] for name in server if name.endswith("_BINDING") and "PLANES" not in name]
     inputs = [value for value in inputs if value >= server["COLOR_K_BINDING"]]

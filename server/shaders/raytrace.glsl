@@ -218,6 +218,12 @@ vec3 shade_diffuse(int object_id, vec3 normal) {
 #endif
 // One vec4 per object: transmission, ior, 1 for a thin sheet (a quad) else 0, unused.
 const vec4 glass[] = vec4[](GLASS_DATA vec4(0.0));
+// The glass pixels of the frame, for the glass pass: their count, then their indices. The
+// main pass writes the opaque composite and lists the pixel; the glass pass, a dispatch over
+// the list alone, adds the glass share (llvmpipe runs a workgroup's lanes together: spread
+// among other pixels, a few glass ones held up their whole group).
+layout(std430, binding = GLASS_PIXELS_BINDING) buffer GlassPixels { uint glass_pixels[]; };
+#if defined GLASS_PASS
 // Internal segments a path through a solid may take (each ends where it meets the surface
 // from inside); what is still inside after the last one is dropped: it adds black.
 const int MAX_GLASS_SEGMENTS = 4;
@@ -283,6 +289,7 @@ vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal) {
     }
     return light;
 }
+#endif
 #endif
 
 uniform vec3 pixel_right;    // camera right * tan(fov_x / 2)
@@ -410,20 +417,33 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
   #else
     reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
     reflected_position[index] = vec4(escaped ? dir : hit_point, escaped ? -1.0 : hit.t);
-    vec3 opaque = mix(diffuse.rgb, reflected, diffuse.a);
+    final_color[index] = vec4(mix(diffuse.rgb, reflected, diffuse.a), 1.0);
     #if defined HAS_GLASS
-    if (transmission > 0.0) {
-        // The glass share: Fresnel's split of the view at its surface (docs/scenes.md).
-        float f = fresnel(-dot(incoming, raw_normal), 1.0, glass[object_id].y);
-        vec3 through = refracted_light(object_id, surface, incoming, raw_normal);
-        opaque = mix(opaque, mix(through, reflected, f), transmission);
+    if (transmission > 0.0) {  // the glass pass adds the glass share
+        glass_pixels[1u + atomicAdd(glass_pixels[0], 1u)] = uint(index);
     }
     #endif
-    final_color[index] = vec4(opaque, 1.0);
   #endif
 }
 #endif
 
+#if defined GLASS_PASS
+// Over the listed glass pixels: the glass share of the composite (docs/scenes.md "Glass"),
+// Fresnel's split of the view at the surface between the reflection the main pass traced
+// and the light refracted through.
+void main() {
+    uint slot = gl_WorkGroupID.x * uint(LOCAL_X * LOCAL_Y) + gl_LocalInvocationIndex;
+    if (slot >= glass_pixels[0]) return;
+    int index = int(glass_pixels[1u + slot]);
+    vec3 incoming = primary_direction(ivec2(index % image_size.x, index / image_size.x));
+    vec4 normal = normal_id[index];  // facing the camera ray, object id
+    int object_id = int(normal.w);
+    float f = fresnel(-dot(incoming, normal.xyz), 1.0, glass[object_id].y);
+    vec3 through = refracted_light(object_id, position_t[index].xyz, incoming, normal.xyz);
+    vec3 glassy = mix(through, reflected_color[index].rgb, f);
+    final_color[index] = vec4(mix(final_color[index].rgb, glassy, glass[object_id].x), 1.0);
+}
+#else
 void main() {
     ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
     if (pixel.x >= image_size.x || pixel.y >= image_size.y) return;
@@ -457,3 +477,4 @@ void main() {
                      stored, normalize(stored), diffuse);
 #endif
 }
+#endif
