@@ -6,8 +6,8 @@ Usage: python bench/glass.py [--width 1280 --height 720 --runs 5 --no-record]
 Scenes: the built-in ``thesis`` room with a glass sphere (ior 1.5) in front of the mirror
 spheres and a thin glass sheet (ior 1.5), then with a closed glass torus mesh (ior 1.33,
 17,500 triangles) too; "diffuse" is the same scene with every transmission set to 0. The
-float layers' composite (``Raytracer.render``, what ``rwarp render`` and the harness's ground truth use),
-median of ``--runs`` frames after a warm-up.
+float layers' composite (``Raytracer.render``, what ``rwarp render`` and the harness's
+ground truth use), median of ``--runs`` frames after a warm-up.
 """
 
 from __future__ import annotations
