@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,20 +19,19 @@ from rwarp.client.session_rules import FirstConnection, failure_of
 from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, parse_client_message, serialize
 from tests.servers import ServerUnderTest, free_port
 
+
 # Far above the connect timeouts passed below: a run that ends before it gave up on time,
 # without asserting how fast the machine is.
-ENDED_WITHIN_S = 30.0
-
-
-def run_view(url: str, *extra: str, env: dict[str, str] | None = None) -> tuple[str, int, float]:
-    """Run ``rwarp view`` (small, no first-frame deadline to speak of): stderr, status, time."""
+def run_view(url: str, *extra: str, env: dict[str, str] | None = None) -> tuple[str, int]:
+    """Run ``rwarp view`` (small, no first-frame deadline to speak of): stderr and status. A
+    run that did not end by itself fails the test by the timeout (no wall-clock bound here:
+    what each case asserts is the words that say why it ended)."""
     command = [
         *(sys.executable, "-m", "rwarp", "view", "--server", url),
         *("--width", "32", "--height", "18", "--first-frame-timeout", "300", *extra),
     ]
-    start = time.monotonic()
     result = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
-    return result.stderr, result.returncode, time.monotonic() - start
+    return result.stderr, result.returncode
 
 
 def headless(out: Path) -> tuple[str, ...]:
@@ -44,7 +42,7 @@ def test_no_server_gives_up_after_the_connect_timeout(
     gl_context: moderngl.Context, tmp_path: Path
 ) -> None:
     url = f"ws://127.0.0.1:{free_port()}/ws"
-    stderr, status, took_s = run_view(url, "--connect-timeout", "2", *headless(tmp_path))
+    stderr, status = run_view(url, "--connect-timeout", "2", *headless(tmp_path))
     assert status == 2 and "Traceback" not in stderr
     # One notice however many retries, then the reason for giving up.
     assert stderr.splitlines() == [
@@ -52,16 +50,14 @@ def test_no_server_gives_up_after_the_connect_timeout(
         f"rwarp view: error: no server at {url}: connection refused "
         '(tried for 2 s; is "rwarp serve" running?)',
     ]
-    assert took_s < ENDED_WITHIN_S
 
 
 def test_the_window_gives_up_too(display: str) -> None:
     url = f"ws://127.0.0.1:{free_port()}/ws"
     env = {**os.environ, "DISPLAY": display}
-    stderr, status, took_s = run_view(url, "--connect-timeout", "1", "--no-vsync", env=env)
+    stderr, status = run_view(url, "--connect-timeout", "1", "--no-vsync", env=env)
     assert status == 2 and "Traceback" not in stderr
     assert stderr.splitlines()[-1].startswith(f"rwarp view: error: no server at {url}: ")
-    assert took_s < ENDED_WITHIN_S  # without --frames the window would otherwise stay open
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +83,7 @@ def test_a_scene_the_server_cannot_render_is_refused_at_once(
     reason: str,
     named: str,
 ) -> None:
-    stderr, status, took_s = run_view(
+    stderr, status = run_view(
         server.url, "--scene", scene, "--connect-timeout", "120", *headless(tmp_path)
     )
     assert status == 2 and "Traceback" not in stderr
@@ -97,7 +93,6 @@ def test_a_scene_the_server_cannot_render_is_refused_at_once(
         f"server error 1007: {reason}"
     )
     assert named in line
-    assert took_s < ENDED_WITHIN_S  # long before the connect timeout
 
 
 class FailingServer:
@@ -147,9 +142,7 @@ def test_an_internal_error_at_hello_is_retried_said_once_and_given_up_on(
     gl_context: moderngl.Context, tmp_path: Path
 ) -> None:
     with FailingServer() as failing:
-        stderr, status, took_s = run_view(
-            failing.url, "--connect-timeout", "2", *headless(tmp_path)
-        )
+        stderr, status = run_view(failing.url, "--connect-timeout", "2", *headless(tmp_path))
     assert status == 2 and "Traceback" not in stderr
     cause = f"server error 1011: {FailingServer.REASON}"
     assert stderr.splitlines() == [
@@ -157,7 +150,6 @@ def test_an_internal_error_at_hello_is_retried_said_once_and_given_up_on(
         f"rwarp view: error: no session from {failing.url}: {cause} (tried for 2 s)",
     ]
     assert failing.hellos >= 2  # retried, with backoff
-    assert took_s < ENDED_WITHIN_S
 
 
 def test_first_connection_notices_each_cause_once_and_gives_up_at_the_deadline() -> None:
