@@ -142,7 +142,11 @@ def run_harness(
                 with contextlib.ExitStack() as stack:
                     sources = {
                         mode: stack.enter_context(
-                            ReferenceSource(url, replace(hello, smooth_normals=mode[0]))
+                            ReferenceSource(
+                                url,
+                                replace(hello, smooth_normals=mode[0]),
+                                given=settings.server is not None,
+                            )
                         )
                         for mode in modes
                     }

@@ -69,7 +69,11 @@ class ReferenceSource:
     """Requests references for given cameras, in order, one at a time, on one session (one
     smoothing mode), each made as a ``Choice`` of the simulated session's flow control."""
 
-    def __init__(self, url: str, hello: Hello, timeout_s: float = 60.0) -> None:
+    def __init__(
+        self, url: str, hello: Hello, timeout_s: float = 60.0, given: bool = False
+    ) -> None:
+        """``given``: ``url`` is the user's ``--server`` (a failure to connect names it)."""
+        self.given = given
         # Connecting gives up as rwarp view does: a server that is not there is said at once.
         self.receiver = Receiver(url, hello, connect_timeout_s=DEFAULT_CONNECT_TIMEOUT_S)
         self.timeout_s = timeout_s
@@ -123,7 +127,9 @@ class ReferenceSource:
                 stats = self.receiver.stats()
                 reason = f": {stats.error}" if stats.error else ""
                 if stats.state == ConnectionState.FAILED and stats.error:
-                    raise HarnessError("server", f": {stats.error}")
+                    if self.given:
+                        raise HarnessError("server", f": {stats.error}")
+                    raise HarnessError(None, f"the harness's server: {stats.error}")
                 raise HarnessError(
                     None,
                     f"no reference from {self.receiver.url} within {self.timeout_s:g} s "

@@ -9,7 +9,7 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -219,33 +219,51 @@ def run_serve(args: argparse.Namespace) -> int:
         cause = first.get("ctx", {}).get("error") if first["type"] == "value_error" else None
         raise UserError(f"{option}: {cause or first['msg']}") from None
     # Bound here, before anything starts: a port in use is one line, not uvicorn's six.
-    listener = _listen_socket(settings.host, settings.port)
+    listeners = _listen_sockets(settings.host, settings.port)
     daemon = Daemon(settings)
     try:
         daemon.hub.start()
     except GLError as error:
-        listener.close()
+        for listener in listeners:
+            listener.close()
         raise UserError(str(error)) from None
-    host, port = listener.getsockname()[:2]
-    shown = f"[{host}]" if ":" in host else host
-    # uvicorn announces only the sockets it binds itself: say where this one serves.
-    logging.getLogger("uvicorn.error").info(
-        "rwarp serve on http://%s:%d (websocket /ws; press CTRL+C to quit)", shown, port
-    )
-    daemon.run(sockets=[listener])
+    # uvicorn announces only the sockets it binds itself: say where these serve.
+    for listener in listeners:
+        host, port = listener.getsockname()[:2]
+        shown = f"[{host}]" if listener.family == socket.AF_INET6 else host
+        logging.getLogger("uvicorn.error").info(
+            "rwarp serve on http://%s:%d (websocket /ws; press CTRL+C to quit)", shown, port
+        )
+    daemon.run(sockets=listeners)
     return 0
 
 
-def _listen_socket(host: str, port: int) -> socket.socket:
-    """A socket bound to ``host``:``port`` for uvicorn to listen on; ``UserError`` when the
-    address cannot be had (in use, not this machine's, not allowed)."""
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    listener = socket.socket(family, socket.SOCK_STREAM)
-    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+def _listen_sockets(host: str, port: int) -> list[socket.socket]:
+    """Listening sockets on every address ``host`` resolves to, as uvicorn binds them itself
+    (IPv6 ones IPv6 only; port 0: one free port for all); ``UserError`` when an address
+    cannot be had (in use, not this machine's, not allowed)."""
     try:
-        listener.bind((host, port))
+        found = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except OSError as error:
-        listener.close()
-        reason = error.strerror or str(error)
-        raise UserError(f"--host {host} --port {port}: cannot listen there ({reason})") from None
-    return listener
+        raise UserError(f"--host {host}: {error.strerror or error}") from None
+    listeners: list[socket.socket] = []
+    for family, kind, proto, _, found_address in dict.fromkeys(found):
+        address: tuple[Any, ...] = tuple(found_address)
+        listener = socket.socket(family, kind, proto)
+        listeners.append(listener)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if family == socket.AF_INET6:
+            listener.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+        if port == 0 and len(listeners) > 1:  # the port the first one got
+            address = (address[0], listeners[0].getsockname()[1], *address[2:])
+        try:
+            listener.bind(address)
+            listener.listen(2048)
+        except OSError as error:
+            for opened in listeners:
+                opened.close()
+            reason = error.strerror or str(error)
+            raise UserError(
+                f"--host {host} --port {port}: cannot listen there ({reason})"
+            ) from None
+    return listeners

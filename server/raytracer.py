@@ -81,6 +81,9 @@ def quantisation_uniforms(q: Quantisation) -> dict[str, object]:
     }
 
 
+MAX_GROUPS = 65535  # workgroups along one axis of a dispatch
+
+
 class Raytracer:
     """Renders layer sets of one scene for any camera and resolution."""
 
@@ -188,8 +191,14 @@ class Raytracer:
         if "glass_pixels" in frame:
             frame["glass_pixels"].write(bytes(4))  # no glass pixel listed yet
         stages = self._trace(camera, width, height, smooth_normals, frame, "")
-        if "glass_pixels" in frame:
-            stages = (*stages[:2], stages[2] + self._glass_pass(camera, proj, width, height))
+        if "glass_pixels" in frame:  # secondary rays: with the reflection (fused: primary)
+            glass_ms = self._glass_pass(camera, proj, width, height)
+            smoothed = smooth_normals != "off"
+            stages = (
+                stages[0] + (0 if smoothed else glass_ms),
+                stages[1],
+                stages[2] + (glass_ms if smoothed else 0),
+            )
         if out is None:
             out = self.allocate_host_frame(width, height)
         layers = read_layers(frame, out, smooth_normals != "off", camera.view(), proj, camera.eye)
@@ -314,7 +323,9 @@ class Raytracer:
         if count:
             program = self._program("glass")
             self._set_camera(program, camera, proj, width, height)
-            self.calls.dispatch(program, (-(-int(count) // (LOCAL_SIZE[0] * LOCAL_SIZE[1])), 1))
+            groups = -(-int(count) // (LOCAL_SIZE[0] * LOCAL_SIZE[1]))
+            rows = -(-groups // MAX_GROUPS)  # GL promises 65,535 groups along each axis
+            self.calls.dispatch(program, (min(groups, MAX_GROUPS), rows))
             self.calls.finish()
         return 1e3 * (time.perf_counter() - start)
 

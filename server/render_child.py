@@ -173,6 +173,8 @@ def child_main(conn: Connection, scene_dir: Path | None, log_level: str) -> None
                     renderer.frame_sent(session_id)
                 case pipe.Heartbeat(number):
                     send(pipe.Alive(number, *renderer.worker.busy()))
+                case _:
+                    logger.error("render process: an unknown command %r", command)
     finally:
         renderer.stop()
         with contextlib.suppress(OSError, ValueError):

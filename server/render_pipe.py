@@ -3,8 +3,8 @@
 The parent (``rwarp.server.render_process``) sends commands; the child
 (``rwarp.server.render_child``) answers. Each is a small frozen dataclass that ``pickle``
 carries as it is (the pipe is a ``multiprocessing`` connection between two processes of one
-installation, never a network), so a message that one side writes and the other does not
-know fails loudly in the type match instead of in a tuple index.
+installation, never a network); each end matches them by type, and one it does not know is
+logged as an error and dropped.
 """
 
 from __future__ import annotations

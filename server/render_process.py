@@ -215,6 +215,8 @@ class RenderProcess:
                 self.last_alive, self.frame_s, self.scene_s = time.monotonic(), frame_s, scene_s
             case pipe.SceneReady(name, error):
                 self._scene_ready(name, error)
+            case _:
+                logger.error("an unknown message from the render process: %r", message)
 
     def _scene_ready(self, name: str, error: str | None) -> None:
         with self._lock:

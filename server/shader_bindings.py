@@ -21,7 +21,7 @@ PACK_PLANES_BINDING = FRAME_BINDING + FRAME_BUFFERS.index("final")
 GLASS_PIXELS_BINDING = FRAME_BINDING + len(FRAME_BUFFERS)
 # Touches every storage binding a render uses (in a branch never taken), so dispatching it
 # makes the driver drop the buffers bound there before.
-BINDINGS_IN_USE = 10
+BINDINGS_IN_USE = GLASS_PIXELS_BINDING + 1
 EMPTY_PROGRAM = (
     "#version 430\nlayout(local_size_x = 1) in;\n"
     + "".join(
@@ -33,6 +33,7 @@ EMPTY_PROGRAM = (
     + "    }\n}\n"
 )
 assert FRAME_BINDING + len(FRAME_BUFFERS) <= BINDINGS_IN_USE
+assert GLASS_PIXELS_BINDING < BINDINGS_IN_USE
 
 
 def binding_defines() -> dict[str, int]:

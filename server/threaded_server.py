@@ -54,7 +54,7 @@ def wait_healthy(
 
 
 class ThreadedServer:
-    """``with ThreadedServer(**settings) as server:`` serves on ``rwarp.server.url`` until left."""
+    """``with ThreadedServer(**settings) as server:`` serves on ``server.url`` until left."""
 
     def __init__(self, port: int = 0, **settings: Any) -> None:
         listener = self._bind(port)

@@ -432,7 +432,8 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
 // Fresnel's split of the view at the surface between the reflection the main pass traced
 // and the light refracted through.
 void main() {
-    uint slot = gl_WorkGroupID.x * uint(LOCAL_X * LOCAL_Y) + gl_LocalInvocationIndex;
+    uint group = gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;  // rows of groups
+    uint slot = group * uint(LOCAL_X * LOCAL_Y) + gl_LocalInvocationIndex;
     if (slot >= glass_pixels[0]) return;
     int index = int(glass_pixels[1u + slot]);
     vec3 incoming = primary_direction(ivec2(index % image_size.x, index / image_size.x));
