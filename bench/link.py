@@ -270,7 +270,8 @@ def main() -> None:
         "frames after the first).\n\n"
     )
     print(still_text, flush=True)
-    charts(results, long)
+    if not args.no_record:  # --no-record: print only, the charts too stay as they are
+        charts(results, long)
     options_text = f" `{args.view_options}`" if args.view_options else ""
     body = (
         "`rwarp serve` and `rwarp view --headless --path orbit --fps 30`"
