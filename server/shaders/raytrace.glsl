@@ -3,9 +3,10 @@
 // normals); REFLECTION_PASS traces one mirror bounce per reflective pixel. With both
 // defined the two run fused in one dispatch (no smoothing in between); with only
 // REFLECTION_PASS the bounce reads the primary results and the (smoothed) normals back.
+// GLASS_PASS (scenes with glass, HAS_GLASS) adds the glass share afterwards (glass.glsl).
 // Defines supplied by server/raytracer.py: NUM_SPHERES, NUM_QUADS, NUM_TRIANGLES,
 // SPHERE_DATA, QUAD_DATA, MATERIAL_DATA (vec4 lists), STACK_SIZE (the BVH depth bound),
-// LOCAL_X, LOCAL_Y.
+// LOCAL_X, LOCAL_Y; with glass, GLASS_DATA.
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 
@@ -212,7 +213,7 @@ vec3 shade_diffuse(int object_id, vec3 normal) {
 // Glass (docs/scenes.md "Glass"): only scenes that have it compile this. The packed frame
 // has no refraction layer yet, so sessions never get glass (the scene loader refuses it for
 // them); the float layers' composite (rwarp render's final image, the harness's ground
-// truth) is computed here.
+// truth) gets its glass share in the glass pass (glass.glsl, GLASS_PASS).
 #if defined PACKED_OUTPUT
 #error "glass is not in the packed frame yet"
 #endif
@@ -223,73 +224,6 @@ const vec4 glass[] = vec4[](GLASS_DATA vec4(0.0));
 // the list alone, adds the glass share (llvmpipe runs a workgroup's lanes together: spread
 // among other pixels, a few glass ones held up their whole group).
 layout(std430, binding = GLASS_PIXELS_BINDING) buffer GlassPixels { uint glass_pixels[]; };
-#if defined GLASS_PASS
-// Internal segments a path through a solid may take (each ends where it meets the surface
-// from inside); what is still inside after the last one is dropped: it adds black.
-const int MAX_GLASS_SEGMENTS = 4;
-// An inside reflection weaker than this is not followed: all the light leaves there (the
-// path ends after one segment unless the surface reflects strongly, near or past the
-// critical angle; it saves the traces that would carry a few per cent).
-const float MIN_INSIDE_REFLECTION = 0.1;
-
-// Fresnel's reflected share of unpolarised light going from index n1 into n2, at the cosine
-// `cos_i` of the angle of incidence (1 past the critical angle: total internal reflection).
-float fresnel(float cos_i, float n1, float n2) {
-    float eta = n1 / n2;
-    float sin2_t = eta * eta * max(0.0, 1.0 - cos_i * cos_i);
-    if (sin2_t >= 1.0) return 1.0;
-    float cos_t = sqrt(1.0 - sin2_t);
-    float rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
-    float rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
-    return 0.5 * (rs * rs + rp * rp);
-}
-
-// A point just off `surface` on the side `side` points to (the offset of the mirror rays).
-vec3 nudged(vec3 surface, vec3 side) {
-    return surface + side * SURFACE_OFFSET * max(1.0, length(surface));
-}
-
-// What a ray leaving the glass sees: the diffuse colour where it hits, the environment where
-// it escapes (another glass or mirror surface shows its diffuse colour: no further bounce).
-vec3 seen_along(vec3 origin, vec3 dir) {
-    Hit hit = trace(origin, dir);
-    return hit.object_id < 0 ? sample_environment(dir) : shade_diffuse(hit.object_id, hit.normal);
-}
-
-// The light that comes through the glass of `object_id`, hit at `surface` along `incoming`
-// (`normal` faces the ray). A thin sheet lets the ray through unbent. A solid bends it in by
-// Snell's law; where the path meets the surface from inside, the share 1 - F leaves (bent out,
-// and seen along) and F is reflected inside, for up to MAX_GLASS_SEGMENTS segments.
-vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal) {
-    vec4 material = glass[object_id];
-    if (material.z > 0.5) {
-        return seen_along(nudged(surface, -normal), incoming);
-    }
-    float ior = material.y;
-    vec3 dir = refract(incoming, normal, 1.0 / ior);
-    vec3 origin = nudged(surface, -normal);
-    vec3 light = vec3(0.0);
-    float carried = 1.0;
-    for (int segment = 0; segment < MAX_GLASS_SEGMENTS; ++segment) {
-        Hit inside = trace(origin, dir);
-        if (inside.object_id < 0) {  // the path left without meeting the surface again
-            return light + carried * sample_environment(dir);
-        }
-        vec3 point = origin + inside.t * dir;
-        float f = fresnel(-dot(dir, inside.normal), ior, 1.0);  // inside.normal faces the ray
-        f = f < MIN_INSIDE_REFLECTION ? 0.0 : f;
-        if (f < 1.0) {
-            vec3 out_dir = refract(dir, inside.normal, ior);
-            light += carried * (1.0 - f) * seen_along(nudged(point, -inside.normal), out_dir);
-        }
-        carried *= f;
-        if (carried <= 0.0) break;
-        dir = reflect(dir, inside.normal);
-        origin = nudged(point, inside.normal);
-    }
-    return light;
-}
-#endif
 #endif
 
 uniform vec3 pixel_right;    // camera right * tan(fov_x / 2)
@@ -428,22 +362,7 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
 #endif
 
 #if defined GLASS_PASS
-// Over the listed glass pixels: the glass share of the composite (docs/scenes.md "Glass"),
-// Fresnel's split of the view at the surface between the reflection the main pass traced
-// and the light refracted through.
-void main() {
-    uint group = gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;  // rows of groups
-    uint slot = group * uint(LOCAL_X * LOCAL_Y) + gl_LocalInvocationIndex;
-    if (slot >= glass_pixels[0]) return;
-    int index = int(glass_pixels[1u + slot]);
-    vec3 incoming = primary_direction(ivec2(index % image_size.x, index / image_size.x));
-    vec4 normal = normal_id[index];  // facing the camera ray, object id
-    int object_id = int(normal.w);
-    float f = fresnel(-dot(incoming, normal.xyz), 1.0, glass[object_id].y);
-    vec3 through = refracted_light(object_id, position_t[index].xyz, incoming, normal.xyz);
-    vec3 glassy = mix(through, reflected_color[index].rgb, f);
-    final_color[index] = vec4(mix(final_color[index].rgb, glassy, glass[object_id].x), 1.0);
-}
+#include "glass.glsl"
 #else
 void main() {
     ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
