@@ -37,6 +37,7 @@ from rwarp.common.packed_frame import (
 from rwarp.common.scene import Scene
 from rwarp.server.bvh import MAX_DEPTH
 from rwarp.server.float_layers import FRAME_BUFFERS, read_layers
+from rwarp.server.glass_pass import clear, glass_list, run_glass_pass
 from rwarp.server.scene_packing import pack_scene, shader_constants
 from rwarp.server.shader_bindings import (
     BINDINGS_IN_USE,
@@ -79,9 +80,6 @@ def quantisation_uniforms(q: Quantisation) -> dict[str, object]:
         "depth_mantissa": q.depth_mantissa,
         "distance_mantissa": q.distance_mantissa,
     }
-
-
-MAX_GROUPS = 65535  # workgroups along one axis of a dispatch
 
 
 class Raytracer:
@@ -158,8 +156,8 @@ class Raytracer:
             self._frame = {
                 name: self.ctx.buffer(reserve=16 * width * height) for name in FRAME_BUFFERS
             }
-            if self.packed.glass is not None:  # the glass pass's list: a count, then pixels
-                self._frame["glass_pixels"] = self.ctx.buffer(reserve=4 * (width * height + 1))
+            if self.packed.glass is not None:
+                self._frame["glass_pixels"] = glass_list(self.ctx, width, height)
             self._frame_size = (width, height)
         return self._frame
 
@@ -188,17 +186,7 @@ class Raytracer:
         frame = self._frame_buffers(width, height)
         proj = camera.proj(width / height)
         start = time.perf_counter()
-        if "glass_pixels" in frame:
-            frame["glass_pixels"].write(bytes(4))  # no glass pixel listed yet
         stages = self._trace(camera, width, height, smooth_normals, frame, "")
-        if "glass_pixels" in frame:  # secondary rays: with the reflection (fused: primary)
-            glass_ms = self._glass_pass(camera, proj, width, height)
-            smoothed = smooth_normals != "off"
-            stages = (
-                stages[0] + (0 if smoothed else glass_ms),
-                stages[1],
-                stages[2] + (glass_ms if smoothed else 0),
-            )
         if out is None:
             out = self.allocate_host_frame(width, height)
         layers = read_layers(frame, out, smooth_normals != "off", camera.view(), proj, camera.eye)
@@ -288,7 +276,12 @@ class Raytracer:
         first = ("primary" if smoothed else "fused") + output
         self._set_camera(self._program(first), camera, proj, width, height)
         start = time.perf_counter()
+        listed = buffers.get("glass_pixels")  # a scene with glass: its pass ends the last one
+        if listed is not None:
+            clear(listed)
         self._dispatch(first, width, height)
+        if listed is not None and not smoothed:
+            self._glass_pass(listed, camera, proj, width, height)
         after_primary = time.perf_counter()
         if not smoothed:
             return 1e3 * (after_primary - start), 0.0, 0.0
@@ -307,6 +300,8 @@ class Raytracer:
         self._bind(buffers)  # the smoother leaves its own buffers bound
         self._set_camera(self._program("reflection" + output), camera, proj, width, height)
         self._dispatch("reflection" + output, width, height)
+        if listed is not None:
+            self._glass_pass(listed, camera, proj, width, height)
         after_reflection = time.perf_counter()
         return (
             1e3 * (after_primary - start),
@@ -315,19 +310,16 @@ class Raytracer:
         )
 
     def _glass_pass(
-        self, camera: Camera, proj: NDArray[np.float64], width: int, height: int
-    ) -> float:
-        """The glass share of the composite, over the pixels the main pass listed; its ms."""
-        start = time.perf_counter()
-        (count,) = np.frombuffer(self._frame["glass_pixels"].read(4), np.uint32)
-        if count:
-            program = self._program("glass")
-            self._set_camera(program, camera, proj, width, height)
-            groups = -(-int(count) // (LOCAL_SIZE[0] * LOCAL_SIZE[1]))
-            rows = -(-groups // MAX_GROUPS)  # GL promises 65,535 groups along each axis
-            self.calls.dispatch(program, (min(groups, MAX_GROUPS), rows))
-            self.calls.finish()
-        return 1e3 * (time.perf_counter() - start)
+        self,
+        listed: moderngl.Buffer,
+        camera: Camera,
+        proj: NDArray[np.float64],
+        width: int,
+        height: int,
+    ) -> None:
+        program = self._program("glass")
+        self._set_camera(program, camera, proj, width, height)
+        run_glass_pass(self.calls, program, listed, LOCAL_SIZE[0] * LOCAL_SIZE[1])
 
     def _packed_buffers(
         self, width: int, height: int, smoothed: bool
