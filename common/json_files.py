@@ -38,10 +38,6 @@ def tidy(value: Any) -> Any:
     return value
 
 
-def json_text(value: Any, indent: int = 1, **options: Any) -> str:
-    """``json.dumps`` of the tidied ``value``, with a final newline."""
-    return json.dumps(tidy(value), indent=indent, **options) + "\n"
-
-
 def write_json(path: Path, value: Any, indent: int = 1) -> None:
-    path.write_text(json_text(value, indent))
+    """``value`` tidied, as JSON with a final newline."""
+    path.write_text(json.dumps(tidy(value), indent=indent) + "\n")

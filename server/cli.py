@@ -9,7 +9,7 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -207,6 +207,7 @@ def run_serve(args: argparse.Namespace) -> int:
     from rwarp.common.gl import GLError
     from rwarp.server.daemon import Daemon
     from rwarp.server.settings import ServerSettings
+    from rwarp.server.threaded_server import listen_sockets
 
     given = {k: v for k, v in vars(args).items() if k in ServerSettings.model_fields}
     try:
@@ -219,7 +220,12 @@ def run_serve(args: argparse.Namespace) -> int:
         cause = first.get("ctx", {}).get("error") if first["type"] == "value_error" else None
         raise UserError(f"{option}: {cause or first['msg']}") from None
     # Bound here, before anything starts: a port in use is one line, not uvicorn's six.
-    listeners = _listen_sockets(settings.host, settings.port)
+    try:
+        listeners = listen_sockets(settings.host, settings.port)
+    except OSError as error:
+        reason = error.strerror or str(error)
+        where = f"--host {settings.host} --port {settings.port}"
+        raise UserError(f"{where}: cannot listen there ({reason})") from None
     daemon = Daemon(settings)
     try:
         daemon.hub.start()
@@ -236,34 +242,3 @@ def run_serve(args: argparse.Namespace) -> int:
         )
     daemon.run(sockets=listeners)
     return 0
-
-
-def _listen_sockets(host: str, port: int) -> list[socket.socket]:
-    """Listening sockets on every address ``host`` resolves to, as uvicorn binds them itself
-    (IPv6 ones IPv6 only; port 0: one free port for all); ``UserError`` when an address
-    cannot be had (in use, not this machine's, not allowed)."""
-    try:
-        found = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-    except OSError as error:
-        raise UserError(f"--host {host}: {error.strerror or error}") from None
-    listeners: list[socket.socket] = []
-    for family, kind, proto, _, found_address in dict.fromkeys(found):
-        address: tuple[Any, ...] = tuple(found_address)
-        listener = socket.socket(family, kind, proto)
-        listeners.append(listener)
-        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        if family == socket.AF_INET6:
-            listener.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
-        if port == 0 and len(listeners) > 1:  # the port the first one got
-            address = (address[0], listeners[0].getsockname()[1], *address[2:])
-        try:
-            listener.bind(address)
-            listener.listen(2048)
-        except OSError as error:
-            for opened in listeners:
-                opened.close()
-            reason = error.strerror or str(error)
-            raise UserError(
-                f"--host {host} --port {port}: cannot listen there ({reason})"
-            ) from None
-    return listeners

@@ -53,6 +53,32 @@ def wait_healthy(
         time.sleep(POLL_S)
 
 
+def listen_sockets(host: str, port: int) -> list[socket.socket]:
+    """Listening sockets on every address ``host`` resolves to, as uvicorn binds them itself
+    (IPv6 ones IPv6 only; port 0: one free port for all); ``OSError`` when an address cannot
+    be had (in use, not this machine's, not allowed). ``rwarp serve`` binds with it before
+    anything starts, and ``ThreadedServer`` to keep its port between restarts."""
+    found = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    listeners: list[socket.socket] = []
+    try:
+        for family, kind, proto, _, found_address in dict.fromkeys(found):
+            address: tuple[Any, ...] = tuple(found_address)
+            listener = socket.socket(family, kind, proto)
+            listeners.append(listener)
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if family == socket.AF_INET6:
+                listener.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            if port == 0 and len(listeners) > 1:  # the port the first one got
+                address = (address[0], listeners[0].getsockname()[1], *address[2:])
+            listener.bind(address)
+            listener.listen(2048)
+    except OSError:
+        for opened in listeners:
+            opened.close()
+        raise
+    return listeners
+
+
 class ThreadedServer:
     """``with ThreadedServer(**settings) as server:`` serves on ``server.url`` until left."""
 
@@ -112,7 +138,5 @@ class ThreadedServer:
 
     @staticmethod
     def _bind(port: int) -> socket.socket:
-        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        listener.bind(("127.0.0.1", port))
+        (listener,) = listen_sockets("127.0.0.1", port)
         return listener

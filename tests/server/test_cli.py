@@ -193,9 +193,9 @@ def test_serve_on_a_port_in_use_says_so_in_one_line_before_starting() -> None:
 
 
 def test_serve_listens_on_every_address_of_its_host_as_uvicorn_would() -> None:
-    from rwarp.server.cli import _listen_sockets
+    from rwarp.server.threaded_server import listen_sockets
 
-    (v4,) = _listen_sockets("127.0.0.1", 0)
+    (v4,) = listen_sockets("127.0.0.1", 0)
     try:
         with socket.create_connection(v4.getsockname()[:2], timeout=5):
             pass  # listening already: a client that comes early waits, it is not refused
@@ -204,8 +204,8 @@ def test_serve_listens_on_every_address_of_its_host_as_uvicorn_would() -> None:
     if not socket.has_ipv6:
         pytest.skip("no IPv6 on this machine")
     try:
-        (v6,) = _listen_sockets("::1", 0)
-    except Exception as error:  # a kernel without an IPv6 loopback
+        (v6,) = listen_sockets("::1", 0)
+    except OSError as error:  # a kernel without an IPv6 loopback
         pytest.skip(f"no IPv6 loopback: {error}")
     try:  # IPv6 only, as asyncio binds it: --host :: does not open IPv4 as well
         assert v6.getsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY) == 1
