@@ -45,8 +45,13 @@ from rwarp.client.warp_settings import WarpResult as WarpResult
 from rwarp.client.warp_settings import WarpSettings as WarpSettings
 from rwarp.client.warp_settings import WarpStatus as WarpStatus
 from rwarp.client.warp_settings import status_defines
-from rwarp.client.warp_textures import HITS_IMAGE_UNIT, TEXTURE_UNITS, ReferenceTextures
-from rwarp.client.warp_uniforms import corner_uniforms, reference_defines, reference_uniforms
+from rwarp.client.warp_textures import DECODED_IMAGES, TEXTURE_UNITS, ReferenceTextures
+from rwarp.client.warp_uniforms import (
+    corner_uniforms,
+    reference_defines,
+    reference_uniforms,
+    view_rays,
+)
 from rwarp.client.warp_upload import UploadArrays, upload_arrays
 from rwarp.common.camera import Camera
 from rwarp.common.gl import PassTimer, compute_program, create_context
@@ -69,6 +74,8 @@ OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
 PREVIOUS_BINDINGS = {"previous_status": 5, "previous_color": 6, "previous_diagnostics": 7}
 ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
 MAX_DISPLAY_SIDE = 8192
+# warp_unpack's images (hits, exits, ends) by uniform name, at their image units.
+IMAGE_UNITS = {name.removeprefix("ref_"): unit for name, unit in DECODED_IMAGES.items()}
 
 
 class WarpPipeline:
@@ -126,7 +133,7 @@ class WarpPipeline:
                 **status_defines(),
                 **word_defines(),
                 **{f"{name.upper()}_BINDING": binding for name, binding in ALL_BINDINGS.items()},
-                "HITS_IMAGE_UNIT": HITS_IMAGE_UNIT,
+                **{f"{name.upper()}_IMAGE_UNIT": unit for name, unit in IMAGE_UNITS.items()},
                 **defines,
             }
             self._programs[key] = compute_program(self.ctx, SHADER_DIR, name, all_defines)
@@ -233,7 +240,7 @@ class WarpPipeline:
         if frame is not None:
             defines = {**defines, **reference_defines(frame)}
         program = self._program(name, defines)
-        for key, value in {**uniforms, **TEXTURE_UNITS, "hits": HITS_IMAGE_UNIT}.items():
+        for key, value in {**uniforms, **TEXTURE_UNITS, **IMAGE_UNITS}.items():
             member = program.get(key, None)
             if isinstance(member, moderngl.Uniform):
                 member.value = value
@@ -297,8 +304,6 @@ class WarpPipeline:
                     "EDGE_FALLBACK": int(settings.edge_fallback),
                 }
             )
-            if layers.smoothed:
-                defines["SHADING_NORMALS"] = 1
         display_tan = np.array(
             [1.0 / camera.proj(width / height)[0, 0], 1.0 / camera.proj(width / height)[1, 1]]
         )
@@ -313,6 +318,7 @@ class WarpPipeline:
             "max_step": float(settings.max_step_px),
             "thesis_rate": float(settings.thesis_rate),
             "max_travel": settings.travel_px(layers.width),
+            **view_rays(camera, width / height),
         }
         groups = _groups(width, height)
         self._run("warp_blend", layers, defines, uniforms, groups, label + "blend")

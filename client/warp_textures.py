@@ -17,8 +17,20 @@ TEXTURE_UNITS = {
     "ref_shading": 2,
     "ref_reflectivity": 3,
     "ref_hits": 4,
+    "ref_glass": 5,  # scenes with glass only, as the three below
+    "ref_glass_table": 6,
+    "ref_exits": 7,
+    "ref_ends": 8,
 }
 HITS_IMAGE_UNIT = 0
+EXITS_IMAGE_UNIT = 1
+ENDS_IMAGE_UNIT = 2
+# Float textures warp_unpack fills (the texels it leaves keep (0, 0, 0, -1)), with their units.
+DECODED_IMAGES = {
+    "ref_hits": HITS_IMAGE_UNIT,
+    "ref_exits": EXITS_IMAGE_UNIT,
+    "ref_ends": ENDS_IMAGE_UNIT,
+}
 
 
 class ReferenceTextures:
@@ -28,7 +40,7 @@ class ReferenceTextures:
         self.ctx = ctx
         self.frame: PackedFrame | None = None
         self.textures: dict[str, moderngl.Texture] = {}
-        self._hits_fbo: moderngl.Framebuffer | None = None
+        self._fbos: dict[str, moderngl.Framebuffer] = {}
 
     def write(self, frame: PackedFrame, arrays: UploadArrays) -> None:
         """Hold ``frame``: its words written, its hits cleared and bound for warp_unpack
@@ -40,22 +52,35 @@ class ReferenceTextures:
             self._write("ref_shading", size, 1, "u4", arrays.shading)
         table = arrays.reflectivity
         self._write("ref_reflectivity", (len(table), 1), 1, "f4", table)
+        decoded = ["ref_hits"]
+        if arrays.glass is not None and arrays.glass_table is not None:
+            self._write("ref_glass", size, 4, "u4", arrays.glass)
+            glass_table = arrays.glass_table
+            self._write("ref_glass_table", (len(glass_table), 1), 4, "f4", glass_table)
+            decoded += ["ref_exits", "ref_ends"]
         self.frame = frame
-        hits = self.textures.get("ref_hits")
-        if hits is None or hits.size != size:
-            if hits is not None:
-                hits.release()
-            hits = self.textures["ref_hits"] = self.ctx.texture(size, 4, dtype="f4")
-            hits.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.use()
-        # Non-reflective texels keep the clear value (a framebuffer clear is a fill, far
+        for name in decoded:
+            self._decoded_image(name, size)
+
+    def _decoded_image(self, name: str, size: tuple[int, int]) -> None:
+        """A float texture of ``DECODED_IMAGES`` cleared and bound for warp_unpack to write."""
+        image = self.textures.get(name)
+        if image is None or image.size != size:
+            if image is not None:
+                image.release()
+            image = self.textures[name] = self.ctx.texture(size, 4, dtype="f4")
+            image.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            image.use(TEXTURE_UNITS[name])
+        # Texels warp_unpack skips keep the clear value (a framebuffer clear is a fill, far
         # cheaper than storing them one by one).
-        if self._hits_fbo is None or self._hits_fbo.size != size:
-            if self._hits_fbo is not None:
-                self._hits_fbo.release()
-            self._hits_fbo = self.ctx.framebuffer(color_attachments=[hits])
-        self._hits_fbo.clear(0.0, 0.0, 0.0, -1.0)
-        hits.bind_to_image(HITS_IMAGE_UNIT, read=False, write=True)
+        fbo = self._fbos.get(name)
+        if fbo is None or fbo.size != size:
+            if fbo is not None:
+                fbo.release()
+            fbo = self._fbos[name] = self.ctx.framebuffer(color_attachments=[image])
+        fbo.clear(0.0, 0.0, 0.0, -1.0)
+        image.bind_to_image(DECODED_IMAGES[name], read=False, write=True)
 
     def use(self) -> None:
         """Bind the textures to their units."""
@@ -81,7 +106,6 @@ class ReferenceTextures:
         texture.write(np.ascontiguousarray(data))
 
     def release(self) -> None:
-        for resource in [*self.textures.values(), self._hits_fbo]:
-            if resource is not None:
-                resource.release()
-        self.textures, self._hits_fbo, self.frame = {}, None, None
+        for resource in [*self.textures.values(), *self._fbos.values()]:
+            resource.release()
+        self.textures, self._fbos, self.frame = {}, {}, None

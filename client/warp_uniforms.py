@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from rwarp.common.camera import Camera
 from rwarp.common.camera import pixel_to_ray as camera_pixel_to_ray
 from rwarp.common.packed_frame import PackedFrame
 
@@ -32,14 +33,29 @@ def reference_uniforms(frame: PackedFrame) -> dict[str, object]:
     }
 
 
+def view_rays(camera: Camera, aspect: float) -> dict[str, object]:
+    """The display camera's rays as the blend pass takes them (``view_*``, as ``ref_*``)."""
+    view, proj = camera.view(), camera.proj(aspect)
+    right, up, back = view[:3, :3]
+    return {
+        "view_forward": tuple(float(v) for v in -back),
+        "view_right": tuple(float(v) for v in right / proj[0, 0]),
+        "view_up": tuple(float(v) for v in up / proj[1, 1]),
+    }
+
+
 def reference_defines(frame: PackedFrame) -> dict[str, object]:
-    """The defines of reference.glsl for ``frame``'s word formats."""
+    """The defines of reference.glsl for ``frame``'s word formats and layers."""
     q = frame.quantisation
     defines: dict[str, object] = {}
     if q.depth_step is not None:
         defines["DEPTH_LOG_WORDS"] = 1
     if q.distance_step is not None:
         defines["DISTANCE_LOG_WORDS"] = 1
+    if frame.smoothed:
+        defines["SHADING_NORMALS"] = 1
+    if frame.glass is not None:
+        defines["HAS_GLASS"] = 1
     return defines
 
 

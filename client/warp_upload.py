@@ -4,8 +4,10 @@ The planes of a ``PackedFrame`` travel one word per pixel each; the warp reads t
 gather needs together, so they are interleaved here, off the render thread: ``geometry``
 (depth, reflection normal codes, reflected distance, id flags), ``colors`` (diffuse,
 reflected) and, only when the reflection normals were smoothed, ``shading`` (the shading
-normal codes). A decoder can write its planes straight into ``decode_targets(...)``, views of
-these arrays, so that a received frame is interleaved in the same pass that decodes it.
+normal codes); in scenes with glass ``glass`` (refracted colour, exit distance, exit
+direction, refracted distance). A decoder can write its planes straight into
+``decode_targets(...)``, views of these arrays, so that a received frame is interleaved in
+the same pass that decodes it.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.frame_codec import FrameDecoder
-from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.packed_frame import GLASS_PLANES, PackedFrame
 from rwarp.common.protocol import Frame
 
 Words = NDArray[np.uint32]
@@ -31,14 +33,17 @@ class UploadArrays:
     colors: Words  # (H, W, 2)
     shading: Words | None  # (H, W), only for smoothed reflection normals
     reflectivity: NDArray[np.float32]  # (n + 1,): k of id + 1, 0 for the background
+    glass: Words | None = None  # (H, W, 4), the glass planes in GLASS_PLANES order
+    glass_table: NDArray[np.float32] | None = None  # (n + 1, 4): transmission, ior, thin, 0
 
     @classmethod
-    def allocate(cls, width: int, height: int, smoothed: bool) -> UploadArrays:
+    def allocate(cls, width: int, height: int, smoothed: bool, glass: bool = False) -> UploadArrays:
         return cls(
             np.empty((height, width, 4), np.uint32),
             np.empty((height, width, 2), np.uint32),
             np.empty((height, width), np.uint32) if smoothed else None,
             np.zeros(1, np.float32),
+            np.empty((height, width, 4), np.uint32) if glass else None,
         )
 
     @property
@@ -61,6 +66,8 @@ def decode_targets(arrays: UploadArrays) -> dict[str, Words]:
         "reflected_color": arrays.colors[..., 1],
     }
     targets["normal"] = arrays.geometry[..., 1] if arrays.shading is None else arrays.shading
+    if arrays.glass is not None:
+        targets.update({name: arrays.glass[..., i] for i, name in enumerate(GLASS_PLANES)})
     return targets
 
 
@@ -69,6 +76,11 @@ def finish(arrays: UploadArrays, frame: PackedFrame) -> UploadArrays:
     the reflectivity table, zeros for reflection planes a frame without reflections lacks,
     and the reflection normal codes (shading codes plus deltas, per 16-bit field)."""
     arrays.reflectivity = np.concatenate([[0.0], frame.reflectivity]).astype(np.float32)
+    if frame.glass is not None:
+        table = np.zeros((len(frame.glass) + 1, 4), np.float32)
+        table[0, 1] = 1.0  # the background: no glass
+        table[1:, :3] = frame.glass
+        arrays.glass_table = table
     for name, index in (("reflected_distance", 2), ("reflected_color", 1)):
         if name not in frame.planes:
             target = arrays.geometry[..., 2] if index == 2 else arrays.colors[..., 1]
@@ -93,7 +105,9 @@ def add_codes(codes: Words, delta: Words) -> Words:
 def upload_arrays(frame: PackedFrame) -> UploadArrays:
     """The arrays of a frame whose planes are already in memory (e.g. straight from the
     raytracer): one interleaving copy per plane."""
-    arrays = UploadArrays.allocate(frame.width, frame.height, frame.smoothed)
+    arrays = UploadArrays.allocate(
+        frame.width, frame.height, frame.smoothed, frame.glass is not None
+    )
     targets = decode_targets(arrays)
     for name, plane in frame.planes.items():
         if name in targets:
@@ -106,7 +120,9 @@ def decode_received(decoder: FrameDecoder, frame: Frame) -> tuple[PackedFrame, U
     (decoded into them directly). ``ProtocolError`` (a ``ValueError``) for a bad payload."""
     payload = frame.payload
     smoothed = "reflection_normal" in payload.layers
-    arrays = UploadArrays.allocate(payload.width, payload.height, smoothed)
+    arrays = UploadArrays.allocate(
+        payload.width, payload.height, smoothed, "glass" in payload.layers
+    )
     decoded = decoder.decode(payload, decode_targets(arrays), frame.frame_number, frame.base_frame)
     decoded = dataclasses.replace(
         decoded,

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from rwarp.common.packed_frame import (
+    GLASS_COLUMNS,
     ID_MASK,
     MAX_EXPONENT,
     MAX_OBJECTS,
@@ -53,6 +54,11 @@ class BlobFormat(IntEnum):
     JPEG = 6
     TABLE = 7
     VIDEO = 8
+    GLASS_TABLE = 9
+
+
+DISTANCE_PLANES = ("depth", "reflected_distance", "exit_distance", "refracted_distance")
+NORMAL_PLANES = ("normal", "reflection_normal", "exit_direction")
 
 
 def encode_blob(
@@ -66,13 +72,13 @@ def encode_blob(
     """One plane's blob; lossy colours go to ``video`` (their stream) when given, else to a
     JPEG. ``key``: start the stream again with an intra frame."""
     plane, q = frame.planes[name], frame.quantisation
-    if name in ("depth", "reflected_distance"):
+    if name in DISTANCE_PLANES:
         step = q.depth_step if name == "depth" else q.distance_step
         if step is None:
             mantissa = q.depth_mantissa if name == "depth" else q.distance_mantissa
             return struct.pack("<BB", BlobFormat.FLOAT32, mantissa) + encode_plane(plane, coding)
         return struct.pack("<Bd", BlobFormat.LOG, step) + encode_plane(plane, coding)
-    if name in ("normal", "reflection_normal"):
+    if name in NORMAL_PLANES:
         return struct.pack("<BB", BlobFormat.OCTAHEDRAL, q.normal_bits) + encode_plane(
             plane, coding
         )
@@ -116,6 +122,27 @@ def video_intra(blob: bytes) -> bool | None:
     if len(blob) < 2 or blob[0] != BlobFormat.VIDEO:
         return None
     return blob[1] == 1
+
+
+def encode_glass_table(glass: NDArray[np.float32]) -> bytes:
+    values = np.asarray(glass, "<f4")
+    return struct.pack("<BI", BlobFormat.GLASS_TABLE, len(values)) + values.tobytes()
+
+
+def decode_glass_table(blob: bytes, objects: int) -> NDArray[np.float32]:
+    """The glass table (transmission, ior, thin per object), one row per reflectivity entry."""
+    (kind, count), rest = split_header(blob, "<BI", "glass")
+    if kind != BlobFormat.GLASS_TABLE:
+        raise corrupt("glass", f"has format {kind}, expected {BlobFormat.GLASS_TABLE}")
+    columns = len(GLASS_COLUMNS)
+    if count != objects or len(rest) != 4 * columns * count:
+        raise corrupt("glass", f"has {count} rows in {len(rest)} bytes for {objects} objects")
+    table = np.frombuffer(rest, "<f4").astype(np.float32).reshape(count, columns)
+    transmission, ior, thin = table.T
+    if not (np.all((transmission >= 0) & (transmission <= 1)) and np.all((ior >= 1) & (ior <= 3))
+            and np.all((thin == 0) | (thin == 1))):  # fmt: skip
+        raise corrupt("glass", "values out of range (transmission [0, 1], ior [1, 3], thin 0/1)")
+    return table
 
 
 def decode_table(blob: bytes) -> NDArray[np.float32]:
@@ -206,6 +233,10 @@ _FORMATS = {
     "reflected_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
     "normal": {BlobFormat.OCTAHEDRAL},
     "reflection_normal": {BlobFormat.OCTAHEDRAL},
+    "exit_direction": {BlobFormat.OCTAHEDRAL},
+    "exit_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
+    "refracted_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
+    "refracted_color": {BlobFormat.COLOR, BlobFormat.JPEG, BlobFormat.VIDEO},
     "diffuse_color": {BlobFormat.COLOR, BlobFormat.JPEG, BlobFormat.VIDEO},
     "reflected_color": {BlobFormat.COLOR, BlobFormat.JPEG, BlobFormat.VIDEO},
 }
@@ -253,14 +284,19 @@ def _with_exponents(
 
 def quantisation_of(decoded: dict[str, tuple[NDArray[np.uint32], dict[str, Any]]]) -> Quantisation:
     normal_bits = decoded["normal"][1]["bits"]
-    if "reflection_normal" in decoded and decoded["reflection_normal"][1]["bits"] != normal_bits:
-        raise corrupt("reflection_normal", "has other bits than normal")
+    for name in NORMAL_PLANES[1:]:
+        if name in decoded and decoded[name][1]["bits"] != normal_bits:
+            raise corrupt(name, "has other bits than normal")
     color = decoded["diffuse_color"][1]
-    if "reflected_color" in decoded and decoded["reflected_color"][1] != color:
-        raise corrupt("reflected_color", "is coded otherwise than diffuse_color")
+    for name in ("reflected_color", "refracted_color"):
+        if name in decoded and decoded[name][1] != color:
+            raise corrupt(name, "is coded otherwise than diffuse_color")
     depth = decoded["depth"][1]
     absent: dict[str, Any] = {"step": None, "mantissa": Quantisation().distance_mantissa}
     distance = decoded.get("reflected_distance", (None, absent))[1]
+    for name in DISTANCE_PLANES[2:]:
+        if name in decoded and decoded[name][1] != distance:
+            raise corrupt(name, "is coded otherwise than reflected_distance")
     return Quantisation(
         normal_bits=normal_bits,
         depth_step=depth["step"],
@@ -283,9 +319,9 @@ def _check_plane(
             raise corrupt(name, "sets reserved bits")
         if int(np.max(plane & np.uint32(ID_MASK), initial=0)) > objects:
             raise corrupt(name, f"holds object ids beyond the {objects}-entry table")
-    elif name in ("depth", "reflected_distance"):
+    elif name in DISTANCE_PLANES:
         _check_distances(plane, header["step"], header.get("mantissa", 23), name)
-    elif name == "normal" and header["bits"] < 16:
+    elif name in ("normal", "exit_direction") and header["bits"] < 16:
         top = (1 << header["bits"]) - 1
         if int(np.bitwise_or.reduce(plane, axis=None)) & ~(top | top << 16):
             raise corrupt(name, f"codes exceed {header['bits']} bits")

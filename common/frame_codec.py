@@ -35,15 +35,20 @@ from rwarp.common.codec_format import CODECS, EncodedLayers
 from rwarp.common.frame_blobs import BlobFormat as BlobFormat
 from rwarp.common.frame_blobs import (
     decode_checked,
+    decode_glass_table,
     decode_table,
     encode_blob,
+    encode_glass_table,
     encode_table,
     quantisation_of,
     video_intra,
 )
 from rwarp.common.packed_frame import (
+    ALL_PLANE_NAMES,
     CORE_PLANES,
     ESCAPED_BIT,
+    GLASS_BITS,
+    GLASS_PLANES,
     PLANE_NAMES,
     REFLECTION_PLANES,
     REFLECTIVE_BIT,
@@ -53,7 +58,8 @@ from rwarp.common.plane_coding import PlaneCoding, PlaneScratch, Predictor, corr
 from rwarp.common.video_colors import VideoColorDecoder, VideoColorEncoder
 
 BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
-COLOR_PLANES = ("diffuse_color", "reflected_color")
+GLASS_BLOB_NAMES = ("glass", *GLASS_PLANES)  # frames of scenes with glass only
+COLOR_PLANES = ("diffuse_color", "reflected_color", "refracted_color")
 ZSTD_LEVEL = 1  # level 3 is 2 % smaller and 20 % slower at 720p (bench/codec.py)
 
 
@@ -70,6 +76,14 @@ PLANE_CODING = {
     "reflected_color": PlaneCoding(1, Predictor.LEFT, shuffle=False, level=ZSTD_LEVEL),
     "reflected_distance": PlaneCoding(1, Predictor.GRADIENT, shuffle=True, level=ZSTD_LEVEL),
 }
+# The glass planes as their kin: mostly zero outside the glass, which zstd makes nothing of.
+GLASS_KIN = {
+    "refracted_color": "reflected_color",
+    "exit_distance": "reflected_distance",
+    "exit_direction": "normal",
+    "refracted_distance": "reflected_distance",
+}
+PLANE_CODING.update({name: PLANE_CODING[kin] for name, kin in GLASS_KIN.items()})
 # The lossy codec is for thin links: it spends more time for fewer bytes. Its coarse codes
 # change little from pixel to pixel, so the left difference beats the gradient (which adds up
 # the rounding of three neighbours), and the 8-bit normal codes are predicted byte by byte;
@@ -83,6 +97,7 @@ LOSSY_CODING = {
     "reflection_normal": PlaneCoding(2, Predictor.GRADIENT, shuffle=True, level=LOSSY_LEVEL),
     "reflected_distance": PlaneCoding(1, Predictor.LEFT, shuffle=True, level=LOSSY_LEVEL),
 }
+LOSSY_CODING.update({name: LOSSY_CODING[kin] for name, kin in GLASS_KIN.items()})
 # Lossy planes whose pixels outside the ones read are filled from above before coding (the
 # warp never reads them; a hard edge to 0 costs bytes): masks by plane, from the id flags.
 FILLED = {"reflected_distance": "hits", "reflected_color": "reflective"}
@@ -113,12 +128,16 @@ def encode_frame(
         names.append("reflection_normal")
     if frame.reflects:
         names += [name for name in REFLECTION_PLANES if name in frame.planes]
+    if frame.glass is not None:
+        names += GLASS_PLANES
     streams = video or {}
     jobs: dict[str, Future[bytes]] = {
         name: _POOL.submit(encode_blob, name, frame, codings[name], quality, streams.get(name), key)
         for name in names
     }
     blobs = {"reflectivity": encode_table(frame.reflectivity)}
+    if frame.glass is not None:
+        blobs["glass"] = encode_glass_table(frame.glass)
     blobs.update({name: job.result() for name, job in jobs.items()})
     return EncodedLayers(frame.width, frame.height, codec, blobs)
 
@@ -179,7 +198,7 @@ class FrameDecoder:
     and keeping the H.264 streams of lossy colours (``FrameEncoder``)."""
 
     def __init__(self) -> None:
-        self._scratch = {name: PlaneScratch() for name in PLANE_NAMES}
+        self._scratch = {name: PlaneScratch() for name in ALL_PLANE_NAMES}
         self._video = {name: VideoColorDecoder() for name in COLOR_PLANES}
         self._last: int | None = None  # the frame the streams hold
         self._lock = threading.Lock()
@@ -223,14 +242,20 @@ class FrameDecoder:
 
     def _decode(self, encoded: EncodedLayers, out: Mapping[str, NDArray[np.uint32]]) -> PackedFrame:
         width, height, blobs = encoded.width, encoded.height, encoded.layers
-        unknown = sorted(set(blobs) - set(BLOB_NAMES))
+        unknown = sorted(set(blobs) - set(BLOB_NAMES) - set(GLASS_BLOB_NAMES))
         if unknown:
             raise corrupt(unknown[0], "is not a blob of this protocol version")
-        missing = [name for name in ("reflectivity", *CORE_PLANES) if name not in blobs]
+        glassy = "glass" in blobs
+        required = ("reflectivity", *CORE_PLANES, *(GLASS_PLANES if glassy else ()))
+        missing = [name for name in required if name not in blobs]
         if missing:
             raise corrupt(missing[0], "is missing")
+        stray = [name for name in GLASS_PLANES if name in blobs and not glassy]
+        if stray:
+            raise corrupt(stray[0], "is sent although the frame has no glass table")
         table = decode_table(blobs["reflectivity"])
-        reflects = bool(np.any(table > 0.0))
+        glass = decode_glass_table(blobs["glass"], len(table)) if glassy else None
+        reflects = bool(np.any(table > 0.0)) or glassy
         for name in REFLECTION_PLANES:
             if reflects and name not in blobs:
                 raise corrupt(name, "is missing although objects reflect")
@@ -248,9 +273,12 @@ class FrameDecoder:
                 len(table),
                 self._video.get(name),
             )
-            for name in PLANE_NAMES
+            for name in ALL_PLANE_NAMES
             if name in blobs
         }
         decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
         planes = {name: plane for name, (plane, _) in decoded.items()}
-        return PackedFrame(width, height, planes, table, quantisation_of(decoded))
+        if glass is None and int(np.bitwise_or.reduce(planes["id_flags"], axis=None)) & GLASS_BITS:
+            raise corrupt("id_flags", "sets glass bits although the frame has no glass table")
+        quantisation = quantisation_of(decoded)
+        return PackedFrame(width, height, planes, table, quantisation, glass=glass)

@@ -22,9 +22,18 @@ word formats are documented byte for byte in docs/protocol.md ("Words"):
   most 1); the reflected colour is 0 where the surface does not reflect;
 * ``reflected_distance``: ``s = |reflected_position - diffuse_position|`` where the
   reflection hit something (0 elsewhere), as ``depth`` with ``distance_mantissa`` or
-  ``distance_step``.
+  ``distance_step``;
+* the glass planes (only in frames of scenes with glass, docs/layers.md "Refraction"; 0
+  where the primary hit is not transmissive): ``refracted_color`` (a colour word: the light
+  that comes through), ``exit_distance`` (from the surface to where the first inside
+  segment meets it again, as ``reflected_distance``; 0 on thin sheets), ``exit_direction``
+  (octahedral codes of the direction the light leaves in) and ``refracted_distance`` (from
+  the exit to where that ray ends, 0 where it escaped). Their id flags: bit 29
+  transmissive, bit 28 the ray through escaped, bit 27 the path is *held* (its first inside
+  hit reflects totally or it never leaves: the warp keeps its light on the surface).
 
-``reflectivity`` is the table of ``k`` per object id: reflectivity is a material property.
+``reflectivity`` is the table of ``k`` per object id: reflectivity is a material property;
+``glass`` (scenes with glass only) the table of transmission, ior and thin (1 for a sheet).
 """
 
 from __future__ import annotations
@@ -40,19 +49,35 @@ ID_BITS = 24
 ID_MASK = (1 << ID_BITS) - 1
 REFLECTIVE_BIT = 1 << 30
 ESCAPED_BIT = 1 << 31
-RESERVED_MASK = ~(ID_MASK | REFLECTIVE_BIT | ESCAPED_BIT) & 0xFFFFFFFF
+TRANSMISSIVE_BIT = 1 << 29  # glass frames only
+THROUGH_ESCAPED_BIT = 1 << 28
+HELD_BIT = 1 << 27
+GLASS_BITS = TRANSMISSIVE_BIT | THROUGH_ESCAPED_BIT | HELD_BIT
+RESERVED_MASK = ~(ID_MASK | REFLECTIVE_BIT | ESCAPED_BIT | GLASS_BITS) & 0xFFFFFFFF
 MAX_OBJECTS = ID_MASK - 1  # ids 0 .. MAX_OBJECTS - 1 fit beside the background's 0
 MAX_EXPONENT = 64  # colour words: e in 0..MAX_EXPONENT (values up to 2**64)
 CORE_PLANES = ("id_flags", "depth", "normal", "diffuse_color")
 REFLECTION_PLANES = ("reflected_color", "reflected_distance")
 PLANE_NAMES = (*CORE_PLANES, "reflection_normal", *REFLECTION_PLANES)
+GLASS_PLANES = ("refracted_color", "exit_distance", "exit_direction", "refracted_distance")
+# The planes a frame may hold, in the order the raytracer writes them (glass last, and only
+# for scenes with glass, so that the others keep their places and sizes).
+ALL_PLANE_NAMES = (*PLANE_NAMES, *GLASS_PLANES)
+GLASS_COLUMNS = ("transmission", "ior", "thin")  # the glass table, one row per object
 
 
 def word_defines() -> dict[str, str]:
     """The word constants above as the GLSL that writes and reads the words ``#define``s
     them (``server/shaders/packing.glsl``, ``client/shaders/reference.glsl``), so that they
     are written only here."""
-    words = {"ID_MASK": ID_MASK, "REFLECTIVE_BIT": REFLECTIVE_BIT, "ESCAPED_BIT": ESCAPED_BIT}
+    words = {
+        "ID_MASK": ID_MASK,
+        "REFLECTIVE_BIT": REFLECTIVE_BIT,
+        "ESCAPED_BIT": ESCAPED_BIT,
+        "TRANSMISSIVE_BIT": TRANSMISSIVE_BIT,
+        "THROUGH_ESCAPED_BIT": THROUGH_ESCAPED_BIT,
+        "HELD_BIT": HELD_BIT,
+    }
     return {
         **{name: f"{value:#010x}u" for name, value in words.items()},
         "MAX_EXPONENT": str(MAX_EXPONENT),
@@ -98,13 +123,16 @@ class PackedFrame:
     view: NDArray[np.float64] | None = None
     proj: NDArray[np.float64] | None = None
     smooth_normals: str = "off"
+    # Scenes with glass: (objects, 3) float32, GLASS_COLUMNS per object id; the frame then
+    # holds the glass planes.
+    glass: NDArray[np.float32] | None = None
 
     def __post_init__(self) -> None:
         missing = [name for name in CORE_PLANES if name not in self.planes]
         if missing:
             raise ValueError(f"a packed frame needs the plane {missing[0]}")
         for name, plane in self.planes.items():
-            if name not in PLANE_NAMES:
+            if name not in ALL_PLANE_NAMES:
                 raise ValueError(f"{name} is not a plane name")
             if plane.shape != (self.height, self.width) or plane.dtype != np.uint32:
                 raise ValueError(
@@ -112,11 +140,18 @@ class PackedFrame:
                 )
         if self.reflectivity.ndim != 1 or not 1 <= len(self.reflectivity) <= MAX_OBJECTS:
             raise ValueError(f"reflectivity must be a table of 1..{MAX_OBJECTS} values")
+        if self.glass is not None:
+            if self.glass.shape != (len(self.reflectivity), len(GLASS_COLUMNS)):
+                raise ValueError(f"glass must have {len(GLASS_COLUMNS)} columns per object")
+            absent = [name for name in GLASS_PLANES if name not in self.planes]
+            if absent:
+                raise ValueError(f"a frame with glass needs the plane {absent[0]}")
 
     @property
     def reflects(self) -> bool:
-        """Whether any object reflects (then the reflection planes are part of the frame)."""
-        return bool(np.any(self.reflectivity > 0.0))
+        """Whether any object reflects (then the reflection planes are part of the frame):
+        glass does, by Fresnel's share, whatever its reflectivity."""
+        return bool(np.any(self.reflectivity > 0.0)) or self.glass is not None
 
     @property
     def smoothed(self) -> bool:

@@ -69,28 +69,31 @@ def _value_label(ax: Axes, text: str, x: float, y: float) -> None:
 
 
 def accuracy_over_time(frames: FrameColumns, methods: Sequence[str], path: Path) -> Path | None:
-    """PSNR, reflective-pixel PSNR and frame age of every displayed frame, per method."""
+    """PSNR, reflective-pixel PSNR (refractive-pixel PSNR too in a scene with glass) and frame
+    age of every displayed frame, per method."""
     drawn = [m for m in methods if m in frames and frames[m]["time_s"].size]
     if not drawn:
         return None
     colors = _colors(methods)
-    fig = _figure(10.0, 8.0)
-    axes = fig.subplots(3, 1, sharex=True)
-    panels = (("psnr", "PSNR (dB)"), ("psnr_reflective", "PSNR reflective (dB)"))
-    for ax, (column, label) in zip(axes[:2], panels, strict=True):
+    panels = [("psnr", "PSNR (dB)"), ("psnr_reflective", "PSNR reflective (dB)")]
+    if any(np.isfinite(frames[m].get("psnr_refractive", np.array([np.nan]))).any() for m in drawn):
+        panels.append(("psnr_refractive", "PSNR refractive (dB)"))
+    fig = _figure(10.0, 8.0 if len(panels) == 2 else 10.5)
+    axes = fig.subplots(len(panels) + 1, 1, sharex=True)
+    for ax, (column, label) in zip(axes[:-1], panels, strict=True):
         for m in drawn:
             ax.plot(frames[m]["time_s"], frames[m][column], color=colors[m], lw=1.2, label=m)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     ages = [frames[m]["frame_age_ms"] for m in drawn]
     if all(np.array_equal(a, ages[0], equal_nan=True) for a in ages):  # one shown reference
-        axes[2].plot(frames[drawn[0]]["time_s"], ages[0], color="k", lw=1.0)
+        axes[-1].plot(frames[drawn[0]]["time_s"], ages[0], color="k", lw=1.0)
     else:
         for m, age in zip(drawn, ages, strict=True):
-            axes[2].plot(frames[m]["time_s"], age, color=colors[m], lw=1.0)
-    axes[2].set_ylabel("frame age (ms)")
-    axes[2].set_xlabel("time (s)")
-    axes[2].grid(alpha=0.3)
+            axes[-1].plot(frames[m]["time_s"], age, color=colors[m], lw=1.0)
+    axes[-1].set_ylabel("frame age (ms)")
+    axes[-1].set_xlabel("time (s)")
+    axes[-1].grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside right upper", fontsize="small")
     fig.suptitle("Accuracy over time")

@@ -20,7 +20,10 @@ from rwarp.harness.error_maps import PNG_SIGNATURE, SCALE_LABEL, with_scale
 from rwarp.harness.outputs import ERROR_FULL_SCALE
 from rwarp.harness.results import TABLE, Run, method_order
 
-HIGHER_BETTER = ("psnr", "psnr_reflective", "ssim", "ssim_reflective", "coverage")
+HIGHER_BETTER = (
+    "psnr", "psnr_reflective", "ssim", "ssim_reflective", "psnr_refractive", "ssim_refractive",
+    "coverage",
+)  # fmt: skip
 LOWER_BETTER = ("flip", "failed_share", "flicker")
 # What a null (None) in summary.json's settings, network or server means, where not "n/a".
 NULL_MEANS = {"bandwidth_mbps": "unlimited"}

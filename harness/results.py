@@ -94,16 +94,16 @@ def nanmedian(values: FloatArray) -> float:
 REQUIRED_COLUMNS = ("frame", "time_s", "method")
 NUMERIC_COLUMNS = (
     "frame", "time_s", "reference_seq", "frame_age_ms", "apparent_age_ms", "psnr",
-    "psnr_reflective", "ssim",
-    "ssim_reflective", "flip", "coverage", "failed_share", "mean_steps", "flicker", "warp_ms",
-    "splat_ms", "blend_ms",
+    "psnr_reflective", "ssim", "ssim_reflective", "psnr_refractive", "ssim_refractive", "flip",
+    "coverage", "failed_share", "mean_steps", "flicker", "warp_ms", "splat_ms", "blend_ms",
 )  # fmt: skip
 # summary.json gives medians of these, means of the rest
 MEDIAN_STATS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 # The summary table: (statistic, heading, decimals).
 TABLE = (
     ("psnr", "PSNR (dB)", 2), ("psnr_reflective", "PSNR reflective (dB)", 2), ("ssim", "SSIM", 4),
-    ("ssim_reflective", "SSIM reflective", 4), ("flip", "FLIP", 4), ("coverage", "coverage", 3),
+    ("ssim_reflective", "SSIM reflective", 4), ("psnr_refractive", "PSNR refractive (dB)", 2),
+    ("ssim_refractive", "SSIM refractive", 4), ("flip", "FLIP", 4), ("coverage", "coverage", 3),
     ("failed_share", "failed share", 3),
     ("mean_steps", "mean steps", 1), ("flicker", "flicker", 4), ("warp_ms", "warp ms", 2),
     ("frame_age_ms", "frame age ms", 1), ("apparent_age_ms", "apparent age ms", 1),

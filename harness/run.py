@@ -327,6 +327,8 @@ class _Scorer:
         self.errors: dict[str, NDArray[np.float64]] = {}
         self.uploaded: dict[Mode, ReceivedFrame] = {}
         self.host = tracer.allocate_host_frame(settings.session.width, settings.session.height)
+        # Per object id: whether it is glass (its pixels are the refractive ones scored apart).
+        self.glass = None if tracer.glass is None else tracer.glass[:, 0] > 0.0
         self.apparent = ApparentAge(
             settings.display_hz, settings.session.width, settings.session.height
         )
@@ -344,6 +346,9 @@ class _Scorer:
                 self.uploaded[mode] = layers[mode]
         base = self.pipelines.get(UNSMOOTHED) or next(iter(self.pipelines.values()))
         source_reflects = base.warp(camera, width, height, WarpSettings("full", steps=0)).reflective
+        transmissive = None if self.glass is None else self.glass[np.maximum(truth.object_id, 0)]
+        if transmissive is not None:
+            transmissive &= truth.object_id >= 0
         keep = number in settings.keep_frames
         if keep:
             save(self.images / f"frame_{number:05d}_truth.png", color8(truth.final))
@@ -359,7 +364,12 @@ class _Scorer:
             )
             warp_ms = 1e3 * (time.perf_counter() - start)
             scores, error = score_frame(
-                result, truth, source_reflects, self.errors.get(method.name), settings.flip
+                result,
+                truth,
+                source_reflects,
+                self.errors.get(method.name),
+                settings.flip,
+                transmissive,
             )
             self.errors[method.name] = error
             age_ms = 1e3 * (time_s - reference.camera_frame / settings.display_hz)

@@ -31,6 +31,8 @@ CSV_COLUMNS = (
     "psnr_reflective",
     "ssim",
     "ssim_reflective",
+    "psnr_refractive",
+    "ssim_refractive",
     "flip",
     "coverage",
     "failed_share",
@@ -43,8 +45,8 @@ CSV_COLUMNS = (
 # Columns measured on the wall clock: the only ones that differ between repeated runs.
 TIMING_COLUMNS = ("warp_ms", "splat_ms", "blend_ms")
 MEAN_KEYS = (
-    "psnr", "psnr_reflective", "ssim", "ssim_reflective", "flip", "coverage", "failed_share",
-    "mean_steps", "flicker",
+    "psnr", "psnr_reflective", "ssim", "ssim_reflective", "psnr_refractive", "ssim_refractive",
+    "flip", "coverage", "failed_share", "mean_steps", "flicker",
 )  # fmt: skip
 MEDIAN_KEYS = ("warp_ms", "frame_age_ms", "apparent_age_ms")
 
@@ -149,15 +151,18 @@ def score_frame(
     source_reflects: NDArray[np.bool_],
     previous_error: NDArray[np.float64] | None,
     with_flip: bool = True,
+    transmissive: NDArray[np.bool_] | None = None,
 ) -> tuple[dict[str, float], NDArray[np.float64]]:
     """The scores of one warped frame and its error map (for the next frame's flicker).
 
     PSNR, SSIM and FLIP are taken over the pixels the warp defined; ``*_reflective`` over
-    ``reflective_mask``; flicker is the mean change of the error map from the previous frame
-    shown with the same method (NaN for the first).
+    ``reflective_mask``; ``*_refractive`` over the defined pixels of ``transmissive`` (where
+    the truth's primary hit is glass; NaN in a scene without); flicker is the mean change of
+    the error map from the previous frame shown with the same method (NaN for the first).
     """
     defined = ~result.undefined
     reflective = reflective_mask(result, truth, source_reflects)
+    refractive = defined & transmissive if transmissive is not None else np.zeros_like(defined)
     error = error_map(result.color, truth.final)
     stats = result.stats()
     timings = result.timings_ms
@@ -167,6 +172,8 @@ def score_frame(
         "psnr_reflective": psnr(result.color, truth.final, reflective),
         "ssim": ssim(result.color, truth.final, defined),
         "ssim_reflective": ssim(result.color, truth.final, reflective),
+        "psnr_refractive": psnr(result.color, truth.final, refractive),
+        "ssim_refractive": ssim(result.color, truth.final, refractive),
         "flip": flip(truth.final, result.color, defined) if with_flip else math.nan,
         "coverage": stats["coverage"],
         "failed_share": stats["failed_share"],

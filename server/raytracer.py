@@ -28,6 +28,7 @@ from rwarp.common.camera import Camera, normalize, ray_basis
 from rwarp.common.gl import compute_program, create_context, gl_calls
 from rwarp.common.layers import SMOOTHING_MODES, LayerSet
 from rwarp.common.packed_frame import (
+    GLASS_PLANES,
     PLANE_NAMES,
     QUANTISATION,
     PackedFrame,
@@ -117,6 +118,9 @@ class Raytracer:
         self._packed_size = (0, 0)
         self._empty_program: moderngl.ComputeShader | None = None
         self.reflectivity = self.packed.materials[: max(1, len(scene.objects)), 3].copy()
+        # The glass table of packed frames and the planes they hold (glass planes last).
+        self.glass = None if self.packed.glass is None else self.packed.glass[:, :3].copy()
+        self.plane_names = PLANE_NAMES + (GLASS_PLANES if self.glass is not None else ())
 
     def _program(self, name: str) -> moderngl.ComputeShader:
         """One of fused / primary / reflection, optionally ``_packed`` (compiled on first use)."""
@@ -212,7 +216,7 @@ class Raytracer:
         """
         self._check_request(width, height, smooth_normals)
         quantisation = QUANTISATION[codec] if isinstance(codec, str) else codec
-        shape = (len(PLANE_NAMES), height, width)
+        shape = self.packed_shape(width, height)
         if out is not None and (out.shape != shape or out.dtype != np.uint32):
             raise ValueError(f"out must be uint32 of shape {shape}")
         buffers = self._packed_buffers(width, height, smooth_normals != "off")
@@ -222,30 +226,35 @@ class Raytracer:
         if out is None:
             out = self.allocate_packed_frame(width, height)
         names = [
-            name for name in PLANE_NAMES if smooth_normals != "off" or name != "reflection_normal"
+            name
+            for name in self.plane_names
+            if smooth_normals != "off" or name != "reflection_normal"
         ]
         planes = buffers["planes"]
-        for index, name in enumerate(PLANE_NAMES):
+        for index, name in enumerate(self.plane_names):
             if name in names:
                 self._read_plane(planes, index, out[index])
         frame = PackedFrame(
             width,
             height,
-            {name: out[PLANE_NAMES.index(name)] for name in names},
+            {name: out[self.plane_names.index(name)] for name in names},
             self.reflectivity,
             quantisation,
             view=camera.view(),
             proj=camera.proj(width / height),
             smooth_normals=smooth_normals,
+            glass=self.glass,
         )
         self.timings = RenderTimings(*stages, readback_ms=1e3 * (time.perf_counter() - start))
         self.timings.readback_ms -= sum(stages)
         return frame
 
-    @staticmethod
-    def allocate_packed_frame(width: int, height: int) -> NDArray[np.uint32]:
+    def packed_shape(self, width: int, height: int) -> tuple[int, int, int]:
+        return (len(self.plane_names), height, width)
+
+    def allocate_packed_frame(self, width: int, height: int) -> NDArray[np.uint32]:
         """Host memory for one packed frame, reusable through ``render_packed(out=...)``."""
-        return np.empty((len(PLANE_NAMES), height, width), np.uint32)
+        return np.empty(self.packed_shape(width, height), np.uint32)
 
     def _read_plane(self, planes: moderngl.Buffer, index: int, out: NDArray[np.uint32]) -> None:
         planes.read_into(out, size=out.nbytes, offset=index * out.nbytes)
@@ -279,9 +288,12 @@ class Raytracer:
         listed = buffers.get("glass_pixels")  # a scene with glass: its pass ends the last one
         if listed is not None:
             clear(listed)
+            if "planes" in buffers:  # the glass pass writes the glass planes of glass pixels
+                pixels = 4 * width * height
+                buffers["planes"].clear(len(GLASS_PLANES) * pixels, len(PLANE_NAMES) * pixels)
         self._dispatch(first, width, height)
         if listed is not None and not smoothed:
-            self._glass_pass(listed, camera, proj, width, height)
+            self._glass_pass(listed, camera, proj, width, height, output)
         after_primary = time.perf_counter()
         if not smoothed:
             return 1e3 * (after_primary - start), 0.0, 0.0
@@ -301,7 +313,7 @@ class Raytracer:
         self._set_camera(self._program("reflection" + output), camera, proj, width, height)
         self._dispatch("reflection" + output, width, height)
         if listed is not None:
-            self._glass_pass(listed, camera, proj, width, height)
+            self._glass_pass(listed, camera, proj, width, height, output)
         after_reflection = time.perf_counter()
         return (
             1e3 * (after_primary - start),
@@ -316,8 +328,9 @@ class Raytracer:
         proj: NDArray[np.float64],
         width: int,
         height: int,
+        output: str,
     ) -> None:
-        program = self._program("glass")
+        program = self._program("glass" + output)
         self._set_camera(program, camera, proj, width, height)
         run_glass_pass(self.calls, program, listed, LOCAL_SIZE[0] * LOCAL_SIZE[1])
 
@@ -328,8 +341,10 @@ class Raytracer:
             for buffer in self._packed.values():
                 buffer.release()
             self._packed = {
-                "planes": self.ctx.buffer(reserve=4 * len(PLANE_NAMES) * width * height)
+                "planes": self.ctx.buffer(reserve=4 * len(self.plane_names) * width * height)
             }
+            if self.glass is not None:
+                self._packed["glass_pixels"] = glass_list(self.ctx, width, height)
             self._packed_size = (width, height)
         if smoothed and "position_t" not in self._packed:
             for name in SCRATCH_BUFFERS:
@@ -338,7 +353,8 @@ class Raytracer:
 
     def _set_quantisation(self, q: Quantisation, smoothed: bool) -> None:
         values = quantisation_uniforms(q)
-        for name in ("primary_packed", "reflection_packed") if smoothed else ("fused_packed",):
+        names = ["primary_packed", "reflection_packed"] if smoothed else ["fused_packed"]
+        for name in names + (["glass_packed"] if self.glass is not None else []):
             program = self._program(name)
             for key, value in values.items():
                 member = program.get(key, None)
@@ -377,8 +393,8 @@ class Raytracer:
         else:
             for binding, name in enumerate(FRAME_BUFFERS, start=FRAME_BINDING):
                 buffers[name].bind_to_storage_buffer(binding)
-            if "glass_pixels" in buffers:
-                buffers["glass_pixels"].bind_to_storage_buffer(GLASS_PIXELS_BINDING)
+        if "glass_pixels" in buffers:
+            buffers["glass_pixels"].bind_to_storage_buffer(GLASS_PIXELS_BINDING)
         self.environment.use(0)
 
     def _dispatch(self, program: str, width: int, height: int) -> None:

@@ -280,15 +280,9 @@ class RenderWorker:
             with self._condition:
                 tracer = self._tracers[request.scene]
                 self._tracers.move_to_end(request.scene)
-            host = (
-                Raytracer.allocate_packed_frame(0, 0)
-                if slot.host_frame is None
-                else slot.host_frame
-            )
-            if host.shape[1:] != (request.height, request.width):
-                host = slot.host_frame = Raytracer.allocate_packed_frame(
-                    request.width, request.height
-                )
+            host = slot.host_frame
+            if host is None or host.shape != tracer.packed_shape(request.width, request.height):
+                host = slot.host_frame = tracer.allocate_packed_frame(request.width, request.height)
             layers = tracer.render_packed(
                 request.camera,
                 request.width,

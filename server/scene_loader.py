@@ -68,12 +68,6 @@ def build_scene(spec: SceneSpec, name: str) -> Scene:
                 objects.append(load_mesh(item))
         else:
             objects.append(item)
-        if item.material.transmission > 0.0:
-            # The scene format has glass; the raytracer and the warp do not yet.
-            raise SceneError(
-                f"objects[{index}].material.transmission: transmissive materials are not "
-                "rendered by this version yet (use 0)"
-            )
     with _context("environment"):
         environment = load_environment(spec.environment)
     return Scene(spec.camera, spec.light, environment, tuple(objects), name=name)

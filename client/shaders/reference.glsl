@@ -114,3 +114,78 @@ vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(texelFetch(ref_sh
 #else
 vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(g.y); }
 #endif
+
+#if defined HAS_GLASS
+// Scenes with glass (docs/layers.md "Refraction"):
+// ref_glass (RGBA32UI): refracted colour word, exit distance word, exit direction codes,
+//   refracted distance word (zero where the primary hit is not transmissive);
+// ref_glass_table (RGBA32F, one row): transmission, ior, thin (1: a sheet) of id + 1;
+// ref_exits, ref_ends (RGBA32F): per transmissive texel, decoded once per received frame
+//   (warp_unpack.glsl), where its light leaves the glass (w = 1) and where that ray ends
+//   (w = 1) or its direction (w = 0); w = -1 for texels the refraction search must not match.
+// TRANSMISSIVE_BIT, THROUGH_ESCAPED_BIT, HELD_BIT: defines from common/packed_frame.py.
+uniform usampler2D ref_glass;
+uniform sampler2D ref_glass_table;
+uniform sampler2D ref_exits;
+uniform sampler2D ref_ends;
+
+bool transmissive(uvec4 g) { return (g.w & TRANSMISSIVE_BIT) != 0u; }
+bool held(uvec4 g) { return (g.w & HELD_BIT) != 0u; }
+vec4 glass_material(uvec4 g) {
+    return texelFetch(ref_glass_table, ivec2(int(g.w & ID_MASK), 0), 0);
+}
+uvec4 glass_at(ivec2 texel) { return texelFetch(ref_glass, texel, 0); }
+vec3 refracted_color_at(ivec2 texel) { return word_color(glass_at(texel).x); }
+
+// Fresnel's reflected share of unpolarised light going from index n1 into n2 at the cosine
+// `cos_i` of the angle of incidence (1 past the critical angle), as the server's.
+float fresnel(float cos_i, float n1, float n2) {
+    float eta = n1 / n2;
+    float sin2_t = eta * eta * max(0.0, 1.0 - cos_i * cos_i);
+    if (sin2_t >= 1.0) return 1.0;
+    float cos_t = sqrt(1.0 - sin2_t);
+    float rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
+    float rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
+    return 0.5 * (rs * rs + rp * rp);
+}
+
+// The stored path of a transmissive texel: where its light leaves the glass and where the
+// ray it leaves along ends (w = 1) or its direction (w = 0). A thin sheet's light leaves
+// where it enters, unbent; a solid's after the first inside segment, along the refraction of
+// the texel's ray by its normal.
+void glass_path(ivec2 texel, uvec4 g, out vec4 exit_point, out vec4 end) {
+    uvec4 words = glass_at(texel);
+    vec4 material = glass_material(g);
+    vec3 ray = ref_ray(texel);
+    precise vec3 surface = ref_eye + depth_of(g.x) * ray;
+    vec3 exit_dir = word_normal(words.z);
+    exit_point = vec4(surface, 1.0);
+    if (material.z < 0.5) {
+        vec3 inside = refract(ray, shading_normal(texel, g), 1.0 / material.y);
+        precise vec3 leaving = surface + distance_of(words.y) * inside;
+        exit_point.xyz = leaving;
+    }
+    if ((g.w & THROUGH_ESCAPED_BIT) != 0u) {
+        end = vec4(exit_dir, 0.0);
+    } else {
+        precise vec3 last = exit_point.xyz + distance_of(words.w) * exit_dir;
+        end = vec4(last, 1.0);
+    }
+}
+
+// The direction light leaves a solid's exit in, for a new inside direction `inside`, given
+// the stored inside direction and the stored leaving one: the exit normal is along
+// ior * inside_stored - leaving_stored (Snell's law, vector form). Zero past the critical angle.
+vec3 leaving_direction(vec3 inside, vec3 inside_stored, vec3 leaving_stored, float ior) {
+    vec3 outward = normalize(ior * inside_stored - leaving_stored);
+    return refract(inside, -outward, ior);
+}
+
+// The reference composite's glass share at a texel (docs/scenes.md "Glass"), seen from the
+// reference eye: `opaque` mixed with Fresnel's split of reflected and refracted light.
+vec3 glass_composite(ivec2 texel, uvec4 g, vec3 opaque, vec3 reflected) {
+    vec4 material = glass_material(g);
+    float f = fresnel(-dot(ref_ray(texel), shading_normal(texel, g)), 1.0, material.y);
+    return mix(opaque, mix(refracted_color_at(texel), reflected, f), material.x);
+}
+#endif

@@ -3,12 +3,24 @@
 // derivatives, the chord error against the wanted direction, the cell's reflected colour and,
 // for EDGE_FALLBACK, whether the cell straddles a reflected edge. Needs reference.glsl and
 // INVALID.
-vec3 surface_point;  // x' of the current pixel
+vec3 surface_point;  // x' of the current pixel (with glass: the origin of the look-ups)
+
+#if defined HAS_GLASS
+// With glass the same look-ups serve the refraction search: lookup_layer picks the points
+// looked at (0: reflected hits, 1: where light leaves the glass, 2: where it ends).
+int lookup_layer = 0;
+vec4 point_at(ivec2 texel) {
+    if (lookup_layer == 0) return hit_at(texel);
+    return lookup_layer == 1 ? texelFetch(ref_exits, texel, 0) : texelFetch(ref_ends, texel, 0);
+}
+#else
+vec4 point_at(ivec2 texel) { return hit_at(texel); }
+#endif
 
 // Direction from x' toward the reflected hit of reference texel `texel` (a direction if
 // escaped); zero for texels that do not reflect (one fetch tells all three cases).
 vec3 texel_direction(ivec2 texel) {
-    vec4 hit = hit_at(texel);
+    vec4 hit = point_at(texel);
     if (hit.w < 0.0) return vec3(0.0);
     return hit.w == 0.0 ? hit.xyz : normalize(hit.xyz - surface_point);
 }
@@ -63,8 +75,8 @@ Lookup look_up(vec2 uv) {
     vec3 d01 = texel_direction(ivec2(result.base.x, far_corner.y));
     vec3 d11 = texel_direction(far_corner);
 #if EDGE_FALLBACK == 1
-    result.edge = edge_cell(hit_at(result.base), hit_at(ivec2(far_corner.x, result.base.y)),
-                            hit_at(ivec2(result.base.x, far_corner.y)), hit_at(far_corner));
+    result.edge = edge_cell(point_at(result.base), point_at(ivec2(far_corner.x, result.base.y)),
+                            point_at(ivec2(result.base.x, far_corner.y)), point_at(far_corner));
 #else
     result.edge = false;  // not looked at: the look-up stays four fetches
 #endif

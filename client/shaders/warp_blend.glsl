@@ -44,6 +44,12 @@ uniform float exit_chord;  // the same for the early-exit angle (<= the threshol
 uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
 uniform float max_travel;       // farthest the Gauss-Newton search goes from its start, pixels
+#if defined HAS_GLASS
+// The display camera's rays: normalize(view_forward + ndc.x * view_right + ndc.y * view_up).
+uniform vec3 view_forward;
+uniform vec3 view_right;
+uniform vec3 view_up;
+#endif
 
 const uint NONE = 0xFFFFFFFFu;
 // SPLATTED, FILLED, UNDEFINED and FAILED_BIT are #defined from client.warp_settings.WarpStatus.
@@ -53,8 +59,12 @@ const float INVALID = 4.0;  // larger than any chord between unit vectors
 vec3 final_color(ivec2 texel) {
     uvec4 g = geometry_at(texel);
     uvec2 c = colors_at(texel);
-    return reflects(g) ? mix(diffuse_color(c), reflected_color_of(c), reflectivity(g))
-                       : diffuse_color(c);
+    vec3 opaque = reflects(g) ? mix(diffuse_color(c), reflected_color_of(c), reflectivity(g))
+                              : diffuse_color(c);
+#if defined HAS_GLASS
+    if (transmissive(g)) return glass_composite(texel, g, opaque, reflected_color_of(c));
+#endif
+    return opaque;
 }
 
 // The reference composite at the display pixel, seen from the reference pose; false (and
@@ -197,6 +207,74 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
     return best;
 }
 
+#if defined HAS_GLASS
+// The refracted colour a display pixel sees through glass (docs/layers.md "Refraction"): the
+// reference texel whose stored path explains the new view ray, found as the reflection is, by
+// the same search over different points. A solid takes two searches: the texel whose exit
+// point lies along the new inside ray from x', then, from that exit, the texel whose end lies
+// along the new leaving ray (the exit normal read off the stored directions). A sheet takes
+// the second alone, from x' along the view ray. Held paths keep their light on the surface.
+vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
+    if (held(g)) return refracted_color_at(source_texel);
+    vec4 material = glass_material(g);
+    vec3 origin = surface_point;
+    vec3 along = view_dir;
+    vec2 start = vec2(source_texel) + 0.5;
+    vec2 uv;
+    float error;
+    int steps;
+    if (material.z < 0.5) {
+        vec3 inside = refract(view_dir, normal, 1.0 / material.y);
+        lookup_layer = 1;
+        Lookup exit_cell = search(start, inside, uv, error, steps);
+        if (error >= threshold_chord) {
+            lookup_layer = 0;
+            return refracted_color_at(source_texel);
+        }
+        // The cell's exit point and the stored path of its heaviest texel.
+        ivec2 corners[4] = ivec2[4](exit_cell.base, exit_cell.base + ivec2(1, 0),
+                                    exit_cell.base + ivec2(0, 1), exit_cell.base + ivec2(1, 1));
+        float weights[4] = float[4](exit_cell.weights.x, exit_cell.weights.y, exit_cell.weights.z,
+                                    exit_cell.weights.w);
+        vec3 exit_point = vec3(0.0);
+        int heaviest = 0;
+        for (int i = 0; i < 4; ++i) {
+            ivec2 texel = min(corners[i], ref_size - 1);
+            corners[i] = texel;
+            exit_point += weights[i] * texelFetch(ref_exits, texel, 0).xyz;
+            if (weights[i] > weights[heaviest]) heaviest = i;
+        }
+        ivec2 texel = corners[heaviest];
+        uvec4 stored = geometry_at(texel);
+        vec4 stored_exit, stored_end;
+        glass_path(texel, stored, stored_exit, stored_end);
+        vec3 stored_inside = refract(ref_ray(texel), shading_normal(texel, stored), 1.0 / material.y);
+        vec3 stored_leaving = stored_end.w == 0.0 ? stored_end.xyz
+                                                  : normalize(stored_end.xyz - stored_exit.xyz);
+        along = leaving_direction(inside, stored_inside, stored_leaving, material.y);
+        if (dot(along, along) <= 0.0) {  // reflected totally inside for this view
+            lookup_layer = 0;
+            return refracted_color_at(source_texel);
+        }
+        origin = exit_point;
+        start = uv;
+    }
+    surface_point = origin;
+    lookup_layer = 2;
+    Lookup end_cell = search(start, along, uv, error, steps);
+    lookup_layer = 0;
+    if (error >= threshold_chord) return refracted_color_at(source_texel);
+    vec3 color = vec3(0.0);
+    ivec2 base = end_cell.base;
+    ivec2 far_corner = min(base + 1, ref_size - 1);
+    color += end_cell.weights.x * refracted_color_at(base);
+    color += end_cell.weights.y * refracted_color_at(ivec2(far_corner.x, base.y));
+    color += end_cell.weights.z * refracted_color_at(ivec2(base.x, far_corner.y));
+    color += end_cell.weights.w * refracted_color_at(far_corner);
+    return color;
+}
+#endif
+
 #if RESTORE_DETAIL == 1
 const int DETAIL_STEPS = 4;
 
@@ -294,7 +372,31 @@ void main() {
     vec3 reflected = at_source ? reflected_color_of(colors) : reflected_color(best);
 #endif
     bool failed = best_error >= threshold_chord;
-    output_color[here] = vec4(mix(diffuse, reflected, k), 1.0);
+    vec3 color = mix(diffuse, reflected, k);
+#if defined HAS_GLASS
+    if (transmissive(g)) {  // Fresnel's split for the new view, the light through searched
+        vec3 normal = shading_normal(source_texel, g);
+        // The display pixel's own ray, met where it crosses the source texel's tangent plane
+        // (the texel's point is up to a pixel off that ray, which the glass bends into more).
+        vec2 ndc = vec2((float(pixel.x) + 0.5) / float(out_size.x) * 2.0 - 1.0,
+                        1.0 - (float(pixel.y) + 0.5) / float(out_size.y) * 2.0);
+        vec3 ray = normalize(view_forward + ndc.x * view_right + ndc.y * view_up);
+        float across = dot(normal, ray);
+        if (abs(across) > 1e-3) {
+            float t = dot(normal, surface_point - eye) / across;
+            if (t > 0.0) {
+                surface_point = eye + t * ray;
+                view_dir = ray;
+            }
+        }
+        normal = dot(view_dir, normal) > 0.0 ? -normal : normal;  // seen from the other side
+        vec4 material = glass_material(g);
+        float f = fresnel(-dot(view_dir, normal), 1.0, material.y);
+        vec3 through = through_glass(source_texel, g, view_dir, normal);
+        color = mix(color, mix(through, reflected, f), material.x);
+    }
+#endif
+    output_color[here] = vec4(color, 1.0);
     float angle = 2.0 * asin(clamp(0.5 * best_error, 0.0, 1.0));
     diagnostics[here] = vec4(float(steps), angle, failed ? 1.0 : 0.0, 1.0);
     if (failed) status[here] = state | FAILED_BIT;

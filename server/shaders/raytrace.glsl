@@ -210,13 +210,9 @@ vec3 shade_diffuse(int object_id, vec3 normal) {
 }
 
 #if defined HAS_GLASS
-// Glass (docs/scenes.md "Glass"): only scenes that have it compile this. The packed frame
-// has no refraction layer yet, so sessions never get glass (the scene loader refuses it for
-// them); the float layers' composite (rwarp render's final image, the harness's ground
-// truth) gets its glass share in the glass pass (glass.glsl, GLASS_PASS).
-#if defined PACKED_OUTPUT
-#error "glass is not in the packed frame yet"
-#endif
+// Glass (docs/scenes.md "Glass"): only scenes that have it compile this. The glass pass
+// (glass.glsl, GLASS_PASS) adds the glass share to the float composite (rwarp render's final
+// image, the harness's ground truth) or writes the glass planes of the packed frame.
 // One vec4 per object: transmission, ior, 1 for a thin sheet (a quad) else 0, unused.
 const vec4 glass[] = vec4[](GLASS_DATA vec4(0.0));
 // The glass pixels of the frame, for the glass pass: their count, then their indices. The
@@ -253,6 +249,10 @@ const int DIFFUSE_COLOR = 3;
 const int REFLECTION_NORMAL = 4;
 const int REFLECTED_COLOR = 5;
 const int REFLECTED_DISTANCE = 6;
+const int REFRACTED_COLOR = 7;  // the glass planes: scenes with glass only
+const int EXIT_DISTANCE = 8;
+const int EXIT_DIRECTION = 9;
+const int REFRACTED_DISTANCE = 10;
 void put(int plane, int index, uint word) {
     planes[plane * image_size.x * image_size.y + index] = word;
 }
@@ -352,11 +352,11 @@ void trace_reflection(int index, int object_id, vec3 surface, vec3 incoming, vec
     reflected_color[index] = vec4(reflected, escaped ? 1.0 : 0.0);
     reflected_position[index] = vec4(escaped ? dir : hit_point, escaped ? -1.0 : hit.t);
     final_color[index] = vec4(mix(diffuse.rgb, reflected, diffuse.a), 1.0);
-    #if defined HAS_GLASS
-    if (transmission > 0.0) {  // the glass pass adds the glass share
+  #endif
+  #if defined HAS_GLASS
+    if (transmission > 0.0) {  // for the glass pass
         glass_pixels[1u + atomicAdd(glass_pixels[0], 1u)] = uint(index);
     }
-    #endif
   #endif
 }
 #endif
