@@ -29,7 +29,7 @@ from rwarp.harness.report_html import (
     shown_value,
     summary_table,
 )
-from rwarp.harness.results import TABLE, load_run, method_order
+from rwarp.harness.results import load_run, method_order, shown_columns
 
 T = TypeVar("T")
 
@@ -166,9 +166,10 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
         for r in runs
     )
     head = "".join(f"<th>{k}</th>" for k in keys)
+    columns = shown_columns([s[m] for s in stats for m in s])
     sweep_rows = "".join(
         f"<tr><td class='num' data-latency='{x!r}'>{x:g}</td><th>{esc(m)}</th>"
-        + number_cells(s[m], best_values([s[n] for n in s]))
+        + number_cells(s[m], best_values([s[n] for n in s]), columns)
         + "</tr>"
         for x, s in zip(latencies, stats, strict=True)
         for m in methods
@@ -218,7 +219,7 @@ def write_sweep_report(run_dirs: list[Path], out_dir: Path) -> Path:
         ),
         "<h2>Numbers per latency and method</h2>",
         f"<table id='sweep'><tr><th>latency ms</th><th>method</th>"
-        f"{''.join(f'<th>{esc(h)}</th>' for _, h, _ in TABLE)}</tr>{sweep_rows}</table>",
+        f"{''.join(f'<th>{esc(h)}</th>' for _, h, _ in columns)}</tr>{sweep_rows}</table>",
     ]
     path = out_dir / "report.html"
     path.write_text(page("rwarp harness sweep: accuracy against latency", body), "utf-8")

@@ -18,7 +18,9 @@ from pathlib import Path
 from rwarp.common.json_files import tidy
 from rwarp.harness.error_maps import PNG_SIGNATURE, SCALE_LABEL, with_scale
 from rwarp.harness.outputs import ERROR_FULL_SCALE
-from rwarp.harness.results import TABLE, Run, method_order
+from rwarp.harness.results import TABLE, Run, method_order, shown_columns
+
+Column = tuple[str, str, int]
 
 HIGHER_BETTER = (
     "psnr", "psnr_reflective", "ssim", "ssim_reflective", "psnr_refractive", "ssim_refractive",
@@ -91,10 +93,12 @@ def best_values(rows: Sequence[Mapping[str, float]]) -> dict[str, float]:
     return best
 
 
-def number_cells(stats: Mapping[str, float], best: Mapping[str, float]) -> str:
+def number_cells(
+    stats: Mapping[str, float], best: Mapping[str, float], columns: Sequence[Column] = TABLE
+) -> str:
     """One table row's number cells: text rounded, exact value in data-value, best in bold."""
     cells = []
-    for key, _, decimals in TABLE:
+    for key, _, decimals in columns:
         value = stats.get(key, math.nan)
         cls = "num best" if key in best and value == best[key] else "num"
         cells.append(
@@ -105,11 +109,12 @@ def number_cells(stats: Mapping[str, float], best: Mapping[str, float]) -> str:
 
 def summary_table(run: Run) -> str:
     """The summary numbers, one row per method; each cell's exact value is in data-value."""
-    head = "".join(f"<th>{esc(h)}</th>" for _, h, _ in TABLE)
+    columns = shown_columns([run.stats[m] for m in run.methods])
+    head = "".join(f"<th>{esc(h)}</th>" for _, h, _ in columns)
     best = best_values([run.stats[m] for m in run.methods])
     rows = []
     for m in run.methods:
-        cells = number_cells(run.stats[m], best)
+        cells = number_cells(run.stats[m], best, columns)
         mark = " *" if m in run.computed else ""
         rows.append(f"<tr><th data-method='{esc(m)}'>{esc(m)}{mark}</th>{cells}</tr>")
     note = (

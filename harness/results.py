@@ -110,6 +110,16 @@ TABLE = (
 )  # fmt: skip
 
 
+GLASS_COLUMNS = ("psnr_refractive", "ssim_refractive")  # NaN for scenes without glass
+
+
+def shown_columns(stats: Sequence[Mapping[str, float]]) -> tuple[tuple[str, str, int], ...]:
+    """``TABLE``'s columns to show for these statistics: the refractive ones only where some
+    method has a value (a scene with glass)."""
+    glass = any(math.isfinite(s.get(key, math.nan)) for s in stats for key in GLASS_COLUMNS)
+    return TABLE if glass else tuple(column for column in TABLE if column[0] not in GLASS_COLUMNS)
+
+
 @dataclass(frozen=True)
 class Run:
     """One harness run as read from its dir."""

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TypedDict
 
-from rwarp.client.camera_path import CameraPath, Keyframe, RecordedPath, StrafePath
+from rwarp.client.camera_path import CameraPath, Keyframe, OrbitPath, RecordedPath, StrafePath
 from rwarp.common.camera import START_EYE, START_TARGET, Camera
 from rwarp.common.session_params import DEFAULT_SCENE
 from rwarp.harness.defaults import HARNESS_SESSION
@@ -27,6 +27,7 @@ from rwarp.harness.stability_checks import (
     check_prediction_gain,
     check_prediction_idle,
     check_reflective,
+    check_refractive,
     check_rough,
     check_stop_and_go,
     check_two_references,
@@ -113,6 +114,10 @@ class _Viewpoint(TypedDict):
     path: PathMaker
     eye: tuple[float, float, float]
     target: tuple[float, float, float]
+
+
+def _fast_orbit(start: Camera) -> CameraPath:
+    return OrbitPath(start, degrees_per_s=60.0)
 
 
 # Strafing past the big sphere, close by: the floor and wall behind it come into view.
@@ -291,6 +296,69 @@ CASES: tuple[Case, ...] = (
         "full@2,full@20,full+bounded@2,full+bounded@20",
     ),
 )
+# Glass (the built-in ``glass`` scene, docs/layers.md "Refraction"): the refraction search
+# against the refraction kept on the surface (diffuse) and the unwarped reference (stale).
+GLASS_CASES: tuple[Case, ...] = (
+    Case(
+        "glass_grazing",
+        "the glass block's face seen at a grazing angle while strafing: Fresnel's reflected "
+        "share dominates and changes fast with the view angle, which the client recomputes",
+        "full's refractive PSNR beats diffuse's and stale's",
+        check_refractive,
+        "stale,diffuse,full",
+        scene="glass",
+        path="strafe",
+        eye=(4.6, 1.1, 3.4),
+        target=(1.2, 0.9, 0.6),
+    ),
+    Case(
+        "glass_total_reflection",
+        "orbiting the glass block: light entering its front meets its sides past the critical "
+        "angle and reflects totally inside; those paths are held (kept on the surface), the "
+        "others searched",
+        "full's refractive PSNR beats diffuse's and stale's",
+        check_refractive,
+        "stale,diffuse,full",
+        scene="glass",
+        eye=(0.6, 2.0, 4.4),
+        target=(2.4, 0.9, 0.9),
+    ),
+    Case(
+        "glass_and_mirror",
+        "the glass sphere before the back mirror and a mirror sphere behind the sheet: each "
+        "layer's search must find its own light (mirrors seen through glass show their "
+        "diffuse colour: the raytracer bounces no further)",
+        "full's refractive PSNR beats diffuse's and stale's",
+        check_refractive,
+        "stale,diffuse,full",
+        scene="glass",
+    ),
+    Case(
+        "glass_sheet",
+        "strafing before the thin sheet: nothing bends, the light through moves against the "
+        "sheet as the panels and mirror sphere behind it do",
+        "full's refractive PSNR beats diffuse's and stale's",
+        check_refractive,
+        "stale,diffuse,full",
+        scene="glass",
+        path="strafe",
+        eye=(0.7, 1.3, 2.8),
+        target=(0.7, 1.1, -3.0),
+    ),
+    Case(
+        "glass_fast_orbit",
+        "a fast orbit (60 deg/s) around the glass sphere: with a 100 ms round trip the image "
+        "through the sphere, inverted and magnified, moves far between references",
+        "full's refractive PSNR beats diffuse's and stale's",
+        check_refractive,
+        "stale,diffuse,full",
+        scene="glass",
+        path=_fast_orbit,
+        eye=(-0.4, 2.2, 3.4),
+        target=(-1.4, 1.6, -0.8),
+    ),
+)
+CASES = CASES + GLASS_CASES
 CASE_NAMES = tuple(case.name for case in CASES)
 
 

@@ -195,6 +195,21 @@ def check_reflective(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, ok
 
 
+def check_refractive(rows: Rows) -> tuple[dict[str, float], bool]:
+    """Glass: full's refractive PSNR beats diffuse's (the refraction kept on the surface) and,
+    where the case shows it, stale's."""
+    numbers = {
+        f"{method}_psnr_refractive": _mean(rows[method], "psnr_refractive")
+        for method in ("stale", "diffuse", "full")
+        if method in rows
+    }
+    numbers["full_ssim_refractive"] = _mean(rows["full"], "ssim_refractive")
+    full = numbers["full_psnr_refractive"]
+    others = [numbers[f"{m}_psnr_refractive"] for m in ("stale", "diffuse") if m in rows]
+    ok = all(full > other for other in others)
+    return numbers, ok
+
+
 def check_rough(rows: Rows) -> tuple[dict[str, float], bool]:
     numbers = {
         "full_failed_share": _mean(rows["full"], "failed_share"),

@@ -1,10 +1,14 @@
-"""Scenes defined in code, needing no files: ``thesis`` and ``rough`` (see ``docs/scenes.md``).
+"""Scenes defined in code, needing no files: ``thesis``, ``rough`` and ``glass`` (see
+``docs/scenes.md``).
 
 Both share an open room 10 units wide: floor ``y = 0`` over ``x, z in [-5, 5]``, walls 4 high
 at ``z = -5`` (back), ``x = -5`` (left) and ``x = 5`` (right), no ceiling and no front wall.
 The floor and the back wall are tinted mirrors. ``thesis`` follows the thesis's test scene
 (a large and a small mirror sphere on the floor); ``rough`` replaces the large sphere with a
-bumpy mirror ball whose neighbouring normals differ a lot, the hard case for the client.
+bumpy mirror ball whose neighbouring normals differ a lot, the hard case for the client;
+``glass`` puts glass in the room (docs/scenes.md "Glass"): a solid sphere, a block that
+reflects totally inside at grazing views, and a thin sheet with a mirror sphere behind it, in
+front of coloured panels.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from rwarp.common.scene_json import SceneError
 from rwarp.server.environment import procedural_sky
 from rwarp.server.scene_loader import load_scene_file
 
-BUILTIN_SCENES = ("thesis", "rough")
+BUILTIN_SCENES = ("thesis", "rough", "glass")
 
 ROOM_HALF_WIDTH = 5.0
 WALL_HEIGHT = 4.0
@@ -33,6 +37,9 @@ RIGHT_WALL = Material(albedo=(0.3, 0.7, 0.4), reflectivity=0.0)
 LARGE_SPHERE = Material(albedo=(0.9, 0.9, 0.9), reflectivity=0.85)
 SMALL_SPHERE = Material(albedo=(0.9, 0.7, 0.3), reflectivity=0.6)
 BUMPY_BALL = Material(albedo=(0.8, 0.85, 0.9), reflectivity=0.8)
+GLASS = Material(albedo=(0.9, 0.9, 0.9), transmission=1.0, ior=1.5)
+SHEET = Material(albedo=(0.9, 0.9, 0.9), reflectivity=0.0, transmission=0.85, ior=1.5)
+PANEL_COLOURS = ((0.85, 0.2, 0.2), (0.95, 0.8, 0.2), (0.2, 0.7, 0.3), (0.2, 0.35, 0.85))
 
 LARGE_SPHERE_CENTER = (-1.4, 1.6, -0.8)
 LARGE_SPHERE_RADIUS = 1.6
@@ -120,9 +127,39 @@ def rough_scene() -> Scene:
     return _room_scene("rough", (bumpy_ball(), small))
 
 
+def glass_scene() -> Scene:
+    """The room with glass: a glass sphere where ``thesis`` has its large mirror, a glass block
+    right of it, a sheet with the small mirror sphere behind it, and eight coloured panels
+    standing before the back mirror (what the glass bends)."""
+    from rwarp.server.scene_loader import flat_shaded_mesh
+
+    panels = tuple(
+        Quad(np.array([-4.0 + i, 0.0, -4.6]), np.array([1.0, 0.0, 0.0]),
+             np.array([0.0, 2.2, 0.0]), Material(PANEL_COLOURS[i % 4]))
+        for i in range(8)
+    )  # fmt: skip
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    faces = np.array([
+        [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],
+    ], np.int64)  # fmt: skip
+    block = flat_shaded_mesh(
+        np.array([2.4, 0.9, 0.9]) + corners * np.array([0.6, 0.9, 0.35]), faces, GLASS, "block"
+    )
+    contents = (
+        Sphere(np.array(LARGE_SPHERE_CENTER), 1.3, GLASS),
+        block,
+        Quad(np.array([-0.2, 0.1, -1.8]), np.array([1.8, 0.0, 0.0]),
+             np.array([0.0, 2.0, 0.0]), SHEET),
+        Sphere(np.array([0.7, 0.7, -3.2]), 0.7, SMALL_SPHERE),
+        *panels,
+    )  # fmt: skip
+    return _room_scene("glass", contents)
+
+
 def builtin_scene(name: str) -> Scene:
     """One of ``BUILTIN_SCENES`` by name."""
-    builders = {"thesis": thesis_scene, "rough": rough_scene}
+    builders = {"thesis": thesis_scene, "rough": rough_scene, "glass": glass_scene}
     if name not in builders:
         raise SceneError(f"unknown built-in scene {name!r} (expected {', '.join(BUILTIN_SCENES)})")
     return builders[name]()

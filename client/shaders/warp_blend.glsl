@@ -158,6 +158,16 @@ vec2 search_step(Lookup lookup, vec3 r, float error, float radius) {
 #endif
 }
 
+#if defined HAS_GLASS
+// The refraction searches stop at a finer angle than the reflection's (GLASS_EXIT_SHARE of
+// it): the glass bends an error at the exit into a larger one where the light ends.
+const float GLASS_EXIT_SHARE = 0.25;
+float search_exit_chord;  // exit_chord, or its share in the refraction searches
+#define SEARCH_EXIT_CHORD search_exit_chord
+#else
+#define SEARCH_EXIT_CHORD exit_chord
+#endif
+
 // Minimises the chord error over uv from `start`; returns the look-up at the best uv seen.
 Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out int steps) {
     vec2 uv = start;
@@ -172,7 +182,7 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
     float radius = max_step;
     steps = 0;
     for (int i = 0; i < MAX_STEPS; ++i) {
-        if ((EARLY_EXIT == 1 && best_error < exit_chord) || error >= INVALID) break;
+        if ((EARLY_EXIT == 1 && best_error < SEARCH_EXIT_CHORD) || error >= INVALID) break;
         ++steps;
         vec2 delta = search_step(current, r, error, radius);
         Lookup trial = look_up(uv + delta);
@@ -217,6 +227,7 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
 vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     if (held(g)) return refracted_color_at(source_texel);
     vec4 material = glass_material(g);
+    search_exit_chord = GLASS_EXIT_SHARE * exit_chord;
     vec3 origin = surface_point;
     vec3 along = view_dir;
     vec2 start = vec2(source_texel) + 0.5;
@@ -307,6 +318,9 @@ void main() {
     ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
     if (any(greaterThanEqual(pixel, out_size))) return;
     int here = pixel.y * out_size.x + pixel.x;
+#if defined HAS_GLASS && defined METHOD_FULL
+    search_exit_chord = exit_chord;
+#endif
     diagnostics[here] = vec4(0.0);
     vec3 stale;
 #if defined METHOD_STALE

@@ -112,7 +112,7 @@ void main() {
     precise vec3 surface = eye + hit.t * incoming;
     vec3 through = refracted_light(hit.object_id, surface, incoming, hit.normal, path);
     bool thin = glass[hit.object_id].z > 0.5;
-    bool escaped = path.end.w == 0.0;
+    bool escaped = !path.held && path.end.w == 0.0;
     uint flags = TRANSMISSIVE_BIT | (escaped ? THROUGH_ESCAPED_BIT : 0u) | (path.held ? HELD_BIT : 0u);
     put(ID_FLAGS, index, planes[ID_FLAGS * image_size.x * image_size.y + index] | flags);
     put(REFRACTED_COLOR, index, pack_color(through));

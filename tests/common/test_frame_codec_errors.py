@@ -91,3 +91,72 @@ def test_mutated_blobs_raise_only_protocol_errors(name: str, index: int, value: 
         decode_frame(EncodedLayers(28, 20, "lossless", blobs))
     except ProtocolError as error:
         assert error.close_code == CloseCode.INVALID_DATA
+
+
+# --- glass: the refraction layer's blobs ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def glass_frames(gl_context):  # type: ignore[no-untyped-def]
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
+
+    scene = builtin_scene("glass")
+    tracer = Raytracer(scene, gl_context)
+    frames = {
+        codec: tracer.render_packed(scene.camera, 96, 54, "off", codec)
+        for codec in ("lossless", "lossy")
+    }
+    tracer.release()
+    return frames
+
+
+def test_a_glass_frame_round_trips(glass_frames) -> None:  # type: ignore[no-untyped-def]
+    packed = glass_frames["lossless"]
+    decoded = decode_frame(encode_frame(packed))
+    assert decoded.glass is not None and np.array_equal(decoded.glass, packed.glass)
+    for name, plane in packed.planes.items():
+        assert np.array_equal(decoded.planes[name], plane), name
+
+
+def _glass_table(values: list[float]) -> Corruption:
+    def corrupt(blobs: dict[str, bytes]) -> None:
+        table = np.frombuffer(blobs["glass"][5:], "<f4").copy()
+        table[: len(values)] = values
+        blobs["glass"] = blobs["glass"][:5] + table.tobytes()
+
+    return corrupt
+
+
+GLASS_CORRUPTIONS: dict[str, Corruption] = {
+    "missing exit direction": lambda blobs: blobs.pop("exit_direction") and None,
+    "glass planes without the table": lambda blobs: blobs.pop("glass") and None,
+    "ior out of range": _glass_table([1.0, 5.0, 0.0]),
+    "transmission out of range": _glass_table([-0.5]),
+    "table of another length": truncate("glass", -12),
+    "truncated refracted distance": truncate("refracted_distance", -3),
+    "zstd body of the exit distance": flip("exit_distance", 20),
+    "exit direction of other bits": lambda blobs: blobs.update(
+        exit_direction=blobs["exit_direction"][:1] + b"\x0c" + blobs["exit_direction"][2:]
+    ),
+}
+
+
+@pytest.mark.parametrize("corruption", GLASS_CORRUPTIONS)
+def test_corrupt_glass_blobs_raise_invalid_data(glass_frames, corruption: str) -> None:  # type: ignore[no-untyped-def]
+    packed = glass_frames["lossless"]
+    blobs = dict(encode_frame(packed).layers)
+    GLASS_CORRUPTIONS[corruption](blobs)
+    with pytest.raises(ProtocolError, match=r"^payload\.\w+") as info:
+        decode_frame(EncodedLayers(packed.width, packed.height, "lossless", blobs))
+    assert info.value.close_code == CloseCode.INVALID_DATA
+
+
+def test_glass_bits_need_the_glass_table(rendered) -> None:  # type: ignore[no-untyped-def]
+    from rwarp.common.packed_frame import TRANSMISSIVE_BIT
+
+    packed = rendered["thesis-off"][1]["lossless"]
+    blobs = dict(encode_frame(packed).layers)
+    _plane("id_flags", lambda w: w | np.uint32(TRANSMISSIVE_BIT))(blobs)
+    with pytest.raises(ProtocolError, match=r"payload\.id_flags: sets glass bits"):
+        decode_frame(EncodedLayers(packed.width, packed.height, "lossless", blobs))

@@ -99,7 +99,7 @@ def make_run(
         own = [r for r in rows if r["method"] == m]
         stats[m] = {}
         for key, _, _ in TABLE:
-            column = np.array([float(r[key]) for r in own])  # type: ignore[arg-type]
+            column = np.array([float(r.get(key, math.nan)) for r in own])  # type: ignore[arg-type]
             stats[m][key] = nanmedian(column) if key in MEDIANS else nanmean(column)
     summary = {
         "settings": {"display_hz": 60, "width": 64, "height": 36, "frames": frames},

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import math
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -278,6 +279,23 @@ def test_summary_has_every_method_and_the_schema(
         expected = float(reduce([float(row[key]) for row in later]))
         assert summary["methods"]["full"][key] == pytest.approx(expected, rel=1e-5, abs=1e-6)
     assert summary["methods"]["full"]["frame_age_ms"] > 0.0  # frame 0's age 0 is left out
+    assert summary["methods"]["full"]["psnr_refractive"] is None  # NaN: no glass in thesis
+
+
+def test_refractive_scores_are_taken_on_the_glass_pixels(
+    ctx: moderngl.Context, server_url: str, tmp_path: Path
+) -> None:
+    summary = run(ctx, server_url, tmp_path, NetworkProfile(), scene="glass", seconds=0.2)
+    table = summary["methods"]
+    for method in ("stale", "diffuse", "full"):
+        assert (
+            math.isfinite(table[method]["psnr_refractive"]) and table[method]["ssim_refractive"] > 0
+        )
+    # The refractive pixels are a part of the image: their score is their own.
+    assert table["full"]["psnr_refractive"] != table["full"]["psnr"]
+    first = next(row for row in rows(tmp_path) if row["method"] == "full")
+    # Frame 0 is the reference's own view (lossy: sent before any acknowledgement).
+    assert float(first["psnr_refractive"]) > 38.0
 
 
 def test_cli_writes_csv_summary_and_kept_images(

@@ -12,7 +12,7 @@ import pytest
 from rwarp.common.progress import progress
 from rwarp.harness import charts as drawing
 from rwarp.harness.report import main, write_report, write_sweep_report
-from rwarp.harness.results import TABLE, load_run
+from rwarp.harness.results import GLASS_COLUMNS, TABLE, load_run
 from tests.harness.report_runs import (
     COLUMNS,
     SHOWN,
@@ -56,7 +56,8 @@ def test_summary_table_equals_summary_json(tmp_path: Path) -> None:
     summary = json.loads((run / "summary.json").read_text())["methods"]
     rows = parse(write_report(run)).tables["summary"]
     header = [text for _, text in rows[0]]
-    assert header == ["method", *[h for _, h, _ in TABLE]]
+    # A scene without glass: no refractive columns (shown only where a method has a value).
+    assert header == ["method", *[h for k, h, _ in TABLE if k not in GLASS_COLUMNS]]
     decimals = {k: d for k, _, d in TABLE}
     seen = set()
     for row in rows[1:]:

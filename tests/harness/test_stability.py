@@ -48,7 +48,7 @@ def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
 
 
 def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
-    assert len(set(CASE_NAMES)) == len(CASES) == 16
+    assert len(set(CASE_NAMES)) == len(CASES) == 21
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
         assert settings.session.width * settings.session.height <= 160 * 90
@@ -243,6 +243,27 @@ def test_more_search_steps_lose_little_past_reflected_edges(
     assert found["steps20_psnr_reflective"] < found["steps2_psnr_reflective"]
     assert found["bounded20_psnr_reflective"] >= found["bounded2_psnr_reflective"]
     assert found["bounded20_psnr_reflective"] > found["steps20_psnr_reflective"]
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "glass_grazing",
+        "glass_total_reflection",
+        "glass_and_mirror",
+        "glass_sheet",
+        "glass_fast_orbit",
+    ],
+)
+def test_glass_full_beats_the_refraction_kept_on_the_surface(
+    suite: tuple[Path, dict[str, Any]], name: str
+) -> None:
+    found = numbers(suite, name)  # the case passed: full above diffuse and stale
+    # Measured (quick, 160x90): full above diffuse by 1.1 to 3.8 dB, above stale by 1.2 to
+    # 6.4 dB; the refractive pixels are scored apart (psnr_refractive).
+    assert found["full_psnr_refractive"] > found["diffuse_psnr_refractive"] + 0.5
+    assert found["full_psnr_refractive"] > found["stale_psnr_refractive"] + 0.5
+    assert 0.0 < found["full_ssim_refractive"] <= 1.0
 
 
 def test_quick_without_suite_is_a_one_line_error(

@@ -1,6 +1,6 @@
 """A numpy reference of the raytracer's glass (docs/scenes.md "Glass"), written from the
-documented model, not from the GLSL: float64, one ray at a time per array element, spheres and
-quads only (the solids and sheets with closed forms the tests check it against).
+documented model, not from the GLSL: float64, one ray at a time per array element, spheres,
+quads and small meshes (every triangle tried: the boxes of the slab and block tests).
 
 ``final_colors`` gives the composite of every camera ray:
 ``(1 - t) ((1 - k) diffuse + k reflected) + t (F reflected + (1 - F) refracted)``.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.scene import Quad, Scene, Sphere
+from rwarp.common.scene import Mesh, Quad, Scene, Sphere
 from rwarp.server.environment import sample_equirect
 from tests.server.reference import ray_quad, ray_sphere
 
@@ -61,14 +61,41 @@ def trace(scene: Scene, origins: Array, dirs: Array) -> tuple[Array, NDArray[np.
             t = ray_quad(origins, dirs, item.corner, item.edge_u, item.edge_v)
             plane = np.cross(item.edge_u, item.edge_v)
             normal = np.broadcast_to(plane / np.linalg.norm(plane), origins.shape)
+        elif isinstance(item, Mesh) and len(item.faces) <= 64:
+            t, normal = ray_mesh(origins, dirs, item)
         else:
-            raise TypeError("the glass reference knows spheres and quads only")
+            raise TypeError("the glass reference knows spheres, quads and small meshes only")
         closer = t < best
         best = np.where(closer, t, best)
         ids = np.where(closer, object_id, ids)
         normals = np.where(closer[..., None], np.nan_to_num(normal), normals)
     facing = np.sum(normals * dirs, axis=-1, keepdims=True) > 0.0
     return best, ids, np.where(facing, -normals, normals)
+
+
+def ray_mesh(origins: Array, dirs: Array, mesh: Mesh) -> tuple[Array, Array]:
+    """Nearest hit distance (inf: none) of each ray with a mesh, and the interpolated vertex
+    normal there (Moller-Trumbore over every triangle)."""
+    best = np.full(origins.shape[:-1], np.inf)
+    normals = np.zeros_like(origins)
+    for face in mesh.faces:
+        a, b, c = mesh.vertices[face]
+        e1, e2 = b - a, c - a
+        p = np.cross(dirs, e2)
+        det = np.sum(p * e1, axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            s = origins - a
+            u = np.sum(s * p, axis=-1) * inv
+            q = np.cross(s, e1)
+            v = np.sum(dirs * q, axis=-1) * inv
+            t = np.sum(e2 * q, axis=-1) * inv
+        hit = (np.abs(det) > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & (t < best)
+        na, nb, nc = mesh.vertex_normals[face]
+        normal = (1 - u - v)[..., None] * na + u[..., None] * nb + v[..., None] * nc
+        best = np.where(hit, t, best)
+        normals = np.where(hit[..., None], np.nan_to_num(normal), normals)
+    return best, normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-30)
 
 
 def shade(scene: Scene, ids: NDArray[np.int64], normals: Array) -> Array:
@@ -115,6 +142,7 @@ def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals:
         f = fresnel(-np.sum(direction * inside_normal, axis=-1), ior, 1.0)
         f = np.where(f < MIN_INSIDE_REFLECTION, 0.0, f)
         out = refract(direction, inside_normal, ior)
+        out = np.where((f < 1.0)[..., None], out, direction)  # nothing leaves: trace no zero ray
         outside = seen(scene, nudged(point, -inside_normal), out)
         leaving = alive & (f < 1.0)
         light += np.where(leaving[..., None], (carried * (1.0 - f))[..., None] * outside, 0.0)
@@ -122,6 +150,35 @@ def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals:
         direction = reflect(direction, inside_normal)
         origin = nudged(point, inside_normal)
     return light
+
+
+def stored_path(
+    scene: Scene, object_id: int, points: Array, dirs: Array, normals: Array
+) -> tuple[Array, Array, Array, NDArray[np.bool_], NDArray[np.bool_]]:
+    """What the refraction layer keeps of each path (docs/layers.md "Refraction"): the exit
+    point, the leaving direction, the end (a point, or the direction where it escaped), whether
+    it escaped and whether it is held (the first inside hit reflects totally, or none)."""
+    item = scene.objects[object_id]
+    if isinstance(item, Quad):
+        t, ids, _ = trace(scene, nudged(points, -normals), dirs)
+        escaped = ids < 0
+        start = nudged(points, -normals)
+        end = np.where(escaped[..., None], dirs, start + np.nan_to_num(t)[..., None] * dirs)
+        return points, dirs, end, escaped, np.zeros(escaped.shape, bool)
+    ior = item.material.ior
+    inside = refract(dirs, normals, 1.0 / ior)
+    origin = nudged(points, -normals)
+    t, ids, inner = trace(scene, origin, inside)
+    exit_point = origin + np.nan_to_num(t)[..., None] * inside
+    f = fresnel(-np.sum(inside * inner, axis=-1), ior, 1.0)
+    held = (ids < 0) | (f >= 1.0)
+    leaving = refract(inside, inner, ior)
+    leaving = np.where(held[..., None], inside, leaving)  # held: no leaving ray, none traced
+    start = nudged(exit_point, -inner)
+    t_out, ids_out, _ = trace(scene, start, leaving)
+    escaped = ids_out < 0
+    end = np.where(escaped[..., None], leaving, start + np.nan_to_num(t_out)[..., None] * leaving)
+    return exit_point, leaving, end, escaped, held
 
 
 def final_colors(scene: Scene, eye: Array, dirs: Array) -> Array:

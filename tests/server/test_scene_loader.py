@@ -289,10 +289,10 @@ def test_glass_on_an_open_mesh_is_refused_in_one_line_naming_the_object(tmp_path
     )
 
 
-def test_glass_that_is_valid_is_refused_until_it_is_rendered(tmp_path: Path) -> None:
+def test_glass_on_a_closed_mesh_loads_with_its_material(tmp_path: Path) -> None:
     write_obj(tmp_path / "tetra.obj", TETRAHEDRON_VERTICES, TETRAHEDRON_FACES)
-    mesh = {"type": "mesh", "path": "tetra.obj", "material": {"transmission": 0.5}}
-    with pytest.raises(SceneError, match=r"objects\[0\]\.material\.transmission: .* not rendered"):
-        load_scene_file(write_scene(tmp_path, [mesh]))
+    mesh = {"type": "mesh", "path": "tetra.obj", "material": {"transmission": 0.5, "ior": 1.33}}
+    material = load_scene_file(write_scene(tmp_path, [mesh])).objects[0].material
+    assert (material.transmission, material.ior) == (0.5, 1.33)
     opaque = {"type": "mesh", "path": "tetra.obj", "material": {"transmission": 0}}
     assert load_scene_file(write_scene(tmp_path, [opaque])).objects[0].material.ior == 1.5

@@ -1,0 +1,83 @@
+"""The warp of refracted light (docs/layers.md "Refraction") against raytraced ground truth on
+the refractive pixels: exact at rest, and after camera moves better than keeping the
+refraction on the surface (``diffuse``) for a sphere, a slab, a thick block and a sheet."""
+
+from __future__ import annotations
+
+import math
+
+import moderngl
+import numpy as np
+import pytest
+
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.common.camera import Camera
+from rwarp.harness.metrics import psnr
+from rwarp.server.raytracer import Raytracer
+from tests.glass_scenes import glass_camera, glass_room
+
+WIDTH, HEIGHT = 192, 108
+
+
+def moved(camera: Camera, share: float, degrees: float) -> Camera:
+    """The camera moved sideways by ``share`` of its distance to the target and turned."""
+    distance = float(np.linalg.norm(camera.target - camera.eye))
+    right = camera.basis()[0]
+    eye = camera.eye + share * distance * right
+    turn = math.radians(degrees)
+    forward = camera.target - camera.eye
+    rotation = np.array(
+        [[math.cos(turn), 0, math.sin(turn)], [0, 1, 0], [-math.sin(turn), 0, math.cos(turn)]]
+    )
+    return Camera.look_at(eye, eye + rotation @ forward, fov_y_deg=camera.fov_y_deg)
+
+
+@pytest.fixture(scope="module")
+def warped(gl_context: moderngl.Context) -> dict[str, dict[tuple[float, float], dict[str, float]]]:
+    """Refractive-pixel PSNR per scene, move and method."""
+    scores: dict[str, dict[tuple[float, float], dict[str, float]]] = {}
+    for kind in ("sphere", "slab", "mesh", "sheet"):
+        camera = glass_camera()
+        scene = glass_room(kind, camera)
+        tracer = Raytracer(scene, gl_context)
+        pipeline = WarpPipeline(gl_context)
+        pipeline.upload(tracer.render_packed(camera, WIDTH, HEIGHT, "off", "lossless"))
+        glass_id = len(scene.objects) - 1
+        scores[kind] = {}
+        for move in ((0.0, 0.0), (0.05, 3.0), (0.1, 6.0)):
+            target = moved(camera, *move)
+            truth = tracer.render(target, WIDTH, HEIGHT, "off")
+            on_glass = truth.object_id == glass_id
+            scores[kind][move] = {}
+            for method in ("stale", "diffuse", "full"):
+                result = pipeline.warp(target, WIDTH, HEIGHT, WarpSettings(method))
+                mask = on_glass & ~result.undefined
+                scores[kind][move][method] = psnr(result.color, truth.final, mask)
+        pipeline.release()
+        tracer.release()
+    return scores
+
+
+@pytest.mark.parametrize("kind", ["sphere", "slab", "mesh", "sheet"])
+def test_the_warp_is_exact_at_rest(warped: dict, kind: str) -> None:  # type: ignore[type-arg]
+    assert warped[kind][(0.0, 0.0)]["full"] > 50.0  # measured 58-60 dB: the words' last bits
+
+
+# The least gains over diffuse and over stale, dB. Measured at 192x108, 5 % + 3 deg / 10 % +
+# 6 deg: sphere 1.5 / 2.0 over diffuse, 3.5 / 3.8 over stale; slab 4.7 / 4.5, 3.8 / 4.4; the
+# thick block (paths through two faces that change at its edges) 2.5 / 2.7, 1.4 / 1.6; the
+# sheet 5.4 / 6.0, 4.4 / 5.4.
+GAINS = {"sphere": (1.0, 2.5), "slab": (3.5, 3.0), "mesh": (1.5, 1.0), "sheet": (4.0, 3.5)}
+
+
+@pytest.mark.parametrize("kind", ["sphere", "slab", "mesh", "sheet"])
+@pytest.mark.parametrize("move", [(0.05, 3.0), (0.1, 6.0)])
+def test_full_beats_the_refraction_kept_on_the_surface(
+    warped: dict,
+    kind: str,
+    move: tuple[float, float],  # type: ignore[type-arg]
+) -> None:
+    found = warped[kind][move]
+    over_diffuse, over_stale = GAINS[kind]
+    assert found["full"] > found["diffuse"] + over_diffuse, found
+    assert found["full"] > found["stale"] + over_stale, found

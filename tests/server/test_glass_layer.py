@@ -1,0 +1,157 @@
+"""The refraction layer of packed frames (docs/layers.md "Refraction") against the numpy
+reference of the paths (``glass_reference.stored_path``): a glass sphere, a slab, total
+internal reflection in a block, a thin sheet; and a scene without glass gets none of it."""
+
+from __future__ import annotations
+
+import math
+
+import moderngl
+import numpy as np
+import pytest
+
+from rwarp.common.camera import Camera, primary_ray_directions
+from rwarp.common.packed_frame import (
+    GLASS_PLANES,
+    HELD_BIT,
+    PLANE_NAMES,
+    THROUGH_ESCAPED_BIT,
+    TRANSMISSIVE_BIT,
+    PackedFrame,
+)
+from rwarp.server.raytracer import Raytracer
+from tests.common.reference_codec import color_values, distance_values, octahedral_vectors
+from tests.glass_scenes import GLASS, box, glass_camera, glass_room, striped_wall
+from tests.server.glass_reference import refract, refracted, stored_path, trace
+from tests.server.test_raytracer import make_scene
+
+WIDTH, HEIGHT = 96, 64
+
+
+def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = np.sum(a * b, axis=-1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def packed_and_reference(ctx: moderngl.Context, scene, camera: Camera):  # type: ignore[no-untyped-def]
+    """The lossless packed frame, the pixels both it and the reference find on the glass
+    (the last object), the reference's primary hits and its stored paths there."""
+    frame = Raytracer(scene, ctx).render_packed(camera, WIDTH, HEIGHT, "off", "lossless")
+    dirs = primary_ray_directions(frame.view, frame.proj, WIDTH, HEIGHT)
+    eye = np.broadcast_to(camera.eye, dirs.shape)
+    t, ids, normals = trace(scene, eye, dirs)
+    glass_id = len(scene.objects) - 1
+    flags = frame.planes["id_flags"]
+    mine = (ids == glass_id) & ((flags & TRANSMISSIVE_BIT) != 0)
+    assert mine.sum() > 300 and np.mean(mine[ids == glass_id]) > 0.99
+    points = camera.eye + t[mine][:, None] * dirs[mine]
+    paths = stored_path(scene, glass_id, points, dirs[mine], normals[mine])
+    return frame, mine, dirs[mine], points, normals[mine], paths
+
+
+def decoded_path(frame: PackedFrame, mine: np.ndarray, dirs: np.ndarray, ior: float, thin: bool):  # type: ignore[no-untyped-def]
+    """The exit, leaving direction and end the client reads off the words (docs/protocol.md
+    "What the words stand for"), with float32 words as the lossless codec keeps them."""
+    q = frame.quantisation
+    eye = frame.camera()[2]
+    depth = distance_values(frame.planes["depth"][mine], None, q.depth_mantissa)
+    surface = eye + depth[:, None].astype(np.float64) * dirs
+    normal = octahedral_vectors(frame.planes["normal"][mine], q.normal_bits).astype(np.float64)
+    exit_point = surface
+    if not thin:
+        a = distance_values(frame.planes["exit_distance"][mine], None, q.distance_mantissa)
+        exit_point = surface + a[:, None] * refract(dirs, normal, 1.0 / ior)
+    leaving = octahedral_vectors(frame.planes["exit_direction"][mine], q.normal_bits)
+    u = distance_values(frame.planes["refracted_distance"][mine], None, q.distance_mantissa)
+    end = exit_point + u[:, None] * leaving
+    return exit_point, leaving.astype(np.float64), end
+
+
+@pytest.mark.parametrize("kind", ["sphere", "slab"])
+def test_solid_glass_stores_its_exit_direction_and_end(ctx: moderngl.Context, kind: str) -> None:
+    camera = glass_camera()
+    scene = glass_room(kind, camera)
+    frame, mine, dirs, points, normals, paths = packed_and_reference(ctx, scene, camera)
+    want_exit, want_leaving, want_end, want_escaped, want_held = paths
+    flags = frame.planes["id_flags"][mine]
+    held = (flags & HELD_BIT) != 0
+    escaped = (flags & THROUGH_ESCAPED_BIT) != 0
+    assert np.mean(held == want_held) > 0.99
+    assert np.mean((escaped == want_escaped)[~want_held]) > 0.99 and not escaped[held].any()
+    through = ~held & ~want_held & ~escaped & ~want_escaped
+    assert through.sum() > 300
+    exit_point, leaving, end = decoded_path(frame, mine, dirs, 1.5, thin=False)
+    scale = np.linalg.norm(want_end[through] - camera.eye, axis=-1)
+    exit_error = np.linalg.norm(exit_point[through] - want_exit[through], axis=-1)
+    end_error = np.linalg.norm(end[through] - want_end[through], axis=-1)
+    # float32 against float64 and 16-bit normals: a few 1e-4 of the distances, but where a
+    # path grazes an edge and the two tracers part.
+    assert np.mean(exit_error < 1e-3) > 0.98, np.sort(exit_error)[-10:]
+    assert np.mean(angle(leaving[through], want_leaving[through]) < 2e-3) > 0.98
+    assert np.mean(end_error / scale < 2e-3) > 0.97
+    # The refracted colour is all the light through (every inside segment), as the composite's.
+    light = refracted(scene, len(scene.objects) - 1, points, dirs, normals)
+    colour = color_values(frame.planes["refracted_color"][mine])
+    assert np.mean(np.abs(colour - light).max(axis=-1) < 3e-3) > 0.97
+
+
+def test_a_slab_shifts_the_ray_sideways_by_its_closed_form(ctx: moderngl.Context) -> None:
+    """Through a slab of parallel faces the light leaves parallel to how it came, shifted by
+    thickness * sin(i - t) / cos(t) (Snell)."""
+    camera = Camera.look_at(np.array([0.0, 0.4, 4.0]), np.array([0.0, 0.3, 0.0]), fov_y_deg=30)
+    thickness = 0.35
+    scene = make_scene(
+        (*striped_wall(), box((0.0, 0.3, 0.3), (2.6, 2.0, thickness), GLASS)), camera
+    )
+    frame, mine, dirs, points, normals, _ = packed_and_reference(ctx, scene, camera)
+    exit_point, leaving, _ = decoded_path(frame, mine, dirs, 1.5, thin=False)
+    front = np.abs(normals[:, 2]) > 0.999  # entered through the front face
+    held = (frame.planes["id_flags"][mine] & HELD_BIT) != 0
+    sel = front & ~held & (np.abs(exit_point[:, 2] - (0.3 - thickness / 2)) < 1e-3)
+    assert sel.sum() > 300
+    assert np.mean(angle(leaving[sel], dirs[sel]) < 2e-3) > 0.99  # parallel to the view ray
+    theta_i = np.arccos(np.abs(dirs[sel, 2]))
+    theta_t = np.arcsin(np.sin(theta_i) / 1.5)
+    expected = thickness * np.sin(theta_i - theta_t) / np.cos(theta_t)
+    # The exit point's distance from the unbent ray through the entry point.
+    offset = exit_point[sel] - points[sel]
+    along = np.sum(offset * dirs[sel], axis=-1, keepdims=True) * dirs[sel]
+    np.testing.assert_allclose(np.linalg.norm(offset - along, axis=-1), expected, atol=2e-4)
+    assert expected.max() > 0.01  # the view's rays do come in at an angle
+
+
+def test_total_internal_reflection_holds_the_path(ctx: moderngl.Context) -> None:
+    """Seen from the side, light entering a block's front meets its side face past the
+    critical angle (asin(1/1.5) = 41.8 deg: every ray through the front reaches the side at
+    48.2 deg or more) and reflects totally: those pixels are held, as the reference says."""
+    camera = Camera.look_at(np.array([2.6, 0.8, 3.0]), np.array([0.0, 0.3, 0.0]), fov_y_deg=40)
+    scene = make_scene((*striped_wall(), box((0.0, 0.3, 0.0), (1.2, 1.4, 1.2), GLASS)), camera)
+    frame, mine, _, _, _, (_, _, _, _, want_held) = packed_and_reference(ctx, scene, camera)
+    held = (frame.planes["id_flags"][mine] & HELD_BIT) != 0
+    assert want_held.mean() > 0.1  # the view does show total internal reflection
+    assert np.mean(held == want_held) > 0.99
+    assert not frame.planes["exit_distance"][mine][held].any()
+    assert math.isclose(float(np.degrees(np.arcsin(1 / 1.5))), 41.81, abs_tol=0.01)
+
+
+def test_a_thin_sheet_lets_the_ray_through_unbent(ctx: moderngl.Context) -> None:
+    camera = glass_camera()
+    scene = glass_room("sheet", camera)
+    frame, mine, dirs, _, _, (_, _, want_end, want_escaped, _) = packed_and_reference(
+        ctx, scene, camera
+    )
+    assert not frame.planes["exit_distance"][mine].any()  # the exit is the entry
+    _, leaving, end = decoded_path(frame, mine, dirs, 1.5, thin=True)
+    assert np.all(angle(leaving, dirs) < 2e-4)
+    hits = ~want_escaped
+    assert np.mean(np.linalg.norm(end[hits] - want_end[hits], axis=-1) < 2e-3) > 0.99
+    assert np.allclose(frame.glass[-1], [0.9, 1.5, 1.0])  # transmission, ior, thin
+
+
+def test_a_scene_without_glass_has_no_refraction_layer(ctx: moderngl.Context) -> None:
+    camera = glass_camera()
+    tracer = Raytracer(make_scene(tuple(striped_wall()), camera), ctx)
+    frame = tracer.render_packed(camera, 32, 24, "off", "lossless")
+    assert tracer.plane_names == PLANE_NAMES and frame.glass is None
+    assert not set(GLASS_PLANES) & set(frame.planes)
+    assert tracer.packed_shape(32, 24) == (len(PLANE_NAMES), 24, 32)
