@@ -54,7 +54,7 @@ from rwarp.client.warp_uniforms import (
 )
 from rwarp.client.warp_upload import UploadArrays, upload_arrays
 from rwarp.common.camera import Camera
-from rwarp.common.gl import PassTimer, compute_program, create_context
+from rwarp.common.gl import PassTimer, compute_program, create_context, listed_groups
 from rwarp.common.packed_frame import PackedFrame, word_defines
 
 SHADER_DIR = Path(__file__).parent / "shaders"
@@ -72,6 +72,8 @@ OUT_BINDINGS = {
 OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
 # The previous reference's result, which warp_merge compares with the newest's.
 PREVIOUS_BINDINGS = {"previous_status": 5, "previous_color": 6, "previous_diagnostics": 7}
+GLASS_PIXELS_BINDING = 12  # the glass pixels warp_glass.glsl goes over
+GLASS_GROUP = 64  # its invocations per workgroup
 ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
 MAX_DISPLAY_SIDE = 8192
 # warp_unpack's images (hits, exits, ends) by uniform name, at their image units.
@@ -91,6 +93,7 @@ class WarpPipeline:
         self._out_size = (0, 0)
         self._timer = PassTimer(self.ctx)
         self._empty_targets: NDArray[np.uint32] | None = None
+        self._glass_pixels: moderngl.Buffer | None = None
         self.upload_ms = 0.0  # the last upload, unpack included
         self.unpack_ms = 0.0
 
@@ -133,6 +136,7 @@ class WarpPipeline:
                 **status_defines(),
                 **word_defines(),
                 **{f"{name.upper()}_BINDING": binding for name, binding in ALL_BINDINGS.items()},
+                "GLASS_PIXELS_BINDING": GLASS_PIXELS_BINDING,
                 **{f"{name.upper()}_IMAGE_UNIT": unit for name, unit in IMAGE_UNITS.items()},
                 **defines,
             }
@@ -321,7 +325,26 @@ class WarpPipeline:
             **view_rays(camera, width / height),
         }
         groups = _groups(width, height)
+        glass = settings.method == "full" and layers.glass is not None
+        if glass:
+            listed = self._glass_list(width * height)
+            listed.write(bytes(4))  # none listed yet
         self._run("warp_blend", layers, defines, uniforms, groups, label + "blend")
+        if glass:  # the refraction searches, over the glass pixels the blend listed
+            listed_pass = listed_groups(listed, GLASS_GROUP)
+            if listed_pass is not None:
+                more = {**defines, "GLASS_SEARCH": 1, "GLASS_GROUP": GLASS_GROUP}
+                self._run("warp_glass", layers, more, uniforms, listed_pass, label + "glass")
+
+    def _glass_list(self, pixels: int) -> moderngl.Buffer:
+        """The glass pixels' list (a count, then display and source index per pixel), bound."""
+        size = 4 * (1 + 2 * pixels)
+        if self._glass_pixels is None or self._glass_pixels.size < size:
+            if self._glass_pixels is not None:
+                self._glass_pixels.release()
+            self._glass_pixels = self.ctx.buffer(reserve=size)
+        self._glass_pixels.bind_to_storage_buffer(GLASS_PIXELS_BINDING)
+        return self._glass_pixels
 
     def _read(self, width: int, height: int, timings: dict[str, float]) -> WarpResult:
         color = np.empty((height, width, 4), np.float32)
@@ -342,8 +365,9 @@ class WarpPipeline:
     def release(self) -> None:
         for slot in self._slots:
             slot.release()
-        for buffer in self._out.values():
+        for buffer in [*self._out.values(), *([self._glass_pixels] if self._glass_pixels else [])]:
             buffer.release()
+        self._glass_pixels = None
         for program in self._programs.values():
             program.release()
         self._out, self._programs = {}, {}

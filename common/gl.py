@@ -121,6 +121,20 @@ def _locate_error(path: Path, origins: list[Origin], message: str) -> str:
     return "\n".join(found) if found else f"{path}: {message.strip()}"
 
 
+MAX_GROUPS = 65535  # workgroups GL promises along each axis of a dispatch
+
+
+def listed_groups(listed: moderngl.Buffer, group_size: int) -> tuple[int, int] | None:
+    """The workgroups of a pass over the items ``listed`` holds (its first uint counts them):
+    rows of at most ``MAX_GROUPS`` groups of ``group_size``; None when it lists none. The
+    count is read back, so the pass before must have finished writing it."""
+    (count,) = np.frombuffer(listed.read(4), np.uint32)
+    if not count:
+        return None
+    groups = -(-int(count) // group_size)
+    return min(groups, MAX_GROUPS), -(-groups // MAX_GROUPS)
+
+
 class GLCalls:
     """The few GL calls that can take long, made without holding the interpreter lock.
 

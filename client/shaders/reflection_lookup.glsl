@@ -5,9 +5,9 @@
 // INVALID.
 vec3 surface_point;  // x' of the current pixel (with glass: the origin of the look-ups)
 
-#if defined HAS_GLASS
-// With glass the same look-ups serve the refraction search: lookup_layer picks the points
-// looked at (0: reflected hits, 1: where light leaves the glass, 2: where it ends).
+#if defined GLASS_SEARCH
+// The same look-ups serve the refraction searches (warp_glass.glsl): lookup_layer picks the
+// points looked at (0: reflected hits, 1: where light leaves the glass, 2: where it ends).
 int lookup_layer = 0;
 vec4 point_at(ivec2 texel) {
     if (lookup_layer == 0) return hit_at(texel);

@@ -44,11 +44,22 @@ uniform float exit_chord;  // the same for the early-exit angle (<= the threshol
 uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
 uniform float max_travel;       // farthest the Gauss-Newton search goes from its start, pixels
-#if defined HAS_GLASS
+#if defined HAS_GLASS && defined METHOD_FULL
 // The display camera's rays: normalize(view_forward + ndc.x * view_right + ndc.y * view_up).
 uniform vec3 view_forward;
 uniform vec3 view_right;
 uniform vec3 view_up;
+// The glass pixels for warp_glass.glsl: their count, then (display index, source index) pairs.
+layout(std430, binding = GLASS_PIXELS_BINDING) buffer GlassPixels { uint glass_pixels[]; };
+// Glass pixels whose reflected share (Fresnel's, with the reflectivity) is below this keep
+// the reference's reflection unsearched: a search would buy at most that share of a change.
+const float FAINT_REFLECTION = 0.1;
+
+vec3 view_ray(ivec2 pixel) {
+    vec2 ndc = vec2((float(pixel.x) + 0.5) / float(out_size.x) * 2.0 - 1.0,
+                    1.0 - (float(pixel.y) + 0.5) / float(out_size.y) * 2.0);
+    return normalize(view_forward + ndc.x * view_right + ndc.y * view_up);
+}
 #endif
 
 const uint NONE = 0xFFFFFFFFu;
@@ -123,168 +134,7 @@ uint resolve_source(ivec2 pixel, out uint state) {
 #if defined METHOD_FULL
 #include "reflection_lookup.glsl"
 
-vec2 texel_uv(uint index) {
-    return vec2(texel_of(index)) + 0.5;
-}
-
-// Gauss-Newton on the 3-D residual d(uv) - r (least squares on the 2-D mismatch), clamped
-// to the trust-region radius; a gradient step where the normal matrix is singular.
-vec2 search_step_gauss_newton(Lookup lookup, vec3 r, float radius) {
-    vec3 residual = lookup.direction - r;
-    vec2 projected = vec2(dot(residual, lookup.d_du), dot(residual, lookup.d_dv));
-    mat2 normal_matrix = mat2(dot(lookup.d_du, lookup.d_du), dot(lookup.d_du, lookup.d_dv),
-                              dot(lookup.d_du, lookup.d_dv), dot(lookup.d_dv, lookup.d_dv));
-    float det = determinant(normal_matrix);
-    vec2 delta = abs(det) > 1e-16 ? -(inverse(normal_matrix) * projected) : -projected;
-    float length_delta = length(delta);
-    return length_delta > radius ? delta * (radius / length_delta) : delta;
-}
-
-// The uv step of the chosen rule from the look-up at uv toward direction r.
-vec2 search_step(Lookup lookup, vec3 r, float error, float radius) {
-#if defined STEP_GAUSS_NEWTON
-    return search_step_gauss_newton(lookup, r, radius);
-#else
-    // Gradient of the chord error |d(uv) - r| by the chain rule.
-    vec3 residual = lookup.direction - r;
-    vec2 gradient = vec2(dot(residual, lookup.d_du), dot(residual, lookup.d_dv)) / max(error, 1e-12);
-  #if defined STEP_NORMALIZED
-    return length(gradient) > 0.0 ? -normalize(gradient) : vec2(0.0);
-  #else
-    // The thesis steps uv in [0, 1] by -rate * d(error)/d(uv); d(error)/d(uv) is the
-    // per-pixel gradient times the size, and a uv step spans size pixels: rate * size^2.
-    return -thesis_rate * gradient * vec2(ref_size) * vec2(ref_size);
-  #endif
-#endif
-}
-
-#if defined HAS_GLASS
-// The refraction searches stop at a finer angle than the reflection's (GLASS_EXIT_SHARE of
-// it): the glass bends an error at the exit into a larger one where the light ends.
-const float GLASS_EXIT_SHARE = 0.25;
-float search_exit_chord;  // exit_chord, or its share in the refraction searches
-#define SEARCH_EXIT_CHORD search_exit_chord
-#else
-#define SEARCH_EXIT_CHORD exit_chord
-#endif
-
-// Minimises the chord error over uv from `start`; returns the look-up at the best uv seen.
-Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out int steps) {
-    vec2 uv = start;
-    Lookup current = look_up(uv);
-    float error = lookup_error(current, r);
-    Lookup best = current;
-    best_uv = uv;
-    best_error = error;
-    Lookup clean = current;  // the best seen in a cell that is no reflected edge
-    vec2 clean_uv = uv;
-    float clean_error = current.edge ? INVALID : error;
-    float radius = max_step;
-    steps = 0;
-    for (int i = 0; i < MAX_STEPS; ++i) {
-        if ((EARLY_EXIT == 1 && best_error < SEARCH_EXIT_CHORD) || error >= INVALID) break;
-        ++steps;
-        vec2 delta = search_step(current, r, error, radius);
-        Lookup trial = look_up(uv + delta);
-        float trial_error = lookup_error(trial, r);
-#if defined STEP_GAUSS_NEWTON
-        if (trial_error >= error || length(uv + delta - start) > max_travel) {
-            radius = 0.5 * min(radius, length(delta));  // shrink the trust region, retry
-            if (radius < 0.01) break;
-            continue;
-        }
-        radius = min(2.0 * max(radius, length(delta)), max_step);
-#endif
-        uv += delta;
-        current = trial;
-        error = trial_error;
-        if (error < best_error) {
-            best = current;
-            best_error = error;
-            best_uv = uv;
-        }
-        if (!current.edge && error < clean_error) {
-            clean = current;
-            clean_error = error;
-            clean_uv = uv;
-        }
-    }
-    if (EDGE_FALLBACK == 1 && best.edge && clean_error < INVALID) {  // may be a false match
-        best_uv = clean_uv;
-        best_error = clean_error;
-        return clean;
-    }
-    return best;
-}
-
-#if defined HAS_GLASS
-// The refracted colour a display pixel sees through glass (docs/layers.md "Refraction"): the
-// reference texel whose stored path explains the new view ray, found as the reflection is, by
-// the same search over different points. A solid takes two searches: the texel whose exit
-// point lies along the new inside ray from x', then, from that exit, the texel whose end lies
-// along the new leaving ray (the exit normal read off the stored directions). A sheet takes
-// the second alone, from x' along the view ray. Held paths keep their light on the surface.
-vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
-    if (held(g)) return refracted_color_at(source_texel);
-    vec4 material = glass_material(g);
-    search_exit_chord = GLASS_EXIT_SHARE * exit_chord;
-    vec3 origin = surface_point;
-    vec3 along = view_dir;
-    vec2 start = vec2(source_texel) + 0.5;
-    vec2 uv;
-    float error;
-    int steps;
-    if (material.z < 0.5) {
-        vec3 inside = refract(view_dir, normal, 1.0 / material.y);
-        lookup_layer = 1;
-        Lookup exit_cell = search(start, inside, uv, error, steps);
-        if (error >= threshold_chord) {
-            lookup_layer = 0;
-            return refracted_color_at(source_texel);
-        }
-        // The cell's exit point and the stored path of its heaviest texel.
-        ivec2 corners[4] = ivec2[4](exit_cell.base, exit_cell.base + ivec2(1, 0),
-                                    exit_cell.base + ivec2(0, 1), exit_cell.base + ivec2(1, 1));
-        float weights[4] = float[4](exit_cell.weights.x, exit_cell.weights.y, exit_cell.weights.z,
-                                    exit_cell.weights.w);
-        vec3 exit_point = vec3(0.0);
-        int heaviest = 0;
-        for (int i = 0; i < 4; ++i) {
-            ivec2 texel = min(corners[i], ref_size - 1);
-            corners[i] = texel;
-            exit_point += weights[i] * texelFetch(ref_exits, texel, 0).xyz;
-            if (weights[i] > weights[heaviest]) heaviest = i;
-        }
-        ivec2 texel = corners[heaviest];
-        uvec4 stored = geometry_at(texel);
-        vec4 stored_exit, stored_end;
-        glass_path(texel, stored, stored_exit, stored_end);
-        vec3 stored_inside = refract(ref_ray(texel), shading_normal(texel, stored), 1.0 / material.y);
-        vec3 stored_leaving = stored_end.w == 0.0 ? stored_end.xyz
-                                                  : normalize(stored_end.xyz - stored_exit.xyz);
-        along = leaving_direction(inside, stored_inside, stored_leaving, material.y);
-        if (dot(along, along) <= 0.0) {  // reflected totally inside for this view
-            lookup_layer = 0;
-            return refracted_color_at(source_texel);
-        }
-        origin = exit_point;
-        start = uv;
-    }
-    surface_point = origin;
-    lookup_layer = 2;
-    Lookup end_cell = search(start, along, uv, error, steps);
-    lookup_layer = 0;
-    if (error >= threshold_chord) return refracted_color_at(source_texel);
-    vec3 color = vec3(0.0);
-    ivec2 base = end_cell.base;
-    ivec2 far_corner = min(base + 1, ref_size - 1);
-    color += end_cell.weights.x * refracted_color_at(base);
-    color += end_cell.weights.y * refracted_color_at(ivec2(far_corner.x, base.y));
-    color += end_cell.weights.z * refracted_color_at(ivec2(base.x, far_corner.y));
-    color += end_cell.weights.w * refracted_color_at(far_corner);
-    return color;
-}
-#endif
+#include "warp_search.glsl"
 
 #if RESTORE_DETAIL == 1
 const int DETAIL_STEPS = 4;
@@ -318,9 +168,6 @@ void main() {
     ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
     if (any(greaterThanEqual(pixel, out_size))) return;
     int here = pixel.y * out_size.x + pixel.x;
-#if defined HAS_GLASS && defined METHOD_FULL
-    search_exit_chord = exit_chord;
-#endif
     diagnostics[here] = vec4(0.0);
     vec3 stale;
 #if defined METHOD_STALE
@@ -356,6 +203,16 @@ void main() {
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
     bool settled = EARLY_EXIT == 1 && error_diff < exit_chord;
+#if defined HAS_GLASS
+    bool faint = false;  // glass that reflects little toward this view
+    if (transmissive(g)) {
+        float f = fresnel(abs(dot(view_dir, shading_normal(source_texel, g))), 1.0, glass_material(g).y);
+        faint = mix(k, f, glass_material(g).x) < FAINT_REFLECTION;
+        settled = settled || faint;
+    }
+#else
+    const bool faint = false;
+#endif
     if (splat != NONE && !settled) {
         vec2 uv_ref = texel_uv(splat);
         float error_ref = texel_error(splat, r);
@@ -385,29 +242,21 @@ void main() {
 #else
     vec3 reflected = at_source ? reflected_color_of(colors) : reflected_color(best);
 #endif
-    bool failed = best_error >= threshold_chord;
+    bool failed = !faint && best_error >= threshold_chord;
     vec3 color = mix(diffuse, reflected, k);
 #if defined HAS_GLASS
-    if (transmissive(g)) {  // Fresnel's split for the new view, the light through searched
-        vec3 normal = shading_normal(source_texel, g);
-        // The display pixel's own ray, met where it crosses the source texel's tangent plane
-        // (the texel's point is up to a pixel off that ray, which the glass bends into more).
-        vec2 ndc = vec2((float(pixel.x) + 0.5) / float(out_size.x) * 2.0 - 1.0,
-                        1.0 - (float(pixel.y) + 0.5) / float(out_size.y) * 2.0);
-        vec3 ray = normalize(view_forward + ndc.x * view_right + ndc.y * view_up);
-        float across = dot(normal, ray);
-        if (abs(across) > 1e-3) {
-            float t = dot(normal, surface_point - eye) / across;
-            if (t > 0.0) {
-                surface_point = eye + t * ray;
-                view_dir = ray;
-            }
-        }
-        normal = dot(view_dir, normal) > 0.0 ? -normal : normal;  // seen from the other side
+    if (transmissive(g)) {
+        // Fresnel's split for the reference's light through the glass; warp_glass.glsl, a pass
+        // over the pixels listed here, replaces that light by the one its searches find.
+        vec3 view = view_ray(pixel);
         vec4 material = glass_material(g);
-        float f = fresnel(-dot(view_dir, normal), 1.0, material.y);
-        vec3 through = through_glass(source_texel, g, view_dir, normal);
-        color = mix(color, mix(through, reflected, f), material.x);
+        float f = fresnel(abs(dot(view, shading_normal(source_texel, g))), 1.0, material.y);
+        color = mix(color, mix(refracted_color_at(source_texel), reflected, f), material.x);
+        if (!held(g)) {
+            uint slot = atomicAdd(glass_pixels[0], 1u);
+            glass_pixels[1u + 2u * slot] = uint(here);
+            glass_pixels[2u + 2u * slot] = source;
+        }
     }
 #endif
     output_color[here] = vec4(color, 1.0);

@@ -1,0 +1,233 @@
+"""Refraction in the warp: accuracy on the refractive pixels against raytraced truth, and what
+glass costs the warp and the packed raytrace (issue 21's targets), each comparison in one run.
+
+Usage: python bench/glass_warp.py [--skip-harness] [--runs 5] [--no-record]
+
+1. After a move (5 % of the viewing distance sideways + 3 deg, and 10 % + 6 deg) at 480x270:
+   PSNR on the refractive pixels of stale, diffuse (the refraction kept on the surface) and
+   full, for a glass sphere, a slab, a thick block and a thin sheet in front of coloured
+   stripes (tests/glass_scenes.py). Target: full >= diffuse + 4 dB (sphere, slab, mesh).
+2. Time: the built-in ``glass`` room against the same room with every transmission set to 0,
+   alternating: the packed raytrace at 1280x720 (target <= 2x) and the full warp at 1280x720
+   from a reference with the guard band, after the 5 % + 3 deg move (target <= 1.3x).
+3. The harness on bench/scenes/glass_sphere.json and water_bunny.json (coloured walls, a glass
+   sphere of ior 1.5, a water bunny of ior 1.33; the bunny needs ../shared/assets): orbit,
+   320x180, 50 ms one way, server 60 ms, --no-predict, then with prediction. Targets: full's
+   refractive PSNR >= diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as
+   good as without.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import append_section, machine_description, markdown_table, save_chart
+from bench.warp import GUARD_BAND, moved_camera
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.common.camera import guard_band
+from rwarp.common.gl import create_context
+from rwarp.common.scene import Scene
+from rwarp.harness.metrics import psnr
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
+from tests.glass_scenes import glass_camera, glass_room
+
+ROOT = Path(__file__).resolve().parents[1]
+MOVES = ((0.05, 3.0), (0.1, 6.0))
+KINDS = ("sphere", "slab", "mesh", "sheet")
+HARNESS = [
+    "--path", "orbit", "--seconds", "1.5", "--width", "320", "--height", "180",
+    "--latency-ms", "50", "--render-ms", "60", "--methods", "stale,diffuse,full",
+    "--no-report", "--no-flip",
+]  # fmt: skip
+
+
+ACCURACY_COLUMNS = [
+    "glass", "move", "stale", "diffuse", "full", "full - diffuse", "full - stale", "target",
+]  # fmt: skip
+HARNESS_COLUMNS = [
+    "scene", "stale", "diffuse", "full", "full - diffuse", "full - stale", "full, predicting",
+    "target",
+]  # fmt: skip
+
+
+def accuracy_rows(ctx: object, width: int, height: int) -> list[list[str]]:
+    rows = []
+    for kind in KINDS:
+        camera = glass_camera()
+        scene = glass_room(kind, camera)
+        tracer = Raytracer(scene, ctx)  # type: ignore[arg-type]
+        pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
+        pipeline.upload(tracer.render_packed(camera, width, height, "off", "lossless"))
+        glass_id = len(scene.objects) - 1
+        for share, degrees in MOVES:
+            target = moved_camera(camera, share, degrees)
+            truth = tracer.render(target, width, height, "off")
+            scores = {}
+            for method in ("stale", "diffuse", "full"):
+                result = pipeline.warp(target, width, height, WarpSettings(method))
+                mask = (truth.object_id == glass_id) & ~result.undefined
+                scores[method] = psnr(result.color, truth.final, mask)
+            gain = scores["full"] - scores["diffuse"]
+            verdict = "-" if kind == "sheet" else ("met" if gain >= 4.0 else "MISSED")
+            rows.append([
+                kind, f"{100 * share:g} % + {degrees:g}°", *(f"{scores[m]:.2f}" for m in scores),
+                f"{gain:+.2f}", f"{scores['full'] - scores['stale']:+.2f}", verdict,
+            ])  # fmt: skip
+            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+        pipeline.release()
+        tracer.release()
+    return rows
+
+
+def without_glass(scene: Scene) -> Scene:
+    objects = tuple(
+        dataclasses.replace(o, material=dataclasses.replace(o.material, transmission=0.0))
+        for o in scene.objects
+    )
+    return dataclasses.replace(scene, objects=objects, name=scene.name + " made diffuse")
+
+
+def timing_rows(ctx: object, runs: int) -> list[list[str]]:
+    """Packed raytrace and full warp, glass against none: both scenes held at once and timed
+    in alternation, so that the machine's drift falls on both alike."""
+    width, height = 1280, 720
+    held = {}
+    for glass in (False, True):
+        scene = builtin_scene("glass")
+        scene = scene if glass else without_glass(scene)
+        tracer = Raytracer(scene, ctx)  # type: ignore[arg-type]
+        reference, ref_w, ref_h = guard_band(scene.camera, width, height, GUARD_BAND)
+        out = tracer.allocate_packed_frame(ref_w, ref_h)
+        frame = tracer.render_packed(reference, ref_w, ref_h, "off", "lossless", out)  # compiles
+        pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
+        pipeline.upload(frame)
+        target = moved_camera(scene.camera)
+        pipeline.warp(target, width, height, WarpSettings("full"))  # compiles
+        held[glass] = (tracer, reference, ref_w, ref_h, out, pipeline, target)
+    found: dict[tuple[str, bool], list[float]] = {}
+    for _ in range(runs):
+        for glass, (tracer, reference, ref_w, ref_h, out, pipeline, target) in held.items():
+            start = time.perf_counter()
+            tracer.render_packed(reference, ref_w, ref_h, "off", "lossless", out)
+            found.setdefault(("raytrace", glass), []).append(time.perf_counter() - start)
+            start = time.perf_counter()
+            pipeline.warp(target, width, height, WarpSettings("full"))
+            found.setdefault(("warp", glass), []).append(time.perf_counter() - start)
+    for tracer, *_, pipeline, _ in held.values():
+        pipeline.release()
+        tracer.release()
+    rows = []
+    for what, limit in (("raytrace", 2.0), ("warp", 1.3)):
+        plain = 1e3 * statistics.median(found[(what, False)])
+        glassy = 1e3 * statistics.median(found[(what, True)])
+        ratio = glassy / plain
+        rows.append([
+            what, f"{plain:.1f}", f"{glassy:.1f}", f"{ratio:.2f}", f"<= {limit:g}x",
+            "met" if ratio <= limit else "MISSED",
+        ])  # fmt: skip
+        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
+def harness_scores(scene: Path, predict: bool) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as out:
+        args = ["--scene", str(scene), *HARNESS, "--out", out]
+        args += [] if predict else ["--no-predict"]
+        subprocess.run([sys.executable, "-m", "rwarp", "harness", *args], check=True)
+        summary = json.loads((Path(out) / "summary.json").read_text())
+    return {m: float(v["psnr_refractive"]) for m, v in summary["methods"].items()}
+
+
+def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
+    rows, charted = [], {}
+    for name in ("glass_sphere", "water_bunny"):
+        scene = ROOT / "bench" / "scenes" / f"{name}.json"
+        plain = harness_scores(scene, predict=False)
+        predicted = harness_scores(scene, predict=True)
+        charted[name] = plain
+        over_diffuse = plain["full"] - plain["diffuse"]
+        over_stale = plain["full"] - plain["stale"]
+        met = over_diffuse >= 3.0 and over_stale >= 6.0 and predicted["full"] >= plain["full"]
+        rows.append([
+            name, *(f"{plain[m]:.2f}" for m in ("stale", "diffuse", "full")),
+            f"{over_diffuse:+.2f}", f"{over_stale:+.2f}", f"{predicted['full']:.2f}",
+            "met" if met else "MISSED",
+        ])  # fmt: skip
+        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+    return rows, charted
+
+
+def chart(accuracy: list[list[str]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(MOVES), figsize=(10, 3.6), sharey=True)
+    for ax, move in zip(axes, sorted({row[1] for row in accuracy}), strict=True):
+        rows = [row for row in accuracy if row[1] == move]
+        x = np.arange(len(rows))
+        for offset, (column, method) in enumerate(((2, "stale"), (3, "diffuse"), (4, "full"))):
+            values = [float(row[column]) for row in rows]
+            ax.bar(x + 0.27 * (offset - 1), values, 0.27, label=method)
+        ax.set_xticks(x, [row[0] for row in rows])
+        ax.set_title(f"after {move}")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("refractive PSNR (dB)")
+    axes[0].legend(fontsize="small")
+    fig.suptitle("Refraction in the warp: refractive pixels against raytraced truth")
+    save_chart(fig, path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=15)
+    parser.add_argument("--skip-harness", action="store_true")
+    parser.add_argument("--no-record", action="store_true", help="print only")
+    args = parser.parse_args()
+    ctx = create_context()
+    accuracy = accuracy_rows(ctx, 480, 270)
+    timing = timing_rows(ctx, args.runs)
+    body = (
+        "Refractive pixels (primary hit on glass) after a move at 480x270, PSNR against a "
+        "fresh raytrace; lossless reference, full with its defaults (20 steps). Target: full "
+        ">= diffuse + 4 dB on the sphere, slab and mesh.\n\n"
+        + markdown_table(ACCURACY_COLUMNS, accuracy)
+        + "\n\n![glass_warp.png](bench/charts/glass_warp.png)\n\nTime, the built-in glass room "
+        "against the same room with its transmission set to 0, both held at once and timed "
+        f"in alternation, median of {args.runs} after a warm-up: the packed raytrace "
+        "of the reference (1280x720 with the guard band of bench/warp.py) and the full warp to "
+        "1280x720 after the 5 % + 3° move.\n\n"
+        + markdown_table(["stage", "no glass ms", "glass ms", "ratio", "target", ""], timing)
+    )
+    chart(accuracy, ROOT / "bench" / "charts" / "glass_warp.png")
+    if not args.skip_harness:
+        rows, _ = harness_rows()
+        body += (
+            "\n\nThe harness (`rwarp harness --scene bench/scenes/S.json "
+            + " ".join(HARNESS)
+            + " --no-predict`), refractive PSNR (psnr_refractive); the last column with "
+            "prediction on. Targets: full >= diffuse + 3 dB and >= stale + 6 dB, prediction "
+            "not worse.\n\n" + markdown_table(HARNESS_COLUMNS, rows)
+        )
+    print(body)
+    if not args.no_record:
+        command = "python bench/glass_warp.py" + (" --skip-harness" if args.skip_harness else "")
+        append_section("Refraction in the warp", command, machine_description(ctx), body)
+
+
+if __name__ == "__main__":
+    main()
