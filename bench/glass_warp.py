@@ -192,6 +192,43 @@ def chart(accuracy: list[list[str]], path: Path) -> None:
     save_chart(fig, path)
 
 
+def example_figures(ctx: object, width: int = 480, height: int = 270) -> str:
+    """examples/glass.json rendered (docs/images/glass_example.png) and warped after the 5 % +
+    3 deg move (docs/images/glass_warp.png: truth, stale, diffuse, full); the caption's dB are
+    PSNR on the refractive pixels."""
+    from PIL import Image
+
+    from rwarp.server.builtin_scenes import load_scene
+
+    scene = load_scene(str(ROOT / "examples" / "glass.json"))
+    tracer = Raytracer(scene, ctx)  # type: ignore[arg-type]
+    images = ROOT / "docs" / "images"
+
+    def png(color: np.ndarray) -> Image.Image:
+        return Image.fromarray((np.clip(color, 0.0, 1.0) ** (1 / 2.2) * 255 + 0.5).astype(np.uint8))
+
+    png(tracer.render(scene.camera, width, height, "off").final).save(images / "glass_example.png")
+    pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
+    reference, ref_w, ref_h = guard_band(scene.camera, width, height, GUARD_BAND)
+    pipeline.upload(tracer.render_packed(reference, ref_w, ref_h, "off", "lossless"))
+    target = moved_camera(scene.camera)
+    truth = tracer.render(target, width, height, "off")
+    glass = np.isin(
+        truth.object_id, [i for i, o in enumerate(scene.objects) if o.material.transmission > 0]
+    )
+    panels, caption = [truth.final], []
+    for method in ("stale", "diffuse", "full"):
+        result = pipeline.warp(target, width, height, WarpSettings(method))
+        panels.append(result.color.copy())
+        caption.append(
+            f"{method} {psnr(result.color, truth.final, glass & ~result.undefined):.2f} dB"
+        )
+    png(np.concatenate(panels, axis=1)).save(images / "glass_warp.png")
+    pipeline.release()
+    tracer.release()
+    return ", ".join(caption)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=15)
@@ -214,6 +251,11 @@ def main() -> None:
         + markdown_table(["stage", "no glass ms", "glass ms", "ratio", "target", ""], timing)
     )
     chart(accuracy, ROOT / "bench" / "charts" / "glass_warp.png")
+    caption = example_figures(ctx)
+    body += (
+        "\n\nexamples/glass.json at 480x270, warped after the 5 % + 3° move "
+        f"(docs/images/glass_warp.png: truth, stale, diffuse, full), refractive PSNR: {caption}."
+    )
     if not args.skip_harness:
         rows, _ = harness_rows()
         body += (

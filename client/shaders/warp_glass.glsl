@@ -27,6 +27,11 @@ uniform vec3 view_right;
 uniform vec3 view_up;
 
 const float INVALID = 4.0;
+// A refraction search fails (the pixel keeps the reference's light through) only past this
+// many times the reflection's threshold: measured, the light a search found that far off
+// is still nearer the truth than the reference's at the surface (BENCHMARKS.md "Refraction
+// in the warp").
+const float GLASS_FAIL_SHARE = 3.0;
 
 #include "reflection_lookup.glsl"
 #include "warp_search.glsl"
@@ -50,7 +55,7 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
         vec3 inside = refract(view_dir, normal, 1.0 / material.y);
         lookup_layer = 1;
         Lookup exit_cell = search(start, inside, uv, error, steps);
-        if (error >= threshold_chord) {
+        if (error >= GLASS_FAIL_SHARE * threshold_chord) {
             lookup_layer = 0;
             return refracted_color_at(source_texel);
         }
@@ -86,7 +91,7 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     lookup_layer = 2;
     Lookup end_cell = search(start, along, uv, error, steps);
     lookup_layer = 0;
-    if (error >= threshold_chord) return refracted_color_at(source_texel);
+    if (error >= GLASS_FAIL_SHARE * threshold_chord) return refracted_color_at(source_texel);
     vec3 color = vec3(0.0);
     ivec2 base = end_cell.base;
     ivec2 far_corner = min(base + 1, ref_size - 1);
