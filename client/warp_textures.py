@@ -106,6 +106,7 @@ class ReferenceTextures:
         texture.write(np.ascontiguousarray(data))
 
     def release(self) -> None:
-        for resource in [*self.textures.values(), *self._fbos.values()]:
+        resources: list[moderngl.Texture | moderngl.Framebuffer] = [*self.textures.values()]
+        for resource in [*resources, *self._fbos.values()]:
             resource.release()
         self.textures, self._fbos, self.frame = {}, {}, None

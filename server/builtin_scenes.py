@@ -23,7 +23,7 @@ from rwarp.common.camera import start_camera
 from rwarp.common.scene import Environment, Light, Material, Mesh, Quad, Scene, SceneObject, Sphere
 from rwarp.common.scene_json import SceneError
 from rwarp.server.environment import procedural_sky
-from rwarp.server.scene_loader import load_scene_file
+from rwarp.server.scene_loader import flat_shaded_mesh, load_scene_file
 
 BUILTIN_SCENES = ("thesis", "rough", "glass")
 
@@ -127,26 +127,34 @@ def rough_scene() -> Scene:
     return _room_scene("rough", (bumpy_ball(), small))
 
 
-def glass_scene() -> Scene:
-    """The room with glass: a glass sphere where ``thesis`` has its large mirror, a glass block
-    right of it, a sheet with the small mirror sphere behind it, and eight coloured panels
-    standing before the back mirror (what the glass bends)."""
-    from rwarp.server.scene_loader import flat_shaded_mesh
-
-    panels = tuple(
-        Quad(np.array([-4.0 + i, 0.0, -4.6]), np.array([1.0, 0.0, 0.0]),
-             np.array([0.0, 2.2, 0.0]), Material(PANEL_COLOURS[i % 4]))
-        for i in range(8)
-    )  # fmt: skip
+def box(
+    center: tuple[float, float, float],
+    half_sizes: tuple[float, float, float],
+    material: Material,
+    name: str = "box",
+) -> Mesh:
+    """A closed axis-aligned box of 12 triangles with flat normals (a slab when one side is
+    thin)."""
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
     faces = np.array([
         [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],
     ], np.int64)  # fmt: skip
-    block = flat_shaded_mesh(
-        np.array([2.4, 0.9, 0.9]) + corners * np.array([0.6, 0.9, 0.35]), faces, GLASS, "block"
-    )
-    contents = (
+    vertices = np.asarray(center, float) + corners * np.asarray(half_sizes, float)
+    return flat_shaded_mesh(vertices, faces, material, name)
+
+
+def glass_scene() -> Scene:
+    """The room with glass: a glass sphere where ``thesis`` has its large mirror, a glass block
+    right of it, a sheet with the small mirror sphere behind it, and eight coloured panels
+    standing before the back mirror (what the glass bends)."""
+    panels = tuple(
+        Quad(np.array([-4.0 + i, 0.0, -4.6]), np.array([1.0, 0.0, 0.0]),
+             np.array([0.0, 2.2, 0.0]), Material(PANEL_COLOURS[i % 4]))
+        for i in range(8)
+    )  # fmt: skip
+    block = box((2.4, 0.9, 0.9), (0.6, 0.9, 0.35), GLASS, "block")
+    contents: tuple[SceneObject, ...] = (
         Sphere(np.array(LARGE_SPHERE_CENTER), 1.3, GLASS),
         block,
         Quad(np.array([-0.2, 0.1, -1.8]), np.array([1.8, 0.0, 0.0]),

@@ -7,7 +7,7 @@ import numpy as np
 
 from rwarp.common.camera import Camera
 from rwarp.common.scene import Material, Mesh, Quad, Scene, SceneObject, Sphere
-from rwarp.server.scene_loader import flat_shaded_mesh
+from rwarp.server.builtin_scenes import box as builtin_box
 from tests.server.test_raytracer import make_scene
 
 GLASS = Material((0.9, 0.9, 0.9), 0.0, 1.0, 1.5)
@@ -28,14 +28,8 @@ def striped_wall(z: float = -2.0, stripes: int = 12, width: float = 8.0) -> list
 def box(
     center: tuple[float, float, float], size: tuple[float, float, float], material: Material
 ) -> Mesh:
-    """A closed box of 12 triangles with flat normals (a slab when one side is thin)."""
-    c, h = np.array(center, np.float64), 0.5 * np.array(size, np.float64)
-    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64)
-    faces = np.array([
-        [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],
-    ], np.int64)  # fmt: skip
-    return flat_shaded_mesh(c + corners * h, faces, material, "box")
+    """A closed box of ``size`` (whole edge lengths) about ``center``, flat-shaded."""
+    return builtin_box(center, (0.5 * size[0], 0.5 * size[1], 0.5 * size[2]), material)
 
 
 def floor(y: float = -1.0, k: float = 0.0) -> Quad:

@@ -45,3 +45,20 @@ def test_the_documented_render_command_runs(tmp_path: Path) -> None:
     )
     assert result.returncode == 0, result.stderr
     assert (out / "layers.npz").is_file() and (out / "final.png").is_file()
+
+
+def test_the_glass_example_is_glass_on_a_closed_mesh_and_renders(tmp_path: Path) -> None:
+    scene = load_scene_file(REPO / "examples" / "glass.json")
+    glass = [item for item in scene.objects if item.material.transmission > 0]
+    assert len(glass) == 3 and {item.material.ior for item in glass} == {1.5, 1.33}
+    assert any(isinstance(item, Mesh) for item in glass)  # Spot is closed once merged
+    out = tmp_path / "glass"
+    command = ["render", "--scene", str(REPO / "examples" / "glass.json"), "--width", "64"]
+    result = subprocess.run(
+        [sys.executable, "-m", "rwarp", *command, "--height", "36", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert (REPO / "docs" / "images" / "glass_warp.png").is_file()  # README's figure
