@@ -65,10 +65,15 @@ class WarpSettings:
         0.03, "angle (radians) a match must come within", flag="--threshold", metavar="RAD"
     )
     step_rule: str = _tuned("gauss_newton", "the search's step", choices=STEP_RULES)
-    early_exit: bool = _tuned(True, "always spend the whole step budget")
-    # Early exit once the match is within threshold_rad (None), or within the angle of
+    # Off: a search runs until Gauss-Newton has converged (its trust region below 0.01
+    # pixels) or its steps are spent. Measured (bench/early_exit.py): stopping once the match is
+    # within the threshold loses 0.3-1.0 dB of reflective PSNR for 5-20 % less warp time.
+    early_exit: bool = _tuned(
+        False, "stop a search once its match is within the threshold (or --exit-px)"
+    )
+    # With early_exit: once the match is within threshold_rad (None), or within the angle of
     # exit_px display pixels if smaller. Measured (docs/warp.md): exit_px 1 gains 0.6-0.9 dB
-    # on thesis/rough at 1280x720 and loses 1.5 dB on a planar mirror, so it is not the default.
+    # on thesis/rough at 1280x720 and loses 1.5 dB on a planar mirror.
     exit_px: float | None = _tuned(
         None, "exit early at the angle of PX display pixels instead of --threshold", metavar="PX"
     )
@@ -80,7 +85,8 @@ class WarpSettings:
     hole_fill: str = _tuned("farthest", "how holes are filled", choices=HOLE_FILLS)
     fill_radius: int = _tuned(4, "hole search radius, pixels", metavar="PX")
     restore_detail: bool = _tuned(  # only acts on layers rendered with smoothed normals
-        True, "skip detail restoration (only acts on layers rendered with smoothed normals)"
+        True,
+        "detail restoration after the search (acts only on layers rendered with smoothed normals)",
     )
     # Guards against false matches past reflected edges (docs/warp.md "False matches"): the
     # Gauss-Newton search stays within max_travel x the reference's width of its start (0: no
@@ -179,9 +185,13 @@ def add_warp_arguments(parser: argparse.ArgumentParser, names: Iterable[str]) ->
             )
             continue
         spec, flag = specs[name], _option_flag(name)
-        if spec.type == "bool":  # every boolean option turns a default-on part off
+        if spec.type == "bool":  # --flag and --no-flag, the default as the field's
             parser.add_argument(
-                "--no-" + flag[2:], dest=name, action="store_false", help=spec.metadata["help"]
+                flag,
+                dest=name,
+                action=argparse.BooleanOptionalAction,
+                default=spec.default,
+                help=spec.metadata["help"],
             )
             continue
         shown = "" if spec.default is None else f" (default {spec.default})"

@@ -20,6 +20,7 @@ MAX_FRAMES = 100_000  # display frames per run (about 28 minutes at 60 Hz)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from rwarp.client.warp_settings import DEFAULT_SETTINGS
     from rwarp.common.session_options import add_session_arguments
     from rwarp.harness.defaults import HARNESS_SESSION, HARNESS_SESSION_OPTIONS
 
@@ -48,10 +49,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     add("--methods", default=DEFAULT_METHODS, help=f"comma-separated (default {DEFAULT_METHODS})")
     add("--steps", default="", help="add full@N for each N, e.g. 5,20,100")
     add(
-        "--no-early-exit",
+        "--early-exit",
         dest="early_exit",
-        action="store_false",
-        help="every search runs all its steps (the thesis's fixed count)",
+        action=argparse.BooleanOptionalAction,
+        default=DEFAULT_SETTINGS.early_exit,
+        help="stop each search once its match is within the threshold (default: run it until "
+        "it converges or its steps are spent)",
     )
     add("--render-ms", type=float, help="fixed server time per reference (default: measured)")
     add(

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.client.warp import WarpResult, WarpSettings
+from rwarp.client.warp import DEFAULT_SETTINGS, WarpResult, WarpSettings
 from rwarp.common.layers import LayerSet
 from rwarp.harness.metrics import error_map, flip, psnr, ssim, temporal_flicker
 
@@ -61,7 +61,9 @@ class Method:
     predict: bool = False  # its references rendered for the predicted pose (``+predict``)
 
 
-def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
+def parse_method(
+    name: str, steps: int = 20, early_exit: bool = DEFAULT_SETTINGS.early_exit
+) -> Method:
     """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
     ``full+aware+restore`` (and ``@N`` after any ``full`` form), each form also with
     ``+predict`` last (references rendered for the predicted pose), each warping form with
@@ -117,9 +119,11 @@ def parse_method(name: str, steps: int = 20, early_exit: bool = True) -> Method:
     return Method(name, settings.guarded() if bounded else settings, smoothing, predict)
 
 
-def parse_methods(text: str, steps: str = "", early_exit: bool = True) -> list[Method]:
+def parse_methods(
+    text: str, steps: str = "", early_exit: bool = DEFAULT_SETTINGS.early_exit
+) -> list[Method]:
     """A comma-separated method list plus ``full@N`` for each of the comma-separated ``steps``;
-    ``early_exit=False``: the searches run all their steps."""
+    ``early_exit``: each search stops once its match is within the threshold."""
     names = [name.strip() for name in text.split(",") if name.strip()]
     names += [f"full@{value.strip()}" for value in steps.split(",") if value.strip()]
     if not names:

@@ -202,7 +202,7 @@ void main() {
     float error_diff = texel_error(source, r);
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
-    bool settled = EARLY_EXIT == 1 && error_diff < exit_chord;
+    bool settled = error_diff < (EARLY_EXIT == 1 ? exit_chord : CONVERGED_CHORD);
 #if defined HAS_GLASS
     bool faint = false;  // glass that reflects little toward this view
     if (transmissive(g)) {

@@ -39,6 +39,11 @@ vec2 search_step(Lookup lookup, vec3 r, float error, float radius) {
 #endif
 }
 
+// A match this close has converged: float rounding, not the search, decides the rest
+// (without early exit a search runs until here, its trust region collapses or its steps
+// are spent).
+const float CONVERGED_CHORD = 1e-4;
+
 #if defined GLASS_SEARCH
 // The refraction searches (warp_glass.glsl) stop at a finer angle than the reflection's
 // (GLASS_EXIT_SHARE of it): the glass bends an error at the exit into a larger one where
@@ -63,7 +68,8 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
     float radius = max_step;
     steps = 0;
     for (int i = 0; i < MAX_STEPS; ++i) {
-        if ((EARLY_EXIT == 1 && best_error < SEARCH_EXIT_CHORD) || error >= INVALID) break;
+        if (best_error < (EARLY_EXIT == 1 ? SEARCH_EXIT_CHORD : CONVERGED_CHORD)) break;
+        if (error >= INVALID) break;
         ++steps;
         vec2 delta = search_step(current, r, error, radius);
         Lookup trial = look_up(uv + delta);

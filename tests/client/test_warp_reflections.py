@@ -97,8 +97,8 @@ def test_a_pixel_sized_exit_angle_searches_on_to_it(bench: Bench) -> None:
     threshold: more steps, matches as close as a pixel where the search converged, and the
     same failures (failure is still judged by ``threshold_rad``)."""
     layers, camera, _truth = curved_mirror_move(bench)
-    loose = bench.warp(layers, camera)
-    tight = bench.warp(layers, camera, exit_px=1.0)
+    loose = bench.warp(layers, camera, early_exit=True)  # exit_px sets the early exit's angle
+    tight = bench.warp(layers, camera, early_exit=True, exit_px=1.0)
     exit_rad = WarpSettings(exit_px=1.0).exit_angle(camera, tight.angle.shape[0])
     assert exit_rad == pytest.approx(np.radians(camera.fov_y_deg) / tight.angle.shape[0])
     assert exit_rad < WarpSettings().threshold_rad  # 0.0116 against 0.03 rad at 160x90

@@ -105,9 +105,9 @@ def test_methods_parse_to_warp_settings_and_smoothing() -> None:
     for bad in (*bad_names, *more_bad, "diffuse+bounded", "full+bounded+aware"):
         with pytest.raises(ValueError):
             parse_methods(bad)
-    assert all(m.settings.early_exit for m in methods.values())
-    fixed = parse_methods("full,full+aware", "5", early_exit=False)
-    assert [m.settings.early_exit for m in fixed] == [False, False, False]
+    assert not any(m.settings.early_exit for m in methods.values())  # WarpSettings' default
+    early = parse_methods("full,full+aware", "5", early_exit=True)
+    assert [m.settings.early_exit for m in early] == [True, True, True]
 
 
 def test_event_simulation_renders_the_newest_camera_and_shows_the_newest_arrival() -> None:
