@@ -13,7 +13,7 @@ Usage: python bench/harness.py [--width 1280 --height 720 --seconds 1.0 --render
    bumpy ball alone, with the smoothing's stride from the view and with stride 1.
 3. A latency sweep (`--latency-ms 10,50,150`, thesis, 320x180): the shown reference ages with
    the round trip, while the image the user sees does not (apparent age, docs/harness.md).
-4. A search-steps sweep (`--steps 1..280`, thesis, 640x360) with early exit and with
+4. A search-steps sweep (`--steps 1..280`, thesis, 640x360) with `--early-exit` and with
    `--no-early-exit`: accuracy against client ms, coverage and failed searches against steps.
 The server time per reference is fixed (``--render-ms``, default 60 ms, what the 1280x720
 thesis raytrace takes here) so that the reference age is the round trip plus a render, as on a
@@ -199,7 +199,7 @@ def main() -> None:
         for latency in (10, 50, 150)
     }
     mid = ["--width", "640", "--height", "360", "--latency-ms", "50", "--methods", "full"]
-    steps = run("steps", "thesis", *mid, "--steps", STEPS)
+    steps = run("steps", "thesis", *mid, "--steps", STEPS, "--early-exit")
     fixed = run("steps_fixed", "thesis", *mid, "--steps", STEPS, "--no-early-exit")
 
     rows = [method_row(f"thesis {args.width}x{args.height}", n, m) for n, m in thesis.items()]
