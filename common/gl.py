@@ -47,7 +47,7 @@ def create_context() -> moderngl.Context:
         raise GLError(f"{MISSING_EGL_HINT} ({error})") from error
 
 
-INCLUDE = re.compile(r'^\s*#include\s+"([A-Za-z0-9_]+\.glsl)"\s*$')
+INCLUDE = re.compile(r'^\s*#include\s+"([A-Za-z0-9_./]+\.glsl)"\s*$')  # relative to the folder
 Origin = tuple[Path, int]
 
 

@@ -101,6 +101,7 @@ def test_rwarp_imports_and_the_old_top_level_names_do_not(installed: Path, tmp_p
     assert tops == {"rwarp", f"rwarp-{importlib_version()}.dist-info"}
     assert "rwarp/server/shaders/raytrace.glsl" in names
     assert "rwarp/client/shaders/reference.glsl" in names
+    assert "rwarp/common/shaders/fresnel.glsl" in names  # included by both sides' programs
     # Every module of every floor, as a file: the links of rwarp/ are followed, not packed.
     for floor in ("common", "server", "client", "harness"):
         for module in (REPO / floor).glob("*.py"):

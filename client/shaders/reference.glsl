@@ -137,17 +137,7 @@ vec4 glass_material(uvec4 g) {
 uvec4 glass_at(ivec2 texel) { return texelFetch(ref_glass, texel, 0); }
 vec3 refracted_color_at(ivec2 texel) { return word_color(glass_at(texel).x); }
 
-// Fresnel's reflected share of unpolarised light going from index n1 into n2 at the cosine
-// `cos_i` of the angle of incidence (1 past the critical angle), as the server's.
-float fresnel(float cos_i, float n1, float n2) {
-    float eta = n1 / n2;
-    float sin2_t = eta * eta * max(0.0, 1.0 - cos_i * cos_i);
-    if (sin2_t >= 1.0) return 1.0;
-    float cos_t = sqrt(1.0 - sin2_t);
-    float rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
-    float rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
-    return 0.5 * (rs * rs + rp * rp);
-}
+#include "../../common/shaders/fresnel.glsl"
 
 // The stored path of a transmissive texel: where its light leaves the glass and where the
 // ray it leaves along ends (w = 1) or its direction (w = 0). A thin sheet's light leaves

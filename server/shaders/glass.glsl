@@ -10,17 +10,7 @@ const int MAX_GLASS_SEGMENTS = 4;
 // critical angle; it saves the traces that would carry a few per cent).
 const float MIN_INSIDE_REFLECTION = 0.1;
 
-// Fresnel's reflected share of unpolarised light going from index n1 into n2, at the cosine
-// `cos_i` of the angle of incidence (1 past the critical angle: total internal reflection).
-float fresnel(float cos_i, float n1, float n2) {
-    float eta = n1 / n2;
-    float sin2_t = eta * eta * max(0.0, 1.0 - cos_i * cos_i);
-    if (sin2_t >= 1.0) return 1.0;
-    float cos_t = sqrt(1.0 - sin2_t);
-    float rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
-    float rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
-    return 0.5 * (rs * rs + rp * rp);
-}
+#include "../../common/shaders/fresnel.glsl"
 
 // A point just off `surface` on the side `side` points to (the offset of the mirror rays).
 vec3 nudged(vec3 surface, vec3 side) {
