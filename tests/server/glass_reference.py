@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from rwarp.common.scene import Mesh, Quad, Scene, Sphere
 from rwarp.server.environment import sample_equirect
-from tests.server.reference import ray_quad, ray_sphere
+from tests.server.reference import ray_quad, ray_sphere, ray_triangles
 
 Array = NDArray[np.float64]
 MAX_SEGMENTS = 4  # internal segments, as documented
@@ -74,28 +74,22 @@ def trace(scene: Scene, origins: Array, dirs: Array) -> tuple[Array, NDArray[np.
 
 
 def ray_mesh(origins: Array, dirs: Array, mesh: Mesh) -> tuple[Array, Array]:
-    """Nearest hit distance (inf: none) of each ray with a mesh, and the interpolated vertex
-    normal there (Moller-Trumbore over every triangle)."""
-    best = np.full(origins.shape[:-1], np.inf)
-    normals = np.zeros_like(origins)
-    for face in mesh.faces:
-        a, b, c = mesh.vertices[face]
-        e1, e2 = b - a, c - a
-        p = np.cross(dirs, e2)
-        det = np.sum(p * e1, axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / det
-            s = origins - a
-            u = np.sum(s * p, axis=-1) * inv
-            q = np.cross(s, e1)
-            v = np.sum(dirs * q, axis=-1) * inv
-            t = np.sum(e2 * q, axis=-1) * inv
-        hit = (np.abs(det) > 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & (t < best)
-        na, nb, nc = mesh.vertex_normals[face]
-        normal = (1 - u - v)[..., None] * na + u[..., None] * nb + v[..., None] * nc
-        best = np.where(hit, t, best)
-        normals = np.where(hit[..., None], np.nan_to_num(normal), normals)
-    return best, normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-30)
+    """Nearest hit distance (inf: none) of each ray with a mesh (every triangle tried), and
+    the vertex normal interpolated there (barycentric weights of the hit point)."""
+    corners = mesh.vertices[mesh.faces]
+    t, index = ray_triangles(origins, dirs, corners)
+    hit = index >= 0
+    a, b, c = (corners[np.maximum(index, 0), k] for k in range(3))
+    point = origins + np.where(hit, t, 0.0)[..., None] * dirs
+    e1, e2, d = b - a, c - a, point - a
+    d11, d12, d22 = (np.sum(x * y, axis=-1) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+    d1, d2 = np.sum(d * e1, axis=-1), np.sum(d * e2, axis=-1)
+    det = np.where(hit, d11 * d22 - d12 * d12, 1.0)
+    u, v = (d22 * d1 - d12 * d2) / det, (d11 * d2 - d12 * d1) / det
+    na, nb, nc = (mesh.vertex_normals[mesh.faces[np.maximum(index, 0), k]] for k in range(3))
+    normal = (1 - u - v)[..., None] * na + u[..., None] * nb + v[..., None] * nc
+    normal = np.where(hit[..., None], normal, 0.0)
+    return t, normal / np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
 
 
 def shade(scene: Scene, ids: NDArray[np.int64], normals: Array) -> Array:
