@@ -19,7 +19,8 @@ from rwarp.common.packed_frame import (
     Quantisation,
     word_defines,
 )
-from rwarp.server.raytracer import LOCAL_SIZE, SHADER_DIR, quantisation_uniforms
+from rwarp.server.packed_output import quantisation_uniforms
+from rwarp.server.raytracer import LOCAL_SIZE, SHADER_DIR
 from rwarp.server.shader_bindings import FRAME_BINDING, PACK_PLANES_BINDING, binding_defines
 
 

@@ -39,6 +39,7 @@ from rwarp.common.scene import Scene
 from rwarp.server.bvh import MAX_DEPTH
 from rwarp.server.float_layers import FRAME_BUFFERS, read_layers
 from rwarp.server.glass_pass import clear, glass_list, run_glass_pass
+from rwarp.server.packed_output import PackedBuffers, quantisation_uniforms
 from rwarp.server.scene_packing import pack_scene, shader_constants
 from rwarp.server.shader_bindings import (
     BINDINGS_IN_USE,
@@ -69,18 +70,6 @@ class RenderTimings:
     @property
     def total_ms(self) -> float:
         return self.primary_ms + self.smoothing_ms + self.reflection_ms + self.readback_ms
-
-
-def quantisation_uniforms(q: Quantisation) -> dict[str, object]:
-    """The uniforms of shaders/packing.glsl for a codec's quantisation."""
-    return {
-        "normal_top": float((1 << q.normal_bits) - 1),
-        "color_top": float((1 << q.color_bits) - 1),
-        "depth_step": float(q.depth_step or 0.0),
-        "distance_step": float(q.distance_step or 0.0),
-        "depth_mantissa": q.depth_mantissa,
-        "distance_mantissa": q.distance_mantissa,
-    }
 
 
 class Raytracer:
@@ -114,13 +103,12 @@ class Raytracer:
         self.environment = self._upload_environment(scene.environment.image)
         self._frame: dict[str, moderngl.Buffer] = {}
         self._frame_size = (0, 0)
-        self._packed: dict[str, moderngl.Buffer] = {}
-        self._packed_size = (0, 0)
         self._empty_program: moderngl.ComputeShader | None = None
         self.reflectivity = self.packed.materials[: max(1, len(scene.objects)), 3].copy()
         # The glass table of packed frames and the planes they hold (glass planes last).
         self.glass = None if self.packed.glass is None else self.packed.glass[:, :3].copy()
         self.plane_names = PLANE_NAMES + (GLASS_PLANES if self.glass is not None else ())
+        self._packed = PackedBuffers(self.ctx, len(self.plane_names), self.glass is not None)
 
     def _program(self, name: str) -> moderngl.ComputeShader:
         """One of fused / primary / reflection, optionally ``_packed`` (compiled on first use)."""
@@ -219,7 +207,7 @@ class Raytracer:
         shape = self.packed_shape(width, height)
         if out is not None and (out.shape != shape or out.dtype != np.uint32):
             raise ValueError(f"out must be uint32 of shape {shape}")
-        buffers = self._packed_buffers(width, height, smooth_normals != "off")
+        buffers = self._packed.get(width, height, smooth_normals != "off")
         self._set_quantisation(quantisation, smooth_normals != "off")
         start = time.perf_counter()
         stages = self._trace(camera, width, height, smooth_normals, buffers, "_packed")
@@ -230,10 +218,7 @@ class Raytracer:
             for name in self.plane_names
             if smooth_normals != "off" or name != "reflection_normal"
         ]
-        planes = buffers["planes"]
-        for index, name in enumerate(self.plane_names):
-            if name in names:
-                self._read_plane(planes, index, out[index])
+        self._packed.read([self.plane_names.index(name) for name in names], out)
         frame = PackedFrame(
             width,
             height,
@@ -255,9 +240,6 @@ class Raytracer:
     def allocate_packed_frame(self, width: int, height: int) -> NDArray[np.uint32]:
         """Host memory for one packed frame, reusable through ``render_packed(out=...)``."""
         return np.empty(self.packed_shape(width, height), np.uint32)
-
-    def _read_plane(self, planes: moderngl.Buffer, index: int, out: NDArray[np.uint32]) -> None:
-        planes.read_into(out, size=out.nbytes, offset=index * out.nbytes)
 
     def _check_request(self, width: int, height: int, smooth_normals: str) -> None:
         if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
@@ -334,23 +316,6 @@ class Raytracer:
         self._set_camera(program, camera, proj, width, height)
         run_glass_pass(self.calls, program, listed, LOCAL_SIZE[0] * LOCAL_SIZE[1])
 
-    def _packed_buffers(
-        self, width: int, height: int, smoothed: bool
-    ) -> dict[str, moderngl.Buffer]:
-        if self._packed_size != (width, height):
-            for buffer in self._packed.values():
-                buffer.release()
-            self._packed = {
-                "planes": self.ctx.buffer(reserve=4 * len(self.plane_names) * width * height)
-            }
-            if self.glass is not None:
-                self._packed["glass_pixels"] = glass_list(self.ctx, width, height)
-            self._packed_size = (width, height)
-        if smoothed and "position_t" not in self._packed:
-            for name in SCRATCH_BUFFERS:
-                self._packed[name] = self.ctx.buffer(reserve=16 * width * height)
-        return self._packed
-
     def _set_quantisation(self, q: Quantisation, smoothed: bool) -> None:
         values = quantisation_uniforms(q)
         names = ["primary_packed", "reflection_packed"] if smoothed else ["fused_packed"]
@@ -410,16 +375,17 @@ class Raytracer:
         placeholder = self.ctx.buffer(reserve=16)
         for binding in range(BINDINGS_IN_USE):
             placeholder.bind_to_storage_buffer(binding)
-        for buffer in [*self._frame.values(), *self._packed.values()]:
+        for buffer in self._frame.values():
             buffer.release()
+        self._packed.release()
         self.smoother.release_scratch()
         if self._empty_program is None:
             self._empty_program = self.ctx.compute_shader(EMPTY_PROGRAM)
         self.calls.dispatch(self._empty_program, (1, 1, 1))
         self.calls.finish()
         placeholder.release()
-        self._frame, self._packed = {}, {}
-        self._frame_size = self._packed_size = (0, 0)
+        self._frame = {}
+        self._frame_size = (0, 0)
 
     def release(self) -> None:
         self.release_frame_buffers()
