@@ -1,9 +1,8 @@
-"""Coverage on fast turns at equal server pixels: the plain guard band (0.2), a plain band as
-wide as the pixel budget allows (0.47: 1.5 x the pixels of 0.2), and the adaptive guard band
-(``--guard-budget 1.5``: margins per axis sized from the recent turns, density lowered to stay
-within 1.5 x the plain band's pixels), each shown by ``full`` and by ``full+2ref`` (the
-previous reference fills what the newest misses). Appends a table to BENCHMARKS.md and a chart
-to bench/charts/coverage.png.
+"""Coverage on fast turns: the plain guard band (0.2), a plain band 1.5 x its pixels (0.47), and
+the adaptive guard band (``--guard-budget 2``, the default: margins per axis sized from the
+prediction's recent misses, at the display's density, within 2 x the plain band's pixels),
+each shown by ``full`` and by ``full+2ref`` (the previous reference fills what the newest
+misses). Appends a table to BENCHMARKS.md and a chart to bench/charts/coverage.png.
 
 Usage: python bench/coverage.py [--paths shake,turn,stopgo,orbit] [--seconds 1.5] [--keep DIR]
 
@@ -27,11 +26,11 @@ from rwarp.common.gl import create_context
 
 PATHS = ("shake", "turn", "stopgo", "orbit")
 METHODS = ("full", "full+2ref")
-# (label, harness options): equal server pixels for the last two.
+# (label, harness options)
 BANDS = (
-    ("plain 0.2", ["--guard-band", "0.2"]),
-    ("plain 0.47", ["--guard-band", "0.47"]),
-    ("adaptive 1.5x", ["--guard-band", "0.2", "--guard-budget", "1.5"]),
+    ("plain 0.2", ["--guard-band", "0.2", "--guard-budget", "0"]),
+    ("plain 0.47", ["--guard-band", "0.47", "--guard-budget", "0"]),
+    ("adaptive 2x", ["--guard-band", "0.2", "--guard-budget", "2"]),
 )
 CHARTS = Path(__file__).resolve().parent / "charts"
 
@@ -94,7 +93,9 @@ def main() -> None:
     command = "python bench/coverage.py"
     command += "" if args.paths == ",".join(PATHS) else f" --paths {args.paths}"
     command += "" if args.seconds == 1.5 else f" --seconds {args.seconds:g}"
-    append_section("Coverage on fast turns at equal server pixels", command, machine, body)
+    append_section(
+        "Coverage on fast turns: the adaptive band at full density", command, machine, body
+    )
 
 
 def draw(chart: dict[str, list[tuple[str, float, float]]]) -> None:

@@ -109,9 +109,10 @@ class SessionParams(FieldChecks):
 
     guard_budget: float = _param(
         _floats(0.0, 16.0),
-        "adaptive guard band: the band widens to cover the recent turns, its density lowered so "
-        "a reference takes at most this many times the plain band's pixels; 0: a fixed band",
-        default=0.0,
+        "adaptive guard band: while the camera turns (and while the session is young) the band "
+        "widens to cover it, to at most this many times the plain band's pixels; 0: fixed",
+        wire_default=0.0,
+        tool_default=2.0,
         metavar="TIMES",
     )
     density: float = _param(
@@ -152,12 +153,6 @@ class SessionParams(FieldChecks):
     def reference_size(self) -> tuple[int, int]:
         """The rendered size, guard band included (the plain band's, with an adaptive one)."""
         return guard_band_size(self.width, self.height, self.guard_band)
-
-    @property
-    def max_reference_pixels(self) -> int:
-        """The most pixels a reference of this session takes."""
-        width, height = self.reference_size
-        return int(width * height * max(1.0, self.guard_budget))
 
 
 def session_fields() -> tuple[Field[Any], ...]:

@@ -94,6 +94,9 @@ class SessionState:
         self.key_wanted = False
         self._intra_from = -1  # the newest frame sent as an intra frame on request
         self._poses: deque[PoseSample] = deque(maxlen=PREDICTION_SAMPLES)
+        # The pose each of those cameras' reference is rendered at (predicted or its own), for
+        # the adaptive guard band's measure of the prediction's misses.
+        self._predicted: deque[PoseSample] = deque(maxlen=PREDICTION_SAMPLES)
 
     def parse(self, data: bytes) -> Message:
         """The client's message, or the ``ErrorMessage`` answering a bad ``SessionSettings``
@@ -128,14 +131,11 @@ class SessionState:
         checked apart, by the render process: ``scene_refusal``)."""
         width, height = params.reference_size
         limit = self.limits.max_pixels
-        if params.max_reference_pixels > limit:
-            budget = f" and guard budget {params.guard_budget:g}" if params.guard_budget else ""
+        if width * height > limit:
             raise SettingsError(
                 CloseCode.INVALID_DATA,
                 f"resolution {params.width}x{params.height} with guard band {params.guard_band:g}"
-                f"{budget} renders {width}x{height} pixels"
-                f"{f' (up to {params.max_reference_pixels})' if budget else ''}"
-                f", more than this server's limit of {limit}",
+                f" renders {width}x{height} pixels, more than this server's limit of {limit}",
             )
         if self.last_camera is not None:
             try:
@@ -175,24 +175,31 @@ class SessionState:
     def camera(self, update: CameraUpdate, received_at: float) -> ErrorMessage | None:
         """Make ``update`` the camera to render next (None), or the error that answers it."""
         assert self.params is not None
-        if not self._poses or update.client_time_ms > self._poses[-1].time_ms:
+        added = not self._poses or update.client_time_ms > self._poses[-1].time_ms
+        if added:
             self._poses.append(PoseSample(update.client_time_ms, update.view))
         view = update.view
         newest = self._poses[-1].time_ms == update.client_time_ms
         if update.predict_ms > 0.0 and newest:
             view = predict_view(self._poses, update.predict_ms)
+        if added:
+            self._predicted.append(PoseSample(update.client_time_ms, view))
         params = self.params
         band: tuple[Margin, float] = params.guard_band, 1.0
         if params.guard_budget > 0.0 and newest:
-            band = adaptive_band(
+            margin = adaptive_band(
                 self._poses,
                 update.lead_ms,
                 update.fov_y_deg,
                 params.width,
                 params.height,
                 params.guard_band,
-                params.guard_budget,
+                # An adaptive band stays within this server's limit (a budget is a most).
+                min(params.guard_budget, self.limits.max_pixels / np.prod(params.reference_size)),
+                PREDICTION_SAMPLES,
+                self._predicted if update.predict_ms > 0.0 else (),
             )
+            band = margin, 1.0
         try:
             frame_request(update, params, received_at, view, band)
         except ValueError as error:

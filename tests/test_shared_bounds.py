@@ -76,4 +76,5 @@ def test_the_largest_reference_a_server_allows_fits_in_a_frame() -> None:
 
 def test_the_smallest_session_fits_the_smallest_pixel_limit() -> None:
     smallest = SessionParams(scene="thesis", width=MIN_SIDE, height=MIN_SIDE)
-    assert smallest.max_reference_pixels == setting_bound("max_pixels", "ge")
+    width, height = smallest.reference_size
+    assert width * height == setting_bound("max_pixels", "ge")

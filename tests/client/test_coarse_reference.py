@@ -1,13 +1,13 @@
-"""A reference from the adaptive guard band (server/adaptive_guard.py): wider than the display
-sideways and rendered at a lower sample density. The warp must take it as it is (its own size
-and field of view) and cover a turn the plain band cannot, close to a raytrace at the display
-camera."""
+"""A reference wider than the display sideways (the adaptive guard band's,
+server/adaptive_guard.py) rendered at a lower sample density (what the auto codec picks on a
+thin link, ``SessionParams.density``). The warp must take it as it is (its own size and field
+of view) and cover a turn the plain band cannot, close to a raytrace at the display camera."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from rwarp.common.camera import guard_band
+from rwarp.common.camera import guard_band, guard_band_size
 from rwarp.common.pose_prediction import PoseSample
 from rwarp.server.adaptive_guard import adaptive_band
 from tests.client.warp_bench import HEIGHT, WIDTH, Bench, psnr, turned
@@ -17,9 +17,12 @@ def test_a_coarse_wide_reference_covers_a_turn_the_plain_band_cannot(bench: Benc
     start = bench.camera("thesis")
     display = turned(start, 14.0)
     truth = bench.render("thesis", display).final
-    # The band the server sizes from these two poses, within 1.5 x the plain band's pixels.
+    # The band the server sizes from these two poses (a history full at two), at the density
+    # that keeps it within 1.5 x the plain band's pixels.
     history = [PoseSample(0.0, start.view()), PoseSample(100.0, display.view())]
-    margin, density = adaptive_band(history, 100.0, start.fov_y_deg, WIDTH, HEIGHT, 0.2, 1.5)
+    margin = adaptive_band(history, 100.0, start.fov_y_deg, WIDTH, HEIGHT, 0.2, 8.0, 2)
+    plain_band = np.prod(guard_band_size(WIDTH, HEIGHT, 0.2))
+    density = float(np.sqrt(1.5 * plain_band / np.prod(guard_band_size(WIDTH, HEIGHT, margin))))
     assert margin[0] > margin[1] > 0.2 and density < 1.0
     results = {}
     for name, band, scale in [("plain", 0.2, 1.0), ("adaptive", margin, density)]:

@@ -6,18 +6,20 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
-from rwarp.common.camera import Camera, guard_band, guard_band_size
+from rwarp.common.camera import Camera, guard_band_size
 from rwarp.common.pose_prediction import PoseSample
 from rwarp.server.adaptive_guard import (
     MARGIN_STEP,
     MAX_MARGIN,
     adaptive_band,
-    budget_density,
+    largest_misses,
     largest_turns,
     margin_for_turn,
+    warming_up,
+    widest_even_margin,
+    within_budget,
 )
 
 LEVEL = Camera.look_at((0.0, 1.0, 5.0), (0.0, 1.0, 0.0), fov_y_deg=60.0)  # looks along -z
@@ -86,36 +88,80 @@ def test_the_margin_is_the_smallest_step_that_covers_the_turn(
     assert round(margin / MARGIN_STEP, 9).is_integer()
 
 
-def test_the_density_keeps_the_reference_within_the_budget() -> None:
-    display = Camera.look_at((0.0, 5.0, 9.0), (0.0, 1.0, -1.0), fov_y_deg=60.0)
-    plain = np.prod(guard_band_size(320, 180, 0.2))
-    for margin in [(0.2, 0.2), (1.2, 0.3), (2.0, 2.0)]:
-        density = budget_density(320, 180, margin, 1.5 * plain)
-        wide, width, height = guard_band(display, 320, 180, margin, density)
-        assert width * height <= 1.5 * plain
-        full_width, full_height = guard_band_size(320, 180, margin)
-        if density < 1.0:
-            assert width * height > 0.97 * 1.5 * plain  # rounded down only
-            # The same field at fewer pixels: the field of view is the full-density one's.
-            assert wide.fov_y_deg == pytest.approx(
-                guard_band(display, 320, 180, margin)[0].fov_y_deg
-            )
-        else:
-            assert (width, height) == (full_width, full_height)
+PLAIN = 384 * 216  # 320x180 with the 0.2 band
+
+
+def pixels(margin: tuple[float, float] | float) -> int:
+    width, height = guard_band_size(320, 180, margin)
+    return width * height
+
+
+def test_a_band_over_the_budget_shrinks_both_margins_by_one_factor() -> None:
+    assert within_budget(320, 180, (0.6, 0.3), 0.2, 2.0 * PLAIN) == (0.6, 0.3)  # fits
+    sideways, updown = within_budget(320, 180, (1.8, 0.6), 0.2, 1.5 * PLAIN)
+    assert pixels((sideways, updown)) <= 1.5 * PLAIN
+    for value in (sideways, updown):
+        assert round(value / MARGIN_STEP, 9).is_integer()
+    # The excess over the plain band keeps its proportion (4 : 1), up to the rounding down.
+    assert (sideways - 0.2) / 1.6 == pytest.approx((updown - 0.2) / 0.4, abs=0.15)
+    assert sideways > 0.2 and pixels((sideways + MARGIN_STEP, updown)) > 1.5 * PLAIN * 0.97
+    # A budget below the plain band leaves the plain band.
+    assert within_budget(320, 180, (1.0, 1.0), 0.2, 0.5 * PLAIN) == (0.2, 0.2)
+
+
+def test_the_widest_even_margin_within_a_budget() -> None:
+    # 0.65: 528 x 298 = 157,344 <= 165,888; 0.7: 544 x 306 = 166,464 > 165,888.
+    assert widest_even_margin(320, 180, 0.2, 2.0 * PLAIN) == 0.65
+    assert widest_even_margin(320, 180, 0.2, PLAIN) == 0.2
+    assert widest_even_margin(320, 180, 0.2, 100.0 * PLAIN) == MAX_MARGIN
+
+
+def test_a_young_history_is_warming_up() -> None:
+    poses = samples((0, 1, 0), [0, 1, 2, 3, 4], dt_ms=50.0)  # spans 200 ms
+    assert warming_up(poses, 100.0, capacity=24)  # < 250 ms
+    assert not warming_up(poses[:5] + samples((0, 1, 0), [0], 100.0)[:0], 100.0, capacity=5)
+    longer = samples((0, 1, 0), [0] * 7, dt_ms=50.0)  # spans 300 ms
+    assert not warming_up(longer, 250.0, capacity=24)
+    assert warming_up(longer, 500.0, capacity=24)  # 1.25 leads of 400 ms not yet seen
+
+
+def test_a_prediction_that_follows_a_steady_turn_misses_only_the_spread_of_ages() -> None:
+    """Each reference rendered for the pose 200 ms on, shown 160..250 ms later: a prediction
+    that is right leaves only the spread of the frames' ages to cover (one camera either
+    side: 3 degrees); rendering where each camera was leaves the whole turn."""
+    degrees = [3.0 * i for i in range(24)]  # 90 deg/s, one camera every 33 1/3 ms
+    shown = samples((0, 1, 0), degrees, dt_ms=100.0 / 3.0)
+    right = [
+        PoseSample(pose.time_ms, LEVEL.turned((0, 1, 0), math.radians(angle + 18.0)).view())
+        for pose, angle in zip(shown, degrees, strict=True)
+    ]
+    sideways, updown = largest_misses(shown, right, 200.0, TAN_Y, ASPECT)
+    assert sideways == pytest.approx(math.radians(3.0))
+    assert updown == pytest.approx(corner_swing(math.radians(3.0), TAN_Y * ASPECT, TAN_Y))
+    # Rendered where each camera was (no prediction): shown up to 7 cameras (233 ms) later.
+    sideways, _ = largest_misses(shown, shown, 200.0, TAN_Y, ASPECT)
+    assert sideways == pytest.approx(math.radians(21.0))
+    assert largest_misses(shown[:2], shown[:2], 200.0, TAN_Y, ASPECT) == (0.0, 0.0)
 
 
 def test_a_still_camera_keeps_the_plain_band_and_a_swing_widens_it() -> None:
-    still = samples((0, 1, 0), [0, 0, 0, 0])
-    assert adaptive_band(still, 200.0, 60.0, 320, 180, 0.2, 1.5) == ((0.2, 0.2), 1.0)
+    still = samples((0, 1, 0), [0] * 8)  # 350 ms: past the warm-up
+    assert adaptive_band(still, 200.0, 60.0, 320, 180, 0.2, 2.0, 24) == (0.2, 0.2)
+    assert adaptive_band(still[:3], 200.0, 60.0, 320, 180, 0.2, 2.0, 24) == (0.65, 0.65)
     swing = samples((0, 1, 0), [0, 8, 0, -8, 0, 8], dt_ms=100.0)
-    (sideways, updown), density = adaptive_band(swing, 160.0, 60.0, 320, 180, 0.2, 1.5)
+    sideways, updown = adaptive_band(swing, 160.0, 60.0, 320, 180, 0.2, 4.0, 24)
     # 200 ms span (1.25 leads): the largest turn is 16 degrees, covered 1.25 times.
     tan_x = TAN_Y * 320 / 180
     turn = math.radians(16)
     assert sideways == margin_for_turn(1.25 * turn, tan_x)
     assert updown == margin_for_turn(1.25 * corner_swing(turn, tan_x, TAN_Y), TAN_Y)
     assert sideways > updown > 0.2
-    assert density == budget_density(320, 180, (sideways, updown), 1.5 * 384 * 216) < 1.0
-    # Before a lead is measured every turn in the history counts.
-    unmeasured = adaptive_band(swing, 0.0, 60.0, 320, 180, 0.2, 1.5)
-    assert unmeasured[0][0] == sideways
+    # Within a smaller budget: the widest that fits, at the display's density.
+    assert pixels(adaptive_band(swing, 160.0, 60.0, 320, 180, 0.2, 1.5, 24)) <= 1.5 * PLAIN
+    # Before a lead is measured every turn in the history counts, and the history is young
+    # however long it is (until it fills): at least the widest even band within the budget.
+    unmeasured = adaptive_band(swing, 0.0, 60.0, 320, 180, 0.2, 4.0, 24)
+    even = widest_even_margin(320, 180, 0.2, 4.0 * PLAIN)
+    assert even > sideways
+    assert unmeasured == within_budget(320, 180, (even, even), 0.2, 4.0 * PLAIN) == (even, even)
+    assert adaptive_band(swing, 0.0, 60.0, 320, 180, 0.2, 4.0, 6) == (sideways, updown)  # full

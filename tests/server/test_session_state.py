@@ -233,40 +233,53 @@ def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> N
         camera = CAMERA.turned((0.0, 1.0, 0.0), math.radians(degrees))
         return CameraUpdate(int(time_ms), time_ms, camera.view(), 60.0, lead_ms=lead_ms)
 
-    def sizes(**changes: object) -> list[tuple[int, int, float]]:
+    def sizes(swing_ms: float = 1000.0, **changes: object) -> list[tuple[int, int, float]]:
+        """A swing of +-10 degrees, then a drift at 0.25 deg/s (a new view each time) to 2 s."""
         state = running(**changes)
+        drift = 0.25 / 1000.0
         answers = [
-            request_for(state, swung(t, 10.0 * math.sin(t / 100.0)), 0.0)
-            for t in range(0, 1000, 40)
+            request_for(
+                state, swung(t, 10.0 * math.sin(min(t, swing_ms) / 100.0) + drift * t), 0.0
+            )
+            for t in range(0, 2000, 40)
         ]
         assert all(isinstance(a, FrameRequest) for a in answers)
         return [(a.width, a.height, a.camera.fov_y_deg) for a in answers]  # type: ignore[union-attr]
 
     plain_size = (384, 216)  # 320x180 with the 0.2 band
     assert {size[:2] for size in sizes()} == {plain_size}  # guard_budget 0: the plain band
-    adaptive = sizes(guard_budget=1.5)
-    assert adaptive[0][:2] == plain_size  # no turn seen yet
-    assert all(w * h <= 1.5 * 384 * 216 for w, h, _ in adaptive)
-    widest = max(adaptive, key=lambda size: size[0] / size[1])
+    adaptive = sizes(guard_budget=2.0)
+    # Warming up (the history spans < 250 ms): the widest even band within 2 x 82,944 pixels:
+    # margin 0.65 is 320 + 2 * 104 by 180 + 2 * 59 = 157,344 pixels; 0.7 would be 166,464.
+    assert adaptive[0][:2] == (528, 298)
+    assert all(w * h <= 2.0 * 384 * 216 for w, h, _ in adaptive)
+    swinging = adaptive[10:25]  # 400..960 ms
+    widest = max(swinging, key=lambda size: size[0] / size[1])
     # The swing is about the world's up axis: the band widens sideways far more than up/down.
-    assert widest[0] / widest[1] > 1.1 * 384 / 216
-    # And the field of view grows with it, at the reduced density: rows = 180 * (1 + margin)
-    # * density, so the vertical field stays at least the plain band's.
-    assert widest[2] >= 2 * math.degrees(math.atan(math.tan(math.radians(30)) * 1.2)) - 1e-9
+    assert widest[0] / widest[1] > 1.05 * 384 / 216
+    # At the display's density: the field of view grows with the rows, 2 atan(tan 30 * rows
+    # / 180).
+    for width, height, fov in adaptive:
+        assert fov == pytest.approx(
+            2 * math.degrees(math.atan(math.tan(math.radians(30)) * height / 180)), abs=1e-9
+        )
+    # Slow for more than 1.25 leads: back to the plain band.
+    assert adaptive[-1][:2] == plain_size
     # A client that measured no lead yet: every turn in the history counts.
-    state = running(guard_budget=1.5)
-    for t in range(0, 400, 40):
+    state = running(guard_budget=2.0)
+    for t in range(0, 800, 40):
         answer = request_for(state, swung(t, 10.0 * math.sin(t / 100.0), lead_ms=0.0), 0.0)
     assert isinstance(answer, FrameRequest) and answer.width > plain_size[0]
 
 
-def test_a_guard_budget_over_the_pixel_limit_is_refused_with_the_numbers() -> None:
+def test_a_guard_budget_past_the_pixel_limit_is_held_to_the_limit() -> None:
+    """5 x 82,944 pixels would pass the limit of 400,000: the band widens to the limit only
+    (a budget is a most; the session goes on)."""
     state = running()
-    with pytest.raises(SettingsError) as info:
-        state.settings(SessionSettings(guard_budget=5.0))  # 5 x 82,944 > 400,000
-    assert "with guard band 0.2 and guard budget 5 renders 384x216 pixels (up to 414720)" in (
-        info.value.message
-    )
+    state.apply(state.settings(SessionSettings(guard_budget=5.0)), 0.0)
+    first = request_for(state, update(seq=1), 0.0)  # warming up: the widest even band
+    assert isinstance(first, FrameRequest)
+    assert 0.9 * 400_000 < first.width * first.height <= 400_000
 
 
 def test_a_still_camera_gets_one_best_frame_and_then_unchanged() -> None:
