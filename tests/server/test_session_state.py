@@ -259,7 +259,7 @@ def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> N
     assert widest[0] / widest[1] > 1.05 * 384 / 216
     # At the display's density: the field of view grows with the rows, 2 atan(tan 30 * rows
     # / 180).
-    for width, height, fov in adaptive:
+    for _, height, fov in adaptive:
         assert fov == pytest.approx(
             2 * math.degrees(math.atan(math.tan(math.radians(30)) * height / 180)), abs=1e-9
         )
