@@ -64,6 +64,8 @@ class Case:
     size: tuple[int, int] = (320, 180)
     quick_size: tuple[int, int] = (160, 90)
     guard_band: float = HARNESS_SESSION.guard_band
+    # The cases about what lies past the band's edge keep it fixed (0): the default widens it.
+    guard_budget: float = HARNESS_SESSION.guard_budget
     # The suite measures the warp, not the link: its references are lossless, so that what a
     # case finds is the method's (the adaptive codec's choices are measured in bench/).
     codec: str = "lossless"
@@ -83,6 +85,7 @@ class Case:
                 width=width,
                 height=height,
                 guard_band=self.guard_band,
+                guard_budget=self.guard_budget,
                 codec=self.codec,
             ),
             display_hz=hz,
@@ -138,9 +141,21 @@ CASES: tuple[Case, ...] = (
     Case(
         "large_rotation",
         "a head shake (+-8 deg at 2.5 Hz, 126 deg/s) with a 100 ms round trip turns the view "
-        "by more than the 5.2 deg the 0.2 guard band covers: the reference has no pixels there",
+        "by more than the 5.2 deg the fixed 0.2 guard band covers: the reference has no pixels "
+        "there",
         "coverage 1 at frame 0, min coverage of full < 0.99 (beyond the guard band)",
         check_large_rotation,
+        "stale,full",
+        path="shake",
+        guard_budget=0.0,
+    ),
+    Case(
+        "adaptive_band",
+        "large_rotation's head shake with the default adaptive guard band (--guard-budget 2): "
+        "the server must widen the band before it has seen the swing, and then by what the "
+        "swing needs, within twice the plain band's pixels",
+        "min coverage of full stays 1",
+        check_within_band,
         "stale,full",
         path="shake",
     ),
@@ -156,10 +171,12 @@ CASES: tuple[Case, ...] = (
     Case(
         "disocclusion",
         "strafing past the big sphere reveals floor and wall behind it that the reference never "
-        "saw: the warp can only fill the holes from the background",
+        "saw: the warp can only fill the holes from the background (fixed band: the holes, "
+        "not the band's edges, are the case)",
         "min coverage < 1, full's worst PSNR 10 dB below frame 0, full still beats stale",
         check_disocclusion,
         "stale,full",
+        guard_budget=0.0,
         **PAST_THE_SPHERE,
     ),
     Case(
@@ -285,6 +302,7 @@ CASES: tuple[Case, ...] = (
         path="shake",
         quick_seconds=0.9,
         quick_display_hz=30.0,
+        guard_budget=0.0,
     ),
     Case(
         "reflection_disocclusion",

@@ -48,7 +48,7 @@ def numbers(suite: tuple[Path, dict[str, Any]], name: str) -> dict[str, float]:
 
 
 def test_registry_names_are_unique_and_quick_runs_are_short() -> None:
-    assert len(set(CASE_NAMES)) == len(CASES) == 21
+    assert len(set(CASE_NAMES)) == len(CASES) == 22
     for case in CASES:
         settings = case.settings(True, None, False, "orbit")
         assert settings.session.width * settings.session.height <= 160 * 90
@@ -83,6 +83,15 @@ def test_large_rotation_leaves_pixels_beyond_the_guard_band(
     assert found["full_first_coverage"] == 1.0
     assert found["full_min_coverage"] < 0.97  # measured 0.908
     assert found["full_mean_psnr"] > found["stale_mean_psnr"] + 5.0  # 32.2 against 21.8
+
+
+def test_the_adaptive_band_covers_the_shake_at_no_lower_psnr(
+    suite: tuple[Path, dict[str, Any]],
+) -> None:
+    found = numbers(suite, "adaptive_band")
+    fixed = numbers(suite, "large_rotation")  # the same shake with the fixed 0.2 band
+    assert found["full_min_coverage"] == 1.0  # the fixed band: 0.908
+    assert found["full_mean_psnr"] >= fixed["full_mean_psnr"] - 0.05  # 32.63 against 32.42
 
 
 def test_small_rotation_stays_within_the_guard_band(suite: tuple[Path, dict[str, Any]]) -> None:
