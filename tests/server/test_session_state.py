@@ -238,9 +238,7 @@ def test_an_adaptive_guard_band_widens_on_a_swing_within_its_pixel_budget() -> N
         state = running(**changes)
         drift = 0.25 / 1000.0
         answers = [
-            request_for(
-                state, swung(t, 10.0 * math.sin(min(t, swing_ms) / 100.0) + drift * t), 0.0
-            )
+            request_for(state, swung(t, 10.0 * math.sin(min(t, swing_ms) / 100.0) + drift * t), 0.0)
             for t in range(0, 2000, 40)
         ]
         assert all(isinstance(a, FrameRequest) for a in answers)
