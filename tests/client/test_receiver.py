@@ -73,7 +73,11 @@ def test_frames_answer_the_newest_camera_sent(server: ServerUnderTest) -> None:
     assert stats.cameras_sent + stats.cameras_dropped == len(cameras)
     assert stats.cameras_dropped >= len(cameras) - 2  # at most one sent before the rest came
     assert stats.welcome is not None and stats.welcome.width == WIDTH
-    assert frame.frame.width == stats.welcome.reference_width
+    # A young session's first frame takes the adaptive band's widest even band (the tools'
+    # guard budget 2): at least the plain band the Welcome names, within twice its pixels.
+    plain = stats.welcome.reference_width * stats.welcome.reference_height
+    assert frame.frame.width >= stats.welcome.reference_width
+    assert frame.frame.width * frame.frame.height <= 2 * plain
     assert frame.arrays.geometry.shape == (frame.frame.height, frame.frame.width, 4)
     assert stats.rtt_ms is None or stats.rtt_ms >= 0.0
 
@@ -122,7 +126,11 @@ def test_headless_run_writes_frames_for_the_cameras_it_sent(
     for entry in shown:
         assert entry["codec"] in ("lossless", "lossy")
         assert entry["quality"] == (100 if entry["codec"] == "lossless" else 90)
-        assert entry["size"] == [WIDTH + 2 * round(WIDTH * 0.1), HEIGHT + 2 * round(HEIGHT * 0.1)]
+        # The plain 0.2 band, or the adaptive band's (wider, within twice its pixels).
+        plain = [WIDTH + 2 * round(WIDTH * 0.1), HEIGHT + 2 * round(HEIGHT * 0.1)]
+        width, height = entry["size"]
+        assert width >= plain[0] and height >= plain[1]
+        assert width * height <= 2 * plain[0] * plain[1]
     estimated = [entry["link_mbps"] for entry in shown if entry["link_mbps"] is not None]
     assert estimated and min(estimated) > 1.0  # loopback: far above a megabit
     distinct = {entry["frame_number"]: entry["bytes"] for entry in shown}
