@@ -289,6 +289,7 @@ CASES: tuple[Case, ...] = (
         "full+2ref: mean coverage and PSNR not below full's",
         check_two_references,
         "full,full+2ref",
+        guard_budget=0.0,
         **PAST_THE_SPHERE,
     ),
     Case(

@@ -309,11 +309,12 @@ def test_a_fast_turn_gets_wider_references_from_an_adaptive_guard_band(
 ) -> None:
     """Every camera update carries the lead the loop measured (``lead_ms``), predicting or
     not; with ``guard_budget`` the server widens the band over a fast turn (here 360 deg/s:
-    on loopback the lead is tens of ms, and the plain band covers 5 deg)
-    within the budget's pixels, the frames keeping the display's pixel aspect."""
+    on loopback the lead is tens of ms, and the plain band covers 5 deg) within the budget's
+    pixels, the frames keeping the display's pixel aspect. Not predicting: a steady turn the
+    prediction follows needs no wider band (tests/server/test_adaptive_guard.py)."""
     session = SessionParams.tool_defaults(width=WIDTH, height=HEIGHT, guard_budget=1.5)
     receiver = replace(options(server.url), session=session).receiver()
-    loop = DisplayLoop(pipeline, receiver, WIDTH, HEIGHT)
+    loop = DisplayLoop(pipeline, receiver, WIDTH, HEIGHT, predict=False)
     plain_width, plain_height = session.reference_size
     started = time.monotonic()
     widths = []
