@@ -6,7 +6,8 @@ a chart to bench/charts/false_matches.png.
 
 Usage: python bench/false_matches.py [--seconds 1.5] [--keep DIR]
 
-Every run: display 30 Hz, 50 ms each way, ``--render-ms 60``, FLIP off, ``--no-early-exit``
+Every run: display 30 Hz, 50 ms each way, ``--render-ms 60``, FLIP off, ``--no-early-exit``,
+``--no-edge-fallback`` (the edge fallback is on by default since; ``bench/edge_fallback.py``)
 (every search spends its budget, as in issue 13's step comparison), pose prediction on (the
 harness's default), methods ``full@2``,
 ``full@20`` and their ``+bounded`` forms in one run.
@@ -46,6 +47,7 @@ def run(out: Path, index: int, seconds: float) -> dict:
     folder = out / f"run{index}"
     command = [sys.executable, "-m", "rwarp", "harness", "--methods", ",".join(METHODS)]
     command += ["--no-early-exit", "--no-flip", "--seconds", str(seconds), "--display-hz", "30"]
+    command += ["--no-edge-fallback"]  # full@N unguarded; +bounded turns both guards on
     command += [
         "--render-ms",
         "60",

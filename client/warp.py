@@ -305,7 +305,8 @@ class WarpPipeline:
                     "RESTORE_DETAIL": int(
                         settings.restore_detail and layers.smooth_normals != "off"
                     ),
-                    "EDGE_FALLBACK": int(settings.edge_fallback),
+                    # 0: none, 1: sky beside hits, 2: the broad form of --bounded
+                    "EDGE_FALLBACK": settings.edge_fallback * (2 if settings.broad_edges else 1),
                 }
             )
         display_tan = np.array(

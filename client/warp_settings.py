@@ -88,13 +88,20 @@ class WarpSettings:
         True,
         "detail restoration after the search (acts only on layers rendered with smoothed normals)",
     )
-    # Guards against false matches past reflected edges (docs/warp.md "False matches"): the
-    # Gauss-Newton search stays within max_travel x the reference's width of its start (0: no
-    # bound), and a match in an edge cell gives way to the best one outside edges
-    # (edge_fallback). Off by default: they win on the orbit and lose where reflections move
-    # fast (BENCHMARKS.md "False matches past reflected edges"); ``guarded()`` turns them on.
+    # Guards against false matches past reflected edges (docs/warp.md "False matches"): a
+    # match in a cell that mixes sky and hits gives way to the best one outside such cells if
+    # that is within the threshold (edge_fallback; on: +0.08-0.17 dB reflective on the orbit,
+    # strafe and rough, -0.10 on the grazing mirror, BENCHMARKS.md "The edge fallback as the
+    # default"), and the Gauss-Newton search stays within max_travel x the reference's width of
+    # its start (0: no bound; off: it loses where reflections move fast, BENCHMARKS.md "False
+    # matches past reflected edges"). ``guarded()`` turns both on, the fallback in its broad
+    # form (broad_edges: cells between hits 1.5x apart in distance are edges too, and any
+    # clean match replaces an edge one), as the guards were measured there.
     max_travel: float = 0.0
-    edge_fallback: bool = False
+    edge_fallback: bool = _tuned(
+        True, "a match in a cell that mixes sky and hits gives way to an acceptable clean one"
+    )
+    broad_edges: bool = False
     # 2: also warp the reference before the newest and keep, per pixel, the better result
     # (client/shaders/warp_merge.glsl); only for the warping methods.
     references: int = _tuned(
@@ -141,7 +148,7 @@ class WarpSettings:
 
     def guarded(self) -> WarpSettings:
         """These settings with both false-match guards on (the harness's ``+bounded``)."""
-        return replace(self, max_travel=GUARDED_MAX_TRAVEL, edge_fallback=True)
+        return replace(self, max_travel=GUARDED_MAX_TRAVEL, edge_fallback=True, broad_edges=True)
 
     def travel_px(self, reference_width: int) -> float:
         """The search's bound from its start in reference pixels: ``max_travel`` of the width,

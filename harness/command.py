@@ -56,6 +56,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="stop each search once its match is within the threshold (default: run it until "
         "it converges or its steps are spent)",
     )
+    add(
+        "--edge-fallback",
+        dest="edge_fallback",
+        action=argparse.BooleanOptionalAction,
+        default=DEFAULT_SETTINGS.edge_fallback,
+        help="a match in a cell that mixes sky and hits gives way to an acceptable clean one "
+        "(default: on)",
+    )
     add("--render-ms", type=float, help="fixed server time per reference (default: measured)")
     add(
         "--latency-ms",
@@ -208,7 +216,9 @@ def _run_harness_command(args: argparse.Namespace) -> int:
         raise UserError(f"--render-ms must be positive, got {args.render_ms}")
     try:
         session = session_from_args(args, HARNESS_SESSION, HARNESS_SESSION_OPTIONS)
-        methods = tuple(parse_methods(args.methods, args.steps, args.early_exit))
+        methods = tuple(
+            parse_methods(args.methods, args.steps, args.early_exit, args.edge_fallback)
+        )
         network = NetworkProfile(
             latency_ms=latencies[0],
             jitter_ms=args.jitter_ms,

@@ -92,6 +92,7 @@ class HarnessSettings:
         values.update(session)
         values["methods"] = [method.name for method in self.methods]
         values["early_exit"] = all(m.settings.early_exit for m in self.methods)
+        values["edge_fallback"] = all(m.settings.edge_fallback for m in self.methods)
         values["frames"] = self.frames
         return values
 

@@ -62,7 +62,10 @@ class Method:
 
 
 def parse_method(
-    name: str, steps: int = 20, early_exit: bool = DEFAULT_SETTINGS.early_exit
+    name: str,
+    steps: int = 20,
+    early_exit: bool = DEFAULT_SETTINGS.early_exit,
+    edge_fallback: bool = DEFAULT_SETTINGS.edge_fallback,
 ) -> Method:
     """``stale``, ``diffuse``, ``full``, ``full@N``, ``full+thesis``, ``full+aware``,
     ``full+aware+restore`` (and ``@N`` after any ``full`` form), each form also with
@@ -112,6 +115,7 @@ def parse_method(
             steps=steps,
             restore_detail=restore,
             early_exit=early_exit,
+            edge_fallback=edge_fallback,
             references=references,
         )
     except ValueError as error:
@@ -120,15 +124,21 @@ def parse_method(
 
 
 def parse_methods(
-    text: str, steps: str = "", early_exit: bool = DEFAULT_SETTINGS.early_exit
+    text: str,
+    steps: str = "",
+    early_exit: bool = DEFAULT_SETTINGS.early_exit,
+    edge_fallback: bool = DEFAULT_SETTINGS.edge_fallback,
 ) -> list[Method]:
     """A comma-separated method list plus ``full@N`` for each of the comma-separated ``steps``;
-    ``early_exit``: each search stops once its match is within the threshold."""
+    ``early_exit``: each search stops once its match is within the threshold;
+    ``edge_fallback``: ``WarpSettings.edge_fallback`` of the ``full`` forms."""
     names = [name.strip() for name in text.split(",") if name.strip()]
     names += [f"full@{value.strip()}" for value in steps.split(",") if value.strip()]
     if not names:
         raise ValueError("--methods: give at least one method")
-    methods = [parse_method(name, early_exit=early_exit) for name in names]
+    methods = [
+        parse_method(name, early_exit=early_exit, edge_fallback=edge_fallback) for name in names
+    ]
     # One run per configuration: `full` and `full@20` (20 steps is the default) are the same
     # warp, so `--steps 5,20` must not warp and score it twice. The `full@N` name is kept (the
     # search-step charts want that point), otherwise the first; the place is the first one's.

@@ -37,7 +37,7 @@ from rwarp.common.layers import LayerSet
 # The warp's options here: all but the two-reference blend, which needs a stream.
 WARP_COMMAND_OPTIONS = (
     "method", "steps", "threshold_rad", "step_rule", "early_exit", "exit_px", "hole_fill",
-    "fill_radius", "max_footprint_px", "restore_detail", BOUNDED_OPTION,
+    "fill_radius", "max_footprint_px", "restore_detail", "edge_fallback", BOUNDED_OPTION,
 )  # fmt: skip
 # coverage.png: one colour per pixel status (docs/warp.md).
 COVERAGE_COLORS: dict[int, tuple[int, int, int]] = {

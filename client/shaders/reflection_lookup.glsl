@@ -45,14 +45,19 @@ struct Lookup {
     bool edge;       // the cell's texels reflect different things (sky and hits, or far apart)
 };
 
-// Whether the reflected points of a cell's texels lie on different things: sky beside a hit,
-// or hits more than EDGE_RATIO apart in distance from the surface point.
+// Whether the reflected points of a cell's texels lie on different things: sky beside a hit
+// (the silhouette of a reflected object against the sky, where a search finds an exact match
+// that blends both though the display truly sees sky behind the edge) and, with EDGE_FALLBACK
+// 2 (the broad fallback of --bounded), hits more than EDGE_RATIO apart in distance from the
+// surface point. The default (1) leaves the latter alone: measured, they lost on the
+// environment strafe and the grazing mirror (BENCHMARKS.md "The edge fallback as the default").
 const float EDGE_RATIO = 1.5;
 bool edge_cell(vec4 h00, vec4 h10, vec4 h01, vec4 h11) {
     vec4 w = vec4(h00.w, h10.w, h01.w, h11.w);
     bvec4 hit = equal(w, vec4(1.0));
     bvec4 sky = equal(w, vec4(0.0));
     if (any(hit) && any(sky)) return true;
+    if (EDGE_FALLBACK != 2) return false;
     float low = 1e30, high = 0.0;
     vec4 hs[4] = vec4[4](h00, h10, h01, h11);
     for (int i = 0; i < 4; ++i) {
@@ -74,7 +79,7 @@ Lookup look_up(vec2 uv) {
     vec3 d10 = texel_direction(ivec2(far_corner.x, result.base.y));
     vec3 d01 = texel_direction(ivec2(result.base.x, far_corner.y));
     vec3 d11 = texel_direction(far_corner);
-#if EDGE_FALLBACK == 1
+#if EDGE_FALLBACK >= 1
     result.edge = edge_cell(point_at(result.base), point_at(ivec2(far_corner.x, result.base.y)),
                             point_at(ivec2(result.base.x, far_corner.y)), point_at(far_corner));
 #else

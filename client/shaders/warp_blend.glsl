@@ -15,14 +15,15 @@
 // best uv found. Two guards against false matches, which lie past a reflected object's edge,
 // where the bilinear look-up mixes object and background texels, and far from the start:
 // a Gauss-Newton step never takes the search more than max_travel pixels from its start,
-// and with EDGE_FALLBACK a best match in an edge cell (its texels reflect sky and hits, or
-// hits more than 1.5 times apart) gives way to the best one seen in a cell that is none.
+// and with EDGE_FALLBACK a best match in an edge cell (its texels reflect sky and hits; in
+// the broad form also hits more than 1.5 times apart) gives way to the best one seen in a
+// cell that is none (if that is within the threshold; in the broad form, any).
 // Pixels no warped point reached show the stale image there (and are counted as undefined);
 // so do, for the stale method, pixels the reference does not cover.
 // Defines: LOCAL_X, LOCAL_Y, METHOD_STALE, METHOD_DIFFUSE or METHOD_FULL; for the warping
 // methods FILL_RADIUS (0: no filling) and FILL_FARTHEST or FILL_NEAREST; for FULL: MAX_STEPS,
 // STEP_GAUSS_NEWTON | STEP_NORMALIZED | STEP_THESIS, EARLY_EXIT (0/1), RESTORE_DETAIL (0/1),
-// EDGE_FALLBACK (0/1).
+// EDGE_FALLBACK (0 off, 1 sky beside hits, 2 the broad form of --bounded).
 
 layout(local_size_x = LOCAL_X, local_size_y = LOCAL_Y) in;
 

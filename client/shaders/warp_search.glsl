@@ -96,7 +96,12 @@ Lookup search(vec2 start, vec3 r, out vec2 best_uv, out float best_error, out in
             clean_uv = uv;
         }
     }
-    if (EDGE_FALLBACK == 1 && best.edge && clean_error < INVALID) {  // may be a false match
+    // A best match in an edge cell may be a false one: the best match seen in a clean cell
+    // takes its place if it is itself acceptable (within the threshold; the broad fallback,
+    // EDGE_FALLBACK 2, takes any); otherwise the edge match, the better of two doubtful ones,
+    // stays.
+    float acceptable = EDGE_FALLBACK == 2 ? INVALID : threshold_chord;
+    if (EDGE_FALLBACK >= 1 && best.edge && clean_error < acceptable) {
         best_uv = clean_uv;
         best_error = clean_error;
         return clean;

@@ -1,8 +1,11 @@
-"""The false-match guards (``WarpSettings.guarded()``: a bounded search and the edge fallback)
-against raytraced truth on thesis: past a reflected object's edge more search steps find false
-matches, so without the guards 20 steps score below 2; with them 20 steps do not lose."""
+"""The false-match guards against raytraced truth on thesis: past a reflected object's edge
+more search steps find false matches, so without the guards 20 steps score below 2; the edge
+fallback (``WarpSettings.edge_fallback``, the default) wins back part of it on every move, and
+both guards of ``--bounded`` (``guarded()``: the bound and the broad fallback) all of it."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -16,7 +19,7 @@ def reflective_psnr(bench: Bench, settings: WarpSettings, move: tuple[float, flo
     start = bench.camera("thesis")
     camera = turned(moved(start, move[0]), move[1])
     truth = bench.render("thesis", camera)
-    fields = ("method", "steps", "early_exit", "max_travel", "edge_fallback")
+    fields = ("method", "steps", "early_exit", "max_travel", "edge_fallback", "broad_edges")
     result = bench.warp(
         bench.reference("thesis"), camera, **{k: getattr(settings, k) for k in fields}
     )
@@ -24,20 +27,34 @@ def reflective_psnr(bench: Bench, settings: WarpSettings, move: tuple[float, flo
     return psnr(result.color, truth.final, mask)
 
 
-def test_more_steps_lose_without_the_guards_and_not_with_them(bench: Bench) -> None:
-    scores = {}
-    for guarded in (False, True):
-        for steps in (2, 20):
-            settings = WarpSettings("full", steps=steps, early_exit=False)
-            settings = settings.guarded() if guarded else settings
-            scores[guarded, steps] = np.array([reflective_psnr(bench, settings, m) for m in MOVES])
+def test_more_steps_lose_without_the_guards_and_the_edge_fallback_wins_some_back(
+    bench: Bench,
+) -> None:
+    ways = {
+        "unguarded": WarpSettings("full", early_exit=False, edge_fallback=False),
+        "fallback": WarpSettings("full", early_exit=False),  # the default's guard
+        "guarded": WarpSettings("full", early_exit=False).guarded(),
+    }
+    scores = {
+        (way, steps): np.array(
+            [reflective_psnr(bench, replace(settings, steps=steps), m) for m in MOVES]
+        )
+        for way, settings in ways.items()
+        for steps in (2, 20)
+    }
     # Measured (dB, 160x90): unguarded 20 steps 0.04-0.52 below 2 in every move.
-    assert (scores[False, 20] < scores[False, 2]).all()
-    # Guarded, 20 steps beat unguarded 20 steps everywhere (+0.13 to +0.66 dB)...
-    assert (scores[True, 20] > scores[False, 20]).all()
-    # ...and lose nothing against 2 on the whole (+0.04 dB mean; the worst move -0.09).
-    assert scores[True, 20].mean() >= scores[True, 2].mean()
-    assert (scores[True, 20] > scores[True, 2] - 0.2).all()
+    assert (scores["unguarded", 20] < scores["unguarded", 2]).all()
+    # The edge fallback at 20 steps beats the unguarded search on every move (+0.02 to
+    # +0.35 dB, mean +0.11); 20 steps still score below 2 on the mean (26.33 against 26.51):
+    # it catches the false matches against the sky, not those between two hits.
+    assert (scores["fallback", 20] > scores["unguarded", 20]).all()
+    assert scores["fallback", 20].mean() > scores["unguarded", 20].mean() + 0.05
+    # Both guards of --bounded (the bound and the broad fallback): 20 steps beat unguarded 20
+    # everywhere (+0.13 to +0.66 dB) and lose nothing against 2 on the whole (+0.03 dB mean;
+    # the worst move -0.01).
+    assert (scores["guarded", 20] > scores["unguarded", 20]).all()
+    assert scores["guarded", 20].mean() >= scores["guarded", 2].mean()
+    assert (scores["guarded", 20] > scores["guarded", 2] - 0.2).all()
 
 
 def test_the_bound_keeps_a_few_pixels_reachable_on_small_references() -> None:

@@ -99,7 +99,10 @@ def test_methods_parse_to_warp_settings_and_smoothing() -> None:
     )
     assert bounded["full+bounded@2"].settings.edge_fallback
     assert bounded["full+aware+restore+bounded+2ref"].settings.max_travel > 0
-    assert not methods["full+thesis"].settings.edge_fallback
+    assert methods["full+thesis"].settings.edge_fallback  # the default's guard
+    assert methods["full+thesis"].settings.max_travel == 0.0  # the bound: only with +bounded
+    plain = parse_methods("full,full+bounded", edge_fallback=False)
+    assert not plain[0].settings.edge_fallback and plain[1].settings.edge_fallback
     bad_names = ("bogus", "stale@3", "full+restore", "full@x", "full@5000", "stale+2ref")
     more_bad = ("full+2ref+aware", "2ref", "full+predict+2ref", "predict", "full+2ref+bounded")
     for bad in (*bad_names, *more_bad, "diffuse+bounded", "full+bounded+aware"):
