@@ -83,7 +83,8 @@ def main() -> None:
     headers = ["setting", *(f"{m} refl." for m in METHODS), "failed @20", "bounded failed @20"]
     body = (
         f"`rwarp harness`, {args.seconds:g} s, display 30 Hz, 50 ms each way, `--render-ms 60`, "
-        "FLIP off, `--no-early-exit`, pose prediction on (the default): reflective PSNR (dB) "
+        "FLIP off, `--no-early-exit`, `--no-edge-fallback` (full@N unguarded), pose prediction on "
+        "(the default): reflective PSNR (dB) "
         "of the 2- and 20-step searches without and with the false-match guards (`+bounded`), "
         "and the failed share at 20 steps.\n\n"
         + markdown_table(headers, rows)
