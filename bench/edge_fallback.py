@@ -12,8 +12,6 @@ Every run: method ``full`` (20 steps, searches run to convergence: the defaults)
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -21,7 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table, save_chart
-from bench.false_matches import SETTINGS
+from bench.false_matches import SETTINGS, run_setting
 from rwarp.common.gl import create_context
 
 CHART = Path(__file__).resolve().parent / "charts" / "edge_fallback.png"
@@ -29,14 +27,8 @@ WAYS = (("without", "--no-edge-fallback"), ("with", "--edge-fallback"))
 
 
 def run(out: Path, index: int, flag: str, seconds: float) -> dict:
-    folder = out / f"run{index}{flag}"
-    command = [sys.executable, "-m", "rwarp", "harness", "--methods", "full", flag]
-    command += ["--no-flip", "--seconds", str(seconds), "--display-hz", "30"]
-    command += ["--render-ms", "60", "--latency-ms", "50", *SETTINGS[index][1]]
-    command += ["--out", str(folder)]
-    print(" ".join(command[1:]), file=sys.stderr)
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-    return json.loads((folder / "summary.json").read_text())["methods"]["full"]
+    options = ["--methods", "full", flag]
+    return run_setting(out / f"run{index}{flag}", index, seconds, options)["full"]
 
 
 def main() -> None:

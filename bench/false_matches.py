@@ -43,23 +43,21 @@ SETTINGS = (
 CHART = Path(__file__).resolve().parent / "charts" / "false_matches.png"
 
 
-def run(out: Path, index: int, seconds: float) -> dict:
-    folder = out / f"run{index}"
-    command = [sys.executable, "-m", "rwarp", "harness", "--methods", ",".join(METHODS)]
-    command += ["--no-early-exit", "--no-flip", "--seconds", str(seconds), "--display-hz", "30"]
-    command += ["--no-edge-fallback"]  # full@N unguarded; +bounded turns both guards on
-    command += [
-        "--render-ms",
-        "60",
-        "--latency-ms",
-        "50",
-        *SETTINGS[index][1],
-        "--out",
-        str(folder),
-    ]
+def run_setting(folder: Path, index: int, seconds: float, options: list[str]) -> dict:
+    """The harness's per-method summary of SETTINGS[index] with ``options`` (methods, search
+    flags), at this module's network and display (bench/edge_fallback.py runs it too)."""
+    command = [sys.executable, "-m", "rwarp", "harness", *options, "--no-flip"]
+    command += ["--seconds", str(seconds), "--display-hz", "30", "--render-ms", "60"]
+    command += ["--latency-ms", "50", *SETTINGS[index][1], "--out", str(folder)]
     print(" ".join(command[1:]), file=sys.stderr)
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
     return json.loads((folder / "summary.json").read_text())["methods"]
+
+
+def run(out: Path, index: int, seconds: float) -> dict:
+    # --no-edge-fallback: full@N unguarded; +bounded turns both guards on
+    options = ["--methods", ",".join(METHODS), "--no-early-exit", "--no-edge-fallback"]
+    return run_setting(out / f"run{index}", index, seconds, options)
 
 
 def main() -> None:
