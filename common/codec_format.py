@@ -7,8 +7,26 @@ it without importing the codec, which in turn raises ``rwarp.common.protocol.Pro
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 
 CODECS = ("lossless", "lossy")
+
+
+class BlobFormat(IntEnum):
+    """First byte of every blob: how the rest is laid out (see docs/protocol.md)."""
+
+    WORDS = 1
+    FLOAT32 = 2
+    LOG = 3
+    OCTAHEDRAL = 4
+    COLOR = 5
+    JPEG = 6
+    TABLE = 7
+    VIDEO = 8
+    GLASS_TABLE = 9
+    VIDEO_LOG = 10
+    VIDEO_OCTAHEDRAL = 11
+    VIDEO_LABELS = 12
 
 
 @dataclass(frozen=True)

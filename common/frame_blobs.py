@@ -13,13 +13,13 @@ from __future__ import annotations
 import io
 import struct
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
+from rwarp.common.codec_format import BlobFormat
 from rwarp.common.packed_frame import (
     GLASS_COLUMNS,
     ID_MASK,
@@ -40,21 +40,20 @@ from rwarp.common.plane_coding import (
     split_header,
 )
 from rwarp.common.protocol_checks import ProtocolError
+from rwarp.common.video_codes import (
+    VideoCodesDecoder,
+    VideoCodesEncoder,
+    decode_label_blob,
+    decode_log_blob,
+    decode_normal_blob,
+    encode_label_blob,
+    encode_log_blob,
+    encode_normal_blob,
+)
 from rwarp.common.video_colors import VideoColorDecoder, VideoColorEncoder
 
-
-class BlobFormat(IntEnum):
-    """First byte of every blob: how the rest is laid out (see docs/protocol.md)."""
-
-    WORDS = 1
-    FLOAT32 = 2
-    LOG = 3
-    OCTAHEDRAL = 4
-    COLOR = 5
-    JPEG = 6
-    TABLE = 7
-    VIDEO = 8
-    GLASS_TABLE = 9
+VideoEncoder = VideoColorEncoder | VideoCodesEncoder
+VideoDecoder = VideoColorDecoder | VideoCodesDecoder
 
 
 DISTANCE_PLANES = ("depth", "reflected_distance", "exit_distance", "refracted_distance")
@@ -66,28 +65,35 @@ def encode_blob(
     frame: PackedFrame,
     coding: PlaneCoding,
     quality: int,
-    video: VideoColorEncoder | None = None,
+    video: VideoEncoder | None = None,
     key: bool = False,
 ) -> bytes:
     """One plane's blob; lossy colours go to ``video`` (their stream) when given, else to a
-    JPEG. ``key``: start the stream again with an intra frame."""
+    JPEG, and lossy geometry to its code stream when given (``rwarp.common.video_codes``).
+    ``key``: start the stream again with an intra frame."""
     plane, q = frame.planes[name], frame.quantisation
     if name in DISTANCE_PLANES:
         step = q.depth_step if name == "depth" else q.distance_step
         if step is None:
             mantissa = q.depth_mantissa if name == "depth" else q.distance_mantissa
             return struct.pack("<BB", BlobFormat.FLOAT32, mantissa) + encode_plane(plane, coding)
+        if isinstance(video, VideoCodesEncoder):
+            return encode_log_blob(plane, step, video, key)
         return struct.pack("<Bd", BlobFormat.LOG, step) + encode_plane(plane, coding)
     if name in NORMAL_PLANES:
+        if isinstance(video, VideoCodesEncoder):
+            return encode_normal_blob(plane, q.normal_bits, video, key)
         return struct.pack("<BB", BlobFormat.OCTAHEDRAL, q.normal_bits) + encode_plane(
             plane, coding
         )
     if name.endswith("_color"):
-        if q.jpeg_colors and video is not None:
+        if q.jpeg_colors and isinstance(video, VideoColorEncoder):
             return _encode_video(plane, quality, video, key)
         if q.jpeg_colors:
             return _encode_jpeg(plane, quality)
         return struct.pack("<BB", BlobFormat.COLOR, q.color_bits) + encode_plane(plane, coding)
+    if name == "id_flags" and isinstance(video, VideoCodesEncoder):
+        return encode_label_blob(plane, video, key)
     return bytes([BlobFormat.WORDS]) + encode_plane(plane, coding)
 
 
@@ -115,13 +121,6 @@ def _encode_video(
     packet, intra = video.encode(as_bytes[..., :3], quality, key)
     exponents = compress(np.ascontiguousarray(as_bytes[..., 3]).data)
     return struct.pack("<BBI", BlobFormat.VIDEO, intra, len(packet)) + packet + exponents
-
-
-def video_intra(blob: bytes) -> bool | None:
-    """Whether an H.264 blob is an intra frame (``None``: ``blob`` is not H.264)."""
-    if len(blob) < 2 or blob[0] != BlobFormat.VIDEO:
-        return None
-    return blob[1] == 1
 
 
 def encode_glass_table(glass: NDArray[np.float32]) -> bytes:
@@ -165,7 +164,7 @@ def decode_checked(
     out: NDArray[np.uint32] | None,
     scratch: PlaneScratch,
     objects: int,
-    video: VideoColorDecoder | None = None,
+    video: VideoDecoder | None = None,
 ) -> tuple[NDArray[np.uint32], dict[str, Any]]:
     """The plane of one blob (into ``out`` when given) and what its header says about the
     quantisation, checked (on the same pool thread); ``video``: the plane's stream, for
@@ -184,7 +183,7 @@ class _Target:
     width: int
     out: NDArray[np.uint32] | None
     scratch: PlaneScratch
-    video: VideoColorDecoder | None
+    video: VideoDecoder | None
 
 
 def _decode_blob(
@@ -204,6 +203,19 @@ def _decode_blob(
         if not (np.isfinite(step) and 1e-7 <= step <= 1.0):
             raise corrupt(name, f"has log step {step}")
         return plane(rest), {"step": step}
+    if kind in (BlobFormat.VIDEO_LOG, BlobFormat.VIDEO_OCTAHEDRAL, BlobFormat.VIDEO_LABELS):
+        codes = video if isinstance(video, VideoCodesDecoder) else None
+        header: dict[str, Any] = {}
+        if kind == BlobFormat.VIDEO_LOG:
+            words, header["step"] = decode_log_blob(rest, height, width, name, codes)
+        elif kind == BlobFormat.VIDEO_OCTAHEDRAL:
+            words, header["bits"] = decode_normal_blob(rest, height, width, name, codes)
+        else:
+            words = decode_label_blob(rest, height, width, name, codes)
+        if out is None:
+            return words, header
+        out[...] = words
+        return out, header
     if kind == BlobFormat.FLOAT32:
         (mantissa,), rest = split_header(rest, "<B", name)
         if not 1 <= mantissa <= 23:
@@ -219,7 +231,8 @@ def _decode_blob(
         if kind == BlobFormat.JPEG:
             words = _decode_jpeg(rest, height, width, name)
         else:
-            words = _decode_video(rest, height, width, name, video)
+            colors = video if isinstance(video, VideoColorDecoder) else None
+            words = _decode_video(rest, height, width, name, colors)
         if out is None:
             return words, {"bits": 8, "jpeg": True}
         out[...] = words
@@ -228,10 +241,10 @@ def _decode_blob(
 
 
 _FORMATS = {
-    "id_flags": {BlobFormat.WORDS},
-    "depth": {BlobFormat.FLOAT32, BlobFormat.LOG},
-    "reflected_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},
-    "normal": {BlobFormat.OCTAHEDRAL},
+    "id_flags": {BlobFormat.WORDS, BlobFormat.VIDEO_LABELS},
+    "depth": {BlobFormat.FLOAT32, BlobFormat.LOG, BlobFormat.VIDEO_LOG},
+    "reflected_distance": {BlobFormat.FLOAT32, BlobFormat.LOG, BlobFormat.VIDEO_LOG},
+    "normal": {BlobFormat.OCTAHEDRAL, BlobFormat.VIDEO_OCTAHEDRAL},
     "reflection_normal": {BlobFormat.OCTAHEDRAL},
     "exit_direction": {BlobFormat.OCTAHEDRAL},
     "exit_distance": {BlobFormat.FLOAT32, BlobFormat.LOG},

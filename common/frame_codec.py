@@ -41,13 +41,13 @@ from rwarp.common.frame_blobs import (
     encode_glass_table,
     encode_table,
     quantisation_of,
-    video_intra,
 )
 from rwarp.common.packed_frame import (
     ALL_PLANE_NAMES,
     CORE_PLANES,
     ESCAPED_BIT,
     GLASS_BITS,
+    ID_MASK,
     GLASS_PLANES,
     PLANE_NAMES,
     REFLECTION_PLANES,
@@ -55,11 +55,22 @@ from rwarp.common.packed_frame import (
     PackedFrame,
 )
 from rwarp.common.plane_coding import PlaneCoding, PlaneScratch, Predictor, corrupt
+from rwarp.common.video_codes import (
+    CODE_BITS,
+    LABEL_IDS,
+    WINDOW,
+    VideoCodesDecoder,
+    VideoCodesEncoder,
+    video_intra,
+)
 from rwarp.common.video_colors import VideoColorDecoder, VideoColorEncoder
 
 BLOB_NAMES = ("reflectivity", *PLANE_NAMES)
 GLASS_BLOB_NAMES = ("glass", *GLASS_PLANES)  # frames of scenes with glass only
 COLOR_PLANES = ("diffuse_color", "reflected_color", "refracted_color")
+# The lossy geometry a FrameEncoder sends as lossless H.264 (rwarp.common.video_codes), with
+# the mask of the pixels whose codes the warp reads (None: all; the window must hold them).
+CODE_PLANES = {"id_flags": None, "depth": "surface", "reflected_distance": "hits", "normal": None}
 ZSTD_LEVEL = 1  # level 3 is 2 % smaller and 20 % slower at 720p (bench/codec.py)
 
 
@@ -100,7 +111,7 @@ LOSSY_CODING = {
 LOSSY_CODING.update({name: LOSSY_CODING[kin] for name, kin in GLASS_KIN.items()})
 # Lossy planes whose pixels outside the ones read are filled from above before coding (the
 # warp never reads them; a hard edge to 0 costs bytes): masks by plane, from the id flags.
-FILLED = {"reflected_distance": "hits", "reflected_color": "reflective"}
+FILLED = {"depth": "surface", "reflected_distance": "hits", "reflected_color": "reflective"}
 _POOL = ThreadPoolExecutor(max(2, min(4, os.cpu_count() or 2)), thread_name_prefix="codec")
 
 
@@ -109,7 +120,7 @@ def encode_frame(
     codec: str = "lossless",
     quality: int = 90,
     coding: dict[str, PlaneCoding] | None = None,
-    video: Mapping[str, VideoColorEncoder] | None = None,
+    video: Mapping[str, VideoColorEncoder | VideoCodesEncoder] | None = None,
     key: bool = False,
 ) -> EncodedLayers:
     """Entropy-code ``frame`` (its words already quantised for ``codec``); ``coding``
@@ -144,14 +155,24 @@ def encode_frame(
 
 def _filled(frame: PackedFrame) -> PackedFrame:
     """``frame`` with the planes of ``FILLED`` filled down their columns outside their masks."""
-    id_flags = frame.planes["id_flags"]
-    reflective = (id_flags & np.uint32(REFLECTIVE_BIT)) != 0
-    masks = {"reflective": reflective, "hits": reflective & (id_flags < np.uint32(ESCAPED_BIT))}
+    masks = read_masks(frame)
     planes = dict(frame.planes)
     for name, mask in FILLED.items():
         if name in planes:
             planes[name] = fill_down(planes[name], masks[mask])
     return replace(frame, planes=planes)
+
+
+def read_masks(frame: PackedFrame) -> dict[str, NDArray[np.bool_]]:
+    """Where the warp reads a plane: ``surface`` (depth, normal: a primary hit),
+    ``reflective`` (reflected colour) and ``hits`` (reflected distance: the reflection hit)."""
+    id_flags = frame.planes["id_flags"]
+    reflective = (id_flags & np.uint32(REFLECTIVE_BIT)) != 0
+    return {
+        "surface": (id_flags & np.uint32(ID_MASK)) != 0,
+        "reflective": reflective,
+        "hits": reflective & (id_flags < np.uint32(ESCAPED_BIT)),
+    }
 
 
 def fill_down(words: NDArray[np.uint32], keep: NDArray[np.bool_]) -> NDArray[np.uint32]:
@@ -164,12 +185,14 @@ def fill_down(words: NDArray[np.uint32], keep: NDArray[np.bool_]) -> NDArray[np.
 
 
 class FrameEncoder:
-    """One session's encoder: lossy colours as H.264 streams, each frame coded against the
-    one before it (``encode`` says which), an intra frame when asked for (the client lost
-    the stream) or when the size, quality or layers change."""
+    """One session's encoder: lossy colours and geometry as H.264 streams, each frame coded
+    against the one before it (``encode`` says which), an intra frame when asked for (the
+    client lost the stream), when the size, quality or layers change, or when a geometry
+    plane's codes leave their stream's window (``rwarp.common.video_codes``)."""
 
     def __init__(self) -> None:
         self._video = {name: VideoColorEncoder() for name in COLOR_PLANES}
+        self._codes = {name: VideoCodesEncoder() for name in CODE_PLANES}
         self._last: int | None = None  # the frame the streams hold
         self._stream: tuple[int, int, int, bool] | None = None
 
@@ -188,9 +211,53 @@ class FrameEncoder:
             return encode_frame(frame, codec, quality), None
         stream = (frame.width, frame.height, quality, frame.reflects)
         restart = key or last is None or stream != self._stream
-        payload = encode_frame(frame, codec, quality, video=self._video, key=restart)
+        spans = code_spans(frame)
+        streams: dict[str, VideoColorEncoder | VideoCodesEncoder] = dict(self._video)
+        for name, encoder in self._codes.items():
+            span = spans.get(name)
+            if span is None:  # not sent, or wider than a window: per frame, a new stream later
+                encoder.reset()
+                continue
+            streams[name] = encoder
+            restart = restart or not encoder.fits(*span)
+        if restart:
+            for name, span in spans.items():
+                if span is not None:
+                    self._codes[name].offset = window_offset(*span)
+        payload = encode_frame(frame, codec, quality, video=streams, key=restart)
         self._last, self._stream = frame_number, stream
         return payload, None if restart else last
+
+
+def code_spans(frame: PackedFrame) -> dict[str, tuple[int, int] | None]:
+    """The lowest and highest code the warp reads of each plane of ``CODE_PLANES`` that
+    ``frame`` holds as log or narrow codes ((0, 0) where it reads none, and for normals and
+    id labels, whose samples are their codes; None where they span more than a window)."""
+    q = frame.quantisation
+    coded = {
+        "depth": q.depth_step is not None,
+        "reflected_distance": q.distance_step is not None,
+        "normal": q.normal_bits <= CODE_BITS,
+        "id_flags": int(np.max(frame.planes["id_flags"] & np.uint32(ID_MASK))) <= LABEL_IDS,
+    }
+    masks = read_masks(frame)
+    spans: dict[str, tuple[int, int] | None] = {}
+    for name, mask in CODE_PLANES.items():
+        if name not in frame.planes or not coded[name]:
+            continue
+        if mask is None:  # id labels and normal codes: samples as they are
+            spans[name] = (0, 0)
+            continue
+        codes = frame.planes[name].view(np.int32)[masks[mask]]
+        low, high = (int(codes.min()), int(codes.max())) if codes.size else (0, 0)
+        spans[name] = (low, high) if high - low < WINDOW else None
+    return spans
+
+
+def window_offset(low: int, high: int) -> int:
+    """The offset of a window that holds codes ``low..high`` with equal room on either side
+    (the camera moves them on)."""
+    return low - (WINDOW - 1 - (high - low)) // 2
 
 
 class FrameDecoder:
@@ -199,7 +266,10 @@ class FrameDecoder:
 
     def __init__(self) -> None:
         self._scratch = {name: PlaneScratch() for name in ALL_PLANE_NAMES}
-        self._video = {name: VideoColorDecoder() for name in COLOR_PLANES}
+        self._video: dict[str, VideoColorDecoder | VideoCodesDecoder] = {
+            name: VideoColorDecoder() for name in COLOR_PLANES
+        }
+        self._video.update({name: VideoCodesDecoder() for name in CODE_PLANES})
         self._last: int | None = None  # the frame the streams hold
         self._lock = threading.Lock()
 

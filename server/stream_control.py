@@ -82,7 +82,7 @@ AUTO_LADDER = (
     ("lossy", 100, 0.5),
 )
 # Bits per reference pixel before a codec's first frame (the thesis orbit at 384x216).
-PRIOR_BPP = {"lossless": 11.0, "lossy": 3.0}
+PRIOR_BPP = {"lossless": 11.0, "lossy": 2.0}
 
 
 @dataclass(frozen=True)

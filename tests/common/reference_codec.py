@@ -317,7 +317,8 @@ def encode_blobs(frame: PackedFrame, codec: str = "lossless", quality: int = 90)
     id_flags = frame.planes["id_flags"]
     reflective = (id_flags & np.uint32(REFLECTIVE_BIT)) != 0
     hits = reflective & ((id_flags & np.uint32(ESCAPED_BIT)) == 0)
-    keep = {"reflected_color": reflective, "reflected_distance": hits}
+    surface = (id_flags & np.uint32(0xFFFFFF)) != 0
+    keep = {"depth": surface, "reflected_color": reflective, "reflected_distance": hits}
     blobs = {
         "reflectivity": struct.pack("<BI", TABLE, len(frame.reflectivity))
         + np.asarray(frame.reflectivity, "<f4").tobytes()

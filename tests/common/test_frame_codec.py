@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from rwarp.common.camera import primary_ray_directions
 from rwarp.common.frame_codec import FrameDecoder, encode_frame
 from rwarp.common.layers import LayerSet
-from rwarp.common.packed_frame import QUANTISATION, PackedFrame, Quantisation
+from rwarp.common.packed_frame import ID_MASK, QUANTISATION, PackedFrame, Quantisation
 from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
 from rwarp.common.protocol import Frame, parse, serialize
 from rwarp.harness.metrics import psnr
@@ -115,7 +115,9 @@ def test_blobs_equal_the_reference_byte_for_byte_and_decode_exactly(
     assert encoded.layers == ref.encode_blobs(packed, codec, 90).layers
     decoded = decode_frame(encoded)
     assert decoded.quantisation == packed.quantisation
-    read = {"reflected_distance": ref.hit_pixels(packed)}  # lossy fills the pixels not read
+    surface = (packed.planes["id_flags"] & np.uint32(ID_MASK)) != 0
+    # lossy fills the pixels not read
+    read = {"reflected_distance": ref.hit_pixels(packed), "depth": surface}
     for name, plane in packed.planes.items():
         if name.endswith("_color") and codec == "lossy":
             continue  # JPEG

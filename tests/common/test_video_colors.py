@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import Camera
-from rwarp.common.frame_codec import FrameDecoder, FrameEncoder, encode_frame
+from rwarp.common.frame_codec import FrameDecoder, FrameEncoder, encode_frame, read_masks
 from rwarp.common.packed_frame import REFLECTIVE_BIT, PackedFrame
 from rwarp.common.protocol import ProtocolError
 from rwarp.server.builtin_scenes import builtin_scene
@@ -63,7 +63,11 @@ def test_a_chain_decodes_close_to_the_codes_and_exact_elsewhere(orbit: list[Pack
         assert base == (None if number == 0 else number - 1)
         decoded = decoder.decode(payload, None, number, base)
         alone = decode_frame(encode_frame(frame, "lossy", 90))  # JPEG colours, same geometry
-        for name in ("id_flags", "depth", "normal", "reflected_distance"):
+        masks = read_masks(frame)  # (geometry streams: tests/common/test_video_codes.py)
+        for name, mask in (("depth", "surface"), ("reflected_distance", "hits")):
+            read = masks[mask]
+            np.testing.assert_array_equal(decoded.planes[name][read], alone.planes[name][read])
+        for name in ("id_flags", "normal"):
             np.testing.assert_array_equal(decoded.planes[name], alone.planes[name], name)
         for name in ("diffuse_color", "reflected_color"):
             # at least as close as a JPEG of the same quality (4:2:0), in fewer bytes from the
