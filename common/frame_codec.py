@@ -297,9 +297,11 @@ class FrameDecoder:
         """
         with self._lock:
             last, self._last = self._last, None
-            intra = {video_intra(blob) for blob in encoded.layers.values()} - {None}
-            if intra and intra != {base_frame is None}:
-                raise corrupt("diffuse_color", "is intra-coded otherwise than the frame says")
+            flags = {name: video_intra(blob) for name, blob in encoded.layers.items()}
+            streamed = {name: flag for name, flag in flags.items() if flag is not None}
+            wrong = [name for name, flag in streamed.items() if flag != (base_frame is None)]
+            if wrong:
+                raise corrupt(wrong[0], "is intra-coded otherwise than the frame says")
             if base_frame is not None and base_frame != last:
                 held = "none" if last is None else f"frame {last}"
                 raise corrupt(
@@ -307,7 +309,7 @@ class FrameDecoder:
                     f"is coded against frame {base_frame}, but this client holds {held}",
                 )
             decoded = self._decode(encoded, out or {})
-            self._last = frame_number if intra else None
+            self._last = frame_number if streamed else None
             return decoded
 
     def _decode(self, encoded: EncodedLayers, out: Mapping[str, NDArray[np.uint32]]) -> PackedFrame:

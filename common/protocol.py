@@ -49,7 +49,7 @@ from rwarp.common.session_params import SessionSettings as SessionSettings
 
 # 2: frames carry packed planes (common.frame_codec); 3: a frame's eye is read off its view;
 # 4: flow control (FrameAck, Unchanged), temporal frames (Frame.base_frame)
-PROTOCOL_VERSION = 5
+PROTOCOL_VERSION = 6
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MAX_REFERENCE_SIDE = 8192  # reference resolution (display plus guard band) in a frame
 MAX_REFERENCE_PIXELS = 1 << 23

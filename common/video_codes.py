@@ -1,14 +1,14 @@
-"""Integer code planes as lossless H.264 streams: the lossy codec's geometry (the log codes of
-depth and reflected distance, the normals' octahedral codes), each frame coded against the
-one before.
+"""Integer code planes as lossless H.264 streams: the lossy codec's geometry (id labels, the
+log codes of depth and reflected distance, the normals' octahedral codes), each frame coded
+against the one before.
 
 The lossy geometry is exact integer codes, so it needs a lossless coder; per frame
 (``rwarp.common.plane_coding``) that leaves what the camera moved from one frame to the
 next to be sent again. x264 at ``qp 0`` codes losslessly (transform bypass) and finds it
 again by motion compensation; FFmpeg's decoder gives back the same samples bit for bit (the
 standard fixes decoding), so the two ends never drift apart. Measured on the thesis orbit
-(BENCHMARKS.md, "Geometry as lossless H.264"): 40 to 55 % fewer bits than the per-frame
-coding at 384x216 and 1280x720, for more encode time at 720p (``PRESET``).
+(BENCHMARKS.md, "x264 presets of the lossy streams"): 1.20 against 2.17 bits per pixel at
+384x216, 0.46 against 1.02 at 1280x720, for more encode time at 720p (``PRESET``).
 
 Samples are 8 bits (libx264's ``gray``) or ``CODE_BITS`` (``gray10le``). A plane of wider
 codes (the int32 log codes) travels as a *window*: samples are codes minus an offset the
@@ -35,11 +35,11 @@ from rwarp.common.video_colors import decode_one, encode_one, open_decoder, open
 ENCODER = "libx264"
 CODE_BITS = 10
 WINDOW = 1 << CODE_BITS  # codes one window holds
-# x264's preset for geometry streams, measured on the thesis orbit at 1280x720 (bits per
-# pixel of the four geometry planes; ms to encode a whole lossy frame on this 2-core
-# machine): ultrafast 0.75 (55), superfast 0.52 (72), veryfast 0.46 (83), faster 0.44 (112),
-# fast 0.42 (118), against 1.02 (50) coded per frame; at 384x216 1.71, 1.36, 1.19, 1.17 and
-# 1.10 against 1.97, all in 10-16 ms.
+# x264's preset for geometry streams, measured on the thesis orbit (bench/video_presets.py:
+# bits per pixel of the four geometry planes; ms to encode a whole lossy frame on a 2-core
+# machine) at 1280x720: ultrafast 0.75 (52), superfast 0.52 (59), veryfast 0.46 (65),
+# faster 0.44 (81), fast 0.42 (78), against 1.02 coded per frame; at 384x216: 1.72, 1.37,
+# 1.20, 1.17 and 1.11 against 2.17, all in 6-12 ms.
 PRESET = "veryfast"
 
 

@@ -29,11 +29,12 @@ ENCODER = "libx264rgb"
 CRF_MAX = 51.0  # x264's worst
 
 
-# x264's preset for colour streams. Measured on the thesis orbit at 384x216 (colour bits per
-# pixel at the PSNR of the decoded codes): ultrafast 0.79 at 44.0 dB (crf 26.4), veryfast
-# 0.50 at 44.4 dB (crf 20), in the same encode time; through the harness (320x180, 30 Hz)
-# veryfast at crf 20 gives full 37.13 dB against ultrafast's 37.25 at crf 23.2 in 19 % fewer
-# bytes a frame, and on a 5 Mbit/s link 35.88 against 34.35 dB (BENCHMARKS.md, "Thin links").
+# x264's preset for colour streams. At the same error of the decoded codes it takes a third
+# fewer bits than ultrafast in about the same time (bench/video_presets.py, the thesis orbit:
+# at 384x216 0.49 bit/px at 43.4 dB against ultrafast's 0.77 at 43.3 dB, crf 26.4; at
+# 1280x720 0.15 at 49.5 dB against 0.26 at 49.3). Through the harness (320x180, 30 Hz) it
+# gives full 37.13 dB against ultrafast's 37.25 at crf 23.2 in 19 % fewer bytes a frame, and
+# on a 5 Mbit/s link 35.88 against 34.35 dB (BENCHMARKS.md, "Thin links").
 PRESET = "veryfast"
 
 
