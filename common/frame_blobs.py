@@ -118,9 +118,10 @@ def _encode_video(
 ) -> bytes:
     """Colour words as the next packet of the plane's H.264 stream and the exponent bytes."""
     as_bytes = plane.view(np.uint8).reshape(*plane.shape, 4)
-    packet, intra = video.encode(as_bytes[..., :3], quality, key)
+    packet, intra, (x0, y0) = video.encode(as_bytes[..., :3], quality, key)
     exponents = compress(np.ascontiguousarray(as_bytes[..., 3]).data)
-    return struct.pack("<BBI", BlobFormat.VIDEO, intra, len(packet)) + packet + exponents
+    header = struct.pack("<BBHHI", BlobFormat.VIDEO, intra, x0, y0, len(packet))
+    return header + packet + exponents
 
 
 def encode_glass_table(glass: NDArray[np.float32]) -> bytes:
@@ -274,12 +275,12 @@ def _decode_jpeg(rest: memoryview, height: int, width: int, name: str) -> NDArra
 def _decode_video(
     rest: memoryview, height: int, width: int, name: str, video: VideoColorDecoder | None
 ) -> NDArray[np.uint32]:
-    (intra, length), rest = split_header(rest, "<BI", name)
+    (intra, x0, y0, length), rest = split_header(rest, "<BHHI", name)
     if intra > 1 or length > len(rest):
         raise corrupt(name, f"declares a {length}-byte H.264 packet in {len(rest)} bytes")
     if video is None:
         raise corrupt(name, "is an H.264 frame, but this decoder keeps no stream")
-    codes = video.decode(bytes(rest[:length]), bool(intra), height, width, name)
+    codes = video.decode(bytes(rest[:length]), bool(intra), height, width, name, (x0, y0))
     return _with_exponents(codes, rest[length:], height, width, name)
 
 

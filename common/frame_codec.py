@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.codec_format import CODECS, EncodedLayers
-from rwarp.common.frame_blobs import BlobFormat as BlobFormat
+from rwarp.common.codec_format import BlobFormat as BlobFormat
 from rwarp.common.frame_blobs import (
     decode_checked,
     decode_glass_table,
@@ -47,8 +47,8 @@ from rwarp.common.packed_frame import (
     CORE_PLANES,
     ESCAPED_BIT,
     GLASS_BITS,
-    ID_MASK,
     GLASS_PLANES,
+    ID_MASK,
     PLANE_NAMES,
     REFLECTION_PLANES,
     REFLECTIVE_BIT,
@@ -187,14 +187,16 @@ def fill_down(words: NDArray[np.uint32], keep: NDArray[np.bool_]) -> NDArray[np.
 class FrameEncoder:
     """One session's encoder: lossy colours and geometry as H.264 streams, each frame coded
     against the one before it (``encode`` says which), an intra frame when asked for (the
-    client lost the stream), when the size, quality or layers change, or when a geometry
-    plane's codes leave their stream's window (``rwarp.common.video_codes``)."""
+    client lost the stream), when the quality or layers change, when a frame outgrows the
+    streams' pictures (a narrower one is centred in them) or when a geometry plane's codes
+    leave their stream's window (``rwarp.common.video_codes``)."""
 
     def __init__(self) -> None:
         self._video = {name: VideoColorEncoder() for name in COLOR_PLANES}
         self._codes = {name: VideoCodesEncoder() for name in CODE_PLANES}
         self._last: int | None = None  # the frame the streams hold
-        self._stream: tuple[int, int, int, bool] | None = None
+        self._stream: tuple[int, bool] | None = None
+        self._canvas: tuple[int, int] | None = None  # the streams' picture size
 
     def encode(
         self,
@@ -209,8 +211,10 @@ class FrameEncoder:
         last, self._last = self._last, None  # until this frame is coded in full
         if not frame.quantisation.jpeg_colors:
             return encode_frame(frame, codec, quality), None
-        stream = (frame.width, frame.height, quality, frame.reflects)
+        stream = (quality, frame.reflects)
         restart = key or last is None or stream != self._stream
+        canvas = self._canvas_for(frame.width, frame.height)
+        restart = restart or canvas != self._canvas
         spans = code_spans(frame)
         streams: dict[str, VideoColorEncoder | VideoCodesEncoder] = dict(self._video)
         for name, encoder in self._codes.items():
@@ -224,9 +228,23 @@ class FrameEncoder:
             for name, span in spans.items():
                 if span is not None:
                     self._codes[name].offset = window_offset(*span)
+        for stream_encoder in streams.values():
+            stream_encoder.canvas = canvas
         payload = encode_frame(frame, codec, quality, video=streams, key=restart)
-        self._last, self._stream = frame_number, stream
+        self._last, self._stream, self._canvas = frame_number, stream, canvas
         return payload, None if restart else last
+
+    def _canvas_for(self, width: int, height: int) -> tuple[int, int]:
+        """The streams' picture size for a ``width`` x ``height`` frame: the one running if
+        the frame fits it centred on whole pixels (an adaptive guard band's narrower
+        references: ``rwarp.common.video_colors.embedded``), else both sizes' largest (on
+        the same parity), else the frame's own."""
+        if self._canvas is None:
+            return width, height
+        canvas_width, canvas_height = self._canvas
+        if (canvas_width - width) % 2 or (canvas_height - height) % 2:
+            return width, height
+        return max(canvas_width, width), max(canvas_height, height)
 
 
 def code_spans(frame: PackedFrame) -> dict[str, tuple[int, int] | None]:

@@ -30,7 +30,15 @@ from numpy.typing import NDArray
 from rwarp.common.codec_format import BlobFormat
 from rwarp.common.plane_coding import corrupt, split_header
 from rwarp.common.protocol_checks import ProtocolError
-from rwarp.common.video_colors import decode_one, encode_one, open_decoder, open_x264
+from rwarp.common.video_colors import (
+    Origin,
+    cropped,
+    decode_one,
+    embedded,
+    encode_one,
+    open_decoder,
+    open_x264,
+)
 
 ENCODER = "libx264"
 CODE_BITS = 10
@@ -51,14 +59,16 @@ def pixel_format(bits: int) -> str:
 
 class VideoCodesEncoder:
     """One plane's stream of code pictures; a new stream (intra frame first) on ``key`` or a
-    new size or sample depth. ``offset`` is what the stream's samples are codes minus (for a
-    windowed plane; ``None`` until set)."""
+    new picture size or sample depth. ``offset`` is what the stream's samples are codes minus
+    (for a windowed plane; ``None`` until set); ``canvas`` (set by ``FrameEncoder``) the
+    frames' picture size, a smaller frame centred in it (``embedded``)."""
 
     def __init__(self) -> None:
         self._context: VideoCodecContext | None = None
         self._shape: tuple[int, int, int] | None = None
         self._frames = 0
         self.offset: int | None = None
+        self.canvas: tuple[int, int] | None = None
 
     def fits(self, low: int, high: int) -> bool:
         """Whether codes ``low..high`` fit the window of the stream running now."""
@@ -66,22 +76,30 @@ class VideoCodesEncoder:
             return False
         return self.offset <= low and high < self.offset + WINDOW
 
-    def encode(self, samples: NDArray[np.uint16], bits: int, key: bool) -> tuple[bytes, bool]:
-        """The packet for ``samples`` ((H, W), below ``2**bits``) and whether it is intra."""
-        height, width = samples.shape
+    def encode(
+        self, samples: NDArray[np.uint16], bits: int, key: bool, halves: int = 1
+    ) -> tuple[bytes, bool, Origin]:
+        """The packet for ``samples`` ((H, W), below ``2**bits``; ``halves`` = 2: two (H/2, W)
+        planes one above the other, each centred in its half of the canvas), whether it is
+        intra and where the frame lies in its picture (in each half)."""
+        parts = np.split(samples, halves)
+        canvas = None if self.canvas is None else (self.canvas[0], self.canvas[1])
+        placed = [embedded(part, canvas) for part in parts]
+        picture = np.concatenate([part for part, _ in placed])
+        height, width = picture.shape
         shape = (width, height, bits)
         if key or self._context is None or shape != self._shape:
             self._context = open_x264(
                 ENCODER, width, height, pixel_format(bits), {"qp": "0", "preset": PRESET}
             )
             self._shape, self._frames = shape, 0
-        dtype = np.uint8 if bits <= 8 else np.uint16
-        picture = av.VideoFrame.from_ndarray(
-            np.ascontiguousarray(samples, dtype), format=pixel_format(bits)
-        )
-        picture.pts = self._frames
+        if bits <= 8:
+            frame = av.VideoFrame.from_ndarray(picture.astype(np.uint8), format="gray")
+        else:
+            frame = av.VideoFrame.from_ndarray(picture.astype(np.uint16), format="gray10le")
+        frame.pts = self._frames
         self._frames += 1
-        return encode_one(self._context, picture, ENCODER), self._frames == 1
+        return encode_one(self._context, frame, ENCODER), self._frames == 1, placed[0][1]
 
     def reset(self) -> None:
         self._context, self.offset = None, None
@@ -94,17 +112,29 @@ class VideoCodesDecoder:
         self._context: VideoCodecContext | None = None
 
     def decode(
-        self, packet: bytes, key: bool, height: int, width: int, bits: int, name: str
+        self,
+        packet: bytes,
+        key: bool,
+        shape: tuple[int, int, int],
+        bits: int,
+        name: str,
+        origin: Origin,
     ) -> NDArray[np.uint16]:
-        """The (H, W) samples of ``packet``; ``ProtocolError`` (naming blob ``name``) when it
-        is not a ``bits``-bit picture of that size or follows no intra frame."""
+        """The samples of ``packet`` for a frame of ``shape`` (halves, H, W): (halves * H, W),
+        each half's at ``origin`` of its half of the picture; ``ProtocolError`` (naming blob
+        ``name``) when the picture holds no such frame, is not of ``bits``-bit samples or
+        follows no intra frame."""
         if key:
             self._context = open_decoder()
         if self._context is None:
             raise corrupt(name, "is a predicted frame, but no intra frame came before it")
+        halves, height, width = shape
         try:
-            picture = decode_one(self._context, packet, width, height, name)
-            samples = _luma(picture, bits, name)
+            picture = _luma(decode_one(self._context, packet, name), bits, name)
+            if picture.shape[0] % halves:
+                raise corrupt(name, f"decodes to {picture.shape[0]} rows, not {halves} halves")
+            parts = np.split(picture, halves)
+            samples = np.concatenate([cropped(part, origin, height, width, name) for part in parts])
         except ProtocolError:
             self._context = None
             raise
@@ -124,8 +154,8 @@ def _luma(picture: av.VideoFrame, bits: int, name: str) -> NDArray[np.uint16]:
     plane = picture.planes[0]
     dtype = np.dtype("<u2") if wide else np.dtype(np.uint8)
     stride = plane.line_size // dtype.itemsize
-    rows = np.frombuffer(plane, dtype).reshape(picture.height, stride)
-    samples = rows[:, : picture.width].astype(np.uint16)
+    rows = np.frombuffer(memoryview(plane), dtype).reshape(picture.height, stride)
+    samples: NDArray[np.uint16] = rows[:, : picture.width].astype(np.uint16)
     if wide and int(samples.max(initial=0)) >= 1 << bits:
         raise corrupt(name, f"holds samples above {bits} bits")
     return samples
@@ -145,8 +175,8 @@ def encode_log_blob(
     assert offset is not None, "the frame encoder sets the window first"
     codes = plane.view(np.int32).astype(np.int64) - offset
     samples = np.clip(codes, 0, WINDOW - 1).astype(np.uint16)
-    packet, intra = stream.encode(samples, CODE_BITS, key)
-    header = struct.pack("<BdBiI", BlobFormat.VIDEO_LOG, step, intra, offset, len(packet))
+    packet, intra, (x0, y0) = stream.encode(samples, CODE_BITS, key)
+    header = struct.pack("<BdBHHiI", BlobFormat.VIDEO_LOG, step, intra, x0, y0, offset, len(packet))
     return header + packet
 
 
@@ -155,8 +185,9 @@ def encode_normal_blob(
 ) -> bytes:
     """Octahedral codes as the next picture of ``stream``: the u codes above the v codes."""
     stacked = np.concatenate([plane & np.uint32(0xFFFF), plane >> np.uint32(16)])
-    packet, intra = stream.encode(stacked.astype(np.uint16), bits, key)
-    return struct.pack("<BBBI", BlobFormat.VIDEO_OCTAHEDRAL, bits, intra, len(packet)) + packet
+    packet, intra, (x0, y0) = stream.encode(stacked.astype(np.uint16), bits, key, halves=2)
+    header = struct.pack("<BBBHHI", BlobFormat.VIDEO_OCTAHEDRAL, bits, intra, x0, y0, len(packet))
+    return header + packet
 
 
 # Id flags as 10-bit labels: the id field (object id + 1, at most LABEL_IDS) in the low five
@@ -168,37 +199,41 @@ FLAGS_SHIFT = 27
 
 def encode_label_blob(plane: NDArray[np.uint32], stream: VideoCodesEncoder, key: bool) -> bytes:
     """Id flags (ids up to ``LABEL_IDS``) as the next picture of ``stream``."""
-    labels = (plane & np.uint32(LABEL_IDS)) | (plane >> np.uint32(FLAGS_SHIFT)) << np.uint32(
-        LABEL_ID_BITS
-    )
-    packet, intra = stream.encode(labels.astype(np.uint16), CODE_BITS, key)
-    return struct.pack("<BBI", BlobFormat.VIDEO_LABELS, intra, len(packet)) + packet
+    flags = (plane >> np.uint32(FLAGS_SHIFT)) << np.uint32(LABEL_ID_BITS)
+    labels = (plane & np.uint32(LABEL_IDS)) | flags
+    packet, intra, (x0, y0) = stream.encode(labels.astype(np.uint16), CODE_BITS, key)
+    return struct.pack("<BBHHI", BlobFormat.VIDEO_LABELS, intra, x0, y0, len(packet)) + packet
 
 
 def decode_label_blob(
     rest: memoryview, height: int, width: int, name: str, stream: VideoCodesDecoder | None
 ) -> NDArray[np.uint32]:
-    """The id-flag words of a VIDEO_LABELS blob."""
-    (intra, length), rest = split_header(rest, "<BI", name)
-    if intra > 1 or length != len(rest):
-        raise corrupt(name, f"declares a {length}-byte H.264 packet in {len(rest)} bytes")
-    labels = _stream(stream, name).decode(bytes(rest), bool(intra), height, width, CODE_BITS, name)
-    labels32 = labels.astype(np.uint32)
-    flags = (labels32 >> np.uint32(LABEL_ID_BITS)) << np.uint32(FLAGS_SHIFT)
-    words: NDArray[np.uint32] = (labels32 & np.uint32(LABEL_IDS)) | flags
+    """The id-flag words of a VIDEO_LABELS blob (``rest``: after its format byte)."""
+    (intra, x0, y0, length), rest = split_header(rest, "<BHHI", name)
+    packet = _packet(rest, intra, length, name)
+    labels = (
+        _stream(stream, name)
+        .decode(packet, bool(intra), (1, height, width), CODE_BITS, name, (x0, y0))
+        .astype(np.uint32)
+    )
+    flags = (labels >> np.uint32(LABEL_ID_BITS)) << np.uint32(FLAGS_SHIFT)
+    words: NDArray[np.uint32] = (labels & np.uint32(LABEL_IDS)) | flags
     return words
 
 
 def decode_log_blob(
     rest: memoryview, height: int, width: int, name: str, stream: VideoCodesDecoder | None
 ) -> tuple[NDArray[np.uint32], float]:
-    """The words and the log step of a VIDEO_LOG blob (``rest``: after its format byte)."""
-    (step, intra, offset, length), rest = split_header(rest, "<dBiI", name)
+    """The words and the log step of a VIDEO_LOG blob."""
+    (step, intra, x0, y0, offset, length), rest = split_header(rest, "<dBHHiI", name)
     if not (np.isfinite(step) and 1e-7 <= step <= 1.0):
         raise corrupt(name, f"has log step {step}")
-    if intra > 1 or length != len(rest) or abs(offset) > MAX_OFFSET:
-        raise corrupt(name, f"declares a {length}-byte packet at offset {offset} in {len(rest)}")
-    samples = _stream(stream, name).decode(bytes(rest), bool(intra), height, width, CODE_BITS, name)
+    if abs(offset) > MAX_OFFSET:
+        raise corrupt(name, f"has codes at offset {offset}, beyond ±{MAX_OFFSET}")
+    packet = _packet(rest, intra, length, name)
+    samples = _stream(stream, name).decode(
+        packet, bool(intra), (1, height, width), CODE_BITS, name, (x0, y0)
+    )
     words = (samples.astype(np.int32) + np.int32(offset)).view(np.uint32)
     return words, step
 
@@ -207,14 +242,22 @@ def decode_normal_blob(
     rest: memoryview, height: int, width: int, name: str, stream: VideoCodesDecoder | None
 ) -> tuple[NDArray[np.uint32], int]:
     """The words and the bits per code of a VIDEO_OCTAHEDRAL blob."""
-    (bits, intra, length), rest = split_header(rest, "<BBI", name)
+    (bits, intra, x0, y0, length), rest = split_header(rest, "<BBHHI", name)
     if not 4 <= bits <= CODE_BITS:
         raise corrupt(name, f"has {bits} bits per code, expected 4..{CODE_BITS}")
+    packet = _packet(rest, intra, length, name)
+    codes = (
+        _stream(stream, name)
+        .decode(packet, bool(intra), (2, height, width), bits, name, (x0, y0))
+        .astype(np.uint32)
+    )
+    return codes[:height] | codes[height:] << np.uint32(16), bits
+
+
+def _packet(rest: memoryview, intra: int, length: int, name: str) -> bytes:
     if intra > 1 or length != len(rest):
         raise corrupt(name, f"declares a {length}-byte H.264 packet in {len(rest)} bytes")
-    stacked = _stream(stream, name).decode(bytes(rest), bool(intra), 2 * height, width, bits, name)
-    codes = stacked.astype(np.uint32)
-    return codes[:height] | codes[height:] << np.uint32(16), bits
+    return bytes(rest)
 
 
 def _stream(stream: VideoCodesDecoder | None, name: str) -> VideoCodesDecoder:
@@ -223,7 +266,7 @@ def _stream(stream: VideoCodesDecoder | None, name: str) -> VideoCodesDecoder:
     return stream
 
 
-INTRA_BYTE = {
+INTRA_BYTE: dict[int, int] = {
     BlobFormat.VIDEO: 1,
     BlobFormat.VIDEO_LOG: 9,
     BlobFormat.VIDEO_OCTAHEDRAL: 2,
@@ -236,4 +279,4 @@ def video_intra(blob: bytes) -> bool | None:
     at = INTRA_BYTE.get(blob[0]) if blob else None
     if at is None or len(blob) <= at:
         return None
-    return blob[at] == 1
+    return bool(blob[at] == 1)

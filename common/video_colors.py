@@ -15,7 +15,7 @@ about half the bits of JPEG at 4:2:0 and a third of its error at the same bits.
 from __future__ import annotations
 
 import fractions
-from typing import cast
+from typing import Any, cast
 
 import av
 import numpy as np
@@ -44,29 +44,71 @@ def crf_of(quality: int) -> float:
     return min(CRF_MAX, 48.8 - 0.32 * quality)
 
 
+Origin = tuple[int, int]  # (x0, y0): where a frame's pixels lie in its stream's picture
+
+
 class VideoColorEncoder:
     """One colour plane's stream; a new stream (intra frame first) on ``key`` or a new
-    size or quality."""
+    picture size or quality. ``canvas`` (set by ``FrameEncoder``): the stream's picture size,
+    (width, height); a smaller frame is centred in it (``embedded``)."""
 
     def __init__(self) -> None:
         self._context: VideoCodecContext | None = None
         self._shape: tuple[int, int, int] | None = None
         self._frames = 0
+        self.canvas: tuple[int, int] | None = None
 
-    def encode(self, codes: NDArray[np.uint8], quality: int, key: bool) -> tuple[bytes, bool]:
-        """The packet for ``codes`` ((H, W, 3) uint8) and whether it is an intra frame."""
-        height, width, _ = codes.shape
+    def encode(
+        self, codes: NDArray[np.uint8], quality: int, key: bool
+    ) -> tuple[bytes, bool, Origin]:
+        """The packet for ``codes`` ((H, W, 3) uint8), whether it is an intra frame and
+        where the codes lie in its picture."""
+        picture, origin = embedded(codes, self.canvas)
+        height, width, _ = picture.shape
         shape = (width, height, quality)
         if key or self._context is None or shape != self._shape:
             self._context = _open_encoder(width, height, quality)
             self._shape, self._frames = shape, 0
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(codes), format="rgb24")
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(picture), format="rgb24")
         frame.pts = self._frames
         self._frames += 1
-        return encode_one(self._context, frame, ENCODER), self._frames == 1
+        return encode_one(self._context, frame, ENCODER), self._frames == 1, origin
 
     def reset(self) -> None:
         self._context = None
+
+
+def embedded(picture: NDArray[Any], canvas: tuple[int, int] | None) -> tuple[NDArray[Any], Origin]:
+    """``picture`` ((H, W) or (H, W, C)) centred in a zero picture of ``canvas`` (width,
+    height; None: its own size) and where it lies there. An adaptive guard band changes a
+    reference's size by whole pixels on each side at the same pixel density, so that centred
+    the same content falls on the same pixels and the stream goes on predicting it."""
+    height, width = picture.shape[:2]
+    if canvas is None or canvas == (width, height):
+        return picture, (0, 0)
+    canvas_width, canvas_height = canvas
+    x0, y0 = (canvas_width - width) // 2, (canvas_height - height) // 2
+    if x0 < 0 or y0 < 0:
+        raise ValueError(f"a {width}x{height} frame does not fit a {canvas} canvas")
+    out = np.zeros((canvas_height, canvas_width, *picture.shape[2:]), picture.dtype)
+    out[y0 : y0 + height, x0 : x0 + width] = picture
+    return out, (x0, y0)
+
+
+def cropped(
+    picture: NDArray[Any], origin: Origin, height: int, width: int, name: str
+) -> NDArray[Any]:
+    """The frame's ``height`` x ``width`` pixels at ``origin`` of a decoded ``picture``;
+    ``ProtocolError`` naming blob ``name`` when they do not lie within it."""
+    x0, y0 = origin
+    rows, columns = picture.shape[:2]
+    if y0 + height > rows or x0 + width > columns:
+        raise corrupt(
+            name,
+            f"decodes to a {columns}x{rows} picture, which holds no {width}x{height} frame "
+            f"at ({x0}, {y0})",
+        )
+    return picture[y0 : y0 + height, x0 : x0 + width]
 
 
 def _open_encoder(width: int, height: int, quality: int) -> VideoCodecContext:
@@ -98,23 +140,20 @@ def encode_one(context: VideoCodecContext, frame: av.VideoFrame, encoder: str) -
     return bytes(packets[0])
 
 
-def decode_one(
-    context: VideoCodecContext, packet: bytes, width: int, height: int, name: str
-) -> av.VideoFrame:
-    """The one frame of ``packet``, ``width`` x ``height``; ``ProtocolError`` naming blob
-    ``name`` when it is anything else (the caller then drops the stream)."""
+def decode_one(context: VideoCodecContext, packet: bytes, name: str) -> av.VideoFrame:
+    """The one picture of ``packet``; ``ProtocolError`` naming blob ``name`` when it holds
+    anything else (the caller then drops the stream)."""
     try:
         frames = context.decode(av.Packet(packet))
     except av.FFmpegError as error:
         raise corrupt(name, f"is not a readable H.264 frame ({error})") from None
-    if len(frames) != 1 or (frames[0].width, frames[0].height) != (width, height):
-        got = [(frame.width, frame.height) for frame in frames]
-        raise corrupt(name, f"decodes to frames {got}, expected one of {(width, height)}")
+    if len(frames) != 1:
+        raise corrupt(name, f"decodes to {len(frames)} pictures, expected one")
     return frames[0]
 
 
 def open_decoder() -> VideoCodecContext:
-    context = cast(VideoCodecContext, av.CodecContext.create("h264", "r"))
+    context = av.CodecContext.create("h264", "r")
     context.thread_count = 1  # frame threads would hold frames back
     return context
 
@@ -126,20 +165,22 @@ class VideoColorDecoder:
         self._context: VideoCodecContext | None = None
 
     def decode(
-        self, packet: bytes, key: bool, height: int, width: int, name: str
+        self, packet: bytes, key: bool, height: int, width: int, name: str, origin: Origin
     ) -> NDArray[np.uint8]:
-        """The (H, W, 3) codes of ``packet``; ``ProtocolError`` (naming blob ``name``) when
-        it is not a frame of that size or follows no intra frame."""
+        """The (H, W, 3) codes at ``origin`` of ``packet``'s picture; ``ProtocolError``
+        (naming blob ``name``) when it holds no frame of that size there or follows no intra
+        frame."""
         if key:
             self._context = open_decoder()
         if self._context is None:
             raise corrupt(name, "is a predicted frame, but no intra frame came before it")
         try:
-            frame = decode_one(self._context, packet, width, height, name)
+            frame = decode_one(self._context, packet, name)
+            picture = np.asarray(frame.to_ndarray(format="rgb24"), np.uint8)
+            codes = cropped(picture, origin, height, width, name)
         except ProtocolError:
             self._context = None
             raise
-        codes = np.asarray(frame.to_ndarray(format="rgb24"), np.uint8)
         return codes
 
     def reset(self) -> None:

@@ -193,6 +193,7 @@ def simulate(
     simulation = _Simulation(profile, frames, display_hz, render, params, same_view)
     control = simulation.control
     first_choice = control.choose()
+    assert first_choice == start_choice(params)
     server_s, nbytes, pixels = render(0, first_choice)
     # the start-up exchange on idle links of its own (the run's links start idle at 0)
     down, up = Link(profile, "down", -math.inf), Link(profile, "up", -math.inf)
@@ -205,6 +206,15 @@ def simulate(
     control.acked(FrameAck(0, True, 0.0, 1e3 * rtt_s), 0.0)
     first = Reference(0, 0, -took_s - server_s, -took_s, 0.0, nbytes, first_choice)
     yield from simulation.run(first)
+
+
+def start_choice(params: SessionParams) -> Choice:
+    """How a session of ``params`` makes its first reference (nothing measured yet). The
+    harness's warm-up render uses it too, so that the first reference is what a session's
+    first frame is: the same frame (the server answers the same view with ``Unchanged``),
+    not one coded against a warm-up made otherwise (lossy streams would make it tiny and
+    the flow control's first estimates with it)."""
+    return StreamControl(params).choose()
 
 
 def camera_arrivals(profile: NetworkProfile, frames: int, display_hz: float) -> list[float]:

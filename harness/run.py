@@ -33,7 +33,7 @@ from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
 from rwarp.common.session_params import DEFAULT_SCENE, SessionParams
 from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.errors import HarnessError
-from rwarp.harness.events import Reference, simulate
+from rwarp.harness.events import Reference, simulate, start_choice
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
 from rwarp.harness.paths import harness_path
@@ -208,7 +208,7 @@ def _simulate_and_score(
         return 1e3 * frame / hz
 
     for source in sources.values():  # warm-up renders, left out of the measured times
-        source.fetch(path.at(0.0), 0.0)
+        source.fetch(path.at(0.0), 0.0, choice=start_choice(settings.session))
 
     ages = FrameLead()  # of the display frames scored
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from rwarp.common.camera import Camera, Margin, guard_band
+from rwarp.common.camera import Camera, Margin, guard_band, guard_band_size
 from rwarp.common.control_messages import ErrorMessage, FrameAck, Ping, Pong, Unchanged
 from rwarp.common.pose_prediction import PoseSample, predict_view
 from rwarp.common.protocol import (
@@ -225,8 +225,9 @@ class SessionState:
         if not stream.may_render(now_s):
             return None
         assert self.params is not None
-        choice = stream.choose(refine=still)
         margin, density = wanted.band
+        width, height = guard_band_size(self.params.width, self.params.height, margin)
+        choice = stream.choose(refine=still, pixels=width * height)
         params = replace(self.params, codec=choice.codec, quality=choice.quality)
         request = frame_request(
             wanted.update,

@@ -32,7 +32,8 @@ thinnest full-density step if it fits at ``FLOOR_SHARE`` of that rate (fewer ref
 each as sharp: measured, a lower density costs more than a lower rate, and a lower rate more
 than a thinner codec); else the best lower density at that floor; else the thinnest step.
 Bytes per step are predicted from the bits per pixel of the frames sent with each codec and
-density (before the first: ``PRIOR_BPP / density``). Before the first acknowledgement it takes
+density (before the first: ``PRIOR_BPP / density``) and the pixels of the reference to make
+(an adaptive guard band widens it). Before the first acknowledgement it takes
 the first lossy step (thinner than lossless, and not blurred by a lower density). A fixed
 codec has one step. ``refine`` (the camera stood still) asks for the best step whatever the
 link: one frame, exact for the view, after which the session sends nothing until the camera
@@ -59,7 +60,7 @@ UPGRADE_HEADROOM = 0.65  # a better step than the current one must fit this much
 # Of the target rate, the lowest a full-density step may run at before a lower density is
 # taken (bench/link_sweep.py: on the 320x180 orbit, full density at 6 references a second
 # beats half density at 18; at 4.7 a second it loses to it).
-FLOOR_SHARE = 1.0 / 6.0
+FLOOR_SHARE = 1.0 / 12.0
 RENDER_SMOOTHING = 0.3  # weight of a new render time in its running mean
 BPP_SMOOTHING = 0.3
 
@@ -121,6 +122,7 @@ class StreamControl:
         self._bpp: dict[tuple[str, float], float] = {}  # by (codec, density)
         self._paced_until_s = -math.inf
         self._step = 0
+        self._pixels: int | None = None  # of the reference chosen for last, at full density
         self.params = params
 
     def retune(self, params: SessionParams) -> None:
@@ -240,8 +242,11 @@ class StreamControl:
 
     # --- quality -----------------------------------------------------------------------
 
-    def choose(self, refine: bool = False) -> Choice:
-        """The step the next reference is made with (``refine``: the best, for a still view)."""
+    def choose(self, refine: bool = False, pixels: int | None = None) -> Choice:
+        """The step the next reference is made with (``refine``: the best, for a still view;
+        ``pixels``: the reference's at full density, when an adaptive guard band makes it
+        other than the session's reference size)."""
+        self._pixels = pixels
         ladder = self.ladder()
         if refine or len(ladder) == 1:
             return ladder[0]
@@ -291,7 +296,7 @@ class StreamControl:
 
     def _bytes(self, choice: Choice) -> float:
         width, height = self.params.reference_size
-        pixels = width * height * choice.density**2
+        pixels = (self._pixels or width * height) * choice.density**2
         bpp = self._bpp.get(
             (choice.codec, choice.density), PRIOR_BPP[choice.codec] / choice.density
         )

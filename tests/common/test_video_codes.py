@@ -126,7 +126,10 @@ def test_codes_wider_than_a_window_go_per_frame_and_return_to_a_new_stream(
     surface = read_masks(orbit[1])["surface"]
     far = np.flatnonzero(surface)[:3]
     wide.flat[far] += WINDOW  # three pixels far beyond the others (a sky-box, a far wall)
-    frames = [orbit[0], replace(orbit[1], planes={**orbit[1].planes, "depth": wide.view(np.uint32)})]
+    frames = [
+        orbit[0],
+        replace(orbit[1], planes={**orbit[1].planes, "depth": wide.view(np.uint32)}),
+    ]
     frames += orbit[2:4]
     encoder, decoder = FrameEncoder(), FrameDecoder()
     kinds, bases = [], []
@@ -135,7 +138,12 @@ def test_codes_wider_than_a_window_go_per_frame_and_return_to_a_new_stream(
         kinds.append(payload.layers["depth"][0])
         bases.append(base)
         assert_geometry_exact(decoder.decode(payload, None, number, base), frame)
-    assert kinds == [BlobFormat.VIDEO_LOG, BlobFormat.LOG, BlobFormat.VIDEO_LOG, BlobFormat.VIDEO_LOG]
+    assert kinds == [
+        BlobFormat.VIDEO_LOG,
+        BlobFormat.LOG,
+        BlobFormat.VIDEO_LOG,
+        BlobFormat.VIDEO_LOG,
+    ]
     assert bases == [None, 0, None, 2]  # the other streams went on; depth's came back intra
 
 
@@ -169,7 +177,7 @@ def test_a_damaged_packet_is_refused_by_name_and_only_an_intra_frame_decodes_aft
     decoder = FrameDecoder()
     decoder.decode(payloads[0][0], None, 0, None)
     blob = payloads[1][0].layers[name]
-    header = {"id_flags": 6, "depth": 18, "normal": 7, "reflected_distance": 18}[name]
+    header = {"id_flags": 10, "depth": 22, "normal": 11, "reflected_distance": 22}[name]
     garbage = blob[:header] + bytes(len(blob) - header)  # the packet zeroed
     with pytest.raises(ProtocolError, match=f"payload.{name}:") as raised:
         decoder.decode(damaged(payloads[1][0], name, garbage), None, 1, 0)
@@ -181,8 +189,11 @@ def test_a_damaged_packet_is_refused_by_name_and_only_an_intra_frame_decodes_aft
     assert_geometry_exact(decoder.decode(intra, None, 3, None), orbit[3])
 
 
+LOG_HEADER = "<BdBHHiI"  # format, step, intra, x0, y0, offset, packet length
+
+
 def log_blob(step: float, intra: int, offset: int, length: int, packet: bytes) -> bytes:
-    return struct.pack("<BdBiI", BlobFormat.VIDEO_LOG, step, intra, offset, length) + packet
+    return struct.pack(LOG_HEADER, BlobFormat.VIDEO_LOG, step, intra, 0, 0, offset, length) + packet
 
 
 @pytest.mark.parametrize(
@@ -191,16 +202,27 @@ def log_blob(step: float, intra: int, offset: int, length: int, packet: bytes) -
         (lambda p: log_blob(4e-3, 1, 0, len(p) + 1, p), "declares a"),  # length past the end
         (lambda p: log_blob(4e-3, 2, 0, len(p), p), "depth: is intra-coded otherwise"),
         (lambda p: log_blob(4e-3, 1, (1 << 30) + 1, len(p), p), "at offset"),  # too far out
+        (
+            lambda p: (
+                log_blob(4e-3, 1, 0, len(p), p)[:1]
+                + log_blob(4e-3, 1, 0, len(p), p)[1:10]
+                + struct.pack("<HHiI", 3, 0, 0, len(p))
+                + p
+            ),
+            "holds no 97x55 frame at \\(3, 0\\)",
+        ),
         (lambda p: log_blob(math.nan, 1, 0, len(p), p), "log step nan"),
         (lambda p: log_blob(4e-3, 0, 0, len(p), p), "depth: is intra-coded otherwise"),
         (lambda p: log_blob(4e-3, 1, 0, len(p), p[: len(p) // 2]), "depth:"),  # truncated
         (lambda p: log_blob(4e-3, 1, 0, len(p), p)[:5], "shorter than its"),
     ],
 )
-def test_forged_depth_headers_are_refused_by_name(orbit: list[PackedFrame], forge, message: str) -> None:  # type: ignore[no-untyped-def]
+def test_forged_depth_headers_are_refused_by_name(  # type: ignore[no-untyped-def]
+    orbit: list[PackedFrame], forge, message: str
+) -> None:
     payload, _ = chain(orbit, 1)[0]
     blob = payload.layers["depth"]
-    packet = blob[struct.calcsize("<BdBiI") :]
+    packet = blob[struct.calcsize(LOG_HEADER) :]
     with pytest.raises(ProtocolError, match=message):
         FrameDecoder().decode(damaged(payload, "depth", forge(packet)), None, 0, None)
 
@@ -219,10 +241,86 @@ def test_a_picture_of_another_size_or_depth_is_refused(orbit: list[PackedFrame])
     payload, _ = FrameEncoder().encode(other, "lossy", 90, 0)
     wrong, _ = FrameEncoder().encode(cropped, "lossy", 90, 0)
     for name in GEOMETRY:
-        with pytest.raises(ProtocolError, match=f"payload.{name}: decodes to frames"):
+        with pytest.raises(ProtocolError, match=f"payload.{name}: decodes to a 95x"):
             FrameDecoder().decode(damaged(payload, name, wrong.layers[name]), None, 0, None)
     # 8-bit normal samples where the header says 10 bits
     normal = bytearray(payload.layers["normal"])
     normal[1] = 10
     with pytest.raises(ProtocolError, match="picture, expected 10-bit samples"):
         FrameDecoder().decode(damaged(payload, "normal", bytes(normal)), None, 0, None)
+
+
+def banded(gl_context: moderngl.Context, margins: list[float]) -> list[PackedFrame]:
+    """Lossy frames of the thesis camera turning 1 degree a frame, each with its own guard
+    band margin (an adaptive band: whole pixels on each side, the same pixel density)."""
+    from rwarp.common.camera import guard_band
+
+    scene = builtin_scene("thesis")
+    tracer = Raytracer(scene, gl_context)
+    frames = []
+    for k, margin in enumerate(margins):
+        display = scene.camera.turned((0.0, 1.0, 0.0), math.radians(k))
+        camera, width, height = guard_band(display, 64, 36, margin)
+        frames.append(tracer.render_packed(camera, width, height, "off", "lossy"))
+    tracer.release()
+    return frames
+
+
+def test_a_narrower_band_goes_on_in_the_same_streams_and_a_wider_one_starts_them_again(
+    gl_context: moderngl.Context,
+) -> None:
+    frames = banded(gl_context, [0.6, 0.2, 0.4, 0.8, 0.8])
+    sizes = [(frame.width, frame.height) for frame in frames]
+    assert sizes == [(102, 58), (76, 44), (90, 50), (116, 64), (116, 64)]
+    encoder, decoder = FrameEncoder(), FrameDecoder()
+    bases, origins, predicted, alone = [], [], 0, 0
+    for number, frame in enumerate(frames):
+        payload, base = encoder.encode(frame, "lossy", 90, number)
+        bases.append(base)
+        origins.append(struct.unpack_from("<HH", payload.layers["diffuse_color"], 2))
+        decoded = decoder.decode(payload, None, number, base)
+        assert_geometry_exact(decoded, frame)
+        if number in (1, 2):  # predicted across the change of size
+            predicted += payload.total_bytes
+            alone += FrameEncoder().encode(frame, "lossy", 90, 0)[0].total_bytes
+    # centred in the first frame's 102x58 pictures, then in the wider frame's own
+    assert bases == [None, 0, 1, None, 3]
+    assert origins == [(0, 0), (13, 7), (6, 4), (0, 0), (0, 0)]
+    assert predicted < 0.6 * alone
+
+
+def test_the_streamed_blobs_read_as_docs_protocol_says(orbit: list[PackedFrame]) -> None:
+    """An independent reader of docs/protocol.md's VIDEO_LOG, VIDEO_OCTAHEDRAL and VIDEO_LABELS
+    (struct layouts, one H.264 access unit, the luma samples as they are) gets the codes."""
+    import av
+
+    payloads = chain(orbit, 2)
+    decoders = {name: av.CodecContext.create("h264", "r") for name in GEOMETRY}
+    for (payload, _), frame in zip(payloads, orbit, strict=False):
+        masks = read_masks(frame)
+        for name, mask in GEOMETRY.items():
+            blob = payload.layers[name]
+            if blob[0] == BlobFormat.VIDEO_LOG:
+                _, _, _, x0, y0, offset, length = struct.unpack_from(LOG_HEADER, blob)
+                packet, wide, rows = blob[22:], True, HEIGHT
+            elif blob[0] == BlobFormat.VIDEO_OCTAHEDRAL:
+                _, bits, _, x0, y0, length = struct.unpack_from("<BBBHHI", blob)
+                packet, wide, rows = blob[11:], bits > 8, 2 * HEIGHT
+            else:
+                _, _, x0, y0, length = struct.unpack_from("<BBHHI", blob)
+                packet, wide, rows = blob[10:], True, HEIGHT
+            assert (x0, y0) == (0, 0)  # frames of one size fill their pictures
+            assert length == len(packet)
+            (picture,) = decoders[name].decode(av.Packet(packet))
+            plane = picture.planes[0]
+            dtype = np.dtype("<u2") if wide else np.dtype(np.uint8)
+            luma = np.frombuffer(plane, dtype).reshape(rows, plane.line_size // dtype.itemsize)
+            x = luma[:, :WIDTH].astype(np.int64)
+            if blob[0] == BlobFormat.VIDEO_LOG:
+                words = (x + offset).astype(np.int32).view(np.uint32)
+            elif blob[0] == BlobFormat.VIDEO_OCTAHEDRAL:
+                words = (x[:HEIGHT] | x[HEIGHT:] << 16).astype(np.uint32)
+            else:
+                words = ((x & 31) | (x >> 5) << 27).astype(np.uint32)
+            read = np.ones(words.shape, bool) if mask is None else masks[mask]
+            np.testing.assert_array_equal(words[read], frame.planes[name][read], name)

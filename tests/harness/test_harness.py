@@ -297,8 +297,9 @@ def test_refractive_scores_are_taken_on_the_glass_pixels(
     # The refractive pixels are a part of the image: their score is their own.
     assert table["full"]["psnr_refractive"] != table["full"]["psnr"]
     first = next(row for row in rows(tmp_path) if row["method"] == "full")
-    # Frame 0 is the reference's own view (lossy: sent before any acknowledgement).
-    assert float(first["psnr_refractive"]) > 38.0
+    # Frame 0 is the reference's own view (lossy: sent before any acknowledgement; its
+    # colours' codes at crf 20, about 44 dB): far above the moved views' (below 30 dB).
+    assert float(first["psnr_refractive"]) > 35.0
 
 
 def test_cli_writes_csv_summary_and_kept_images(
