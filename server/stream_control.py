@@ -60,7 +60,7 @@ UPGRADE_HEADROOM = 0.65  # a better step than the current one must fit this much
 # Of the target rate, the lowest a full-density step may run at before a lower density is
 # taken (bench/link_sweep.py: on the 320x180 orbit, full density at 6 references a second
 # beats half density at 18; at 4.7 a second it loses to it).
-FLOOR_SHARE = 1.0 / 12.0
+FLOOR_SHARE = 1.0 / 6.0
 RENDER_SMOOTHING = 0.3  # weight of a new render time in its running mean
 BPP_SMOOTHING = 0.3
 
