@@ -58,9 +58,11 @@ MIN_TRANSFER_S = 5e-4  # a shorter transfer is below what the clocks resolve
 HEADROOM = 0.8  # of the estimated throughput a choice may fill
 UPGRADE_HEADROOM = 0.65  # a better step than the current one must fit this much
 # Of the target rate, the lowest a full-density step may run at before a lower density is
-# taken (bench/link_sweep.py: on the 320x180 orbit, full density at 6 references a second
-# beats half density at 18; at 4.7 a second it loses to it).
-FLOOR_SHARE = 1.0 / 6.0
+# taken. bench/link_sweep.py on the 320x180 orbit at 1 Mbit/s, with the streams of
+# rwarp.common.video_codes: full density at 4.7 references a second 29.22 dB, 0.75 density
+# taken at 5 a second (a share of 1/6) 27.67 dB; before geometry was streamed the floor was
+# 5 a second (full density at 6 a second beat half density at 18, at 4.7 lost to it).
+FLOOR_SHARE = 1.0 / 12.0
 RENDER_SMOOTHING = 0.3  # weight of a new render time in its running mean
 BPP_SMOOTHING = 0.3
 

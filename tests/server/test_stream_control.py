@@ -133,15 +133,15 @@ def test_forged_acknowledgements_are_refused() -> None:
         # 80 % of the link over 30 frames a second: 100 kB lossless frames fit from 30 Mbit/s
         (40.0, Choice("lossless", 100, 1.0)),
         # lossy 384x216 at its prior 2.0 bit/px is 20.7 kB: at 30 frames a second it fits
-        # from 6.2 Mbit/s; below that it runs at the floor of 5 frames a second rather than
-        # lose density, down to 1.04 Mbit/s
+        # from 6.2 Mbit/s; below that it runs at the floor of 2.5 frames a second rather than
+        # lose density, down to 0.52 Mbit/s
         (10.0, Choice("lossy", 90, 1.0)),
-        (1.1, Choice("lossy", 90, 1.0)),
+        (0.6, Choice("lossy", 90, 1.0)),
         # below, the densest lower density that fits at the floor: 0.75 takes 2.0 / 0.75
-        # bit/px on 0.5625 of the pixels, 15.6 kB (0.78 Mbit/s); 0.5 takes 10.4 kB (0.52)
-        (1.0, Choice("lossy", 90, 0.75)),
-        (0.7, Choice("lossy", 90, 0.5)),
-        (0.4, Choice("lossy", 90, 0.5)),  # nothing fits: the thinnest
+        # bit/px on 0.5625 of the pixels, 15.6 kB (0.39 Mbit/s); 0.5 takes 10.4 kB (0.26)
+        (0.45, Choice("lossy", 90, 0.75)),
+        (0.3, Choice("lossy", 90, 0.5)),
+        (0.2, Choice("lossy", 90, 0.5)),  # nothing fits: the thinnest
     ],
 )
 def test_auto_picks_the_best_step_the_link_carries(mbps: float, expected: Choice) -> None:
@@ -154,12 +154,12 @@ def test_auto_picks_the_best_step_the_link_carries(mbps: float, expected: Choice
 def test_auto_starts_thin_and_waits_for_a_clear_margin_to_step_up() -> None:
     control = StreamControl(PARAMS)
     assert control.choose() == Choice("lossy", 90, 1.0)  # nothing measured yet
-    stream(control, Link(0.7, 0.001), 100_000, 0.01, 12, 2.0)
+    stream(control, Link(0.3, 0.001), 100_000, 0.01, 12, 2.0)
     assert control.choose() == Choice("lossy", 90, 0.5)
-    # 0.9 Mbit/s: 0.75 (15.6 kB) fits 80 % of it at 5 frames a second, not 65 %: it waits
-    stream(control, Link(0.9, 0.001), 100_000, 0.01, 12, 2.0)
+    # 0.45 Mbit/s: 0.75 (15.6 kB) fits 80 % of it at 2.5 frames a second, not 65 %: it waits
+    stream(control, Link(0.45, 0.001), 100_000, 0.01, 12, 2.0)
     assert control.choose() == Choice("lossy", 90, 0.5)
-    stream(control, Link(1.0, 0.001), 100_000, 0.01, 12, 2.0)  # 65 % of 1.0 Mbit/s: 16.3 kB
+    stream(control, Link(0.5, 0.001), 100_000, 0.01, 12, 2.0)  # 65 % of 0.5 Mbit/s: 16.3 kB
     assert control.choose() == Choice("lossy", 90, 0.75)
 
 
