@@ -145,7 +145,7 @@ class _Simulation:
                 self.push(control.paced_until_s, "pace")
             return
         frame = self.newest
-        choice = control.choose(refine)
+        choice = control.choose(refine, now_s=time_s)
         estimate = control.estimate().mbps
         server_s, nbytes, pixels = self.render(frame, choice)
         self.rendering, self.last = True, frame

@@ -227,7 +227,7 @@ class SessionState:
         assert self.params is not None
         margin, density = wanted.band
         width, height = guard_band_size(self.params.width, self.params.height, margin)
-        choice = stream.choose(refine=still, pixels=width * height)
+        choice = stream.choose(refine=still, pixels=width * height, now_s=now_s)
         params = replace(self.params, codec=choice.codec, quality=choice.quality)
         request = frame_request(
             wanted.update,

@@ -63,6 +63,9 @@ UPGRADE_HEADROOM = 0.65  # a better step than the current one must fit this much
 # taken at 5 a second (a share of 1/6) 27.67 dB; before geometry was streamed the floor was
 # 5 a second (full density at 6 a second beat half density at 18, at 4.7 lost to it).
 FLOOR_SHARE = 1.0 / 12.0
+HOLD_S = 2.0  # a step the link did not carry is not taken again for this long (``_held``)
+MAX_HOLD_S = 30.0
+PROBATION_S = 5.0  # a step left within this long after it was taken failed
 RENDER_SMOOTHING = 0.3  # weight of a new render time in its running mean
 BPP_SMOOTHING = 0.3
 
@@ -125,6 +128,9 @@ class StreamControl:
         self._paced_until_s = -math.inf
         self._step = 0
         self._pixels: int | None = None  # of the reference chosen for last, at full density
+        self._since_s = -math.inf  # when the current step was taken
+        self._holds_s: dict[int, float] = {}  # by step: how long it is held after a failure
+        self._held_until_s: dict[int, float] = {}
         self.params = params
 
     def retune(self, params: SessionParams) -> None:
@@ -244,10 +250,13 @@ class StreamControl:
 
     # --- quality -----------------------------------------------------------------------
 
-    def choose(self, refine: bool = False, pixels: int | None = None) -> Choice:
+    def choose(
+        self, refine: bool = False, pixels: int | None = None, now_s: float | None = None
+    ) -> Choice:
         """The step the next reference is made with (``refine``: the best, for a still view;
         ``pixels``: the reference's at full density, when an adaptive guard band makes it
-        other than the session's reference size)."""
+        other than the session's reference size; ``now_s``: the time, for the hold on a
+        step the link did not carry)."""
         self._pixels = pixels
         ladder = self.ladder()
         if refine or len(ladder) == 1:
@@ -267,8 +276,34 @@ class StreamControl:
             step = min(
                 self._step, max(step, self._pick(ladder, rate, frames_per_s, UPGRADE_HEADROOM))
             )
+        if now_s is not None:
+            step = self._held(step, now_s)
         self._step = step
         return ladder[step]
+
+    def _held(self, step: int, now_s: float) -> int:
+        """``step``, or where it is better than the current one but held (the link did not
+        carry it lately), the best better step that is not; and the holds kept up to date.
+        A throughput measured on frames small enough to pass in a bottleneck's burst (a
+        token bucket's, a radio's buffer) says little about a frame several times their
+        size: stepping up is a probe, and one the link refused waits ``HOLD_S``, doubling
+        while it keeps failing within ``PROBATION_S`` (measured on a 5 Mbit/s tbf link:
+        8 kB lossy frames estimated it at 12-40 Mbit/s and drew 70 kB lossless ones)."""
+        current = self._step
+        if self._since_s == -math.inf:  # the first timed choice: no step was taken before
+            self._since_s = now_s
+        elif step > current and now_s - self._since_s < PROBATION_S:  # down soon after
+            hold = min(2.0 * self._holds_s.get(current, HOLD_S / 2.0), MAX_HOLD_S)
+            self._holds_s[current] = hold
+            self._held_until_s[current] = now_s + hold
+        elif step > current:
+            self._holds_s[current] = HOLD_S
+            self._held_until_s[current] = now_s + HOLD_S
+        while step < current and now_s < self._held_until_s.get(step, -math.inf):
+            step += 1
+        if step != current:
+            self._since_s = now_s
+        return step
 
     def _pick(self, ladder: list[Choice], rate: float, frames_per_s: float, headroom: float) -> int:
         """The index of the step ``choose`` takes (module docstring) at ``headroom``."""

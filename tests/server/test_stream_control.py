@@ -190,3 +190,31 @@ def test_acknowledgements_held_up_in_pairs_do_not_inflate_the_estimate() -> None
         control.acked(FrameAck(number, True, 0.0, 2.0), ready)
     estimate = control.throughput_bps()
     assert estimate is not None and estimate == pytest.approx(5e6, rel=0.05)
+
+
+def test_a_step_the_link_refused_is_held_and_held_longer_when_it_fails_again() -> None:
+    """Small frames pass in a bottleneck's burst and make the link look fast; the lossless
+    frame that estimate draws does not pass. The step is then held, not probed again at
+    once: 2 s, doubled while it keeps failing within 5 s of being taken."""
+    control = StreamControl(PARAMS)
+    fast, slow = Link(100.0, 0.001), Link(2.0, 0.001)
+    stream(control, slow, 20_000, 0.01, 12, 2.0)
+    assert control.choose(now_s=0.0).codec == "lossy"
+    stream(control, fast, 20_000, 0.01, 12, 2.0)  # the estimate says lossless fits
+    assert control.choose(now_s=0.1).codec == "lossless"
+    stream(control, slow, 100_000, 0.01, 12, 2.0)  # it did not
+    assert control.choose(now_s=1.0).codec == "lossy"
+    stream(control, fast, 20_000, 0.01, 12, 2.0)
+    assert control.choose(now_s=2.9).codec == "lossy"  # held until 3.0
+    assert control.choose(now_s=3.1).codec == "lossless"  # probed again
+    stream(control, slow, 100_000, 0.01, 12, 2.0)
+    assert control.choose(now_s=4.0).codec == "lossy"  # failed again: held 4 s
+    stream(control, fast, 20_000, 0.01, 12, 2.0)
+    assert control.choose(now_s=7.9).codec == "lossy"
+    assert control.choose(now_s=8.1).codec == "lossless"
+    # without times (a caller that keeps none) nothing is held
+    free = StreamControl(PARAMS)
+    stream(free, slow, 20_000, 0.01, 12, 2.0)
+    free.choose()
+    stream(free, fast, 20_000, 0.01, 12, 2.0)
+    assert free.choose().codec == "lossless"
