@@ -29,14 +29,12 @@ from numpy.typing import NDArray
 
 from rwarp.common.codec_format import BlobFormat
 from rwarp.common.plane_coding import corrupt, split_header
-from rwarp.common.protocol_checks import ProtocolError
 from rwarp.common.video_colors import (
     Origin,
+    StreamDecoder,
     cropped,
-    decode_one,
     embedded,
     encode_one,
-    open_decoder,
     open_x264,
 )
 
@@ -105,11 +103,8 @@ class VideoCodesEncoder:
         self._context, self.offset = None, None
 
 
-class VideoCodesDecoder:
-    """The receiving end of one plane's code stream; an intra frame starts it again."""
-
-    def __init__(self) -> None:
-        self._context: VideoCodecContext | None = None
+class VideoCodesDecoder(StreamDecoder):
+    """The receiving end of one plane's code stream."""
 
     def decode(
         self,
@@ -124,24 +119,16 @@ class VideoCodesDecoder:
         each half's at ``origin`` of its half of the picture; ``ProtocolError`` (naming blob
         ``name``) when the picture holds no such frame, is not of ``bits``-bit samples or
         follows no intra frame."""
-        if key:
-            self._context = open_decoder()
-        if self._context is None:
-            raise corrupt(name, "is a predicted frame, but no intra frame came before it")
         halves, height, width = shape
-        try:
-            picture = _luma(decode_one(self._context, packet, name), bits, name)
+
+        def samples(frame: av.VideoFrame) -> NDArray[np.uint16]:
+            picture = _luma(frame, bits, name)
             if picture.shape[0] % halves:
                 raise corrupt(name, f"decodes to {picture.shape[0]} rows, not {halves} halves")
             parts = np.split(picture, halves)
-            samples = np.concatenate([cropped(part, origin, height, width, name) for part in parts])
-        except ProtocolError:
-            self._context = None
-            raise
-        return samples
+            return np.concatenate([cropped(part, origin, height, width, name) for part in parts])
 
-    def reset(self) -> None:
-        self._context = None
+        return self._read(packet, key, name, samples)
 
 
 def _luma(picture: av.VideoFrame, bits: int, name: str) -> NDArray[np.uint16]:

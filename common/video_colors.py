@@ -15,7 +15,8 @@ about half the bits of JPEG at 4:2:0 and a third of its error at the same bits.
 from __future__ import annotations
 
 import fractions
-from typing import Any, cast
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import av
 import numpy as np
@@ -26,6 +27,7 @@ from rwarp.common.plane_coding import corrupt
 from rwarp.common.protocol_checks import ProtocolError
 
 ENCODER = "libx264rgb"
+T = TypeVar("T")
 CRF_MAX = 51.0  # x264's worst
 
 
@@ -158,11 +160,32 @@ def open_decoder() -> VideoCodecContext:
     return context
 
 
-class VideoColorDecoder:
-    """The receiving end of one plane's stream; an intra frame starts it again."""
+class StreamDecoder:
+    """The receiving end of one plane's stream: an intra frame starts it again, a picture
+    that cannot be read (``ProtocolError``) drops it until the next intra frame."""
 
     def __init__(self) -> None:
         self._context: VideoCodecContext | None = None
+
+    def _read(self, packet: bytes, key: bool, name: str, read: Callable[[av.VideoFrame], T]) -> T:
+        """``read`` of ``packet``'s one picture (it raises ``ProtocolError`` naming blob
+        ``name`` for a picture that holds no frame of the plane)."""
+        if key:
+            self._context = open_decoder()
+        if self._context is None:
+            raise corrupt(name, "is a predicted frame, but no intra frame came before it")
+        try:
+            return read(decode_one(self._context, packet, name))
+        except ProtocolError:
+            self._context = None
+            raise
+
+    def reset(self) -> None:
+        self._context = None
+
+
+class VideoColorDecoder(StreamDecoder):
+    """The receiving end of one colour plane's stream."""
 
     def decode(
         self, packet: bytes, key: bool, height: int, width: int, name: str, origin: Origin
@@ -170,18 +193,9 @@ class VideoColorDecoder:
         """The (H, W, 3) codes at ``origin`` of ``packet``'s picture; ``ProtocolError``
         (naming blob ``name``) when it holds no frame of that size there or follows no intra
         frame."""
-        if key:
-            self._context = open_decoder()
-        if self._context is None:
-            raise corrupt(name, "is a predicted frame, but no intra frame came before it")
-        try:
-            frame = decode_one(self._context, packet, name)
-            picture = np.asarray(frame.to_ndarray(format="rgb24"), np.uint8)
-            codes = cropped(picture, origin, height, width, name)
-        except ProtocolError:
-            self._context = None
-            raise
-        return codes
 
-    def reset(self) -> None:
-        self._context = None
+        def codes(frame: av.VideoFrame) -> NDArray[np.uint8]:
+            picture = np.asarray(frame.to_ndarray(format="rgb24"), np.uint8)
+            return cropped(picture, origin, height, width, name)
+
+        return self._read(packet, key, name, codes)

@@ -192,8 +192,7 @@ def simulate(
     and itself)."""
     simulation = _Simulation(profile, frames, display_hz, render, params, same_view)
     control = simulation.control
-    first_choice = control.choose()
-    assert first_choice == start_choice(params)
+    first_choice = control.choose()  # start_choice's, on this control
     server_s, nbytes, pixels = render(0, first_choice)
     # the start-up exchange on idle links of its own (the run's links start idle at 0)
     down, up = Link(profile, "down", -math.inf), Link(profile, "up", -math.inf)

@@ -292,13 +292,11 @@ class StreamControl:
         current = self._step
         if self._since_s == -math.inf:  # the first timed choice: no step was taken before
             self._since_s = now_s
-        elif step > current and now_s - self._since_s < PROBATION_S:  # down soon after
+        elif step > current:  # stepped down: the link did not carry the current step
+            soon = now_s - self._since_s < PROBATION_S
             hold = min(2.0 * self._holds_s.get(current, HOLD_S / 2.0), MAX_HOLD_S)
-            self._holds_s[current] = hold
-            self._held_until_s[current] = now_s + hold
-        elif step > current:
-            self._holds_s[current] = HOLD_S
-            self._held_until_s[current] = now_s + HOLD_S
+            self._holds_s[current] = hold if soon else HOLD_S
+            self._held_until_s[current] = now_s + self._holds_s[current]
         while step < current and now_s < self._held_until_s.get(step, -math.inf):
             step += 1
         if step != current:

@@ -3,8 +3,10 @@ conventions of common.layers (one reflectivity per object)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
+import moderngl
 import numpy as np
 
 from rwarp.common.camera import Camera, primary_ray_directions
@@ -12,6 +14,8 @@ from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.frame_codec import FrameDecoder
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import PackedFrame
+from rwarp.server.builtin_scenes import builtin_scene
+from rwarp.server.raytracer import Raytracer
 
 CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
 Corruption = Callable[[dict[str, bytes]], None]  # damage done to a payload's blobs
@@ -84,6 +88,27 @@ def synthetic(
         proj=proj,
         eye=camera.eye,
     )
+
+
+def orbit_frames(
+    ctx: moderngl.Context, count: int, degrees: float, width: int, height: int
+) -> list[PackedFrame]:
+    """``count`` lossy frames of the thesis camera circling its target ``degrees`` a frame
+    (a session's stream of references)."""
+    scene = builtin_scene("thesis")
+    tracer = Raytracer(scene, ctx)
+    start = scene.camera
+    offset = start.eye - start.target
+    frames = []
+    for k in range(count):
+        c, s = math.cos(math.radians(degrees * k)), math.sin(math.radians(degrees * k))
+        eye = start.target + np.array(
+            [c * offset[0] + s * offset[2], offset[1], -s * offset[0] + c * offset[2]]
+        )
+        camera = Camera.look_at(eye, start.target, (0.0, 1.0, 0.0), start.fov_y_deg)
+        frames.append(tracer.render_packed(camera, width, height, "off", "lossy"))
+    tracer.release()
+    return frames
 
 
 def decode_frame(encoded: EncodedLayers) -> PackedFrame:

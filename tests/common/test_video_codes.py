@@ -13,7 +13,6 @@ import moderngl
 import numpy as np
 import pytest
 
-from rwarp.common.camera import Camera
 from rwarp.common.codec_format import BlobFormat, EncodedLayers
 from rwarp.common.frame_codec import (
     FrameDecoder,
@@ -28,6 +27,7 @@ from rwarp.common.protocol import ProtocolError
 from rwarp.common.video_codes import WINDOW, video_intra
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
+from tests.common.codec_cases import orbit_frames
 
 WIDTH, HEIGHT = 97, 55  # odd on purpose: the reference sizes a guard band makes
 GEOMETRY = {"id_flags": None, "depth": "surface", "normal": None, "reflected_distance": "hits"}
@@ -42,21 +42,7 @@ VIDEO_FORMATS = {
 @pytest.fixture(scope="module")
 def orbit(gl_context: moderngl.Context) -> list[PackedFrame]:
     """Six lossy frames of a camera turning 1.5 degrees a frame around the thesis scene."""
-    scene = builtin_scene("thesis")
-    tracer = Raytracer(scene, gl_context)
-    start = scene.camera
-    frames = []
-    for k in range(6):
-        angle = math.radians(1.5 * k)
-        c, s = math.cos(angle), math.sin(angle)
-        offset = start.eye - start.target
-        eye = start.target + np.array(
-            [c * offset[0] + s * offset[2], offset[1], -s * offset[0] + c * offset[2]]
-        )
-        camera = Camera.look_at(eye, start.target, (0.0, 1.0, 0.0), start.fov_y_deg)
-        frames.append(tracer.render_packed(camera, WIDTH, HEIGHT, "off", "lossy"))
-    tracer.release()
-    return frames
+    return orbit_frames(gl_context, 6, 1.5, WIDTH, HEIGHT)
 
 
 def assert_geometry_exact(decoded: PackedFrame, frame: PackedFrame) -> None:

@@ -4,19 +4,14 @@ and a frame whose base the decoder does not hold refused -- never shown wrong.""
 
 from __future__ import annotations
 
-import math
-
 import moderngl
 import numpy as np
 import pytest
 
-from rwarp.common.camera import Camera
 from rwarp.common.frame_codec import FrameDecoder, FrameEncoder, encode_frame, read_masks
 from rwarp.common.packed_frame import REFLECTIVE_BIT, PackedFrame
 from rwarp.common.protocol import ProtocolError
-from rwarp.server.builtin_scenes import builtin_scene
-from rwarp.server.raytracer import Raytracer
-from tests.common.codec_cases import decode_frame
+from tests.common.codec_cases import decode_frame, orbit_frames
 
 WIDTH, HEIGHT = 97, 55  # odd on purpose: the reference sizes a guard band makes
 
@@ -24,21 +19,7 @@ WIDTH, HEIGHT = 97, 55  # odd on purpose: the reference sizes a guard band makes
 @pytest.fixture(scope="module")
 def orbit(gl_context: moderngl.Context) -> list[PackedFrame]:
     """Five lossy frames of a camera turning 1 degree a frame around the thesis scene."""
-    scene = builtin_scene("thesis")
-    tracer = Raytracer(scene, gl_context)
-    start = scene.camera
-    frames = []
-    for k in range(5):
-        angle = math.radians(k)
-        c, s = math.cos(angle), math.sin(angle)
-        offset = start.eye - start.target
-        eye = start.target + np.array(
-            [c * offset[0] + s * offset[2], offset[1], -s * offset[0] + c * offset[2]]
-        )
-        camera = Camera.look_at(eye, start.target, (0.0, 1.0, 0.0), start.fov_y_deg)
-        frames.append(tracer.render_packed(camera, WIDTH, HEIGHT, "off", "lossy"))
-    tracer.release()
-    return frames
+    return orbit_frames(gl_context, 5, 1.0, WIDTH, HEIGHT)
 
 
 def codes(frame: PackedFrame, name: str) -> np.ndarray:
