@@ -3,11 +3,11 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
+SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1
 # A virtual X display and the X libraries GLFW loads, for the viewer's window test.
 TEST_PACKAGES := xvfb libxrandr2 libxinerama1 libxcursor1 libxi6
 
-.PHONY: demo test setup system-deps test-deps lint bench clean
+.PHONY: demo test setup system-deps test-deps lint bench deploy-check clean
 
 # The methods with pose prediction (the product's default) and, beside them, stale without
 # it: what plain video streaming shows. The last step draws the README's figure from the
@@ -36,12 +36,18 @@ bench: setup
 	$(BIN)/python bench/frame_path.py
 	$(BIN)/python bench/viewer.py
 
+# The Docker files built and run for real with podman (root, no registry needed; not part
+# of `make test`): bench/deploy.py, results in BENCHMARKS.md.
+deploy-check: setup
+	$(BIN)/python bench/deploy.py
+
 setup: system-deps $(STAMP)
 
-# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) and libGL.so.1
-# (which moderngl's EGL backend loads) must be present.
+# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) and the GL entry
+# points (glvnd's libOpenGL.so.0, else libGL.so.1: rwarp.common.gl) must be present; libgl1
+# is for the desktop viewer's window (GLX).
 system-deps:
-	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so' && ldconfig -p | grep -q 'libGL\.so\.1'; then :; \
+	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so' && ldconfig -p | grep -qE 'libOpenGL\.so\.0|libGL\.so\.1'; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 		echo "installing $(SYSTEM_PACKAGES) (Mesa EGL for headless OpenGL)"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_PACKAGES); \

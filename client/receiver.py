@@ -70,8 +70,18 @@ from rwarp.common.protocol_checks import ProtocolError
 from rwarp.common.session_params import SessionSettings
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
+# A server that has sent nothing this long (no frame, no PONG to the PINGs every 0.5 s) is
+# taken for gone and the receiver reconnects: a hung server (paused, deadlocked) keeps its
+# connection open and would otherwise freeze the view. On a 1 Mbit/s link a PONG waits at
+# most for the window's frames ahead of it, well under a second.
+SILENCE_TIMEOUT_S = 1.5
+SILENCE_ROUND_TRIPS = 3.0  # on a link slower than that, this many round trips instead
 # What a connection attempt may fail with and be tried again.
 RETRIED = (OSError, ServerError, ProtocolError, websockets.WebSocketException)
+
+
+class SilentServerError(TimeoutError):
+    """The server sent nothing for ``silence_timeout_s`` (retried)."""
 
 
 class Receiver:
@@ -87,7 +97,7 @@ class Receiver:
         backoff_max_s: float = 2.0,
         rate_window_s: float = 1.0,
         handshake_timeout_s: float = 10.0,
-        silence_timeout_s: float = 10.0,
+        silence_timeout_s: float = SILENCE_TIMEOUT_S,
         connect_timeout_s: float | None = None,
         notify: Callable[[str], None] | None = None,
     ) -> None:
@@ -100,6 +110,7 @@ class Receiver:
         self.notify = notify
         self.silence_timeout_s = silence_timeout_s
         self._last_heard_ms = 0.0
+        self._handshake_ms = 0.0  # the last Hello to its Welcome
         self.ping_interval_s = ping_interval_s
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
@@ -321,6 +332,9 @@ class Receiver:
                     await asyncio.gather(*tasks, return_exceptions=True)
                 for task in done:
                     task.result()
+            except SilentServerError:
+                socket.transport.abort()  # a closing handshake would wait for it in vain
+                raise
             except websockets.ConnectionClosed as closed:
                 raise_if_final(closed)
                 raise
@@ -335,7 +349,9 @@ class Receiver:
             if self._camera is not None and not self._unsent_camera:  # a new session needs one
                 self._unsent_camera.put(self._camera)
         await socket.send(serialize(hello))
+        asked_ms = now_ms()
         reply = parse_server_message(as_bytes(await socket.recv()))
+        self._handshake_ms = now_ms() - asked_ms  # a round trip (and the scene's loading)
         if isinstance(reply, ErrorMessage):
             raise hello_refusal(reply)  # busy (1013), shutting down (1001), 1011: retried
         if not isinstance(reply, Welcome):
@@ -365,12 +381,14 @@ class Receiver:
                     self._counts["cameras_sent"] += 1
 
     async def _ping(self, socket: ClientConnection) -> None:
-        """Ping for the round trip; a server silent for ``silence_timeout_s`` is gone."""
+        """Ping for the round trip; a server silent for ``silence_timeout_s`` (or, on a link
+        with a longer round trip, ``SILENCE_ROUND_TRIPS`` of them) is gone."""
         self._last_heard_ms = now_ms()
         while True:
             silent_s = (now_ms() - self._last_heard_ms) / 1e3
-            if silent_s > self.silence_timeout_s:
-                raise TimeoutError(f"the server has not answered for {silent_s:.1f} s")
+            round_trip_ms = self._round_trips.latest_ms or self._handshake_ms
+            if silent_s > max(self.silence_timeout_s, SILENCE_ROUND_TRIPS * round_trip_ms / 1e3):
+                raise SilentServerError(f"the server has not answered for {silent_s:.1f} s")
             await socket.send(serialize(Ping(client_time_ms=now_ms())))
             await asyncio.sleep(self.ping_interval_s)
 

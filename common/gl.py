@@ -30,8 +30,13 @@ import numpy as np
 GL_VERSION = 430
 MISSING_EGL_HINT = (
     "no EGL/OpenGL 4.3 context could be created; on Debian install "
-    "'libegl1 libegl-mesa0 libgl1-mesa-dri libgl1' (Mesa, CPU) or the GPU vendor's EGL driver"
+    "'libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0' (Mesa, CPU) or, for a GPU, "
+    "'libegl1 libopengl0' and the vendor's EGL driver"
 )
+# Where GL entry points come from, first that loads: glvnd's OpenGL-only dispatch (no GLX,
+# so no X11 or Mesa GLX packages come with it: what the GPU image carries), then the classic
+# libGL (which moderngl's EGL backend loads by default).
+GL_LIBRARIES = ("libOpenGL.so.0", "libGL.so.1")
 
 
 class GLError(RuntimeError):
@@ -40,11 +45,21 @@ class GLError(RuntimeError):
 
 def create_context() -> moderngl.Context:
     """A standalone OpenGL 4.3+ core context through EGL (no display needed)."""
-    try:
-        # moderngl's stubs type the keyword arguments as a dict; the call itself is documented.
-        return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)  # type: ignore[arg-type]
-    except Exception as error:
-        raise GLError(f"{MISSING_EGL_HINT} ({error})") from error
+    errors = []
+    for library in GL_LIBRARIES:
+        try:
+            ctypes.CDLL(library)
+        except OSError as error:
+            errors.append(str(error))
+            continue
+        try:
+            # moderngl's stubs type the keyword arguments as a dict; the call is documented.
+            return moderngl.create_standalone_context(  # type: ignore[arg-type]
+                backend="egl", require=GL_VERSION, libgl=library
+            )
+        except Exception as error:
+            errors.append(f"{library}: {error}")
+    raise GLError(f"{MISSING_EGL_HINT} ({'; '.join(errors)})")
 
 
 INCLUDE = re.compile(r'^\s*#include\s+"([A-Za-z0-9_./]+\.glsl)"\s*$')  # relative to the folder

@@ -1,7 +1,7 @@
 # syntax=docker/dockerfile:1
 # rwarp render server on an NVIDIA GPU: OpenGL 4.3 through EGL on the NVIDIA driver.
-# The image carries only the vendor-neutral libglvnd; the NVIDIA Container Toolkit mounts the
-# driver's libraries (libEGL_nvidia.so.0 and friends) at run time, and only with the
+# The image carries the vendor-neutral libglvnd and no Mesa drivers; the NVIDIA Container
+# Toolkit mounts the driver's libraries (libEGL_nvidia.so.0 and friends) at run time, and only with the
 # `graphics` driver capability, which EGL needs (`compute,utility` alone give CUDA and
 # nvidia-smi but no EGL).
 # Build and run from the repository root (the build context; see .dockerignore there):
@@ -22,10 +22,12 @@ RUN python3 -m venv /opt/rwarp \
 
 # --- runtime: Python, libglvnd and the venv, run as a plain user ---
 FROM debian:bookworm-slim
-# libegl1 + libgl1: the glvnd dispatch libraries libEGL.so.1 and libGL.so.1 that moderngl
-# loads. (Debian's libegl1 also pulls in Mesa's EGL; see __EGL_VENDOR_LIBRARY_FILENAMES.)
+# libegl1 + libopengl0: glvnd's dispatch libraries libEGL.so.1 and libOpenGL.so.0, which
+# rwarp.common.gl loads. Not libgl1: it pulls in Mesa's GLX, its dri drivers and LLVM (about
+# 137 MB). Debian's libegl1 depends on Mesa's EGL loader (libegl-mesa0, a few MB without any
+# driver), which stays; glvnd never loads it (__EGL_VENDOR_LIBRARY_FILENAMES below).
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends python3 libegl1 libgl1 \
+    && apt-get install -y --no-install-recommends python3 libegl1 libopengl0 \
     && rm -rf /var/lib/apt/lists/*
 # glvnd finds EGL vendors through JSON files. The toolkit mounts the driver libraries but
 # not always this file, so the image names the NVIDIA library itself (as NVIDIA's own
@@ -33,7 +35,9 @@ RUN apt-get update \
 RUN mkdir -p /usr/share/glvnd/egl_vendor.d \
     && printf '%s\n' '{"file_format_version": "1.0.0", "ICD": {"library_path": "libEGL_nvidia.so.0"}}' \
         > /usr/share/glvnd/egl_vendor.d/10_nvidia.json
-RUN useradd --system --create-home --home-dir /home/rwarp --uid 10001 --user-group \
+# The group first, with the number USER names (docker/server.Dockerfile says why).
+RUN groupadd --system --gid 10001 rwarp \
+    && useradd --system --create-home --home-dir /home/rwarp --uid 10001 --gid 10001 \
         --shell /usr/sbin/nologin rwarp \
     && install -d -o rwarp -g rwarp /home/rwarp/out
 COPY --from=build /opt/rwarp /opt/rwarp

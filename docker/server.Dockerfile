@@ -20,13 +20,16 @@ RUN python3 -m venv /opt/rwarp \
 # --- runtime: Python, Mesa EGL (the Makefile's packages) and the venv, run as a plain user ---
 FROM debian:bookworm-slim
 # libegl1 libegl-mesa0 libgl1-mesa-dri: Mesa's EGL and llvmpipe (as `make system-deps`).
-# libgl1: moderngl's EGL backend also loads libGL.so.1 for GL entry points, and a bare
-# Debian does not have it (a context fails with "libGL.so.1 not loaded" without it).
+# libopengl0: glvnd's GL entry points without GLX (rwarp.common.gl loads it); the Makefile's
+# libgl1 is only for the desktop viewer's window, which a server has not.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends \
-        python3 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 \
+        python3 libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 \
     && rm -rf /var/lib/apt/lists/*
-RUN useradd --system --create-home --home-dir /home/rwarp --uid 10001 --user-group \
+# The group is made first with the same number: `useradd --user-group` would give it the
+# next free system gid (999), and `USER 10001:10001` would then run with a gid no group has.
+RUN groupadd --system --gid 10001 rwarp \
+    && useradd --system --create-home --home-dir /home/rwarp --uid 10001 --gid 10001 \
         --shell /usr/sbin/nologin rwarp \
     && install -d -o rwarp -g rwarp /home/rwarp/out
 COPY --from=build /opt/rwarp /opt/rwarp

@@ -134,7 +134,7 @@ def run_harness(
     started = time.perf_counter()
     try:
         with _server(settings.server, scene_dir) as url:
-            hello = hello_for(settings.session)
+            hello = hello_for(settings.session, settings.server is not None)
             if settings.realtime:
                 rows, log = _realtime_and_score(
                     settings, network, path, url, pipelines, tracer, out
@@ -275,7 +275,7 @@ def _realtime_and_score(
 ) -> tuple[list[dict[str, Any]], ServerLog]:
     from rwarp.harness.realtime import realtime_schedule
 
-    hello = hello_for(settings.session)
+    hello = hello_for(settings.session, settings.server is not None)
     scorer = _Scorer(settings, path, pipelines, tracer, out)
     log, seen = ServerLog(), set[int]()
     (mode,) = {settings.mode_of(method) for method in settings.methods}

@@ -5,6 +5,7 @@ one by one through the client's own ``Receiver`` and decodes them the client's w
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,6 +147,8 @@ class ReferenceSource:
                 return frame
 
 
-def hello_for(session: SessionParams) -> Hello:
-    """The harness's HELLO (no token: its own server, or one the user started without)."""
-    return Hello(version=PROTOCOL_VERSION, token=None, **session.session_values())
+def hello_for(session: SessionParams, given_server: bool = False) -> Hello:
+    """The harness's HELLO: for its own server none, for the user's ``--server`` the token of
+    ``$RWARP_TOKEN`` if set (as ``rwarp view`` takes it; never written to the outputs)."""
+    token = (os.environ.get("RWARP_TOKEN") or None) if given_server else None
+    return Hello(version=PROTOCOL_VERSION, token=token, **session.session_values())

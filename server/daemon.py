@@ -29,8 +29,11 @@ from rwarp.server.settings import ServerSettings
 
 GRACEFUL_SHUTDOWN_S = 5
 # Websocket keepalive: a client whose socket stops answering pings is dropped after
-# WS_PING_INTERVAL_S + WS_PING_TIMEOUT_S.
-WS_PING_INTERVAL_S = 10.0
+# WS_PING_INTERVAL_S + WS_PING_TIMEOUT_S. The ping also means that a live server sends a
+# byte on every connection twice a second, even to a client that never sends PING and
+# looks at a still view: a balancer tells a hung server by 1.5 s of silence
+# (docker/nginx.conf, proxy_read_timeout), and must not take an idle one for hung.
+WS_PING_INTERVAL_S = 0.5
 WS_PING_TIMEOUT_S = 10.0
 # A query string in a request line, and the scope's query_string in uvicorn's trace lines.
 QUERY = re.compile(r"\?(?!<redacted>)[^\s\"']+|(?<='query_string': )b'[^']*'")

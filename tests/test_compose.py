@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import re
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -275,7 +277,20 @@ def test_nginx_upstream_is_exactly_the_scaled_render_services() -> None:
         assert target in upstreams
 
 
-def test_nginx_passes_websockets_with_long_timeouts() -> None:
+def nginx_seconds(block: str, directive: str) -> float:
+    match = re.search(directive + r"\s+(\d+)(ms|s|m|h)?\s*;", block)
+    assert match is not None, f"{directive} missing"
+    unit = {"ms": 1e-3, "s": 1, "m": 60, "h": 3600, None: 1}[match.group(2)]
+    return int(match.group(1)) * unit
+
+
+def test_nginx_passes_websockets_and_tells_a_gone_server_in_seconds() -> None:
+    """The handshake and the session are cut after seconds of silence from a server (a hung
+    one completes connections and says nothing), but never for a live one with an idle
+    session: the server pings every websocket more often than the read timeout; a failed
+    handshake moves to the next server and leaves the failed one out for a while."""
+    from rwarp.server.daemon import WS_PING_INTERVAL_S
+
     ws = nginx_block(nginx_text(), "location = /ws")
     assert re.search(r"proxy_http_version\s+1\.1\s*;", ws)
     assert re.search(r"proxy_set_header\s+Upgrade\s+\$http_upgrade\s*;", ws)
@@ -286,11 +301,41 @@ def test_nginx_passes_websockets_with_long_timeouts() -> None:
         assert re.search(r"map\s+\$http_upgrade\s+\$" + name + r"\s*\{", nginx_text())
     else:
         assert connection.group(1).strip('"') == "upgrade"
-    for timeout in ("proxy_read_timeout", "proxy_send_timeout"):
-        match = re.search(timeout + r"\s+(\d+)(s|m|h)?\s*;", ws)
-        assert match is not None, f"{timeout} missing"
-        seconds = int(match.group(1)) * {"s": 1, "m": 60, "h": 3600, None: 1}[match.group(2)]
-        assert seconds >= 600, f"{timeout} too short for a long-lived session"
+    read_s = nginx_seconds(ws, "proxy_read_timeout")
+    assert 2 * WS_PING_INTERVAL_S <= read_s <= 3.0, "above two pings, below the failover bound"
+    assert nginx_seconds(ws, "proxy_connect_timeout") <= 2.0
+    assert nginx_seconds(ws, "proxy_send_timeout") >= 600, "a slow client's session lives on"
+    next_upstream = re.search(r"proxy_next_upstream\s+([^;]+);", ws)
+    assert next_upstream is not None and {"error", "timeout"} <= set(next_upstream.group(1).split())
+    upstream = nginx_block(nginx_text(), "upstream rwarp_render")
+    for line in re.findall(r"^\s*server\s+[^;]+;", upstream, re.MULTILINE):
+        fails = re.search(r"max_fails=(\d+)", line)
+        assert fails is not None and int(fails.group(1)) == 1, line
+
+
+def test_nginx_upstreams_script_writes_the_conf_for_n_servers(tmp_path: Path) -> None:
+    script = REPO / "docker" / "nginx_upstreams.py"
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, str(script), *args], capture_output=True, text=True, check=False
+        )
+
+    shipped = NGINX_CONF.read_text()
+    assert run("3").stdout == shipped  # the shipped file is the script's for 3 servers
+    two = run("2").stdout
+    assert re.findall(r"server (render-\d+):8765 max_fails=1 fail_timeout=10s;", two) == [
+        "render-1",
+        "render-2",
+    ]
+    assert two.replace("render-2", "render-3") != shipped  # a line went, not only a name
+    assert len(two.splitlines()) == len(shipped.splitlines()) - 1
+    refused = run("0")
+    assert refused.returncode == 2 and "servers must be 1 or more, got 0" in refused.stderr
+    broken = tmp_path / "nginx.conf"
+    broken.write_text("events {}\n")
+    missing = run("2", "--conf", str(broken))
+    assert missing.returncode == 2 and "expected one run of" in missing.stderr
 
 
 def test_compose_balancer_uses_this_nginx_conf() -> None:

@@ -95,6 +95,22 @@ def test_image_runs_as_a_numeric_non_root_user(dockerfile: Path) -> None:
 
 
 @pytest.mark.parametrize("dockerfile", DOCKERFILES, ids=lambda p: p.name)
+def test_image_user_and_group_numbers_exist(dockerfile: Path) -> None:
+    """``USER uid:gid`` names a user and a group the image makes with those numbers
+    (``useradd --user-group`` alone gave the group the next free system gid, 999)."""
+    final = parse_dockerfile(dockerfile)[-1]
+    user = final.last("USER")
+    assert user is not None
+    uid, _, gid = user.args.partition(":")
+    runs = " ".join(r.args for r in final.all("RUN"))
+    group = re.search(r"groupadd\b[^&;]*--gid (\d+) (\w+)", runs)
+    assert group is not None and group.group(1) == (gid or uid), "the group has USER's gid"
+    added = re.search(r"useradd\b[^&;]*", runs)
+    assert added is not None and f"--uid {uid}" in added.group(0)
+    assert f"--gid {group.group(1)}" in added.group(0) and "--user-group" not in added.group(0)
+
+
+@pytest.mark.parametrize("dockerfile", DOCKERFILES, ids=lambda p: p.name)
 def test_image_bakes_in_no_token(dockerfile: Path) -> None:
     for stage in parse_dockerfile(dockerfile):
         assert "RWARP_TOKEN" not in env_values(stage)
@@ -128,9 +144,10 @@ def test_cpu_image_has_the_makefile_system_packages() -> None:
     makefile = (REPO / "Makefile").read_text()
     match = re.search(r"^SYSTEM_PACKAGES\s*:=\s*(.+)$", makefile, re.MULTILINE)
     assert match is not None
-    wanted = set(match.group(1).split()) | {"libgl1"}  # moderngl's EGL backend loads libGL.so.1
+    # libgl1 is the desktop viewer's (GLX); the server takes GL from libopengl0.
+    wanted = set(match.group(1).split()) - {"libgl1"}
     final = parse_dockerfile(DOCKER / "server.Dockerfile")[-1]
-    assert wanted <= apt_packages(final)
+    assert "libopengl0" in wanted and wanted <= apt_packages(final)
 
 
 def test_gpu_image_gives_egl_the_nvidia_driver() -> None:
@@ -139,7 +156,11 @@ def test_gpu_image_gives_egl_the_nvidia_driver() -> None:
     env = env_values(final)
     assert "graphics" in env["NVIDIA_DRIVER_CAPABILITIES"].split(","), "EGL needs graphics"
     assert env.get("NVIDIA_VISIBLE_DEVICES")
-    assert {"libegl1", "libgl1"} <= apt_packages(final)
+    packages = apt_packages(final)
+    assert {"libegl1", "libopengl0"} <= packages
+    # libgl1 pulls in Mesa's GLX and dri drivers; libegl-mesa0 is Mesa's EGL.
+    assert not packages & {"libgl1", "libegl-mesa0", "libgl1-mesa-dri", "libglx-mesa0"}
+    assert "--no-install-recommends" in " ".join(r.args for r in final.all("RUN"))
     vendor_file = env["__EGL_VENDOR_LIBRARY_FILENAMES"]
     runs = " ".join(r.args for r in final.all("RUN"))
     assert f"> {vendor_file}" in runs, "the image writes the vendor file it points glvnd at"

@@ -331,3 +331,66 @@ def test_a_fast_turn_gets_wider_references_from_an_adaptive_guard_band(
             time.sleep(0.02)
     assert len(widths) == 40, receiver.stats()
     assert max(widths) > 1.2  # the band widened sideways
+
+
+def test_a_hung_server_is_left_and_reconnected_when_it_answers(tmp_path: Path) -> None:
+    """A server process that stops (SIGSTOP: its kernel still holds the connection open and
+    would complete new ones) sends nothing: the receiver takes it for gone after
+    ``SILENCE_TIMEOUT_S`` with the default settings, not after a keepalive of 10 s or more,
+    and comes back once it answers again."""
+    import os
+    import signal
+
+    from rwarp.client.receiver import SILENCE_TIMEOUT_S
+    from tests.servers import TOKEN, served_process
+
+    with served_process(tmp_path / "serve.log") as (port, process):
+        url = f"ws://127.0.0.1:{port}/ws"
+        receiver = options(url, token=TOKEN).receiver()
+        receiver.backoff_initial_s = receiver.backoff_max_s = 1.0  # long enough to see
+        receiver.start()
+        try:
+            assert receiver.wait_for(ConnectionState.CONNECTED, WAIT_S), receiver.stats()
+            receiver.send_camera(camera_update(1, START))
+            assert receiver.wait_for("frame", WAIT_S)
+            os.kill(process.pid, signal.SIGSTOP)
+            hung = time.monotonic()
+            try:
+                assert receiver.wait_for(ConnectionState.DISCONNECTED, 4.0 * SILENCE_TIMEOUT_S)
+                noticed_s = time.monotonic() - hung
+                error = receiver.stats().error
+            finally:
+                os.kill(process.pid, signal.SIGCONT)
+            assert error is not None and "has not answered for" in error
+            assert noticed_s >= SILENCE_TIMEOUT_S - 0.5  # (not something else that failed)
+            assert receiver.wait_for(ConnectionState.CONNECTED, WAIT_S), receiver.stats()
+            stats = receiver.stats()
+        finally:
+            receiver.stop()
+    assert stats.connections == 2
+
+
+def test_a_link_slower_than_the_silence_timeout_is_not_taken_for_a_hung_server(
+    server: ServerUnderTest,
+) -> None:
+    """A round trip of 2 s (over ``SILENCE_TIMEOUT_S``): the first PONG comes later than the
+    silence timeout after the Welcome, yet the session stays (the bound grows to round
+    trips of the link: the Hello's, then the PONGs')."""
+    from rwarp.client.receiver import SILENCE_ROUND_TRIPS, SILENCE_TIMEOUT_S
+    from rwarp.harness.netsim import NetworkProfile
+    from rwarp.harness.proxy import DelayProxy
+
+    one_way_ms = 1000.0
+    assert 2e-3 * one_way_ms > SILENCE_TIMEOUT_S and SILENCE_ROUND_TRIPS >= 1.0
+    with DelayProxy(server.ws_url, NetworkProfile(latency_ms=one_way_ms)) as proxy:
+        receiver = options(proxy.url).receiver()
+        receiver.start()
+        try:
+            assert receiver.wait_for(ConnectionState.CONNECTED, WAIT_S), receiver.stats()
+            receiver.send_camera(camera_update(1, START))
+            assert receiver.wait_for("frame", WAIT_S)
+            time.sleep(3.0 * SILENCE_TIMEOUT_S)  # a PONG every 0.5 s, each 2 s late
+            stats = receiver.stats()
+        finally:
+            receiver.stop()
+    assert stats.connections == 1 and stats.state == ConnectionState.CONNECTED, stats

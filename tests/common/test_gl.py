@@ -138,3 +138,47 @@ def test_pass_timer_accumulates_per_label(tmp_path: Path, ctx: moderngl.Context)
     values = np.frombuffer(data.read(), np.float32)
     assert np.all(values == 3.0)
     data.release()
+
+
+CONTEXT_PROBE = """
+import sys
+import rwarp.common.gl as gl
+gl.GL_LIBRARIES = tuple(sys.argv[1:])
+try:
+    ctx = gl.create_context()
+except gl.GLError as error:
+    print("GLError", error)
+    raise SystemExit(0)
+maps = open("/proc/self/maps").read()
+print(ctx.version_code, "libOpenGL.so" in maps, "libGL.so.1" in maps)
+"""
+
+
+def _probe(*libraries: str) -> str:
+    """``create_context`` in a fresh interpreter with ``GL_LIBRARIES`` = ``libraries``."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", CONTEXT_PROBE, *libraries], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+@pytest.mark.usefixtures("ctx")  # skips where no EGL context can be made at all
+def test_context_takes_gl_from_libopengl_without_libgl() -> None:
+    """The GPU image carries glvnd's libOpenGL.so.0 and no libGL.so.1 (whose package pulls
+    in Mesa's GLX): the context must come up with that library alone."""
+    version, opengl, libgl = _probe("libOpenGL.so.0").split()
+    assert int(version) >= 430
+    assert (opengl, libgl) == ("True", "False")
+
+
+@pytest.mark.usefixtures("ctx")
+def test_context_falls_back_to_the_next_library_and_names_every_failure() -> None:
+    version, _, libgl = _probe("libNoSuchGL.so.7", "libGL.so.1").split()
+    assert int(version) >= 430 and libgl == "True"
+    failed = _probe("libNoSuchGL.so.7", "libNoSuchGL.so.8")
+    assert failed.startswith("GLError no EGL/OpenGL 4.3 context")
+    assert "libNoSuchGL.so.7" in failed and "libNoSuchGL.so.8" in failed
