@@ -19,6 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BASE_IMAGE = "docker.io/library/debian:bookworm-slim"  # what the Dockerfiles name
 DEFAULT_MIRROR = "http://deb.debian.org/debian"
+HOST_BUNDLE = "/run/rwarp-host-ca.crt"  # where the build steps see this host's CA bundle
 # The balancer: Debian's nginx on the same base (there is no registry to pull nginx from).
 BALANCER_CONTAINERFILE = """\
 FROM debian:bookworm-slim
@@ -91,17 +92,17 @@ def _exists(image: str) -> bool:
     return subprocess.run(["podman", "image", "exists", image], check=False).returncode == 0
 
 
-def host_trust_mounts() -> list[str]:
-    """``-v`` options that lend the build steps this host's pip settings and CA bundle (where
-    HTTPS goes through an intercepting proxy, pip in the image trusts nothing else). Build
-    volumes are not written into the image."""
-    mounts = []
+def host_trust_mounts(folder: Path) -> list[str]:
+    """``-v`` options that lend the build steps this host's CA bundle, and a pip.conf in
+    ``folder`` that makes pip trust it (where HTTPS goes through an intercepting proxy, pip in
+    the image trusts nothing else). Not over the image's own bundle, which its
+    ca-certificates package writes; build volumes are not written into the image."""
     bundle = Path(os.environ.get("PIP_CERT", "/etc/ssl/certs/ca-certificates.crt"))
-    if bundle.is_file():
-        mounts += ["-v", f"{bundle}:/etc/ssl/certs/ca-certificates.crt:ro"]
-    if Path("/etc/pip.conf").is_file():
-        mounts += ["-v", "/etc/pip.conf:/etc/pip.conf:ro"]
-    return mounts
+    if not bundle.is_file():
+        return []
+    conf = folder / "pip.conf"
+    conf.write_text(f"[global]\ncert = {HOST_BUNDLE}\n")
+    return ["-v", f"{bundle}:{HOST_BUNDLE}:ro", "-v", f"{conf}:/etc/pip.conf:ro"]
 
 
 def build(
@@ -111,14 +112,16 @@ def build(
     ``dockerfile`` None: the balancer's Containerfile; ``cached``: reuse layers built before
     (else every step runs, as on a fresh machine)."""
     start = time.monotonic()
-    options = ["build", "--format", "docker", *host_trust_mounts(), "-t", tag]
-    options += [] if cached else ["--no-cache"]
-    if dockerfile is None:
-        with tempfile.TemporaryDirectory() as empty:
-            (Path(empty) / "Containerfile").write_text(BALANCER_CONTAINERFILE)
-            podman(*options, empty, timeout_s=1800)
-    else:
-        podman(*options, "-f", str(dockerfile), str(context), timeout_s=1800)
+    with tempfile.TemporaryDirectory() as scratch:
+        options = ["build", "--format", "docker", *host_trust_mounts(Path(scratch)), "-t", tag]
+        options += [] if cached else ["--no-cache"]
+        if dockerfile is None:
+            empty = Path(scratch) / "context"
+            empty.mkdir()
+            (empty / "Containerfile").write_text(BALANCER_CONTAINERFILE)
+            podman(*options, str(empty), timeout_s=1800)
+        else:
+            podman(*options, "-f", str(dockerfile), str(context), timeout_s=1800)
     seconds = time.monotonic() - start
     size = json.loads(podman("image", "inspect", tag))[0]["Size"]
     return seconds, size / 1e6

@@ -54,9 +54,8 @@ def create_context() -> moderngl.Context:
             continue
         try:
             # moderngl's stubs type the keyword arguments as a dict; the call is documented.
-            return moderngl.create_standalone_context(  # type: ignore[arg-type]
-                backend="egl", require=GL_VERSION, libgl=library
-            )
+            settings: dict[str, Any] = {"backend": "egl", "libgl": library}
+            return moderngl.create_standalone_context(require=GL_VERSION, **settings)
         except Exception as error:
             errors.append(f"{library}: {error}")
     raise GLError(f"{MISSING_EGL_HINT} ({'; '.join(errors)})")

@@ -125,8 +125,9 @@ services:
               capabilities: [gpu]
 
   # --- profile "scaled": N render servers behind nginx --------------------------------
-  # Each render-K is one server (one GPU or one CPU share). To add one, copy a block and add
-  # its name to the upstream in docker/nginx.conf.
+  # Each render-K is one server (one GPU or one CPU share). To add one, copy a block, add it
+  # to the balancer's depends_on, and write the upstream for the new count:
+  #   python3 docker/nginx_upstreams.py N > /tmp/nginx.conf && mv /tmp/nginx.conf docker/nginx.conf
   render-1:
     <<: *render
     profiles: [scaled]
