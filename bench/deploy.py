@@ -12,7 +12,7 @@ docker``: podman's OCI format drops HEALTHCHECK) and a balancer image (Debian's 
 * two servers behind nginx (``docker/nginx.conf`` written for 2 by
   ``docker/nginx_upstreams.py``) on a podman network: two session keys reach two servers,
   and a viewer's failover (from the event to its next frame) when its server is paused
-  (hung), stopped and killed.
+  (hung), stopped, killed and cut off its network (unreachable).
 
 Times and sizes go to BENCHMARKS.md. Without root or podman it says so in one line and exits
 0. Not part of ``make test``.
@@ -105,7 +105,8 @@ def view_numbers(log: dict[str, Any]) -> tuple[float, float]:
 
 def failover_s(log: dict[str, Any], event_ms: float) -> float | None:
     """From ``event_ms`` (the client's clock: both are CLOCK_MONOTONIC on this machine) to
-    the first display frame with a frame decoded on a later connection."""
+    the first display frame with a frame decoded on a later connection than the one open at
+    the event (a frame that was on its way on the old one does not count)."""
     before = [f for f in log["frames"] if f["time_ms"] <= event_ms]
     if not before:
         return None
@@ -113,11 +114,11 @@ def failover_s(log: dict[str, Any], event_ms: float) -> float | None:
     decoded = before[-1]["receiver"]["frames_decoded"]
     for frame in log["frames"]:
         receiver = frame["receiver"]
-        if (
-            frame["time_ms"] > event_ms
-            and receiver["connections"] > connections
-            and receiver["frames_decoded"] > decoded
-        ):
+        if frame["time_ms"] <= event_ms:
+            continue
+        if receiver["connections"] == connections:
+            decoded = receiver["frames_decoded"]  # still the old connection's frames
+        elif receiver["frames_decoded"] > decoded:
             return float((frame["time_ms"] - event_ms) / 1e3)
     return None
 
@@ -263,10 +264,12 @@ def scaled(results: dict[str, Any], folder: Path) -> None:
     results["sessions"] = {n: server_health(n)["sessions"] for n in RENDERS}
     for process, out in viewers:
         finish(process, out)
+    # (what happened to the server, the podman command, the one that undoes it)
     cases = [
-        ("paused", "pause", "unpause"),
-        ("stopped", "stop", "start"),
-        ("killed", "kill", "start"),
+        ("paused", ["pause"], ["unpause"]),
+        ("stopped", ["stop"], ["start"]),
+        ("killed", ["kill"], ["start"]),
+        ("unreachable", ["network", "disconnect", NETWORK], ["network", "connect", NETWORK]),
     ]
     results["failover"] = {}
     for index, (label, action, undo) in enumerate(cases):
@@ -276,10 +279,10 @@ def scaled(results: dict[str, Any], folder: Path) -> None:
         viewer = view(balanced(keys[target]), out, FAILOVER_RUN_S)
         time.sleep(FAILOVER_EVENT_AFTER_S)
         event_ms = time.monotonic() * 1e3
-        podman(action, target)
+        podman(*action, target)
         log = finish(viewer, out)
         results["failover"][label] = (target, noticed_s(log, event_ms), failover_s(log, event_ms))
-        podman(undo, target)
+        podman(*undo, target)
         health_inside(target, 120.0)
         podman("restart", BALANCER)  # nginx resolves the names when it starts
         wait_http(f"http://127.0.0.1:{BALANCER_PORT}/health", 60.0)
