@@ -43,11 +43,11 @@ deploy-check: setup
 
 setup: system-deps $(STAMP)
 
-# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) and the GL entry
-# points (glvnd's libOpenGL.so.0, else libGL.so.1: rwarp.common.gl) must be present; libgl1
-# is for the desktop viewer's window (GLX).
+# An EGL vendor library (Mesa's on CPU machines, the GPU driver's elsewhere) and glvnd's GL
+# entry points without GLX, libOpenGL.so.0 (rwarp.common.gl; it falls back to libGL.so.1)
+# must be present; libgl1 is for the desktop viewer's window (GLX).
 system-deps:
-	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so' && ldconfig -p | grep -qE 'libOpenGL\.so\.0|libGL\.so\.1'; then :; \
+	@if ldconfig -p | grep -qE 'libEGL_(mesa|nvidia)\.so' && ldconfig -p | grep -q 'libOpenGL\.so\.0'; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 		echo "installing $(SYSTEM_PACKAGES) (Mesa EGL for headless OpenGL)"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_PACKAGES); \

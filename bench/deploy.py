@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import secrets
 import statistics
@@ -34,7 +35,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import append_section, machine_description, markdown_table
+from bench.common import append_section, machine_description
 from bench.deploy_podman import (
     ROOT,
     PodmanError,
@@ -49,13 +50,13 @@ from bench.deploy_podman import (
     skip_reason,
     wait_http,
 )
+from bench.deploy_report import VIEW_SIZE, report
 
 CPU, GPU, BALANCER = "rwarp-server", "rwarp-server-gpu", "rwarp-check-balancer"
-SINGLE, NETWORK = "rwarp-check-server", "rwarp-check"
+SINGLE, NETWORK, GPU_CHECK = "rwarp-check-server", "rwarp-check", "rwarp-check-gpu"
 RENDERS = ("render-1", "render-2")
 SINGLE_PORT, BALANCER_PORT = 18765, 18080
 TOKEN = "deploy-check-" + secrets.token_hex(6)
-VIEW_SIZE = ("160", "90")
 FAILOVER_EVENT_AFTER_S = 6.0  # into the viewer's run: it has frames by then
 FAILOVER_RUN_S = 18.0
 MESA = r"mesa|^libgl1$|^libglx|dri|^libllvm|gallium"  # Debian packages of Mesa and its drivers
@@ -65,6 +66,9 @@ HARDENED = ["--cap-drop", "ALL", "--security-opt", "no-new-privileges", "--init"
 
 def rwarp(*args: str) -> list[str]:
     return [sys.executable, "-m", "rwarp", *args]
+
+
+VIEWERS: list[subprocess.Popen[bytes]] = []  # every viewer started, killed if still running
 
 
 def view(url: str, out: Path, seconds: float) -> subprocess.Popen[bytes]:
@@ -88,13 +92,16 @@ def view(url: str, out: Path, seconds: float) -> subprocess.Popen[bytes]:
         "--out",
         str(out),
     )
-    return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    VIEWERS.append(process)
+    return process
 
 
 def finish(process: subprocess.Popen[bytes], out: Path) -> dict[str, Any]:
     _, err = process.communicate(timeout=300)
     if process.returncode != 0:
-        raise PodmanError(f"rwarp view failed: {err.decode().strip().splitlines()[-1:]}")
+        last = (err.decode().strip().splitlines() or ["no output"])[-1]
+        raise PodmanError(f"rwarp view failed: {last}")
     return dict(json.loads((out / "log.json").read_text()))
 
 
@@ -181,7 +188,7 @@ def single_server(results: dict[str, Any], folder: Path) -> None:
         cwd=ROOT,
         capture_output=True,
         text=True,
-        env={**_env(), "RWARP_TOKEN": TOKEN},
+        env={**os.environ, "RWARP_TOKEN": TOKEN},
     )
     if done.returncode != 0:
         raise PodmanError(f"rwarp harness failed: {done.stderr.strip()}")
@@ -199,16 +206,12 @@ def single_server(results: dict[str, Any], folder: Path) -> None:
     remove(SINGLE)
 
 
-def _env() -> dict[str, str]:
-    import os
-
-    return dict(os.environ)
-
-
 def gpu_image(results: dict[str, Any]) -> None:
     packages = podman(
         "run",
         "--rm",
+        "--name",
+        GPU_CHECK,
         *run_limits(),
         "--entrypoint",
         "dpkg-query",
@@ -220,7 +223,17 @@ def gpu_image(results: dict[str, Any]) -> None:
     mesa = [line.split() for line in packages.splitlines() if re.search(MESA, line.split()[0])]
     results["gpu_mesa"] = {name: int(kib) / 1024 for name, kib in mesa}
     failed = subprocess.run(  # the image's own command: rwarp serve
-        ["podman", "run", "--rm", *run_limits(), "-e", f"RWARP_TOKEN={TOKEN}", GPU],
+        [
+            "podman",
+            "run",
+            "--rm",
+            "--name",
+            GPU_CHECK,
+            *run_limits(),
+            "-e",
+            f"RWARP_TOKEN={TOKEN}",
+            GPU,
+        ],
         capture_output=True,
         text=True,
         check=False,
@@ -318,15 +331,11 @@ def keys_by_server() -> dict[str, str]:
         wait_http(f"http://127.0.0.1:{BALANCER_PORT}/health?session=user-{k}", 10.0)
     by_ip = {container_ip(name, NETWORK): name for name in RENDERS}
     keys: dict[str, str] = {}
-    logged = podman("logs", BALANCER) + "\n" + _stderr_logs(BALANCER)
+    done = subprocess.run(["podman", "logs", BALANCER], capture_output=True, text=True)
+    logged = done.stdout + done.stderr  # nginx logs to both
     for ip, key in re.findall(r"upstream=([\d.]+):\d+ key=(user-\d+)", logged):
         keys.setdefault(by_ip.get(ip, ip), key)
     return keys
-
-
-def _stderr_logs(name: str) -> str:
-    done = subprocess.run(["podman", "logs", name], capture_output=True, text=True)
-    return done.stderr
 
 
 def server_health(name: str) -> dict[str, Any]:
@@ -335,43 +344,6 @@ def server_health(name: str) -> dict[str, Any]:
         "print(urllib.request.urlopen('http://127.0.0.1:8765/health', timeout=4).read().decode())"
     )
     return dict(json.loads(podman("exec", name, "python3", "-c", code)))
-
-
-def report(results: dict[str, Any]) -> str:
-    rows = [
-        [label, f"{s:.1f} s" if s is not None else "-", f"{mb:.0f} MB" if mb else ""]
-        for label, (s, mb) in results["builds"].items()
-    ]
-    lines = [markdown_table(["step", "time", "image size"], rows), ""]
-    lines.append(
-        f"CPU image: `/health` {results['health_s']:.1f} s after `podman run`; "
-        f"`{results['id']}`; healthcheck kept ({results['healthcheck']}), passing "
-        f"{results['healthcheck_passes_s']:.1f} s after `/health`. `rwarp view --headless` "
-        f"{VIEW_SIZE[0]}x{VIEW_SIZE[1]}: {results['view_fps']:.1f} fps, median frame age "
-        f"{results['view_age_ms']:.0f} ms. `rwarp harness --server` (thesis orbit, 1 s, "
-        f"160x90): full {results['harness_full_db']:.2f} dB. `podman stop` with a session "
-        f"open: {results['sigterm_s']:.1f} s, exit code {results['exit_code']}."
-    )
-    code, line = results["gpu_no_device"]
-    mesa = ", ".join(f"{name} {mb:.1f} MB" for name, mb in results["gpu_mesa"].items())
-    lines.append(
-        f"\nGPU image: Mesa packages {mesa or 'none'}. Without a GPU: exit {code}, `{line[:200]}`."
-    )
-    lines.append(
-        f"\nTwo servers behind nginx: keys {results['keys']}, sessions while both "
-        f"viewers ran {results['sessions']}.\n"
-    )
-
-    def seconds(value: float | None) -> str:
-        return "never" if value is None else f"{value:.1f} s"
-
-    failovers = [
-        [label, target, seconds(noticed), seconds(s)]
-        for label, (target, noticed, s) in results["failover"].items()
-    ]
-    headers = ["server", "which", "viewer disconnected after", "failover (event to next frame)"]
-    lines.append(markdown_table(headers, failovers))
-    return "\n".join(lines)
 
 
 def main() -> int:
@@ -399,11 +371,16 @@ def main() -> int:
             gpu_image(results)
             single_server(results, folder)
             scaled(results, folder)
-        except (PodmanError, subprocess.SubprocessError) as error:
-            print(f"deploy check failed: {error}", file=sys.stderr)
+        except Exception as error:  # one line, whatever failed (the containers go below)
+            print(f"deploy check failed: {type(error).__name__}: {error}", file=sys.stderr)
             return 1
         finally:
-            remove(SINGLE, BALANCER, *RENDERS)
+            for viewer in VIEWERS:
+                if viewer.poll() is None:
+                    viewer.kill()
+                    viewer.wait()
+            remove(SINGLE, GPU_CHECK, BALANCER, *RENDERS)
+            podman("network", "rm", "--force", NETWORK, check=False)
     body = report(results)
     print(body)
     if not args.no_record:

@@ -36,9 +36,12 @@ from rwarp.client.decoding import ReceivedFrame as ReceivedFrame
 from rwarp.client.newest_frame import NewestFrame
 from rwarp.client.session_rules import (
     SETTINGS_REFUSALS,
+    SILENCE_TIMEOUT_S,
     FirstConnection,
+    HeardConnection,
     RefusedError,
     ServerError,
+    SilentServerError,
     as_bytes,
     check_server_url,
     describe,
@@ -46,6 +49,7 @@ from rwarp.client.session_rules import (
     merged,
     raise_if_final,
     raise_if_final_code,
+    silence_limit_s,
     until_stopped,
 )
 from rwarp.client.stats import (
@@ -70,18 +74,8 @@ from rwarp.common.protocol_checks import ProtocolError
 from rwarp.common.session_params import SessionSettings
 
 MAX_FRAME_BYTES = 256 * 1024 * 1024
-# A server that has sent nothing this long (no frame, no PONG to the PINGs every 0.5 s) is
-# taken for gone and the receiver reconnects: a hung server (paused, deadlocked) keeps its
-# connection open and would otherwise freeze the view. On a 1 Mbit/s link a PONG waits at
-# most for the window's frames ahead of it, well under a second.
-SILENCE_TIMEOUT_S = 1.5
-SILENCE_ROUND_TRIPS = 3.0  # on a link slower than that, this many round trips instead
 # What a connection attempt may fail with and be tried again.
 RETRIED = (OSError, ServerError, ProtocolError, websockets.WebSocketException)
-
-
-class SilentServerError(TimeoutError):
-    """The server sent nothing for ``silence_timeout_s`` (retried)."""
 
 
 class Receiver:
@@ -109,8 +103,7 @@ class Receiver:
         self.connect_timeout_s = connect_timeout_s
         self.notify = notify
         self.silence_timeout_s = silence_timeout_s
-        self._last_heard_ms = 0.0
-        self._handshake_ms = 0.0  # the last Hello to its Welcome
+        self._session_rtt_ms = 0.0  # this connection's: its latest PONG's, else its Hello's
         self.ping_interval_s = ping_interval_s
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
@@ -316,6 +309,7 @@ class Receiver:
             compression=None,  # frames are entropy-coded already
             open_timeout=open_timeout_s,
             ping_interval=None,  # Ping/Pong messages measure the round trip instead
+            create_connection=HeardConnection,
         ) as socket:
             try:
                 await self._handshake(socket)
@@ -351,7 +345,7 @@ class Receiver:
         await socket.send(serialize(hello))
         asked_ms = now_ms()
         reply = parse_server_message(as_bytes(await socket.recv()))
-        self._handshake_ms = now_ms() - asked_ms  # a round trip (and the scene's loading)
+        self._session_rtt_ms = now_ms() - asked_ms  # a round trip (and the scene's loading)
         if isinstance(reply, ErrorMessage):
             raise hello_refusal(reply)  # busy (1013), shutting down (1001), 1011: retried
         if not isinstance(reply, Welcome):
@@ -381,20 +375,19 @@ class Receiver:
                     self._counts["cameras_sent"] += 1
 
     async def _ping(self, socket: ClientConnection) -> None:
-        """Ping for the round trip; a server silent for ``silence_timeout_s`` (or, on a link
-        with a longer round trip, ``SILENCE_ROUND_TRIPS`` of them) is gone."""
-        self._last_heard_ms = now_ms()
+        """Ping for the round trip; a server silent for ``silence_limit_s`` is gone."""
+        opened_s = time.monotonic()
         while True:
-            silent_s = (now_ms() - self._last_heard_ms) / 1e3
-            round_trip_ms = self._round_trips.latest_ms or self._handshake_ms
-            if silent_s > max(self.silence_timeout_s, SILENCE_ROUND_TRIPS * round_trip_ms / 1e3):
+            heard_s = max(opened_s, getattr(socket, "heard_s", 0.0))
+            silent_s = time.monotonic() - heard_s
+            if silent_s > silence_limit_s(self.silence_timeout_s, self._session_rtt_ms):
                 raise SilentServerError(f"the server has not answered for {silent_s:.1f} s")
             await socket.send(serialize(Ping(client_time_ms=now_ms())))
             await asyncio.sleep(self.ping_interval_s)
 
     async def _receive(self, socket: ClientConnection) -> None:
         async for data in socket:
-            received = self._last_heard_ms = now_ms()
+            received = now_ms()
             message = parse_server_message(as_bytes(data))
             with self._lock:
                 self._rates.add(received, len(data))
@@ -406,7 +399,8 @@ class Receiver:
                     self._newest.answered(message)
                     self._changed.notify_all()
                 elif isinstance(message, Pong):
-                    self._round_trips.add(received - message.client_time_ms)
+                    self._session_rtt_ms = received - message.client_time_ms
+                    self._round_trips.add(self._session_rtt_ms)
                 elif isinstance(message, ErrorMessage):
                     self._error = f"server error {message.code}: {message.message}"
                     if message.code in SETTINGS_REFUSALS and self._asked:

@@ -5,6 +5,8 @@ connection is called, and how long start-up keeps trying (``rwarp.client.receive
   for good: ``RefusedError``. Anything else is retried.
 * Before the first ``Welcome``, ``FirstConnection`` bounds the retries by a connect timeout
   and words the one notice per cause that tells the user what is going on.
+* A server that has sent nothing for ``silence_limit_s`` is taken for gone
+  (``SilentServerError``); ``HeardConnection`` notes when its last bytes arrived.
 """
 
 from __future__ import annotations
@@ -13,11 +15,13 @@ import asyncio
 import contextlib
 import errno
 import socket
+import time
 from collections.abc import Coroutine
 from dataclasses import dataclass
 from typing import Any
 
 import websockets
+from websockets.asyncio.client import ClientConnection
 from websockets.uri import parse_uri
 
 from rwarp.common.protocol import CloseCode, ErrorMessage, Hello, ProtocolError, SessionSettings
@@ -34,6 +38,12 @@ FINAL_CLOSE_CODES = frozenset(
         CloseCode.MESSAGE_TOO_BIG,
     }
 )
+# A server that has sent no byte this long (no frame, no PONG to the PINGs every 0.5 s) is
+# taken for gone and the receiver reconnects: a hung server (paused, deadlocked) keeps its
+# connection open and would otherwise freeze the view. Bytes, not messages: a large frame
+# crossing a slow link keeps its bytes coming (a PONG behind it does not).
+SILENCE_TIMEOUT_S = 1.5
+SILENCE_ROUND_TRIPS = 3.0  # on a link slower than that, this many round trips instead
 # The shortest opening handshake tried near the connect deadline: a loaded loopback server
 # may take a moment to accept.
 MIN_ATTEMPT_S = 0.5
@@ -200,3 +210,23 @@ def as_bytes(data: str | bytes) -> bytes:
     if isinstance(data, str):
         raise ProtocolError("the server sent a text message; rwarp messages are binary")
     return data
+
+
+class SilentServerError(TimeoutError):
+    """The server sent nothing for ``silence_limit_s`` (retried)."""
+
+
+def silence_limit_s(timeout_s: float, round_trip_ms: float) -> float:
+    """How long a server may send nothing: ``timeout_s``, or on a link with a longer round
+    trip (the connection's latest PONG's, else its Hello's), ``SILENCE_ROUND_TRIPS`` of it."""
+    return max(timeout_s, SILENCE_ROUND_TRIPS * round_trip_ms / 1e3)
+
+
+class HeardConnection(ClientConnection):
+    """A client connection that notes when bytes last arrived (``heard_s``, monotonic)."""
+
+    heard_s = 0.0
+
+    def data_received(self, data: bytes) -> None:
+        self.heard_s = time.monotonic()
+        super().data_received(data)

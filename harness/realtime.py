@@ -23,6 +23,7 @@ from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.proxy import DelayProxy
 
 FIRST_FRAME_TIMEOUT_S = 60.0
+PROXIED_SILENCE_S = 10.0
 START_SEQ = 1  # the camera of frame 0, sent before the loop; frame k sends seq k + 2
 
 
@@ -38,7 +39,9 @@ def realtime_schedule(
     """Run the live loop, then yield (display frame, its reference, the decoded frame);
     ``predict``: every camera asks for the pose predicted at display time, as the viewer's."""
     proxy = DelayProxy(url, network)
-    receiver = Receiver(proxy.start(), hello)
+    # The proxy hands each message on whole at the end of its simulated transfer: a large
+    # frame on a slow simulated link is seconds without a byte, which a real link is not.
+    receiver = Receiver(proxy.start(), hello, silence_timeout_s=PROXIED_SILENCE_S)
     shown: list[ReceivedFrame] = []
     lead = FrameLead()
     try:

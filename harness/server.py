@@ -57,7 +57,9 @@ class LocalServer(ThreadedServer):
     offering the scene files of ``scene_dir`` beside the built-ins."""
 
     def __init__(self, scene_dir: Path | None = None) -> None:
-        super().__init__(scene_dir=scene_dir)
+        # No token, whatever $RWARP_TOKEN says (which the settings would read): the harness's
+        # own HELLO sends none, and the server listens on 127.0.0.1 for it alone.
+        super().__init__(scene_dir=scene_dir, token=None)
 
     def start(self) -> None:
         try:

@@ -285,10 +285,10 @@ def nginx_seconds(block: str, directive: str) -> float:
 
 
 def test_nginx_passes_websockets_and_tells_a_gone_server_in_seconds() -> None:
-    """The handshake and the session are cut after seconds of silence from a server (a hung
-    one completes connections and says nothing), but never for a live one with an idle
-    session: the server pings every websocket more often than the read timeout; a failed
-    handshake moves to the next server and leaves the failed one out for a while."""
+    """A handshake that a server does not answer (a hung one completes connections and says
+    nothing) or a connect it does not take is given up within seconds, moves to the next
+    server and leaves the failed one out for a while; a live server's idle session is never
+    silent that long (it pings every websocket more often than the read timeout)."""
     from rwarp.server.daemon import WS_PING_INTERVAL_S
 
     ws = nginx_block(nginx_text(), "location = /ws")

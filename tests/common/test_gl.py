@@ -170,6 +170,12 @@ def _probe(*libraries: str) -> str:
 def test_context_takes_gl_from_libopengl_without_libgl() -> None:
     """The GPU image carries glvnd's libOpenGL.so.0 and no libGL.so.1 (whose package pulls
     in Mesa's GLX): the context must come up with that library alone."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libOpenGL.so.0")
+    except OSError:
+        pytest.skip("no libOpenGL.so.0 here (Debian: libopengl0, which make setup installs)")
     version, opengl, libgl = _probe("libOpenGL.so.0").split()
     assert int(version) >= 430
     assert (opengl, libgl) == ("True", "False")

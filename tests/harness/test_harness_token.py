@@ -40,3 +40,17 @@ def test_the_harness_takes_a_servers_token_from_the_environment(
     assert (tmp_path / "with" / "summary.json") in written
     for path in written:
         assert TOKEN.encode() not in path.read_bytes(), path.name
+
+
+def test_the_harness_runs_its_own_server_whatever_rwarp_token_says(
+    gl_context: moderngl.Context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With ``RWARP_TOKEN`` exported (for ``rwarp view``, say), the server the harness starts
+    for itself must not ask for it: its HELLO carries none."""
+    monkeypatch.setenv("RWARP_TOKEN", TOKEN)
+    try:
+        code = main([*ARGS, "--methods", "stale", "--out", str(tmp_path / "own")])
+    finally:
+        gl_context.__enter__()  # type: ignore[no-untyped-call]
+    assert code == 0
+    assert (tmp_path / "own" / "summary.json").is_file()
