@@ -12,7 +12,7 @@ from pathlib import Path
 
 from rwarp.client.display import DEFAULT_CONNECT_TIMEOUT_S
 from rwarp.client.receiver import ReceivedFrame, Receiver
-from rwarp.client.stats import ConnectionState
+from rwarp.client.stats import GAVE_UP_STATES
 from rwarp.common.camera import Camera
 from rwarp.common.protocol import PROTOCOL_VERSION, CameraUpdate, Hello, SessionSettings
 from rwarp.common.session_params import SessionParams
@@ -129,7 +129,8 @@ class ReferenceSource:
             if left <= 0 or not answered:
                 stats = self.receiver.stats()
                 reason = f": {stats.error}" if stats.error else ""
-                if stats.state == ConnectionState.FAILED and stats.error:
+                gave_up = stats.state in GAVE_UP_STATES
+                if gave_up and stats.error:  # at once, not after the timeout: say only why
                     if self.given:
                         raise HarnessError("server", f": {stats.error}")
                     raise HarnessError(None, f"the harness's server: {stats.error}")

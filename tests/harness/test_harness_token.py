@@ -32,8 +32,7 @@ def test_the_harness_takes_a_servers_token_from_the_environment(
         monkeypatch.delenv("RWARP_TOKEN", raising=False)
         assert run(server.url, tmp_path / "without", gl_context) == 2
         error = capsys.readouterr().err.strip()
-        assert error.startswith("rwarp harness: error:") and "1008: missing token" in error
-        assert "\n" not in error
+        assert error == "rwarp harness: error: --server: server error 1008: missing token"
         monkeypatch.setenv("RWARP_TOKEN", TOKEN)
         assert run(server.url, tmp_path / "with", gl_context) == 0
     written = [p for p in (tmp_path / "with").rglob("*") if p.is_file()]
