@@ -25,7 +25,6 @@ import json
 import os
 import re
 import secrets
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -50,7 +49,7 @@ from bench.deploy_podman import (
     skip_reason,
     wait_http,
 )
-from bench.deploy_report import VIEW_SIZE, report
+from bench.deploy_report import VIEW_SIZE, failover_s, noticed_s, report, view_numbers
 
 CPU, GPU, BALANCER = "rwarp-server", "rwarp-server-gpu", "rwarp-check-balancer"
 SINGLE, NETWORK, GPU_CHECK = "rwarp-check-server", "rwarp-check", "rwarp-check-gpu"
@@ -103,39 +102,6 @@ def finish(process: subprocess.Popen[bytes], out: Path) -> dict[str, Any]:
         last = (err.decode().strip().splitlines() or ["no output"])[-1]
         raise PodmanError(f"rwarp view failed: {last}")
     return dict(json.loads((out / "log.json").read_text()))
-
-
-def view_numbers(log: dict[str, Any]) -> tuple[float, float]:
-    ages = [f["shown"]["age_ms"] for f in log["frames"] if f["shown"] and f["shown"]["age_ms"]]
-    return log["summary"]["display_fps"], statistics.median(ages)
-
-
-def failover_s(log: dict[str, Any], event_ms: float) -> float | None:
-    """From ``event_ms`` (the client's clock: both are CLOCK_MONOTONIC on this machine) to
-    the first display frame with a frame decoded on a later connection than the one open at
-    the event (a frame that was on its way on the old one does not count)."""
-    before = [f for f in log["frames"] if f["time_ms"] <= event_ms]
-    if not before:
-        return None
-    connections = before[-1]["receiver"]["connections"]
-    decoded = before[-1]["receiver"]["frames_decoded"]
-    for frame in log["frames"]:
-        receiver = frame["receiver"]
-        if frame["time_ms"] <= event_ms:
-            continue
-        if receiver["connections"] == connections:
-            decoded = receiver["frames_decoded"]  # still the old connection's frames
-        elif receiver["frames_decoded"] > decoded:
-            return float((frame["time_ms"] - event_ms) / 1e3)
-    return None
-
-
-def noticed_s(log: dict[str, Any], event_ms: float) -> float | None:
-    """From ``event_ms`` to the first display frame whose receiver was no longer connected."""
-    for frame in log["frames"]:
-        if frame["time_ms"] > event_ms and frame["receiver"]["state"] != "connected":
-            return float((frame["time_ms"] - event_ms) / 1e3)
-    return None
 
 
 def single_server(results: dict[str, Any], folder: Path) -> None:

@@ -1,12 +1,47 @@
-"""The Markdown that ``bench/deploy.py`` prints and appends to BENCHMARKS.md."""
+"""What ``bench/deploy.py`` reads off its viewers' logs (``log.json``, docs/view.md) and the
+Markdown it prints and appends to BENCHMARKS.md."""
 
 from __future__ import annotations
 
+import statistics
 from typing import Any
 
 from bench.common import markdown_table
 
 VIEW_SIZE = ("160", "90")  # the viewers' display size (bench/deploy.py)
+
+
+def view_numbers(log: dict[str, Any]) -> tuple[float, float]:
+    ages = [f["shown"]["age_ms"] for f in log["frames"] if f["shown"] and f["shown"]["age_ms"]]
+    return log["summary"]["display_fps"], statistics.median(ages)
+
+
+def failover_s(log: dict[str, Any], event_ms: float) -> float | None:
+    """From ``event_ms`` (the client's clock: both are CLOCK_MONOTONIC on this machine) to
+    the first display frame with a frame decoded on a later connection than the one open at
+    the event (a frame that was on its way on the old one does not count)."""
+    before = [f for f in log["frames"] if f["time_ms"] <= event_ms]
+    if not before:
+        return None
+    connections = before[-1]["receiver"]["connections"]
+    decoded = before[-1]["receiver"]["frames_decoded"]
+    for frame in log["frames"]:
+        receiver = frame["receiver"]
+        if frame["time_ms"] <= event_ms:
+            continue
+        if receiver["connections"] == connections:
+            decoded = receiver["frames_decoded"]  # still the old connection's frames
+        elif receiver["frames_decoded"] > decoded:
+            return float((frame["time_ms"] - event_ms) / 1e3)
+    return None
+
+
+def noticed_s(log: dict[str, Any], event_ms: float) -> float | None:
+    """From ``event_ms`` to the first display frame whose receiver was no longer connected."""
+    for frame in log["frames"]:
+        if frame["time_ms"] > event_ms and frame["receiver"]["state"] != "connected":
+            return float((frame["time_ms"] - event_ms) / 1e3)
+    return None
 
 
 def report(results: dict[str, Any]) -> str:

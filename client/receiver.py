@@ -376,10 +376,9 @@ class Receiver:
 
     async def _ping(self, socket: ClientConnection) -> None:
         """Ping for the round trip; a server silent for ``silence_limit_s`` is gone."""
-        opened_s = time.monotonic()
+        assert isinstance(socket, HeardConnection)  # ``_session`` connects with it
         while True:
-            heard_s = max(opened_s, getattr(socket, "heard_s", 0.0))
-            silent_s = time.monotonic() - heard_s
+            silent_s = socket.silent_s()
             if silent_s > silence_limit_s(self.silence_timeout_s, self._session_rtt_ms):
                 raise SilentServerError(f"the server has not answered for {silent_s:.1f} s")
             await socket.send(serialize(Ping(client_time_ms=now_ms())))

@@ -223,10 +223,17 @@ def silence_limit_s(timeout_s: float, round_trip_ms: float) -> float:
 
 
 class HeardConnection(ClientConnection):
-    """A client connection that notes when bytes last arrived (``heard_s``, monotonic)."""
+    """A client connection that knows how long no byte has arrived (``silent_s``)."""
 
-    heard_s = 0.0
+    heard_s = 0.0  # monotonic: when the connection opened or bytes last arrived
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.heard_s = time.monotonic()
+        super().connection_made(transport)
 
     def data_received(self, data: bytes) -> None:
         self.heard_s = time.monotonic()
         super().data_received(data)
+
+    def silent_s(self) -> float:
+        return time.monotonic() - self.heard_s

@@ -29,7 +29,7 @@ def frame(time_ms: float, state: str, connections: int, decoded: int) -> dict[st
 
 def test_failover_is_measured_from_the_event_to_a_frame_of_a_new_connection() -> None:
     sys.path.insert(0, str(REPO))
-    from bench.deploy import failover_s, noticed_s
+    from bench.deploy_report import failover_s, noticed_s
 
     log = {
         "frames": [
