@@ -163,12 +163,11 @@ void glass_path(ivec2 texel, uvec4 g, out vec4 exit_point, out vec4 end) {
     }
 }
 
-// The direction light leaves a solid's exit in, for a new inside direction `inside`, given
-// the stored inside direction and the stored leaving one: the exit normal is along
-// ior * inside_stored - leaving_stored (Snell's law, vector form). Zero past the critical angle.
-vec3 leaving_direction(vec3 inside, vec3 inside_stored, vec3 leaving_stored, float ior) {
-    vec3 outward = normalize(ior * inside_stored - leaving_stored);
-    return refract(inside, -outward, ior);
+// The outward normal at a solid's stored exit, from the stored inside direction and the
+// stored leaving one: ior * inside_stored - leaving_stored lies along it (Snell's law, vector
+// form).
+vec3 exit_normal(vec3 inside_stored, vec3 leaving_stored, float ior) {
+    return normalize(ior * inside_stored - leaving_stored);
 }
 
 // The reference composite's glass share at a texel (docs/scenes.md "Glass"), seen from the

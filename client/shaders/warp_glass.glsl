@@ -36,12 +36,110 @@ const float GLASS_FAIL_SHARE = 3.0;
 #include "reflection_lookup.glsl"
 #include "warp_search.glsl"
 
+// Reference texel coordinates of a world point (texel centres at whole numbers).
+vec2 reference_texel_coords(vec3 point) {
+    vec3 q = point - ref_eye;
+    float depth = dot(q, ref_forward) / dot(ref_forward, ref_forward);
+    vec2 ndc = vec2(dot(q, ref_right) / dot(ref_right, ref_right),
+                    -dot(q, ref_up) / dot(ref_up, ref_up)) / depth;
+    return (ndc + 1.0) / ref_pixel - 0.5;
+}
+
+// The shading normal at `point`, bilinear over the reference texels around it that lie on
+// the same object (`fallback` where none does). The source texel's own normal is up to a
+// pixel off, which the glass bends into an error many pixels wide where the light ends.
+vec3 normal_at(vec3 point, uvec4 g, vec3 fallback) {
+    vec2 coords = reference_texel_coords(point);
+    ivec2 base = ivec2(floor(coords));
+    vec2 f = coords - vec2(base);
+    vec3 sum = vec3(0.0);
+    for (int j = 0; j < 2; ++j) {
+        for (int i = 0; i < 2; ++i) {
+            ivec2 texel = base + ivec2(i, j);
+            if (any(lessThan(texel, ivec2(0))) || any(greaterThanEqual(texel, ref_size))) continue;
+            uvec4 other = geometry_at(texel);
+            if ((other.w & ID_MASK) != (g.w & ID_MASK)) continue;
+            float w = (i == 1 ? f.x : 1.0 - f.x) * (j == 1 ? f.y : 1.0 - f.y);
+            sum += w * shading_normal(texel, other);
+        }
+    }
+    return dot(sum, sum) > 1e-12 ? normalize(sum) : fallback;
+}
+
+// The outward normal at a texel's stored exit (zero if it has none to match).
+vec3 stored_exit_normal(ivec2 texel, float ior) {
+    uvec4 stored = geometry_at(texel);
+    if (!transmissive(stored) || held(stored)) return vec3(0.0);
+    vec4 stored_exit, stored_end;
+    glass_path(texel, stored, stored_exit, stored_end);
+    vec3 stored_inside = refract(ref_ray(texel), shading_normal(texel, stored), 1.0 / ior);
+    vec3 stored_leaving = stored_end.w == 0.0 ? stored_end.xyz
+                                              : normalize(stored_end.xyz - stored_exit.xyz);
+    return exit_normal(stored_inside, stored_leaving, ior);
+}
+
+// Where the inside ray from `origin` along `inside` leaves, and the outward normal there,
+// from the exit cell the first search found: the exit surface taken near the cell as a sphere
+// of the cell's mean curvature (a plane where flat), met by the ray. Where a stored exit lies
+// along the ray this is that exit; where none does (the reference's paths never left through
+// that part of the surface: the outer ring of a sphere after a sideways move) it extends the
+// surface the cell's exits and normals describe.
+void exit_of_cell(Lookup cell, vec3 origin, vec3 inside, float ior, out vec3 exit_point,
+                  out vec3 outward) {
+    ivec2 corners[4] = ivec2[4](cell.base, cell.base + ivec2(1, 0), cell.base + ivec2(0, 1),
+                                cell.base + ivec2(1, 1));
+    float weights[4] = float[4](cell.weights.x, cell.weights.y, cell.weights.z, cell.weights.w);
+    vec3 points[4];
+    vec3 normals[4];
+    exit_point = vec3(0.0);
+    outward = vec3(0.0);
+    for (int i = 0; i < 4; ++i) {
+        corners[i] = min(corners[i], ref_size - 1);
+        points[i] = texelFetch(ref_exits, corners[i], 0).xyz;
+        normals[i] = stored_exit_normal(corners[i], ior);
+        exit_point += weights[i] * points[i];
+        outward += weights[i] * normals[i];
+    }
+    outward = normalize(outward);
+    // Curvature along the cell's four edges: (change of normal . change of point) / |change
+    // of point|^2, positive where the surface bulges outward.
+    const ivec2 EDGES[4] = ivec2[4](ivec2(0, 1), ivec2(2, 3), ivec2(0, 2), ivec2(1, 3));
+    float curvature = 0.0;
+    float edges = 0.0;
+    for (int k = 0; k < 4; ++k) {
+        int a = EDGES[k].x, b = EDGES[k].y;
+        vec3 step_point = points[a] - points[b];
+        float length2 = dot(step_point, step_point);
+        if (weights[a] <= 0.0 && weights[b] <= 0.0) continue;
+        if (dot(normals[a], normals[a]) == 0.0 || dot(normals[b], normals[b]) == 0.0) continue;
+        if (length2 < 1e-14) continue;
+        curvature += dot(normals[a] - normals[b], step_point) / length2;
+        edges += 1.0;
+    }
+    curvature = edges > 0.0 ? curvature / edges : 0.0;
+    float across = dot(outward, inside);
+    if (across <= 1e-3) return;  // the ray runs along the surface: keep the cell's exit
+    // The ray's distance to the surface dot(n, q) + curvature / 2 |q|^2 = 0 (q: from the
+    // cell's exit), from the plane's answer by two Newton steps.
+    float s = dot(outward, exit_point - origin) / across;
+    for (int k = 0; k < 2; ++k) {
+        vec3 q = origin + s * inside - exit_point;
+        float slope = across + curvature * dot(inside, q);
+        if (abs(slope) < 1e-4) break;
+        s -= (dot(outward, q) + 0.5 * curvature * dot(q, q)) / slope;
+    }
+    vec3 met = origin + s * inside;
+    outward = normalize(outward + curvature * (met - exit_point));
+    exit_point = met;
+}
+
 // The refracted colour a display pixel sees through glass (docs/layers.md "Refraction"): the
 // reference texel whose stored path explains the new view ray, found as the reflection is, by
 // the same search over different points. A solid takes two searches: the texel whose exit
-// point lies along the new inside ray from x', then, from that exit, the texel whose end lies
-// along the new leaving ray (the exit normal read off the stored directions). A sheet takes
-// the second alone, from x' along the view ray. Held paths keep their light on the surface.
+// point lies along the new inside ray from x' (the exit then met on the surface the found
+// cell describes), then, from that exit, the texel whose end lies along the new leaving ray.
+// A sheet takes the second alone, from x' along the view ray. Held paths keep their light on
+// the surface.
 vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     if (held(g)) return refracted_color_at(source_texel);
     vec4 material = glass_material(g);
@@ -55,36 +153,14 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
         vec3 inside = refract(view_dir, normal, 1.0 / material.y);
         lookup_layer = 1;
         Lookup exit_cell = search(start, inside, uv, error, steps);
-        if (error >= GLASS_FAIL_SHARE * threshold_chord) {
-            lookup_layer = 0;
-            return refracted_color_at(source_texel);
-        }
-        // The cell's exit point and the stored path of its heaviest texel.
-        ivec2 corners[4] = ivec2[4](exit_cell.base, exit_cell.base + ivec2(1, 0),
-                                    exit_cell.base + ivec2(0, 1), exit_cell.base + ivec2(1, 1));
-        float weights[4] = float[4](exit_cell.weights.x, exit_cell.weights.y, exit_cell.weights.z,
-                                    exit_cell.weights.w);
-        vec3 exit_point = vec3(0.0);
-        int heaviest = 0;
-        for (int i = 0; i < 4; ++i) {
-            ivec2 texel = min(corners[i], ref_size - 1);
-            corners[i] = texel;
-            exit_point += weights[i] * texelFetch(ref_exits, texel, 0).xyz;
-            if (weights[i] > weights[heaviest]) heaviest = i;
-        }
-        ivec2 texel = corners[heaviest];
-        uvec4 stored = geometry_at(texel);
-        vec4 stored_exit, stored_end;
-        glass_path(texel, stored, stored_exit, stored_end);
-        vec3 stored_inside = refract(ref_ray(texel), shading_normal(texel, stored), 1.0 / material.y);
-        vec3 stored_leaving = stored_end.w == 0.0 ? stored_end.xyz
-                                                  : normalize(stored_end.xyz - stored_exit.xyz);
-        along = leaving_direction(inside, stored_inside, stored_leaving, material.y);
+        lookup_layer = 0;
+        if (error >= GLASS_FAIL_SHARE * threshold_chord) return refracted_color_at(source_texel);
+        vec3 outward;
+        exit_of_cell(exit_cell, origin, inside, material.y, origin, outward);
+        along = refract(inside, -outward, material.y);
         if (dot(along, along) <= 0.0) {  // reflected totally inside for this view
-            lookup_layer = 0;
             return refracted_color_at(source_texel);
         }
-        origin = exit_point;
         start = uv;
     }
     surface_point = origin;
@@ -126,6 +202,7 @@ void main() {
             view_dir = ray;
         }
     }
+    normal = normal_at(surface_point, g, normal);
     vec4 material = glass_material(g);
     float f = fresnel(abs(dot(ray, normal)), 1.0, material.y);  // as the blend's
     normal = dot(view_dir, normal) > 0.0 ? -normal : normal;  // seen from the other side

@@ -31,8 +31,10 @@ vec3 seen_along(vec3 origin, vec3 dir, out vec4 end) {
 }
 
 // What the refraction layer keeps of a path (docs/layers.md "Refraction"): the first place
-// light leaves the glass, the direction it leaves in and where that ray ends; `held` where
-// the first inside hit reflects totally or nothing leaves (the warp does not search those).
+// light leaves the glass, the direction it leaves in and where that ray ends, unfolded across
+// the total reflections before it (each mirrors the rest of the path about its face, so that
+// the exit lies along the first inside segment); `held` where nothing leaves within the
+// segments (the warp does not search those).
 struct GlassPath {
     vec3 exit_point;
     vec3 exit_dir;
@@ -58,25 +60,42 @@ vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal, ou
     vec3 light = vec3(0.0);
     float carried = 1.0;
     path.end = vec4(dir, 0.0);
-    path.held = true;  // until light leaves at the first inside hit
+    path.held = true;  // until light leaves
+    vec3 first_dir = dir;
+    vec3 previous = surface;
+    float travelled = 0.0;  // along the path inside, up to `previous`
+    vec3 mirrors[MAX_GLASS_SEGMENTS];  // the normals of the total reflections before the exit
+    int mirrored = 0;
     for (int segment = 0; segment < MAX_GLASS_SEGMENTS; ++segment) {
         Hit inside = trace(origin, dir);
         if (inside.object_id < 0) {  // the path left without meeting the surface again
             return light + carried * sample_environment(dir);
         }
         vec3 point = origin + inside.t * dir;
+        travelled += distance(previous, point);
+        previous = point;
         float f = fresnel(-dot(dir, inside.normal), ior, 1.0);  // inside.normal faces the ray
         f = f < MIN_INSIDE_REFLECTION ? 0.0 : f;
         if (f < 1.0) {
             vec3 out_dir = refract(dir, inside.normal, ior);
             vec4 end;
             light += carried * (1.0 - f) * seen_along(nudged(point, -inside.normal), out_dir, end);
-            if (segment == 0) {
-                path.exit_point = point;
-                path.exit_dir = out_dir;
-                path.end = end;
+            if (path.held) {
+                // Unfolded: the mirrors undone from the last to the first.
+                vec3 leaving = out_dir;
+                vec3 end_dir = end.xyz;
+                for (int m = mirrored - 1; m >= 0; --m) {
+                    leaving = reflect(leaving, mirrors[m]);
+                    end_dir = reflect(end_dir, mirrors[m]);
+                }
+                path.exit_point = surface + travelled * first_dir;
+                path.exit_dir = leaving;
+                path.end = end.w == 0.0 ? vec4(end_dir, 0.0)
+                                        : vec4(path.exit_point + distance(point, end.xyz) * leaving, 1.0);
                 path.held = false;
             }
+        } else if (path.held) {
+            mirrors[mirrored++] = inside.normal;
         }
         carried *= f;
         if (carried <= 0.0) break;

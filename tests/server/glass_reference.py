@@ -146,12 +146,20 @@ def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals:
     return light
 
 
+def mirrored(points: Array, plane_points: Array, plane_normals: Array) -> Array:
+    """``points`` reflected about the planes through ``plane_points`` with unit normals."""
+    side = np.sum((points - plane_points) * plane_normals, axis=-1, keepdims=True)
+    return points - 2.0 * side * plane_normals
+
+
 def stored_path(
     scene: Scene, object_id: int, points: Array, dirs: Array, normals: Array
 ) -> tuple[Array, Array, Array, NDArray[np.bool_], NDArray[np.bool_]]:
     """What the refraction layer keeps of each path (docs/layers.md "Refraction"): the exit
     point, the leaving direction, the end (a point, or the direction where it escaped), whether
-    it escaped and whether it is held (the first inside hit reflects totally, or none)."""
+    it escaped and whether it is held (no light leaves within the segments). A path that
+    reflects totally inside before it leaves is unfolded: its exit, leaving direction and end
+    are mirrored about each total reflection's face, the last first."""
     item = scene.objects[object_id]
     if isinstance(item, Quad):
         t, ids, _ = trace(scene, nudged(points, -normals), dirs)
@@ -160,41 +168,42 @@ def stored_path(
         end = np.where(escaped[..., None], dirs, start + np.nan_to_num(t)[..., None] * dirs)
         return points, dirs, end, escaped, np.zeros(escaped.shape, bool)
     ior = item.material.ior
-    inside = refract(dirs, normals, 1.0 / ior)
+    direction = refract(dirs, normals, 1.0 / ior)
     origin = nudged(points, -normals)
-    t, ids, inner = trace(scene, origin, inside)
-    exit_point = origin + np.nan_to_num(t)[..., None] * inside
-    f = fresnel(-np.sum(inside * inner, axis=-1), ior, 1.0)
-    held = (ids < 0) | (f >= 1.0)
-    leaving = refract(inside, inner, ior)
-    leaving = np.where(held[..., None], inside, leaving)  # held: no leaving ray, none traced
-    start = nudged(exit_point, -inner)
-    t_out, ids_out, _ = trace(scene, start, leaving)
-    escaped = ids_out < 0
-    end = np.where(escaped[..., None], leaving, start + np.nan_to_num(t_out)[..., None] * leaving)
-    return exit_point, leaving, end, escaped, held
-
-
-def final_colors(scene: Scene, eye: Array, dirs: Array) -> Array:
-    """The composite of the camera rays ``dirs`` from ``eye`` (any leading shape)."""
-    origins = np.broadcast_to(eye, dirs.shape).astype(np.float64)
-    t, ids, normals = trace(scene, origins, dirs)
-    hit = ids >= 0
-    points = origins + np.where(hit, t, 0.0)[..., None] * dirs
-    out = sample_equirect(scene.environment.image, dirs).astype(np.float64)
-    diffuse = shade(scene, ids, normals)
-    mirrored = reflect(dirs, normals)
-    reflected = seen(scene, nudged(points, normals), mirrored)
-    for object_id, item in enumerate(scene.objects):
-        mine = ids == object_id
-        if not mine.any():
-            continue
-        k, glass = item.material.reflectivity, item.material.transmission
-        opaque = (1.0 - k) * diffuse[mine] + k * reflected[mine]
-        if glass > 0.0:
-            f = fresnel(-np.sum(dirs[mine] * normals[mine], axis=-1), 1.0, item.material.ior)
-            through = refracted(scene, object_id, points[mine], dirs[mine], normals[mine])
-            mixed = f[:, None] * reflected[mine] + (1.0 - f)[:, None] * through
-            opaque = (1.0 - glass) * opaque + glass * mixed
-        out[mine] = opaque
-    return out
+    shape = points.shape[:-1]
+    held = np.ones(shape, bool)  # until light leaves
+    exit_point, leaving = points.copy(), direction.copy()
+    end = direction.copy()
+    escaped = np.zeros(shape, bool)
+    mirrors: list[tuple[Array, Array, NDArray[np.bool_]]] = []  # (point, normal, which rays)
+    for _ in range(MAX_SEGMENTS):
+        t, ids, inner = trace(scene, origin, direction)
+        alive = held & (ids >= 0)
+        if not alive.any():
+            break
+        point = origin + np.nan_to_num(t)[..., None] * direction
+        f = fresnel(-np.sum(direction * inner, axis=-1), ior, 1.0)
+        leaves = alive & (np.where(f < MIN_INSIDE_REFLECTION, 0.0, f) < 1.0)
+        out = refract(direction, inner, ior)
+        out = np.where(leaves[..., None], out, direction)  # trace no zero ray
+        start = nudged(point, -inner)
+        t_out, ids_out, _ = trace(scene, start, out)
+        gone = ids_out < 0
+        last = np.where(gone[..., None], out, start + np.nan_to_num(t_out)[..., None] * out)
+        e, w, u = point, out, last
+        for plane_point, plane_normal, which in reversed(mirrors):
+            e = np.where(which[..., None], mirrored(e, plane_point, plane_normal), e)
+            w = np.where(which[..., None], reflect(w, plane_normal), w)
+            u_hit = mirrored(u, plane_point, plane_normal)
+            u_dir = reflect(u, plane_normal)
+            u = np.where(which[..., None], np.where(gone[..., None], u_dir, u_hit), u)
+        exit_point = np.where(leaves[..., None], e, exit_point)
+        leaving = np.where(leaves[..., None], w, leaving)
+        end = np.where(leaves[..., None], u, end)
+        escaped = np.where(leaves, gone, escaped)
+        held &= ~leaves
+        reflects = alive & ~leaves
+        mirrors.append((point, inner, reflects))
+        direction = np.where(reflects[..., None], reflect(direction, inner), direction)
+        origin = np.where(reflects[..., None], nudged(point, inner), origin)
+    return exit_point, leaving, end, escaped & ~held, held
