@@ -164,8 +164,8 @@ def test_total_internal_reflection_is_unfolded_onto_the_inside_ray(ctx: moderngl
     assert once.sum() > 0.8 * unfolded.sum()
     on_block = np.abs((folded - (0.0, 0.3, 0.0)) / (0.6, 0.7, 0.6)).max(axis=-1)
     assert np.mean(np.abs(on_block[once] - 1.0) < 1e-3) > 0.98
-    beyond = np.linalg.norm(exit_point - bounce, axis=-1)
-    np.testing.assert_allclose(beyond[once], np.linalg.norm(folded - bounce, axis=-1)[once], atol=1e-4)
+    beyond = np.linalg.norm(exit_point - bounce, axis=-1)[once]
+    np.testing.assert_allclose(beyond, np.linalg.norm(folded - bounce, axis=-1)[once], atol=1e-4)
     assert np.mean(np.sum((exit_point - bounce) * inside, axis=-1)[once] > 0.0) > 0.98
     assert math.isclose(float(np.degrees(np.arcsin(1 / 1.5))), 41.81, abs_tol=0.01)
 
