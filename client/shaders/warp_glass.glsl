@@ -78,31 +78,23 @@ vec3 stored_exit_normal(ivec2 texel, float ior) {
     return exit_normal(stored_inside, stored_leaving, ior);
 }
 
-// Where the inside ray from `origin` along `inside` leaves, and the outward normal there,
-// from the exit cell the first search found: the exit surface taken near the cell as a sphere
-// of the cell's mean curvature (a plane where flat), met by the ray. Where a stored exit lies
-// along the ray this is that exit; where none does (the reference's paths never left through
-// that part of the surface: the outer ring of a sphere after a sideways move) it extends the
-// surface the cell's exits and normals describe.
-void exit_of_cell(Lookup cell, vec3 origin, vec3 inside, float ior, out vec3 exit_point,
-                  out vec3 outward) {
-    ivec2 corners[4] = ivec2[4](cell.base, cell.base + ivec2(1, 0), cell.base + ivec2(0, 1),
-                                cell.base + ivec2(1, 1));
-    float weights[4] = float[4](cell.weights.x, cell.weights.y, cell.weights.z, cell.weights.w);
-    vec3 points[4];
-    vec3 normals[4];
-    exit_point = vec3(0.0);
-    outward = vec3(0.0);
+// Where a ray from `origin` along `dir` meets the surface that four samples describe (their
+// points and unit normals, bilinear weights; a zero normal: no sample), and the normal there:
+// the surface taken near them as a sphere of their mean curvature (a plane where flat).
+// Where a sample lies along the ray this is that sample; where none does it extends the
+// surface the samples describe. False where the ray runs along the surface.
+bool meet_surface(vec3 points[4], vec3 normals[4], float weights[4], vec3 origin, vec3 dir,
+                  out vec3 point, out vec3 normal) {
+    point = vec3(0.0);
+    normal = vec3(0.0);
     for (int i = 0; i < 4; ++i) {
-        corners[i] = min(corners[i], ref_size - 1);
-        points[i] = texelFetch(ref_exits, corners[i], 0).xyz;
-        normals[i] = stored_exit_normal(corners[i], ior);
-        exit_point += weights[i] * points[i];
-        outward += weights[i] * normals[i];
+        point += weights[i] * points[i];
+        normal += weights[i] * normals[i];
     }
-    outward = normalize(outward);
+    if (dot(normal, normal) < 1e-12) return false;
+    normal = normalize(normal);
     // Curvature along the cell's four edges: (change of normal . change of point) / |change
-    // of point|^2, positive where the surface bulges outward.
+    // of point|^2, positive where the surface bulges toward its normal.
     const ivec2 EDGES[4] = ivec2[4](ivec2(0, 1), ivec2(2, 3), ivec2(0, 2), ivec2(1, 3));
     float curvature = 0.0;
     float edges = 0.0;
@@ -110,27 +102,99 @@ void exit_of_cell(Lookup cell, vec3 origin, vec3 inside, float ior, out vec3 exi
         int a = EDGES[k].x, b = EDGES[k].y;
         vec3 step_point = points[a] - points[b];
         float length2 = dot(step_point, step_point);
-        if (weights[a] <= 0.0 && weights[b] <= 0.0) continue;
         if (dot(normals[a], normals[a]) == 0.0 || dot(normals[b], normals[b]) == 0.0) continue;
         if (length2 < 1e-14) continue;
         curvature += dot(normals[a] - normals[b], step_point) / length2;
         edges += 1.0;
     }
     curvature = edges > 0.0 ? curvature / edges : 0.0;
-    float across = dot(outward, inside);
-    if (across <= 1e-3) return;  // the ray runs along the surface: keep the cell's exit
+    float across = dot(normal, dir);
+    if (abs(across) <= 1e-3) return false;
     // The ray's distance to the surface dot(n, q) + curvature / 2 |q|^2 = 0 (q: from the
-    // cell's exit), from the plane's answer by two Newton steps.
-    float s = dot(outward, exit_point - origin) / across;
+    // samples' mean point), from the plane's answer by two Newton steps.
+    float s = dot(normal, point - origin) / across;
     for (int k = 0; k < 2; ++k) {
-        vec3 q = origin + s * inside - exit_point;
-        float slope = across + curvature * dot(inside, q);
+        vec3 q = origin + s * dir - point;
+        float slope = across + curvature * dot(dir, q);
         if (abs(slope) < 1e-4) break;
-        s -= (dot(outward, q) + 0.5 * curvature * dot(q, q)) / slope;
+        s -= (dot(normal, q) + 0.5 * curvature * dot(q, q)) / slope;
     }
-    vec3 met = origin + s * inside;
-    outward = normalize(outward + curvature * (met - exit_point));
-    exit_point = met;
+    vec3 met = origin + s * dir;
+    normal = normalize(normal + curvature * (met - point));
+    point = met;
+    return true;
+}
+
+// Where the inside ray from `origin` along `inside` leaves, and the outward normal there,
+// from the exit cell the first search found: the cell's exits met as a surface. Where a stored
+// exit lies along the ray this is that exit; where none does (the reference's paths never
+// left through that part of the surface: the outer ring of a sphere after a sideways move) it
+// extends the surface the cell's exits and normals describe.
+bool exit_of_cell(Lookup cell, vec3 origin, vec3 inside, float ior, out vec3 exit_point,
+                  out vec3 outward) {
+    ivec2 corners[4] = ivec2[4](cell.base, cell.base + ivec2(1, 0), cell.base + ivec2(0, 1),
+                                cell.base + ivec2(1, 1));
+    float weights[4] = float[4](cell.weights.x, cell.weights.y, cell.weights.z, cell.weights.w);
+    vec3 points[4];
+    vec3 normals[4];
+    for (int i = 0; i < 4; ++i) {
+        corners[i] = min(corners[i], ref_size - 1);
+        points[i] = texelFetch(ref_exits, corners[i], 0).xyz;
+        normals[i] = stored_exit_normal(corners[i], ior);
+    }
+    return meet_surface(points, normals, weights, origin, inside, exit_point, outward);
+}
+
+// The display ray met on the glass near `point`: the surface the reference texels around
+// `point`'s projection describe, those on the same object (false where none is).
+bool front_surface(vec3 point, uvec4 g, vec3 ray, out vec3 met, out vec3 normal) {
+    vec2 coords = reference_texel_coords(point);
+    ivec2 base = ivec2(floor(coords));
+    vec2 f = coords - vec2(base);
+    vec3 points[4];
+    vec3 normals[4];
+    float weights[4];
+    float total = 0.0;
+    for (int k = 0; k < 4; ++k) {
+        ivec2 texel = clamp(base + ivec2(k & 1, k >> 1), ivec2(0), ref_size - 1);
+        uvec4 other = geometry_at(texel);
+        bool same = (other.w & ID_MASK) == (g.w & ID_MASK);
+        points[k] = texel_position(other, texel).xyz;
+        normals[k] = same ? shading_normal(texel, other) : vec3(0.0);
+        float w = ((k & 1) == 1 ? f.x : 1.0 - f.x) * ((k >> 1) == 1 ? f.y : 1.0 - f.y);
+        weights[k] = same ? w : 0.0;
+        total += weights[k];
+    }
+    if (total < 1e-6) return false;
+    for (int k = 0; k < 4; ++k) weights[k] /= total;
+    return meet_surface(points, normals, weights, eye, ray, met, normal);
+}
+
+// The diffuse colour the reference sees at `point`, bilinear over the texels around its
+// projection whose primary hit is that point (within a share of its distance); false where
+// the reference does not see it (hidden, outside the image, glass).
+bool seen_in_reference(vec3 point, out vec3 color) {
+    vec2 coords = reference_texel_coords(point);
+    ivec2 base = ivec2(floor(coords));
+    vec2 f = coords - vec2(base);
+    float tolerance = 0.01 * distance(point, ref_eye);
+    color = vec3(0.0);
+    float total = 0.0;
+    for (int j = 0; j < 2; ++j) {
+        for (int i = 0; i < 2; ++i) {
+            ivec2 texel = base + ivec2(i, j);
+            if (any(lessThan(texel, ivec2(0))) || any(greaterThanEqual(texel, ref_size))) continue;
+            uvec4 other = geometry_at(texel);
+            if (is_background(other) || transmissive(other)) continue;
+            if (distance(texel_position(other, texel).xyz, point) > tolerance) continue;
+            float w = (i == 1 ? f.x : 1.0 - f.x) * (j == 1 ? f.y : 1.0 - f.y);
+            color += w * diffuse_color(colors_at(texel));
+            total += w;
+        }
+    }
+    if (total < 0.5) return false;
+    color /= total;
+    return true;
 }
 
 // The refracted colour a display pixel sees through glass (docs/layers.md "Refraction"): the
@@ -149,6 +213,7 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     vec2 uv;
     float error;
     int steps;
+    float leaving_share = 1.0;
     if (material.z < 0.5) {
         vec3 inside = refract(view_dir, normal, 1.0 / material.y);
         lookup_layer = 1;
@@ -156,8 +221,12 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
         lookup_layer = 0;
         if (error >= GLASS_FAIL_SHARE * threshold_chord) return refracted_color_at(source_texel);
         vec3 outward;
-        exit_of_cell(exit_cell, origin, inside, material.y, origin, outward);
+        if (!exit_of_cell(exit_cell, origin, inside, material.y, origin, outward)) {
+            return refracted_color_at(source_texel);
+        }
         along = refract(inside, -outward, material.y);
+        float f_exit = fresnel(dot(inside, outward), material.y, 1.0);
+        leaving_share = f_exit < MIN_INSIDE_REFLECTION ? 1.0 : 1.0 - f_exit;  // as the raytrace's
         if (dot(along, along) <= 0.0) {  // reflected totally inside for this view
             return refracted_color_at(source_texel);
         }
@@ -171,10 +240,28 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     vec3 color = vec3(0.0);
     ivec2 base = end_cell.base;
     ivec2 far_corner = min(base + 1, ref_size - 1);
-    color += end_cell.weights.x * refracted_color_at(base);
-    color += end_cell.weights.y * refracted_color_at(ivec2(far_corner.x, base.y));
-    color += end_cell.weights.z * refracted_color_at(ivec2(base.x, far_corner.y));
-    color += end_cell.weights.w * refracted_color_at(far_corner);
+    ivec2 corners[4] = ivec2[4](base, ivec2(far_corner.x, base.y), ivec2(base.x, far_corner.y),
+                                far_corner);
+    float weights[4] = float[4](end_cell.weights.x, end_cell.weights.y, end_cell.weights.z,
+                                end_cell.weights.w);
+    vec3 end_point = vec3(0.0);
+    vec3 seen_mix = vec3(0.0);
+    bool all_seen = true;
+    for (int i = 0; i < 4; ++i) {
+        color += weights[i] * refracted_color_at(corners[i]);
+        if (weights[i] <= 0.0) continue;
+        vec4 end = texelFetch(ref_ends, corners[i], 0);
+        vec3 seen;
+        all_seen = all_seen && end.w == 1.0 && seen_in_reference(end.xyz, seen);
+        seen_mix += weights[i] * seen;
+        end_point += weights[i] * end.xyz;
+    }
+    // The share of that light that left at the exit, sampled where the reference sees the
+    // found end directly: denser there than the texels through the glass are.
+    vec3 seen_here;
+    if (all_seen && seen_in_reference(end_point, seen_here)) {
+        color += leaving_share * (seen_here - seen_mix);
+    }
     return color;
 }
 
@@ -202,7 +289,14 @@ void main() {
             view_dir = ray;
         }
     }
-    normal = normal_at(surface_point, g, normal);
+    vec3 met, met_normal;
+    if (front_surface(surface_point, g, ray, met, met_normal)) {
+        surface_point = met;
+        view_dir = ray;
+        normal = met_normal;
+    } else {
+        normal = normal_at(surface_point, g, normal);
+    }
     vec4 material = glass_material(g);
     float f = fresnel(abs(dot(ray, normal)), 1.0, material.y);  // as the blend's
     normal = dot(view_dir, normal) > 0.0 ? -normal : normal;  // seen from the other side

@@ -14,3 +14,8 @@ float fresnel(float cos_i, float n1, float n2) {
     float rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
     return 0.5 * (rs * rs + rp * rp);
 }
+
+// An inside reflection weaker than this is not followed: all the light leaves there (the
+// raytrace's paths end after one segment unless the surface reflects strongly, near or past
+// the critical angle; the warp weighs the light that left by the same rule).
+const float MIN_INSIDE_REFLECTION = 0.1;

@@ -5,10 +5,6 @@
 // Internal segments a path through a solid may take (each ends where it meets the surface
 // from inside); what is still inside after the last one is dropped: it adds black.
 const int MAX_GLASS_SEGMENTS = 4;
-// An inside reflection weaker than this is not followed: all the light leaves there (the
-// path ends after one segment unless the surface reflects strongly, near or past the
-// critical angle; it saves the traces that would carry a few per cent).
-const float MIN_INSIDE_REFLECTION = 0.1;
 
 #include "../../common/shaders/fresnel.glsl"
 
