@@ -7,8 +7,9 @@ word formats are documented byte for byte in docs/protocol.md ("Words"):
 
 * ``id_flags``: ``object_id + 1`` in bits 0..23 (0: background), bit 30 set where the
   surface reflects (its reflectivity is above 0), bit 31 where, besides, the reflection
-  ray escaped; bits 24..29 zero. (Bit 30 repeats what the table says, so that the warp's
-  inner loops need no second look-up.)
+  ray escaped; in frames with glass bits 26..29 flag transmissive, escaped-through, held and
+  unfolded paths (docs/protocol.md "Words"), else zero; bits 24..25 zero. (Bit 30 repeats
+  what the table says, so that the warp's inner loops need no second look-up.)
 * ``depth``: the distance ``t = |diffuse_position - eye|`` at surface pixels (0 on
   background): float32 bits rounded to ``depth_mantissa`` mantissa bits and shifted down by
   the ``23 - depth_mantissa`` bits dropped, or, lossy, the int32 code
@@ -52,7 +53,8 @@ ESCAPED_BIT = 1 << 31
 TRANSMISSIVE_BIT = 1 << 29  # glass frames only
 THROUGH_ESCAPED_BIT = 1 << 28
 HELD_BIT = 1 << 27
-GLASS_BITS = TRANSMISSIVE_BIT | THROUGH_ESCAPED_BIT | HELD_BIT
+UNFOLDED_BIT = 1 << 26
+GLASS_BITS = TRANSMISSIVE_BIT | THROUGH_ESCAPED_BIT | HELD_BIT | UNFOLDED_BIT
 RESERVED_MASK = ~(ID_MASK | REFLECTIVE_BIT | ESCAPED_BIT | GLASS_BITS) & 0xFFFFFFFF
 MAX_OBJECTS = ID_MASK - 1  # ids 0 .. MAX_OBJECTS - 1 fit beside the background's 0
 MAX_EXPONENT = 64  # colour words: e in 0..MAX_EXPONENT (values up to 2**64)
@@ -77,6 +79,7 @@ def word_defines() -> dict[str, str]:
         "TRANSMISSIVE_BIT": TRANSMISSIVE_BIT,
         "THROUGH_ESCAPED_BIT": THROUGH_ESCAPED_BIT,
         "HELD_BIT": HELD_BIT,
+        "UNFOLDED_BIT": UNFOLDED_BIT,
     }
     return {
         **{name: f"{value:#010x}u" for name, value in words.items()},

@@ -48,8 +48,9 @@ from rwarp.common.session_params import SessionParams
 from rwarp.common.session_params import SessionSettings as SessionSettings
 
 # 2: frames carry packed planes (common.frame_codec); 3: a frame's eye is read off its view;
-# 4: flow control (FrameAck, Unchanged), temporal frames (Frame.base_frame)
-PROTOCOL_VERSION = 6
+# 4: flow control (FrameAck, Unchanged), temporal frames (Frame.base_frame); 5: glass;
+# 6: lossy geometry as H.264 streams; 7: unfolded glass paths (id-flag bit 26)
+PROTOCOL_VERSION = 7
 MAX_CLIENT_MESSAGE_BYTES = 64 * 1024
 MAX_REFERENCE_SIDE = 8192  # reference resolution (display plus guard band) in a frame
 MAX_REFERENCE_PIXELS = 1 << 23

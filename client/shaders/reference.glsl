@@ -123,7 +123,7 @@ vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(g.y); }
 // ref_exits, ref_ends (RGBA32F): per transmissive texel, decoded once per received frame
 //   (warp_unpack.glsl), where its light leaves the glass (w = 1) and where that ray ends
 //   (w = 1) or its direction (w = 0); w = -1 for texels the refraction search must not match.
-// TRANSMISSIVE_BIT, THROUGH_ESCAPED_BIT, HELD_BIT: defines from common/packed_frame.py.
+// TRANSMISSIVE_BIT, THROUGH_ESCAPED_BIT, HELD_BIT, UNFOLDED_BIT: defines from common/packed_frame.py.
 uniform usampler2D ref_glass;
 uniform sampler2D ref_glass_table;
 uniform sampler2D ref_exits;
@@ -131,6 +131,7 @@ uniform sampler2D ref_ends;
 
 bool transmissive(uvec4 g) { return (g.w & TRANSMISSIVE_BIT) != 0u; }
 bool held(uvec4 g) { return (g.w & HELD_BIT) != 0u; }
+bool unfolded(uvec4 g) { return (g.w & UNFOLDED_BIT) != 0u; }
 vec4 glass_material(uvec4 g) {
     return texelFetch(ref_glass_table, ivec2(int(g.w & ID_MASK), 0), 0);
 }

@@ -9,9 +9,18 @@ vec3 surface_point;  // x' of the current pixel (with glass: the origin of the l
 // The same look-ups serve the refraction searches (warp_glass.glsl): lookup_layer picks the
 // points looked at (0: reflected hits, 1: where light leaves the glass, 2: where it ends).
 int lookup_layer = 0;
+// With lookup_layer 2, only the ends of paths unfolded as the found exit's were (0: not
+// unfolded, 1: unfolded; -1: any): an unfolded path's end lies in the mirror image of the
+// scene, which overlaps the scene itself.
+int end_unfolded = -1;
 vec4 point_at(ivec2 texel) {
     if (lookup_layer == 0) return hit_at(texel);
-    return lookup_layer == 1 ? texelFetch(ref_exits, texel, 0) : texelFetch(ref_ends, texel, 0);
+    if (lookup_layer == 1) return texelFetch(ref_exits, texel, 0);
+    vec4 end = texelFetch(ref_ends, texel, 0);
+    if (end_unfolded >= 0 && end.w >= 0.0 && int(unfolded(geometry_at(texel))) != end_unfolded) {
+        return vec4(0.0, 0.0, 0.0, -1.0);
+    }
+    return end;
 }
 #else
 vec4 point_at(ivec2 texel) { return hit_at(texel); }

@@ -197,6 +197,15 @@ bool seen_in_reference(vec3 point, out vec3 color) {
     return true;
 }
 
+// The texel of a look-up's cell with the largest weight.
+ivec2 heaviest_corner(Lookup cell) {
+    vec4 w = cell.weights;
+    ivec2 offset = w.x >= max(w.y, max(w.z, w.w)) ? ivec2(0, 0)
+                 : w.y >= max(w.z, w.w)            ? ivec2(1, 0)
+                 : w.z >= w.w                      ? ivec2(0, 1) : ivec2(1, 1);
+    return min(cell.base + offset, ref_size - 1);
+}
+
 // The refracted colour a display pixel sees through glass (docs/layers.md "Refraction"): the
 // reference texel whose stored path explains the new view ray, found as the reflection is, by
 // the same search over different points. A solid takes two searches: the texel whose exit
@@ -231,11 +240,13 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
             return refracted_color_at(source_texel);
         }
         start = uv;
+        end_unfolded = int(unfolded(geometry_at(heaviest_corner(exit_cell))));
     }
     surface_point = origin;
     lookup_layer = 2;
     Lookup end_cell = search(start, along, uv, error, steps);
     lookup_layer = 0;
+    end_unfolded = -1;
     if (error >= GLASS_FAIL_SHARE * threshold_chord) return refracted_color_at(source_texel);
     vec3 color = vec3(0.0);
     ivec2 base = end_cell.base;
@@ -252,7 +263,9 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
         if (weights[i] <= 0.0) continue;
         vec4 end = texelFetch(ref_ends, corners[i], 0);
         vec3 seen;
-        all_seen = all_seen && end.w == 1.0 && seen_in_reference(end.xyz, seen);
+        // (an unfolded end is a point of the scene's mirror image)
+        all_seen = all_seen && end.w == 1.0 && !unfolded(geometry_at(corners[i]))
+                   && seen_in_reference(end.xyz, seen);
         seen_mix += weights[i] * seen;
         end_point += weights[i] * end.xyz;
     }

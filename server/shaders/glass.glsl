@@ -5,6 +5,11 @@
 // Internal segments a path through a solid may take (each ends where it meets the surface
 // from inside); what is still inside after the last one is dropped: it adds black.
 const int MAX_GLASS_SEGMENTS = 4;
+// Total reflections inside before the exit that a stored path is unfolded across; a path
+// that reflects totally more often before light leaves is held. Measured on the glass block
+// of the built-in scene (grazing strafe, orbit): unfolding more lost to holding them
+// (BENCHMARKS.md "Refraction in the warp").
+const int MAX_UNFOLDED = 1;
 
 #include "../../common/shaders/fresnel.glsl"
 
@@ -36,6 +41,7 @@ struct GlassPath {
     vec3 exit_dir;
     vec4 end;
     bool held;
+    bool unfolded;  // it reflected totally inside before it left
 };
 
 // The light that comes through the glass of `object_id`, hit at `surface` along `incoming`
@@ -47,6 +53,7 @@ vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal, ou
     path.exit_point = surface;
     path.exit_dir = incoming;
     path.held = false;
+    path.unfolded = false;
     if (material.z > 0.5) {
         return seen_along(nudged(surface, -normal), incoming, path.end);
     }
@@ -76,7 +83,7 @@ vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal, ou
             vec3 out_dir = refract(dir, inside.normal, ior);
             vec4 end;
             light += carried * (1.0 - f) * seen_along(nudged(point, -inside.normal), out_dir, end);
-            if (path.held) {
+            if (path.held && mirrored <= MAX_UNFOLDED) {
                 // Unfolded: the mirrors undone from the last to the first.
                 vec3 leaving = out_dir;
                 vec3 end_dir = end.xyz;
@@ -89,9 +96,10 @@ vec3 refracted_light(int object_id, vec3 surface, vec3 incoming, vec3 normal, ou
                 path.end = end.w == 0.0 ? vec4(end_dir, 0.0)
                                         : vec4(path.exit_point + distance(point, end.xyz) * leaving, 1.0);
                 path.held = false;
+                path.unfolded = mirrored > 0;
             }
-        } else if (path.held) {
-            mirrors[mirrored++] = inside.normal;
+        } else if (path.held && mirrored < MAX_GLASS_SEGMENTS) {
+            mirrors[mirrored++] = inside.normal;  // (past MAX_UNFOLDED: counted, never used)
         }
         carried *= f;
         if (carried <= 0.0) break;
@@ -118,7 +126,8 @@ void main() {
     vec3 through = refracted_light(hit.object_id, surface, incoming, hit.normal, path);
     bool thin = glass[hit.object_id].z > 0.5;
     bool escaped = !path.held && path.end.w == 0.0;
-    uint flags = TRANSMISSIVE_BIT | (escaped ? THROUGH_ESCAPED_BIT : 0u) | (path.held ? HELD_BIT : 0u);
+    uint flags = TRANSMISSIVE_BIT | (escaped ? THROUGH_ESCAPED_BIT : 0u) | (path.held ? HELD_BIT : 0u)
+                 | (path.unfolded ? UNFOLDED_BIT : 0u);
     put(ID_FLAGS, index, planes[ID_FLAGS * image_size.x * image_size.y + index] | flags);
     put(REFRACTED_COLOR, index, pack_color(through));
     put(EXIT_DISTANCE, index, thin || path.held ? 0u : pack_distance(surface, path.exit_point, distance_step, distance_mantissa));

@@ -18,6 +18,7 @@ from tests.server.reference import ray_quad, ray_sphere, ray_triangles
 Array = NDArray[np.float64]
 MAX_SEGMENTS = 4  # internal segments, as documented
 MIN_INSIDE_REFLECTION = 0.1  # weaker inside reflections are not followed: all light leaves
+MAX_UNFOLDED = 1  # total reflections before the exit a stored path is unfolded across
 OFFSET = 2e-5  # the raytracer's surface offset, relative to the distance from the origin
 
 
@@ -154,19 +155,21 @@ def mirrored(points: Array, plane_points: Array, plane_normals: Array) -> Array:
 
 def stored_path(
     scene: Scene, object_id: int, points: Array, dirs: Array, normals: Array
-) -> tuple[Array, Array, Array, NDArray[np.bool_], NDArray[np.bool_]]:
+) -> tuple[Array, Array, Array, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
     """What the refraction layer keeps of each path (docs/layers.md "Refraction"): the exit
     point, the leaving direction, the end (a point, or the direction where it escaped), whether
-    it escaped and whether it is held (no light leaves within the segments). A path that
-    reflects totally inside before it leaves is unfolded: its exit, leaving direction and end
-    are mirrored about each total reflection's face, the last first."""
+    it escaped, whether it is held (no light leaves within the segments, or only after more
+    than MAX_UNFOLDED total reflections) and whether it is unfolded: a path that reflects
+    totally inside before it leaves has its exit, leaving direction and end mirrored about
+    that total reflection's face."""
     item = scene.objects[object_id]
     if isinstance(item, Quad):
         t, ids, _ = trace(scene, nudged(points, -normals), dirs)
         escaped = ids < 0
         start = nudged(points, -normals)
         end = np.where(escaped[..., None], dirs, start + np.nan_to_num(t)[..., None] * dirs)
-        return points, dirs, end, escaped, np.zeros(escaped.shape, bool)
+        none = np.zeros(escaped.shape, bool)
+        return points, dirs, end, escaped, none, none
     ior = item.material.ior
     direction = refract(dirs, normals, 1.0 / ior)
     origin = nudged(points, -normals)
@@ -175,15 +178,18 @@ def stored_path(
     exit_point, leaving = points.copy(), direction.copy()
     end = direction.copy()
     escaped = np.zeros(shape, bool)
+    unfolded = np.zeros(shape, bool)
     mirrors: list[tuple[Array, Array, NDArray[np.bool_]]] = []  # (point, normal, which rays)
+    following = np.ones(shape, bool)  # still inside, no light left yet
     for _ in range(MAX_SEGMENTS):
         t, ids, inner = trace(scene, origin, direction)
-        alive = held & (ids >= 0)
+        alive = following & (ids >= 0)
         if not alive.any():
             break
         point = origin + np.nan_to_num(t)[..., None] * direction
         f = fresnel(-np.sum(direction * inner, axis=-1), ior, 1.0)
         leaves = alive & (np.where(f < MIN_INSIDE_REFLECTION, 0.0, f) < 1.0)
+        stored = leaves & (len(mirrors) <= MAX_UNFOLDED)  # else: held
         out = refract(direction, inner, ior)
         out = np.where(leaves[..., None], out, direction)  # trace no zero ray
         start = nudged(point, -inner)
@@ -197,13 +203,15 @@ def stored_path(
             u_hit = mirrored(u, plane_point, plane_normal)
             u_dir = reflect(u, plane_normal)
             u = np.where(which[..., None], np.where(gone[..., None], u_dir, u_hit), u)
-        exit_point = np.where(leaves[..., None], e, exit_point)
-        leaving = np.where(leaves[..., None], w, leaving)
-        end = np.where(leaves[..., None], u, end)
-        escaped = np.where(leaves, gone, escaped)
-        held &= ~leaves
-        reflects = alive & ~leaves
+        exit_point = np.where(stored[..., None], e, exit_point)
+        leaving = np.where(stored[..., None], w, leaving)
+        end = np.where(stored[..., None], u, end)
+        escaped = np.where(stored, gone, escaped)
+        unfolded = np.where(stored, len(mirrors) > 0, unfolded)
+        held &= ~stored
+        reflects = alive & ~leaves  # (past MAX_UNFOLDED a path that leaves stays held)
+        following = reflects
         mirrors.append((point, inner, reflects))
         direction = np.where(reflects[..., None], reflect(direction, inner), direction)
         origin = np.where(reflects[..., None], nudged(point, inner), origin)
-    return exit_point, leaving, end, escaped & ~held, held
+    return exit_point, leaving, end, escaped & ~held, held, unfolded & ~held

@@ -17,6 +17,7 @@ from rwarp.common.packed_frame import (
     PLANE_NAMES,
     THROUGH_ESCAPED_BIT,
     TRANSMISSIVE_BIT,
+    UNFOLDED_BIT,
     PackedFrame,
 )
 from rwarp.server.raytracer import Raytracer
@@ -72,9 +73,10 @@ def test_solid_glass_stores_its_exit_direction_and_end(ctx: moderngl.Context, ki
     camera = glass_camera()
     scene = glass_room(kind, camera)
     frame, mine, dirs, points, normals, paths = packed_and_reference(ctx, scene, camera)
-    want_exit, want_leaving, want_end, want_escaped, want_held = paths
+    want_exit, want_leaving, want_end, want_escaped, want_held, want_unfolded = paths
     flags = frame.planes["id_flags"][mine]
     held = (flags & HELD_BIT) != 0
+    assert np.mean(((flags & UNFOLDED_BIT) != 0) == want_unfolded) > 0.99
     escaped = (flags & THROUGH_ESCAPED_BIT) != 0
     assert np.mean(held == want_held) > 0.99
     assert np.mean((escaped == want_escaped)[~want_held]) > 0.99 and not escaped[held].any()
@@ -123,24 +125,33 @@ def test_a_slab_shifts_the_ray_sideways_by_its_closed_form(ctx: moderngl.Context
 def test_total_internal_reflection_is_unfolded_onto_the_inside_ray(ctx: moderngl.Context) -> None:
     """Seen from the side, light entering a block's front meets its side face past the
     critical angle (asin(1/1.5) = 41.8 deg: every ray through the front reaches the side at
-    48.2 deg or more) and reflects totally before it leaves. Such a path is stored unfolded:
-    its exit, leaving direction and end mirrored about the side face, so that the exit lies
-    on the first inside segment, as far along it as the path inside is long."""
+    48.2 deg or more) and reflects totally before it leaves. A path that does so once is
+    stored unfolded (bit 26): its exit, leaving direction and end mirrored about the side
+    face, so that the exit lies on the first inside segment, as far along it as the path
+    inside is long. One that reflects totally again before light leaves is held."""
     camera = Camera.look_at(np.array([2.6, 0.8, 3.0]), np.array([0.0, 0.3, 0.0]), fov_y_deg=40)
     scene = make_scene((*striped_wall(), box((0.0, 0.3, 0.0), (1.2, 1.4, 1.2), GLASS)), camera)
     frame, mine, dirs, points, normals, paths = packed_and_reference(ctx, scene, camera)
-    want_exit, want_leaving, want_end, want_escaped, want_held = paths
-    # Which paths reflect totally at their first inside hit, found here on their own.
+    want_exit, want_leaving, want_end, want_escaped, want_held, want_unfolded = paths
+    # Which paths reflect totally at their first inside hit, and again at the second, found
+    # here on their own.
     inside = refract(dirs, normals, 1.0 / 1.5)
-    _, ids, inner = trace(scene, points - 1e-4 * normals, inside)
-    cos_inner = -np.sum(inside * inner, axis=-1)
-    totally = (ids >= 0) & (np.sqrt(1.0 - cos_inner**2) * 1.5 > 1.0)
+    t_hit, ids, inner = trace(scene, points - 1e-4 * normals, inside)
+    totally = (ids >= 0) & (np.sqrt(1.0 - np.sum(inside * inner, axis=-1) ** 2) * 1.5 > 1.0)
+    bounce = points + t_hit[:, None] * inside
+    second = reflect(inside, inner)
+    _, _, inner_2 = trace(scene, bounce + 1e-4 * inner, second)
+    again = np.sqrt(1.0 - np.sum(second * inner_2, axis=-1) ** 2) * 1.5 > 1.0
     flags = frame.planes["id_flags"][mine]
     held = (flags & HELD_BIT) != 0
+    unfolded_bit = (flags & UNFOLDED_BIT) != 0
     escaped = (flags & THROUGH_ESCAPED_BIT) != 0
-    assert totally.mean() > 0.1  # the view does show total internal reflection
-    assert np.mean(held == want_held) > 0.99 and want_held.mean() < 0.05
-    unfolded = totally & ~held & ~want_held & ~escaped & ~want_escaped
+    assert totally.mean() > 0.1 and (totally & again).any()  # both kinds are in view
+    assert np.mean(held == want_held) > 0.99 and np.mean(unfolded_bit == want_unfolded) > 0.99
+    assert np.mean(held[totally & again]) > 0.98  # (a second total reflection)
+    once = totally & ~again
+    assert np.mean(unfolded_bit[once]) > 0.98 and not unfolded_bit[~totally].any()
+    unfolded = once & ~held & ~want_held & ~escaped & ~want_escaped
     assert unfolded.sum() > 100
     exit_point, leaving, end = decoded_path(frame, mine, dirs, 1.5, thin=False)
     # The reference mirrors the true exit about the side face; the frame says how far along
@@ -153,27 +164,22 @@ def test_total_internal_reflection_is_unfolded_onto_the_inside_ray(ctx: moderngl
     assert np.mean(end_error / scale < 2e-3) > 0.97
     # Folded back about the face of the first inside hit, the exit lies on the block, and as
     # far from that hit as the stored exit lies beyond it along the inside ray.
-    t_hit, _, _ = trace(scene, points - 1e-4 * normals, inside)
-    bounce = points + t_hit[:, None] * inside
     side = np.sum((exit_point - bounce) * inner, axis=-1, keepdims=True)
     folded = exit_point - 2.0 * side * inner
-    # (Paths that reflect totally a second time need a second fold: left out here.)
-    second = reflect(inside, inner)
-    _, _, inner_2 = trace(scene, bounce + 1e-4 * inner, second)
-    once = unfolded & (np.sqrt(1.0 - np.sum(second * inner_2, axis=-1) ** 2) * 1.5 < 1.0)
-    assert once.sum() > 0.8 * unfolded.sum()
     on_block = np.abs((folded - (0.0, 0.3, 0.0)) / (0.6, 0.7, 0.6)).max(axis=-1)
-    assert np.mean(np.abs(on_block[once] - 1.0) < 1e-3) > 0.98
-    beyond = np.linalg.norm(exit_point - bounce, axis=-1)[once]
-    np.testing.assert_allclose(beyond, np.linalg.norm(folded - bounce, axis=-1)[once], atol=1e-4)
-    assert np.mean(np.sum((exit_point - bounce) * inside, axis=-1)[once] > 0.0) > 0.98
+    assert np.mean(np.abs(on_block[unfolded] - 1.0) < 1e-3) > 0.98
+    beyond = np.linalg.norm(exit_point - bounce, axis=-1)[unfolded]
+    np.testing.assert_allclose(
+        beyond, np.linalg.norm(folded - bounce, axis=-1)[unfolded], atol=1e-4
+    )
+    assert np.mean(np.sum((exit_point - bounce) * inside, axis=-1)[unfolded] > 0.0) > 0.98
     assert math.isclose(float(np.degrees(np.arcsin(1 / 1.5))), 41.81, abs_tol=0.01)
 
 
 def test_a_thin_sheet_lets_the_ray_through_unbent(ctx: moderngl.Context) -> None:
     camera = glass_camera()
     scene = glass_room("sheet", camera)
-    frame, mine, dirs, _, _, (_, _, want_end, want_escaped, _) = packed_and_reference(
+    frame, mine, dirs, _, _, (_, _, want_end, want_escaped, _, _) = packed_and_reference(
         ctx, scene, camera
     )
     assert not frame.planes["exit_distance"][mine].any()  # the exit is the entry
