@@ -17,19 +17,25 @@ TEXTURE_UNITS = {
     "ref_shading": 2,
     "ref_reflectivity": 3,
     "ref_hits": 4,
-    "ref_glass": 5,  # scenes with glass only, as the three below
+    "ref_glass": 5,  # scenes with glass only, as those below
     "ref_glass_table": 6,
     "ref_exits": 7,
     "ref_ends": 8,
+    "ref_exit_normals": 9,
+    "ref_seen_ends": 10,
 }
 HITS_IMAGE_UNIT = 0
 EXITS_IMAGE_UNIT = 1
 ENDS_IMAGE_UNIT = 2
+EXIT_NORMALS_IMAGE_UNIT = 3
+SEEN_ENDS_IMAGE_UNIT = 4
 # Float textures warp_unpack fills (the texels it leaves keep (0, 0, 0, -1)), with their units.
 DECODED_IMAGES = {
     "ref_hits": HITS_IMAGE_UNIT,
     "ref_exits": EXITS_IMAGE_UNIT,
     "ref_ends": ENDS_IMAGE_UNIT,
+    "ref_exit_normals": EXIT_NORMALS_IMAGE_UNIT,
+    "ref_seen_ends": SEEN_ENDS_IMAGE_UNIT,
 }
 
 
@@ -57,7 +63,7 @@ class ReferenceTextures:
             self._write("ref_glass", size, 4, "u4", arrays.glass)
             glass_table = arrays.glass_table
             self._write("ref_glass_table", (len(glass_table), 1), 4, "f4", glass_table)
-            decoded += ["ref_exits", "ref_ends"]
+            decoded += ["ref_exits", "ref_ends", "ref_exit_normals", "ref_seen_ends"]
         self.frame = frame
         self.use()
         for name in decoded:

@@ -128,6 +128,8 @@ uniform usampler2D ref_glass;
 uniform sampler2D ref_glass_table;
 uniform sampler2D ref_exits;
 uniform sampler2D ref_ends;
+uniform sampler2D ref_exit_normals;
+uniform sampler2D ref_seen_ends;
 
 bool transmissive(uvec4 g) { return (g.w & TRANSMISSIVE_BIT) != 0u; }
 bool held(uvec4 g) { return (g.w & HELD_BIT) != 0u; }
@@ -169,6 +171,43 @@ void glass_path(ivec2 texel, uvec4 g, out vec4 exit_point, out vec4 end) {
 // form).
 vec3 exit_normal(vec3 inside_stored, vec3 leaving_stored, float ior) {
     return normalize(ior * inside_stored - leaving_stored);
+}
+
+// Reference texel coordinates of a world point (texel centres at whole numbers).
+vec2 reference_texel_coords(vec3 point) {
+    vec3 q = point - ref_eye;
+    float depth = dot(q, ref_forward) / dot(ref_forward, ref_forward);
+    vec2 ndc = vec2(dot(q, ref_right) / dot(ref_right, ref_right),
+                    -dot(q, ref_up) / dot(ref_up, ref_up)) / depth;
+    return (ndc + 1.0) / ref_pixel - 0.5;
+}
+
+// The diffuse colour the reference sees at `point`, bilinear over the texels around its
+// projection whose primary hit is that point (within a share of its distance); false where
+// the reference does not see it (hidden, outside the image, glass). warp_unpack.glsl keeps it
+// for every texel's end (ref_seen_ends), warp_glass.glsl looks up the ends it finds.
+bool seen_in_reference(vec3 point, out vec3 color) {
+    vec2 coords = reference_texel_coords(point);
+    ivec2 base = ivec2(floor(coords));
+    vec2 f = coords - vec2(base);
+    float tolerance = 0.01 * distance(point, ref_eye);
+    color = vec3(0.0);
+    float total = 0.0;
+    for (int j = 0; j < 2; ++j) {
+        for (int i = 0; i < 2; ++i) {
+            ivec2 texel = base + ivec2(i, j);
+            if (any(lessThan(texel, ivec2(0))) || any(greaterThanEqual(texel, ref_size))) continue;
+            uvec4 other = geometry_at(texel);
+            if (is_background(other) || transmissive(other)) continue;
+            if (distance(texel_position(other, texel).xyz, point) > tolerance) continue;
+            float w = (i == 1 ? f.x : 1.0 - f.x) * (j == 1 ? f.y : 1.0 - f.y);
+            color += w * diffuse_color(colors_at(texel));
+            total += w;
+        }
+    }
+    if (total < 0.5) return false;
+    color /= total;
+    return true;
 }
 
 // The reference composite's glass share at a texel (docs/scenes.md "Glass"), seen from the

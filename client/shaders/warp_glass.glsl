@@ -36,15 +36,6 @@ const float GLASS_FAIL_SHARE = 3.0;
 #include "reflection_lookup.glsl"
 #include "warp_search.glsl"
 
-// Reference texel coordinates of a world point (texel centres at whole numbers).
-vec2 reference_texel_coords(vec3 point) {
-    vec3 q = point - ref_eye;
-    float depth = dot(q, ref_forward) / dot(ref_forward, ref_forward);
-    vec2 ndc = vec2(dot(q, ref_right) / dot(ref_right, ref_right),
-                    -dot(q, ref_up) / dot(ref_up, ref_up)) / depth;
-    return (ndc + 1.0) / ref_pixel - 0.5;
-}
-
 // The shading normal at `point`, bilinear over the reference texels around it that lie on
 // the same object (`fallback` where none does). The source texel's own normal is up to a
 // pixel off, which the glass bends into an error many pixels wide where the light ends.
@@ -67,15 +58,18 @@ vec3 normal_at(vec3 point, uvec4 g, vec3 fallback) {
 }
 
 // The outward normal at a texel's stored exit (zero if it has none to match).
-vec3 stored_exit_normal(ivec2 texel, float ior) {
-    uvec4 stored = geometry_at(texel);
-    if (!transmissive(stored) || held(stored)) return vec3(0.0);
-    vec4 stored_exit, stored_end;
-    glass_path(texel, stored, stored_exit, stored_end);
-    vec3 stored_inside = refract(ref_ray(texel), shading_normal(texel, stored), 1.0 / ior);
-    vec3 stored_leaving = stored_end.w == 0.0 ? stored_end.xyz
-                                              : normalize(stored_end.xyz - stored_exit.xyz);
-    return exit_normal(stored_inside, stored_leaving, ior);
+vec3 stored_exit_normal(ivec2 texel) {
+    vec4 normal = texelFetch(ref_exit_normals, texel, 0);
+    return normal.w > 0.0 ? normal.xyz : vec3(0.0);
+}
+
+// One edge's share of a cell's curvature: (its curvature, 1), or zero where a sample is
+// missing (a zero normal) or the two coincide.
+vec2 edge_curvature(vec3 point_a, vec3 point_b, vec3 normal_a, vec3 normal_b) {
+    vec3 step_point = point_a - point_b;
+    float length2 = dot(step_point, step_point);
+    bool usable = dot(normal_a, normal_a) > 0.0 && dot(normal_b, normal_b) > 0.0 && length2 > 1e-14;
+    return usable ? vec2(dot(normal_a - normal_b, step_point) / length2, 1.0) : vec2(0.0);
 }
 
 // Where a ray from `origin` along `dir` meets the surface that four samples describe (their
@@ -95,19 +89,11 @@ bool meet_surface(vec3 points[4], vec3 normals[4], float weights[4], vec3 origin
     normal = normalize(normal);
     // Curvature along the cell's four edges: (change of normal . change of point) / |change
     // of point|^2, positive where the surface bulges toward its normal.
-    const ivec2 EDGES[4] = ivec2[4](ivec2(0, 1), ivec2(2, 3), ivec2(0, 2), ivec2(1, 3));
-    float curvature = 0.0;
-    float edges = 0.0;
-    for (int k = 0; k < 4; ++k) {
-        int a = EDGES[k].x, b = EDGES[k].y;
-        vec3 step_point = points[a] - points[b];
-        float length2 = dot(step_point, step_point);
-        if (dot(normals[a], normals[a]) == 0.0 || dot(normals[b], normals[b]) == 0.0) continue;
-        if (length2 < 1e-14) continue;
-        curvature += dot(normals[a] - normals[b], step_point) / length2;
-        edges += 1.0;
-    }
-    curvature = edges > 0.0 ? curvature / edges : 0.0;
+    vec2 curvature = edge_curvature(points[0], points[1], normals[0], normals[1])
+                   + edge_curvature(points[2], points[3], normals[2], normals[3])
+                   + edge_curvature(points[0], points[2], normals[0], normals[2])
+                   + edge_curvature(points[1], points[3], normals[1], normals[3]);
+    float mean_curvature = curvature.y > 0.0 ? curvature.x / curvature.y : 0.0;
     float across = dot(normal, dir);
     if (abs(across) <= 1e-3) return false;
     // The ray's distance to the surface dot(n, q) + curvature / 2 |q|^2 = 0 (q: from the
@@ -115,12 +101,11 @@ bool meet_surface(vec3 points[4], vec3 normals[4], float weights[4], vec3 origin
     float s = dot(normal, point - origin) / across;
     for (int k = 0; k < 2; ++k) {
         vec3 q = origin + s * dir - point;
-        float slope = across + curvature * dot(dir, q);
-        if (abs(slope) < 1e-4) break;
-        s -= (dot(normal, q) + 0.5 * curvature * dot(q, q)) / slope;
+        float slope = across + mean_curvature * dot(dir, q);
+        s -= abs(slope) < 1e-4 ? 0.0 : (dot(normal, q) + 0.5 * mean_curvature * dot(q, q)) / slope;
     }
     vec3 met = origin + s * dir;
-    normal = normalize(normal + curvature * (met - point));
+    normal = normalize(normal + mean_curvature * (met - point));
     point = met;
     return true;
 }
@@ -130,8 +115,7 @@ bool meet_surface(vec3 points[4], vec3 normals[4], float weights[4], vec3 origin
 // exit lies along the ray this is that exit; where none does (the reference's paths never
 // left through that part of the surface: the outer ring of a sphere after a sideways move) it
 // extends the surface the cell's exits and normals describe.
-bool exit_of_cell(Lookup cell, vec3 origin, vec3 inside, float ior, out vec3 exit_point,
-                  out vec3 outward) {
+bool exit_of_cell(Lookup cell, vec3 origin, vec3 inside, out vec3 exit_point, out vec3 outward) {
     ivec2 corners[4] = ivec2[4](cell.base, cell.base + ivec2(1, 0), cell.base + ivec2(0, 1),
                                 cell.base + ivec2(1, 1));
     float weights[4] = float[4](cell.weights.x, cell.weights.y, cell.weights.z, cell.weights.w);
@@ -140,7 +124,7 @@ bool exit_of_cell(Lookup cell, vec3 origin, vec3 inside, float ior, out vec3 exi
     for (int i = 0; i < 4; ++i) {
         corners[i] = min(corners[i], ref_size - 1);
         points[i] = texelFetch(ref_exits, corners[i], 0).xyz;
-        normals[i] = stored_exit_normal(corners[i], ior);
+        normals[i] = stored_exit_normal(corners[i]);
     }
     return meet_surface(points, normals, weights, origin, inside, exit_point, outward);
 }
@@ -168,33 +152,6 @@ bool front_surface(vec3 point, uvec4 g, vec3 ray, out vec3 met, out vec3 normal)
     if (total < 1e-6) return false;
     for (int k = 0; k < 4; ++k) weights[k] /= total;
     return meet_surface(points, normals, weights, eye, ray, met, normal);
-}
-
-// The diffuse colour the reference sees at `point`, bilinear over the texels around its
-// projection whose primary hit is that point (within a share of its distance); false where
-// the reference does not see it (hidden, outside the image, glass).
-bool seen_in_reference(vec3 point, out vec3 color) {
-    vec2 coords = reference_texel_coords(point);
-    ivec2 base = ivec2(floor(coords));
-    vec2 f = coords - vec2(base);
-    float tolerance = 0.01 * distance(point, ref_eye);
-    color = vec3(0.0);
-    float total = 0.0;
-    for (int j = 0; j < 2; ++j) {
-        for (int i = 0; i < 2; ++i) {
-            ivec2 texel = base + ivec2(i, j);
-            if (any(lessThan(texel, ivec2(0))) || any(greaterThanEqual(texel, ref_size))) continue;
-            uvec4 other = geometry_at(texel);
-            if (is_background(other) || transmissive(other)) continue;
-            if (distance(texel_position(other, texel).xyz, point) > tolerance) continue;
-            float w = (i == 1 ? f.x : 1.0 - f.x) * (j == 1 ? f.y : 1.0 - f.y);
-            color += w * diffuse_color(colors_at(texel));
-            total += w;
-        }
-    }
-    if (total < 0.5) return false;
-    color /= total;
-    return true;
 }
 
 // The texel of a look-up's cell with the largest weight.
@@ -230,7 +187,7 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
         lookup_layer = 0;
         if (error >= GLASS_FAIL_SHARE * threshold_chord) return refracted_color_at(source_texel);
         vec3 outward;
-        if (!exit_of_cell(exit_cell, origin, inside, material.y, origin, outward)) {
+        if (!exit_of_cell(exit_cell, origin, inside, origin, outward)) {
             return refracted_color_at(source_texel);
         }
         along = refract(inside, -outward, material.y);
@@ -261,13 +218,10 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     for (int i = 0; i < 4; ++i) {
         color += weights[i] * refracted_color_at(corners[i]);
         if (weights[i] <= 0.0) continue;
-        vec4 end = texelFetch(ref_ends, corners[i], 0);
-        vec3 seen;
-        // (an unfolded end is a point of the scene's mirror image)
-        all_seen = all_seen && end.w == 1.0 && !unfolded(geometry_at(corners[i]))
-                   && seen_in_reference(end.xyz, seen);
-        seen_mix += weights[i] * seen;
-        end_point += weights[i] * end.xyz;
+        vec4 seen = texelFetch(ref_seen_ends, corners[i], 0);
+        all_seen = all_seen && seen.w > 0.0;
+        seen_mix += weights[i] * seen.rgb;
+        end_point += weights[i] * texelFetch(ref_ends, corners[i], 0).xyz;
     }
     // The share of that light that left at the exit, sampled where the reference sees the
     // found end directly: denser there than the texels through the glass are.
