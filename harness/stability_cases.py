@@ -333,8 +333,8 @@ GLASS_CASES: tuple[Case, ...] = (
     Case(
         "glass_total_reflection",
         "orbiting the glass block: light entering its front meets its sides past the critical "
-        "angle and reflects totally inside; those paths are held (kept on the surface), the "
-        "others searched",
+        "angle and reflects totally inside; paths that do so once are unfolded and searched, "
+        "those that do so again held (kept on the surface)",
         "full's refractive PSNR beats diffuse's and stale's",
         check_refractive,
         "stale,diffuse,full",
