@@ -76,7 +76,8 @@ GLASS_PIXELS_BINDING = 12  # the glass pixels warp_glass.glsl goes over
 GLASS_GROUP = 64  # its invocations per workgroup
 ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
 MAX_DISPLAY_SIDE = 8192
-# warp_unpack's images (hits, exits, ends) by uniform name, at their image units.
+# warp_unpack's images (hits; with glass exits, ends, exit normals, seen ends) by uniform
+# name, at their image units.
 IMAGE_UNITS = {name.removeprefix("ref_"): unit for name, unit in DECODED_IMAGES.items()}
 
 

@@ -57,10 +57,10 @@ from rwarp.common.packed_frame import (
 from rwarp.common.plane_coding import PlaneCoding, PlaneScratch, Predictor, corrupt
 from rwarp.common.video_codes import (
     CODE_BITS,
-    LABEL_IDS,
     WINDOW,
     VideoCodesDecoder,
     VideoCodesEncoder,
+    fits_labels,
     video_intra,
 )
 from rwarp.common.video_colors import VideoColorDecoder, VideoColorEncoder
@@ -256,7 +256,7 @@ def code_spans(frame: PackedFrame) -> dict[str, tuple[int, int] | None]:
         "depth": q.depth_step is not None,
         "reflected_distance": q.distance_step is not None,
         "normal": q.normal_bits <= CODE_BITS,
-        "id_flags": int(np.max(frame.planes["id_flags"] & np.uint32(ID_MASK))) <= LABEL_IDS,
+        "id_flags": fits_labels(frame.planes["id_flags"]),
     }
     masks = read_masks(frame)
     spans: dict[str, tuple[int, int] | None] = {}

@@ -26,12 +26,15 @@ word formats are documented byte for byte in docs/protocol.md ("Words"):
   ``distance_step``;
 * the glass planes (only in frames of scenes with glass, docs/layers.md "Refraction"; 0
   where the primary hit is not transmissive): ``refracted_color`` (a colour word: the light
-  that comes through), ``exit_distance`` (from the surface to where the first inside
-  segment meets it again, as ``reflected_distance``; 0 on thin sheets), ``exit_direction``
+  that comes through), ``exit_distance`` (the length of the path inside up to where light
+  first leaves, as ``reflected_distance``; 0 on thin sheets), ``exit_direction``
   (octahedral codes of the direction the light leaves in) and ``refracted_distance`` (from
   the exit to where that ray ends, 0 where it escaped). Their id flags: bit 29
-  transmissive, bit 28 the ray through escaped, bit 27 the path is *held* (its first inside
-  hit reflects totally or it never leaves: the warp keeps its light on the surface).
+  transmissive, bit 28 the ray through escaped, bit 27 the path is *held* (it never leaves,
+  or only after two or more total reflections inside: the warp keeps its light on the
+  surface), bit 26 it is *unfolded* (it reflected totally once inside before it left: exit,
+  leaving direction and end are mirrored about that face, so that the exit lies on the
+  first inside segment).
 
 ``reflectivity`` is the table of ``k`` per object id: reflectivity is a material property;
 ``glass`` (scenes with glass only) the table of transmission, ior and thin (1 for a sheet).

@@ -178,10 +178,17 @@ def encode_normal_blob(
 
 
 # Id flags as 10-bit labels: the id field (object id + 1, at most LABEL_IDS) in the low five
-# bits, the five flag bits (27..31) above; a frame with a higher id goes per frame.
+# bits, the five flag bits (27..31) above; a frame with a higher id, or with a bit the labels
+# do not hold (bit 26, glass paths unfolded), goes per frame.
 LABEL_ID_BITS = 5
 LABEL_IDS = (1 << LABEL_ID_BITS) - 1
 FLAGS_SHIFT = 27
+LABEL_WORD_BITS = LABEL_IDS | (0xFFFFFFFF >> FLAGS_SHIFT << FLAGS_SHIFT)
+
+
+def fits_labels(plane: NDArray[np.uint32]) -> bool:
+    """Whether every id-flag word of ``plane`` survives the labels."""
+    return not int(np.bitwise_or.reduce(plane, axis=None)) & ~LABEL_WORD_BITS & 0xFFFFFFFF
 
 
 def encode_label_blob(plane: NDArray[np.uint32], stream: VideoCodesEncoder, key: bool) -> bytes:

@@ -122,8 +122,13 @@ vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(g.y); }
 // ref_glass_table (RGBA32F, one row): transmission, ior, thin (1: a sheet) of id + 1;
 // ref_exits, ref_ends (RGBA32F): per transmissive texel, decoded once per received frame
 //   (warp_unpack.glsl), where its light leaves the glass (w = 1) and where that ray ends
-//   (w = 1) or its direction (w = 0); w = -1 for texels the refraction search must not match.
-// TRANSMISSIVE_BIT, THROUGH_ESCAPED_BIT, HELD_BIT, UNFOLDED_BIT: defines from common/packed_frame.py.
+//   (w = 1) or its direction (w = 0), 2 added to the end's w where the path is unfolded;
+//   w = -1 for texels the refraction search must not match (held, not glass);
+// ref_exit_normals (RGBA32F): a solid's outward normal at the exit (w = 1, else -1);
+// ref_seen_ends (RGBA32F): the diffuse colour the reference sees at the end, where it sees
+//   that end directly (w = 1, else -1; never for unfolded ends).
+// TRANSMISSIVE_BIT, THROUGH_ESCAPED_BIT, HELD_BIT, UNFOLDED_BIT: defines from
+// common/packed_frame.py.
 uniform usampler2D ref_glass;
 uniform sampler2D ref_glass_table;
 uniform sampler2D ref_exits;

@@ -17,9 +17,9 @@ vec4 point_at(ivec2 texel) {
     if (lookup_layer == 0) return hit_at(texel);
     if (lookup_layer == 1) return texelFetch(ref_exits, texel, 0);
     vec4 end = texelFetch(ref_ends, texel, 0);
-    bool folded = end.w > 1.5;  // (warp_unpack.glsl adds 2 to an unfolded end's w)
-    end.w -= folded ? 2.0 : 0.0;
-    if (end_unfolded >= 0 && end.w >= 0.0 && int(folded) != end_unfolded) {
+    bool unfolded_end = end.w > 1.5;  // (warp_unpack.glsl adds 2 to an unfolded end's w)
+    end.w -= unfolded_end ? 2.0 : 0.0;
+    if (end_unfolded >= 0 && end.w >= 0.0 && int(unfolded_end) != end_unfolded) {
         return vec4(0.0, 0.0, 0.0, -1.0);
     }
     return end;

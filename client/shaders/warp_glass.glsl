@@ -265,7 +265,9 @@ void main() {
         normal = normal_at(surface_point, g, normal);
     }
     vec4 material = glass_material(g);
-    float f = fresnel(abs(dot(ray, normal)), 1.0, material.y);  // as the blend's
+    // Fresnel's share as the blend took it (at the source texel's normal), so that the light
+    // through and the reflection it mixed add up to the glass's whole share.
+    float f = fresnel(abs(dot(ray, shading_normal(source_texel, g))), 1.0, material.y);
     normal = dot(view_dir, normal) > 0.0 ? -normal : normal;  // seen from the other side
     vec3 through = through_glass(source_texel, g, view_dir, normal);
     vec3 stored = refracted_color_at(source_texel);

@@ -41,7 +41,7 @@ void main() {
         vec4 material = glass_material(g);
         if (material.z < 0.5) {
             vec3 inside = refract(ref_ray(texel), shading_normal(texel, g), 1.0 / material.y);
-            vec3 leaving = end.w == 0.0 ? end.xyz : normalize(end.xyz - exit_point.xyz);
+            vec3 leaving = word_normal(glass_at(texel).z);  // the stored leaving direction
             imageStore(exit_normals, texel, vec4(exit_normal(inside, leaving, material.y), 1.0));
         }
     }

@@ -34,8 +34,9 @@ vec3 seen_along(vec3 origin, vec3 dir, out vec4 end) {
 // What the refraction layer keeps of a path (docs/layers.md "Refraction"): the first place
 // light leaves the glass, the direction it leaves in and where that ray ends, unfolded across
 // the total reflections before it (each mirrors the rest of the path about its face, so that
-// the exit lies along the first inside segment); `held` where nothing leaves within the
-// segments (the warp does not search those).
+// the exit lies along the first inside segment; `unfolded`); `held` where nothing leaves
+// within the segments, or only after more than MAX_UNFOLDED total reflections (the warp does
+// not search those).
 struct GlassPath {
     vec3 exit_point;
     vec3 exit_dir;

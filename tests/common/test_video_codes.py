@@ -13,6 +13,7 @@ import moderngl
 import numpy as np
 import pytest
 
+from rwarp.common.camera import Camera
 from rwarp.common.codec_format import BlobFormat, EncodedLayers
 from rwarp.common.frame_codec import (
     FrameDecoder,
@@ -22,12 +23,14 @@ from rwarp.common.frame_codec import (
     read_masks,
     window_offset,
 )
-from rwarp.common.packed_frame import ID_MASK, PackedFrame
+from rwarp.common.packed_frame import ID_MASK, UNFOLDED_BIT, PackedFrame
 from rwarp.common.protocol import ProtocolError
 from rwarp.common.video_codes import WINDOW, video_intra
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
 from tests.common.codec_cases import orbit_frames
+from tests.glass_scenes import GLASS, box, striped_wall
+from tests.server.test_raytracer import make_scene
 
 WIDTH, HEIGHT = 97, 55  # odd on purpose: the reference sizes a guard band makes
 GEOMETRY = {"id_flags": None, "depth": "surface", "normal": None, "reflected_distance": "hits"}
@@ -144,6 +147,20 @@ def test_ids_past_the_labels_go_per_frame(orbit: list[PackedFrame]) -> None:
     payload, _ = FrameEncoder().encode(frame, "lossy", 90, 0)
     assert payload.layers["id_flags"][0] == BlobFormat.WORDS
     assert_geometry_exact(FrameDecoder().decode(payload, None, 0, None), frame)
+
+
+def test_unfolded_glass_paths_keep_their_bit(gl_context: moderngl.Context) -> None:
+    """Bit 26 (a glass path unfolded) has no place in the labels: such a frame's id flags go
+    per frame, and come back with it (the warp would match mirror-image ends otherwise)."""
+    camera = Camera.look_at(np.array([2.6, 0.8, 3.0]), np.array([0.0, 0.3, 0.0]), fov_y_deg=40)
+    scene = make_scene((*striped_wall(), box((0.0, 0.3, 0.0), (1.2, 1.4, 1.2), GLASS)), camera)
+    frame = Raytracer(scene, gl_context).render_packed(camera, WIDTH, HEIGHT, "off", "lossy")
+    unfolded = (frame.planes["id_flags"] & np.uint32(UNFOLDED_BIT)) != 0
+    assert unfolded.sum() > 50  # the view has them
+    payload, _ = FrameEncoder().encode(frame, "lossy", 90, 0)
+    assert payload.layers["id_flags"][0] == BlobFormat.WORDS
+    decoded = FrameDecoder().decode(payload, None, 0, None)
+    np.testing.assert_array_equal(decoded.planes["id_flags"], frame.planes["id_flags"])
 
 
 def chain(orbit: list[PackedFrame], count: int) -> list[tuple[EncodedLayers, int | None]]:

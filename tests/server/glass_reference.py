@@ -147,7 +147,7 @@ def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals:
     return light
 
 
-def mirrored(points: Array, plane_points: Array, plane_normals: Array) -> Array:
+def mirrored_about(points: Array, plane_points: Array, plane_normals: Array) -> Array:
     """``points`` reflected about the planes through ``plane_points`` with unit normals."""
     side = np.sum((points - plane_points) * plane_normals, axis=-1, keepdims=True)
     return points - 2.0 * side * plane_normals
@@ -198,9 +198,9 @@ def stored_path(
         last = np.where(gone[..., None], out, start + np.nan_to_num(t_out)[..., None] * out)
         e, w, u = point, out, last
         for plane_point, plane_normal, which in reversed(mirrors):
-            e = np.where(which[..., None], mirrored(e, plane_point, plane_normal), e)
+            e = np.where(which[..., None], mirrored_about(e, plane_point, plane_normal), e)
             w = np.where(which[..., None], reflect(w, plane_normal), w)
-            u_hit = mirrored(u, plane_point, plane_normal)
+            u_hit = mirrored_about(u, plane_point, plane_normal)
             u_dir = reflect(u, plane_normal)
             u = np.where(which[..., None], np.where(gone[..., None], u_dir, u_hit), u)
         exit_point = np.where(stored[..., None], e, exit_point)
@@ -215,3 +215,28 @@ def stored_path(
         direction = np.where(reflects[..., None], reflect(direction, inner), direction)
         origin = np.where(reflects[..., None], nudged(point, inner), origin)
     return exit_point, leaving, end, escaped & ~held, held, unfolded & ~held
+
+
+def final_colors(scene: Scene, eye: Array, dirs: Array) -> Array:
+    """The composite of the camera rays ``dirs`` from ``eye`` (any leading shape)."""
+    origins = np.broadcast_to(eye, dirs.shape).astype(np.float64)
+    t, ids, normals = trace(scene, origins, dirs)
+    hit = ids >= 0
+    points = origins + np.where(hit, t, 0.0)[..., None] * dirs
+    out = sample_equirect(scene.environment.image, dirs).astype(np.float64)
+    diffuse = shade(scene, ids, normals)
+    mirrored = reflect(dirs, normals)
+    reflected = seen(scene, nudged(points, normals), mirrored)
+    for object_id, item in enumerate(scene.objects):
+        mine = ids == object_id
+        if not mine.any():
+            continue
+        k, glass = item.material.reflectivity, item.material.transmission
+        opaque = (1.0 - k) * diffuse[mine] + k * reflected[mine]
+        if glass > 0.0:
+            f = fresnel(-np.sum(dirs[mine] * normals[mine], axis=-1), 1.0, item.material.ior)
+            through = refracted(scene, object_id, points[mine], dirs[mine], normals[mine])
+            mixed = f[:, None] * reflected[mine] + (1.0 - f)[:, None] * through
+            opaque = (1.0 - glass) * opaque + glass * mixed
+        out[mine] = opaque
+    return out

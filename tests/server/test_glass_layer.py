@@ -162,16 +162,13 @@ def test_total_internal_reflection_is_unfolded_onto_the_inside_ray(ctx: moderngl
     scale = np.linalg.norm(want_end[unfolded] - camera.eye, axis=-1)
     end_error = np.linalg.norm(end[unfolded] - want_end[unfolded], axis=-1)
     assert np.mean(end_error / scale < 2e-3) > 0.97
-    # Folded back about the face of the first inside hit, the exit lies on the block, and as
-    # far from that hit as the stored exit lies beyond it along the inside ray.
+    # Folded back about the face of the first inside hit, the exit lies on the block
     side = np.sum((exit_point - bounce) * inner, axis=-1, keepdims=True)
     folded = exit_point - 2.0 * side * inner
     on_block = np.abs((folded - (0.0, 0.3, 0.0)) / (0.6, 0.7, 0.6)).max(axis=-1)
     assert np.mean(np.abs(on_block[unfolded] - 1.0) < 1e-3) > 0.98
-    beyond = np.linalg.norm(exit_point - bounce, axis=-1)[unfolded]
-    np.testing.assert_allclose(
-        beyond, np.linalg.norm(folded - bounce, axis=-1)[unfolded], atol=1e-4
-    )
+    # (the fold keeps distances from the bounce, so landing on the block is what says the
+    # stored length is the path's) and the stored exit lies beyond that first inside hit.
     assert np.mean(np.sum((exit_point - bounce) * inside, axis=-1)[unfolded] > 0.0) > 0.98
     assert math.isclose(float(np.degrees(np.arcsin(1 / 1.5))), 41.81, abs_tol=0.01)
 
