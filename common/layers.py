@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.camera import eye_from_view
+from rwarp.common.packed_frame import QUANTISATION, PackedFrame
 
 COLOR_LAYERS = ("diffuse_color", "reflected_color", "final")
 VECTOR_LAYERS = ("diffuse_position", "normal", "reflection_normal", "reflected_position")
@@ -37,6 +38,10 @@ MASK_LAYERS = ("background", "reflection_escaped")
 ID_LAYERS = ("object_id",)
 SMOOTHING_MODES = ("off", "thesis", "aware")
 NPZ_MAGIC = b"PK\x03\x04"  # an .npz is a zip archive
+# Scenes with glass: the lossless packed frame of the same raytrace rides along as entries
+# ``packed_<plane>`` and ``packed_reflectivity``, ``packed_glass`` (docs/layers.md "The
+# packed frame"): the refraction layer exists only as its words, and ``rwarp warp`` warps it.
+PACKED_PREFIX = "packed_"
 
 
 class LayerFormatError(ValueError):
@@ -62,6 +67,9 @@ class LayerSet:
     proj: NDArray[np.float64]
     eye: NDArray[np.float64]
     smooth_normals: str = "off"
+    # Scenes with glass: plane name (and "reflectivity", "glass") -> the arrays of the lossless
+    # packed frame of the same raytrace, whose glass planes are the refraction layer.
+    packed: dict[str, NDArray[np.generic]] | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -108,6 +116,31 @@ class LayerSet:
             eye_from_view(self.view), self.eye, atol=1e-6 * (1 + np.abs(self.eye).max())
         ):
             raise LayerFormatError("eye does not match the camera position encoded in view")
+        if self.packed is not None:
+            self.packed_frame()  # raises naming what is wrong
+
+    def packed_frame(self) -> PackedFrame | None:
+        """The packed frame that rides along (scenes with glass), or None."""
+        if self.packed is None:
+            return None
+        arrays = dict(self.packed)
+        tables = {name: arrays.pop(name, None) for name in ("reflectivity", "glass")}
+        for name, table in tables.items():
+            if table is None and name == "glass":
+                continue
+            if not isinstance(table, np.ndarray) or table.dtype != np.float32:
+                raise LayerFormatError(f"{PACKED_PREFIX}{name} must be a float32 array")
+        for name, plane in arrays.items():
+            if not isinstance(plane, np.ndarray) or plane.dtype != np.uint32:
+                raise LayerFormatError(f"{PACKED_PREFIX}{name} must be a uint32 array")
+        try:
+            return PackedFrame(
+                self.width, self.height, arrays, tables["reflectivity"],  # type: ignore[arg-type]
+                QUANTISATION["lossless"], self.view, self.proj, self.smooth_normals,
+                tables["glass"],  # type: ignore[arg-type]
+            )  # fmt: skip
+        except ValueError as error:
+            raise LayerFormatError(f"packed frame: {error}") from None
 
 
 # zlib level 1 instead of numpy's 6: at 1280x720 1.1 s instead of 1.9 s for a file 2 % larger
@@ -117,8 +150,10 @@ NPZ_DEFLATE_LEVEL = 1
 
 def save_npz(path: str | Path, layers: LayerSet) -> None:
     """Write ``layers`` to ``path`` (a compressed ``.npz`` numpy reads, no pickles)."""
-    arrays = {f.name: getattr(layers, f.name) for f in fields(layers)}
+    arrays = {f.name: getattr(layers, f.name) for f in fields(layers) if f.name != "packed"}
     arrays["smooth_normals"] = np.array(layers.smooth_normals)
+    for name, array in (layers.packed or {}).items():
+        arrays[PACKED_PREFIX + name] = array
     with zipfile.ZipFile(
         path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=NPZ_DEFLATE_LEVEL
     ) as archive:
@@ -144,13 +179,28 @@ def load_npz(path: str | Path) -> LayerSet:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise LayerFormatError(f"{path}: not a readable layers.npz ({error})") from error
-    names = [f.name for f in fields(LayerSet)]
+    names = [f.name for f in fields(LayerSet) if f.name != "packed"]
     missing = [name for name in names if name not in arrays]
     if missing:
         raise LayerFormatError(f"{path}: missing layer(s) {', '.join(missing)}")
-    kwargs = {name: arrays[name] for name in names}
+    kwargs: dict[str, object] = {name: arrays[name] for name in names}
     kwargs["smooth_normals"] = str(arrays["smooth_normals"])
+    packed = {
+        name.removeprefix(PACKED_PREFIX): array
+        for name, array in arrays.items()
+        if name.startswith(PACKED_PREFIX)
+    }
+    kwargs["packed"] = packed or None
     try:
-        return LayerSet(**kwargs)
+        return LayerSet(**kwargs)  # type: ignore[arg-type]
     except LayerFormatError as error:
         raise LayerFormatError(f"{path}: {error}") from error
+
+
+def packed_arrays(frame: PackedFrame) -> dict[str, NDArray[np.generic]]:
+    """The entries of ``frame`` for ``LayerSet.packed`` (its planes, its tables)."""
+    arrays: dict[str, NDArray[np.generic]] = dict(frame.planes)
+    arrays["reflectivity"] = frame.reflectivity
+    if frame.glass is not None:
+        arrays["glass"] = frame.glass
+    return arrays

@@ -118,14 +118,18 @@ def run_warp(args: argparse.Namespace) -> int:
     except GLError as error:
         raise UserError(str(error)) from None
     try:
-        # The reference as a client would receive it from the server (lossless codec). The
-        # packer is the server's GPU code: this tool sits above both sides.
+        # The reference as a client would receive it from the server (lossless codec): the
+        # packed frame that rides along with a scene with glass (its refraction layer is in
+        # its words only), else the float layers packed by the server's GPU code (this tool
+        # sits above both sides).
         from rwarp.server.layer_packer import pack_layers
 
-        try:
-            frame = pack_layers(pipeline.ctx, layers)
-        except ValueError as error:
-            raise UserError(f"{path}: {error}") from None
+        frame = layers.packed_frame()
+        if frame is None:
+            try:
+                frame = pack_layers(pipeline.ctx, layers)
+            except ValueError as error:
+                raise UserError(f"{path}: {error}") from None
         # The first upload and warp allocate buffers and compile the shaders; time the second.
         pipeline.upload(frame)
         pipeline.warp(camera, width, height, settings)

@@ -81,7 +81,7 @@ def run_render(args: argparse.Namespace) -> int:
             raise UserError(str(error)) from None
     from rwarp.common.camera import Camera, guard_band
     from rwarp.common.gl import GLError
-    from rwarp.common.layers import save_npz
+    from rwarp.common.layers import packed_arrays, save_npz
     from rwarp.common.progress import stage
     from rwarp.common.visualize import layer_pictures
     from rwarp.server.builtin_scenes import load_scene
@@ -116,6 +116,9 @@ def run_render(args: argparse.Namespace) -> int:
     wall["scene"], mark = time.perf_counter() - mark, time.perf_counter()
     stage("render", f"scene {scene.name} ready in {wall['scene']:.1f} s; tracing {width}x{height}")
     layers = tracer.render(camera, width, height, args.smooth_normals)
+    if tracer.glass is not None:  # the refraction layer exists only as a packed frame's words
+        frame = tracer.render_packed(camera, width, height, args.smooth_normals, "lossless")
+        layers.packed = packed_arrays(frame)
     wall["render"], mark = time.perf_counter() - mark, time.perf_counter()
     stage("render", f"traced in {wall['render']:.1f} s; writing layers.npz and pictures")
     save_npz(args.out / "layers.npz", layers)

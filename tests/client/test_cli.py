@@ -223,3 +223,43 @@ def test_the_warp_options_are_the_tunable_settings_fields() -> None:
     for name in set(WARP_OPTION_NAMES) & set(args):
         assert args[name] == getattr(WarpSettings(), name), name
     assert args["bounded"] is False
+
+
+def test_a_glass_scene_warps_its_refraction_layer(
+    gl_context: moderngl.Context, tmp_path: Path
+) -> None:
+    """`rwarp render` of a scene with glass keeps the lossless packed frame beside the float
+    layers (the refraction layer exists only as its words): `rwarp warp` warps the light
+    through the glass, which beats keeping it on the surface against a fresh raytrace."""
+    from rwarp.common.camera import Camera
+    from rwarp.common.layers import load_npz
+    from rwarp.harness.metrics import psnr
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
+
+    eye, target, moved = "3.2,1.6,5.0", "0.8,1.2,0", "3.5,1.6,4.8"  # 5 % + a turn
+    out = tmp_path / "glass"
+    run_in_process(
+        gl_context,
+        *("render", "--scene", "glass", "--width", "160", "--height", "90"),
+        *("--eye", eye, "--target", target, "--guard-band", "0", "--out", str(out)),
+    )
+    layers = load_npz(out / "layers.npz")
+    frame = layers.packed_frame()
+    assert frame is not None and frame.glass is not None and "exit_distance" in frame.planes
+    scene = builtin_scene("glass")
+    display = Camera.look_at(
+        np.array([3.5, 1.6, 4.8]), np.array([0.8, 1.2, 0.0]), fov_y_deg=scene.camera.fov_y_deg
+    )
+    truth = Raytracer(scene, gl_context).render(display, 160, 90, "off")
+    glass_ids = [i for i, o in enumerate(scene.objects) if o.material.transmission > 0]
+    on_glass = np.isin(truth.object_id, glass_ids)
+    assert on_glass.mean() > 0.05
+    scores = {}
+    for method in ("diffuse", "full"):
+        warp(gl_context, out / "layers.npz", tmp_path / method, "--eye", moved, "--target",
+             target, "--method", method)  # fmt: skip
+        shown = picture(tmp_path / method / "warped.png").astype(np.float64) / 255.0
+        want = np.round(np.clip(truth.final, 0.0, 1.0) * 255.0) / 255.0  # as the PNGs are
+        scores[method] = psnr(shown, want, on_glass)
+    assert scores["full"] > scores["diffuse"] + 1.0, scores

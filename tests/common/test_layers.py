@@ -9,6 +9,7 @@ import pytest
 
 from rwarp.common.camera import Camera
 from rwarp.common.layers import LayerFormatError, LayerSet, load_npz, save_npz
+from rwarp.common.packed_frame import CORE_PLANES, GLASS_COLUMNS, GLASS_PLANES
 
 
 def small_layers(height: int = 4, width: int = 6) -> LayerSet:
@@ -80,3 +81,49 @@ def test_truncated_file(tmp_path: Path) -> None:
     path.write_bytes(path.read_bytes()[:200])
     with pytest.raises(LayerFormatError, match=r"not a readable layers\.npz"):
         load_npz(path)
+
+
+def packed_entries(layers: LayerSet) -> dict[str, np.ndarray]:
+    """A lossless packed frame's arrays of the layers' size (glass table and planes)."""
+    size = (layers.height, layers.width)
+    rng = np.random.default_rng(3)
+    planes = {
+        name: rng.integers(0, 2**32, size, dtype=np.uint64).astype(np.uint32)
+        for name in (*CORE_PLANES, *GLASS_PLANES)
+    }
+    table = np.array([0.0, 0.0, 0.5], np.float32)
+    glass = np.zeros((3, len(GLASS_COLUMNS)), np.float32)
+    glass[1] = (1.0, 1.5, 0.0)
+    return {**planes, "reflectivity": table, "glass": glass}
+
+
+def test_a_packed_frame_rides_along_exactly(tmp_path: Path) -> None:
+    """Scenes with glass keep their lossless packed frame in layers.npz (the refraction layer
+    is only words): it comes back bit for bit, as a frame of the layers' camera."""
+    layers = small_layers()
+    layers.packed = packed_entries(layers)
+    save_npz(tmp_path / "layers.npz", layers)
+    loaded = load_npz(tmp_path / "layers.npz")
+    assert loaded.packed is not None and set(loaded.packed) == set(layers.packed)
+    for name, array in layers.packed.items():
+        np.testing.assert_array_equal(loaded.packed[name], array, name)
+    frame = loaded.packed_frame()
+    assert frame is not None and frame.glass is not None
+    np.testing.assert_array_equal(frame.view, layers.view)
+    assert frame.smooth_normals == "aware" and frame.width == layers.width
+    assert small_layers().packed_frame() is None  # without glass there is none
+
+
+def test_a_damaged_packed_frame_is_named(tmp_path: Path) -> None:
+    layers = small_layers()
+    entries = packed_entries(layers)
+    entries["exit_distance"] = entries["exit_distance"][:2]
+    with pytest.raises(LayerFormatError, match="packed frame: plane exit_distance must be uint32"):
+        LayerSet(**{**vars(small_layers()), "packed": entries})
+    del entries["exit_distance"]
+    with pytest.raises(LayerFormatError, match="needs the plane exit_distance"):
+        LayerSet(**{**vars(small_layers()), "packed": entries})
+    entries = packed_entries(layers)
+    entries["glass"] = entries["glass"].astype(np.float64)
+    with pytest.raises(LayerFormatError, match="packed_glass must be a float32 array"):
+        LayerSet(**{**vars(small_layers()), "packed": entries})
