@@ -46,21 +46,8 @@ uniform float max_step;         // trust-region radius in reference pixels
 uniform float thesis_rate;      // STEP_THESIS: uv step = -rate * gradient (uv in [0, 1])
 uniform float max_travel;       // farthest the Gauss-Newton search goes from its start, pixels
 #if defined HAS_GLASS && defined METHOD_FULL
-// The display camera's rays: normalize(view_forward + ndc.x * view_right + ndc.y * view_up).
-uniform vec3 view_forward;
-uniform vec3 view_right;
-uniform vec3 view_up;
 // The glass pixels for warp_glass.glsl: their count, then (display index, source index) pairs.
 layout(std430, binding = GLASS_PIXELS_BINDING) buffer GlassPixels { uint glass_pixels[]; };
-// Glass pixels whose reflected share (Fresnel's, with the reflectivity) is below this keep
-// the reference's reflection unsearched: a search would buy at most that share of a change.
-const float FAINT_REFLECTION = 0.1;
-
-vec3 view_ray(ivec2 pixel) {
-    vec2 ndc = vec2((float(pixel.x) + 0.5) / float(out_size.x) * 2.0 - 1.0,
-                    1.0 - (float(pixel.y) + 0.5) / float(out_size.y) * 2.0);
-    return normalize(view_forward + ndc.x * view_right + ndc.y * view_up);
-}
 #endif
 
 const uint NONE = 0xFFFFFFFFu;
@@ -199,21 +186,19 @@ void main() {
     surface_point = texel_position(g, source_texel).xyz;
     vec3 view_dir = normalize(surface_point - eye);
     vec3 r = reflect(view_dir, word_normal(g.y));
+#if defined HAS_GLASS
+    // Glass: warp_glass.glsl, a pass over the glass pixels listed below, searches its
+    // reflection and its light through and writes its colour; none of that is compiled in
+    // here, where it would slow every pixel on llvmpipe, glass or not.
+    bool glass = transmissive(g);
+#else
+    const bool glass = false;
+#endif
     vec2 uv_diff = texel_uv(source);
     float error_diff = texel_error(source, r);
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
-    bool settled = error_diff < (EARLY_EXIT == 1 ? exit_chord : CONVERGED_CHORD);
-#if defined HAS_GLASS
-    bool faint = false;  // glass that reflects little toward this view
-    if (transmissive(g)) {
-        float f = fresnel(abs(dot(view_dir, shading_normal(source_texel, g))), 1.0, glass_material(g).y);
-        faint = mix(k, f, glass_material(g).x) < FAINT_REFLECTION;
-        settled = settled || faint;
-    }
-#else
-    const bool faint = false;
-#endif
+    bool settled = glass || error_diff < (EARLY_EXIT == 1 ? exit_chord : CONVERGED_CHORD);
     if (splat != NONE && !settled) {
         vec2 uv_ref = texel_uv(splat);
         float error_ref = texel_error(splat, r);
@@ -243,21 +228,14 @@ void main() {
 #else
     vec3 reflected = at_source ? reflected_color_of(colors) : reflected_color(best);
 #endif
-    bool failed = !faint && best_error >= threshold_chord;
+    bool failed = !glass && best_error >= threshold_chord;
     vec3 color = mix(diffuse, reflected, k);
 #if defined HAS_GLASS
-    if (transmissive(g)) {
-        // Fresnel's split for the reference's light through the glass; warp_glass.glsl, a pass
-        // over the pixels listed here, replaces that light by the one its searches find.
-        vec3 view = view_ray(pixel);
-        vec4 material = glass_material(g);
-        float f = fresnel(abs(dot(view, shading_normal(source_texel, g))), 1.0, material.y);
-        color = mix(color, mix(refracted_color_at(source_texel), reflected, f), material.x);
-        if (!held(g)) {
-            uint slot = atomicAdd(glass_pixels[0], 1u);
-            glass_pixels[1u + 2u * slot] = uint(here);
-            glass_pixels[2u + 2u * slot] = source;
-        }
+    if (glass) {  // the reference's composite until warp_glass.glsl writes the pixel
+        color = glass_composite(source_texel, g, color, reflected);
+        uint slot = atomicAdd(glass_pixels[0], 1u);
+        glass_pixels[1u + 2u * slot] = uint(here);
+        glass_pixels[2u + 2u * slot] = source;
     }
 #endif
     output_color[here] = vec4(color, 1.0);

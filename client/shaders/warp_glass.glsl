@@ -13,6 +13,7 @@ layout(local_size_x = GLASS_GROUP) in;
 #include "reference.glsl"
 
 layout(std430, binding = COLOR_BINDING) buffer Output { vec4 output_color[]; };
+layout(std430, binding = DIAGNOSTICS_BINDING) writeonly buffer Diagnostics { vec4 diagnostics[]; };
 layout(std430, binding = GLASS_PIXELS_BINDING) readonly buffer GlassPixels { uint glass_pixels[]; };
 
 uniform ivec2 out_size;
@@ -35,79 +36,12 @@ const float GLASS_FAIL_SHARE = 3.0;
 
 #include "reflection_lookup.glsl"
 #include "warp_search.glsl"
-
-// The shading normal at `point`, bilinear over the reference texels around it that lie on
-// the same object (`fallback` where none does). The source texel's own normal is up to a
-// pixel off, which the glass bends into an error many pixels wide where the light ends.
-vec3 normal_at(vec3 point, uvec4 g, vec3 fallback) {
-    vec2 coords = reference_texel_coords(point);
-    ivec2 base = ivec2(floor(coords));
-    vec2 f = coords - vec2(base);
-    vec3 sum = vec3(0.0);
-    for (int j = 0; j < 2; ++j) {
-        for (int i = 0; i < 2; ++i) {
-            ivec2 texel = base + ivec2(i, j);
-            if (any(lessThan(texel, ivec2(0))) || any(greaterThanEqual(texel, ref_size))) continue;
-            uvec4 other = geometry_at(texel);
-            if ((other.w & ID_MASK) != (g.w & ID_MASK)) continue;
-            float w = (i == 1 ? f.x : 1.0 - f.x) * (j == 1 ? f.y : 1.0 - f.y);
-            sum += w * shading_normal(texel, other);
-        }
-    }
-    return dot(sum, sum) > 1e-12 ? normalize(sum) : fallback;
-}
+#include "glass_surface.glsl"
 
 // The outward normal at a texel's stored exit (zero if it has none to match).
 vec3 stored_exit_normal(ivec2 texel) {
     vec4 normal = texelFetch(ref_exit_normals, texel, 0);
     return normal.w > 0.0 ? normal.xyz : vec3(0.0);
-}
-
-// One edge's share of a cell's curvature: (its curvature, 1), or zero where a sample is
-// missing (a zero normal) or the two coincide.
-vec2 edge_curvature(vec3 point_a, vec3 point_b, vec3 normal_a, vec3 normal_b) {
-    vec3 step_point = point_a - point_b;
-    float length2 = dot(step_point, step_point);
-    bool usable = dot(normal_a, normal_a) > 0.0 && dot(normal_b, normal_b) > 0.0 && length2 > 1e-14;
-    return usable ? vec2(dot(normal_a - normal_b, step_point) / length2, 1.0) : vec2(0.0);
-}
-
-// Where a ray from `origin` along `dir` meets the surface that four samples describe (their
-// points and unit normals, bilinear weights; a zero normal: no sample), and the normal there:
-// the surface taken near them as a sphere of their mean curvature (a plane where flat).
-// Where a sample lies along the ray this is that sample; where none does it extends the
-// surface the samples describe. False where the ray runs along the surface.
-bool meet_surface(vec3 points[4], vec3 normals[4], float weights[4], vec3 origin, vec3 dir,
-                  out vec3 point, out vec3 normal) {
-    point = vec3(0.0);
-    normal = vec3(0.0);
-    for (int i = 0; i < 4; ++i) {
-        point += weights[i] * points[i];
-        normal += weights[i] * normals[i];
-    }
-    if (dot(normal, normal) < 1e-12) return false;
-    normal = normalize(normal);
-    // Curvature along the cell's four edges: (change of normal . change of point) / |change
-    // of point|^2, positive where the surface bulges toward its normal.
-    vec2 curvature = edge_curvature(points[0], points[1], normals[0], normals[1])
-                   + edge_curvature(points[2], points[3], normals[2], normals[3])
-                   + edge_curvature(points[0], points[2], normals[0], normals[2])
-                   + edge_curvature(points[1], points[3], normals[1], normals[3]);
-    float mean_curvature = curvature.y > 0.0 ? curvature.x / curvature.y : 0.0;
-    float across = dot(normal, dir);
-    if (abs(across) <= 1e-3) return false;
-    // The ray's distance to the surface dot(n, q) + curvature / 2 |q|^2 = 0 (q: from the
-    // samples' mean point), from the plane's answer by two Newton steps.
-    float s = dot(normal, point - origin) / across;
-    for (int k = 0; k < 2; ++k) {
-        vec3 q = origin + s * dir - point;
-        float slope = across + mean_curvature * dot(dir, q);
-        s -= abs(slope) < 1e-4 ? 0.0 : (dot(normal, q) + 0.5 * mean_curvature * dot(q, q)) / slope;
-    }
-    vec3 met = origin + s * dir;
-    normal = normalize(normal + mean_curvature * (met - point));
-    point = met;
-    return true;
 }
 
 // Where the inside ray from `origin` along `inside` leaves, and the outward normal there,
@@ -127,31 +61,6 @@ bool exit_of_cell(Lookup cell, vec3 origin, vec3 inside, out vec3 exit_point, ou
         normals[i] = stored_exit_normal(corners[i]);
     }
     return meet_surface(points, normals, weights, origin, inside, exit_point, outward);
-}
-
-// The display ray met on the glass near `point`: the surface the reference texels around
-// `point`'s projection describe, those on the same object (false where none is).
-bool front_surface(vec3 point, uvec4 g, vec3 ray, out vec3 met, out vec3 normal) {
-    vec2 coords = reference_texel_coords(point);
-    ivec2 base = ivec2(floor(coords));
-    vec2 f = coords - vec2(base);
-    vec3 points[4];
-    vec3 normals[4];
-    float weights[4];
-    float total = 0.0;
-    for (int k = 0; k < 4; ++k) {
-        ivec2 texel = clamp(base + ivec2(k & 1, k >> 1), ivec2(0), ref_size - 1);
-        uvec4 other = geometry_at(texel);
-        bool same = (other.w & ID_MASK) == (g.w & ID_MASK);
-        points[k] = texel_position(other, texel).xyz;
-        normals[k] = same ? shading_normal(texel, other) : vec3(0.0);
-        float w = ((k & 1) == 1 ? f.x : 1.0 - f.x) * ((k >> 1) == 1 ? f.y : 1.0 - f.y);
-        weights[k] = same ? w : 0.0;
-        total += weights[k];
-    }
-    if (total < 1e-6) return false;
-    for (int k = 0; k < 4; ++k) weights[k] /= total;
-    return meet_surface(points, normals, weights, eye, ray, met, normal);
 }
 
 // The texel of a look-up's cell with the largest weight.
@@ -232,44 +141,46 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     return color;
 }
 
+// The reflection the display pixel sees in glass at `point` along `ray` (unit `normal`): the
+// reference's own at the source texel where the glass reflects little (faint_glass), else the
+// texel whose reflected point lies along the mirrored ray, found as the blend finds a
+// mirror's (from the source texel; kept only where it beats the source texel's).
+vec3 reflection_in_glass(ivec2 source_texel, uint source, uvec4 g, vec3 ray, vec3 normal,
+                         int here) {
+    vec3 stored = reflected_color_of(colors_at(source_texel));
+    if (faint_glass(source_texel, g)) return stored;
+    vec3 r = reflect(ray, normal);
+    float error_source = texel_error(source, r);
+    vec2 uv;
+    float error;
+    int steps;
+    lookup_layer = 0;
+    Lookup best = search(texel_uv(source), r, uv, error, steps);
+    bool failed = error >= threshold_chord;
+    float angle = 2.0 * asin(clamp(0.5 * min(error, error_source), 0.0, 1.0));
+    diagnostics[here] = vec4(float(steps), angle, failed ? 1.0 : 0.0, 1.0);
+    return error < error_source ? reflected_color(best) : stored;
+}
+
 void main() {
     uint group = gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;  // rows of groups
     uint slot = group * gl_WorkGroupSize.x + gl_LocalInvocationIndex;
     if (slot >= glass_pixels[0]) return;
     int here = int(glass_pixels[1u + 2u * slot]);
     ivec2 pixel = ivec2(here % out_size.x, here / out_size.x);
-    ivec2 source_texel = texel_of(glass_pixels[2u + 2u * slot]);
+    uint source = glass_pixels[2u + 2u * slot];
+    ivec2 source_texel = texel_of(source);
     uvec4 g = geometry_at(source_texel);
-    vec3 normal = shading_normal(source_texel, g);
-    // The display pixel's own ray, met where it crosses the source texel's tangent plane (the
-    // texel's point is up to a pixel off that ray, which the glass bends into more).
     vec2 ndc = vec2((float(pixel.x) + 0.5) / float(out_size.x) * 2.0 - 1.0,
                     1.0 - (float(pixel.y) + 0.5) / float(out_size.y) * 2.0);
     vec3 ray = normalize(view_forward + ndc.x * view_right + ndc.y * view_up);
-    surface_point = texel_position(g, source_texel).xyz;
-    vec3 view_dir = normalize(surface_point - eye);
-    float across = dot(normal, ray);
-    if (abs(across) > 1e-3) {
-        float t = dot(normal, surface_point - eye) / across;
-        if (t > 0.0) {
-            surface_point = eye + t * ray;
-            view_dir = ray;
-        }
-    }
-    vec3 met, met_normal;
-    if (front_surface(surface_point, g, ray, met, met_normal)) {
-        surface_point = met;
-        view_dir = ray;
-        normal = met_normal;
-    } else {
-        normal = normal_at(surface_point, g, normal);
-    }
+    vec3 normal;
+    glass_point(source_texel, g, ray, surface_point, normal);
+    vec3 reflected = reflection_in_glass(source_texel, source, g, ray, normal, here);
     vec4 material = glass_material(g);
-    // Fresnel's share as the blend took it (at the source texel's normal), so that the light
-    // through and the reflection it mixed add up to the glass's whole share.
-    float f = fresnel(abs(dot(ray, shading_normal(source_texel, g))), 1.0, material.y);
-    normal = dot(view_dir, normal) > 0.0 ? -normal : normal;  // seen from the other side
-    vec3 through = through_glass(source_texel, g, view_dir, normal);
-    vec3 stored = refracted_color_at(source_texel);
-    output_color[here].rgb += material.x * (1.0 - f) * (through - stored);
+    float f = fresnel(abs(dot(ray, normal)), 1.0, material.y);
+    normal = dot(ray, normal) > 0.0 ? -normal : normal;  // seen from the other side
+    vec3 through = through_glass(source_texel, g, ray, normal);
+    vec3 opaque = mix(diffuse_color(colors_at(source_texel)), reflected, reflectivity(g));
+    output_color[here].rgb = mix(opaque, mix(through, reflected, f), material.x);
 }
