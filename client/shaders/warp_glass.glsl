@@ -1,10 +1,11 @@
 #version 430
 // The glass pass of the full warp (docs/layers.md "Refraction"): over the glass pixels
-// warp_blend.glsl listed (display index, source index), the light through the glass that the
-// refraction searches find takes the place of the reference's light in the colour the blend
-// wrote: + transmission * (1 - F) * (found - reference's). A pass of its own, so that the blend
-// program stays as lean as without glass (the searches inlined there made every pixel of it
-// slower on llvmpipe, glass or not) and its workgroups hold glass pixels only.
+// warp_blend.glsl listed (display index, source index), the glass's colour from the view ray
+// met on the surface the reference describes there: its reflection (searched where the glass
+// reflects more than faintly), the light through it (the refraction searches) and Fresnel's
+// split between them, in place of the reference's composite the blend wrote. A pass of its
+// own, so that the blend program stays as lean as without glass (searches inlined there made
+// every pixel of it slower on llvmpipe, glass or not) and its workgroups hold glass only.
 // Defines: GLASS_GROUP (invocations per workgroup), HAS_GLASS, GLASS_SEARCH and the full
 // method's (warp_blend.glsl).
 
