@@ -186,19 +186,26 @@ void main() {
     surface_point = texel_position(g, source_texel).xyz;
     vec3 view_dir = normalize(surface_point - eye);
     vec3 r = reflect(view_dir, word_normal(g.y));
-#if defined HAS_GLASS
-    // Glass: warp_glass.glsl, a pass over the glass pixels listed below, searches its
-    // reflection and its light through and writes its colour; none of that is compiled in
-    // here, where it would slow every pixel on llvmpipe, glass or not.
-    bool glass = transmissive(g);
-#else
-    const bool glass = false;
-#endif
     vec2 uv_diff = texel_uv(source);
     float error_diff = texel_error(source, r);
+#if defined HAS_GLASS
+    if (transmissive(g)) {
+        // warp_glass.glsl, a pass over the glass pixels listed here, searches their reflection
+        // and their light through and writes their colour (the reference's composite until
+        // then); none of that is compiled in here, where it would slow every pixel on
+        // llvmpipe, glass or not.
+        uint slot = atomicAdd(glass_pixels[0], 1u);
+        glass_pixels[1u + 2u * slot] = uint(here);
+        glass_pixels[2u + 2u * slot] = source;
+        output_color[here] = vec4(final_color(source_texel), 1.0);
+        float angle = 2.0 * asin(clamp(0.5 * error_diff, 0.0, 1.0));
+        diagnostics[here] = vec4(0.0, angle, 0.0, 1.0);
+        return;
+    }
+#endif
     vec2 start = uv_diff;
     uint splat = reflection_index[here];
-    bool settled = glass || error_diff < (EARLY_EXIT == 1 ? exit_chord : CONVERGED_CHORD);
+    bool settled = error_diff < (EARLY_EXIT == 1 ? exit_chord : CONVERGED_CHORD);
     if (splat != NONE && !settled) {
         vec2 uv_ref = texel_uv(splat);
         float error_ref = texel_error(splat, r);
@@ -228,16 +235,8 @@ void main() {
 #else
     vec3 reflected = at_source ? reflected_color_of(colors) : reflected_color(best);
 #endif
-    bool failed = !glass && best_error >= threshold_chord;
+    bool failed = best_error >= threshold_chord;
     vec3 color = mix(diffuse, reflected, k);
-#if defined HAS_GLASS
-    if (glass) {  // the reference's composite until warp_glass.glsl writes the pixel
-        color = glass_composite(source_texel, g, color, reflected);
-        uint slot = atomicAdd(glass_pixels[0], 1u);
-        glass_pixels[1u + 2u * slot] = uint(here);
-        glass_pixels[2u + 2u * slot] = source;
-    }
-#endif
     output_color[here] = vec4(color, 1.0);
     float angle = 2.0 * asin(clamp(0.5 * best_error, 0.0, 1.0));
     diagnostics[here] = vec4(float(steps), angle, failed ? 1.0 : 0.0, 1.0);
