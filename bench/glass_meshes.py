@@ -1,0 +1,201 @@
+"""Where the refraction warp fails: water (ior 1.33) of one size in the harness's room, shaped
+from a sphere to the bunny, and what sets them apart (issue 21's water-like mesh target).
+
+Usage: python bench/glass_meshes.py [--no-record]   (the bunny needs ../shared/assets)
+
+Every scene is bench/scenes/water_bunny.json's room (coloured walls, floor, sky) with its
+water replaced:
+
+* ``sphere``: the analytic sphere of bench/scenes/glass_sphere.json at ior 1.33;
+* ``sphere mesh``: the same sphere as a smooth mesh (icosphere, 5120 faces);
+* ``ellipsoid mesh``: that mesh squashed to 1 x 0.55 x 0.7 (anisotropic curvature);
+* ``blob mesh``: that mesh with low-frequency bumps (3 waves around, 2 up), squashed to 0.8;
+* ``bunny``: the 3k-triangle bunny of water_bunny.json.
+
+For each: the harness (bench/glass_warp.py's command, --no-predict) gives refractive PSNR of
+stale, diffuse and full; a packed raytrace at the harness's start camera gives the share of
+refractive pixels whose path is direct, unfolded (one total reflection) or held, and how far
+the shading normal turns from one texel to the next (median, degrees); warps along the
+orbit (reference 0.19 s behind, the harness's typical age) split full's squared error by
+those classes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import append_section, machine_description, markdown_table, save_chart
+from bench.glass_warp import harness_scores
+from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.common.camera import guard_band, start_camera
+from rwarp.common.gl import create_context
+from rwarp.common.packed_frame import HELD_BIT, ID_MASK, TRANSMISSIVE_BIT, UNFOLDED_BIT
+from rwarp.harness.paths import harness_path
+from rwarp.server.builtin_scenes import load_scene
+from rwarp.server.raytracer import Raytracer
+from tests.common.reference_codec import octahedral_vectors
+
+ROOT = Path(__file__).resolve().parents[1]
+ROOM = ROOT / "bench" / "scenes" / "water_bunny.json"
+WATER = {"albedo": [0.9, 0.95, 1.0], "transmission": 1.0, "ior": 1.33}
+WIDTH, HEIGHT = 320, 180
+COLUMNS = [
+    "water", "stale", "diffuse", "full", "full - diffuse", "direct / unfolded / held px",
+    "full's error: direct / unfolded / held", "normal turn per texel",
+]  # fmt: skip
+
+
+def write_meshes(folder: Path) -> dict[str, dict[str, object]]:
+    """The water objects of the scenes, meshes written as OBJ into ``folder``."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    v = sphere.vertices
+    theta, phi = np.arccos(np.clip(v[:, 1], -1, 1)), np.arctan2(v[:, 2], v[:, 0])
+    bumps = 1 + 0.12 * np.sin(2 * theta) * np.cos(3 * phi) + 0.06 * np.cos(3 * theta)
+    shapes = {
+        "sphere mesh": v,
+        "ellipsoid mesh": v * (1.0, 0.55, 0.7),
+        "blob mesh": v * bumps[:, None] * (1.0, 0.8, 1.0),
+    }
+    objects: dict[str, dict[str, object]] = {
+        "sphere": {"type": "sphere", "center": [0, 1.1, 0], "radius": 1.0, "material": WATER},
+    }
+    for name, vertices in shapes.items():
+        path = folder / (name.replace(" ", "_") + ".obj")
+        trimesh.Trimesh(vertices, sphere.faces, process=False).export(path)
+        objects[name] = {"type": "mesh", "path": str(path), "translate": [0, 1.1, 0],
+                         "smooth": True, "material": WATER}  # fmt: skip
+    room = json.loads(ROOM.read_text())
+    bunny = room["objects"][-1]
+    bunny["path"] = str((ROOM.parent / bunny["path"]).resolve())
+    objects["bunny"] = bunny
+    return objects
+
+
+def scene_file(folder: Path, name: str, water: dict[str, object]) -> Path:
+    room = json.loads(ROOM.read_text())
+    room["objects"][-1] = water
+    path = folder / (name.replace(" ", "_") + ".json")
+    path.write_text(json.dumps(room))
+    return path
+
+
+def classes(flags: np.ndarray) -> dict[str, np.ndarray]:
+    glass = (flags & TRANSMISSIVE_BIT) != 0
+    held = glass & ((flags & HELD_BIT) != 0)
+    unfolded = glass & ((flags & UNFOLDED_BIT) != 0)
+    return {"direct": glass & ~held & ~unfolded, "unfolded": unfolded, "held": held}
+
+
+def normal_turn(ctx: object, scene_path: Path) -> float:
+    """Median angle (degrees) between the shading normals of neighbouring glass texels at the
+    harness's start camera."""
+    tracer = Raytracer(load_scene(scene_path), ctx)  # type: ignore[arg-type]
+    frame = tracer.render_packed(start_camera(), WIDTH, HEIGHT, "off", "lossless")
+    tracer.release()
+    flags = frame.planes["id_flags"]
+    normals = octahedral_vectors(frame.planes["normal"], frame.quantisation.normal_bits)
+    glass = (flags & TRANSMISSIVE_BIT) != 0
+    angles = []
+    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                 ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):  # fmt: skip
+        pair = glass[a] & glass[b] & ((flags[a] & ID_MASK) == (flags[b] & ID_MASK))
+        cos = np.clip(np.sum(normals[a][pair] * normals[b][pair], axis=-1), -1.0, 1.0)
+        angles.append(np.degrees(np.arccos(cos)))
+    return float(np.median(np.concatenate(angles)))
+
+
+def error_by_class(ctx: object, scene_path: Path) -> tuple[dict[str, float], dict[str, float]]:
+    """Share of refractive pixels, and of full's squared error on them, per path class."""
+    tracer = Raytracer(load_scene(scene_path), ctx)  # type: ignore[arg-type]
+    pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
+    orbit = harness_path("orbit", start_camera())
+    pixels = dict.fromkeys(("direct", "unfolded", "held"), 0.0)
+    error = dict(pixels)
+    for t in np.linspace(0.3, 1.5, 6):
+        reference, current = orbit.at(t - 0.19), orbit.at(t)
+        camera, width, height = guard_band(reference, WIDTH, HEIGHT, 0.3)
+        pipeline.upload(tracer.render_packed(camera, width, height, "off", "lossless"))
+        truth = tracer.render(current, WIDTH, HEIGHT, "off")
+        flags = tracer.render_packed(current, WIDTH, HEIGHT, "off", "lossless").planes["id_flags"]
+        result = pipeline.warp(current, WIDTH, HEIGHT, WarpSettings("full"))
+        squared = np.mean((result.color - truth.final) ** 2, axis=-1)
+        for name, mask in classes(flags).items():
+            mask &= ~result.undefined
+            pixels[name] += float(mask.sum())
+            error[name] += float(squared[mask].sum())
+    pipeline.release()
+    tracer.release()
+    total_px, total_error = sum(pixels.values()), sum(error.values())
+    return ({k: v / total_px for k, v in pixels.items()},
+            {k: v / total_error for k, v in error.items()})  # fmt: skip
+
+
+def chart(names: list[str], gains: list[float], turns: list[float], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    bars = ax.bar(names, gains, color="tab:blue")
+    ax.axhline(3.0, color="tab:red", linestyle="--", label="target: full - diffuse >= 3 dB")
+    for bar, turn in zip(bars, turns, strict=True):
+        ax.annotate(f"{turn:.1f}°/texel", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                    ha="center", va="bottom", fontsize=8)  # fmt: skip
+    ax.set_ylabel("refractive PSNR, full - diffuse (dB)")
+    ax.set_title("Water (ior 1.33) in the harness's orbit: gain over the refraction on the surface")
+    ax.legend(fontsize=8)
+    save_chart(fig, path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--no-record", action="store_true", help="print only")
+    args = parser.parse_args()
+    ctx = create_context()
+    rows, gains, turns = [], [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for name, water in write_meshes(Path(folder)).items():
+            path = scene_file(Path(folder), name, water)
+            scores = harness_scores(path, predict=False)
+            share, error = error_by_class(ctx, path)
+            turn = normal_turn(ctx, path)
+            gain = scores["full"] - scores["diffuse"]
+            gains.append(gain)
+            turns.append(turn)
+            rows.append([
+                name, *(f"{scores[m]:.2f}" for m in ("stale", "diffuse", "full")), f"{gain:+.2f}",
+                " / ".join(f"{100 * share[k]:.0f} %" for k in share),
+                " / ".join(f"{100 * error[k]:.0f} %" for k in error), f"{turn:.2f}°",
+            ])  # fmt: skip
+            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+    chart([r[0] for r in rows], gains, turns, ROOT / "bench" / "charts" / "glass_meshes.png")
+    body = (
+        "Water (ior 1.33) of one size in bench/scenes/water_bunny.json's room, the harness "
+        "(`rwarp harness` with bench/glass_warp.py's arguments, --no-predict): refractive "
+        "PSNR. Path classes of the refractive pixels (direct: light leaves at the first "
+        "surface it meets inside; unfolded: after one total reflection; held: after more, or "
+        "never) and full's squared error split by them, from warps along the orbit with the "
+        "reference 0.19 s behind; the normal's turn between neighbouring glass texels at the "
+        "start camera.\n\n"
+        + markdown_table(COLUMNS, rows)
+        + "\n\n![glass_meshes.png](bench/charts/glass_meshes.png)"
+    )
+    print(body)
+    if not args.no_record:
+        append_section("Refraction: where the warp fails", "python bench/glass_meshes.py",
+                       machine_description(ctx), body)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
