@@ -10,8 +10,9 @@ Usage: python bench/glass_warp.py [--skip-harness] [--runs 5] [--no-record]
 2. Time: the built-in ``glass`` room against the same room with every transmission set to 0,
    alternating: the packed raytrace at 1280x720 (target <= 2x) and the full warp at 1280x720
    from a reference with the guard band, after the 5 % + 3 deg move (target <= 1.3x).
-3. The harness on bench/scenes/glass_sphere.json and water_bunny.json (coloured walls, a glass
-   sphere of ior 1.5, a water bunny of ior 1.33; the bunny needs ../shared/assets): orbit,
+3. The harness on bench/scenes/glass_sphere.json, small_glass_sphere.json and water_bunny.json
+   (coloured walls, a glass sphere of ior 1.5, the same at half its size, a water bunny of ior
+   1.33; the bunny needs ../shared/assets): orbit,
    320x180, 50 ms one way, server 60 ms, --no-predict, then with prediction. Targets: full's
    refractive PSNR >= diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as
    good as without.
@@ -153,7 +154,7 @@ def harness_scores(scene: Path, predict: bool) -> dict[str, float]:
 
 def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
     rows, charted = [], {}
-    for name in ("glass_sphere", "water_bunny"):
+    for name in ("glass_sphere", "small_glass_sphere", "water_bunny"):
         scene = ROOT / "bench" / "scenes" / f"{name}.json"
         plain = harness_scores(scene, predict=False)
         predicted = harness_scores(scene, predict=True)

@@ -215,6 +215,65 @@ bool seen_in_reference(vec3 point, out vec3 color) {
     return true;
 }
 
+// How far `point` lies behind the surface the reference sees at its texel (negative: in
+// front), and that texel's words.
+float behind_seen(vec3 point, out uvec4 g) {
+    ivec2 texel = clamp(ivec2(floor(reference_texel_coords(point) + 0.5)), ivec2(0), ref_size - 1);
+    g = geometry_at(texel);
+    return distance(point, ref_eye) - depth_of(g.x);
+}
+
+// Where the ray from `origin` along unit `dir`, leaving the glass object `own`, first passes
+// behind a surface the reference sees directly (`reach` along the ray), and the diffuse colour
+// the reference sees there (seen_in_reference). Steps double from 1/200 of the origin's distance to the
+// reference eye out to 20 times it; the last one is halved three times, then the ray met on
+// the tangent plane of the texel it passes behind. False where the ray leaves the reference's
+// view first, passes behind nothing but sky and `own` (whose glass hides what lies behind it
+// from the reference), or behind other glass (it may end on it). A surface the ray passes far
+// behind (more than the step and 2 % of its distance) is an edge it went behind: the march
+// goes on.
+const int MARCH_STEPS = 12;
+const float MARCH_GROWTH = 1.9965;  // 4000^(1/12)
+bool seen_along(vec3 origin, vec3 dir, uint own, out vec3 color, out float reach) {
+    color = vec3(0.0);
+    reach = 0.0;
+    float t = 0.005 * distance(origin, ref_eye);
+    float t_before = 0.0;
+    for (int k = 0; k < MARCH_STEPS; ++k, t_before = t, t *= MARCH_GROWTH) {
+        vec3 p = origin + t * dir;
+        vec2 coords = reference_texel_coords(p);
+        if (dot(p - ref_eye, ref_forward) <= 0.0 || any(lessThan(coords, vec2(-0.5)))
+            || any(greaterThanEqual(coords, vec2(ref_size) - 0.5))) return false;
+        uvec4 g;
+        float behind = behind_seen(p, g);
+        if (transmissive(g) && behind >= 0.0 && (g.w & ID_MASK) != own) return false;
+        if (is_background(g) || transmissive(g) || behind < 0.0
+            || behind > 0.02 * depth_of(g.x) + (t - t_before)) continue;
+        float near = t_before;
+        float far = t;
+        for (int i = 0; i < 3; ++i) {
+            float mid = 0.5 * (near + far);
+            uvec4 h;
+            float b = behind_seen(origin + mid * dir, h);
+            bool passed = !is_background(h) && !transmissive(h) && b >= 0.0;
+            far = passed ? mid : far;
+            near = passed ? near : mid;
+        }
+        vec3 q = origin + far * dir;
+        ivec2 at = clamp(ivec2(floor(reference_texel_coords(q) + 0.5)), ivec2(0), ref_size - 1);
+        uvec4 h = geometry_at(at);
+        vec3 n = shading_normal(at, h);
+        float across = dot(n, dir);
+        if (abs(across) > 1e-4) {  // within a bracket's length of the halved one
+            float s = dot(n, texel_position(h, at).xyz - origin) / across;
+            far = clamp(s, 2.0 * near - far, 2.0 * far - near);
+        }
+        reach = far;
+        return seen_in_reference(origin + far * dir, color);
+    }
+    return false;
+}
+
 // The reference composite's glass share at a texel (docs/scenes.md "Glass"), seen from the
 // reference eye: `opaque` mixed with Fresnel's split of reflected and refracted light.
 vec3 glass_composite(ivec2 texel, uvec4 g, vec3 opaque, vec3 reflected) {

@@ -207,8 +207,9 @@ ivec2 heaviest_corner(Lookup cell) {
 // the same search over different points. A solid takes two searches: the texel whose exit
 // point lies along the new inside ray from x' (the exit then met on the surface the found
 // cell describes), then, from that exit, the texel whose end lies along the new leaving ray.
-// A sheet takes the second alone, from x' along the view ray. Held paths keep their light on
-// the surface.
+// A sheet takes the second alone, from x' along the view ray. The light that leaves is then
+// taken where the reference sees the leaving ray meet the scene (reference.glsl, seen_along).
+// Held paths keep their light on the surface.
 vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     if (held(g)) return refracted_color_at(source_texel);
     vec4 material = glass_material(g);
@@ -219,6 +220,7 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     float error;
     int steps;
     float leaving_share = 1.0;
+    bool unfolded_exit = false;
     if (material.z < 0.5) {
         vec3 inside = refract(view_dir, normal, 1.0 / material.y);
         lookup_layer = 1;
@@ -236,14 +238,24 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
             return refracted_color_at(source_texel);
         }
         start = uv;
-        end_unfolded = int(unfolded(geometry_at(heaviest_corner(exit_cell))));
+        unfolded_exit = unfolded(geometry_at(heaviest_corner(exit_cell)));
+        end_unfolded = int(unfolded_exit);
     }
+    // Where the reference sees the leaving ray meet the scene directly (an unfolded ray runs
+    // through the scene's mirror image): found also where no stored end lies along the new
+    // ray, and denser there than the texels through the glass are.
+    vec3 marched;
+    float reach;
+    bool met = !unfolded_exit && seen_along(origin, along, g.w & ID_MASK, marched, reach);
     surface_point = origin;
     lookup_layer = 2;
     Lookup end_cell = search(start, along, uv, error, steps);
     lookup_layer = 0;
     end_unfolded = -1;
-    if (error >= GLASS_FAIL_SHARE * threshold_chord) return refracted_color_at(source_texel);
+    vec3 here = refracted_color_at(source_texel);
+    if (error >= GLASS_FAIL_SHARE * threshold_chord) {  // (the share reflected inside: here)
+        return met ? mix(here, marched, leaving_share) : here;
+    }
     vec3 color = vec3(0.0);
     ivec2 base = end_cell.base;
     ivec2 far_corner = min(base + 1, ref_size - 1);
@@ -262,13 +274,21 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
         seen_mix += weights[i] * seen.rgb;
         end_point += weights[i] * texelFetch(ref_ends, corners[i], 0).xyz;
     }
-    // The share of that light that left at the exit, sampled where the reference sees the
-    // found end directly: denser there than the texels through the glass are.
+    // A texel whose own end lies on the new ray (at rest, the source texel) keeps its light:
+    // its path is the new one. Else the share of the light that left at the exit is taken
+    // where the ray first meets the scene in the reference's view, in place of what the
+    // reference sees at the cell's ends: at the found end where the reference sees it and the
+    // march met nothing before it (the march may step over a surface the ray crosses within
+    // one step), else where the march met the scene.
+    vec4 w = end_cell.weights;
+    bool explained = error < 1e-3 * threshold_chord && max(max(w.x, w.y), max(w.z, w.w)) > 0.999;
     vec3 seen_here;
-    if (all_seen && seen_in_reference(end_point, seen_here)) {
-        color += leaving_share * (seen_here - seen_mix);
-    }
-    return color;
+    bool at_end = seen_in_reference(end_point, seen_here)
+               && (explained || !(met && reach < 0.99 * dot(end_point - origin, along)));
+    met = met && !explained;
+    seen_here = at_end ? seen_here : marched;
+    if (all_seen && (at_end || met)) return color + leaving_share * (seen_here - seen_mix);
+    return met ? mix(color, marched, leaving_share) : color;
 }
 
 // The reflection the display pixel sees in glass at `point` along `ray` (unit `normal`): the

@@ -5,18 +5,22 @@ refraction on the surface (``diffuse``) for a sphere, a slab, a thick block and 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import moderngl
 import numpy as np
 import pytest
 
 from rwarp.client.warp import WarpPipeline, WarpSettings
-from rwarp.common.camera import Camera
+from rwarp.common.camera import Camera, guard_band, start_camera
 from rwarp.harness.metrics import psnr
+from rwarp.harness.paths import harness_path
 from rwarp.server.raytracer import Raytracer
+from rwarp.server.scene_loader import load_scene_file
 from tests.glass_scenes import glass_camera, glass_room
 
 WIDTH, HEIGHT = 192, 108
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def moved(camera: Camera, share: float, degrees: float) -> Camera:
@@ -64,12 +68,13 @@ def test_the_warp_is_exact_at_rest(warped: dict, kind: str) -> None:  # type: ig
 
 
 # The least gains over diffuse and over stale, dB. Measured at 192x108, 5 % + 3 deg / 10 % +
-# 6 deg: sphere 2.9 / 4.4 over diffuse, 4.9 / 6.2 over stale (1.5 / 2.0 and 3.5 / 3.8 when
+# 6 deg: sphere 3.2 / 4.6 over diffuse, 5.2 / 6.4 over stale (1.5 / 2.0 and 3.5 / 3.8 when
 # the exit was the nearest stored one: its outer ring leaves where no reference path did);
-# slab 5.6 / 5.0, 4.7 / 4.8; the thick water block 6.1 / 5.5, 5.1 / 4.5 (2.5 / 2.7, 1.4 / 1.6
-# when the paths that reflect totally off its floor were held, not unfolded); the sheet 5.3 /
-# 6.0, 4.4 / 5.4.
-GAINS = {"sphere": (2.3, 4.0), "slab": (4.4, 4.1), "mesh": (4.8, 3.8), "sheet": (4.0, 3.5)}
+# slab 5.6 / 5.4, 4.7 / 5.3; the thick water block 6.1 / 5.5, 5.0 / 4.4 (2.5 / 2.7, 1.4 / 1.6
+# when the paths that reflect totally off its floor were held, not unfolded); the sheet 9.9 /
+# 14.6, 8.9 / 14.0 (5.3 / 6.0, 4.4 / 5.4 when the light behind it came from the stored ends
+# alone, not from where the reference sees the ray meet the wall).
+GAINS = {"sphere": (2.3, 4.0), "slab": (4.4, 4.1), "mesh": (4.8, 3.8), "sheet": (8.0, 7.0)}
 
 
 @pytest.mark.parametrize("kind", ["sphere", "slab", "mesh", "sheet"])
@@ -83,3 +88,29 @@ def test_full_beats_the_refraction_kept_on_the_surface(
     over_diffuse, over_stale = GAINS[kind]
     assert found["full"] > found["diffuse"] + over_diffuse, found
     assert found["full"] > found["stale"] + over_stale, found
+
+
+def test_a_small_sphere_seen_from_the_harness_camera(gl_context: moderngl.Context) -> None:
+    """bench/scenes/small_glass_sphere.json (the glass sphere of glass_sphere.json at half its
+    size) at 320x180, the reference 0.19 s behind on the harness's orbit: the image through it
+    is many times denser than its texels, and the light that leaves is looked up where the
+    reference sees the leaving ray meet the room (measured +4.2 / +5.0 / +5.3 dB over diffuse;
+    +1.5 / +2.4 / +2.0 from the stored ends alone)."""
+    scene = load_scene_file(ROOT / "bench" / "scenes" / "small_glass_sphere.json")
+    tracer = Raytracer(scene, gl_context)
+    pipeline = WarpPipeline(gl_context)
+    orbit = harness_path("orbit", start_camera())
+    glass_id = len(scene.objects) - 1
+    for t in (0.4, 0.8, 1.2):
+        camera, width, height = guard_band(orbit.at(t - 0.19), 320, 180, 0.2)
+        pipeline.upload(tracer.render_packed(camera, width, height, "off", "lossless"))
+        truth = tracer.render(orbit.at(t), 320, 180, "off")
+        found = {}
+        for method in ("diffuse", "full"):
+            result = pipeline.warp(orbit.at(t), 320, 180, WarpSettings(method))
+            mask = (truth.object_id == glass_id) & ~result.undefined
+            assert mask.sum() > 150
+            found[method] = psnr(result.color, truth.final, mask)
+        assert found["full"] > found["diffuse"] + 3.5, (t, found)
+    pipeline.release()
+    tracer.release()
