@@ -224,20 +224,20 @@ float behind_seen(vec3 point, out uvec4 g) {
 }
 
 // Where the ray from `origin` along unit `dir`, leaving the glass object `own`, first passes
-// behind a surface the reference sees directly (`reach` along the ray), and the diffuse colour
-// the reference sees there (seen_in_reference). Steps double from 1/200 of the origin's distance to the
-// reference eye out to 20 times it; the last one is halved three times, then the ray met on
-// the tangent plane of the texel it passes behind. False where the ray leaves the reference's
-// view first, passes behind nothing but sky and `own` (whose glass hides what lies behind it
-// from the reference), or behind other glass (it may end on it). A surface the ray passes far
-// behind (more than the step and 2 % of its distance) is an edge it went behind: the march
-// goes on.
-const int MARCH_STEPS = 12;
-const float MARCH_GROWTH = 1.9965;  // 4000^(1/12)
+// behind a surface the reference sees directly (`reach` along the ray), and the diffuse
+// colour the reference sees there (seen_in_reference). Eight steps, each 2.37 times the last,
+// from 1/50 of the origin's distance to the reference eye out to 20 times it; the last one
+// halved twice, then the ray met on the tangent plane of the texel it passes behind. False
+// where the ray leaves the reference's view first, passes behind nothing but sky and `own`
+// (whose glass hides what lies behind it from the reference), or behind other glass (it may
+// end on it). A surface the ray passes far behind (more than the step and 2 % of its
+// distance) is an edge it went behind: the march goes on.
+const int MARCH_STEPS = 8;
+const float MARCH_GROWTH = 2.3714;  // 1000^(1/8)
 bool seen_along(vec3 origin, vec3 dir, uint own, out vec3 color, out float reach) {
     color = vec3(0.0);
     reach = 0.0;
-    float t = 0.005 * distance(origin, ref_eye);
+    float t = 0.02 * distance(origin, ref_eye);
     float t_before = 0.0;
     for (int k = 0; k < MARCH_STEPS; ++k, t_before = t, t *= MARCH_GROWTH) {
         vec3 p = origin + t * dir;
@@ -251,7 +251,7 @@ bool seen_along(vec3 origin, vec3 dir, uint own, out vec3 color, out float reach
             || behind > 0.02 * depth_of(g.x) + (t - t_before)) continue;
         float near = t_before;
         float far = t;
-        for (int i = 0; i < 3; ++i) {
+        for (int i = 0; i < 2; ++i) {
             float mid = 0.5 * (near + far);
             uvec4 h;
             float b = behind_seen(origin + mid * dir, h);

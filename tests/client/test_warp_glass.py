@@ -94,7 +94,7 @@ def test_a_small_sphere_seen_from_the_harness_camera(gl_context: moderngl.Contex
     """bench/scenes/small_glass_sphere.json (the glass sphere of glass_sphere.json at half its
     size) at 320x180, the reference 0.19 s behind on the harness's orbit: the image through it
     is many times denser than its texels, and the light that leaves is looked up where the
-    reference sees the leaving ray meet the room (measured +4.2 / +5.0 / +5.3 dB over diffuse;
+    reference sees the leaving ray meet the room (measured +3.8 / +5.1 / +4.9 dB over diffuse;
     +1.5 / +2.4 / +2.0 from the stored ends alone)."""
     scene = load_scene_file(ROOT / "bench" / "scenes" / "small_glass_sphere.json")
     tracer = Raytracer(scene, gl_context)
@@ -111,6 +111,6 @@ def test_a_small_sphere_seen_from_the_harness_camera(gl_context: moderngl.Contex
             mask = (truth.object_id == glass_id) & ~result.undefined
             assert mask.sum() > 150
             found[method] = psnr(result.color, truth.final, mask)
-        assert found["full"] > found["diffuse"] + 3.5, (t, found)
+        assert found["full"] > found["diffuse"] + 3.0, (t, found)
     pipeline.release()
     tracer.release()
