@@ -15,6 +15,7 @@ from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.camera import Camera, guard_band, start_camera
 from rwarp.harness.metrics import psnr
 from rwarp.harness.paths import harness_path
+from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
 from rwarp.server.scene_loader import load_scene_file
 from tests.glass_scenes import glass_camera, glass_room
@@ -112,5 +113,26 @@ def test_a_small_sphere_seen_from_the_harness_camera(gl_context: moderngl.Contex
             assert mask.sum() > 150
             found[method] = psnr(result.color, truth.final, mask)
         assert found["full"] > found["diffuse"] + 3.0, (t, found)
+    pipeline.release()
+    tracer.release()
+
+
+def test_the_built_in_glass_room_is_exact_at_rest(gl_context: moderngl.Context) -> None:
+    """At the reference camera every glass pixel keeps the light its own stored path brought,
+    also where the leaving ray's march would step over the surface that path ended on (near
+    the panels' edges seen through the sphere: 13 of its 2643 glass pixels, 35.8 dB, when
+    the march was taken over the stored end)."""
+    scene = builtin_scene("glass")
+    tracer = Raytracer(scene, gl_context)
+    pipeline = WarpPipeline(gl_context)
+    camera = start_camera()
+    reference, width, height = guard_band(camera, 320, 180, 0.2)
+    pipeline.upload(tracer.render_packed(reference, width, height, "off", "lossless"))
+    truth = tracer.render(camera, 320, 180, "off")
+    result = pipeline.warp(camera, 320, 180, WarpSettings("full"))
+    glass = [i for i, item in enumerate(scene.objects) if item.material.transmission > 0]
+    mask = np.isin(truth.object_id, glass) & ~result.undefined
+    assert mask.sum() > 2000
+    assert psnr(result.color, truth.final, mask) > 50.0  # measured 58.8 dB
     pipeline.release()
     tracer.release()
