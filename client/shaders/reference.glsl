@@ -225,13 +225,15 @@ float behind_seen(vec3 point, out uvec4 g) {
 
 // Where the ray from `origin` along unit `dir`, leaving the glass object `own`, first passes
 // behind a surface the reference sees directly (`reach` along the ray), and the diffuse
-// colour the reference sees there (seen_in_reference). Eight steps, each 2.37 times the last,
-// from 1/50 of the origin's distance to the reference eye out to 20 times it; the last one
-// halved twice, then the ray met on the tangent plane of the texel it passes behind. False
-// where the ray leaves the reference's view first, passes behind nothing but sky and `own`
-// (whose glass hides what lies behind it from the reference), or behind other glass (it may
-// end on it). A surface the ray passes far behind (more than the step and 2 % of its
-// distance) is an edge it went behind: the march goes on.
+// colour the reference sees there (seen_in_reference). Eight samples, each 2.37 times as far
+// as the last, from 1/50 of the origin's distance to the reference eye out to 8.4 times it;
+// the step that passes behind a surface is halved twice, then the ray met on the tangent
+// plane of the texel it passes behind. False where the ray leaves the reference's view
+// first, passes behind nothing but sky and `own` (whose glass hides what lies behind it from
+// the reference: a concave glass the ray meets again is not seen), behind other glass (it may
+// end on it), or where the reference does not see the point met. A surface the ray passes
+// far behind (more than the step and 2 % of its distance) is an edge it went behind: the
+// march goes on.
 const int MARCH_STEPS = 8;
 const float MARCH_GROWTH = 2.3714;  // 1000^(1/8)
 bool seen_along(vec3 origin, vec3 dir, uint own, out vec3 color, out float reach) {
@@ -264,9 +266,9 @@ bool seen_along(vec3 origin, vec3 dir, uint own, out vec3 color, out float reach
         uvec4 h = geometry_at(at);
         vec3 n = shading_normal(at, h);
         float across = dot(n, dir);
-        if (abs(across) > 1e-4) {  // within a bracket's length of the halved one
+        if (abs(across) > 1e-4) {  // no nearer than the last point in front
             float s = dot(n, texel_position(h, at).xyz - origin) / across;
-            far = clamp(s, 2.0 * near - far, 2.0 * far - near);
+            far = clamp(s, near, 2.0 * far - near);
         }
         reach = far;
         return seen_in_reference(origin + far * dir, color);

@@ -156,6 +156,10 @@ void glass_point(ivec2 source_texel, uvec4 g, vec3 ray, out vec3 point, out vec3
     }
 }
 
+// A stored end this near the new ray (chord between unit directions: at rest, float rounding)
+// is the new path's own.
+const float EXPLAINED_CHORD = 3e-5;
+
 // Glass pixels whose reflected share (Fresnel's, with the reflectivity) is below this keep
 // the reference's reflection: measured, searching it changes refractive PSNR by under 0.1 dB
 // (BENCHMARKS.md "Refraction: what was tried"), and the search is most of a glass pixel's
@@ -244,8 +248,8 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     // Where the reference sees the leaving ray meet the scene directly (an unfolded ray runs
     // through the scene's mirror image): found also where no stored end lies along the new
     // ray, and denser there than the texels through the glass are.
-    vec3 marched;
-    float reach;
+    vec3 marched = vec3(0.0);
+    float reach = 0.0;
     bool met = !unfolded_exit && seen_along(origin, along, g.w & ID_MASK, marched, reach);
     surface_point = origin;
     lookup_layer = 2;
@@ -281,13 +285,15 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     // march met nothing before it (the march may step over a surface the ray crosses within
     // one step), else where the march met the scene.
     vec4 w = end_cell.weights;
-    bool explained = error < 1e-3 * threshold_chord && max(max(w.x, w.y), max(w.z, w.w)) > 0.999;
+    bool explained = error < EXPLAINED_CHORD && max(max(w.x, w.y), max(w.z, w.w)) > 0.999;
     vec3 seen_here;
     bool at_end = seen_in_reference(end_point, seen_here)
                && (explained || !(met && reach < 0.99 * dot(end_point - origin, along)));
     met = met && !explained;
     seen_here = at_end ? seen_here : marched;
     if (all_seen && (at_end || met)) return color + leaving_share * (seen_here - seen_mix);
+    // Where the reference does not see all of the cell's ends (it straddles what the
+    // reference cannot see), the found end is no guide: the march's point is taken if any.
     return met ? mix(color, marched, leaving_share) : color;
 }
 

@@ -120,8 +120,8 @@ def test_a_small_sphere_seen_from_the_harness_camera(gl_context: moderngl.Contex
 def test_the_built_in_glass_room_is_exact_at_rest(gl_context: moderngl.Context) -> None:
     """At the reference camera every glass pixel keeps the light its own stored path brought,
     also where the leaving ray's march would step over the surface that path ended on (near
-    the panels' edges seen through the sphere: 13 of its 2643 glass pixels, 35.8 dB, when
-    the march was taken over the stored end)."""
+    the panels' edges seen through the sphere: 4 of its 2643 glass pixels wrong, 39.4 dB, when
+    the march was taken over a stored path that explains the ray)."""
     scene = builtin_scene("glass")
     tracer = Raytracer(scene, gl_context)
     pipeline = WarpPipeline(gl_context)
