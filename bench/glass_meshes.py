@@ -10,6 +10,7 @@ water replaced:
 * ``sphere mesh``: the same sphere as a smooth mesh (icosphere, 5120 faces);
 * ``ellipsoid mesh``: that mesh squashed to 1 x 0.55 x 0.7 (anisotropic curvature);
 * ``blob mesh``: that mesh with low-frequency bumps (3 waves around, 2 up), squashed to 0.8;
+* ``spot``: examples/spot (CC0, 5856 faces) at twice its size;
 * ``bunny``: the 3k-triangle bunny of water_bunny.json.
 
 For each: the harness (bench/glass_warp.py's command, --no-predict) gives refractive PSNR of
@@ -74,6 +75,9 @@ def write_meshes(folder: Path) -> dict[str, dict[str, object]]:
         trimesh.Trimesh(vertices, sphere.faces, process=False).export(path)
         objects[name] = {"type": "mesh", "path": str(path), "translate": [0, 1.1, 0],
                          "smooth": True, "material": WATER}  # fmt: skip
+    spot = ROOT / "examples" / "spot" / "spot_triangulated.obj"
+    objects["spot"] = {"type": "mesh", "path": str(spot), "scale": 2.0, "translate": [0, 1.4, 0],
+                       "smooth": True, "material": WATER}  # fmt: skip
     room = json.loads(ROOM.read_text())
     bunny = room["objects"][-1]
     bunny["path"] = str((ROOM.parent / bunny["path"]).resolve())
