@@ -32,7 +32,7 @@ from rwarp.client.camera_path import Keyframe, RecordedPath, save_path
 from rwarp.common.cli import parse_vec3
 from rwarp.common.gl import create_context
 from rwarp.harness.paths import StopGoPath
-from rwarp.harness.run import HarnessSettings
+from rwarp.harness.settings import HarnessSettings
 
 PATHS = ("orbit", "strafe", "shake", "stopgo")
 METHODS = "stale,diffuse,full"

@@ -172,8 +172,9 @@ def _run_harness_command(args: argparse.Namespace) -> int:
     from rwarp.common.session_options import session_from_args
     from rwarp.harness.defaults import HARNESS_SESSION, HARNESS_SESSION_OPTIONS
     from rwarp.harness.netsim import NetworkProfile
-    from rwarp.harness.run import HarnessSettings, run_harness
+    from rwarp.harness.run import run_harness
     from rwarp.harness.scoring import parse_methods
+    from rwarp.harness.settings import HarnessSettings
 
     if (args.quick or args.cases is not None) and args.suite is None:
         raise UserError("--quick and --cases go with --suite stability")

@@ -15,7 +15,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -27,74 +27,17 @@ from rwarp.client.camera_path import CameraPath
 from rwarp.client.display import FrameLead
 from rwarp.client.receiver import ReceivedFrame
 from rwarp.client.warp import WarpPipeline, WarpResult, WarpSettings
-from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET, Camera
 from rwarp.common.cli import make_out_dir, user_gl_context
-from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
-from rwarp.common.session_params import DEFAULT_SCENE, SessionParams
-from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.errors import HarnessError
 from rwarp.harness.events import Reference, simulate, start_choice
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.outputs import ServerLog, color8, heat, save, write_outputs
 from rwarp.harness.paths import harness_path
-from rwarp.harness.scoring import ApparentAge, Method, score_frame
+from rwarp.harness.scoring import ApparentAge, score_frame
 from rwarp.harness.server import LocalServer, ReferenceSource, hello_for, scene_source
+from rwarp.harness.settings import UNSMOOTHED, HarnessSettings, Mode
 from rwarp.server.session_state import PREDICTION_SAMPLES
 from rwarp.server.stream_control import Choice
-
-Mode = tuple[str, bool]  # the references a method warps: (smoothing, predicted)
-UNSMOOTHED: Mode = ("off", False)
-
-
-@dataclass(frozen=True)
-class HarnessSettings:
-    """One harness run (the ``rwarp harness`` options)."""
-
-    methods: tuple[Method, ...]
-    scene: str = DEFAULT_SCENE  # a built-in name or a .json scene file
-    # What the harness asks the server for (width, height, guard band, codec); its scene is
-    # set to the name ``scene`` is served by, its smoothing per method.
-    session: SessionParams = HARNESS_SESSION
-    path: str = "orbit"
-    seconds: float = 3.0
-    display_hz: float = 60.0
-    render_ms: float | None = None  # None: the server's measured render + encode time
-    keep_frames: tuple[int, ...] = ()
-    flip: bool = True
-    eye: tuple[float, float, float] = START_EYE
-    target: tuple[float, float, float] = START_TARGET
-    fov_deg: float = START_FOV_DEG
-    server: str | None = None  # an rwarp serve to use instead of starting one
-    realtime: bool = False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
-    # The server renders for the pose predicted at display time, the lead being the median
-    # age of the frames shown so far (as ``rwarp view`` does unless --no-predict).
-    predict: bool = PREDICT_BY_DEFAULT
-
-    def __post_init__(self) -> None:
-        served = replace(self.session, scene=scene_source(self.scene).name)
-        object.__setattr__(self, "session", served)
-
-    def mode_of(self, method: Method) -> Mode:
-        """The references ``method`` warps: their smoothing and whether they are predicted."""
-        return method.smoothing, method.predict or self.predict
-
-    @property
-    def frames(self) -> int:
-        return max(1, round(self.seconds * self.display_hz))
-
-    def start_camera(self) -> Camera:
-        return Camera.look_at(np.array(self.eye), np.array(self.target), fov_y_deg=self.fov_deg)
-
-    def json(self) -> dict[str, Any]:
-        values = asdict(self)
-        session = values.pop("session")
-        del session["scene"]  # the served name; ``scene`` says where it came from
-        values.update(session)
-        values["methods"] = [method.name for method in self.methods]
-        values["early_exit"] = all(m.settings.early_exit for m in self.methods)
-        values["edge_fallback"] = all(m.settings.edge_fallback for m in self.methods)
-        values["frames"] = self.frames
-        return values
 
 
 def run_harness(

@@ -13,8 +13,8 @@ from rwarp.common.camera import START_EYE, START_TARGET, Camera
 from rwarp.common.session_params import DEFAULT_SCENE
 from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.netsim import NetworkProfile
-from rwarp.harness.run import HarnessSettings
 from rwarp.harness.scoring import parse_methods
+from rwarp.harness.settings import HarnessSettings
 from rwarp.harness.stability_checks import (
     Check,
     check_at_rest,

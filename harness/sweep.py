@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from rwarp.harness.netsim import NetworkProfile
-from rwarp.harness.run import HarnessSettings, run_harness
+from rwarp.harness.run import run_harness
+from rwarp.harness.settings import HarnessSettings
 
 
 def compact_ms(latency_ms: float) -> str:

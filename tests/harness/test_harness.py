@@ -28,7 +28,7 @@ from rwarp.harness.errors import HarnessError
 from rwarp.harness.events import Reference, camera_arrivals, shown_reference, simulate
 from rwarp.harness.netsim import NetworkProfile
 from rwarp.harness.paths import harness_path
-from rwarp.harness.run import HarnessSettings, run_harness
+from rwarp.harness.run import run_harness
 from rwarp.harness.scoring import (
     CSV_COLUMNS,
     MEAN_KEYS,
@@ -37,6 +37,7 @@ from rwarp.harness.scoring import (
     parse_methods,
 )
 from rwarp.harness.server import LocalServer
+from rwarp.harness.settings import HarnessSettings
 from rwarp.server.stream_control import MAX_WINDOW, Choice
 from tests.servers import free_port
 
