@@ -246,8 +246,8 @@ bool seen_along(vec3 origin, vec3 dir, uint own, out vec3 color, out float reach
         vec2 coords = reference_texel_coords(p);
         if (dot(p - ref_eye, ref_forward) <= 0.0 || any(lessThan(coords, vec2(-0.5)))
             || any(greaterThanEqual(coords, vec2(ref_size) - 0.5))) return false;
-        uvec4 g;
-        float behind = behind_seen(p, g);
+        uvec4 g = geometry_at(ivec2(floor(coords + 0.5)));
+        float behind = distance(p, ref_eye) - depth_of(g.x);
         if (transmissive(g) && behind >= 0.0 && (g.w & ID_MASK) != own) return false;
         if (is_background(g) || transmissive(g) || behind < 0.0
             || behind > 0.02 * depth_of(g.x) + (t - t_before)) continue;

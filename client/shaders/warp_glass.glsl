@@ -287,8 +287,8 @@ vec3 through_glass(ivec2 source_texel, uvec4 g, vec3 view_dir, vec3 normal) {
     vec4 w = end_cell.weights;
     bool explained = error < EXPLAINED_CHORD && max(max(w.x, w.y), max(w.z, w.w)) > 0.999;
     vec3 seen_here;
-    bool at_end = seen_in_reference(end_point, seen_here)
-               && (explained || !(met && reach < 0.99 * dot(end_point - origin, along)));
+    bool at_end = (explained || !(met && reach < 0.99 * dot(end_point - origin, along)))
+               && seen_in_reference(end_point, seen_here);
     met = met && !explained;
     seen_here = at_end ? seen_here : marched;
     if (all_seen && (at_end || met)) return color + leaving_share * (seen_here - seen_mix);
