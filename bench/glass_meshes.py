@@ -14,11 +14,11 @@ water replaced:
 * ``bunny``: the 3k-triangle bunny of water_bunny.json.
 
 For each: the harness (bench/glass_warp.py's command, --no-predict) gives refractive PSNR of
-stale, diffuse and full; a packed raytrace at the harness's start camera gives the share of
-refractive pixels whose path is direct, unfolded (one total reflection) or held, and how far
-the shading normal turns from one texel to the next (median, degrees); warps along the
-orbit (reference 0.19 s behind, the harness's typical age) split full's squared error by
-those classes.
+stale, diffuse and full; a packed raytrace at the harness's start camera (the room's own)
+gives the share of refractive pixels whose path is direct, unfolded (one total reflection) or
+held, and how far the shading normal turns from one texel to the next (median, degrees);
+warps along the orbit (reference 0.19 s behind, the harness's typical age) split full's
+squared error by those classes.
 """
 
 from __future__ import annotations
@@ -36,10 +36,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.glass_warp import harness_scores
 from rwarp.client.warp import WarpPipeline, WarpSettings
-from rwarp.common.camera import guard_band, start_camera
+from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
 from rwarp.common.packed_frame import HELD_BIT, ID_MASK, TRANSMISSIVE_BIT, UNFOLDED_BIT
 from rwarp.harness.paths import harness_path
+from rwarp.harness.settings import HarnessSettings
 from rwarp.server.builtin_scenes import load_scene
 from rwarp.server.raytracer import Raytracer
 from tests.common.reference_codec import octahedral_vectors
@@ -100,11 +101,17 @@ def classes(flags: np.ndarray) -> dict[str, np.ndarray]:
     return {"direct": glass & ~held & ~unfolded, "unfolded": unfolded, "held": held}
 
 
+def harness_start(scene_path: Path) -> Camera:
+    """The camera the harness starts its paths at for this scene (the room's own)."""
+    settings = HarnessSettings(methods=()).at_scene_camera(load_scene(scene_path).camera)
+    return settings.start_camera()
+
+
 def normal_turn(ctx: object, scene_path: Path) -> float:
     """Median angle (degrees) between the shading normals of neighbouring glass texels at the
     harness's start camera."""
     tracer = Raytracer(load_scene(scene_path), ctx)  # type: ignore[arg-type]
-    frame = tracer.render_packed(start_camera(), WIDTH, HEIGHT, "off", "lossless")
+    frame = tracer.render_packed(harness_start(scene_path), WIDTH, HEIGHT, "off", "lossless")
     tracer.release()
     flags = frame.planes["id_flags"]
     normals = octahedral_vectors(frame.planes["normal"], frame.quantisation.normal_bits)
@@ -122,7 +129,7 @@ def error_by_class(ctx: object, scene_path: Path) -> tuple[dict[str, float], dic
     """Share of refractive pixels, and of full's squared error on them, per path class."""
     tracer = Raytracer(load_scene(scene_path), ctx)  # type: ignore[arg-type]
     pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
-    orbit = harness_path("orbit", start_camera())
+    orbit = harness_path("orbit", harness_start(scene_path))
     pixels = dict.fromkeys(("direct", "unfolded", "held"), 0.0)
     error = dict(pixels)
     for t in np.linspace(0.3, 1.5, 6):
@@ -171,7 +178,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         for name, water in write_meshes(Path(folder)).items():
             path = scene_file(Path(folder), name, water)
-            scores = harness_scores(path, predict=False)
+            scores = harness_scores(path, False, [])
             share, error = error_by_class(ctx, path)
             turn = normal_turn(ctx, path)
             gain = scores["full"] - scores["diffuse"]
@@ -191,7 +198,8 @@ def main() -> None:
         "surface it meets inside; unfolded: after one total reflection; held: after more, or "
         "never) and full's squared error split by them, from warps along the orbit with the "
         "reference 0.19 s behind; the normal's turn between neighbouring glass texels at the "
-        "start camera.\n\n"
+        "start camera. The harness starts at the room's own camera (its default since "
+        "2026-12-24; earlier sections: the built-in scenes' start camera 0,5,9).\n\n"
         + markdown_table(COLUMNS, rows)
         + "\n\n![glass_meshes.png](bench/charts/glass_meshes.png)"
     )

@@ -12,16 +12,17 @@ Usage: python bench/glass_warp.py [--skip-harness] [--runs 5] [--no-record]
    from a reference with the guard band, after the 5 % + 3 deg move (target <= 1.3x).
 3. The harness on bench/scenes/glass_sphere.json, small_glass_sphere.json and water_bunny.json
    (coloured walls, a glass sphere of ior 1.5, the same at half its size, a water bunny of ior
-   1.33; the bunny needs ../shared/assets): orbit,
-   320x180, 50 ms one way, server 60 ms, --no-predict, then with prediction. Targets: full's
-   refractive PSNR >= diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as
-   good as without.
+   1.33; the bunny needs ../shared/assets): orbit from each scene's own camera (the
+   harness's default) and from the built-in scenes' start camera, 320x180, 50 ms one way,
+   server 60 ms, --no-predict, then with prediction. Targets: full's refractive PSNR >=
+   diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as good as without.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import statistics
 import subprocess
@@ -59,8 +60,8 @@ ACCURACY_COLUMNS = [
     "glass", "move", "stale", "diffuse", "full", "full - diffuse", "full - stale", "target",
 ]  # fmt: skip
 HARNESS_COLUMNS = [
-    "scene", "stale", "diffuse", "full", "full - diffuse", "full - stale", "full, predicting",
-    "target",
+    "scene", "start camera", "stale", "diffuse", "full", "full - diffuse", "full - stale",
+    "full, predicting", "target",
 ]  # fmt: skip
 
 
@@ -143,9 +144,17 @@ def timing_rows(ctx: object, runs: int) -> list[list[str]]:
     return rows
 
 
-def harness_scores(scene: Path, predict: bool) -> dict[str, float]:
+# The harness starts at the scene file's camera; the built-in scenes' start camera, from which
+# these spheres are small, is measured too.
+START_CAMERAS = {
+    "the scene's": [],
+    "built-in": ["--eye", "0,5,9", "--target", "0,1,-1", "--fov", "60"],
+}
+
+
+def harness_scores(scene: Path, predict: bool, camera: list[str]) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as out:
-        args = ["--scene", str(scene), *HARNESS, "--out", out]
+        args = ["--scene", str(scene), *HARNESS, *camera, "--out", out]
         args += [] if predict else ["--no-predict"]
         subprocess.run([sys.executable, "-m", "rwarp", "harness", *args], check=True)
         summary = json.loads((Path(out) / "summary.json").read_text())
@@ -154,16 +163,18 @@ def harness_scores(scene: Path, predict: bool) -> dict[str, float]:
 
 def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
     rows, charted = [], {}
-    for name in ("glass_sphere", "small_glass_sphere", "water_bunny"):
+    for name, (camera, options) in itertools.product(
+        ("glass_sphere", "small_glass_sphere", "water_bunny"), START_CAMERAS.items()
+    ):
         scene = ROOT / "bench" / "scenes" / f"{name}.json"
-        plain = harness_scores(scene, predict=False)
-        predicted = harness_scores(scene, predict=True)
-        charted[name] = plain
+        plain = harness_scores(scene, False, options)
+        predicted = harness_scores(scene, True, options)
+        charted[f"{name}, {camera}"] = plain
         over_diffuse = plain["full"] - plain["diffuse"]
         over_stale = plain["full"] - plain["stale"]
         met = over_diffuse >= 3.0 and over_stale >= 6.0 and predicted["full"] >= plain["full"]
         rows.append([
-            name, *(f"{plain[m]:.2f}" for m in ("stale", "diffuse", "full")),
+            name, camera, *(f"{plain[m]:.2f}" for m in ("stale", "diffuse", "full")),
             f"{over_diffuse:+.2f}", f"{over_stale:+.2f}", f"{predicted['full']:.2f}",
             "met" if met else "MISSED",
         ])  # fmt: skip
@@ -262,9 +273,11 @@ def main() -> None:
         body += (
             "\n\nThe harness (`rwarp harness --scene bench/scenes/S.json "
             + " ".join(HARNESS)
-            + " --no-predict`), refractive PSNR (psnr_refractive); the last column with "
-            "prediction on. Targets: full >= diffuse + 3 dB and >= stale + 6 dB, prediction "
-            "not worse.\n\n" + markdown_table(HARNESS_COLUMNS, rows)
+            + " --no-predict`), refractive PSNR (psnr_refractive), from the scene's own "
+            "camera (the default) and from the built-in scenes' start camera (`--eye 0,5,9 "
+            "--target 0,1,-1 --fov 60`); the last column with prediction on. Targets: full "
+            ">= diffuse + 3 dB and >= stale + 6 dB, prediction not worse.\n\n"
+            + markdown_table(HARNESS_COLUMNS, rows)
         )
     print(body)
     if not args.no_record:

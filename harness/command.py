@@ -8,7 +8,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET
 from rwarp.common.cli import USER_ERROR_EXIT, UserError, option_error, parse_vec3
 from rwarp.common.extras import MissingExtraError, require
 from rwarp.common.pose_prediction import PREDICT_BY_DEFAULT
@@ -83,9 +82,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "and the last; '' for none)",
     )
     add("--no-flip", dest="flip", action="store_false", help="skip FLIP (slow at large sizes)")
-    add("--eye", type=parse_vec3, default=START_EYE, help="start x,y,z")
-    add("--target", type=parse_vec3, default=START_TARGET)
-    add("--fov", type=float, default=START_FOV_DEG, help="vertical field of view, deg")
+    add("--eye", type=parse_vec3, help="start x,y,z (default: the scene's camera)")
+    add("--target", type=parse_vec3, help="start point looked at (default: the scene's)")
+    add("--fov", type=float, help="vertical field of view, deg (default: the scene's)")
     add("--realtime", action="store_true", help="through DelayProxy on the wall clock")
     add(
         "--predict",

@@ -59,8 +59,13 @@ def run_harness(
         scene = load_scene(settings.scene)  # the harness's own copy, for the ground truth
     except SceneError as error:
         raise HarnessError("scene", f": {error}") from None
+    settings = settings.at_scene_camera(scene.camera)
     try:
-        path = harness_path(settings.path, settings.start_camera())
+        start = settings.start_camera()
+    except ValueError as error:
+        raise HarnessError(None, f"start camera (--eye, --target, --fov): {error}") from None
+    try:
+        path = harness_path(settings.path, start)
     except (OSError, ValueError) as error:
         raise HarnessError("path", f" {settings.path}: {error}") from None
     if settings.realtime and any(method.smoothing != "off" for method in settings.methods):

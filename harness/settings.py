@@ -34,9 +34,11 @@ class HarnessSettings:
     render_ms: float | None = None  # None: the server's measured render + encode time
     keep_frames: tuple[int, ...] = ()
     flip: bool = True
-    eye: tuple[float, float, float] = START_EYE
-    target: tuple[float, float, float] = START_TARGET
-    fov_deg: float = START_FOV_DEG
+    # The start camera of the built-in paths; None: the scene's own (``at_scene_camera``), the
+    # built-in scenes' being START_EYE -> START_TARGET at START_FOV_DEG.
+    eye: tuple[float, float, float] | None = None
+    target: tuple[float, float, float] | None = None
+    fov_deg: float | None = None
     server: str | None = None  # an rwarp serve to use instead of starting one
     realtime: bool = False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
     # The server renders for the pose predicted at display time, the lead being the median
@@ -55,8 +57,23 @@ class HarnessSettings:
     def frames(self) -> int:
         return max(1, round(self.seconds * self.display_hz))
 
+    def at_scene_camera(self, camera: Camera) -> HarnessSettings:
+        """These settings with the start camera's unset parts taken from ``camera`` (the
+        scene's): what the user set stays."""
+        return replace(
+            self,
+            eye=_triple(camera.eye) if self.eye is None else self.eye,
+            target=_triple(camera.target) if self.target is None else self.target,
+            fov_deg=float(camera.fov_y_deg) if self.fov_deg is None else self.fov_deg,
+        )
+
     def start_camera(self) -> Camera:
-        return Camera.look_at(np.array(self.eye), np.array(self.target), fov_y_deg=self.fov_deg)
+        """The start camera; its unset parts the built-in scenes' (``at_scene_camera`` first
+        for a scene file's)."""
+        eye = START_EYE if self.eye is None else self.eye
+        target = START_TARGET if self.target is None else self.target
+        fov = START_FOV_DEG if self.fov_deg is None else self.fov_deg
+        return Camera.look_at(np.array(eye), np.array(target), fov_y_deg=fov)
 
     def json(self) -> dict[str, Any]:
         values = asdict(self)
@@ -68,3 +85,8 @@ class HarnessSettings:
         values["edge_fallback"] = all(m.settings.edge_fallback for m in self.methods)
         values["frames"] = self.frames
         return values
+
+
+def _triple(vector: np.ndarray) -> tuple[float, float, float]:
+    x, y, z = (round(float(v), 9) for v in vector)  # JSON-friendly, float noise dropped
+    return x, y, z

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 from typing import TypedDict
 
 from rwarp.client.camera_path import CameraPath, Keyframe, OrbitPath, RecordedPath, StrafePath
-from rwarp.common.camera import START_EYE, START_TARGET, Camera
+from rwarp.common.camera import START_EYE, START_FOV_DEG, START_TARGET, Camera
 from rwarp.common.session_params import DEFAULT_SCENE
 from rwarp.harness.defaults import HARNESS_SESSION
 from rwarp.harness.netsim import NetworkProfile
@@ -53,6 +53,7 @@ class Case:
     path: str | PathMaker = "orbit"
     eye: tuple[float, float, float] = START_EYE
     target: tuple[float, float, float] = START_TARGET
+    fov_deg: float = START_FOV_DEG
     network: NetworkProfile = NETWORK
     quick_network: NetworkProfile | None = None  # None: ``network``
     quick_check: Check | None = None  # None: ``check``
@@ -94,6 +95,7 @@ class Case:
             flip=flip,
             eye=self.eye,
             target=self.target,
+            fov_deg=self.fov_deg,
             server=server,
             predict=self.predict,
         )
