@@ -12,10 +12,12 @@ Usage: python bench/glass_warp.py [--skip-harness] [--runs 5] [--no-record]
    from a reference with the guard band, after the 5 % + 3 deg move (target <= 1.3x).
 3. The harness on bench/scenes/glass_sphere.json, small_glass_sphere.json and water_bunny.json
    (coloured walls, a glass sphere of ior 1.5, the same at half its size, a water bunny of ior
-   1.33; the bunny needs ../shared/assets): orbit from each scene's own camera (the
-   harness's default) and from the built-in scenes' start camera, 320x180, 50 ms one way,
-   server 60 ms, --no-predict, then with prediction. Targets: full's refractive PSNR >=
-   diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as good as without.
+   1.33; the bunny needs ../shared/assets) and examples/glass.json (a glass sphere, water
+   spot and a sheet before coloured walls, lit by the studio HDR): orbit from each scene's
+   own camera (the harness's default) and from the built-in scenes' start camera, 320x180,
+   50 ms one way, server 60 ms, --no-predict, then with prediction. Targets: full's
+   refractive PSNR >= diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as
+   good as without.
 """
 
 from __future__ import annotations
@@ -161,12 +163,28 @@ def harness_scores(scene: Path, predict: bool, camera: list[str]) -> dict[str, f
     return {m: float(v["psnr_refractive"]) for m, v in summary["methods"].items()}
 
 
+def renamed_copy(scene: Path, folder: Path, name: str) -> Path:
+    """``scene`` as ``folder/name.json``, its file paths made absolute: a server offers a file
+    by its stem, and examples/glass.json's is a built-in scene's name."""
+    data = json.loads(scene.read_text())
+    for item in [data.get("environment", {}), *data["objects"]]:
+        if "path" in item:
+            item["path"] = str((scene.parent / item["path"]).resolve())
+    copy = folder / f"{name}.json"
+    copy.write_text(json.dumps(data))
+    return copy
+
+
 def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
     rows, charted = [], {}
-    for name, (camera, options) in itertools.product(
-        ("glass_sphere", "small_glass_sphere", "water_bunny"), START_CAMERAS.items()
+    copies = Path(tempfile.mkdtemp())
+    scenes = {name: ROOT / "bench" / "scenes" / f"{name}.json"
+              for name in ("glass_sphere", "small_glass_sphere", "water_bunny")}  # fmt: skip
+    # A glass sphere, water (spot) and a sheet before coloured walls, in the studio HDR.
+    scenes["examples/glass"] = renamed_copy(ROOT / "examples" / "glass.json", copies, "example")
+    for (name, scene), (camera, options) in itertools.product(
+        scenes.items(), START_CAMERAS.items()
     ):
-        scene = ROOT / "bench" / "scenes" / f"{name}.json"
         plain = harness_scores(scene, False, options)
         predicted = harness_scores(scene, True, options)
         charted[f"{name}, {camera}"] = plain
