@@ -291,7 +291,8 @@ def main() -> None:
         body += (
             "\n\nThe harness (`rwarp harness --scene bench/scenes/S.json "
             + " ".join(HARNESS)
-            + " --no-predict`), refractive PSNR (psnr_refractive), from the scene's own "
+            + " --no-predict`; examples/glass.json as a copy named example.json), "
+            "refractive PSNR (psnr_refractive), from the scene's own "
             "camera (the default) and from the built-in scenes' start camera (`--eye 0,5,9 "
             "--target 0,1,-1 --fov 60`); the last column with prediction on. Targets: full "
             ">= diffuse + 3 dB and >= stale + 6 dB, prediction not worse.\n\n"
