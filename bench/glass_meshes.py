@@ -11,7 +11,10 @@ water replaced:
 * ``ellipsoid mesh``: that mesh squashed to 1 x 0.55 x 0.7 (anisotropic curvature);
 * ``blob mesh``: that mesh with low-frequency bumps (3 waves around, 2 up), squashed to 0.8;
 * ``spot``: examples/spot (CC0, 5856 faces) at twice its size;
-* ``bunny``: the 3k-triangle bunny of water_bunny.json.
+* ``bunny``: the 3k-triangle bunny of water_bunny.json;
+* ``wavy pool``: a box of water on the floor (3 x 0.9 x 2.2) whose top carries waves 0.06
+  high, 1.1 and 0.9 long (normals written in the OBJ: waves on top, flat sides), over floor
+  tiles in the walls' colours.
 
 For each: the harness (bench/glass_warp.py's command, --no-predict) gives refractive PSNR of
 stale, diffuse and full; a packed raytrace at the harness's start camera (the room's own)
@@ -24,6 +27,7 @@ squared error by those classes.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import tempfile
@@ -55,8 +59,66 @@ COLUMNS = [
 ]  # fmt: skip
 
 
-def write_meshes(folder: Path) -> dict[str, dict[str, object]]:
-    """The water objects of the scenes, meshes written as OBJ into ``folder``."""
+def write_pool(path: Path) -> list[dict[str, object]]:
+    """The wavy pool as an OBJ at ``path`` (closed by position; per-corner normals), and its
+    objects: the tiles under it, then the water."""
+    n, (x0, x1), (z0, z1), (bottom, level, height) = 48, (-1.5, 1.5), (-1.1, 1.1), (0.02, 0.9, 0.06)
+    kx, kz = 2 * np.pi / 1.1, 2 * np.pi / 0.9
+
+    def top(x: float, z: float) -> float:
+        return level + height * np.sin(kx * x) * np.cos(kz * z)
+
+    def top_normal(x: float, z: float) -> tuple[float, ...]:
+        slope_x = height * kx * np.cos(kx * x) * np.cos(kz * z)
+        slope_z = -height * kz * np.sin(kx * x) * np.sin(kz * z)
+        normal = np.array([-slope_x, 1.0, -slope_z])
+        return tuple(normal / np.linalg.norm(normal))
+
+    points: dict[tuple[float, ...], int] = {}
+    normals: list[tuple[float, ...]] = []
+    faces: list[str] = []
+
+    def corner(point: tuple[float, float, float], normal: tuple[float, ...]) -> str:
+        index = points.setdefault(tuple(np.round(point, 9)), len(points) + 1)
+        normals.append(normal)
+        return f"{index}//{len(normals)}"
+
+    def quad(corners: list[tuple[float, float, float]], normal_of: object) -> None:
+        ids = [corner(c, normal_of(c)) for c in corners]  # type: ignore[operator]
+        faces.extend([f"f {ids[0]} {ids[1]} {ids[2]}", f"f {ids[0]} {ids[2]} {ids[3]}"])
+
+    xs, zs = np.linspace(x0, x1, n + 1), np.linspace(z0, z1, n + 1)
+    for i, j in itertools.product(range(n), range(n)):
+        a, b, c, d = xs[i], xs[i + 1], zs[j], zs[j + 1]
+        quad([(a, top(a, c), c), (a, top(a, d), d), (b, top(b, d), d), (b, top(b, c), c)],
+             lambda p: top_normal(p[0], p[2]))  # fmt: skip
+        quad([(a, bottom, c), (b, bottom, c), (b, bottom, d), (a, bottom, d)],
+             lambda p: (0.0, -1.0, 0.0))  # fmt: skip
+    edges = [
+        ([(x, z1) for x in xs], (0.0, 0.0, 1.0)),
+        ([(x, z0) for x in xs[::-1]], (0.0, 0.0, -1.0)),
+        ([(x1, z) for z in zs[::-1]], (1.0, 0.0, 0.0)),
+        ([(x0, z) for z in zs], (-1.0, 0.0, 0.0)),
+    ]
+    for along, outward in edges:
+        for (a, c), (b, d) in itertools.pairwise(along):
+            quad([(a, bottom, c), (b, bottom, d), (b, top(b, d), d), (a, top(a, c), c)],
+                 lambda p, o=outward: o)  # fmt: skip
+    lines = [f"v {p[0]:.9f} {p[1]:.9f} {p[2]:.9f}" for p in points]
+    lines += [f"vn {v[0]:.9f} {v[1]:.9f} {v[2]:.9f}" for v in normals]
+    path.write_text("\n".join(lines + faces) + "\n")
+    colours = [[0.85, 0.2, 0.2], [0.95, 0.8, 0.2], [0.2, 0.7, 0.3], [0.2, 0.35, 0.85]]
+    tiles: list[dict[str, object]] = [
+        {"type": "quad", "corner": [x0 + 0.5 * i, 0.001, z1 - 0.55 * j], "edge_u": [0.5, 0, 0],
+         "edge_v": [0, 0, -0.55], "material": {"albedo": colours[(i + j) % 4]}}
+        for i, j in itertools.product(range(6), range(4))
+    ]  # fmt: skip
+    return [*tiles, {"type": "mesh", "path": str(path), "smooth": True, "material": WATER}]
+
+
+def write_meshes(folder: Path) -> dict[str, list[dict[str, object]]]:
+    """The water objects of the scenes (with what else a scene adds), meshes written as OBJ
+    into ``folder``."""
     import trimesh
 
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
@@ -83,12 +145,14 @@ def write_meshes(folder: Path) -> dict[str, dict[str, object]]:
     bunny = room["objects"][-1]
     bunny["path"] = str((ROOM.parent / bunny["path"]).resolve())
     objects["bunny"] = bunny
-    return objects
+    scenes = {name: [water] for name, water in objects.items()}
+    scenes["wavy pool"] = write_pool(folder / "wavy_pool.obj")
+    return scenes
 
 
-def scene_file(folder: Path, name: str, water: dict[str, object]) -> Path:
+def scene_file(folder: Path, name: str, water: list[dict[str, object]]) -> Path:
     room = json.loads(ROOM.read_text())
-    room["objects"][-1] = water
+    room["objects"][-1:] = water
     path = folder / (name.replace(" ", "_") + ".json")
     path.write_text(json.dumps(room))
     return path
