@@ -221,8 +221,9 @@ def chart(names: list[str], gains: list[float], turns: list[float], path: Path) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, ax = plt.subplots(figsize=(8, 3.8))
     bars = ax.bar(names, gains, color="tab:blue")
+    ax.tick_params(axis="x", labelrotation=20)
     ax.axhline(3.0, color="tab:red", linestyle="--", label="target: full - diffuse >= 3 dB")
     for bar, turn in zip(bars, turns, strict=True):
         ax.annotate(f"{turn:.1f}°/texel", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
