@@ -13,8 +13,8 @@ water replaced:
 * ``spot``: examples/spot (CC0, 5856 faces) at twice its size;
 * ``bunny``: the 3k-triangle bunny of water_bunny.json;
 * ``wavy pool``: a box of water on the floor (3 x 0.9 x 2.2) whose top carries waves 0.06
-  high, 1.1 and 0.9 long (normals written in the OBJ: waves on top, flat sides), over floor
-  tiles in the walls' colours.
+  high, 1.1 and 0.9 long, over floor tiles in the walls' colours (the OBJ's normals keep
+  its edges sharp: the loader splits vertices there and smooths within each side).
 
 For each: the harness (bench/glass_warp.py's command, --no-predict) gives refractive PSNR of
 stale, diffuse and full; a packed raytrace at the harness's start camera (the room's own)
@@ -60,8 +60,9 @@ COLUMNS = [
 
 
 def write_pool(path: Path) -> list[dict[str, object]]:
-    """The wavy pool as an OBJ at ``path`` (closed by position; per-corner normals), and its
-    objects: the tiles under it, then the water."""
+    """The wavy pool as an OBJ at ``path`` (closed by position; a normal per corner, the
+    waves' on top and flat on the sides and bottom), and its objects: the tiles under it,
+    then the water."""
     n, (x0, x1), (z0, z1), (bottom, level, height) = 48, (-1.5, 1.5), (-1.1, 1.1), (0.02, 0.9, 0.06)
     kx, kz = 2 * np.pi / 1.1, 2 * np.pi / 0.9
 

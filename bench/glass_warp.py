@@ -177,7 +177,8 @@ def renamed_copy(scene: Path, folder: Path, name: str) -> Path:
 
 def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
     rows, charted = [], {}
-    copies = Path(tempfile.mkdtemp())
+    folder = tempfile.TemporaryDirectory()
+    copies = Path(folder.name)
     scenes = {name: ROOT / "bench" / "scenes" / f"{name}.json"
               for name in ("glass_sphere", "small_glass_sphere", "water_bunny")}  # fmt: skip
     # A glass sphere, water (spot) and a sheet before coloured walls, in the studio HDR.
@@ -197,6 +198,7 @@ def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
             "met" if met else "MISSED",
         ])  # fmt: skip
         print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+    folder.cleanup()
     return rows, charted
 
 

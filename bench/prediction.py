@@ -33,6 +33,7 @@ from rwarp.common.cli import parse_vec3
 from rwarp.common.gl import create_context
 from rwarp.harness.paths import StopGoPath
 from rwarp.harness.settings import HarnessSettings
+from rwarp.server.builtin_scenes import load_scene
 
 PATHS = ("orbit", "strafe", "shake", "stopgo")
 METHODS = "stale,diffuse,full"
@@ -45,8 +46,10 @@ def path_option(out: Path, path: str, args: argparse.Namespace) -> str:
     at 0.5 s is a rendered camera), written as a path file at 600 keyframes per second."""
     if not path.startswith("stopgo@"):
         return path
-    eye, target = (parse_vec3(v) for v in (args.eye or "0,5,9", args.target or "0,1,-1"))
-    start = HarnessSettings(methods=(), eye=eye, target=target).start_camera()
+    eye, target = (parse_vec3(v) if v else None for v in (args.eye, args.target))
+    scene_camera = load_scene(args.scene).camera
+    settings = HarnessSettings(methods=(), eye=eye, target=target)
+    start = settings.at_scene_camera(scene_camera).start_camera()
     moving = float(path.removeprefix("stopgo@"))
     stopgo = StopGoPath(start, moving_s=moving, still_s=1.0 - moving)
     times = [k / 600 for k in range(math.ceil(600 * args.seconds) + 1)]
@@ -89,7 +92,7 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, help="keep the runs in DIR")
     parser.add_argument("--scene", default="thesis", help="a built-in scene or a .json file")
     parser.add_argument("--paths", default=",".join(PATHS), help="comma-separated")
-    parser.add_argument("--eye", help="start camera x,y,z (default: the harness's)")
+    parser.add_argument("--eye", help="start camera x,y,z (default: the scene's)")
     parser.add_argument("--target", help="start target x,y,z")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as temporary:

@@ -35,10 +35,13 @@ class HarnessSettings:
     keep_frames: tuple[int, ...] = ()
     flip: bool = True
     # The start camera of the built-in paths; None: the scene's own (``at_scene_camera``), the
-    # built-in scenes' being START_EYE -> START_TARGET at START_FOV_DEG.
+    # built-in scenes' being START_EYE -> START_TARGET at START_FOV_DEG. ``up`` (no option):
+    # None is +Y, else the scene camera's own, where +Y does not give its pose (a camera
+    # looking straight down, a rolled one).
     eye: tuple[float, float, float] | None = None
     target: tuple[float, float, float] | None = None
     fov_deg: float | None = None
+    up: tuple[float, float, float] | None = None
     server: str | None = None  # an rwarp serve to use instead of starting one
     realtime: bool = False  # through proxy.DelayProxy on the wall clock (harness/realtime.py)
     # The server renders for the pose predicted at display time, the lead being the median
@@ -65,6 +68,7 @@ class HarnessSettings:
             eye=_triple(camera.eye) if self.eye is None else self.eye,
             target=_triple(camera.target) if self.target is None else self.target,
             fov_deg=float(camera.fov_y_deg) if self.fov_deg is None else self.fov_deg,
+            up=self.up if self.up is not None or _up_is_y(camera) else _triple(camera.up),
         )
 
     def start_camera(self) -> Camera:
@@ -73,7 +77,8 @@ class HarnessSettings:
         eye = START_EYE if self.eye is None else self.eye
         target = START_TARGET if self.target is None else self.target
         fov = START_FOV_DEG if self.fov_deg is None else self.fov_deg
-        return Camera.look_at(np.array(eye), np.array(target), fov_y_deg=fov)
+        up = (0.0, 1.0, 0.0) if self.up is None else self.up
+        return Camera.look_at(np.array(eye), np.array(target), np.array(up), fov_y_deg=fov)
 
     def json(self) -> dict[str, Any]:
         values = asdict(self)
@@ -90,3 +95,12 @@ class HarnessSettings:
 def _triple(vector: np.ndarray) -> tuple[float, float, float]:
     x, y, z = (round(float(v), 9) for v in vector)  # JSON-friendly, float noise dropped
     return x, y, z
+
+
+def _up_is_y(camera: Camera) -> bool:
+    """Whether looking at ``camera``'s target with +Y up gives its pose."""
+    try:
+        upright = Camera.look_at(camera.eye, camera.target, fov_y_deg=camera.fov_y_deg)
+    except ValueError:  # looking straight up or down
+        return False
+    return bool(np.allclose(upright.pose, camera.pose, atol=1e-9))

@@ -40,12 +40,16 @@ WIDTH, HEIGHT = 96, 54
 
 @pytest.fixture
 def scene_file(tmp_path: Path) -> Path:
-    path = tmp_path / "own_camera.json"
-    path.write_text(json.dumps(SCENE))
+    return write_scene(tmp_path, SCENE["camera"])  # type: ignore[arg-type]
+
+
+def write_scene(folder: Path, camera: dict[str, object]) -> Path:
+    path = folder / "own_camera.json"
+    path.write_text(json.dumps({**SCENE, "camera": camera}))
     return path
 
 
-def run(ctx: moderngl.Context, scene: Path, out: Path, **camera: object) -> dict:
+def run(ctx: moderngl.Context, scene: Path, out: Path, **changes: object) -> dict:
     settings = HarnessSettings(
         methods=tuple(parse_methods("stale")),
         scene=str(scene),
@@ -54,7 +58,7 @@ def run(ctx: moderngl.Context, scene: Path, out: Path, **camera: object) -> dict
         render_ms=20.0,
         keep_frames=(0,),
         flip=False,
-        **camera,  # type: ignore[arg-type]
+        **changes,  # type: ignore[arg-type]
     )
     return run_harness(settings, NetworkProfile(latency_ms=20.0), out, ctx)
 
@@ -83,19 +87,38 @@ def test_the_paths_start_at_the_scene_files_camera(
     assert not np.array_equal(shown, start)  # the built-in start camera sees another picture
 
 
-def test_each_option_overrides_its_part_of_the_scene_camera(
-    ctx: moderngl.Context, scene_file: Path, tmp_path: Path
+@pytest.mark.parametrize(
+    "option",
+    [{"eye": (2.5, 1.0, 1.5)}, {"target": (-0.5, 0.2, 0.3)}, {"fov_deg": 70.0}],
+    ids=["eye", "target", "fov"],
+)
+def test_each_option_replaces_only_its_part_of_the_scene_camera(
+    ctx: moderngl.Context, scene_file: Path, tmp_path: Path, option: dict[str, object]
 ) -> None:
-    summary = run(ctx, scene_file, tmp_path / "run", eye=(2.5, 1.0, 1.5))["settings"]
-    assert list(summary["eye"]) == [2.5, 1.0, 1.5]
-    assert np.allclose(summary["target"], TARGET)
-    assert summary["fov_deg"] == pytest.approx(FOV)
+    summary = run(ctx, scene_file, tmp_path / "run", **option)["settings"]
+    scene = {"eye": EYE, "target": TARGET, "fov_deg": FOV, **option}
+    for key, value in scene.items():
+        assert np.allclose(summary[key], value), key
 
 
-def test_a_built_in_scene_keeps_the_start_camera(ctx: moderngl.Context, tmp_path: Path) -> None:
+def test_a_camera_looking_straight_down_keeps_its_up(ctx: moderngl.Context, tmp_path: Path) -> None:
+    # +Y up cannot look straight down: the scene's own up (-Z) is kept, and frame 0 is what
+    # that camera sees (the orbit turns about the vertical with +Y up: strafe, which keeps the
+    # start's axes).
+    camera = {"eye": [0.2, 6.0, -0.1], "target": [0.2, 0.0, -0.1], "up": [0, 0, -1]}
+    scene = write_scene(tmp_path, camera)
+    summary = run(ctx, scene, tmp_path / "run", path="strafe")
+    assert np.allclose(summary["settings"]["up"], (0.0, 0.0, -1.0))
+    shown = np.asarray(Image.open(tmp_path / "run" / "images" / "frame_00000_truth.png"))
+    own = load_scene(str(scene)).camera
+    assert np.array_equal(shown, truth_at(ctx, scene, own))
+
+
+def test_a_built_in_scene_keeps_the_start_camera() -> None:
     settings = HarnessSettings(methods=()).at_scene_camera(load_scene("thesis").camera)
     assert np.allclose(settings.eye, START_EYE)
-    assert np.allclose(settings.start_camera().pose, load_scene("thesis").camera.pose)
+    assert settings.up is None  # +Y
+    assert np.array_equal(settings.start_camera().pose, load_scene("thesis").camera.pose)
 
 
 @pytest.mark.parametrize(
@@ -111,6 +134,7 @@ def test_a_bad_start_camera_is_one_line(
     named: str,
 ) -> None:
     args = ["harness", "--scene", str(scene_file), "--out", str(tmp_path / "out"), *options]
+    args += ["--seconds", "0.05", "--width", "32", "--height", "18", "--no-flip", "--no-report"]
     assert main(args) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1
