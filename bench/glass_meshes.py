@@ -38,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table, save_chart
-from bench.glass_warp import harness_scores
+from bench.glass_warp import harness_scores, scene_data
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
@@ -142,17 +142,14 @@ def write_meshes(folder: Path) -> dict[str, list[dict[str, object]]]:
     spot = ROOT / "examples" / "spot" / "spot_triangulated.obj"
     objects["spot"] = {"type": "mesh", "path": str(spot), "scale": 2.0, "translate": [0, 1.4, 0],
                        "smooth": True, "material": WATER}  # fmt: skip
-    room = json.loads(ROOM.read_text())
-    bunny = room["objects"][-1]
-    bunny["path"] = str((ROOM.parent / bunny["path"]).resolve())
-    objects["bunny"] = bunny
+    objects["bunny"] = scene_data(ROOM)["objects"][-1]
     scenes = {name: [water] for name, water in objects.items()}
     scenes["wavy pool"] = write_pool(folder / "wavy_pool.obj")
     return scenes
 
 
 def scene_file(folder: Path, name: str, water: list[dict[str, object]]) -> Path:
-    room = json.loads(ROOM.read_text())
+    room = scene_data(ROOM)
     room["objects"][-1:] = water
     path = folder / (name.replace(" ", "_") + ".json")
     path.write_text(json.dumps(room))

@@ -32,6 +32,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -163,15 +164,21 @@ def harness_scores(scene: Path, predict: bool, camera: list[str]) -> dict[str, f
     return {m: float(v["psnr_refractive"]) for m, v in summary["methods"].items()}
 
 
-def renamed_copy(scene: Path, folder: Path, name: str) -> Path:
-    """``scene`` as ``folder/name.json``, its file paths made absolute: a server offers a file
-    by its stem, and examples/glass.json's is a built-in scene's name."""
-    data = json.loads(scene.read_text())
+def scene_data(scene: Path) -> dict[str, Any]:
+    """A scene file's JSON with its file paths (meshes, environment) made absolute, so that a
+    copy of it, or of its objects, may live in another folder."""
+    data: dict[str, Any] = json.loads(scene.read_text())
     for item in [data.get("environment", {}), *data["objects"]]:
         if "path" in item:
             item["path"] = str((scene.parent / item["path"]).resolve())
+    return data
+
+
+def renamed_copy(scene: Path, folder: Path, name: str) -> Path:
+    """``scene`` as ``folder/name.json``: a server offers a file by its stem, and
+    examples/glass.json's is a built-in scene's name."""
     copy = folder / f"{name}.json"
-    copy.write_text(json.dumps(data))
+    copy.write_text(json.dumps(scene_data(scene)))
     return copy
 
 
