@@ -22,8 +22,12 @@ demo: setup
 		$(if $(DEMO_FIGURE_TO),--copy-to $(DEMO_FIGURE_TO))
 	@echo "demo: open out/demo/report.html (a real server and client over loopback; one run per one-way latency, 25/50/100 ms, each with its own report); the figure: out/demo/latency_100ms/figure.png"
 
+# Two workers, one per core of the CI machine: many tests wait on sockets and timers more than
+# they compute. --dist loadfile keeps each file on one worker (module fixtures run once).
+# Measured on the 2-core EPYC: 270 s against 467 s in one process (BENCHMARKS.md, "Test suite").
+TEST_WORKERS ?= 2
 test: setup test-deps
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint: setup
 	$(BIN)/ruff check rwarp common server client harness tests bench

@@ -21,7 +21,11 @@ stale, diffuse and full; a packed raytrace at the harness's start camera (the ro
 gives the share of refractive pixels whose path is direct, unfolded (one total reflection) or
 held, and how far the shading normal turns from one texel to the next (median, degrees);
 warps along the orbit (reference 0.19 s behind, the harness's typical age) split full's
-squared error by those classes.
+squared error by those classes. The same warps give a bound for any refraction layer that
+stores light per reference texel: the light each glass texel's point shows *from the new
+eye* (the nearest pixel of a 4x truth at the new camera: a light field over every view
+direction, exact), resampled bilinearly to the display pixels that see the same object; the
+reference's own composite resampled so is the ``diffuse`` figure it is compared with.
 """
 
 from __future__ import annotations
@@ -42,11 +46,13 @@ from bench.glass_warp import harness_scores, scene_data
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
+from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import HELD_BIT, ID_MASK, TRANSMISSIVE_BIT, UNFOLDED_BIT
 from rwarp.harness.paths import harness_path
 from rwarp.harness.settings import HarnessSettings
 from rwarp.server.builtin_scenes import load_scene
 from rwarp.server.raytracer import Raytracer
+from tests.client.reference import clip_to_pixel, project
 from tests.common.reference_codec import octahedral_vectors
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,6 +62,7 @@ WIDTH, HEIGHT = 320, 180
 COLUMNS = [
     "water", "stale", "diffuse", "full", "full - diffuse", "direct / unfolded / held px",
     "full's error: direct / unfolded / held", "normal turn per texel",
+    "per-texel light: reference / exact from the new eye",
 ]  # fmt: skip
 
 
@@ -213,6 +220,63 @@ def error_by_class(ctx: object, scene_path: Path) -> tuple[dict[str, float], dic
             {k: v / total_error for k, v in error.items()})  # fmt: skip
 
 
+def _pixel_coordinates(points: np.ndarray, layers: LayerSet) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (column, row) of world points in ``layers``' image, texel centres integral."""
+    clip = project(points.astype(np.float64), 1.0, layers.view, layers.proj)
+    row, col = np.moveaxis(clip_to_pixel(clip, layers.width, layers.height), -1, 0)
+    return col - 0.5, row - 0.5
+
+
+def _bilinear(image: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+    c0 = np.floor(col).astype(int)
+    r0 = np.floor(row).astype(int)
+    total = np.zeros((*col.shape, 3))
+    for dr, dc in itertools.product((0, 1), (0, 1)):
+        weight = (col - c0 if dc else 1 - (col - c0)) * (row - r0 if dr else 1 - (row - r0))
+        r = np.clip(r0 + dr, 0, image.shape[0] - 1)
+        c = np.clip(c0 + dc, 0, image.shape[1] - 1)
+        total += weight[..., None] * image[r, c]
+    return total
+
+
+def per_texel_bound(ctx: object, scene_path: Path, scale: int = 4) -> tuple[float, float]:
+    """Refractive PSNR of light stored per reference texel and resampled to the display: the
+    reference's composite, and the exact light each texel's point shows from the new eye."""
+    scene = load_scene(scene_path)
+    glass = [i for i, o in enumerate(scene.objects) if o.material.transmission > 0]
+    tracer = Raytracer(scene, ctx)  # type: ignore[arg-type]
+    orbit = harness_path("orbit", harness_start(scene_path))
+    count, error = 0, np.zeros(2)
+    for t in np.linspace(0.3, 1.5, 6):
+        reference, current = orbit.at(t - 0.19), orbit.at(t)
+        ref = tracer.render(*guard_band(reference, WIDTH, HEIGHT, 0.3), "off")
+        truth = tracer.render(current, WIDTH, HEIGHT, "off")
+        fine = tracer.render(current, scale * WIDTH, scale * HEIGHT, "off")
+        col, row = _pixel_coordinates(ref.diffuse_position, fine)
+        c = np.clip(np.round(col).astype(int), 0, fine.width - 1)
+        r = np.clip(np.round(row).astype(int), 0, fine.height - 1)
+        depth = np.linalg.norm(ref.diffuse_position - ref.eye, axis=-1)
+        seen = (
+            (fine.object_id[r, c] == ref.object_id)
+            & (np.linalg.norm(fine.diffuse_position[r, c] - ref.diffuse_position, axis=-1)
+               < 0.02 * depth)
+            & np.isin(ref.object_id, glass)
+        )  # fmt: skip
+        exact = np.where(seen[..., None], fine.final[r, c], ref.final)
+        col, row = _pixel_coordinates(truth.diffuse_position, ref)
+        nearest = (np.clip(np.round(row).astype(int), 0, ref.height - 1),
+                   np.clip(np.round(col).astype(int), 0, ref.width - 1))  # fmt: skip
+        mask = np.isin(truth.object_id, glass) & (ref.object_id[nearest] == truth.object_id)
+        want = np.clip(truth.final[mask], 0.0, 1.0)
+        for k, light in enumerate((ref.final, exact)):
+            got = np.clip(_bilinear(light, col, row)[mask], 0.0, 1.0)
+            error[k] += float(np.sum(np.mean((got - want) ** 2, axis=-1)))
+        count += int(mask.sum())
+    tracer.release()
+    psnr = 10.0 * np.log10(count / error)
+    return float(psnr[0]), float(psnr[1])
+
+
 def chart(names: list[str], gains: list[float], turns: list[float], path: Path) -> None:
     import matplotlib
 
@@ -244,6 +308,7 @@ def main() -> None:
             scores = harness_scores(path, False, [])
             share, error = error_by_class(ctx, path)
             turn = normal_turn(ctx, path)
+            bound = per_texel_bound(ctx, path)
             gain = scores["full"] - scores["diffuse"]
             gains.append(gain)
             turns.append(turn)
@@ -251,6 +316,7 @@ def main() -> None:
                 name, *(f"{scores[m]:.2f}" for m in ("stale", "diffuse", "full")), f"{gain:+.2f}",
                 " / ".join(f"{100 * share[k]:.0f} %" for k in share),
                 " / ".join(f"{100 * error[k]:.0f} %" for k in error), f"{turn:.2f}°",
+                f"{bound[0]:.2f} / {bound[1]:.2f}",
             ])  # fmt: skip
             print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
     chart([r[0] for r in rows], gains, turns, ROOT / "bench" / "charts" / "glass_meshes.png")
@@ -261,8 +327,11 @@ def main() -> None:
         "surface it meets inside; unfolded: after one total reflection; held: after more, or "
         "never) and full's squared error split by them, from warps along the orbit with the "
         "reference 0.19 s behind; the normal's turn between neighbouring glass texels at the "
-        "start camera. The harness starts at the room's own camera (its default since "
-        "2026-12-24; earlier sections: the built-in scenes' start camera 0,5,9).\n\n"
+        "start camera; light stored per reference texel and resampled to the display (the "
+        "reference's composite, and the exact light each texel's point shows from the new eye: "
+        "what any layer of light sampled per texel gives at best). The harness starts at the "
+        "room's own camera (its default since 2026-12-24; earlier sections: the built-in "
+        "scenes' start camera 0,5,9).\n\n"
         + markdown_table(COLUMNS, rows)
         + "\n\n![glass_meshes.png](bench/charts/glass_meshes.png)"
     )
