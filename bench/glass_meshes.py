@@ -22,10 +22,10 @@ gives the share of refractive pixels whose path is direct, unfolded (one total r
 held, and how far the shading normal turns from one texel to the next (median, degrees);
 warps along the orbit (reference 0.19 s behind, the harness's typical age) split full's
 squared error by those classes. The same orbit samples give a bound for any refraction
-layer that stores light per reference texel: the light each glass texel's point shows *from the new
-eye* (the nearest pixel of a 4x truth at the new camera: a light field over every view
-direction, exact), resampled bilinearly to the display pixels that see the same object; the
-reference's own composite resampled so is the ``diffuse`` figure it is compared with.
+layer that stores light per reference texel: the light each glass texel's point shows *from
+the new eye* (the nearest pixel of a 4x truth at the new camera: a light field over every
+view direction, exact), resampled bilinearly to the display pixels that see the same object;
+the reference's own composite resampled so is the ``diffuse`` figure it is compared with.
 """
 
 from __future__ import annotations
