@@ -184,28 +184,27 @@ def renamed_copy(scene: Path, folder: Path, name: str) -> Path:
 
 def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
     rows, charted = [], {}
-    folder = tempfile.TemporaryDirectory()
-    copies = Path(folder.name)
-    scenes = {name: ROOT / "bench" / "scenes" / f"{name}.json"
-              for name in ("glass_sphere", "small_glass_sphere", "water_bunny")}  # fmt: skip
-    # A glass sphere, water (spot) and a sheet before coloured walls, in the studio HDR.
-    scenes["examples/glass"] = renamed_copy(ROOT / "examples" / "glass.json", copies, "example")
-    for (name, scene), (camera, options) in itertools.product(
-        scenes.items(), START_CAMERAS.items()
-    ):
-        plain = harness_scores(scene, False, options)
-        predicted = harness_scores(scene, True, options)
-        charted[f"{name}, {camera}"] = plain
-        over_diffuse = plain["full"] - plain["diffuse"]
-        over_stale = plain["full"] - plain["stale"]
-        met = over_diffuse >= 3.0 and over_stale >= 6.0 and predicted["full"] >= plain["full"]
-        rows.append([
-            name, camera, *(f"{plain[m]:.2f}" for m in ("stale", "diffuse", "full")),
-            f"{over_diffuse:+.2f}", f"{over_stale:+.2f}", f"{predicted['full']:.2f}",
-            "met" if met else "MISSED",
-        ])  # fmt: skip
-        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
-    folder.cleanup()
+    with tempfile.TemporaryDirectory() as folder:
+        copies = Path(folder)
+        scenes = {name: ROOT / "bench" / "scenes" / f"{name}.json"
+                  for name in ("glass_sphere", "small_glass_sphere", "water_bunny")}  # fmt: skip
+        # A glass sphere, water (spot) and a sheet before coloured walls, in the studio HDR.
+        scenes["examples/glass"] = renamed_copy(ROOT / "examples" / "glass.json", copies, "example")
+        for (name, scene), (camera, options) in itertools.product(
+            scenes.items(), START_CAMERAS.items()
+        ):
+            plain = harness_scores(scene, False, options)
+            predicted = harness_scores(scene, True, options)
+            charted[f"{name}, {camera}"] = plain
+            over_diffuse = plain["full"] - plain["diffuse"]
+            over_stale = plain["full"] - plain["stale"]
+            met = over_diffuse >= 3.0 and over_stale >= 6.0 and predicted["full"] >= plain["full"]
+            rows.append([
+                name, camera, *(f"{plain[m]:.2f}" for m in ("stale", "diffuse", "full")),
+                f"{over_diffuse:+.2f}", f"{over_stale:+.2f}", f"{predicted['full']:.2f}",
+                "met" if met else "MISSED",
+            ])  # fmt: skip
+            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
     return rows, charted
 
 
