@@ -21,11 +21,14 @@ from PIL import Image
 
 from rwarp.common.codec_format import BlobFormat
 from rwarp.common.packed_frame import (
+    GLASS_BITS,
     GLASS_COLUMNS,
     ID_MASK,
     MAX_EXPONENT,
     MAX_OBJECTS,
     RESERVED_MASK,
+    TRANSMISSIVE_BIT,
+    UNFOLDED_BIT,
     PackedFrame,
     Quantisation,
 )
@@ -58,6 +61,8 @@ VideoDecoder = VideoColorDecoder | VideoCodesDecoder
 
 DISTANCE_PLANES = ("depth", "reflected_distance", "exit_distance", "refracted_distance")
 NORMAL_PLANES = ("normal", "reflection_normal", "exit_direction")
+GLASS_SHIFT = UNFOLDED_BIT.bit_length() - 1  # the lowest glass bit (docs/protocol.md "Words")
+REFRACTIVE = TRANSMISSIVE_BIT >> GLASS_SHIFT  # the refractive bit among the glass bits
 
 
 def encode_blob(
@@ -143,6 +148,28 @@ def decode_glass_table(blob: bytes, objects: int) -> NDArray[np.float32]:
             and np.all((thin == 0) | (thin == 1))):  # fmt: skip
         raise corrupt("glass", "values out of range (transmission [0, 1], ior [1, 3], thin 0/1)")
     return table
+
+
+def check_glass_flags(id_flags: NDArray[np.uint32], glass: NDArray[np.float32] | None) -> None:
+    """Refuse glass bits that disagree with the glass table: the warp reads a pixel's glass
+    row and words by them (a refractive bit on the background, whose id has no row, warped to
+    NaN). Refractive pixels are exactly the transmissive objects' pixels, and the path bits
+    (escaped, held, unfolded) are set on refractive pixels only. ``id_flags``' ids are
+    already checked against the table."""
+    if glass is None:
+        if int(np.bitwise_or.reduce(id_flags, axis=None)) & GLASS_BITS:
+            raise corrupt("id_flags", "sets glass bits although the frame has no glass table")
+        return
+    # The four glass bits as one small number per pixel (REFRACTIVE and below it the path
+    # bits), the ids' transmissive flags through a table: uint8 and take(clip) keep this to
+    # a few ms at 720p (the ids are in range already).
+    glass_bits = (id_flags >> np.uint32(GLASS_SHIFT)).astype(np.uint8) & np.uint8(15)
+    transmissive = np.concatenate(([False], glass[:, 0] > 0))  # by id: 0 is the background
+    ids = id_flags & np.uint32(ID_MASK)
+    if not np.array_equal(glass_bits >= REFRACTIVE, np.take(transmissive, ids, mode="clip")):
+        raise corrupt("id_flags", "marks refractive pixels other than the transmissive objects'")
+    if np.any((glass_bits > 0) & (glass_bits < REFRACTIVE)):
+        raise corrupt("id_flags", "sets glass path bits outside the refractive pixels")
 
 
 def decode_table(blob: bytes) -> NDArray[np.float32]:

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from rwarp.common.codec_format import CODECS, EncodedLayers
 from rwarp.common.codec_format import BlobFormat as BlobFormat
 from rwarp.common.frame_blobs import (
+    check_glass_flags,
     decode_checked,
     decode_glass_table,
     decode_table,
@@ -46,7 +47,6 @@ from rwarp.common.packed_frame import (
     ALL_PLANE_NAMES,
     CORE_PLANES,
     ESCAPED_BIT,
-    GLASS_BITS,
     GLASS_PLANES,
     ID_MASK,
     PLANE_NAMES,
@@ -368,7 +368,6 @@ class FrameDecoder:
         }
         decoded = {name: job.result() for name, job in jobs.items()}  # re-raises ProtocolError
         planes = {name: plane for name, (plane, _) in decoded.items()}
-        if glass is None and int(np.bitwise_or.reduce(planes["id_flags"], axis=None)) & GLASS_BITS:
-            raise corrupt("id_flags", "sets glass bits although the frame has no glass table")
+        check_glass_flags(planes["id_flags"], glass)
         quantisation = quantisation_of(decoded)
         return PackedFrame(width, height, planes, table, quantisation, glass=glass)

@@ -29,7 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rwarp.common.camera import eye_from_view
+from rwarp.common.frame_codec import FrameDecoder, encode_frame
 from rwarp.common.packed_frame import QUANTISATION, PackedFrame
+from rwarp.common.protocol_checks import ProtocolError
 
 COLOR_LAYERS = ("diffuse_color", "reflected_color", "final")
 VECTOR_LAYERS = ("diffuse_position", "normal", "reflection_normal", "reflected_position")
@@ -192,9 +194,24 @@ def load_npz(path: str | Path) -> LayerSet:
     }
     kwargs["packed"] = packed or None
     try:
-        return LayerSet(**kwargs)  # type: ignore[arg-type]
+        layers = LayerSet(**kwargs)  # type: ignore[arg-type]
+        _check_words(layers.packed_frame())
     except LayerFormatError as error:
         raise LayerFormatError(f"{path}: {error}") from error
+    return layers
+
+
+def _check_words(frame: PackedFrame | None) -> None:
+    """Refuse a packed frame whose words or tables a client's frame decoder would refuse
+    (reserved bits, ids past the table, NaN distances, glass bits the glass table denies,
+    values out of range), by running that decoder on it: one set of checks for the wire and
+    for files."""
+    if frame is None:
+        return
+    try:
+        FrameDecoder().decode(encode_frame(frame))
+    except ProtocolError as error:
+        raise LayerFormatError(PACKED_PREFIX + str(error).removeprefix("payload.")) from None
 
 
 def packed_arrays(frame: PackedFrame) -> dict[str, NDArray[np.generic]]:

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.frame_codec import encode_frame
+from rwarp.common.packed_frame import HELD_BIT, THROUGH_ESCAPED_BIT, TRANSMISSIVE_BIT
 from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
 from rwarp.common.protocol import CloseCode, ProtocolError
 from tests.common import reference_codec as ref
@@ -128,33 +129,99 @@ def _glass_table(values: list[float]) -> Corruption:
     return corrupt
 
 
-GLASS_CORRUPTIONS: dict[str, Corruption] = {
-    "missing exit direction": lambda blobs: blobs.pop("exit_direction") and None,
-    "glass planes without the table": lambda blobs: blobs.pop("glass") and None,
-    "ior out of range": _glass_table([1.0, 5.0, 0.0]),
-    "transmission out of range": _glass_table([-0.5]),
-    "table of another length": truncate("glass", -12),
-    "truncated refracted distance": truncate("refracted_distance", -3),
-    "zstd body of the exit distance": flip("exit_distance", 20),
-    "exit direction of other bits": lambda blobs: blobs.update(
-        exit_direction=blobs["exit_direction"][:1] + b"\x0c" + blobs["exit_direction"][2:]
+# name -> (the blob the refusal must name, the damage)
+GLASS_CORRUPTIONS: dict[str, tuple[str, Corruption]] = {
+    "missing exit direction": (
+        "exit_direction",
+        lambda blobs: blobs.pop("exit_direction") and None,
     ),
+    "glass planes without the table": (
+        "refracted_color",
+        lambda blobs: blobs.pop("glass") and None,
+    ),
+    "ior out of range": ("glass", _glass_table([1.0, 5.0, 0.0])),
+    "transmission out of range": ("glass", _glass_table([-0.5])),
+    "ior NaN": ("glass", _glass_table([1.0, float("nan"), 0.0])),
+    "table of another length": ("glass", truncate("glass", -12)),
+    "truncated refracted distance": ("refracted_distance", truncate("refracted_distance", -3)),
+    "zstd body of the exit distance": ("exit_distance", flip("exit_distance", 20)),
 }
 
 
+@pytest.mark.parametrize("codec", ["lossless", "lossy"])
 @pytest.mark.parametrize("corruption", GLASS_CORRUPTIONS)
-def test_corrupt_glass_blobs_raise_invalid_data(glass_frames, corruption: str) -> None:  # type: ignore[no-untyped-def]
-    packed = glass_frames["lossless"]
-    blobs = dict(encode_frame(packed).layers)
-    GLASS_CORRUPTIONS[corruption](blobs)
-    with pytest.raises(ProtocolError, match=r"^payload\.\w+") as info:
-        decode_frame(EncodedLayers(packed.width, packed.height, "lossless", blobs))
+def test_corrupt_glass_blobs_raise_invalid_data(glass_frames, corruption: str, codec: str) -> None:  # type: ignore[no-untyped-def]
+    packed = glass_frames[codec]
+    blobs = dict(encode_frame(packed, codec).layers)
+    blob, damage = GLASS_CORRUPTIONS[corruption]
+    damage(blobs)
+    with pytest.raises(ProtocolError, match=rf"^payload\.{blob}: ") as info:
+        decode_frame(EncodedLayers(packed.width, packed.height, codec, blobs))
     assert info.value.close_code == CloseCode.INVALID_DATA
 
 
-def test_glass_bits_need_the_glass_table(rendered) -> None:  # type: ignore[no-untyped-def]
-    from rwarp.common.packed_frame import TRANSMISSIVE_BIT
+def test_exit_directions_of_other_bits_are_refused(glass_frames) -> None:  # type: ignore[no-untyped-def]
+    packed = glass_frames["lossless"]
+    blobs = dict(encode_frame(packed).layers)
+    blobs["exit_direction"] = blobs["exit_direction"][:1] + b"\x0c" + blobs["exit_direction"][2:]
+    with pytest.raises(ProtocolError, match=r"^payload\.exit_direction: "):
+        decode_frame(EncodedLayers(packed.width, packed.height, "lossless", blobs))
 
+
+def _glass_flags(frame, change):  # type: ignore[no-untyped-def]
+    """``frame`` with its id flags changed by ``change(flags, ids, transmissive)``."""
+    from dataclasses import replace
+
+    from rwarp.common.packed_frame import ID_MASK
+
+    flags = frame.planes["id_flags"]
+    transmissive = np.concatenate(([False], frame.glass[:, 0] > 0))
+    changed = change(flags.copy(), flags & np.uint32(ID_MASK), transmissive)
+    return replace(frame, planes={**frame.planes, "id_flags": changed})
+
+
+def _set_where(bit: int, where):  # type: ignore[no-untyped-def]
+    def change(flags, ids, transmissive):  # type: ignore[no-untyped-def]
+        chosen = where(ids, transmissive)
+        assert np.any(chosen)
+        flags[chosen] |= np.uint32(bit)
+        return flags
+
+    return change
+
+
+def _unmark(flags, ids, transmissive):  # type: ignore[no-untyped-def]
+    from rwarp.common.packed_frame import GLASS_BITS
+
+    return flags & np.uint32(~GLASS_BITS & 0xFFFFFFFF)
+
+
+# The warp reads a pixel's glass words and glass table row by these bits (on the background
+# the table has no row: a frame so damaged warped to NaN before it was refused).
+GLASS_FLAG_DAMAGE = {
+    "refractive bit on the background": (TRANSMISSIVE_BIT, lambda ids, t: ids == 0),
+    "refractive bit on an opaque object": (TRANSMISSIVE_BIT, lambda ids, t: (ids > 0) & ~t[ids]),
+    "held bit on an opaque object": (HELD_BIT, lambda ids, t: (ids > 0) & ~t[ids]),
+    "escaped bit on the background": (THROUGH_ESCAPED_BIT, lambda ids, t: ids == 0),
+}
+
+
+@pytest.mark.parametrize("codec", ["lossless", "lossy"])
+@pytest.mark.parametrize("damage", [*GLASS_FLAG_DAMAGE, "glass pixels unmarked"])
+def test_glass_bits_must_match_the_glass_table(glass_frames, damage: str, codec: str) -> None:  # type: ignore[no-untyped-def]
+    packed = glass_frames[codec]
+    change = (
+        _unmark if damage == "glass pixels unmarked" else _set_where(*GLASS_FLAG_DAMAGE[damage])
+    )
+    damaged = _glass_flags(packed, change)
+    blobs = encode_frame(damaged, codec).layers
+    with pytest.raises(ProtocolError, match=r"^payload\.id_flags: ") as info:
+        decode_frame(EncodedLayers(packed.width, packed.height, codec, blobs))
+    assert info.value.close_code == CloseCode.INVALID_DATA
+    decode_frame(encode_frame(packed, codec))  # the frame itself decodes
+
+
+def test_glass_bits_need_the_glass_table(rendered) -> None:  # type: ignore[no-untyped-def]
     packed = rendered["thesis-off"][1]["lossless"]
     blobs = dict(encode_frame(packed).layers)
     _plane("id_flags", lambda w: w | np.uint32(TRANSMISSIVE_BIT))(blobs)

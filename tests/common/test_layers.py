@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from rwarp.common.camera import Camera
-from rwarp.common.layers import LayerFormatError, LayerSet, load_npz, save_npz
-from rwarp.common.packed_frame import CORE_PLANES, GLASS_COLUMNS, GLASS_PLANES
+from rwarp.common.layers import LayerFormatError, LayerSet, load_npz, packed_arrays, save_npz
+from rwarp.common.packed_frame import (
+    CORE_PLANES,
+    GLASS_COLUMNS,
+    GLASS_PLANES,
+    ID_MASK,
+    TRANSMISSIVE_BIT,
+)
 
 
 def small_layers(height: int = 4, width: int = 6) -> LayerSet:
@@ -97,23 +103,6 @@ def packed_entries(layers: LayerSet) -> dict[str, np.ndarray]:
     return {**planes, "reflectivity": table, "glass": glass}
 
 
-def test_a_packed_frame_rides_along_exactly(tmp_path: Path) -> None:
-    """Scenes with glass keep their lossless packed frame in layers.npz (the refraction layer
-    is only words): it comes back bit for bit, as a frame of the layers' camera."""
-    layers = small_layers()
-    layers.packed = packed_entries(layers)
-    save_npz(tmp_path / "layers.npz", layers)
-    loaded = load_npz(tmp_path / "layers.npz")
-    assert loaded.packed is not None and set(loaded.packed) == set(layers.packed)
-    for name, array in layers.packed.items():
-        np.testing.assert_array_equal(loaded.packed[name], array, name)
-    frame = loaded.packed_frame()
-    assert frame is not None and frame.glass is not None
-    np.testing.assert_array_equal(frame.view, layers.view)
-    assert frame.smooth_normals == "aware" and frame.width == layers.width
-    assert small_layers().packed_frame() is None  # without glass there is none
-
-
 def test_a_damaged_packed_frame_is_named(tmp_path: Path) -> None:
     layers = small_layers()
     entries = packed_entries(layers)
@@ -127,3 +116,80 @@ def test_a_damaged_packed_frame_is_named(tmp_path: Path) -> None:
     entries["glass"] = entries["glass"].astype(np.float64)
     with pytest.raises(LayerFormatError, match="packed_glass must be a float32 array"):
         LayerSet(**{**vars(small_layers()), "packed": entries})
+
+
+@pytest.fixture(scope="module")
+def glass_layers(gl_context):  # type: ignore[no-untyped-def]
+    """The built-in glass room's layers with the packed frame ``rwarp render`` adds."""
+    from rwarp.server.builtin_scenes import builtin_scene
+    from rwarp.server.raytracer import Raytracer
+
+    scene = builtin_scene("glass")
+    tracer = Raytracer(scene, gl_context)
+    layers = tracer.render(scene.camera, 24, 16, "off")
+    layers.packed = packed_arrays(tracer.render_packed(scene.camera, 24, 16, "off", "lossless"))
+    tracer.release()
+    return layers
+
+
+def damage_packed(packed: dict[str, np.ndarray], damage: str) -> tuple[str, str]:
+    """Damage the values (not sizes or types) of ``packed`` in place; the entry a frame decoder
+    would refuse, and what its refusal says."""
+    flags = packed["id_flags"]
+    glass_row = int(np.flatnonzero(packed["glass"][:, 0] > 0)[0])
+    on_glass = (flags & np.uint32(ID_MASK)) == glass_row + 1
+    if damage == "ior 5":
+        packed["glass"][glass_row, 1] = 5.0
+        return "glass", "values out of range"
+    if damage == "transmission NaN":
+        packed["glass"][glass_row, 0] = np.nan
+        return "glass", "values out of range"
+    if damage == "a reserved bit":
+        flags |= np.uint32(1 << 24)
+        return "id_flags", "sets reserved bits"
+    if damage == "an id past the table":
+        flags[0, 0] = ID_MASK
+        return "id_flags", "holds object ids beyond"
+    if damage == "refractive bit on the background":
+        flags[flags == 0] |= np.uint32(TRANSMISSIVE_BIT)
+        return "id_flags", "refractive"
+    assert damage == "exit distance NaN"
+    packed["exit_distance"][on_glass] = 0x7FC00000  # a NaN's bits
+    return "exit_distance", "not finite"
+
+
+NPZ_DAMAGE = (
+    "ior 5", "transmission NaN", "a reserved bit", "an id past the table",
+    "refractive bit on the background", "exit distance NaN",
+)  # fmt: skip
+
+
+def test_a_packed_frame_rides_along_exactly(glass_layers, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """Scenes with glass keep their lossless packed frame in layers.npz (the refraction layer
+    is only words): it comes back bit for bit, as a frame of the layers' camera."""
+    save_npz(tmp_path / "layers.npz", glass_layers)
+    loaded = load_npz(tmp_path / "layers.npz")
+    assert loaded.packed is not None and set(loaded.packed) == set(glass_layers.packed)
+    assert {*CORE_PLANES, *GLASS_PLANES, "reflectivity", "glass"} <= set(loaded.packed)
+    for name, array in glass_layers.packed.items():
+        np.testing.assert_array_equal(loaded.packed[name], array, name)
+    frame = loaded.packed_frame()
+    assert frame is not None and frame.glass is not None
+    np.testing.assert_array_equal(frame.view, glass_layers.view)
+    assert frame.smooth_normals == "off" and frame.width == glass_layers.width
+    assert small_layers().packed_frame() is None  # without glass there is none
+
+
+@pytest.mark.parametrize("damage", NPZ_DAMAGE)
+def test_load_npz_checks_the_packed_frame_as_a_decoder(
+    glass_layers, tmp_path: Path, damage: str
+) -> None:  # type: ignore[no-untyped-def]
+    """A packed frame whose words or tables a frame decoder would refuse is refused by
+    load_npz, naming the entry (``rwarp warp`` warped such files to NaN before)."""
+    save_npz(tmp_path / "good.npz", glass_layers)
+    assert load_npz(tmp_path / "good.npz").packed_frame() is not None
+    packed = {key: value.copy() for key, value in glass_layers.packed.items()}
+    name, says = damage_packed(packed, damage)
+    save_npz(tmp_path / "bad.npz", LayerSet(**{**vars(glass_layers), "packed": packed}))
+    with pytest.raises(LayerFormatError, match=rf"bad\.npz: packed_{name}: .*{says}"):
+        load_npz(tmp_path / "bad.npz")

@@ -5,12 +5,14 @@ internal reflection in a block, a thin sheet; and a scene without glass gets non
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import moderngl
 import numpy as np
 import pytest
 
 from rwarp.common.camera import Camera, primary_ray_directions
+from rwarp.common.frame_codec import encode_frame
 from rwarp.common.packed_frame import (
     GLASS_PLANES,
     HELD_BIT,
@@ -20,7 +22,9 @@ from rwarp.common.packed_frame import (
     UNFOLDED_BIT,
     PackedFrame,
 )
+from rwarp.harness.metrics import psnr
 from rwarp.server.raytracer import Raytracer
+from tests.common.codec_cases import decode_frame
 from tests.common.reference_codec import color_values, distance_values, octahedral_vectors
 from tests.glass_scenes import GLASS, box, glass_camera, glass_room, striped_wall
 from tests.server.glass_reference import reflect, refract, refracted, stored_path, trace
@@ -52,20 +56,25 @@ def packed_and_reference(ctx: moderngl.Context, scene, camera: Camera):  # type:
 
 def decoded_path(frame: PackedFrame, mine: np.ndarray, dirs: np.ndarray, ior: float, thin: bool):  # type: ignore[no-untyped-def]
     """The exit, leaving direction and end the client reads off the words (docs/protocol.md
-    "What the words stand for"), with float32 words as the lossless codec keeps them."""
+    "What the words stand for"), in the frame's quantisation."""
     q = frame.quantisation
     eye = frame.camera()[2]
-    depth = distance_values(frame.planes["depth"][mine], None, q.depth_mantissa)
+    depth = distance_values(frame.planes["depth"][mine], q.depth_step, q.depth_mantissa)
     surface = eye + depth[:, None].astype(np.float64) * dirs
     normal = octahedral_vectors(frame.planes["normal"][mine], q.normal_bits).astype(np.float64)
     exit_point = surface
     if not thin:
-        a = distance_values(frame.planes["exit_distance"][mine], None, q.distance_mantissa)
+        a = distance(frame, "exit_distance", mine)
         exit_point = surface + a[:, None] * refract(dirs, normal, 1.0 / ior)
     leaving = octahedral_vectors(frame.planes["exit_direction"][mine], q.normal_bits)
-    u = distance_values(frame.planes["refracted_distance"][mine], None, q.distance_mantissa)
-    end = exit_point + u[:, None] * leaving
+    end = exit_point + distance(frame, "refracted_distance", mine)[:, None] * leaving
     return exit_point, leaving.astype(np.float64), end
+
+
+def distance(frame: PackedFrame, name: str, mine: np.ndarray) -> np.ndarray:
+    q = frame.quantisation
+    words = frame.planes[name][mine]
+    return distance_values(words, q.distance_step, q.distance_mantissa).astype(np.float64)
 
 
 @pytest.mark.parametrize("kind", ["sphere", "slab"])
@@ -185,6 +194,46 @@ def test_a_thin_sheet_lets_the_ray_through_unbent(ctx: moderngl.Context) -> None
     hits = ~want_escaped
     assert np.mean(np.linalg.norm(end[hits] - want_end[hits], axis=-1) < 2e-3) > 0.99
     assert np.allclose(frame.glass[-1], [0.9, 1.5, 1.0])  # transmission, ior, thin
+
+
+@pytest.mark.parametrize("kind", ["sphere", "slab", "sheet"])
+def test_the_lossy_refraction_layer_keeps_its_bounds(ctx: moderngl.Context, kind: str) -> None:
+    """docs/protocol.md "Error bounds": the lossy frame's exits, leaving directions, ends and
+    colours against the lossless frame's, each through the codec."""
+    camera = glass_camera()
+    scene = glass_room(kind, camera)
+    tracer = Raytracer(scene, ctx)
+    frames = {}
+    for codec in ("lossless", "lossy"):
+        traced = tracer.render_packed(camera, WIDTH, HEIGHT, "off", codec)
+        decoded = decode_frame(encode_frame(traced, codec))
+        frames[codec] = replace(decoded, view=traced.view, proj=traced.proj)  # from the header
+    flags = frames["lossless"].planes["id_flags"]
+    np.testing.assert_array_equal(frames["lossy"].planes["id_flags"], flags)
+    mine = ((flags & TRANSMISSIVE_BIT) != 0) & ((flags & HELD_BIT) == 0)
+    hits = ~((flags[mine] & THROUGH_ESCAPED_BIT) != 0)  # ends that are points
+    assert mine.sum() > 300 and hits.mean() > 0.5
+    dirs = primary_ray_directions(frames["lossless"].view, frames["lossless"].proj, WIDTH, HEIGHT)
+    material, thin = scene.objects[-1].material, kind == "sheet"
+    (exit_point, leaving, end), (lossy_exit, lossy_leaving, lossy_end) = (
+        decoded_path(frames[codec], mine, dirs[mine], material.ior, thin)
+        for codec in ("lossless", "lossy")
+    )
+    q = frames["lossy"].quantisation
+    normal_bound, along = 2.4e-2, q.distance_step / 2 * 1.001  # 8-bit codes; half a log step
+    assert angle(lossy_leaving, leaving).max() <= normal_bound
+    exact = frames["lossless"].quantisation
+    words = frames["lossless"].planes["depth"][mine]
+    t = distance_values(words, exact.depth_step, exact.depth_mantissa).astype(np.float64)
+    position_bound = q.depth_step / 2 * 1.001 * t + 3e-7 * (t + np.linalg.norm(camera.eye))
+    a = 0.0 if thin else distance(frames["lossless"], "exit_distance", mine)
+    exit_bound = position_bound + (along + 2 * normal_bound) * a
+    assert np.all(np.linalg.norm(lossy_exit - exit_point, axis=-1) <= exit_bound)
+    u = distance(frames["lossless"], "refracted_distance", mine)
+    end_bound = exit_bound + (along + normal_bound) * u
+    assert np.all((np.linalg.norm(lossy_end - end, axis=-1) <= end_bound)[hits])
+    colours = [color_values(frame.planes["refracted_color"][mine]) for frame in frames.values()]
+    assert psnr(colours[1], colours[0]) >= 22.0  # H.264 of the light through: no pixel bound
 
 
 def test_a_scene_without_glass_has_no_refraction_layer(ctx: moderngl.Context) -> None:
