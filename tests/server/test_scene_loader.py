@@ -284,8 +284,8 @@ def test_glass_on_an_open_mesh_is_refused_in_one_line_naming_the_object(tmp_path
     with pytest.raises(SceneError) as error:
         load_scene_file(scene)
     assert str(error.value) == (
-        f"{scene}: objects[1]: open.obj: transmission needs a closed mesh (a solid), and 3 "
-        "edges of this one border one face only or more than two"
+        f"{scene}: objects[1].material.transmission: open.obj is not a closed mesh (a solid): "
+        "3 of its edges border one face only or more than two"
     )
 
 
