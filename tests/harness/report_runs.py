@@ -19,7 +19,7 @@ import numpy as np
 from PIL import Image
 
 from rwarp.harness.outputs import heat
-from rwarp.harness.results import TABLE, nanmean, nanmedian
+from rwarp.harness.results import GLASS_COLUMNS, TABLE, nanmean, nanmedian
 
 # What --methods stale,diffuse,full,full+aware,full+aware+restore --steps 5,20,100 writes;
 # full is full@20 (the default steps): one configuration, shown once as full@20 (SHOWN).
@@ -39,7 +39,7 @@ WARP_MS = {"stale": 0.05, "diffuse": 1.2, "full+aware": 4.3, "full+aware+restore
 
 
 def _method_row(
-    method: str, k: int, latency_ms: float, rng: np.random.Generator
+    method: str, k: int, latency_ms: float, rng: np.random.Generator, glass: bool = False
 ) -> dict[str, float]:
     steps = int(method.split("@")[1]) if "@" in method else 20
     searched = method not in ("stale", "diffuse")
@@ -60,6 +60,11 @@ def _method_row(
         "warp_ms": WARP_MS.get(method, 0.4 + 0.04 * steps) + abs(rng.normal(0, 0.05)),
         "splat_ms": 0.5,
         "blend_ms": 0.2,
+        **(
+            {"psnr_refractive": psnr - 6 + rng.normal(0, 0.5), "ssim_refractive": 0.6}
+            if glass
+            else {}
+        ),
     }
 
 
@@ -73,6 +78,7 @@ def make_run(
     seed: int = 0,
     all_nan: bool = False,
     bandwidth_mbps: float | None = 100.0,
+    glass: bool = False,
 ) -> Path:
     """A run dir as the harness writes it: frames.csv, summary.json from it, images/ (error
     maps drawn by the harness's ``heat``)."""
@@ -83,7 +89,7 @@ def make_run(
         scored: dict[str, dict[str, float]] = {}  # one configuration scores the same
         for m in methods:
             config = SAME_CONFIGURATION.get(m, m)
-            values = scored.setdefault(config, _method_row(config, k, latency_ms, rng))
+            values = scored.setdefault(config, _method_row(config, k, latency_ms, rng, glass))
             values = {**values, "warp_ms": values["warp_ms"] + abs(rng.normal(0, 0.05))}
             if all_nan:
                 values = dict.fromkeys(values, math.nan)
@@ -91,7 +97,7 @@ def make_run(
                 {"frame": k, "time_s": k / 60, "method": m, "reference_seq": k // 3, **values}
             )
     with (root / "frames.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, COLUMNS)
+        writer = csv.DictWriter(f, (*COLUMNS, *GLASS_COLUMNS) if glass else COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
     stats = {}
@@ -109,7 +115,7 @@ def make_run(
             "bandwidth_mbps": bandwidth_mbps,
             "loss": 0,
         },
-        "scene": "thesis",
+        "scene": "glass" if glass else "thesis",
         "path": "orbit",
         "methods": stats,
         "server": {"render_ms": 30.0, "encode_ms": 5.0, "bytes_per_frame": 120000},

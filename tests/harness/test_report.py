@@ -51,13 +51,15 @@ def test_report_is_self_contained_and_complete(tmp_path: Path) -> None:
         assert section in text
 
 
-def test_summary_table_equals_summary_json(tmp_path: Path) -> None:
-    run = make_run(tmp_path / "run")
+@pytest.mark.parametrize("glass", [False, True])
+def test_summary_table_equals_summary_json(tmp_path: Path, glass: bool) -> None:
+    run = make_run(tmp_path / "run", glass=glass)
     summary = json.loads((run / "summary.json").read_text())["methods"]
     rows = parse(write_report(run)).tables["summary"]
     header = [text for _, text in rows[0]]
-    # A scene without glass: no refractive columns (shown only where a method has a value).
-    assert header == ["method", *[h for k, h, _ in TABLE if k not in GLASS_COLUMNS]]
+    # The refractive columns only where a method has a value (a scene with glass), beside
+    # the reflective ones.
+    assert header == ["method", *[h for k, h, _ in TABLE if glass or k not in GLASS_COLUMNS]]
     decimals = {k: d for k, _, d in TABLE}
     seen = set()
     for row in rows[1:]:

@@ -116,8 +116,12 @@ def nudged(points: Array, side: Array) -> Array:
     return points + side * OFFSET * scale
 
 
-def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals: Array) -> Array:
-    """The light through the glass of ``object_id`` at ``points`` (``normals`` face ``dirs``)."""
+def refracted(
+    scene: Scene, object_id: int, points: Array, dirs: Array, normals: Array,
+    segments: int = MAX_SEGMENTS,
+) -> Array:  # fmt: skip
+    """The light through the glass of ``object_id`` at ``points`` (``normals`` face ``dirs``),
+    followed for ``segments`` internal segments."""
     item = scene.objects[object_id]
     if isinstance(item, Quad):  # a thin sheet: straight through
         return seen(scene, nudged(points, -normals), dirs)
@@ -127,7 +131,7 @@ def refracted(scene: Scene, object_id: int, points: Array, dirs: Array, normals:
     light = np.zeros_like(points)
     carried = np.ones(points.shape[:-1])
     alive = np.ones(points.shape[:-1], bool)
-    for _ in range(MAX_SEGMENTS):
+    for _ in range(segments):
         t, ids, inside_normal = trace(scene, origin, direction)
         left = alive & (ids < 0)
         environment = sample_equirect(scene.environment.image, direction).astype(np.float64)
@@ -217,7 +221,7 @@ def stored_path(
     return exit_point, leaving, end, escaped & ~held, held, unfolded & ~held
 
 
-def final_colors(scene: Scene, eye: Array, dirs: Array) -> Array:
+def final_colors(scene: Scene, eye: Array, dirs: Array, segments: int = MAX_SEGMENTS) -> Array:
     """The composite of the camera rays ``dirs`` from ``eye`` (any leading shape)."""
     origins = np.broadcast_to(eye, dirs.shape).astype(np.float64)
     t, ids, normals = trace(scene, origins, dirs)
@@ -235,7 +239,7 @@ def final_colors(scene: Scene, eye: Array, dirs: Array) -> Array:
         opaque = (1.0 - k) * diffuse[mine] + k * reflected[mine]
         if glass > 0.0:
             f = fresnel(-np.sum(dirs[mine] * normals[mine], axis=-1), 1.0, item.material.ior)
-            through = refracted(scene, object_id, points[mine], dirs[mine], normals[mine])
+            through = refracted(scene, object_id, points[mine], dirs[mine], normals[mine], segments)
             mixed = f[:, None] * reflected[mine] + (1.0 - f)[:, None] * through
             opaque = (1.0 - glass) * opaque + glass * mixed
         out[mine] = opaque

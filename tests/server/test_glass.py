@@ -13,6 +13,7 @@ from rwarp.common.camera import Camera, normalize, primary_ray_directions
 from rwarp.common.scene import Material, Quad, Sphere
 from rwarp.server.raytracer import Raytracer
 from rwarp.server.scene_packing import pack_scene, shader_constants
+from tests.glass_scenes import box
 from tests.server.glass_reference import final_colors, fresnel, refract, trace
 from tests.server.test_raytracer import make_scene
 
@@ -102,6 +103,29 @@ def test_the_composite_with_glass_is_the_reference_s(ctx: moderngl.Context) -> N
     )
     plain = Raytracer(opaque, ctx).render(camera, width, height, "off").final
     assert np.abs(plain - layers.final)[ids == 2].mean() > 0.05
+
+
+def test_light_still_inside_after_the_fourth_segment_adds_black(ctx: moderngl.Context) -> None:
+    """A cube of ior 2.4 (critical angle 24.6°) traps light between its faces: the raytracer
+    follows 4 internal segments, as documented, and what is still inside then adds nothing
+    (the reference with 12 segments shows more light on many of the cube's pixels)."""
+    camera = Camera.look_at(np.array([2.0, 1.5, 3.4]), np.array([0.0, 0.0, 0.0]), fov_y_deg=40)
+    dense = Material((0.9, 0.9, 0.9), 0.0, 1.0, 2.4)
+    scene = make_scene((*glass_scene(camera)[:2], box((0.0, 0.0, 0.0), (1.2, 1.2, 1.2), dense)),
+                       camera)  # fmt: skip
+    width, height = 64, 48
+    layers = Raytracer(scene, ctx).render(camera, width, height, "off")
+    dirs = primary_ray_directions(layers.view, layers.proj, width, height)
+    capped = final_colors(scene, camera.eye, dirs)
+    longer = final_colors(scene, camera.eye, dirs, segments=12)
+    cube = layers.object_id == 2
+    assert cube.sum() > 300
+    assert np.all(longer >= capped - 1e-9)  # more segments only add light
+    cut = cube & (np.abs(longer - capped).max(axis=-1) > 0.02)
+    assert cut.sum() > 0.1 * cube.sum(), cut.sum()  # the bound binds on many of them
+    error = np.abs(layers.final - capped).max(axis=-1)
+    assert np.mean(error[cube] < 2e-3) > 0.95, np.sort(error[cube])[-10:]
+    assert np.mean(np.abs(layers.final - longer).max(axis=-1)[cut] < 2e-3) < 0.05
 
 
 def test_a_scene_without_glass_compiles_the_program_it_always_did() -> None:
