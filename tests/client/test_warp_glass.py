@@ -4,6 +4,7 @@ refraction on the surface (``diffuse``) for a sphere, a slab, a thick block and 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -134,5 +135,56 @@ def test_the_built_in_glass_room_is_exact_at_rest(gl_context: moderngl.Context) 
     mask = np.isin(truth.object_id, glass) & ~result.undefined
     assert mask.sum() > 2000
     assert psnr(result.color, truth.final, mask) > 50.0  # measured 58.8 dB
+    pipeline.release()
+    tracer.release()
+
+
+def test_fresnel_is_recomputed_for_the_new_view(gl_context: moderngl.Context) -> None:
+    """A sheet between two plain walls: every glass pixel shows F·R + (1 - F)·T with R the
+    wall before it, T the wall behind, F Fresnel's share for the view angle there. Orbiting
+    from 55° to 70° off the sheet's normal raises F; the warp must show the new F, not the
+    reference's (which is off by well over the tolerance on the same points)."""
+    from rwarp.common.camera import primary_ray_directions
+    from rwarp.common.scene import Light, Material, Quad
+    from tests.server.glass_reference import fresnel
+    from tests.server.test_raytracer import make_scene
+
+    def eye_at(degrees: float) -> np.ndarray:
+        return 4.0 * np.array(
+            [math.sin(math.radians(degrees)), 0.3, math.cos(math.radians(degrees))]
+        )
+
+    def wall(z: float, albedo: float) -> Quad:
+        return Quad(np.array([-1e3, -1e3, z]), np.array([2e3, 0, 0]), np.array([0, 2e3, 0]),
+                    Material((albedo,) * 3, 0.0))  # fmt: skip
+
+    sheet = Quad(np.array([-1.0, -1.0, 0.0]), np.array([2.0, 0, 0]), np.array([0, 2.0, 0]),
+                 Material((0.9, 0.9, 0.9), 0.0, 1.0, 1.5))  # fmt: skip
+    reference = Camera.look_at(eye_at(55.0), np.zeros(3), fov_y_deg=40)
+    scene = make_scene((wall(-3.0, 0.1), wall(10.0, 0.9), sheet), reference)
+    # Light travelling along +z: the wall before the sheet lit, the one behind it in shade.
+    scene = dataclasses.replace(scene, light=Light(np.array([0.0, 0.0, 1.0]), ambient=0.1))
+    tracer = Raytracer(scene, gl_context)
+    pipeline = WarpPipeline(gl_context)
+    frame, width, height = guard_band(reference, WIDTH, HEIGHT, 0.2)
+    pipeline.upload(tracer.render_packed(frame, width, height, "off", "lossless"))
+    target = Camera.look_at(eye_at(70.0), np.zeros(3), fov_y_deg=40)
+    truth = tracer.render(target, WIDTH, HEIGHT, "off")
+    result = pipeline.warp(target, WIDTH, HEIGHT, WarpSettings("full"))
+    on_sheet = (truth.object_id == 2) & ~result.undefined
+    assert on_sheet.sum() > 1000
+    through = truth.diffuse_color[truth.object_id == 0].mean(axis=0)  # the walls are plain
+    before = truth.reflected_color[on_sheet].mean(axis=0)
+    points = truth.diffuse_position[on_sheet].astype(np.float64)
+    dirs = primary_ray_directions(truth.view, truth.proj, WIDTH, HEIGHT)[on_sheet]
+    new_f = fresnel(np.abs(dirs[:, 2]), 1.0, 1.5)
+    seen_before = points - reference.eye
+    old_f = fresnel(np.abs(seen_before[:, 2]) / np.linalg.norm(seen_before, axis=-1), 1.0, 1.5)
+    expected = new_f[:, None] * before + (1.0 - new_f)[:, None] * through
+    kept = old_f[:, None] * before + (1.0 - old_f)[:, None] * through
+    np.testing.assert_allclose(truth.final[on_sheet], expected, atol=2e-3)  # the closed form
+    assert np.mean(np.abs(kept - expected).max(axis=-1) > 0.03) > 0.9  # the test can tell
+    error = np.abs(result.color[on_sheet] - expected).max(axis=-1)
+    assert np.mean(error < 0.01) > 0.97, np.sort(error)[-10:]
     pipeline.release()
     tracer.release()
