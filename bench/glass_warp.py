@@ -11,13 +11,14 @@ Usage: python bench/glass_warp.py [--skip-harness] [--runs 5] [--no-record]
    alternating: the packed raytrace at 1280x720 (target <= 2x) and the full warp at 1280x720
    from a reference with the guard band, after the 5 % + 3 deg move (target <= 1.3x).
 3. The harness on bench/scenes/glass_sphere.json, small_glass_sphere.json and water_bunny.json
-   (coloured walls, a glass sphere of ior 1.5, the same at half its size, a water bunny of ior
-   1.33; the bunny needs ../shared/assets) and examples/glass.json (a glass sphere, water
-   spot and a sheet before coloured walls, lit by the studio HDR): orbit from each scene's
-   own camera (the harness's default) and from the built-in scenes' start camera, 320x180,
-   50 ms one way, server 60 ms, --no-predict, then with prediction. Targets: full's
-   refractive PSNR >= diffuse's + 3 dB and >= stale's + 6 dB; with prediction at least as
-   good as without.
+   (striped walls, a glass sphere of ior 1.5, the same at half its size, a water bunny of ior
+   1.33; the bunny needs ../shared/assets), plain_room_glass.json (a glass sphere and water
+   spot before three plain walls, red, grey and green) and examples/glass.json (a glass
+   sphere, water spot and a sheet before coloured walls, lit by the studio HDR): orbit from
+   each scene's own camera (the harness's default) and from the built-in scenes' start
+   camera, 320x180, 50 ms one way, server 60 ms, --no-predict, then with prediction.
+   Targets: full's refractive PSNR >= diffuse's + 3 dB and >= stale's + 6 dB; with
+   prediction at least as good as without.
 """
 
 from __future__ import annotations
@@ -187,7 +188,8 @@ def harness_rows() -> tuple[list[list[str]], dict[str, dict[str, float]]]:
     with tempfile.TemporaryDirectory() as folder:
         copies = Path(folder)
         scenes = {name: ROOT / "bench" / "scenes" / f"{name}.json"
-                  for name in ("glass_sphere", "small_glass_sphere", "water_bunny")}  # fmt: skip
+                  for name in ("glass_sphere", "small_glass_sphere", "water_bunny",
+                               "plain_room_glass")}  # fmt: skip
         # A glass sphere, water (spot) and a sheet before coloured walls, in the studio HDR.
         scenes["examples/glass"] = renamed_copy(ROOT / "examples" / "glass.json", copies, "example")
         for (name, scene), (camera, options) in itertools.product(
