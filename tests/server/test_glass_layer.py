@@ -236,6 +236,20 @@ def test_the_lossy_refraction_layer_keeps_its_bounds(ctx: moderngl.Context, kind
     assert psnr(colours[1], colours[0]) >= 22.0  # H.264 of the light through: no pixel bound
 
 
+def test_only_refractive_pixels_carry_refraction_words(ctx: moderngl.Context) -> None:
+    """docs/protocol.md "Words": the glass planes are 0 wherever bit 29 is clear (the opaque
+    objects, mirrors and background of the built-in glass room)."""
+    from rwarp.server.builtin_scenes import builtin_scene
+
+    scene = builtin_scene("glass")
+    frame = Raytracer(scene, ctx).render_packed(scene.camera, WIDTH, HEIGHT, "off", "lossless")
+    refractive = (frame.planes["id_flags"] & TRANSMISSIVE_BIT) != 0
+    assert 300 < refractive.sum() < 0.5 * refractive.size
+    for name in GLASS_PLANES:
+        assert frame.planes[name][refractive].any(), name
+        assert not frame.planes[name][~refractive].any(), name
+
+
 def test_a_scene_without_glass_has_no_refraction_layer(ctx: moderngl.Context) -> None:
     camera = glass_camera()
     tracer = Raytracer(make_scene(tuple(striped_wall()), camera), ctx)
