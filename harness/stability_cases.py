@@ -21,6 +21,7 @@ from rwarp.harness.stability_checks import (
     check_borders,
     check_disocclusion,
     check_fast_turn,
+    check_glass_and_mirror,
     check_large_rotation,
     check_more_steps,
     check_predicted,
@@ -348,9 +349,10 @@ GLASS_CASES: tuple[Case, ...] = (
         "glass_and_mirror",
         "the glass sphere before the back mirror and a mirror sphere behind the sheet: each "
         "layer's search must find its own light (mirrors seen through glass show their "
-        "diffuse colour: the raytracer bounces no further)",
-        "full's refractive PSNR beats diffuse's and stale's",
-        check_refractive,
+        "diffuse colour: the raytracer bounces no further; glass seen in a mirror shows its "
+        "opaque albedo)",
+        "full's refractive PSNR beats diffuse's and stale's, and its reflective PSNR diffuse's",
+        check_glass_and_mirror,
         "stale,diffuse,full",
         scene="glass",
     ),

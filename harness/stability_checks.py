@@ -210,6 +210,17 @@ def check_refractive(rows: Rows) -> tuple[dict[str, float], bool]:
     return numbers, ok
 
 
+def check_glass_and_mirror(rows: Rows) -> tuple[dict[str, float], bool]:
+    """Glass and mirrors in one view: the refraction as ``check_refractive``, and full's
+    reflective PSNR (the mirrors, glass excluded) beats diffuse's: the glass in them moves
+    as any reflected object does."""
+    numbers, ok = check_refractive(rows)
+    for method in ("diffuse", "full"):
+        numbers[f"{method}_psnr_reflective"] = _mean(rows[method], "psnr_reflective")
+    ok = ok and numbers["full_psnr_reflective"] > numbers["diffuse_psnr_reflective"]
+    return numbers, ok
+
+
 def check_rough(rows: Rows) -> tuple[dict[str, float], bool]:
     numbers = {
         "full_failed_share": _mean(rows["full"], "failed_share"),

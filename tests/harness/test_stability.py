@@ -268,11 +268,13 @@ def test_glass_full_beats_the_refraction_kept_on_the_surface(
     suite: tuple[Path, dict[str, Any]], name: str
 ) -> None:
     found = numbers(suite, name)  # the case passed: full above diffuse and stale
-    # Measured (quick, 160x90): full above diffuse by 1.1 to 3.8 dB, above stale by 1.2 to
-    # 6.4 dB; the refractive pixels are scored apart (psnr_refractive).
+    # Measured (quick, 160x90, docs/stability.md): full above diffuse by 1.1 to 5.4 dB, above
+    # stale by 1.2 to 7.9 dB; the refractive pixels are scored apart (psnr_refractive).
     assert found["full_psnr_refractive"] > found["diffuse_psnr_refractive"] + 0.5
     assert found["full_psnr_refractive"] > found["stale_psnr_refractive"] + 0.5
     assert 0.0 < found["full_ssim_refractive"] <= 1.0
+    if name == "glass_and_mirror":  # the mirrors too (measured: 30.7 against 27.2 dB)
+        assert found["full_psnr_reflective"] > found["diffuse_psnr_reflective"] + 1.0
 
 
 def test_quick_without_suite_is_a_one_line_error(
