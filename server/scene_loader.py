@@ -60,23 +60,13 @@ def build_scene(spec: SceneSpec, name: str) -> Scene:
     """Load the files a ``SceneSpec`` refers to and assemble the resolved ``Scene``.
 
     A file error is prefixed with the field that named the file (``objects[2]: ...``), an
-    open mesh with transmission with that field (``objects[2].material.transmission: ...``).
+    open mesh with transmission with its field (``objects[2].material.transmission: ...``).
     """
     objects: list[SceneObject] = []
     for index, item in enumerate(spec.objects):
         if isinstance(item, MeshSpec):
             with _context(f"objects[{index}]"):
-                mesh = load_mesh(item)
-            open_edges = (
-                open_edge_count(mesh.vertices, mesh.faces) if mesh.material.transmission else 0
-            )
-            if open_edges:  # glass must be a solid: light that enters must leave somewhere
-                raise SceneError(
-                    f"objects[{index}].material.transmission: {item.path.name} is not a closed "
-                    f"mesh (a solid): {open_edges} of its edges border one face only or more "
-                    "than two"
-                )
-            objects.append(mesh)
+                objects.append(load_mesh(item))
         else:
             objects.append(item)
     with _context("environment"):
@@ -84,12 +74,18 @@ def build_scene(spec: SceneSpec, name: str) -> Scene:
     return Scene(spec.camera, spec.light, environment, tuple(objects), name=name)
 
 
+class _FieldError(SceneError):
+    """A ``SceneError`` about a field inside the one ``_context`` names: joined with a dot
+    (``objects[2].material.transmission: ...``)."""
+
+
 @contextmanager
 def _context(field_path: str) -> Iterator[None]:
     try:
         yield
     except SceneError as error:
-        raise SceneError(f"{field_path}: {error}") from None
+        joint = "." if isinstance(error, _FieldError) else ": "
+        raise SceneError(f"{field_path}{joint}{error}") from None
 
 
 # --- environments ---------------------------------------------------------------------------
@@ -311,6 +307,13 @@ def load_mesh(spec: MeshSpec) -> Mesh:
     vertices = (np.asarray(loaded.vertices, dtype=np.float64) * scale) @ rotation.T
     vertices = vertices + np.asarray(spec.translate, dtype=np.float64)
     faces = np.asarray(loaded.faces, dtype=np.int64)
+    if spec.material.transmission > 0.0:
+        open_edges = open_edge_count(vertices, faces)
+        if open_edges:  # glass must be a solid: light that enters must leave somewhere
+            raise _FieldError(
+                f"material.transmission: {spec.path.name} is not a closed mesh (a solid): "
+                f"{open_edges} of its edges border one face only or more than two"
+            )
     if spec.smooth:
         normals = normalize((np.asarray(loaded.vertex_normals, np.float64) / scale) @ rotation.T)
         normals = _replace_zero_normals(vertices, faces, normals)
