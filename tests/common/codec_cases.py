@@ -13,12 +13,44 @@ from rwarp.common.camera import Camera, primary_ray_directions
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.frame_codec import FrameDecoder
 from rwarp.common.layers import LayerSet
-from rwarp.common.packed_frame import PackedFrame
+from rwarp.common.packed_frame import (
+    GLASS_BITS,
+    HELD_BIT,
+    ID_MASK,
+    THROUGH_ESCAPED_BIT,
+    TRANSMISSIVE_BIT,
+    PackedFrame,
+)
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
 
 CASES = (("thesis", "off"), ("rough", "aware"), ("rough", "thesis"))
 Corruption = Callable[[dict[str, bytes]], None]  # damage done to a payload's blobs
+
+
+# Glass bits against the glass table: the warp reads a pixel's glass words and table row by
+# them (the background has no row: a frame so damaged warped to NaN before it was refused).
+GLASS_FLAG_DAMAGE = (
+    "refractive bit on the background", "refractive bit on an opaque object",
+    "held bit on an opaque object", "escaped bit on the background", "glass pixels unmarked",
+)  # fmt: skip
+
+
+def damage_glass_flags(flags: np.ndarray, glass: np.ndarray, damage: str) -> None:
+    """Damage the id flags ``flags`` of a frame with the glass table ``glass`` in place."""
+    if damage == "glass pixels unmarked":
+        flags &= np.uint32(~GLASS_BITS & 0xFFFFFFFF)
+        return
+    ids = flags & np.uint32(ID_MASK)
+    opaque = (ids > 0) & ~np.concatenate(([False], glass[:, 0] > 0))[ids]
+    where, bit = {
+        "refractive bit on the background": (ids == 0, TRANSMISSIVE_BIT),
+        "refractive bit on an opaque object": (opaque, TRANSMISSIVE_BIT),
+        "held bit on an opaque object": (opaque, HELD_BIT),
+        "escaped bit on the background": (ids == 0, THROUGH_ESCAPED_BIT),
+    }[damage]
+    assert where.any()
+    flags[where] |= np.uint32(bit)
 
 
 def truncate(name: str, keep: int) -> Corruption:

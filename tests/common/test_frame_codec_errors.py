@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,11 +13,19 @@ from numpy.typing import NDArray
 
 from rwarp.common.codec_format import EncodedLayers
 from rwarp.common.frame_codec import encode_frame
-from rwarp.common.packed_frame import HELD_BIT, THROUGH_ESCAPED_BIT, TRANSMISSIVE_BIT
+from rwarp.common.packed_frame import TRANSMISSIVE_BIT
 from rwarp.common.plane_coding import PlaneCoding, Predictor, encode_plane
 from rwarp.common.protocol import CloseCode, ProtocolError
 from tests.common import reference_codec as ref
-from tests.common.codec_cases import Corruption, decode_frame, flip, synthetic, truncate
+from tests.common.codec_cases import (
+    GLASS_FLAG_DAMAGE,
+    Corruption,
+    damage_glass_flags,
+    decode_frame,
+    flip,
+    synthetic,
+    truncate,
+)
 
 # --- corrupt payloads ------------------------------------------------------------------------
 
@@ -168,52 +177,13 @@ def test_exit_directions_of_other_bits_are_refused(glass_frames) -> None:  # typ
         decode_frame(EncodedLayers(packed.width, packed.height, "lossless", blobs))
 
 
-def _glass_flags(frame, change):  # type: ignore[no-untyped-def]
-    """``frame`` with its id flags changed by ``change(flags, ids, transmissive)``."""
-    from dataclasses import replace
-
-    from rwarp.common.packed_frame import ID_MASK
-
-    flags = frame.planes["id_flags"]
-    transmissive = np.concatenate(([False], frame.glass[:, 0] > 0))
-    changed = change(flags.copy(), flags & np.uint32(ID_MASK), transmissive)
-    return replace(frame, planes={**frame.planes, "id_flags": changed})
-
-
-def _set_where(bit: int, where):  # type: ignore[no-untyped-def]
-    def change(flags, ids, transmissive):  # type: ignore[no-untyped-def]
-        chosen = where(ids, transmissive)
-        assert np.any(chosen)
-        flags[chosen] |= np.uint32(bit)
-        return flags
-
-    return change
-
-
-def _unmark(flags, ids, transmissive):  # type: ignore[no-untyped-def]
-    from rwarp.common.packed_frame import GLASS_BITS
-
-    return flags & np.uint32(~GLASS_BITS & 0xFFFFFFFF)
-
-
-# The warp reads a pixel's glass words and glass table row by these bits (on the background
-# the table has no row: a frame so damaged warped to NaN before it was refused).
-GLASS_FLAG_DAMAGE = {
-    "refractive bit on the background": (TRANSMISSIVE_BIT, lambda ids, t: ids == 0),
-    "refractive bit on an opaque object": (TRANSMISSIVE_BIT, lambda ids, t: (ids > 0) & ~t[ids]),
-    "held bit on an opaque object": (HELD_BIT, lambda ids, t: (ids > 0) & ~t[ids]),
-    "escaped bit on the background": (THROUGH_ESCAPED_BIT, lambda ids, t: ids == 0),
-}
-
-
 @pytest.mark.parametrize("codec", ["lossless", "lossy"])
-@pytest.mark.parametrize("damage", [*GLASS_FLAG_DAMAGE, "glass pixels unmarked"])
+@pytest.mark.parametrize("damage", GLASS_FLAG_DAMAGE)
 def test_glass_bits_must_match_the_glass_table(glass_frames, damage: str, codec: str) -> None:  # type: ignore[no-untyped-def]
     packed = glass_frames[codec]
-    change = (
-        _unmark if damage == "glass pixels unmarked" else _set_where(*GLASS_FLAG_DAMAGE[damage])
-    )
-    damaged = _glass_flags(packed, change)
+    flags = packed.planes["id_flags"].copy()
+    damage_glass_flags(flags, packed.glass, damage)
+    damaged = replace(packed, planes={**packed.planes, "id_flags": flags})
     blobs = encode_frame(damaged, codec).layers
     with pytest.raises(ProtocolError, match=r"^payload\.id_flags: ") as info:
         decode_frame(EncodedLayers(packed.width, packed.height, codec, blobs))

@@ -14,8 +14,8 @@ from rwarp.common.packed_frame import (
     GLASS_COLUMNS,
     GLASS_PLANES,
     ID_MASK,
-    TRANSMISSIVE_BIT,
 )
+from tests.common.codec_cases import damage_glass_flags
 
 
 def small_layers(height: int = 4, width: int = 6) -> LayerSet:
@@ -151,7 +151,7 @@ def damage_packed(packed: dict[str, np.ndarray], damage: str) -> tuple[str, str]
         flags[0, 0] = ID_MASK
         return "id_flags", "holds object ids beyond"
     if damage == "refractive bit on the background":
-        flags[flags == 0] |= np.uint32(TRANSMISSIVE_BIT)
+        damage_glass_flags(flags, packed["glass"], damage)
         return "id_flags", "refractive"
     assert damage == "exit distance NaN"
     packed["exit_distance"][on_glass] = 0x7FC00000  # a NaN's bits
