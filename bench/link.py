@@ -13,7 +13,9 @@ run (a stream that queues grows from third to third), display and received frame
 the codec the server chose (share of the shown frames), its throughput estimate and the bytes
 received. Then one long run (``--long-seconds``) at 5 Mbit/s and 320x180. Needs root (network
 namespaces, tc); without it the script says so in one line and exits 0. A chart of frame age
-against rate goes to bench/charts/link.png, the long run's age over time to link_long.png.
+against rate goes to bench/charts/link.png, the long run's age over time to link_long.png (a
+run with other arguments: link_<view options>_<hash of the arguments>.png, and its section
+names them).
 
 Targets (issue 19): at 5 Mbit/s, 320x180, median frame age ≤ 350 ms and the last third ≤ the
 first + 100 ms; at 100 Mbit/s, the age as on an unshaped loopback (about 131 ms before flow
@@ -24,8 +26,11 @@ from __future__ import annotations
 
 import argparse
 import collections
+import hashlib
 import json
 import os
+import re
+import shlex
 import shutil
 import statistics
 import subprocess
@@ -204,7 +209,9 @@ HEADERS = [
 ]  # fmt: skip
 
 
-def charts(results: dict[tuple[float, str], dict[str, Any]], long: dict[str, Any] | None) -> None:
+def charts(
+    results: dict[tuple[float, str], dict[str, Any]], long: dict[str, Any] | None, stem: str
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,10 +226,10 @@ def charts(results: dict[tuple[float, str], dict[str, Any]], long: dict[str, Any
     axes.set_xscale("log")
     axes.set_xlabel("shaped link, Mbit/s (tc tbf, log)")
     axes.set_ylabel("frame age, ms")
-    axes.set_title("rwarp serve + rwarp view --headless, orbit, defaults")
+    axes.set_title(f"rwarp serve + rwarp view --headless, orbit ({stem})")
     axes.legend()
     axes.grid(True, which="both", alpha=0.3)
-    save_chart(figure, CHARTS / "link.png")
+    save_chart(figure, CHARTS / f"{stem}.png")
     if long is not None:
         figure, axes = plt.subplots(figsize=(8, 4))
         ages = long["ages"]
@@ -231,7 +238,7 @@ def charts(results: dict[tuple[float, str], dict[str, Any]], long: dict[str, Any
         axes.set_ylabel("frame age, ms")
         axes.set_title(f"{THIN[0]:g} Mbit/s, {THIN[1]}: frame age over the long run")
         axes.grid(True, alpha=0.3)
-        save_chart(figure, CHARTS / "link_long.png")
+        save_chart(figure, CHARTS / f"{stem}_long.png")
 
 
 def main() -> None:
@@ -270,8 +277,15 @@ def main() -> None:
         "frames after the first).\n\n"
     )
     print(still_text, flush=True)
+    # A run with other arguments than the defaults records them and charts apart, so that it
+    # neither hides how to reproduce it nor replaces the default sweep's charts.
+    given = [arg for arg in sys.argv[1:] if arg != "--no-record"]
+    command = " ".join(["sudo python bench/link.py", *(shlex.quote(arg) for arg in given)])
+    named = re.sub(r"[^a-z0-9]+", "_", args.view_options).strip("_")
+    digest = hashlib.sha1(" ".join(given).encode()).hexdigest()[:6]
+    stem = "_".join(["link", *([named] if named else []), digest]) if given else "link"
     if not args.no_record:  # --no-record: print only, the charts too stay as they are
-        charts(results, long)
+        charts(results, long, stem)
     options_text = f" `{args.view_options}`" if args.view_options else ""
     body = (
         "`rwarp serve` and `rwarp view --headless --path orbit --fps 30`"
@@ -284,14 +298,14 @@ def main() -> None:
         + markdown_table(HEADERS, rows)
         + "\n\n"
         + still_text
-        + "\n\n![link.png](bench/charts/link.png)\n"
-        + ("\n![link_long.png](bench/charts/link_long.png)\n" if long is not None else "")
+        + f"\n\n![{stem}.png](bench/charts/{stem}.png)\n"
+        + (f"\n![{stem}_long.png](bench/charts/{stem}_long.png)\n" if long is not None else "")
     )
     if not args.no_record:
         from rwarp.common.gl import create_context
 
         machine = machine_description(create_context())
-        append_section("Real shaped links", "sudo python bench/link.py", machine, body)
+        append_section("Real shaped links", command, machine, body)
 
 
 if __name__ == "__main__":
