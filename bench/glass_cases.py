@@ -37,6 +37,7 @@ from bench.warp import moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
 from rwarp.common.camera import primary_ray_directions
 from rwarp.common.gl import create_context
+from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import HELD_BIT, UNFOLDED_BIT
 from rwarp.harness.metrics import psnr
 from rwarp.server.raytracer import Raytracer
@@ -53,10 +54,10 @@ EDGE_TURN = np.cos(np.radians(10.0))
 RIM_COS = 0.4
 
 
-def classes(truth: object, flags: np.ndarray, glass: np.ndarray) -> dict[str, np.ndarray]:
+def classes(truth: LayerSet, flags: np.ndarray, glass: np.ndarray) -> dict[str, np.ndarray]:
     """The refractive pixels ``glass`` of a truth raytrace split as the module says."""
-    normal = truth.normal.astype(np.float64)  # type: ignore[attr-defined]
-    dirs = primary_ray_directions(truth.view, truth.proj, *glass.shape[::-1])  # type: ignore[attr-defined]
+    normal = truth.normal.astype(np.float64)
+    dirs = primary_ray_directions(truth.view, truth.proj, truth.width, truth.height)
     turned = np.zeros_like(glass)
     for axis in (0, 1):  # a neighbour's normal turned by more than EDGE_TURN, either side
         cos = np.sum(normal * np.roll(normal, 1, axis=axis), axis=-1)
@@ -92,13 +93,12 @@ def case_rows(ctx: object, width: int, height: int) -> list[list[str]]:
                 "id_flags"
             ]
             results = {m: pipeline.warp(target, width, height, WarpSettings(m)) for m in METHODS}
-            results = {m: (r.color.copy(), r.undefined.copy()) for m, r in results.items()}
-            defined = ~np.logical_or.reduce([undefined for _, undefined in results.values()])
+            defined = ~np.logical_or.reduce([result.undefined for result in results.values()])
             glass = (truth.object_id == glass_id) & defined
             for name, mask in classes(truth, flags, glass).items():
                 if mask.sum() < 20:  # too few pixels to score (a sphere has no edges)
                     continue
-                scores = {m: psnr(color, truth.final, mask) for m, (color, _) in results.items()}
+                scores = {m: psnr(r.color, truth.final, mask) for m, r in results.items()}
                 rows.append([
                     kind, f"{100 * share:g} % + {degrees:g}°", name,
                     f"{100 * mask.sum() / glass.sum():.1f} %",
