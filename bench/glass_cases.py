@@ -32,16 +32,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import append_section, machine_description, markdown_table, save_chart
-from bench.glass_warp import MOVES
-from bench.warp import moved_camera
-from rwarp.client.warp import WarpPipeline, WarpSettings
+from bench.glass_warp import moved_views
+from rwarp.client.warp import WarpSettings
 from rwarp.common.camera import primary_ray_directions
 from rwarp.common.gl import create_context
 from rwarp.common.layers import LayerSet
 from rwarp.common.packed_frame import HELD_BIT, UNFOLDED_BIT
 from rwarp.harness.metrics import psnr
-from rwarp.server.raytracer import Raytracer
-from tests.glass_scenes import glass_camera, glass_room
 
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("sphere", "slab", "mesh")
@@ -79,35 +76,23 @@ def classes(truth: LayerSet, flags: np.ndarray, glass: np.ndarray) -> dict[str, 
 
 def case_rows(ctx: object, width: int, height: int) -> list[list[str]]:
     rows = []
-    for kind in KINDS:
-        camera = glass_camera()
-        scene = glass_room(kind, camera)
-        tracer = Raytracer(scene, ctx)  # type: ignore[arg-type]
-        pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
-        pipeline.upload(tracer.render_packed(camera, width, height, "off", "lossless"))
-        glass_id = len(scene.objects) - 1
-        for share, degrees in MOVES:
-            target = moved_camera(camera, share, degrees)
-            truth = tracer.render(target, width, height, "off")
-            flags = tracer.render_packed(target, width, height, "off", "lossless").planes[
-                "id_flags"
-            ]
-            results = {m: pipeline.warp(target, width, height, WarpSettings(m)) for m in METHODS}
-            defined = ~np.logical_or.reduce([result.undefined for result in results.values()])
-            glass = (truth.object_id == glass_id) & defined
-            for name, mask in classes(truth, flags, glass).items():
-                if mask.sum() < 20:  # too few pixels to score (a sphere has no edges)
-                    continue
-                scores = {m: psnr(r.color, truth.final, mask) for m, r in results.items()}
-                rows.append([
-                    kind, f"{100 * share:g} % + {degrees:g}°", name,
-                    f"{100 * mask.sum() / glass.sum():.1f} %",
-                    *(f"{scores[m]:.2f}" for m in METHODS),
-                    f"{scores['full'] - scores['diffuse']:+.2f}",
-                ])  # fmt: skip
-                print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
-        pipeline.release()
-        tracer.release()
+    for view in moved_views(ctx, width, height, KINDS):
+        packed = view.tracer.render_packed(view.target, width, height, "off", "lossless")
+        results = {
+            m: view.pipeline.warp(view.target, width, height, WarpSettings(m)) for m in METHODS
+        }
+        defined = ~np.logical_or.reduce([result.undefined for result in results.values()])
+        glass = (view.truth.object_id == view.glass_id) & defined
+        for name, mask in classes(view.truth, packed.planes["id_flags"], glass).items():
+            if mask.sum() < 20:  # too few pixels to score (a sphere has no edges)
+                continue
+            scores = {m: psnr(r.color, view.truth.final, mask) for m, r in results.items()}
+            rows.append([
+                view.kind, view.move, name, f"{100 * mask.sum() / glass.sum():.1f} %",
+                *(f"{scores[m]:.2f}" for m in METHODS),
+                f"{scores['full'] - scores['diffuse']:+.2f}",
+            ])  # fmt: skip
+            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
     return rows
 
 

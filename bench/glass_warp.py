@@ -32,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -42,8 +43,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.warp import GUARD_BAND, moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
-from rwarp.common.camera import guard_band
+from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
+from rwarp.common.layers import LayerSet
 from rwarp.common.scene import Scene
 from rwarp.harness.metrics import psnr
 from rwarp.server.builtin_scenes import builtin_scene
@@ -69,32 +71,56 @@ HARNESS_COLUMNS = [
 ]  # fmt: skip
 
 
-def accuracy_rows(ctx: object, width: int, height: int) -> list[list[str]]:
-    rows = []
-    for kind in KINDS:
+@dataclasses.dataclass(frozen=True)
+class MovedView:
+    """One glass room warped to one move: its tracer, the pipeline holding the lossless
+    reference from the room's camera, the moved camera and the truth raytraced there."""
+
+    kind: str
+    move: str
+    tracer: Raytracer
+    pipeline: WarpPipeline
+    glass_id: int
+    target: Camera
+    truth: LayerSet
+
+
+def moved_views(
+    ctx: object, width: int, height: int, kinds: tuple[str, ...] = KINDS
+) -> Iterator[MovedView]:
+    """The rooms of tests/glass_scenes.py (``kinds``) after each of ``MOVES``."""
+    for kind in kinds:
         camera = glass_camera()
         scene = glass_room(kind, camera)
         tracer = Raytracer(scene, ctx)  # type: ignore[arg-type]
         pipeline = WarpPipeline(ctx)  # type: ignore[arg-type]
-        pipeline.upload(tracer.render_packed(camera, width, height, "off", "lossless"))
-        glass_id = len(scene.objects) - 1
-        for share, degrees in MOVES:
-            target = moved_camera(camera, share, degrees)
-            truth = tracer.render(target, width, height, "off")
-            scores = {}
-            for method in ("stale", "diffuse", "full"):
-                result = pipeline.warp(target, width, height, WarpSettings(method))
-                mask = (truth.object_id == glass_id) & ~result.undefined
-                scores[method] = psnr(result.color, truth.final, mask)
-            gain = scores["full"] - scores["diffuse"]
-            verdict = "-" if kind == "sheet" else ("met" if gain >= 4.0 else "MISSED")
-            rows.append([
-                kind, f"{100 * share:g} % + {degrees:g}°", *(f"{scores[m]:.2f}" for m in scores),
-                f"{gain:+.2f}", f"{scores['full'] - scores['stale']:+.2f}", verdict,
-            ])  # fmt: skip
-            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
-        pipeline.release()
-        tracer.release()
+        try:
+            pipeline.upload(tracer.render_packed(camera, width, height, "off", "lossless"))
+            for share, degrees in MOVES:
+                target = moved_camera(camera, share, degrees)
+                truth = tracer.render(target, width, height, "off")
+                move = f"{100 * share:g} % + {degrees:g}°"
+                yield MovedView(kind, move, tracer, pipeline, len(scene.objects) - 1, target, truth)
+        finally:
+            pipeline.release()
+            tracer.release()
+
+
+def accuracy_rows(ctx: object, width: int, height: int) -> list[list[str]]:
+    rows = []
+    for view in moved_views(ctx, width, height):
+        scores = {}
+        for method in ("stale", "diffuse", "full"):
+            result = view.pipeline.warp(view.target, width, height, WarpSettings(method))
+            mask = (view.truth.object_id == view.glass_id) & ~result.undefined
+            scores[method] = psnr(result.color, view.truth.final, mask)
+        gain = scores["full"] - scores["diffuse"]
+        verdict = "-" if view.kind == "sheet" else ("met" if gain >= 4.0 else "MISSED")
+        rows.append([
+            view.kind, view.move, *(f"{scores[m]:.2f}" for m in scores),
+            f"{gain:+.2f}", f"{scores['full'] - scores['stale']:+.2f}", verdict,
+        ])  # fmt: skip
+        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
     return rows
 
 
