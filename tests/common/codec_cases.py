@@ -123,11 +123,16 @@ def synthetic(
 
 
 def orbit_frames(
-    ctx: moderngl.Context, count: int, degrees: float, width: int, height: int
+    ctx: moderngl.Context,
+    count: int,
+    degrees: float,
+    width: int,
+    height: int,
+    scene_name: str = "thesis",
 ) -> list[PackedFrame]:
-    """``count`` lossy frames of the thesis camera circling its target ``degrees`` a frame
-    (a session's stream of references)."""
-    scene = builtin_scene("thesis")
+    """``count`` lossy frames of a built-in scene's start camera circling its target
+    ``degrees`` a frame (a session's stream of references)."""
+    scene = builtin_scene(scene_name)
     tracer = Raytracer(scene, ctx)
     start = scene.camera
     offset = start.eye - start.target

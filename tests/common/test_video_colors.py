@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rwarp.common.frame_codec import FrameDecoder, FrameEncoder, encode_frame, read_masks
-from rwarp.common.packed_frame import REFLECTIVE_BIT, PackedFrame
+from rwarp.common.packed_frame import REFLECTIVE_BIT, TRANSMISSIVE_BIT, PackedFrame
 from rwarp.common.protocol import ProtocolError
 from tests.common.codec_cases import decode_frame, orbit_frames
 
@@ -28,12 +28,18 @@ def codes(frame: PackedFrame, name: str) -> np.ndarray:
 
 def code_psnr(a: PackedFrame, b: PackedFrame, name: str) -> float:
     """PSNR of ``a``'s colour codes against ``b``'s where the warp reads them (reflected
-    colours only where the surface reflects: the encoder fills the rest)."""
+    colours only where the surface reflects: the encoder fills the rest; refracted colours
+    only where the glass lets light through)."""
     error = codes(a, name)[..., :3].astype(np.float64) - codes(b, name)[..., :3]
-    read = np.ones((HEIGHT, WIDTH), bool)
-    if name == "reflected_color":
-        read = (b.planes["id_flags"] & np.uint32(REFLECTIVE_BIT)) != 0
+    read = colour_read(b, name)
     return float(10.0 * np.log10(255.0**2 / max(np.mean(error[read] ** 2), 1e-12)))
+
+
+def colour_read(frame: PackedFrame, name: str) -> np.ndarray:
+    bit = {"reflected_color": REFLECTIVE_BIT, "refracted_color": TRANSMISSIVE_BIT}.get(name)
+    if bit is None:
+        return np.ones((HEIGHT, WIDTH), bool)
+    return (frame.planes["id_flags"] & np.uint32(bit)) != 0
 
 
 def test_a_chain_decodes_close_to_the_codes_and_exact_elsewhere(orbit: list[PackedFrame]) -> None:
@@ -56,14 +62,33 @@ def test_a_chain_decodes_close_to_the_codes_and_exact_elsewhere(orbit: list[Pack
             assert code_psnr(decoded, frame, name) > max(35.0, code_psnr(alone, frame, name))
             if number > 0:
                 assert len(payload.layers[name]) < len(encode_frame(frame, "lossy").layers[name])
-            read = (frame.planes["id_flags"] & np.uint32(REFLECTIVE_BIT)) != 0
-            if name == "diffuse_color":
-                read[...] = True
+            read = colour_read(frame, name)
             exponents = codes(decoded, name)[..., 3], codes(frame, name)[..., 3]
             np.testing.assert_array_equal(exponents[0][read], exponents[1][read])
         sizes.append(len(payload.layers["diffuse_color"]))
     # the frames after the first are predicted from the one before: far fewer bytes
     assert max(sizes[1:]) < 0.5 * sizes[0]
+
+
+def test_the_light_through_glass_streams_like_the_other_colours(
+    gl_context: moderngl.Context,
+) -> None:
+    """docs/protocol.md "Error bounds": in a session the refracted colour is its own stream,
+    far closer than a JPEG of the same quality on the glass (measured 32.8-37.6 dB against
+    23.5-23.9), its exponents exact, in fewer bytes from the second frame on."""
+    encoder, decoder = FrameEncoder(), FrameDecoder()
+    for number, frame in enumerate(orbit_frames(gl_context, 4, 1.0, WIDTH, HEIGHT, "glass")):
+        payload, base = encoder.encode(frame, "lossy", 90, number)
+        decoded = decoder.decode(payload, None, number, base)
+        alone = encode_frame(frame, "lossy", 90)
+        read = colour_read(frame, "refracted_color")
+        assert read.sum() > 200  # the built-in room's sphere and block
+        jpeg = code_psnr(decode_frame(alone), frame, "refracted_color")
+        assert code_psnr(decoded, frame, "refracted_color") > max(30.0, jpeg + 6.0)
+        exponents = (codes(f, "refracted_color")[..., 3][read] for f in (decoded, frame))
+        np.testing.assert_array_equal(*exponents)
+        if number > 0:
+            assert len(payload.layers["refracted_color"]) < len(alone.layers["refracted_color"])
 
 
 def test_the_stream_restarts_on_request_and_on_a_new_quality(orbit: list[PackedFrame]) -> None:
