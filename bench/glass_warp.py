@@ -8,8 +8,10 @@ Usage: python bench/glass_warp.py [--skip-harness] [--runs 5] [--no-record]
    full, for a glass sphere, a slab, a thick block and a thin sheet in front of coloured
    stripes (tests/glass_scenes.py). Target: full >= diffuse + 4 dB (sphere, slab, mesh).
 2. Time: the built-in ``glass`` room against the same room with every transmission set to 0,
-   alternating: the packed raytrace at 1280x720 (target <= 2x) and the full warp at 1280x720
-   from a reference with the guard band, after the 5 % + 3 deg move (target <= 1.3x).
+   alternating: the packed raytrace at 1280x720 (target <= 2x), the reference's upload (its
+   textures and the unpack passes), the full warp at 1280x720 from a reference with the
+   guard band, after the 5 % + 3 deg move (target <= 1.3x), and upload and warp together
+   (held to the warp's target too: a received frame is uploaded before it is warped).
 3. The harness on bench/scenes/glass_sphere.json, small_glass_sphere.json and water_bunny.json
    (striped walls, a glass sphere of ior 1.5, the same at half its size, a water bunny of ior
    1.33; the bunny needs ../shared/assets), plain_room_glass.json (a glass sphere and water
@@ -43,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import append_section, machine_description, markdown_table, save_chart
 from bench.warp import GUARD_BAND, moved_camera
 from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.client.warp_upload import upload_arrays
 from rwarp.common.camera import Camera, guard_band
 from rwarp.common.gl import create_context
 from rwarp.common.layers import LayerSet
@@ -153,22 +156,29 @@ def timing_rows(ctx: object, runs: int) -> list[list[str]]:
     for _ in range(runs):
         for glass, (tracer, reference, ref_w, ref_h, out, pipeline, target) in held.items():
             start = time.perf_counter()
-            tracer.render_packed(reference, ref_w, ref_h, "off", "lossless", out)
+            frame = tracer.render_packed(reference, ref_w, ref_h, "off", "lossless", out)
             found.setdefault(("raytrace", glass), []).append(time.perf_counter() - start)
+            arrays = upload_arrays(frame)  # as the receiver's decoder leaves them
+            pipeline.upload(frame, arrays)
+            found.setdefault(("upload", glass), []).append(pipeline.upload_ms / 1e3)
             start = time.perf_counter()
             pipeline.warp(target, width, height, WarpSettings("full"))
             found.setdefault(("warp", glass), []).append(time.perf_counter() - start)
+            per_frame = found[("upload", glass)][-1] + found[("warp", glass)][-1]
+            found.setdefault(("upload + warp", glass), []).append(per_frame)
     for tracer, *_, pipeline, _ in held.values():
         pipeline.release()
         tracer.release()
     rows = []
-    for what, limit in (("raytrace", 2.0), ("warp", 1.3)):
+    limits = (("raytrace", 2.0), ("upload", None), ("warp", 1.3), ("upload + warp", 1.3))
+    for what, limit in limits:
         plain = 1e3 * statistics.median(found[(what, False)])
         glassy = 1e3 * statistics.median(found[(what, True)])
         ratio = glassy / plain
+        verdict = "" if limit is None else "met" if ratio <= limit else "MISSED"
         rows.append([
-            what, f"{plain:.1f}", f"{glassy:.1f}", f"{ratio:.2f}", f"<= {limit:g}x",
-            "met" if ratio <= limit else "MISSED",
+            what, f"{plain:.1f}", f"{glassy:.1f}", f"{ratio:.2f}",
+            "" if limit is None else f"<= {limit:g}x", verdict,
         ])  # fmt: skip
         print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
     return rows
@@ -312,8 +322,10 @@ def main() -> None:
         + "\n\n![glass_warp.png](bench/charts/glass_warp.png)\n\nTime, the built-in glass room "
         "against the same room with its transmission set to 0, both held at once and timed "
         f"in alternation, median of {args.runs} after a warm-up: the packed raytrace "
-        "of the reference (1280x720 with the guard band of bench/warp.py) and the full warp to "
-        "1280x720 after the 5 % + 3° move.\n\n"
+        "of the reference (1280x720 with the guard band of bench/warp.py), its upload to the "
+        "client's textures with the unpack passes (once per received frame), the full warp to "
+        "1280x720 after the 5 % + 3° move, and upload and warp together (what a display frame "
+        "that shows a new reference costs the client).\n\n"
         + markdown_table(["stage", "no glass ms", "glass ms", "ratio", "target", ""], timing)
     )
     chart(accuracy, ROOT / "bench" / "charts" / "glass_warp.png")

@@ -73,7 +73,8 @@ OUT_BYTES_PER_PIXEL = {"color": 16, "diagnostics": 16}
 # The previous reference's result, which warp_merge compares with the newest's.
 PREVIOUS_BINDINGS = {"previous_status": 5, "previous_color": 6, "previous_diagnostics": 7}
 GLASS_PIXELS_BINDING = 12  # the glass pixels warp_glass.glsl goes over
-GLASS_GROUP = 64  # its invocations per workgroup
+GLASS_TEXELS_BINDING = 4  # the reference texels warp_unpack_glass.glsl decodes
+GLASS_GROUP = 64  # invocations per workgroup of both passes over listed glass
 ALL_BINDINGS = {**OUT_BINDINGS, **PREVIOUS_BINDINGS}
 MAX_DISPLAY_SIDE = 8192
 # warp_unpack's images (hits; with glass exits, ends, exit normals, seen ends) by uniform
@@ -123,7 +124,15 @@ class WarpPipeline:
         slot.write(frame, arrays)
         self._timer.timings = {}
         uniforms = reference_uniforms(frame)
+        texels = slot.glass_texels if frame.glass is not None else None
+        if texels is not None:  # the paths of the glass frame this slot held before, reset
+            texels.bind_to_storage_buffer(GLASS_TEXELS_BINDING)
+            forget: dict[str, object] = {"FORGET_LISTED": 1}
+            self._run_listed("warp_unpack_glass", frame, forget, uniforms, texels, "unpack")
+            texels.write(bytes(4))  # none listed yet
         self._run("warp_unpack", frame, {}, uniforms, _groups(frame.width, frame.height), "unpack")
+        if texels is not None:  # the glass paths, over the texels the unpack listed
+            self._run_listed("warp_unpack_glass", frame, {}, uniforms, texels, "unpack")
         self.unpack_ms = self._timer.timings["unpack"]
         self._slots = (slot, self._slots[0])
         self.upload_ms = 1e3 * (time.perf_counter() - start)
@@ -138,6 +147,7 @@ class WarpPipeline:
                 **word_defines(),
                 **{f"{name.upper()}_BINDING": binding for name, binding in ALL_BINDINGS.items()},
                 "GLASS_PIXELS_BINDING": GLASS_PIXELS_BINDING,
+                "GLASS_TEXELS_BINDING": GLASS_TEXELS_BINDING,
                 **{f"{name.upper()}_IMAGE_UNIT": unit for name, unit in IMAGE_UNITS.items()},
                 **defines,
             }
@@ -251,6 +261,22 @@ class WarpPipeline:
                 member.value = value
         self._timer.run(label, program, groups)
 
+    def _run_listed(
+        self,
+        name: str,
+        frame: PackedFrame,
+        defines: dict[str, object],
+        uniforms: dict[str, object],
+        listed: moderngl.Buffer,
+        label: str,
+    ) -> None:
+        """Dispatch program ``name`` over the items ``listed`` holds, if any (its count is
+        read back: the pass that listed them must be done)."""
+        groups = listed_groups(listed, GLASS_GROUP)
+        if groups is not None:
+            defines = {**defines, "GLASS_GROUP": GLASS_GROUP}
+            self._run(name, frame, defines, uniforms, groups, label)
+
     def _splat(
         self,
         layers: PackedFrame,
@@ -333,10 +359,8 @@ class WarpPipeline:
             listed.write(bytes(4))  # none listed yet
         self._run("warp_blend", layers, defines, uniforms, groups, label + "blend")
         if glass:  # the refraction searches, over the glass pixels the blend listed
-            listed_pass = listed_groups(listed, GLASS_GROUP)
-            if listed_pass is not None:
-                more = {**defines, "GLASS_SEARCH": 1, "GLASS_GROUP": GLASS_GROUP}
-                self._run("warp_glass", layers, more, uniforms, listed_pass, label + "glass")
+            more = {**defines, "GLASS_SEARCH": 1}
+            self._run_listed("warp_glass", layers, more, uniforms, listed, label + "glass")
 
     def _glass_list(self, pixels: int) -> moderngl.Buffer:
         """The glass pixels' list (a count, then display and source index per pixel), bound."""

@@ -121,7 +121,7 @@ vec3 shading_normal(ivec2 texel, uvec4 g) { return word_normal(g.y); }
 //   refracted distance word (zero where the primary hit is not transmissive);
 // ref_glass_table (RGBA32F, one row): transmission, ior, thin (1: a sheet) of id + 1;
 // ref_exits, ref_ends (RGBA32F): per transmissive texel, decoded once per received frame
-//   (warp_unpack.glsl), where its light leaves the glass (w = 1) and where that ray ends
+//   (warp_unpack_glass.glsl), where its light leaves the glass (w = 1) and where that ray ends
 //   (w = 1) or its direction (w = 0), 2 added to the end's w where the path is unfolded;
 //   w = -1 for texels the refraction search must not match (held, not glass);
 // ref_exit_normals (RGBA32F): a solid's outward normal at the exit (w = 1, else -1);
@@ -189,8 +189,8 @@ vec2 reference_texel_coords(vec3 point) {
 
 // The diffuse colour the reference sees at `point`, bilinear over the texels around its
 // projection whose primary hit is that point (within a share of its distance); false where
-// the reference does not see it (hidden, outside the image, glass). warp_unpack.glsl keeps it
-// for every texel's end (ref_seen_ends), warp_glass.glsl looks up the ends it finds.
+// the reference does not see it (hidden, outside the image, glass). warp_unpack_glass.glsl
+// keeps it for every texel's end (ref_seen_ends), warp_glass.glsl looks up the ends it finds.
 bool seen_in_reference(vec3 point, out vec3 color) {
     vec2 coords = reference_texel_coords(point);
     ivec2 base = ivec2(floor(coords));

@@ -191,13 +191,13 @@ void main() {
 #if defined HAS_GLASS
     if (transmissive(g)) {
         // warp_glass.glsl, a pass over the glass pixels listed here, searches their reflection
-        // and their light through and writes their colour (the reference's composite until
-        // then); none of that is compiled in here, where it would slow every pixel on
-        // llvmpipe, glass or not.
+        // and their light through and writes their colour; none of that is compiled in here,
+        // where it would slow every pixel on llvmpipe, glass or not (so is the reference's
+        // composite, which that pass overwrites: 8 % of this pass at 720p).
         uint slot = atomicAdd(glass_pixels[0], 1u);
         glass_pixels[1u + 2u * slot] = uint(here);
         glass_pixels[2u + 2u * slot] = source;
-        output_color[here] = vec4(final_color(source_texel), 1.0);
+        output_color[here] = vec4(0.0, 0.0, 0.0, 1.0);
         float angle = 2.0 * asin(clamp(0.5 * error_diff, 0.0, 1.0));
         diagnostics[here] = vec4(0.0, angle, 0.0, 1.0);
         return;

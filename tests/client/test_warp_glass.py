@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from rwarp.client.warp import WarpPipeline, WarpSettings
+from rwarp.client.warp_textures import GLASS_IMAGES
 from rwarp.common.camera import Camera, guard_band, start_camera
+from rwarp.common.packed_frame import TRANSMISSIVE_BIT
 from rwarp.harness.metrics import psnr
 from rwarp.harness.paths import harness_path
 from rwarp.server.builtin_scenes import builtin_scene
@@ -188,3 +190,49 @@ def test_fresnel_is_recomputed_for_the_new_view(gl_context: moderngl.Context) ->
     assert np.mean(error < 0.01) > 0.97, np.sort(error)[-10:]
     pipeline.release()
     tracer.release()
+
+
+def test_reused_textures_hold_only_the_new_frames_glass_paths(
+    gl_context: moderngl.Context,
+) -> None:
+    """The decoded glass images are cleared only when made (client/warp_textures.py); the
+    paths of the glass frame a slot held before are reset texel by texel. The built-in room
+    from an orbit 20° a frame, a frame without glass between (the two slots take turns: the
+    last frame reuses the first's textures, past the one without glass): the last two frames'
+    images and warps must be what a fresh pipeline makes of them alone."""
+    glass, plain = builtin_scene("glass"), builtin_scene("thesis")
+    tracers = {scene.name: Raytracer(scene, gl_context) for scene in (glass, plain)}
+    start = start_camera()
+    frames = []
+    for k, scene in enumerate((glass, glass, plain, glass, glass)):
+        turn = math.radians(20.0 * k)
+        offset = start.eye - start.target
+        eye = start.target + np.array([
+            math.cos(turn) * offset[0] + math.sin(turn) * offset[2], offset[1],
+            -math.sin(turn) * offset[0] + math.cos(turn) * offset[2],
+        ])  # fmt: skip
+        camera = Camera.look_at(eye, start.target, fov_y_deg=start.fov_y_deg)
+        frames.append(tracers[scene.name].render_packed(camera, 96, 54, "off", "lossless"))
+    flags = [frame.planes["id_flags"] & np.uint32(TRANSMISSIVE_BIT) for frame in frames]
+    assert np.sum((flags[0] != 0) & (flags[4] == 0)) > 50  # old paths where the new has none
+    reused = WarpPipeline(gl_context)
+    for frame in frames:
+        reused.upload(frame)
+    target = moved(camera, 0.05, 3.0)
+    for slot, frame in zip(reused._slots, (frames[4], frames[3]), strict=True):
+        fresh = WarpPipeline(gl_context)
+        fresh.upload(frame)
+        for name in GLASS_IMAGES:
+            np.testing.assert_array_equal(
+                np.frombuffer(slot.textures[name].read(), np.float32),
+                np.frombuffer(fresh._slots[0].textures[name].read(), np.float32),
+                err_msg=name,
+            )
+        if frame is frames[4]:
+            settings = WarpSettings("full")
+            want = fresh.warp(target, 96, 54, settings).color.copy()
+            np.testing.assert_array_equal(reused.warp(target, 96, 54, settings).color, want)
+        fresh.release()
+    reused.release()
+    for tracer in tracers.values():
+        tracer.release()
