@@ -21,6 +21,7 @@ from rwarp.harness.paths import harness_path
 from rwarp.server.builtin_scenes import builtin_scene
 from rwarp.server.raytracer import Raytracer
 from rwarp.server.scene_loader import load_scene_file
+from tests.common.codec_cases import orbit_frames
 from tests.glass_scenes import glass_camera, glass_room
 
 WIDTH, HEIGHT = 192, 108
@@ -200,25 +201,14 @@ def test_reused_textures_hold_only_the_new_frames_glass_paths(
     from an orbit 20° a frame, a frame without glass between (the two slots take turns: the
     last frame reuses the first's textures, past the one without glass): the last two frames'
     images and warps must be what a fresh pipeline makes of them alone."""
-    glass, plain = builtin_scene("glass"), builtin_scene("thesis")
-    tracers = {scene.name: Raytracer(scene, gl_context) for scene in (glass, plain)}
-    start = start_camera()
-    frames = []
-    for k, scene in enumerate((glass, glass, plain, glass, glass)):
-        turn = math.radians(20.0 * k)
-        offset = start.eye - start.target
-        eye = start.target + np.array([
-            math.cos(turn) * offset[0] + math.sin(turn) * offset[2], offset[1],
-            -math.sin(turn) * offset[0] + math.cos(turn) * offset[2],
-        ])  # fmt: skip
-        camera = Camera.look_at(eye, start.target, fov_y_deg=start.fov_y_deg)
-        frames.append(tracers[scene.name].render_packed(camera, 96, 54, "off", "lossless"))
+    glass = orbit_frames(gl_context, 5, 20.0, 96, 54, "glass")
+    frames = [*glass[:2], orbit_frames(gl_context, 3, 20.0, 96, 54, "thesis")[2], *glass[3:]]
     flags = [frame.planes["id_flags"] & np.uint32(TRANSMISSIVE_BIT) for frame in frames]
     assert np.sum((flags[0] != 0) & (flags[4] == 0)) > 50  # old paths where the new has none
     reused = WarpPipeline(gl_context)
     for frame in frames:
         reused.upload(frame)
-    target = moved(camera, 0.05, 3.0)
+    target = moved(start_camera(), 0.05, 3.0)  # any view of the room: both warp the same
     for slot, frame in zip(reused._slots, (frames[4], frames[3]), strict=True):
         fresh = WarpPipeline(gl_context)
         fresh.upload(frame)
@@ -234,5 +224,3 @@ def test_reused_textures_hold_only_the_new_frames_glass_paths(
             np.testing.assert_array_equal(reused.warp(target, 96, 54, settings).color, want)
         fresh.release()
     reused.release()
-    for tracer in tracers.values():
-        tracer.release()
