@@ -47,10 +47,11 @@ from rwarp.client.warp_settings import WarpStatus as WarpStatus
 from rwarp.client.warp_settings import status_defines
 from rwarp.client.warp_textures import DECODED_IMAGES, TEXTURE_UNITS, ReferenceTextures
 from rwarp.client.warp_uniforms import (
+    blend_defines,
+    blend_uniforms,
     corner_uniforms,
     reference_defines,
     reference_uniforms,
-    view_rays,
 )
 from rwarp.client.warp_upload import UploadArrays, upload_arrays
 from rwarp.common.camera import Camera
@@ -318,40 +319,8 @@ class WarpPipeline:
         height: int,
         label: str,
     ) -> None:
-        defines: dict[str, object] = {f"METHOD_{settings.method.upper()}": 1}
-        if settings.method != "stale":
-            radius = 0 if settings.hole_fill == "off" else settings.fill_radius
-            rule = "FILL_NEAREST" if settings.hole_fill == "nearest" else "FILL_FARTHEST"
-            defines.update({"FILL_RADIUS": radius, rule: 1})
-        if settings.method == "full":
-            defines.update(
-                {
-                    "MAX_STEPS": settings.steps,
-                    f"STEP_{settings.step_rule.upper()}": 1,
-                    "EARLY_EXIT": int(settings.early_exit),
-                    "RESTORE_DETAIL": int(
-                        settings.restore_detail and layers.smooth_normals != "off"
-                    ),
-                    # 0: none, 1: sky beside hits, 2: the broad form of --bounded
-                    "EDGE_FALLBACK": settings.edge_fallback * (2 if settings.broad_edges else 1),
-                }
-            )
-        display_tan = np.array(
-            [1.0 / camera.proj(width / height)[0, 0], 1.0 / camera.proj(width / height)[1, 1]]
-        )
-        ref_proj = layers.camera()[1]
-        ref_tan = np.array([1.0 / ref_proj[0, 0], 1.0 / ref_proj[1, 1]])
-        uniforms = {
-            **common,
-            "eye": tuple(float(v) for v in camera.eye),
-            "stale_scale": tuple(float(v) for v in display_tan / ref_tan),
-            "threshold_chord": float(2.0 * np.sin(settings.threshold_rad / 2.0)),
-            "exit_chord": float(2.0 * np.sin(settings.exit_angle(camera, height) / 2.0)),
-            "max_step": float(settings.max_step_px),
-            "thesis_rate": float(settings.thesis_rate),
-            "max_travel": settings.travel_px(layers.width),
-            **view_rays(camera, width / height),
-        }
+        defines = blend_defines(layers, settings)
+        uniforms = {**common, **blend_uniforms(layers, camera, settings, width, height)}
         groups = _groups(width, height)
         glass = settings.method == "full" and layers.glass is not None
         if glass:

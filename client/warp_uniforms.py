@@ -1,12 +1,14 @@
 """Uniforms and defines the warp programs take from a reference frame: its size, primary
-rays and word formats (``shaders/reference.glsl``), and the rays through its pixel corners
-(``shaders/warp_splat.glsl``)."""
+rays and word formats (``shaders/reference.glsl``), the rays through its pixel corners
+(``shaders/warp_splat.glsl``), and the blend's for a warp's settings (``shaders/warp_blend.glsl``,
+``shaders/warp_glass.glsl``)."""
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rwarp.client.warp_settings import WarpSettings
 from rwarp.common.camera import Camera
 from rwarp.common.camera import pixel_to_ray as camera_pixel_to_ray
 from rwarp.common.packed_frame import PackedFrame
@@ -76,3 +78,45 @@ def corner_uniforms(layers: PackedFrame, view_proj: NDArray[np.float64]) -> dict
         uniforms[f"clip_{name}"] = tuple(float(v) for v in view_proj @ np.append(ray, 0.0))
     uniforms["clip_eye"] = tuple(float(v) for v in view_proj @ np.append(eye, 1.0))
     return uniforms
+
+
+def blend_defines(layers: PackedFrame, settings: WarpSettings) -> dict[str, object]:
+    """The blend's defines: the method, its hole filling and, for ``full``, the search's."""
+    defines: dict[str, object] = {f"METHOD_{settings.method.upper()}": 1}
+    if settings.method != "stale":
+        radius = 0 if settings.hole_fill == "off" else settings.fill_radius
+        rule = "FILL_NEAREST" if settings.hole_fill == "nearest" else "FILL_FARTHEST"
+        defines.update({"FILL_RADIUS": radius, rule: 1})
+    if settings.method == "full":
+        defines.update(
+            {
+                "MAX_STEPS": settings.steps,
+                f"STEP_{settings.step_rule.upper()}": 1,
+                "EARLY_EXIT": int(settings.early_exit),
+                "RESTORE_DETAIL": int(settings.restore_detail and layers.smooth_normals != "off"),
+                # 0: none, 1: sky beside hits, 2: the broad form of --bounded
+                "EDGE_FALLBACK": settings.edge_fallback * (2 if settings.broad_edges else 1),
+            }
+        )
+    return defines
+
+
+def blend_uniforms(
+    layers: PackedFrame, camera: Camera, settings: WarpSettings, width: int, height: int
+) -> dict[str, object]:
+    """The blend's uniforms for warping ``layers`` to ``camera`` at ``width`` x ``height``."""
+    display_tan = np.array(
+        [1.0 / camera.proj(width / height)[0, 0], 1.0 / camera.proj(width / height)[1, 1]]
+    )
+    ref_proj = layers.camera()[1]
+    ref_tan = np.array([1.0 / ref_proj[0, 0], 1.0 / ref_proj[1, 1]])
+    return {
+        "eye": tuple(float(v) for v in camera.eye),
+        "stale_scale": tuple(float(v) for v in display_tan / ref_tan),
+        "threshold_chord": float(2.0 * np.sin(settings.threshold_rad / 2.0)),
+        "exit_chord": float(2.0 * np.sin(settings.exit_angle(camera, height) / 2.0)),
+        "max_step": float(settings.max_step_px),
+        "thesis_rate": float(settings.thesis_rate),
+        "max_travel": settings.travel_px(layers.width),
+        **view_rays(camera, width / height),
+    }
